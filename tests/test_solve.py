@@ -63,6 +63,16 @@ def test_overtaking_sc_feasible(tmp_path):
     assert result["chosen"] == "SC"
 
 
+def test_shooting_transcription(tmp_path):
+    """--transcription shooting solves the same NLP by single shooting; the entry says so."""
+    result = _solve(tmp_path, "--demo", "head-on", "--strategy", "dc", "--transcription",
+                    "shooting")
+    (dc,) = result["maneuvers"]
+    assert dc["solver"] == "ipopt" and dc["transcription"] == "shooting"
+    assert dc["feasible"] and result["chosen"] == "DC"
+    assert abs(dc["model_energy_J"] - dc["energy_J"]) / dc["energy_J"] < 1e-4
+
+
 def test_deterministic(tmp_path):
     a = _solve(tmp_path, "--demo", "crossing", "--strategy", "dc", "--solver", "both")
     b = _solve(tmp_path, "--demo", "crossing", "--strategy", "dc", "--solver", "both")
@@ -84,6 +94,7 @@ def test_no_collision_is_not_an_error(tmp_path, capsys):
 @pytest.mark.parametrize(("args", "needle"), [
     (["--demo", "nowhere"], "--demo"),
     (["--solver", "cplex"], "--solver"),
+    (["--transcription", "multiple-shooting"], "--transcription"),
     (["--strategy", "ac"], "AC needs a 3-D scenario"),
     (["--scenario", "/nonexistent.json"], "--scenario"),
     (["--demo", "head-on", "--scenario", "x.json"], "--scenario"),

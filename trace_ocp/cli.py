@@ -82,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
                        type=str.lower, help="all = SC and DC")
     solve.add_argument("--solver", default="ipopt", choices=sorted(SOLVER_CHOICES),
                        type=str.lower)
+    solve.add_argument("--transcription", default="collocation",
+                       choices=["collocation", "shooting"], type=str.lower,
+                       help="IPOPT's NLP: direct collocation (default) or single shooting")
     solve.add_argument("--seed", type=int, default=0, help="PSO seed")
     _add_io(solve)
     _add_campaign_parsers(sub)
@@ -174,7 +177,8 @@ def run_solve(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) ->
     scenario = (load_scenario(args.scenario) if args.scenario is not None
                 else BUILTIN[args.demo or "head-on"])
     result = solve_encounter(scenario, STRATEGY_CHOICES[args.strategy],
-                             SOLVER_CHOICES[args.solver], config, seed=args.seed)
+                             SOLVER_CHOICES[args.solver], config, seed=args.seed,
+                             transcription=args.transcription)
     if args.plot_out is not None and result["maneuvers"]:
         from trace_ocp.plotting import plot_solve
 

@@ -1,10 +1,10 @@
-"""IPOPT (collocation NLP) against the paper's PSO, on the same DoE problems and simulator.
+"""IPOPT (collocation and single shooting) against the paper's PSO: same problems, same simulator.
 
 ``python -m trace_ocp.compare --n 100 --seed 2024 --out docs/comparison`` optimizes SC and DC
-for ``n`` DoE encounters with both solvers, in one process on one core, flies every optimum in
-the reference simulator, and writes ``results.csv`` (one row per encounter, strategy and
-solver), ``summary.json`` (the figures of docs/comparison.md) and the plots ``energy_gap.png``,
-``feasibility.png`` and ``wall_time.png``.
+for ``n`` DoE encounters with every method of :data:`METHODS`, interleaved in one process on
+one core, flies every optimum in the reference simulator, and writes ``results.csv`` (one row
+per encounter, strategy and method), ``summary.json`` (the figures of docs/comparison.md) and
+the plots ``energy_gap.png``, ``feasibility.png`` and ``wall_time.png``.
 """
 
 from __future__ import annotations
@@ -36,30 +36,47 @@ from trace_ocp.solve import baseline, prepare, run_solver  # noqa: E402
 
 # The issue's quality target: IPOPT within this much of PSO's energy.
 GAP_TOL_PCT = 0.1
+# The optimizers compared: IPOPT on each transcription of the NLP, and the paper's PSO.
+METHODS = {"ipopt-collocation": ("ipopt", "collocation"),
+           "ipopt-shooting": ("ipopt", "shooting"),
+           "pso": ("pso", "collocation")}
+IPOPT_METHODS = tuple(m for m in METHODS if METHODS[m][0] == "ipopt")
+CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 FIELDS = ("encounter", "approach_angle_deg", "strategy", "solver", "t2_s", "attribute",
           "energy_J", "energy_increase_pct", "min_separation_m", "max_speed_mps", "feasible",
           "status", "iterations", "wall_s", "model_energy_J")
 
 
 def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
-        strategies: Sequence[str] = ("SC", "DC"), solvers: Sequence[str] = ("ipopt", "pso"),
-        progress: bool = True) -> list[dict]:
-    """Solve and fly every (encounter, strategy, solver); rows of ``results.csv``."""
+        strategies: Sequence[str] = ("SC", "DC"), methods: Sequence[str] = tuple(METHODS),
+        progress: bool = True) -> tuple[list[dict], dict[str, float]]:
+    """Solve and fly every (encounter, strategy, method): rows of ``results.csv``, and each
+    method's one-off build time in s (solver construction and JIT compilation, per strategy,
+    summed; 0 for PSO)."""
+    for m in methods:
+        if m not in METHODS:
+            raise ValueError(f"methods: {m!r} is not one of {tuple(METHODS)}")
     enc = sample_encounters(n, seed, config)
     rows = []
     prepared = [prepare(Scenario(np.stack([enc.p_a[i], enc.p_b[i]]),
                                  np.stack([enc.v_a[i], enc.v_b[i]])), config) for i in range(n)]
     baseline_J = [float(baseline(e, config).energy_J[0].sum()) for e in prepared]
-    # Warm the compiled simulator and build the NLPs once, before the timed problems (a one-off
-    # cost of any process; the solvers' wall_s leaves it out anyway).
+    # Warm the compiled simulator and build (and JIT-compile) the NLPs once, before the timed
+    # problems: a one-off cost of any process, reported apart; wall_s leaves it out anyway.
+    build_s = dict.fromkeys(methods, 0.0)
     for strategy in strategies:
-        for solver in solvers:
-            run_solver(prepared[0], Strategy.parse(strategy), solver, config, seed)
-    jobs = [(i, s, solver) for i in range(n) for s in strategies for solver in solvers]
-    for i, strategy, solver in tqdm(jobs, disable=not progress, desc="problems"):
+        for m in methods:
+            solver, transcription = METHODS[m]
+            out = run_solver(prepared[0], Strategy.parse(strategy), solver, config, seed,
+                             transcription)
+            build_s[m] += float(out.get("build_s", 0.0))
+    # Interleaved, so that a slow spell of the machine hits every method alike.
+    jobs = [(i, s, m) for i in range(n) for s in strategies for m in methods]
+    for i, strategy, m in tqdm(jobs, disable=not progress, desc="problems"):
         p, v = prepared[i].positions_m, prepared[i].velocities_mps
         strategy = Strategy.parse(strategy)
-        out = run_solver(prepared[i], strategy, solver, config, seed + i)
+        solver, transcription = METHODS[m]
+        out = run_solver(prepared[i], strategy, solver, config, seed + i, transcription)
         flight = fly_plan(plan(strategy, p, v, enc.t_col_s, out["t2_s"], out["attribute"],
                                config), config, record=False)
         energy = float(flight.energy_J[0].sum())
@@ -67,7 +84,7 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
                           float(flight.max_speed_mps[0].max()))
         rows.append({
             "encounter": i, "approach_angle_deg": float(enc.approach_angle_deg[i]),
-            "strategy": strategy.value, "solver": solver, "t2_s": float(out["t2_s"]),
+            "strategy": strategy.value, "solver": m, "t2_s": float(out["t2_s"]),
             "attribute": float(out["attribute"]), "energy_J": energy,
             "energy_increase_pct": float(energy_increase_pct(energy, baseline_J[i])),
             "min_separation_m": outcome.min_separation_m, "max_speed_mps": outcome.max_speed_mps,
@@ -75,65 +92,78 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
             "iterations": int(out["iterations"]), "wall_s": float(out["wall_s"]),
             "model_energy_J": float(out.get("model_energy_J", float("nan"))),
         })
-    return rows
+    return rows, build_s
+
+
+def _median(x: Sequence[float]) -> float | None:
+    return float(np.median(x)) if len(x) else None
+
+
+def _gap_pct(a: dict, b: dict) -> float:
+    return 100.0 * (a["energy_J"] - b["energy_J"]) / b["energy_J"]
+
+
+def _against_pso(ip: list[dict], ps: list[dict]) -> dict:
+    """One IPOPT method against PSO on the same problems (lists aligned by encounter)."""
+    both = [(a, b) for a, b in zip(ip, ps, strict=True) if a["feasible"] and b["feasible"]]
+    gap = np.array([_gap_pct(a, b) for a, b in both])
+    t_ip = np.array([a["wall_s"] for a in ip])
+    t_ps = np.array([b["wall_s"] for b in ps])
+    gap_model = np.array([100 * (a["model_energy_J"] - a["energy_J"]) / a["energy_J"]
+                          for a in ip if a["feasible"]])
+    return {
+        "both_feasible": len(both),
+        "feasible": int(sum(a["feasible"] for a in ip)),
+        "pso_feasible_ipopt_not": int(sum(b["feasible"] and not a["feasible"]
+                                          for a, b in zip(ip, ps, strict=True))),
+        "ipopt_feasible_pso_not": int(sum(a["feasible"] and not b["feasible"]
+                                          for a, b in zip(ip, ps, strict=True))),
+        "within_tol_pct": float(100 * np.mean(gap <= GAP_TOL_PCT)) if gap.size else None,
+        "gap_pct_median": _median(gap),
+        "gap_pct_min": float(gap.min()) if gap.size else None,
+        "gap_pct_max": float(gap.max()) if gap.size else None,
+        "wall_s_median": float(np.median(t_ip)),
+        "wall_s_p90": float(np.percentile(t_ip, 90)),
+        "wall_s_median_where_feasible": _median([a["wall_s"] for a in ip if a["feasible"]]),
+        "time_ratio_pso_over_ipopt": float(np.median(t_ps) / np.median(t_ip)),
+        "iterations_median": float(np.median([a["iterations"] for a in ip])),
+        "solver_failures": int(sum(a["status"] not in CONVERGED for a in ip)),
+        "model_minus_sim_energy_pct_median": _median(gap_model),
+        "model_minus_sim_energy_pct_maxabs": (float(np.abs(gap_model).max()) if gap_model.size
+                                              else None),
+    }
 
 
 def summarize(rows: list[dict]) -> dict:
     """The comparison's figures: energy gap, feasibility, wall time, by approach-angle range."""
     by = {(r["encounter"], r["strategy"], r["solver"]): r for r in rows}
+    methods = [m for m in IPOPT_METHODS if any(r["solver"] == m for r in rows)]
     summary: dict = {"problems": {}, "by_angle": []}
     for strategy in sorted({r["strategy"] for r in rows}):
-        keys = sorted({(r["encounter"], r["approach_angle_deg"]) for r in rows
-                       if r["strategy"] == strategy})
-        ip = [by[(i, strategy, "ipopt")] for i, _ in keys]
-        ps = [by[(i, strategy, "pso")] for i, _ in keys]
-        both = [(a, b) for a, b in zip(ip, ps, strict=True) if a["feasible"] and b["feasible"]]
-        gap = np.array([100 * (a["energy_J"] - b["energy_J"]) / b["energy_J"] for a, b in both])
-        t_ip = np.array([a["wall_s"] for a in ip])
-        t_ps = np.array([b["wall_s"] for b in ps])
-        gap_model = np.array([100 * (a["model_energy_J"] - a["energy_J"]) / a["energy_J"]
-                              for a in ip if a["feasible"]])
+        keys = sorted({r["encounter"] for r in rows if r["strategy"] == strategy})
+        ps = [by[(i, strategy, "pso")] for i in keys]
+        t_ps = [b["wall_s"] for b in ps]
         summary["problems"][strategy] = {
             "n": len(keys),
-            "both_feasible": len(both),
-            "ipopt_feasible": int(sum(a["feasible"] for a in ip)),
             "pso_feasible": int(sum(b["feasible"] for b in ps)),
-            "pso_feasible_ipopt_not": int(sum(b["feasible"] and not a["feasible"]
-                                              for a, b in zip(ip, ps, strict=True))),
-            "ipopt_within_tol_pct": (float(100 * np.mean(gap <= GAP_TOL_PCT)) if gap.size
-                                     else None),
-            "gap_pct_median": float(np.median(gap)) if gap.size else None,
-            "gap_pct_min": float(gap.min()) if gap.size else None,
-            "gap_pct_max": float(gap.max()) if gap.size else None,
-            "ipopt_wall_s_median": float(np.median(t_ip)),
-            "ipopt_wall_s_p90": float(np.percentile(t_ip, 90)),
             "pso_wall_s_median": float(np.median(t_ps)),
             "pso_wall_s_p90": float(np.percentile(t_ps, 90)),
-            "time_ratio_pso_over_ipopt": float(np.median(t_ps) / np.median(t_ip)),
-            "ipopt_solver_failures": int(sum(a["status"] not in
-                                             ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-                                             for a in ip)),
-            "model_minus_sim_energy_pct_median": (float(np.median(gap_model)) if gap_model.size
-                                                  else None),
-            "model_minus_sim_energy_pct_maxabs": (float(np.abs(gap_model).max())
-                                                  if gap_model.size else None),
+            **{m: _against_pso([by[(i, strategy, m)] for i in keys], ps) for m in methods},
         }
     for k, (lo, hi) in enumerate(itertools.pairwise(ANGLE_EDGES_DEG)):
-        rng = {"range_deg": [lo, hi]}
+        rng: dict = {"range_deg": [lo, hi]}
         for strategy in sorted({r["strategy"] for r in rows}):
-            for solver in ("ipopt", "pso"):
-                sel = [r for r in rows if r["strategy"] == strategy and r["solver"] == solver
+            for m in [*methods, "pso"]:
+                sel = [r for r in rows if r["strategy"] == strategy and r["solver"] == m
                        and angle_bin(r["approach_angle_deg"]) == k]
-                rng[f"{strategy}_{solver}_feasible"] = [int(sum(r["feasible"] for r in sel)),
-                                                        len(sel)]
-                rng[f"{strategy}_{solver}_wall_s_median"] = (
-                    float(np.median([r["wall_s"] for r in sel])) if sel else None)
-            gaps = [100 * (by[(r["encounter"], strategy, "ipopt")]["energy_J"] - r["energy_J"])
-                    / r["energy_J"] for r in rows
-                    if r["strategy"] == strategy and r["solver"] == "pso" and r["feasible"]
-                    and by[(r["encounter"], strategy, "ipopt")]["feasible"]
-                    and angle_bin(r["approach_angle_deg"]) == k]
-            rng[f"{strategy}_gap_pct_median"] = float(np.median(gaps)) if gaps else None
+                rng[f"{strategy}_{m}_feasible"] = [int(sum(r["feasible"] for r in sel)),
+                                                   len(sel)]
+                rng[f"{strategy}_{m}_wall_s_median"] = _median([r["wall_s"] for r in sel])
+                if m == "pso":
+                    continue
+                gaps = [_gap_pct(r, by[(r["encounter"], strategy, "pso")]) for r in sel
+                        if r["feasible"] and by[(r["encounter"], strategy, "pso")]["feasible"]]
+                rng[f"{strategy}_{m}_gap_pct_median"] = _median(gaps)
         summary["by_angle"].append(rng)
     return summary
 
@@ -145,14 +175,17 @@ def plot(rows: list[dict], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     strategies = sorted({r["strategy"] for r in rows})
+    present = [m for m in METHODS if any(r["solver"] == m for r in rows)]
+    methods = [m for m in present if m != "pso"]
     by = {(r["encounter"], r["strategy"], r["solver"]): r for r in rows}
     fig, axes = plt.subplots(1, len(strategies), figsize=(5.5 * len(strategies), 4))
     for ax, s in zip(np.atleast_1d(axes), strategies, strict=True):
-        pairs = [(by[(i, s, "ipopt")], by[(i, s, "pso")]) for (i, st, so) in by
-                 if st == s and so == "ipopt"]
-        gap = [100 * (a["energy_J"] - b["energy_J"]) / b["energy_J"] for a, b in pairs
-               if a["feasible"] and b["feasible"]]
-        ax.hist(gap, bins=40, color="tab:blue")
+        encounters = sorted({r["encounter"] for r in rows if r["strategy"] == s})
+        gaps = []
+        for m in methods:
+            pairs = [(by[(i, s, m)], by[(i, s, "pso")]) for i in encounters]
+            gaps.append([_gap_pct(a, b) for a, b in pairs if a["feasible"] and b["feasible"]])
+        ax.hist(gaps, bins=30, label=methods)
         ax.axvline(GAP_TOL_PCT, color="tab:red", ls="--", label=f"+{GAP_TOL_PCT} %")
         ax.set_xlabel("energy, IPOPT - PSO (% of PSO), both feasible")
         ax.set_ylabel("problems")
@@ -164,14 +197,15 @@ def plot(rows: list[dict], out: Path) -> None:
 
     fig, axes = plt.subplots(1, len(strategies), figsize=(5.5 * len(strategies), 4))
     centres = 0.5 * (np.array(ANGLE_EDGES_DEG[:-1]) + np.array(ANGLE_EDGES_DEG[1:]))
+    width = 36.0 / len(present)
     for ax, s in zip(np.atleast_1d(axes), strategies, strict=True):
-        for offset, solver in ((-6, "ipopt"), (6, "pso")):
+        for j, m in enumerate(present):
             rate = []
             for k in range(len(ANGLE_EDGES_DEG) - 1):
                 sel = [r["feasible"] for r in rows if r["strategy"] == s
-                       and r["solver"] == solver and angle_bin(r["approach_angle_deg"]) == k]
+                       and r["solver"] == m and angle_bin(r["approach_angle_deg"]) == k]
                 rate.append(100 * np.mean(sel) if sel else np.nan)
-            ax.bar(centres + offset, rate, width=12, label=solver)
+            ax.bar(centres + (j - (len(present) - 1) / 2) * width, rate, width=width, label=m)
         ax.set_xticks(centres, [f"{a:.0f}-{b:.0f}°" for a, b in
                                 itertools.pairwise(ANGLE_EDGES_DEG)])
         ax.set_ylabel("feasible (%)")
@@ -182,14 +216,14 @@ def plot(rows: list[dict], out: Path) -> None:
     fig.savefig(out / "feasibility.png", dpi=110)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(3 + 1.6 * len(present) * len(strategies), 4))
     data, labels = [], []
     for s in strategies:
-        for solver in ("ipopt", "pso"):
-            data.append([r["wall_s"] for r in rows if r["strategy"] == s
-                         and r["solver"] == solver])
-            labels.append(f"{s} {solver}")
+        for m in present:
+            data.append([r["wall_s"] for r in rows if r["strategy"] == s and r["solver"] == m])
+            labels.append(f"{s}\n{m}")
     ax.boxplot(data, tick_labels=labels)
+    ax.set_yscale("log")
     ax.set_ylabel("wall time per problem (s, one core)")
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
@@ -207,12 +241,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.n < 1:
         parser.error("--n: must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
-    rows = run(args.n, args.seed, progress=args.progress)
+    rows, build_s = run(args.n, args.seed, progress=args.progress)
     with (args.out / "results.csv").open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=FIELDS)
         writer.writeheader()
         writer.writerows(rows)
-    summary = summarize(rows) | {"n": args.n, "seed": args.seed}
+    summary = summarize(rows) | {"n": args.n, "seed": args.seed, "build_s": build_s}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot(rows, args.out)
     print(json.dumps(summary["problems"], indent=2))

@@ -1,7 +1,8 @@
 """One encounter, end to end: detect → optimize SC / DC / AC (IPOPT and/or PSO) → fly → label.
 
 Every maneuver an optimizer returns is flown in the reference simulator and the numbers reported
-are the simulator's (SPEC.md §3); IPOPT's collocation-model energy is reported next to it. The
+are the simulator's (SPEC.md §3); IPOPT's model energy (collocation or shooting) is reported
+next to it. The
 chosen strategy is the constrained-dominance label (§3.5.1) among the IPOPT results, or among
 the results of the only solver run.
 """
@@ -29,6 +30,7 @@ from trace_ocp.quadrotor import FlightResult
 from trace_ocp.scenario import Scenario
 
 SOLVERS = ("ipopt", "pso")
+TRANSCRIPTIONS = ("collocation", "shooting")  # of the IPOPT NLP (trace_ocp.ocp)
 # Output name of each strategy's attribute, and its conversion from SI (m/s or rad).
 ATTRIBUTE_OUTPUT = {Strategy.SC: ("delta_v_mps", 1.0), Strategy.DC: ("phi_deg", 180.0 / math.pi),
                     Strategy.AC: ("psi_deg", 180.0 / math.pi)}
@@ -128,18 +130,20 @@ def baseline(enc: PreparedEncounter, config: TraceConfig = DEFAULT_CONFIG) -> Fl
 
 
 def run_solver(enc: PreparedEncounter, strategy: Strategy, solver: str,
-                config: TraceConfig, seed: int) -> dict:
+               config: TraceConfig, seed: int, transcription: str = "collocation") -> dict:
     """Optimize one strategy with one solver; the solver's own fields, attributes in SI.
 
-    ``wall_s`` is the solver's time for this problem (IPOPT's one-off build is ``build_s``).
+    ``wall_s`` is the solver's time for this problem (IPOPT's one-off build is ``build_s``);
+    ``transcription`` selects IPOPT's NLP (PSO ignores it).
     """
     p, v, t_col = enc.positions_m, enc.velocities_mps, enc.detection.t_col
     if solver == "ipopt":
         from trace_ocp.ocp import solve_maneuver
 
-        sol = solve_maneuver(p, v, t_col, strategy, config)
+        sol = solve_maneuver(p, v, t_col, strategy, config, transcription=transcription)
         # The one-off solver build (first use in a process) is reported apart from the solve.
         return {"t2_s": sol.t2_s, "attribute": sol.attribute, "status": sol.status,
+                "transcription": sol.transcription,
                 "solver_success": bool(sol.success), "iterations": int(sol.iterations),
                 "model_energy_J": float(sol.model_energy_J), "wall_s": float(sol.wall_s),
                 "build_s": float(sol.build_s)}
@@ -153,17 +157,21 @@ def run_solver(enc: PreparedEncounter, strategy: Strategy, solver: str,
 
 def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = ("SC", "DC"),
                     solvers: Sequence[str] = ("ipopt",), config: TraceConfig = DEFAULT_CONFIG,
-                    *, seed: int = 0, with_trajectories: bool = True) -> dict:
+                    *, seed: int = 0, with_trajectories: bool = True,
+                    transcription: str = "collocation") -> dict:
     """Optimize every (strategy, solver), fly each optimum, and label the encounter.
 
     Returns the JSON-ready result of ``python -m trace_ocp solve``: ``detection``,
     ``baseline``, ``maneuvers`` (one entry per strategy and solver) and ``chosen`` (None when
-    no collision is predicted or nothing was solved).
+    no collision is predicted or nothing was solved). ``transcription`` is IPOPT's NLP.
     """
     strategies = [Strategy.parse(s) for s in strategies]
     for s in solvers:
         if s not in SOLVERS:
             raise ValueError(f"--solver: must be one of {SOLVERS}, got {s!r}")
+    if transcription not in TRANSCRIPTIONS:
+        raise ValueError(f"--transcription: must be one of {TRANSCRIPTIONS}, "
+                         f"got {transcription!r}")
     enc = prepare(scenario, config)
     if Strategy.AC in strategies and scenario.dim != 3:
         raise ValueError("--strategy: AC needs a 3-D scenario (positions and velocities with z)")
@@ -180,7 +188,7 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
         return result
     for strategy in strategies:
         for solver in solvers:
-            fields = run_solver(enc, strategy, solver, config, seed)
+            fields = run_solver(enc, strategy, solver, config, seed, transcription)
             flight, planned = fly_attributes(enc, strategy, fields["t2_s"],
                                              fields["attribute"], config)
             name, scale = ATTRIBUTE_OUTPUT[strategy]

@@ -1,7 +1,8 @@
 """The maneuver NLPs (paper §3.3, SPEC.md §3), rockit-style.
 
 :mod:`~trace_ocp.ocp.problem` states the problem independent of its transcription;
-:mod:`~trace_ocp.ocp.collocation` transcribes it by direct collocation and solves it with IPOPT;
+:mod:`~trace_ocp.ocp.collocation` (direct collocation, the default) and
+:mod:`~trace_ocp.ocp.shooting` (single shooting) transcribe it for IPOPT;
 :mod:`~trace_ocp.ocp.driver` seeds, multi-starts and secures feasibility in the reference
 simulator (:func:`solve_maneuver`).
 """

@@ -56,6 +56,17 @@ EULER_BOUND_RAD = 1.4
 # The objective is scaled to O(1) for IPOPT (energies are ~10³ J).
 OBJECTIVE_SCALE_J = 1.0
 
+# The first solve asks for more separation than d_safe, so that most optima fly feasible without
+# a re-solve: 1 cm of separation costs ~0.01 J (1e-5 of the energy), far less than a second
+# IPOPT solve costs in time. The collocated states themselves fly true (node positions within
+# 1 mm of the flight), but the closest approach falls between the path checks, ~0.15 s apart
+# on 1.2 s intervals, so the shortfall grows with the closing speed: on DoE encounters the
+# flown separation fell short of the model's by 0.4–1.3 % of |V_A − V_B| in seconds × m/s, with
+# at least 3 cm at low speed. Twelve checks per interval and a flat 1 cm margin gave the same
+# optima as shooting (0.004 % less energy) but took 25 % longer (more re-solves).
+INITIAL_SEPARATION_MARGIN_M = 0.03
+SEPARATION_MARGIN_PER_CLOSING_SPEED_S = 0.013
+
 DEFAULT_IPOPT_OPTIONS: dict[str, Any] = {
     "print_level": 0,
     "sb": "yes",
@@ -67,6 +78,16 @@ DEFAULT_IPOPT_OPTIONS: dict[str, Any] = {
     # rows are already O(1) (Hermite minimum snap, objective in J). SPRAL was 3x slower.
     "mumps_scaling": 0,
     "mumps_permuting_scaling": 0,
+    # METIS nested dissection keeps the fill of the interval-banded KKT (with its few dense
+    # columns: t2, the attribute, the minimum-snap knot derivatives) lowest: on 10 DoE
+    # problems it halved the time per iteration against MUMPS' automatic choice (AMD, AMF,
+    # QAMD and PORD were no faster than the automatic one).
+    "mumps_pivot_order": 5,
+    # Every solve starts from a flown seed or from the previous optimum, close to the
+    # solution: starting the barrier at 0.1 first walked away from it (8 iterations at μ = 0.1
+    # on the head-on problem). 1e-4 cut the median iterations from 28 to 22 on DC problems,
+    # with the same optima.
+    "mu_init": 1e-4,
     "hessian_approximation": "exact",
     "bound_push": 1e-6,
     "bound_frac": 1e-6,
@@ -331,6 +352,12 @@ class CollocationSolver:
         self._ubx = ubx
 
     # -- numeric helpers ------------------------------------------------------------------------
+
+    def initial_separation_margin_m(self, closing_speed_mps: float) -> float:
+        """Separation asked of the model above d_safe in the first solve (see
+        :data:`SEPARATION_MARGIN_PER_CLOSING_SPEED_S`)."""
+        return max(INITIAL_SEPARATION_MARGIN_M,
+                   SEPARATION_MARGIN_PER_CLOSING_SPEED_S * closing_speed_mps)
 
     def node_times(self, t2_s: float, t_col_s: float) -> dict[tuple[int, int], float]:
         """Absolute time of every state node (interval, r) for a numeric t2."""

@@ -2,7 +2,8 @@
 
 :func:`solve_maneuver` poses the SC, DC or AC problem of one detected two-UAV encounter
 (:mod:`trace_ocp.ocp.problem`), transcribes it by direct collocation
-(:mod:`trace_ocp.ocp.collocation`) and solves it with IPOPT. Around the NLP:
+(:mod:`trace_ocp.ocp.collocation`, the default) or single shooting
+(:mod:`trace_ocp.ocp.shooting`) and solves it with IPOPT. Around the NLP, the same for both:
 
 * Seeding (§3.3.3: the problem is multi-modal). A batch of reference-simulator flights over a
   coarse grid of (t2, attribute) — :data:`SEED_T2_POINTS` × :data:`SEED_ATTRIBUTE_POINTS`
@@ -10,12 +11,15 @@
   constrained dominance (§3.5.1); the best candidate starts IPOPT. With ``n_starts`` = 2 the
   best candidate whose t2 lies in the other half of the t2 range starts a second solve; on 20
   DoE encounters (SC and DC) both starts always reached the same optimum (t2 at its lower
-  bound), so the default is :data:`N_STARTS` = 1. The state guess is the flight of the
-  seed interpolated on the collocation grid, the minimum-snap knot derivatives its numpy
-  solution. The best converged start wins (lowest model energy).
-* Feasibility in the reference simulator. The model checks speed and separation on the
-  collocation polynomials only, and its closed loop has no 20/100 Hz sample-and-hold, so once
-  flown the separation can undershoot d_safe by millimetres. The winner is flown; while its
+  bound), so the default is :data:`N_STARTS` = 1. For collocation the state guess is the flight
+  of the seed interpolated on the collocation grid, the minimum-snap knot derivatives its numpy
+  solution; shooting needs only the seed and the model's energy there. The best converged
+  start wins (lowest model energy).
+* Feasibility in the reference simulator. The model checks speed and separation at a finite
+  set of points, and its closed loop has no 20/100 Hz sample-and-hold, so once flown the
+  separation can fall short of the model's. The first solve asks for d_safe plus the
+  transcription's ``initial_separation_margin_m`` (collocation: grows with the closing speed;
+  shooting: 1 cm). The winner is flown; while its
   executed separation is below d_safe (or its speed above V_max), the model's target is moved
   by the shortfall plus :data:`TARGET_MARGIN_M` (:data:`TARGET_MARGIN_MPS`) and the NLP is
   re-solved warm from the previous optimum, at most :data:`FEASIBILITY_ROUNDS` times.
@@ -34,7 +38,9 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.flight import fly_plan
 from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, plan, t2_bounds
-from trace_ocp.ocp.collocation import CollocationSettings, CollocationSolver, get_solver
+from trace_ocp.ocp import collocation, shooting
+from trace_ocp.ocp.collocation import CollocationSettings
+from trace_ocp.ocp.shooting import ShootingSettings
 
 __all__ = ["OcpSolution", "SolveRecord", "solve_maneuver"]
 
@@ -42,18 +48,11 @@ SEED_T2_POINTS = 5
 SEED_ATTRIBUTE_POINTS = 8
 N_STARTS = 1
 FEASIBILITY_ROUNDS = 5
-# The first solve already asks for more separation than d_safe, so that most optima fly feasible
-# without a re-solve: 1 cm of separation costs ~0.01 J (1e-5 of the energy), far less than a
-# second IPOPT solve costs in time. The model-vs-flight gap grows with the closing speed (the
-# 20 Hz hold lags more): on DoE encounters it was 0.4–1.3 % of |V_A − V_B| in seconds × m/s,
-# with at least 3 cm at low speed.
-INITIAL_SEPARATION_MARGIN_M = 0.03
-SEPARATION_MARGIN_PER_CLOSING_SPEED_S = 0.013
 # Extra target on top of the measured shortfall (the shortfall itself moves a little when the
 # maneuver changes).
 TARGET_MARGIN_M = 0.002
 TARGET_MARGIN_MPS = 0.002
-TRANSCRIPTIONS = ("collocation",)
+TRANSCRIPTIONS = ("collocation", "shooting")
 
 
 @dataclass(frozen=True)
@@ -79,7 +78,7 @@ class OcpSolution:
     """Result of :func:`solve_maneuver`.
 
     ``attribute`` is δV (m/s, SC), φ (rad, DC) or ψ (rad, AC). ``model_energy_J`` is the
-    collocation model's energy at its optimum; ``flown_*`` are the reference simulator's values
+    transcribed model's energy at its optimum; ``flown_*`` are the reference simulator's values
     for (t2, attribute). ``success``/``status`` belong to the solve that produced the reported
     point; ``iterations`` and ``wall_s`` cover every solve, the seeding and the flights (not the
     one-off solver build, ``build_s``, 0 when cached). ``minsnap_error`` is the largest
@@ -88,6 +87,7 @@ class OcpSolution:
     """
 
     strategy: Strategy
+    transcription: str
     t2_s: float
     attribute: float
     model_energy_J: float
@@ -155,7 +155,7 @@ def _fly(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float, t2_s:
             float(res.max_speed_mps.max()))
 
 
-def _minsnap_error(solver: CollocationSolver, w: np.ndarray, params: np.ndarray,
+def _minsnap_error(solver: Any, w: np.ndarray, params: np.ndarray,
                    p: np.ndarray, v: np.ndarray, t_col_s: float, t2_s: float,
                    attribute: float) -> float:
     """Model minimum-snap coefficients against numpy's at the solution (relative max-norm)."""
@@ -175,16 +175,18 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
                    strategy: Strategy | str, config: TraceConfig = DEFAULT_CONFIG, *,
                    transcription: str = "collocation",
                    starts: list[tuple[float, float]] | None = None,
-                   settings: CollocationSettings | None = None,
+                   settings: CollocationSettings | ShootingSettings | None = None,
                    n_starts: int = N_STARTS,
                    feasibility_rounds: int = FEASIBILITY_ROUNDS) -> OcpSolution:
     """Energy-optimal reciprocal maneuver of one 2-UAV encounter (eqs. 13–19, 26–28).
 
     ``positions_m``/``velocities_mps`` (2, dim), dim 2 or 3, in designation order (UAV-A first),
     at t1 = 0; ``t_col_s`` from detection. ``starts`` replaces the seeding by explicit
-    (t2_s, attribute) start points. ``settings`` selects grid, degree and IPOPT options (e.g.
-    ``CollocationSettings(ipopt=(("max_iter", 1),))``); one solver per (strategy, dim, config,
-    settings) is built per process and cached.
+    (t2_s, attribute) start points. ``transcription`` is "collocation" or "shooting";
+    ``settings`` (:class:`CollocationSettings` or :class:`ShootingSettings`, to match) selects
+    grid and IPOPT options (e.g. ``CollocationSettings(ipopt=(("max_iter", 1),))``); one solver
+    per (strategy, dim, config, settings) — for shooting also per RK4 grid — is built per
+    process and cached.
     """
     wall0 = time.perf_counter()
     strategy = Strategy.parse(strategy)
@@ -206,8 +208,18 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     attr_lim = attribute_bounds(strategy, v, config)
     if strategy is Strategy.AC:
         plan(strategy, p, v, t_col, t2_lim[0], attr_lim[0], config)  # refuses vertical flight
-    settings = CollocationSettings() if settings is None else settings
-    solver, build_s = get_solver(strategy, p.shape[1], config, settings)
+    if transcription == "collocation":
+        settings = CollocationSettings() if settings is None else settings
+        if not isinstance(settings, CollocationSettings):
+            raise ValueError("settings: collocation takes CollocationSettings, got "
+                             f"{type(settings).__name__}")
+        solver, build_s = collocation.get_solver(strategy, p.shape[1], config, settings)
+    else:
+        settings = ShootingSettings() if settings is None else settings
+        if not isinstance(settings, ShootingSettings):
+            raise ValueError("settings: shooting takes ShootingSettings, got "
+                             f"{type(settings).__name__}")
+        solver, build_s = shooting.get_solver(strategy, p.shape[1], t_col, config, settings)
     wall0 += build_s  # the one-off build is reported separately
 
     if isinstance(n_starts, bool) or not isinstance(n_starts, int) or n_starts < 1:
@@ -231,8 +243,7 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     params = solver.parameters(p, v, t_col)
     records: list[SolveRecord] = []
     closing_mps = float(np.linalg.norm(v[0] - v[1]))
-    sep_target = config.d_safe_m + max(INITIAL_SEPARATION_MARGIN_M,
-                                       SEPARATION_MARGIN_PER_CLOSING_SPEED_S * closing_mps)
+    sep_target = config.d_safe_m + solver.initial_separation_margin_m(closing_mps)
     speed_target = config.v_max_mps
 
     def run(kind: str, t2_0: float, a_0: float, w0: np.ndarray) -> Any:
@@ -278,7 +289,8 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     model_energy = solver.evaluate(raw.w, params)["energy_J"]
     feasible = flown[1] >= config.d_safe_m and flown[2] <= config.v_max_mps
     return OcpSolution(
-        strategy=strategy, t2_s=t2_s, attribute=attr, model_energy_J=float(model_energy),
+        strategy=strategy, transcription=transcription, t2_s=t2_s, attribute=attr,
+        model_energy_J=float(model_energy),
         success=raw.success, status=raw.status,
         iterations=sum(r.iterations for r in records),
         wall_s=time.perf_counter() - wall0, build_s=build_s, n_variables=solver.n_variables,
