@@ -73,6 +73,13 @@ def test_shooting_transcription(tmp_path):
     assert abs(dc["model_energy_J"] - dc["energy_J"]) / dc["energy_J"] < 1e-4
 
 
+def test_transcription_names_agree_with_the_driver():
+    from trace_ocp.ocp import driver
+    from trace_ocp.solve import TRANSCRIPTIONS
+
+    assert TRANSCRIPTIONS == driver.TRANSCRIPTIONS
+
+
 def test_deterministic(tmp_path):
     a = _solve(tmp_path, "--demo", "crossing", "--strategy", "dc", "--solver", "both")
     b = _solve(tmp_path, "--demo", "crossing", "--strategy", "dc", "--solver", "both")

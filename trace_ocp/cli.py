@@ -18,6 +18,7 @@ from trace_ocp.maneuvers import Strategy, t2_bounds
 from trace_ocp.scenario import BUILTIN, Scenario, load_scenario
 from trace_ocp.solve import (
     ATTRIBUTE_OUTPUT,
+    TRANSCRIPTIONS,
     baseline,
     flight_summary,
     fly_attributes,
@@ -83,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--solver", default="ipopt", choices=sorted(SOLVER_CHOICES),
                        type=str.lower)
     solve.add_argument("--transcription", default="collocation",
-                       choices=["collocation", "shooting"], type=str.lower,
+                       choices=TRANSCRIPTIONS, type=str.lower,
                        help="IPOPT's NLP: direct collocation (default) or single shooting")
     solve.add_argument("--seed", type=int, default=0, help="PSO seed")
     _add_io(solve)

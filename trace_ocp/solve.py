@@ -30,7 +30,9 @@ from trace_ocp.quadrotor import FlightResult
 from trace_ocp.scenario import Scenario
 
 SOLVERS = ("ipopt", "pso")
-TRANSCRIPTIONS = ("collocation", "shooting")  # of the IPOPT NLP (trace_ocp.ocp)
+# The IPOPT NLP's transcriptions, as trace_ocp.ocp.driver names them (kept here so that the CLI
+# can list them without importing CasADi; a test checks the two agree).
+TRANSCRIPTIONS = ("collocation", "shooting")
 # Output name of each strategy's attribute, and its conversion from SI (m/s or rad).
 ATTRIBUTE_OUTPUT = {Strategy.SC: ("delta_v_mps", 1.0), Strategy.DC: ("phi_deg", 180.0 / math.pi),
                     Strategy.AC: ("psi_deg", 180.0 / math.pi)}

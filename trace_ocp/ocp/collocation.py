@@ -32,6 +32,13 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.maneuvers import Strategy, plan
 from trace_ocp.minsnap import N_COEF
+from trace_ocp.ocp.ipopt import (
+    BASE_IPOPT_OPTIONS,
+    RawSolve,
+    clip_attributes,
+    constraint_bounds,
+    run_ipopt,
+)
 from trace_ocp.ocp.problem import (
     N_BASE_STATES,
     N_PHASES,
@@ -68,12 +75,7 @@ INITIAL_SEPARATION_MARGIN_M = 0.03
 SEPARATION_MARGIN_PER_CLOSING_SPEED_S = 0.013
 
 DEFAULT_IPOPT_OPTIONS: dict[str, Any] = {
-    "print_level": 0,
-    "sb": "yes",
-    "tol": 1e-8,
-    "acceptable_tol": 1e-6,
-    "max_iter": 150,
-    "linear_solver": "mumps",
+    **BASE_IPOPT_OPTIONS,
     # MUMPS' own scaling/permutation cost half the solve time and are not needed: the KKT
     # rows are already O(1) (Hermite minimum snap, objective in J). SPRAL was 3x slower.
     "mumps_scaling": 0,
@@ -83,14 +85,7 @@ DEFAULT_IPOPT_OPTIONS: dict[str, Any] = {
     # problems it halved the time per iteration against MUMPS' automatic choice (AMD, AMF,
     # QAMD and PORD were no faster than the automatic one).
     "mumps_pivot_order": 5,
-    # Every solve starts from a flown seed or from the previous optimum, close to the
-    # solution: starting the barrier at 0.1 first walked away from it (8 iterations at μ = 0.1
-    # on the head-on problem). 1e-4 cut the median iterations from 28 to 22 on DC problems,
-    # with the same optima.
-    "mu_init": 1e-4,
     "hessian_approximation": "exact",
-    "bound_push": 1e-6,
-    "bound_frac": 1e-6,
 }
 
 
@@ -185,20 +180,6 @@ class _Layout:
         self.p_slices[name] = s
         self.n_p += size
         return s
-
-
-@dataclass
-class RawSolve:
-    """One IPOPT solve: the decision vector, multipliers and solver statistics."""
-
-    w: np.ndarray
-    lam_w: np.ndarray
-    lam_g: np.ndarray
-    objective_J: float
-    status: str
-    success: bool
-    iterations: int
-    wall_s: float
 
 
 class CollocationSolver:
@@ -439,34 +420,22 @@ class CollocationSolver:
         lbx[lay.w_slices["t2"]], ubx[lay.w_slices["t2"]] = t2_bounds
         lbx[lay.w_slices["attribute"]], ubx[lay.w_slices["attribute"]] = attribute_bounds
         w0 = np.clip(w0, lbx, ubx)
-        lbg = np.concatenate([np.zeros(self.n_eq), np.full(self.n_speed, -np.inf),
-                              np.full(self.n_sep, separation_target_m ** 2)])
-        ubg = np.concatenate([np.zeros(self.n_eq), np.full(self.n_speed, speed_target_mps ** 2),
-                              np.full(self.n_sep, np.inf)])
+        lbg, ubg = constraint_bounds(self.n_eq, self.n_speed, self.n_sep, separation_target_m,
+                                     speed_target_mps)
         args: dict[str, Any] = {"x0": w0, "p": params, "lbx": lbx, "ubx": ubx, "lbg": lbg,
                                 "ubg": ubg}
         if lam_w0 is not None:
             args["lam_x0"] = lam_w0
         if lam_g0 is not None:
             args["lam_g0"] = lam_g0
-        t0 = time.perf_counter()
-        res = self.solver(**args)
-        wall = time.perf_counter() - t0
-        stats = self.solver.stats()
-        return RawSolve(w=np.array(res["x"]).ravel(), lam_w=np.array(res["lam_x"]).ravel(),
-                        lam_g=np.array(res["lam_g"]).ravel(),
-                        objective_J=float(res["f"]) * OBJECTIVE_SCALE_J,
-                        status=str(stats["return_status"]), success=bool(stats["success"]),
-                        iterations=int(stats["iter_count"]), wall_s=wall)
+        return run_ipopt(self.solver, OBJECTIVE_SCALE_J, **args)
 
     def attributes(self, w: np.ndarray, t2_bounds: tuple[float, float],
                    attribute_bounds: tuple[float, float]) -> tuple[float, float]:
-        """(t2, attribute) of a solution, clipped into their bounds (IPOPT may return values
-        a few ulps outside, which maneuvers.plan would refuse)."""
+        """(t2, attribute) of a solution, clipped into their bounds (:func:`clip_attributes`)."""
         lay = self.layout
-        t2 = float(np.clip(w[lay.w_slices["t2"]][0], *t2_bounds))
-        value = float(np.clip(w[lay.w_slices["attribute"]][0], *attribute_bounds))
-        return t2, value
+        return clip_attributes(w[lay.w_slices["t2"]][0], w[lay.w_slices["attribute"]][0],
+                               t2_bounds, attribute_bounds)
 
     def evaluate(self, w: np.ndarray, params: np.ndarray) -> dict[str, np.ndarray]:
         """Model energy, speeds and separations at the path points, equality residuals, α."""

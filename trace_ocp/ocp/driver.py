@@ -52,7 +52,9 @@ FEASIBILITY_ROUNDS = 5
 # maneuver changes).
 TARGET_MARGIN_M = 0.002
 TARGET_MARGIN_MPS = 0.002
-TRANSCRIPTIONS = ("collocation", "shooting")
+# Each transcription and the settings type it takes.
+SETTINGS: dict[str, type] = {"collocation": CollocationSettings, "shooting": ShootingSettings}
+TRANSCRIPTIONS = tuple(SETTINGS)
 
 
 @dataclass(frozen=True)
@@ -208,17 +210,14 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     attr_lim = attribute_bounds(strategy, v, config)
     if strategy is Strategy.AC:
         plan(strategy, p, v, t_col, t2_lim[0], attr_lim[0], config)  # refuses vertical flight
+    settings_type = SETTINGS[transcription]
+    settings = settings_type() if settings is None else settings
+    if not isinstance(settings, settings_type):
+        raise ValueError(f"settings: {transcription} takes {settings_type.__name__}, got "
+                         f"{type(settings).__name__}")
     if transcription == "collocation":
-        settings = CollocationSettings() if settings is None else settings
-        if not isinstance(settings, CollocationSettings):
-            raise ValueError("settings: collocation takes CollocationSettings, got "
-                             f"{type(settings).__name__}")
         solver, build_s = collocation.get_solver(strategy, p.shape[1], config, settings)
-    else:
-        settings = ShootingSettings() if settings is None else settings
-        if not isinstance(settings, ShootingSettings):
-            raise ValueError("settings: shooting takes ShootingSettings, got "
-                             f"{type(settings).__name__}")
+    else:  # the RK4 grid depends on t_col
         solver, build_s = shooting.get_solver(strategy, p.shape[1], t_col, config, settings)
     wall0 += build_s  # the one-off build is reported separately
 

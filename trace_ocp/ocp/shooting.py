@@ -44,7 +44,13 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.maneuvers import Strategy, t2_bounds
 from trace_ocp.minsnap import FALLING, N_COEF
-from trace_ocp.ocp.collocation import RawSolve
+from trace_ocp.ocp.ipopt import (
+    BASE_IPOPT_OPTIONS,
+    RawSolve,
+    clip_attributes,
+    constraint_bounds,
+    run_ipopt,
+)
 from trace_ocp.ocp.problem import (
     N_PHASES,
     SPACE_DIM,
@@ -67,23 +73,13 @@ RK4_STAGES = 3  # distinct reference times of an RK4 step: t, t + h/2, t + h
 SEPARATION_MARGIN_M = 0.01
 
 DEFAULT_IPOPT_OPTIONS: dict[str, Any] = {
-    "print_level": 0,
-    "sb": "yes",
-    "tol": 1e-8,
-    "acceptable_tol": 1e-6,
-    "max_iter": 150,
-    "linear_solver": "mumps",
+    **BASE_IPOPT_OPTIONS,
     "hessian_approximation": "limited-memory",
     # Two active variables: a short memory is enough, and each stored pair costs back-solves
     # with the ~1400 path constraints. 2 pairs against IPOPT's default 6: median 16 iterations
     # against 15, 32 ms per iteration against 47, and no more 80-iteration stalls (10 DoE DC
     # problems).
     "limited_memory_max_history": 2,
-    # As for collocation: every solve starts near its optimum (a flown seed or the previous
-    # optimum).
-    "mu_init": 1e-4,
-    "bound_push": 1e-6,
-    "bound_frac": 1e-6,
 }
 
 
@@ -230,8 +226,6 @@ class ShootingSolver:
         t2, attr, e_J = mx.sym("t2"), mx.sym("attribute"), mx.sym("energy_J")
         p_p1, p_v1 = mx.sym("p1", N_UAV, dim), mx.sym("v1", N_UAV, dim)
         p_tcol, p_x0, p_sign = mx.sym("t_col"), mx.sym("x0", nx, N_UAV), mx.sym("sign", N_UAV)
-        self._p_sizes = [("p1", N_UAV * dim), ("v1", N_UAV * dim), ("t_col", 1),
-                         ("x0", nx * N_UAV), ("sign", N_UAV)]
         params = ca.vertcat(ca.vec(p_p1), ca.vec(p_v1), p_tcol, ca.vec(p_x0), p_sign)
 
         system, coefficients = self._minsnap()
@@ -259,10 +253,10 @@ class ShootingSolver:
         n_total = sum(self.steps)
         roll = self._step_function().mapaccum("rk4_roll", n_total)
         x_init = ca.vertcat(ca.vec(p_x0), 0)
-        traj = roll(x_init, ca.horzcat(*ref_cols), ca.horzcat(*h_cols))  # (U nx + 1, n_total)
+        hs = ca.horzcat(*h_cols)
+        traj = roll(x_init, ca.horzcat(*ref_cols), hs)  # (U nx + 1, n_total)
         energy = traj[-1, -1]
         # Every step end, and the step middles by the cubic Hermite interpolant of (p, v).
-        hs = ca.horzcat(*h_cols)
         states = ca.horzcat(x_init, traj)
         pos = [states[nx * u:nx * u + 3, :] for u in range(N_UAV)]
         vel = [states[nx * u + 3:nx * u + 6, :] for u in range(N_UAV)]
@@ -277,7 +271,6 @@ class ShootingSolver:
         g = ca.vertcat(energy - e_J, speed, sep)
         self.n_eq, self.n_speed, self.n_sep = 1, speed.numel(), sep.numel()
         self.n_variables = w.numel()
-        self.n_steps = n_total
         opts = {"ipopt": self.settings.ipopt_options(), "print_time": False,
                 "error_on_fail": False}
         self.solver = ca.nlpsol("maneuver_shooting", "ipopt",
@@ -316,24 +309,14 @@ class ShootingSolver:
         lbx = np.array([t2_bounds[0], attribute_bounds[0], -np.inf])
         ubx = np.array([t2_bounds[1], attribute_bounds[1], np.inf])
         w0 = np.clip(w0, lbx, ubx)
-        lbg = np.concatenate([[0.0], np.full(self.n_speed, -np.inf),
-                              np.full(self.n_sep, separation_target_m ** 2)])
-        ubg = np.concatenate([[0.0], np.full(self.n_speed, speed_target_mps ** 2),
-                              np.full(self.n_sep, np.inf)])
-        t0 = time.perf_counter()
-        res = self.solver(x0=w0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-        wall = time.perf_counter() - t0
-        stats = self.solver.stats()
-        return RawSolve(w=np.array(res["x"]).ravel(), lam_w=np.array(res["lam_x"]).ravel(),
-                        lam_g=np.array(res["lam_g"]).ravel(), objective_J=float(res["f"]),
-                        status=str(stats["return_status"]), success=bool(stats["success"]),
-                        iterations=int(stats["iter_count"]), wall_s=wall)
+        lbg, ubg = constraint_bounds(self.n_eq, self.n_speed, self.n_sep, separation_target_m,
+                                     speed_target_mps)
+        return run_ipopt(self.solver, x0=w0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
 
     def attributes(self, w: np.ndarray, t2_bounds: tuple[float, float],
                    attribute_bounds: tuple[float, float]) -> tuple[float, float]:
-        """(t2, attribute) of a solution, clipped into their bounds (IPOPT may return values
-        a few ulps outside, which maneuvers.plan would refuse)."""
-        return (float(np.clip(w[0], *t2_bounds)), float(np.clip(w[1], *attribute_bounds)))
+        """(t2, attribute) of a solution, clipped into their bounds (:func:`clip_attributes`)."""
+        return clip_attributes(w[0], w[1], t2_bounds, attribute_bounds)
 
     def evaluate(self, w: np.ndarray, params: np.ndarray) -> dict[str, Any]:
         """Model energy, speeds and separations at the path points, the minimum-snap residual
