@@ -14,6 +14,7 @@ from trace_ocp.flight import fly_plan, plan_trajectories
 from trace_ocp.maneuvers import Strategy, attribute_bounds, plan, t2_bounds
 from trace_ocp.ocp import OcpSolution, solve_maneuver
 from trace_ocp.ocp.collocation import CollocationSettings, get_solver
+from trace_ocp.ocp.driver import SEPARATION_OUT_OF_REACH
 from trace_ocp.ocp.problem import (
     ClosedLoop,
     ReciprocalRule,
@@ -27,6 +28,7 @@ from trace_ocp.quadrotor import simulate
 from trace_ocp.scenario import BUILTIN
 
 D_SAFE = DEFAULT_CONFIG.d_safe_m
+CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 def _ordered(p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -229,11 +231,81 @@ def test_head_on_sc_cannot_separate() -> None:
     assert not sol.success and sol.status != "Solve_Succeeded"
 
 
+def test_out_of_reach_is_found_by_the_feasibility_phase() -> None:
+    """Head-on SC: no seed flies feasible, so the largest separation is sought first; it is
+    below d_safe, the energy NLP is not solved, and the point reported is that largest
+    separation (the least violation, what constrained dominance ranks by)."""
+    p, v, t_col = _builtin("head-on")
+    sol = solve_maneuver(p, v, t_col, "SC")
+    assert sol.status == SEPARATION_OUT_OF_REACH and not sol.success
+    assert sol.phase == "separation"
+    assert [r.kind for r in sol.starts] == ["separation"]
+    assert sol.starts[0].status in CONVERGED
+    solver, _ = get_solver(Strategy.SC, 2)
+    params = solver.parameters(p, v, t_col)
+    start = sol.starts[0]
+    w0 = solver.initial_guess(p, v, t_col, start.start_t2_s, start.start_attribute, params)
+    sep0 = solver.evaluate(w0, params)["separation_m"].min()
+    assert sep0 <= sol.model_separation_m < D_SAFE  # climbed from its start, still short
+    assert not sol.flown_feasible
+
+
+def test_unconverged_feasibility_phase_gives_no_verdict() -> None:
+    """A feasibility phase stopped by the iteration limit proves nothing: the energy NLP still
+    runs from the seed, and its own failure is what is reported."""
+    sol = solve_maneuver(*_builtin("head-on"), "SC",
+                         settings=CollocationSettings(ipopt=(("max_iter", 3),)))
+    assert [(r.kind, r.status) for r in sol.starts] == [
+        ("separation", "Maximum_Iterations_Exceeded"), ("start", "Maximum_Iterations_Exceeded")]
+    assert sol.status == "Maximum_Iterations_Exceeded" and not sol.success
+    assert sol.phase == "energy"
+
+
+def test_infeasible_start_reaches_the_same_optimum() -> None:
+    """A start that flies infeasible goes through the feasibility phase, then the energy NLP
+    from its point: the optimum is the one the seeded solve finds."""
+    p, v, t_col = OVERTAKING_20
+    lo = t2_bounds(t_col)[0]
+    alo, ahi = attribute_bounds(Strategy.SC, v)
+    start = (lo, alo + 0.2 * (ahi - alo))
+    flown = fly_plan(plan(Strategy.SC, p, v, t_col, *start), record=False)
+    assert flown.min_separation_m[0] < D_SAFE  # the start itself is infeasible
+    seeded = solve_maneuver(p, v, t_col, "SC")
+    sol = solve_maneuver(p, v, t_col, "SC", starts=[start])
+    assert [r.kind for r in sol.starts][:2] == ["separation", "start"]
+    assert sol.success and sol.phase == "energy" and sol.flown_feasible
+    assert abs(sol.flown_energy_J - seeded.flown_energy_J) <= 1e-5 * seeded.flown_energy_J
+
+
 def test_overtaking_sc_is_feasible() -> None:
     sol = solve_maneuver(*OVERTAKING_20, "SC")
     assert sol.success, sol.status
     assert sol.flown_feasible and sol.flown_separation_m >= D_SAFE
     assert sol.attribute > 0
+
+
+# DoE encounter 89 of seed 2024 (171°, 8.8 and 8.5 m/s): SC near head-on, where a speed change
+# buys separation slowly (~49 J/m).
+NEAR_HEAD_ON_SC = _ordered(np.array([[-41.566, -14.673], [37.369, 20.23]]),
+                           np.array([[8.353, 2.79], [-7.514, -3.901]]))
+
+
+def test_costly_separation_surplus_is_trimmed() -> None:
+    """Collocation's closing-speed margin leaves 22 cm of flown surplus here, which costs 0.5 %
+    of the energy: the multipliers price it, and one re-solve with the target lowered by the
+    surplus flies within a centimetre of d_safe. Crossing DC buys separation for ~1 J/m: its
+    surplus is left alone."""
+    first = solve_maneuver(*NEAR_HEAD_ON_SC, "SC", feasibility_rounds=0)
+    sol = solve_maneuver(*NEAR_HEAD_ON_SC, "SC")
+    assert first.flown_feasible and first.flown_separation_m - D_SAFE > 0.2
+    assert [r.kind for r in sol.starts] == ["start", "refine"]
+    assert sol.success and sol.flown_feasible
+    assert D_SAFE <= sol.flown_separation_m < D_SAFE + 0.02
+    assert sol.flown_energy_J < first.flown_energy_J * (1 - 4e-3)
+    assert sol.separation_target_m < first.separation_target_m
+    crossing = solve_maneuver(*_builtin("crossing"), "DC")
+    assert crossing.flown_separation_m - D_SAFE > 0.05
+    assert [r.kind for r in crossing.starts] == ["start"]
 
 
 def test_results_are_deterministic() -> None:
@@ -281,13 +353,11 @@ def test_bad_input_names_the_argument() -> None:
         solve_maneuver(p, v, t_col, "DC", transcription="magic")
 
 
-@pytest.mark.slow
 def test_impossible_separation_is_reported() -> None:
     cfg = DEFAULT_CONFIG.replace(d_safe_m=200.0)
     sol = solve_maneuver(*_builtin("crossing"), "DC", cfg)
     assert not sol.success and not sol.flown_feasible
-    assert sol.status in {"Infeasible_Problem_Detected", "Maximum_Iterations_Exceeded",
-                          "Restoration_Failed", "Local_Infeasibility"}
+    assert sol.status == SEPARATION_OUT_OF_REACH
 
 
 @pytest.mark.slow

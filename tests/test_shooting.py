@@ -14,6 +14,7 @@ from trace_ocp.flight import fly_plan
 from trace_ocp.maneuvers import Strategy, attribute_bounds, plan, t2_bounds
 from trace_ocp.ocp import OcpSolution, solve_maneuver
 from trace_ocp.ocp.collocation import CollocationSettings
+from trace_ocp.ocp.driver import SEPARATION_OUT_OF_REACH
 from trace_ocp.ocp.shooting import (
     SEPARATION_MARGIN_M,
     ShootingSettings,
@@ -119,6 +120,31 @@ def test_head_on_sc_cannot_separate() -> None:
                          settings=ShootingSettings(ipopt=(("max_iter", 60),)))
     assert not sol.flown_feasible and sol.flown_separation_m < D_SAFE
     assert not sol.success and sol.status != "Solve_Succeeded"
+
+
+def test_out_of_reach_point_is_the_largest_separation() -> None:
+    """Head-on SC on shooting: the feasibility phase stops the solve, and its point is a local
+    maximum of the model's smallest separation (every shooting iterate is a model trajectory,
+    so neighbours can be evaluated directly)."""
+    p, v, t_col = _builtin("head-on")
+    sol = solve_maneuver(p, v, t_col, "SC", transcription="shooting")
+    assert sol.status == SEPARATION_OUT_OF_REACH and sol.phase == "separation"
+    assert [r.kind for r in sol.starts] == ["separation"]
+    solver, _ = get_solver(Strategy.SC, 2, t_col)
+    params = solver.parameters(p, v, t_col)
+    t2_lim, a_lim = t2_bounds(t_col), attribute_bounds(Strategy.SC, v)
+
+    def model_separation(t2: float, a: float) -> float:
+        w = solver.initial_guess(p, v, t_col, t2, a, params)
+        ev = solver.evaluate(w, params)
+        return -np.inf if ev["speed_mps"].max() > V_MAX else ev["separation_m"].min()
+
+    best = model_separation(sol.t2_s, sol.attribute)
+    assert best == pytest.approx(sol.model_separation_m, abs=1e-9) and best < D_SAFE
+    for dt2, da in ((0.02, 0), (-0.02, 0), (0, 0.01), (0, -0.01)):
+        t2 = float(np.clip(sol.t2_s + dt2, *t2_lim))
+        a = float(np.clip(sol.attribute + da, *a_lim))
+        assert model_separation(t2, a) <= best + 1e-6
 
 
 def test_overtaking_sc_is_feasible() -> None:

@@ -37,8 +37,12 @@ def test_head_on_dc_chosen_sc_infeasible(head_on):
     assert dc["feasible"] and dc["min_separation_m"] >= DEFAULT_CONFIG.d_safe_m
     assert not sc["feasible"]
     assert result["chosen"] == "DC"
-    assert {"iterations", "model_energy_J"} <= set(dc) and "phi_deg" in dc
+    assert {"iterations", "model_energy_J", "model_separation_m"} <= set(dc) and "phi_deg" in dc
+    assert dc["phase"] == "energy"
     assert "delta_v_mps" in sc
+    # Collinear head-on: no speed change separates them, and the feasibility phase says so.
+    assert sc["status"] == "Separation_Out_Of_Reach" and sc["phase"] == "separation"
+    assert sc["model_separation_m"] < DEFAULT_CONFIG.d_safe_m
     assert 0 <= dc["energy_increase_pct"] < 2.5
     assert (tmp / "h.png").read_bytes()[:4] == b"\x89PNG"
 

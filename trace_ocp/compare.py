@@ -31,6 +31,7 @@ from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin  # noqa: E402
 from trace_ocp.flight import energy_increase_pct, fly_plan  # noqa: E402
 from trace_ocp.labels import Outcome  # noqa: E402
 from trace_ocp.maneuvers import Strategy, plan  # noqa: E402
+from trace_ocp.ocp.driver import SEPARATION_OUT_OF_REACH  # noqa: E402
 from trace_ocp.scenario import Scenario  # noqa: E402
 from trace_ocp.solve import baseline, prepare, run_solver  # noqa: E402
 
@@ -44,7 +45,7 @@ IPOPT_METHODS = tuple(m for m in METHODS if METHODS[m][0] == "ipopt")
 CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 FIELDS = ("encounter", "approach_angle_deg", "strategy", "solver", "t2_s", "attribute",
           "energy_J", "energy_increase_pct", "min_separation_m", "max_speed_mps", "feasible",
-          "status", "iterations", "wall_s", "model_energy_J")
+          "status", "phase", "iterations", "wall_s", "model_energy_J")
 
 
 def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
@@ -52,7 +53,7 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
         progress: bool = True) -> tuple[list[dict], dict[str, float]]:
     """Solve and fly every (encounter, strategy, method): rows of ``results.csv``, and each
     method's one-off build time in s (solver construction and JIT compilation, per strategy,
-    summed; 0 for PSO)."""
+    summed over the run; 0 for PSO)."""
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"methods: {m!r} is not one of {tuple(METHODS)}")
@@ -77,6 +78,8 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
         strategy = Strategy.parse(strategy)
         solver, transcription = METHODS[m]
         out = run_solver(prepared[i], strategy, solver, config, seed + i, transcription)
+        # Builds at first use (the feasibility phase's NLP, a new shooting grid) count too.
+        build_s[m] += float(out.get("build_s", 0.0))
         flight = fly_plan(plan(strategy, p, v, enc.t_col_s, out["t2_s"], out["attribute"],
                                config), config, record=False)
         energy = float(flight.energy_J[0].sum())
@@ -89,6 +92,7 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
             "energy_increase_pct": float(energy_increase_pct(energy, baseline_J[i])),
             "min_separation_m": outcome.min_separation_m, "max_speed_mps": outcome.max_speed_mps,
             "feasible": outcome.feasible(config), "status": out["status"],
+            "phase": out.get("phase", ""),
             "iterations": int(out["iterations"]), "wall_s": float(out["wall_s"]),
             "model_energy_J": float(out.get("model_energy_J", float("nan"))),
         })
@@ -127,7 +131,11 @@ def _against_pso(ip: list[dict], ps: list[dict]) -> dict:
         "wall_s_median_where_feasible": _median([a["wall_s"] for a in ip if a["feasible"]]),
         "time_ratio_pso_over_ipopt": float(np.median(t_ps) / np.median(t_ip)),
         "iterations_median": float(np.median([a["iterations"] for a in ip])),
-        "solver_failures": int(sum(a["status"] not in CONVERGED for a in ip)),
+        # Out of reach is the feasibility phase's converged verdict, not a failure.
+        "separation_out_of_reach": int(sum(a["status"] == SEPARATION_OUT_OF_REACH for a in ip)),
+        "solver_failures": int(sum(a["status"] not in (*CONVERGED, SEPARATION_OUT_OF_REACH)
+                                   for a in ip)),
+        "wall_s_total": float(t_ip.sum()),
         "model_minus_sim_energy_pct_median": _median(gap_model),
         "model_minus_sim_energy_pct_maxabs": (float(np.abs(gap_model).max()) if gap_model.size
                                               else None),
@@ -148,6 +156,7 @@ def summarize(rows: list[dict]) -> dict:
             "pso_feasible": int(sum(b["feasible"] for b in ps)),
             "pso_wall_s_median": float(np.median(t_ps)),
             "pso_wall_s_p90": float(np.percentile(t_ps, 90)),
+            "pso_wall_s_total": float(np.sum(t_ps)),
             **{m: _against_pso([by[(i, strategy, m)] for i in keys], ps) for m in methods},
         }
     for k, (lo, hi) in enumerate(itertools.pairwise(ANGLE_EDGES_DEG)):

@@ -145,9 +145,10 @@ def run_solver(enc: PreparedEncounter, strategy: Strategy, solver: str,
         sol = solve_maneuver(p, v, t_col, strategy, config, transcription=transcription)
         # The one-off solver build (first use in a process) is reported apart from the solve.
         return {"t2_s": sol.t2_s, "attribute": sol.attribute, "status": sol.status,
-                "transcription": sol.transcription,
+                "transcription": sol.transcription, "phase": sol.phase,
                 "solver_success": bool(sol.success), "iterations": int(sol.iterations),
-                "model_energy_J": float(sol.model_energy_J), "wall_s": float(sol.wall_s),
+                "model_energy_J": float(sol.model_energy_J),
+                "model_separation_m": float(sol.model_separation_m), "wall_s": float(sol.wall_s),
                 "build_s": float(sol.build_s)}
     from trace_ocp.pso import solve_pso
 

@@ -34,6 +34,7 @@ from trace_ocp.maneuvers import Strategy, plan
 from trace_ocp.minsnap import N_COEF
 from trace_ocp.ocp.ipopt import (
     BASE_IPOPT_OPTIONS,
+    MaxSeparation,
     RawSolve,
     clip_attributes,
     constraint_bounds,
@@ -314,6 +315,9 @@ class CollocationSolver:
         self.diagnostics = ca.Function(
             "diagnostics", [w, params],
             [energy, ca.sqrt(speed), ca.sqrt(sep), g_eq_v, *[ca.vec(a) for a in alphas]])
+        self._separation = MaxSeparation(
+            "maneuver_collocation_separation", w, params, g_eq_v, speed, sep,
+            self.settings.ipopt_options(), cfg.d_safe_m)
         # Node state indices for warm starts: (interval, node r, uav) → slice in w.
         self._node_slices = {}
         for i in range(self.n_intervals):
@@ -410,25 +414,35 @@ class CollocationSolver:
 
     # -- solve ------------------------------------------------------------------------------------
 
-    def solve(self, params: np.ndarray, w0: np.ndarray, t2_bounds: tuple[float, float],
-              attribute_bounds: tuple[float, float], separation_target_m: float,
-              speed_target_mps: float, lam_w0: np.ndarray | None = None,
-              lam_g0: np.ndarray | None = None) -> RawSolve:
+    def _bounds(self, t2_bounds: tuple[float, float], attribute_bounds: tuple[float, float]
+                ) -> tuple[np.ndarray, np.ndarray]:
         lay = self.layout
         lbx = self._lbx.copy()
         ubx = self._ubx.copy()
         lbx[lay.w_slices["t2"]], ubx[lay.w_slices["t2"]] = t2_bounds
         lbx[lay.w_slices["attribute"]], ubx[lay.w_slices["attribute"]] = attribute_bounds
-        w0 = np.clip(w0, lbx, ubx)
+        return lbx, ubx
+
+    def solve(self, params: np.ndarray, w0: np.ndarray, t2_bounds: tuple[float, float],
+              attribute_bounds: tuple[float, float], separation_target_m: float,
+              speed_target_mps: float) -> RawSolve:
+        lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
         lbg, ubg = constraint_bounds(self.n_eq, self.n_speed, self.n_sep, separation_target_m,
                                      speed_target_mps)
-        args: dict[str, Any] = {"x0": w0, "p": params, "lbx": lbx, "ubx": ubx, "lbg": lbg,
-                                "ubg": ubg}
-        if lam_w0 is not None:
-            args["lam_x0"] = lam_w0
-        if lam_g0 is not None:
-            args["lam_g0"] = lam_g0
-        return run_ipopt(self.solver, OBJECTIVE_SCALE_J, **args)
+        return run_ipopt(self.solver, OBJECTIVE_SCALE_J, x0=np.clip(w0, lbx, ubx), p=params,
+                         lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+
+    def solve_separation(self, params: np.ndarray, w0: np.ndarray,
+                         t2_bounds: tuple[float, float], attribute_bounds: tuple[float, float],
+                         separation_cap_m: float, speed_target_mps: float
+                         ) -> tuple[RawSolve, float]:
+        """The largest smallest separation at the path points, up to ``separation_cap_m``,
+        under the same dynamics, speed limit and bounds
+        (:class:`~trace_ocp.ocp.ipopt.MaxSeparation`); and the one-off build time of that NLP
+        (0 once built)."""
+        lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
+        return self._separation.solve(params, w0, lbx, ubx, separation_cap_m, self.n_eq,
+                                      self.n_speed, speed_target_mps, self.evaluate)
 
     def attributes(self, w: np.ndarray, t2_bounds: tuple[float, float],
                    attribute_bounds: tuple[float, float]) -> tuple[float, float]:

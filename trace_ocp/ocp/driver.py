@@ -22,7 +22,16 @@
   shooting: 1 cm). The winner is flown; while its
   executed separation is below d_safe (or its speed above V_max), the model's target is moved
   by the shortfall plus :data:`TARGET_MARGIN_M` (:data:`TARGET_MARGIN_MPS`) and the NLP is
-  re-solved warm from the previous optimum, at most :data:`FEASIBILITY_ROUNDS` times.
+  re-solved warm from the previous optimum, at most :data:`FEASIBILITY_ROUNDS` times. A
+  feasible optimum whose surplus separation IPOPT's multipliers price above
+  :data:`TRIM_MIN_SAVING` of the energy is re-solved with the target lowered by the surplus
+  (the earlier optimum stands if that flies short).
+* Feasibility phase. A start that flies infeasible first goes to the transcription's
+  ``solve_separation`` (:class:`~trace_ocp.ocp.ipopt.MaxSeparation`: the largest smallest
+  separation under the same dynamics, speed limit and bounds, capped at the target). Converged
+  below d_safe: the energy NLP is not solved, and the result is that point with ``status``
+  :data:`SEPARATION_OUT_OF_REACH`. Converged at or above d_safe: the energy NLP starts from it,
+  a feasible point. Not converged: no verdict, the energy NLP starts from the seed.
 * IPOPT failures are reported (``success`` False, ``status`` the return_status), never
   replaced: every solve is listed in ``starts``.
 """
@@ -42,7 +51,7 @@ from trace_ocp.ocp import collocation, shooting
 from trace_ocp.ocp.collocation import CollocationSettings
 from trace_ocp.ocp.shooting import ShootingSettings
 
-__all__ = ["OcpSolution", "SolveRecord", "solve_maneuver"]
+__all__ = ["SEPARATION_OUT_OF_REACH", "OcpSolution", "SolveRecord", "solve_maneuver"]
 
 SEED_T2_POINTS = 5
 SEED_ATTRIBUTE_POINTS = 8
@@ -52,16 +61,30 @@ FEASIBILITY_ROUNDS = 5
 # maneuver changes).
 TARGET_MARGIN_M = 0.002
 TARGET_MARGIN_MPS = 0.002
+# A feasible optimum whose flown separation exceeds d_safe by more than TRIM_KEEP_M is
+# re-solved once with the target lowered by that surplus when the multipliers predict a saving
+# above this fraction of the energy: a quarter of the 0.1 % that the comparison with PSO allows
+# (collocation's margin for the closest approach between its checks costs ~1e-5 on DC problems,
+# up to 5e-3 on SC ones near head-on); a warm re-solve costs 7–15 iterations.
+TRIM_MIN_SAVING = 2.5e-4
+# The surplus a trim keeps: the flown gap moves by a few mm with the optimum, and a trim that
+# flies short is not re-solved again.
+TRIM_KEEP_M = 0.01
 # Each transcription and the settings type it takes.
 SETTINGS: dict[str, type] = {"collocation": CollocationSettings, "shooting": ShootingSettings}
 TRANSCRIPTIONS = tuple(SETTINGS)
+# The status when the feasibility phase converged below d_safe from every start: no maneuver of
+# this strategy reaches the separation in the model (locally), so the energy NLP is not solved.
+SEPARATION_OUT_OF_REACH = "Separation_Out_Of_Reach"
 
 
 @dataclass(frozen=True)
 class SolveRecord:
     """One IPOPT solve: where it started, what it returned."""
 
-    kind: str  # "start" (a multi-start point) or "refine" (a feasibility round)
+    # "start" (an energy solve from a multi-start point), "separation" (the feasibility phase
+    # from a start that flies infeasible) or "refine" (an energy re-solve after a flight)
+    kind: str
     start_t2_s: float
     start_attribute: float
     status: str
@@ -80,10 +103,15 @@ class OcpSolution:
     """Result of :func:`solve_maneuver`.
 
     ``attribute`` is δV (m/s, SC), φ (rad, DC) or ψ (rad, AC). ``model_energy_J`` is the
-    transcribed model's energy at its optimum; ``flown_*`` are the reference simulator's values
-    for (t2, attribute). ``success``/``status`` belong to the solve that produced the reported
-    point; ``iterations`` and ``wall_s`` cover every solve, the seeding and the flights (not the
-    one-off solver build, ``build_s``, 0 when cached). ``minsnap_error`` is the largest
+    transcribed model's energy at its optimum, ``model_separation_m`` its smallest separation
+    at the path points; ``flown_*`` are the reference simulator's values for (t2, attribute).
+    ``phase`` says what the reported point optimizes: "energy" (eqs. 13–19), or "separation"
+    (the feasibility phase's largest smallest separation, when d_safe is out of the model's
+    reach). ``success``/``status`` belong to the solve that produced the reported point, except
+    when d_safe is out of reach: then ``success`` is False and ``status`` is
+    :data:`SEPARATION_OUT_OF_REACH`. ``iterations`` and ``wall_s`` cover every solve, the
+    seeding and the flights (not the one-off solver builds, ``build_s``, 0 when cached; the
+    feasibility phase's NLP is built at its first use). ``minsnap_error`` is the largest
     difference between the model's minimum-snap coefficients and numpy's at the solution,
     relative to their largest magnitude.
     """
@@ -93,6 +121,8 @@ class OcpSolution:
     t2_s: float
     attribute: float
     model_energy_J: float
+    model_separation_m: float
+    phase: str
     success: bool
     status: str
     iterations: int
@@ -150,11 +180,32 @@ def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
     return [(float(tt[i]), float(aa[i])) for i in chosen]
 
 
+def _feasible(flown: tuple[float, float, float], config: TraceConfig) -> bool:
+    """Whether a flight's (energy, separation, peak speed) meets g1 and g2."""
+    return flown[1] >= config.d_safe_m and flown[2] <= config.v_max_mps
+
+
+def _flies_feasible(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
+                    points: list[tuple[float, float]], config: TraceConfig) -> list[bool]:
+    """Whether each (t2, attribute) start flies feasible in the reference simulator (one batch)."""
+    t2, attr = (np.array(x, float) for x in zip(*points, strict=True))
+    res = fly_plan(plan(strategy, p, v, t_col_s, t2, attr, config), config, record=False)
+    speed = res.max_speed_mps.max(axis=1)
+    return [bool(x) for x in _violation(res.min_separation_m, speed, config) <= 0.0]
+
+
 def _fly(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float, t2_s: float,
          attribute: float, config: TraceConfig) -> tuple[float, float, float]:
     res = fly_plan(plan(strategy, p, v, t_col_s, t2_s, attribute, config), config, record=False)
     return (float(res.energy_J.sum()), float(res.min_separation_m[0]),
             float(res.max_speed_mps.max()))
+
+
+def _separation_cost_J_per_m(solver: Any, raw: Any, target_m: float) -> float:
+    """dE*/d(separation target) at an optimum: the separation rows bound |Δp|² ≥ target², and
+    CasADi's multipliers are ∂f*/∂(bound) with the opposite sign."""
+    lam = raw.lam_g[len(raw.lam_g) - solver.n_sep:]
+    return float(-lam.sum() * 2.0 * target_m)
 
 
 def _minsnap_error(solver: Any, w: np.ndarray, params: np.ndarray,
@@ -245,17 +296,41 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     sep_target = config.d_safe_m + solver.initial_separation_margin_m(closing_mps)
     speed_target = config.v_max_mps
 
-    def run(kind: str, t2_0: float, a_0: float, w0: np.ndarray) -> Any:
-        raw = solver.solve(params, w0, t2_lim, attr_lim, sep_target, speed_target)
+    def record(kind: str, t2_0: float, a_0: float, raw: Any) -> None:
         t2_o, a_o = solver.attributes(raw.w, t2_lim, attr_lim)
         records.append(SolveRecord(kind, t2_0, a_0, raw.status, raw.success, raw.objective_J,
                                    raw.iterations, raw.wall_s, t2_o, a_o, sep_target,
                                    speed_target))
+
+    def run(kind: str, t2_0: float, a_0: float, w0: np.ndarray) -> Any:
+        raw = solver.solve(params, w0, t2_lim, attr_lim, sep_target, speed_target)
+        record(kind, t2_0, a_0, raw)
         return raw
 
+    start_feasible = _flies_feasible(strategy, p, v, t_col, start_points, config)
     results = []
-    for t2_0, a_0 in start_points:
+    # The converged feasibility phase's best point: (its smallest model separation, raw solve).
+    reach: tuple[float, Any] | None = None
+    for (t2_0, a_0), feasible0 in zip(start_points, start_feasible, strict=True):
         w0 = solver.initial_guess(p, v, t_col, t2_0, a_0, params)
+        if not feasible0:
+            # No flown feasible start: find out first whether the separation is within the
+            # model's reach at all (a converging NLP), instead of letting the energy NLP
+            # search for a feasible point (its restoration phase, 5–30 s near head-on).
+            raw_sep, sep_build_s = solver.solve_separation(params, w0, t2_lim, attr_lim,
+                                                           sep_target, speed_target)
+            build_s += sep_build_s
+            wall0 += sep_build_s
+            record("separation", t2_0, a_0, raw_sep)
+            if raw_sep.success:
+                max_sep = float(solver.evaluate(raw_sep.w, params)["separation_m"].min())
+                if reach is None or max_sep > reach[0]:
+                    reach = (max_sep, raw_sep)
+                if max_sep < config.d_safe_m:
+                    continue  # out of reach from this start: no energy solve
+                sep_target = min(sep_target, max_sep)
+                w0 = raw_sep.w
+            # Not converged: no verdict, the energy NLP starts from the seed as it would have.
         results.append(run("start", t2_0, a_0, w0))
         if results[-1].status == "Infeasible_Problem_Detected" and sep_target > config.d_safe_m:
             # The margin may ask for more separation than the maneuver can give (e.g. φ at its
@@ -265,35 +340,60 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         if results[-1].status == "Infeasible_Problem_Detected":
             break  # IPOPT found the constraints locally inconsistent: a further start costs
             # as much again and, on the encounters tried, never turned feasible
-    converged = [i for i, r in enumerate(results) if r.success]
-    pick = (min(converged, key=lambda i: results[i].objective_J) if converged else 0)
-    raw = results[pick]
+    phase = "energy"
+    if results:
+        converged = [i for i, r in enumerate(results) if r.success]
+        pick = (min(converged, key=lambda i: results[i].objective_J) if converged else 0)
+        raw = results[pick]
+        success, status = raw.success, raw.status
+    else:  # every start was out of reach: report the feasibility phase's best point
+        assert reach is not None
+        raw, phase = reach[1], "separation"
+        success, status = False, SEPARATION_OUT_OF_REACH
     t2_s, attr = solver.attributes(raw.w, t2_lim, attr_lim)
     flown = _fly(strategy, p, v, t_col, t2_s, attr, config)
-    for _ in range(feasibility_rounds if raw.success else 0):
+    best: tuple[Any, ...] | None = None  # the lowest-energy energy optimum that flew feasible
+    trimmed = False
+    for _ in range(feasibility_rounds if success else 0):
         sep_short = config.d_safe_m - flown[1]
         speed_over = flown[2] - config.v_max_mps
-        if sep_short <= 0.0 and speed_over <= 0.0:
-            break
-        if sep_short > 0.0:
-            sep_target += sep_short + TARGET_MARGIN_M
-        if speed_over > 0.0:
-            speed_target -= speed_over + TARGET_MARGIN_MPS
-        new = run("refine", t2_s, attr, raw.w)
-        raw = new
+        if _feasible(flown, config):
+            if best is None or flown[0] < best[4][0]:
+                best = (raw, success, status, (t2_s, attr), flown)
+            # The separation surplus costs dE/d(target) per metre, which IPOPT's multipliers
+            # give: trim it only when that saves more than a re-solve is worth.
+            trim = -sep_short - TRIM_KEEP_M
+            if trimmed or trim <= 0.0 or trim * _separation_cost_J_per_m(
+                    solver, raw, sep_target) < TRIM_MIN_SAVING * flown[0]:
+                break
+            sep_target -= trim
+            trimmed = True  # once: the flown gap moves with the optimum, a second trim chased it
+        elif trimmed:
+            break  # the trim flew short: the optimum before it stands (restored below)
+        else:
+            if sep_short > 0.0:
+                sep_target += sep_short + TARGET_MARGIN_M
+            if speed_over > 0.0:
+                speed_target -= speed_over + TARGET_MARGIN_MPS
+        raw = run("refine", t2_s, attr, raw.w)
+        success, status = raw.success, raw.status
         t2_s, attr = solver.attributes(raw.w, t2_lim, attr_lim)
         flown = _fly(strategy, p, v, t_col, t2_s, attr, config)
         if not raw.success:
             break
-    model_energy = solver.evaluate(raw.w, params)["energy_J"]
-    feasible = flown[1] >= config.d_safe_m and flown[2] <= config.v_max_mps
+    if best is not None and not (success and _feasible(flown, config)
+                                 and flown[0] <= best[4][0]):
+        # A trimmed re-solve flew short or failed: the earlier optimum stands.
+        raw, success, status, (t2_s, attr), flown = best
+    model = solver.evaluate(raw.w, params)
     return OcpSolution(
         strategy=strategy, transcription=transcription, t2_s=t2_s, attribute=attr,
-        model_energy_J=float(model_energy),
-        success=raw.success, status=raw.status,
+        model_energy_J=float(model["energy_J"]),
+        model_separation_m=float(model["separation_m"].min()), phase=phase,
+        success=success, status=status,
         iterations=sum(r.iterations for r in records),
         wall_s=time.perf_counter() - wall0, build_s=build_s, n_variables=solver.n_variables,
         starts=tuple(records), separation_target_m=sep_target, speed_target_mps=speed_target,
         flown_energy_J=flown[0], flown_separation_m=flown[1], flown_max_speed_mps=flown[2],
-        flown_feasible=bool(feasible),
+        flown_feasible=_feasible(flown, config),
         minsnap_error=_minsnap_error(solver, raw.w, params, p, v, t_col, t2_s, attr))

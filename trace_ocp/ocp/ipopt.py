@@ -1,11 +1,14 @@
-"""What both transcriptions hand to IPOPT alike: base options, one solve, its result."""
+"""What both transcriptions hand to IPOPT alike: base options, one solve, its result, and the
+feasibility phase (:class:`MaxSeparation`)."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 # Options every transcription starts from; each adds its linear-algebra and Hessian choices.
@@ -69,3 +72,55 @@ def constraint_bounds(n_eq: int, n_speed: int, n_sep: int, separation_target_m: 
     ubg = np.concatenate([np.zeros(n_eq), np.full(n_speed, speed_target_mps ** 2),
                           np.full(n_sep, np.inf)])
     return lbg, ubg
+
+
+class MaxSeparation:
+    """The feasibility phase of a maneuver NLP: the largest smallest separation.
+
+    Same variables, dynamics (equalities), speed limit (g1) and bounds as the energy NLP, one
+    more variable s ≤ |Δp|² at every separation check, and the objective −s: it is feasible
+    from any start, so IPOPT converges where the energy NLP would wander in its restoration
+    phase. Its optimum says whether d_safe is within the model's reach (locally, from the
+    start), and is a feasible start for the energy NLP when it is. Built on first use: most
+    problems never need it.
+    """
+
+    def __init__(self, name: str, w: Any, params: Any, g_eq: Any, speed_sq: Any, sep_sq: Any,
+                 options: dict[str, Any], d_safe_m: float) -> None:
+        self._name = name
+        self._parts = (w, params, g_eq, speed_sq, sep_sq)
+        self._options = options
+        # s is a squared distance ~d_safe²: scaled to O(1) for IPOPT.
+        self._scale_m2 = d_safe_m ** 2
+        self._solver: Any = None
+
+    def _build(self) -> float:
+        t0 = time.perf_counter()
+        w, params, g_eq, speed_sq, sep_sq = self._parts
+        s = type(w).sym("separation_sq")
+        nlp = {"x": ca.vertcat(w, s), "p": params, "f": -s / self._scale_m2,
+               "g": ca.vertcat(g_eq, speed_sq, sep_sq - s)}
+        self._solver = ca.nlpsol(self._name, "ipopt", nlp,
+                                 {"ipopt": self._options, "print_time": False,
+                                  "error_on_fail": False})
+        return time.perf_counter() - t0
+
+    def solve(self, params: np.ndarray, w0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
+              separation_cap_m: float, n_eq: int, n_speed: int, speed_target_mps: float,
+              evaluate: Callable[[np.ndarray, np.ndarray], dict[str, Any]]
+              ) -> tuple[RawSolve, float]:
+        """Solve from ``w0`` (clipped into the bounds) for at most ``separation_cap_m``; the
+        transcription's ``evaluate`` gives the start's smallest separation and the model energy
+        at the result. Returns the result in the energy NLP's layout (``objective_J`` the model
+        energy there) and the build time (0 once built)."""
+        build_s = self._build() if self._solver is None else 0.0
+        w0 = np.clip(w0, lbx, ubx)
+        separation0_m = float(evaluate(w0, params)["separation_m"].min())
+        n_sep = self._parts[4].numel()
+        lbg, ubg = constraint_bounds(n_eq, n_speed, n_sep, 0.0, speed_target_mps)
+        cap = separation_cap_m ** 2
+        raw = run_ipopt(self._solver, x0=np.append(w0, min(separation0_m ** 2, cap)), p=params,
+                        lbx=np.append(lbx, 0.0), ubx=np.append(ubx, cap), lbg=lbg, ubg=ubg)
+        raw.w, raw.lam_w = raw.w[:-1], raw.lam_w[:-1]
+        raw.objective_J = float(evaluate(raw.w, params)["energy_J"])
+        return raw, build_s

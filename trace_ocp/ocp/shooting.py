@@ -46,6 +46,7 @@ from trace_ocp.maneuvers import Strategy, t2_bounds
 from trace_ocp.minsnap import FALLING, N_COEF
 from trace_ocp.ocp.ipopt import (
     BASE_IPOPT_OPTIONS,
+    MaxSeparation,
     RawSolve,
     clip_attributes,
     constraint_bounds,
@@ -278,6 +279,12 @@ class ShootingSolver:
         self.diagnostics = ca.Function(
             "diagnostics", [w, params],
             [energy, ca.sqrt(speed), ca.sqrt(sep), ca.mtimes(a_mat, kd) + r0, *alphas])
+        # Reuses the compiled RK4 roll: no second JIT build. L-BFGS here too: on 7 infeasible
+        # DoE SC problems the exact Hessian converged on all (L-BFGS hit the iteration limit on
+        # 2 flat ones) and saved 2 s, but its build took 8.6 s.
+        self._separation = MaxSeparation(
+            "maneuver_shooting_separation", w, params, energy - e_J, speed, sep,
+            self.settings.ipopt_options(), cfg.d_safe_m)
 
     # -- numeric helpers ------------------------------------------------------------------------
 
@@ -303,15 +310,30 @@ class ShootingSolver:
         w0[2] = float(self.diagnostics(w0, params)[0])
         return w0
 
+    @staticmethod
+    def _bounds(t2_bounds: tuple[float, float], attribute_bounds: tuple[float, float]
+                ) -> tuple[np.ndarray, np.ndarray]:
+        return (np.array([t2_bounds[0], attribute_bounds[0], -np.inf]),
+                np.array([t2_bounds[1], attribute_bounds[1], np.inf]))
+
     def solve(self, params: np.ndarray, w0: np.ndarray, t2_bounds: tuple[float, float],
               attribute_bounds: tuple[float, float], separation_target_m: float,
               speed_target_mps: float) -> RawSolve:
-        lbx = np.array([t2_bounds[0], attribute_bounds[0], -np.inf])
-        ubx = np.array([t2_bounds[1], attribute_bounds[1], np.inf])
-        w0 = np.clip(w0, lbx, ubx)
+        lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
         lbg, ubg = constraint_bounds(self.n_eq, self.n_speed, self.n_sep, separation_target_m,
                                      speed_target_mps)
-        return run_ipopt(self.solver, x0=w0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        return run_ipopt(self.solver, x0=np.clip(w0, lbx, ubx), p=params, lbx=lbx, ubx=ubx,
+                         lbg=lbg, ubg=ubg)
+
+    def solve_separation(self, params: np.ndarray, w0: np.ndarray,
+                         t2_bounds: tuple[float, float], attribute_bounds: tuple[float, float],
+                         separation_cap_m: float, speed_target_mps: float
+                         ) -> tuple[RawSolve, float]:
+        """As :meth:`CollocationSolver.solve_separation
+        <trace_ocp.ocp.collocation.CollocationSolver.solve_separation>`, on this transcription."""
+        lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
+        return self._separation.solve(params, w0, lbx, ubx, separation_cap_m, self.n_eq,
+                                      self.n_speed, speed_target_mps, self.evaluate)
 
     def attributes(self, w: np.ndarray, t2_bounds: tuple[float, float],
                    attribute_bounds: tuple[float, float]) -> tuple[float, float]:
