@@ -60,8 +60,8 @@ from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 SOLVER_CHOICES = ("pso", "ipopt")
 # The campaign's solver when --solver is not given; everything else follows from this one name.
 # PSO: a campaign's cost is the total over problems, not the median, and PSO gives up on
-# infeasible SC problems sooner, which keeps its total the smallest (docs/comparison.md: 86 s for
-# collocation, 88 s for shooting, 75 s for PSO on the same 200 problems).
+# infeasible SC problems sooner, which keeps its total the smallest (docs/comparison.md: 102 s for
+# collocation, 105 s for shooting, 89 s for PSO on the same 200 problems).
 DEFAULT_SOLVER = "pso"
 # Parameters that make a campaign: a database holding other values is refused.
 IDENTITY_KEYS = ("kind", "schema_version", "n", "seed", "solver", "strategies", "config_hash")
