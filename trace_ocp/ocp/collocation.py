@@ -441,8 +441,8 @@ class CollocationSolver:
         (:class:`~trace_ocp.ocp.ipopt.MaxSeparation`); and the one-off build time of that NLP
         (0 once built)."""
         lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
-        return self._separation.solve(params, w0, lbx, ubx, separation_cap_m, self.n_eq,
-                                      self.n_speed, speed_target_mps, self.evaluate)
+        return self._separation.solve(params, w0, lbx, ubx, separation_cap_m, speed_target_mps,
+                                      self.evaluate)
 
     def attributes(self, w: np.ndarray, t2_bounds: tuple[float, float],
                    attribute_bounds: tuple[float, float]) -> tuple[float, float]:

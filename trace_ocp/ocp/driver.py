@@ -44,11 +44,13 @@ from typing import Any
 
 import numpy as np
 
+from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.flight import fly_plan
 from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, plan, t2_bounds
 from trace_ocp.ocp import collocation, shooting
 from trace_ocp.ocp.collocation import CollocationSettings
+from trace_ocp.ocp.ipopt import separation_price_J_per_m
 from trace_ocp.ocp.shooting import ShootingSettings
 
 __all__ = ["SEPARATION_OUT_OF_REACH", "OcpSolution", "SolveRecord", "solve_maneuver"]
@@ -139,12 +141,6 @@ class OcpSolution:
     minsnap_error: float
 
 
-def _violation(sep: np.ndarray, speed: np.ndarray, config: TraceConfig) -> np.ndarray:
-    """Constraint violation of flights, relative (0 when feasible)."""
-    return (np.maximum(0.0, config.d_safe_m - sep) / config.d_safe_m
-            + np.maximum(0.0, speed - config.v_max_mps) / config.v_max_mps)
-
-
 def _rank(energy: np.ndarray, violation: np.ndarray) -> np.ndarray:
     """Indices best-first by constrained dominance (§3.5.1): feasible by energy, then the
     infeasible by violation; ties keep grid order (stable sort, deterministic)."""
@@ -155,20 +151,28 @@ def _rank(energy: np.ndarray, violation: np.ndarray) -> np.ndarray:
     return np.concatenate([order_f, order_i])
 
 
+def _fly_points(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
+                t2_s: Any, attribute: Any, config: TraceConfig
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(energy, separation, peak speed) of each (t2, attribute) candidate, flown as one batch."""
+    return labels.outcome_arrays(fly_plan(plan(strategy, p, v, t_col_s, t2_s, attribute, config),
+                                          config, record=False))
+
+
 def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
            t2_lim: tuple[float, float], attr_lim: tuple[float, float],
-           config: TraceConfig, n_starts: int) -> list[tuple[float, float]]:
-    """Start points from one batch of reference-simulator flights over a (t2, attribute) grid."""
+           config: TraceConfig, n_starts: int) -> list[tuple[float, float, bool]]:
+    """Start points (t2, attribute, flies feasible) from one batch of reference-simulator
+    flights over a (t2, attribute) grid."""
     t2_grid = np.linspace(*t2_lim, SEED_T2_POINTS)
     if attr_lim[1] > attr_lim[0]:
         a_grid = np.linspace(*attr_lim, SEED_ATTRIBUTE_POINTS + 1)[1:]
     else:
         a_grid = np.array([attr_lim[0]])
     tt, aa = (x.ravel() for x in np.meshgrid(t2_grid, a_grid, indexing="ij"))
-    res = fly_plan(plan(strategy, p, v, t_col_s, tt, aa, config), config, record=False)
-    energy = res.energy_J.sum(axis=1)
-    speed = res.max_speed_mps.max(axis=1)
-    order = _rank(energy, _violation(res.min_separation_m, speed, config))
+    energy, sep, speed = _fly_points(strategy, p, v, t_col_s, tt, aa, config)
+    violation = labels.violation(energy, sep, speed, config)
+    order = _rank(energy, violation)
     best = int(order[0])
     chosen = [best]
     half = 0.5 * (t2_lim[1] - t2_lim[0])
@@ -177,35 +181,17 @@ def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
             break
         if abs(tt[i] - tt[best]) >= half:
             chosen.append(int(i))
-    return [(float(tt[i]), float(aa[i])) for i in chosen]
-
-
-def _feasible(flown: tuple[float, float, float], config: TraceConfig) -> bool:
-    """Whether a flight's (energy, separation, peak speed) meets g1 and g2."""
-    return flown[1] >= config.d_safe_m and flown[2] <= config.v_max_mps
-
-
-def _flies_feasible(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
-                    points: list[tuple[float, float]], config: TraceConfig) -> list[bool]:
-    """Whether each (t2, attribute) start flies feasible in the reference simulator (one batch)."""
-    t2, attr = (np.array(x, float) for x in zip(*points, strict=True))
-    res = fly_plan(plan(strategy, p, v, t_col_s, t2, attr, config), config, record=False)
-    speed = res.max_speed_mps.max(axis=1)
-    return [bool(x) for x in _violation(res.min_separation_m, speed, config) <= 0.0]
+    return [(float(tt[i]), float(aa[i]), bool(violation[i] == 0.0)) for i in chosen]
 
 
 def _fly(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float, t2_s: float,
          attribute: float, config: TraceConfig) -> tuple[float, float, float]:
-    res = fly_plan(plan(strategy, p, v, t_col_s, t2_s, attribute, config), config, record=False)
-    return (float(res.energy_J.sum()), float(res.min_separation_m[0]),
-            float(res.max_speed_mps.max()))
+    energy, sep, speed = _fly_points(strategy, p, v, t_col_s, t2_s, attribute, config)
+    return float(energy[0]), float(sep[0]), float(speed[0])
 
 
-def _separation_cost_J_per_m(solver: Any, raw: Any, target_m: float) -> float:
-    """dE*/d(separation target) at an optimum: the separation rows bound |Δp|² ≥ target², and
-    CasADi's multipliers are ∂f*/∂(bound) with the opposite sign."""
-    lam = raw.lam_g[len(raw.lam_g) - solver.n_sep:]
-    return float(-lam.sum() * 2.0 * target_m)
+def _feasible(flown: tuple[float, float, float], config: TraceConfig) -> bool:
+    return bool(labels.feasible(*flown, config=config))
 
 
 def _minsnap_error(solver: Any, w: np.ndarray, params: np.ndarray,
@@ -277,7 +263,7 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     if starts is None:
         start_points = _seeds(strategy, p, v, t_col, t2_lim, attr_lim, config, n_starts)
     else:
-        start_points = []
+        given = []
         for i, sp in enumerate(starts):
             try:
                 t2_i, a_i = (float(x) for x in sp)
@@ -286,9 +272,13 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
             if not (t2_lim[0] <= t2_i <= t2_lim[1] and attr_lim[0] <= a_i <= attr_lim[1]):
                 raise ValueError(f"starts[{i}]: ({t2_i}, {a_i}) outside the bounds "
                                  f"t2 {t2_lim}, attribute {attr_lim}")
-            start_points.append((t2_i, a_i))
-        if not start_points:
+            given.append((t2_i, a_i))
+        if not given:
             raise ValueError("starts: must contain at least one (t2_s, attribute) pair")
+        t2_given, a_given = (np.array(x) for x in zip(*given, strict=True))
+        flown_given = _fly_points(strategy, p, v, t_col, t2_given, a_given, config)
+        start_points = [(t2_i, a_i, bool(f)) for (t2_i, a_i), f
+                        in zip(given, labels.feasible(*flown_given, config=config), strict=True)]
 
     params = solver.parameters(p, v, t_col)
     records: list[SolveRecord] = []
@@ -307,11 +297,10 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         record(kind, t2_0, a_0, raw)
         return raw
 
-    start_feasible = _flies_feasible(strategy, p, v, t_col, start_points, config)
     results = []
     # The converged feasibility phase's best point: (its smallest model separation, raw solve).
     reach: tuple[float, Any] | None = None
-    for (t2_0, a_0), feasible0 in zip(start_points, start_feasible, strict=True):
+    for t2_0, a_0, feasible0 in start_points:
         w0 = solver.initial_guess(p, v, t_col, t2_0, a_0, params)
         if not feasible0:
             # No flown feasible start: find out first whether the separation is within the
@@ -352,23 +341,22 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         success, status = False, SEPARATION_OUT_OF_REACH
     t2_s, attr = solver.attributes(raw.w, t2_lim, attr_lim)
     flown = _fly(strategy, p, v, t_col, t2_s, attr, config)
-    best: tuple[Any, ...] | None = None  # the lowest-energy energy optimum that flew feasible
-    trimmed = False
+    # The feasible optimum a trim started from; the trim is tried once: the flown gap moves
+    # with the optimum, and a second trim chased it.
+    untrimmed: tuple[Any, ...] | None = None
     for _ in range(feasibility_rounds if success else 0):
         sep_short = config.d_safe_m - flown[1]
         speed_over = flown[2] - config.v_max_mps
         if _feasible(flown, config):
-            if best is None or flown[0] < best[4][0]:
-                best = (raw, success, status, (t2_s, attr), flown)
             # The separation surplus costs dE/d(target) per metre, which IPOPT's multipliers
             # give: trim it only when that saves more than a re-solve is worth.
             trim = -sep_short - TRIM_KEEP_M
-            if trimmed or trim <= 0.0 or trim * _separation_cost_J_per_m(
-                    solver, raw, sep_target) < TRIM_MIN_SAVING * flown[0]:
+            if untrimmed is not None or trim <= 0.0 or trim * separation_price_J_per_m(
+                    raw.lam_g, solver.n_sep, sep_target) < TRIM_MIN_SAVING * flown[0]:
                 break
+            untrimmed = (raw, success, status, t2_s, attr, flown)
             sep_target -= trim
-            trimmed = True  # once: the flown gap moves with the optimum, a second trim chased it
-        elif trimmed:
+        elif untrimmed is not None:
             break  # the trim flew short: the optimum before it stands (restored below)
         else:
             if sep_short > 0.0:
@@ -381,10 +369,10 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         flown = _fly(strategy, p, v, t_col, t2_s, attr, config)
         if not raw.success:
             break
-    if best is not None and not (success and _feasible(flown, config)
-                                 and flown[0] <= best[4][0]):
-        # A trimmed re-solve flew short or failed: the earlier optimum stands.
-        raw, success, status, (t2_s, attr), flown = best
+    if untrimmed is not None and not (success and _feasible(flown, config)
+                                      and flown[0] <= untrimmed[5][0]):
+        # The trimmed re-solve flew short, failed or saved nothing: the earlier optimum stands.
+        raw, success, status, t2_s, attr, flown = untrimmed
     model = solver.evaluate(raw.w, params)
     return OcpSolution(
         strategy=strategy, transcription=transcription, t2_s=t2_s, attribute=attr,

@@ -74,6 +74,13 @@ def constraint_bounds(n_eq: int, n_speed: int, n_sep: int, separation_target_m: 
     return lbg, ubg
 
 
+def separation_price_J_per_m(lam_g: np.ndarray, n_sep: int, target_m: float) -> float:
+    """dE*/d(separation target) at an optimum, from the multipliers of the last ``n_sep`` rows
+    of :func:`constraint_bounds`' layout (|Δp|² ≥ target²; CasADi's multipliers are
+    ∂f*/∂(bound) with the opposite sign)."""
+    return float(-lam_g[len(lam_g) - n_sep:].sum() * 2.0 * target_m)
+
+
 class MaxSeparation:
     """The feasibility phase of a maneuver NLP: the largest smallest separation.
 
@@ -106,7 +113,7 @@ class MaxSeparation:
         return time.perf_counter() - t0
 
     def solve(self, params: np.ndarray, w0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
-              separation_cap_m: float, n_eq: int, n_speed: int, speed_target_mps: float,
+              separation_cap_m: float, speed_target_mps: float,
               evaluate: Callable[[np.ndarray, np.ndarray], dict[str, Any]]
               ) -> tuple[RawSolve, float]:
         """Solve from ``w0`` (clipped into the bounds) for at most ``separation_cap_m``; the
@@ -116,8 +123,9 @@ class MaxSeparation:
         build_s = self._build() if self._solver is None else 0.0
         w0 = np.clip(w0, lbx, ubx)
         separation0_m = float(evaluate(w0, params)["separation_m"].min())
-        n_sep = self._parts[4].numel()
-        lbg, ubg = constraint_bounds(n_eq, n_speed, n_sep, 0.0, speed_target_mps)
+        _, _, g_eq, speed_sq, sep_sq = self._parts
+        lbg, ubg = constraint_bounds(g_eq.numel(), speed_sq.numel(), sep_sq.numel(), 0.0,
+                                     speed_target_mps)
         cap = separation_cap_m ** 2
         raw = run_ipopt(self._solver, x0=np.append(w0, min(separation0_m ** 2, cap)), p=params,
                         lbx=np.append(lbx, 0.0), ubx=np.append(ubx, cap), lbg=lbg, ubg=ubg)

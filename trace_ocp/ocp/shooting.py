@@ -332,8 +332,8 @@ class ShootingSolver:
         """As :meth:`CollocationSolver.solve_separation
         <trace_ocp.ocp.collocation.CollocationSolver.solve_separation>`, on this transcription."""
         lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
-        return self._separation.solve(params, w0, lbx, ubx, separation_cap_m, self.n_eq,
-                                      self.n_speed, speed_target_mps, self.evaluate)
+        return self._separation.solve(params, w0, lbx, ubx, separation_cap_m, speed_target_mps,
+                                      self.evaluate)
 
     def attributes(self, w: np.ndarray, t2_bounds: tuple[float, float],
                    attribute_bounds: tuple[float, float]) -> tuple[float, float]:
