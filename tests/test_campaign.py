@@ -201,8 +201,8 @@ def test_scheduler_campaign_is_complete_and_correct(reference_db):
             assert m["energy_a_J"] + m["energy_b_J"] == pytest.approx(m["energy_J"], rel=1e-12)
             assert m["energy_increase_pct"] == pytest.approx(
                 100.0 * (m["energy_J"] - e["baseline_energy_J"]) / e["baseline_energy_J"])
-            feasible = (m["min_separation_m"] >= DEFAULT_CONFIG.d_safe_m
-                        and m["max_speed_mps"] <= DEFAULT_CONFIG.v_max_mps)
+            feasible = (m["min_separation_m"] >= DEFAULT_CONFIG.separation_limit_m
+                        and m["max_speed_mps"] <= DEFAULT_CONFIG.speed_limit_mps)
             assert bool(m["feasible"]) == feasible
         # The stored label is constrained dominance over the stored outcomes.
         outcomes = {m["strategy"]: Outcome(m["energy_J"], m["min_separation_m"],
@@ -328,13 +328,15 @@ def test_mismatched_parameters_are_refused(reference_db, tmp_path, capsys, flags
 def test_other_config_and_code_version_are_refused(reference_db, tmp_path, monkeypatch):
     db = copy_db(reference_db, tmp_path / "c.sqlite")
     with pytest.raises(CampaignError, match="config_hash"):
-        runner.run_campaign(N, SEED, db, config=DEFAULT_CONFIG.replace(pso_iterations=10),
+        runner.run_campaign(N, SEED, db, solver="pso",
+                            config=DEFAULT_CONFIG.replace(pso_iterations=10),
                             progress=False)
     monkeypatch.setattr(runner, "code_version", lambda: "9.9.9+src.other")
     with pytest.raises(CampaignError, match="allow-code-change"):
-        runner.run_campaign(N, SEED, db, progress=False)
+        runner.run_campaign(N, SEED, db, solver="pso", progress=False)
     # With the flag the (already complete) campaign is accepted and the version is recorded.
-    result = runner.run_campaign(N, SEED, db, progress=False, allow_code_change=True)
+    result = runner.run_campaign(N, SEED, db, solver="pso", progress=False,
+                                 allow_code_change=True)
     assert result["solved"] == 0 and result["done"] == N
     with CampaignStore.open(db) as s:
         assert s.meta()["code_versions"][-1] == "9.9.9+src.other"
@@ -367,7 +369,7 @@ def test_second_driver_is_refused(reference_db, tmp_path):
     fcntl.flock(fd, fcntl.LOCK_EX)
     try:
         with pytest.raises(CampaignError, match="in use by another campaign driver"):
-            runner.run_campaign(N, SEED, db, progress=False)
+            runner.run_campaign(N, SEED, db, solver="pso", progress=False)
     finally:
         os.close(fd)
 

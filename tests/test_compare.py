@@ -1,26 +1,31 @@
-"""The IPOPT-vs-PSO comparison script runs end to end and summarizes what it measured."""
+"""The comparison against the dense-grid oracle runs end to end and summarizes what it measured."""
 
 import json
 
 import pytest
 
-from trace_ocp.compare import IPOPT_METHODS, METHODS, main, run, summarize
+from trace_ocp.compare import METHODS, ORACLE, main, run, summarize
+from trace_ocp.oracle import OracleSettings
+
+# A coarse oracle keeps the smoke test fast; the committed comparison uses the defaults.
+SMALL = OracleSettings(t2_points=4, attribute_points=8, refine_points=5, attribute_levels=1,
+                       t2_levels=1, n_seeds=1)
 
 
-def test_compare_small_run(tmp_path):
-    rows, build_s = run(2, seed=5, strategies=("DC",), progress=False)
-    assert {(r["encounter"], r["solver"]) for r in rows} == {(i, m) for i in (0, 1)
-                                                            for m in METHODS}
+def test_compare_small_run():
+    rows, build_s = run(2, seed=5, strategies=("DC",), methods=("pso", "boundary"),
+                        settings=SMALL, progress=False)
+    assert {(r["encounter"], r["solver"]) for r in rows} == {
+        (i, m) for i in (0, 1) for m in ("pso", "boundary", ORACLE)}
     for r in rows:
-        assert r["wall_s"] > 0 and r["energy_J"] > 0
-    assert build_s["pso"] == 0.0
-    assert all(build_s[m] >= 0.0 for m in IPOPT_METHODS)
+        assert r["wall_s"] > 0 and r["energy_J"] > 0 and r["evaluations"] > 0
+    assert build_s == {"pso": 0.0, "boundary": 0.0}
     s = summarize(rows)["problems"]["DC"]
-    assert s["n"] == 2
-    for m in IPOPT_METHODS:
-        assert s[m]["both_feasible"] <= 2 and s[m]["time_ratio_pso_over_ipopt"] > 0
-        # The model's energy is the flown one to well under a percent (both transcriptions).
-        assert abs(s[m]["model_minus_sim_energy_pct_median"]) < 0.1
+    assert s["n"] == 2 and s["oracle_feasible"] == 2
+    for m in ("pso", "boundary"):
+        assert s[m]["same_verdict"] == 2 and s[m]["both_feasible"] == 2
+        # The coarse oracle cannot beat the boundary root: its gap is <= 0 up to rounding.
+    assert s["boundary"]["gap_pct_max"] < 1e-6
 
 
 def test_compare_refuses_unknown_method():
@@ -28,10 +33,20 @@ def test_compare_refuses_unknown_method():
         run(1, seed=5, methods=("newton",), progress=False)
 
 
-def test_compare_cli_writes_outputs(tmp_path):
-    assert main(["--n", "1", "--seed", "3", "--out", str(tmp_path), "--no-progress"]) == 0
+def test_compare_cli_writes_outputs(tmp_path, monkeypatch):
+    import trace_ocp.compare as compare
+
+    monkeypatch.setattr(compare, "ORACLE_SETTINGS", SMALL)
+    assert main(["--n", "1", "--seed", "3", "--out", str(tmp_path), "--no-progress",
+                 "--methods", "boundary", "pso"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(summary["problems"]) == {"SC", "DC"} and summary["n"] == 1
-    assert set(summary["build_s"]) == set(METHODS)
+    assert set(summary["build_s"]) == {"boundary", "pso"}
     for name in ("results.csv", "energy_gap.png", "feasibility.png", "wall_time.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_methods_cover_every_solver():
+    from trace_ocp.solve import SOLVERS
+
+    assert {solver for solver, _ in METHODS.values()} == set(SOLVERS)

@@ -19,19 +19,40 @@ INF_LARGE = Outcome(1800.0, 1.5, 10.0)   # violation 0.5
 LOST = Outcome(math.inf, 2.9, math.inf)
 
 
+TOL_M = DEFAULT_CONFIG.feasibility_tol_m
+TOL_MPS = DEFAULT_CONFIG.feasibility_tol_mps
+
+
 def test_violation_definition():
     assert FEAS_LOW.violation() == 0.0 and FEAS_LOW.feasible()
-    assert INF_SMALL.violation() == pytest.approx(0.3 / D_SAFE)
-    assert Outcome(2000.0, 2.0, 16.5).violation() == pytest.approx(1.0 / D_SAFE + 1.5 / V_MAX)
-    assert Outcome(2000.0, 4.0, 15.3).violation() == pytest.approx(0.3 / V_MAX)
-    # The limits themselves are feasible (≥ d_safe, ≤ V_max).
+    assert INF_SMALL.violation() == pytest.approx((0.3 - TOL_M) / D_SAFE)
+    assert Outcome(2000.0, 2.0, 16.5).violation() == pytest.approx(
+        (1.0 - TOL_M) / D_SAFE + (1.5 - TOL_MPS) / V_MAX)
+    assert Outcome(2000.0, 4.0, 15.3).violation() == pytest.approx((0.3 - TOL_MPS) / V_MAX)
+    # The limits themselves are feasible (≥ d_safe, ≤ V_max), and so is floating-point noise
+    # within the tolerances; beyond them, not.
     assert Outcome(2000.0, D_SAFE, V_MAX).feasible()
-    assert not Outcome(2000.0, np.nextafter(D_SAFE, 0.0), V_MAX).feasible()
-    assert not Outcome(2000.0, D_SAFE, np.nextafter(V_MAX, 100.0)).feasible()
+    assert Outcome(2000.0, D_SAFE - 0.5 * TOL_M, V_MAX + 0.5 * TOL_MPS).feasible()
+    assert not Outcome(2000.0, np.nextafter(D_SAFE - TOL_M, 0.0), V_MAX).feasible()
+    assert not Outcome(2000.0, D_SAFE, np.nextafter(V_MAX + TOL_MPS, 100.0)).feasible()
     assert LOST.violation() == math.inf and not LOST.feasible()
     # Config is honoured.
     loose = DEFAULT_CONFIG.replace(d_safe_m=2.0)
     assert INF_SMALL.feasible(loose)
+    exact = DEFAULT_CONFIG.replace(feasibility_tol_m=0.0, feasibility_tol_mps=0.0)
+    assert not Outcome(2000.0, D_SAFE, np.nextafter(V_MAX, 100.0)).feasible(exact)
+
+
+def test_straight_flight_at_v_max_is_feasible():
+    """Issue #11: a straight flight at exactly V_max peaks at V_max + ~2e-13 in the simulator;
+    the verdict must not flip on that noise."""
+    from trace_ocp.flight import fly_straight
+
+    flight = fly_straight(np.array([[0.0, 0.0], [0.0, 50.0]]),
+                          np.array([[V_MAX, 0.0], [V_MAX, 0.0]]), record=False)
+    energy, sep, speed = labels.outcome_arrays(flight)
+    assert speed[0] >= V_MAX  # the noise is there
+    assert labels.feasible(energy, sep, speed)[0]
 
 
 def test_truth_table():

@@ -292,20 +292,24 @@ NEAR_HEAD_ON_SC = _ordered(np.array([[-41.566, -14.673], [37.369, 20.23]]),
 
 def test_costly_separation_surplus_is_trimmed() -> None:
     """Collocation's closing-speed margin leaves 22 cm of flown surplus here, which costs 0.5 %
-    of the energy: the multipliers price it, and one re-solve with the target lowered by the
-    surplus flies within a centimetre of d_safe. Crossing DC buys separation for ~1 J/m: its
-    surplus is left alone."""
+    of the energy: the multipliers price it, and re-solves with the target lowered by the
+    surplus fly within a few millimetres of d_safe. On crossing DC the surplus is cheap; any
+    trim there must still fly feasible and cost no more."""
+    from trace_ocp.ocp.driver import MAX_TRIMS, TRIM_KEEP_M
+
     first = solve_maneuver(*NEAR_HEAD_ON_SC, "SC", feasibility_rounds=0)
     sol = solve_maneuver(*NEAR_HEAD_ON_SC, "SC")
     assert first.flown_feasible and first.flown_separation_m - D_SAFE > 0.2
-    assert [r.kind for r in sol.starts] == ["start", "refine"]
+    kinds = [r.kind for r in sol.starts]
+    assert kinds[0] == "start" and 1 <= kinds.count("refine") <= MAX_TRIMS + 1
     assert sol.success and sol.flown_feasible
-    assert D_SAFE <= sol.flown_separation_m < D_SAFE + 0.02
+    assert D_SAFE - 1e-6 <= sol.flown_separation_m < D_SAFE + TRIM_KEEP_M + 0.01
     assert sol.flown_energy_J < first.flown_energy_J * (1 - 4e-3)
     assert sol.separation_target_m < first.separation_target_m
+    crossing_first = solve_maneuver(*_builtin("crossing"), "DC", feasibility_rounds=0)
     crossing = solve_maneuver(*_builtin("crossing"), "DC")
-    assert crossing.flown_separation_m - D_SAFE > 0.05
-    assert [r.kind for r in crossing.starts] == ["start"]
+    assert crossing.flown_feasible
+    assert crossing.flown_energy_J <= crossing_first.flown_energy_J
 
 
 def test_results_are_deterministic() -> None:

@@ -32,7 +32,9 @@ EXIT_USAGE = 2
 MANEUVER_FLAGS = {"t2_s": "--t2", "delta_v_mps": "--delta-v", "phi_deg": "--phi-deg",
                   "psi_deg": "--psi-deg"}
 STRATEGY_CHOICES = {"sc": ["SC"], "dc": ["DC"], "ac": ["AC"], "all": ["SC", "DC"]}
-SOLVER_CHOICES = {"ipopt": ["ipopt"], "pso": ["pso"], "both": ["ipopt", "pso"]}
+# The first solver of a choice is the one whose results label the encounter ("chosen").
+SOLVER_CHOICES = {"ipopt": ["ipopt"], "pso": ["pso"], "boundary": ["boundary"],
+                  "both": ["ipopt", "pso"], "all": ["ipopt", "boundary", "pso"]}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -82,7 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--strategy", default="all", choices=sorted(STRATEGY_CHOICES),
                        type=str.lower, help="all = SC and DC")
     solve.add_argument("--solver", default="ipopt", choices=sorted(SOLVER_CHOICES),
-                       type=str.lower)
+                       type=str.lower, help="boundary = the structure-exploiting method; both "
+                       "= ipopt and pso; all = ipopt, boundary and pso (the first one labels)")
     solve.add_argument("--transcription", default="collocation",
                        choices=TRANSCRIPTIONS, type=str.lower,
                        help="IPOPT's NLP: direct collocation (default) or single shooting")
@@ -266,13 +269,13 @@ def solve_summary(result: dict) -> str:
     if not result["detection"]["collision"]:
         lines.append("no collision predicted within the horizon: no maneuver needed")
         return "\n".join(lines)
-    head = (f"{'strategy':9}{'solver':7}{'t2_s':>7}{'attribute':>17}{'energy_J':>11}"
+    head = (f"{'strategy':9}{'solver':9}{'t2_s':>7}{'attribute':>17}{'energy_J':>11}"
             f"{'dE_%':>8}{'sep_m':>8}{'vmax':>7}{'feasible':>9}{'wall_s':>8}  status")
     lines.append(head)
     for m in result["maneuvers"]:
         name, _ = ATTRIBUTE_OUTPUT[Strategy.parse(m["strategy"])]
         attr = f"{name.rsplit('_', 1)[0]}={m[name]:.3f}"
-        lines.append(f"{m['strategy']:9}{m['solver']:7}{m['t2_s']:7.3f}{attr:>17}"
+        lines.append(f"{m['strategy']:9}{m['solver']:9}{m['t2_s']:7.3f}{attr:>17}"
                      f"{_fmt(m['energy_J'], '11.2f')}{_fmt(m['energy_increase_pct'], '8.3f')}"
                      f"{m['min_separation_m']:8.3f}{_fmt(m['max_speed_mps'], '7.2f')}"
                      f"{m['feasible']!s:>9}{m['wall_s']:8.3f}  {m['status']}")

@@ -1,10 +1,14 @@
-"""IPOPT (collocation and single shooting) against the paper's PSO: same problems, same simulator.
+"""Every optimizer against a dense-grid oracle: same problems, same simulator, one run, one core.
 
-``python -m trace_ocp.compare --n 100 --seed 2024 --out docs/comparison`` optimizes SC and DC
-for ``n`` DoE encounters with every method of :data:`METHODS`, interleaved in one process on
-one core, flies every optimum in the reference simulator, and writes ``results.csv`` (one row
-per encounter, strategy and method), ``summary.json`` (the figures of docs/comparison.md) and
-the plots ``energy_gap.png``, ``feasibility.png`` and ``wall_time.png``.
+``python -m trace_ocp.compare --n 300 --seed 2024 --out docs/comparison`` optimizes SC and DC
+for ``n`` DoE encounters with every method of :data:`METHODS` (IPOPT on the collocation and
+the single-shooting NLP, the paper's PSO, the structure-exploiting boundary method), and with
+the refined dense-grid oracle (:mod:`trace_ocp.oracle`), interleaved in one process on one core.
+Every reported point is flown in the reference simulator. It writes ``results.csv`` (one row
+per encounter, strategy and method, the oracle included), ``summary.json`` (the figures of
+docs/comparison.md: verdicts against the oracle, energy gap to it, wall time median, 90th
+percentile and max) and the plots ``energy_gap.png``, ``feasibility.png`` and
+``wall_time.png``. ``--fixture FILE`` writes only the oracle's results as a JSON test fixture.
 """
 
 from __future__ import annotations
@@ -28,40 +32,84 @@ from tqdm import tqdm  # noqa: E402
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig  # noqa: E402
 from trace_ocp.doe import sample_encounters  # noqa: E402
 from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin  # noqa: E402
-from trace_ocp.flight import energy_increase_pct, fly_plan  # noqa: E402
-from trace_ocp.labels import Outcome  # noqa: E402
-from trace_ocp.maneuvers import Strategy, plan  # noqa: E402
-from trace_ocp.ocp.driver import SEPARATION_OUT_OF_REACH  # noqa: E402
+from trace_ocp.flight import energy_increase_pct  # noqa: E402
+from trace_ocp.maneuvers import Strategy  # noqa: E402
+from trace_ocp.oracle import OracleSettings, solve_oracle  # noqa: E402
+from trace_ocp.result import ManeuverResult  # noqa: E402
 from trace_ocp.scenario import Scenario  # noqa: E402
-from trace_ocp.solve import baseline, prepare, run_solver  # noqa: E402
+from trace_ocp.solve import PreparedEncounter, baseline, prepare, run_solver  # noqa: E402
 
-# The issue's quality target: IPOPT within this much of PSO's energy.
-GAP_TOL_PCT = 0.1
-# The optimizers compared: IPOPT on each transcription of the NLP, and the paper's PSO.
+# The targets of issue #11: IPOPT within 0.01 % of the oracle, the boundary method within
+# 0.001 %; the same verdicts as the oracle.
+GAP_TOL_PCT = {"ipopt-collocation": 0.01, "ipopt-shooting": 0.01, "pso": 0.01,
+               "boundary": 0.001}
+# The optimizers compared: (solver, IPOPT transcription).
 METHODS = {"ipopt-collocation": ("ipopt", "collocation"),
            "ipopt-shooting": ("ipopt", "shooting"),
-           "pso": ("pso", "collocation")}
-IPOPT_METHODS = tuple(m for m in METHODS if METHODS[m][0] == "ipopt")
-CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+           "pso": ("pso", "collocation"),
+           "boundary": ("boundary", "collocation")}
+ORACLE = "oracle"
+# The oracle's grid of the committed comparison and fixture (trace_ocp.oracle's defaults).
+ORACLE_SETTINGS = OracleSettings()
 FIELDS = ("encounter", "approach_angle_deg", "strategy", "solver", "t2_s", "attribute",
           "energy_J", "energy_increase_pct", "min_separation_m", "max_speed_mps", "feasible",
-          "status", "phase", "iterations", "wall_s", "model_energy_J")
+          "violation", "status", "success", "phase", "fallback", "iterations", "evaluations",
+          "wall_s", "build_s")
+
+
+def _row(i: int, angle_deg: float, method: str, res: ManeuverResult, baseline_J: float,
+         config: TraceConfig) -> dict:
+    return {
+        "encounter": i, "approach_angle_deg": angle_deg, "strategy": res.strategy.value,
+        "solver": method, "t2_s": res.t2_s, "attribute": res.attribute,
+        "energy_J": res.energy_J,
+        "energy_increase_pct": float(energy_increase_pct(res.energy_J, baseline_J)),
+        "min_separation_m": res.min_separation_m, "max_speed_mps": res.max_speed_mps,
+        "feasible": res.feasible(config), "violation": res.violation(config),
+        "status": res.status, "success": res.success,
+        "phase": res.details.get("phase", ""), "fallback": res.details.get("fallback", ""),
+        "iterations": res.iterations, "evaluations": res.evaluations, "wall_s": res.wall_s,
+        "build_s": res.build_s,
+    }
+
+
+def encounters(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG
+               ) -> tuple[list[PreparedEncounter], np.ndarray, list[float]]:
+    """The comparison's DoE encounters, their approach angles and straight-flight energies."""
+    enc = sample_encounters(n, seed, config)
+    prepared = [prepare(Scenario(np.stack([enc.p_a[i], enc.p_b[i]]),
+                                 np.stack([enc.v_a[i], enc.v_b[i]])), config) for i in range(n)]
+    baseline_J = [float(baseline(e, config).energy_J[0].sum()) for e in prepared]
+    return prepared, enc.approach_angle_deg, baseline_J
+
+
+def oracle_rows(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
+                strategies: Sequence[str] = ("SC", "DC"),
+                settings: OracleSettings | None = None, progress: bool = True) -> list[dict]:
+    """The oracle's result rows alone (the committed test fixture)."""
+    prepared, angle, baseline_J = encounters(n, seed, config)
+    rows = []
+    jobs = [(i, s) for i in range(n) for s in strategies]
+    for i, strategy in tqdm(jobs, disable=not progress, desc="oracle"):
+        e = prepared[i]
+        res = solve_oracle(e.positions_m, e.velocities_mps, e.detection.t_col, strategy,
+                           config, settings)
+        rows.append(_row(i, float(angle[i]), ORACLE, res, baseline_J[i], config))
+    return rows
 
 
 def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
         strategies: Sequence[str] = ("SC", "DC"), methods: Sequence[str] = tuple(METHODS),
-        progress: bool = True) -> tuple[list[dict], dict[str, float]]:
-    """Solve and fly every (encounter, strategy, method): rows of ``results.csv``, and each
-    method's one-off build time in s (solver construction and JIT compilation, per strategy,
-    summed over the run; 0 for PSO)."""
+        settings: OracleSettings | None = None, progress: bool = True
+        ) -> tuple[list[dict], dict[str, float]]:
+    """Solve and fly every (encounter, strategy, method) and the oracle: rows of
+    ``results.csv``, and each method's one-off build time in s (solver construction and JIT
+    compilation, summed over the run)."""
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"methods: {m!r} is not one of {tuple(METHODS)}")
-    enc = sample_encounters(n, seed, config)
+    prepared, angle, baseline_J = encounters(n, seed, config)
     rows = []
-    prepared = [prepare(Scenario(np.stack([enc.p_a[i], enc.p_b[i]]),
-                                 np.stack([enc.v_a[i], enc.v_b[i]])), config) for i in range(n)]
-    baseline_J = [float(baseline(e, config).energy_J[0].sum()) for e in prepared]
     # Warm the compiled simulator and build (and JIT-compile) the NLPs once, before the timed
     # problems: a one-off cost of any process, reported apart; wall_s leaves it out anyway.
     build_s = dict.fromkeys(methods, 0.0)
@@ -69,33 +117,23 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
         for m in methods:
             solver, transcription = METHODS[m]
             out = run_solver(prepared[0], Strategy.parse(strategy), solver, config, seed,
-                             transcription)
-            build_s[m] += float(out.get("build_s", 0.0))
+                             transcription, baseline_J[0])
+            build_s[m] += out.build_s
     # Interleaved, so that a slow spell of the machine hits every method alike.
-    jobs = [(i, s, m) for i in range(n) for s in strategies for m in methods]
+    jobs = [(i, s, m) for i in range(n) for s in strategies for m in (*methods, ORACLE)]
     for i, strategy, m in tqdm(jobs, disable=not progress, desc="problems"):
-        p, v = prepared[i].positions_m, prepared[i].velocities_mps
+        e = prepared[i]
         strategy = Strategy.parse(strategy)
-        solver, transcription = METHODS[m]
-        out = run_solver(prepared[i], strategy, solver, config, seed + i, transcription)
-        # Builds at first use (the feasibility phase's NLP, a new shooting grid) count too.
-        build_s[m] += float(out.get("build_s", 0.0))
-        flight = fly_plan(plan(strategy, p, v, enc.t_col_s, out["t2_s"], out["attribute"],
-                               config), config, record=False)
-        energy = float(flight.energy_J[0].sum())
-        outcome = Outcome(energy, float(flight.min_separation_m[0]),
-                          float(flight.max_speed_mps[0].max()))
-        rows.append({
-            "encounter": i, "approach_angle_deg": float(enc.approach_angle_deg[i]),
-            "strategy": strategy.value, "solver": m, "t2_s": float(out["t2_s"]),
-            "attribute": float(out["attribute"]), "energy_J": energy,
-            "energy_increase_pct": float(energy_increase_pct(energy, baseline_J[i])),
-            "min_separation_m": outcome.min_separation_m, "max_speed_mps": outcome.max_speed_mps,
-            "feasible": outcome.feasible(config), "status": out["status"],
-            "phase": out.get("phase", ""),
-            "iterations": int(out["iterations"]), "wall_s": float(out["wall_s"]),
-            "model_energy_J": float(out.get("model_energy_J", float("nan"))),
-        })
+        if m == ORACLE:
+            res = solve_oracle(e.positions_m, e.velocities_mps, e.detection.t_col, strategy,
+                               config, settings)
+        else:
+            solver, transcription = METHODS[m]
+            res = run_solver(e, strategy, solver, config, seed + i, transcription,
+                             baseline_J[i])
+            # Builds at first use (the feasibility phase's NLP, a new shooting grid) count too.
+            build_s[m] += res.build_s
+        rows.append(_row(i, float(angle[i]), m, res, baseline_J[i], config))
     return rows, build_s
 
 
@@ -107,106 +145,102 @@ def _gap_pct(a: dict, b: dict) -> float:
     return 100.0 * (a["energy_J"] - b["energy_J"]) / b["energy_J"]
 
 
-def _against_pso(ip: list[dict], ps: list[dict]) -> dict:
-    """One IPOPT method against PSO on the same problems (lists aligned by encounter)."""
-    both = [(a, b) for a, b in zip(ip, ps, strict=True) if a["feasible"] and b["feasible"]]
-    gap = np.array([_gap_pct(a, b) for a, b in both])
-    t_ip = np.array([a["wall_s"] for a in ip])
-    t_ps = np.array([b["wall_s"] for b in ps])
-    gap_model = np.array([100 * (a["model_energy_J"] - a["energy_J"]) / a["energy_J"]
-                          for a in ip if a["feasible"]])
+def against_oracle(rows: Sequence[dict], oracle: Sequence[dict], tol_pct: float) -> dict:
+    """One method against the oracle on the same problems (lists aligned by problem)."""
+    pairs = list(zip(rows, oracle, strict=True))
+    both = [(a, o) for a, o in pairs if a["feasible"] and o["feasible"]]
+    gap = np.array([_gap_pct(a, o) for a, o in both])
+    wall = np.array([a["wall_s"] for a in rows])
     return {
+        "feasible": int(sum(a["feasible"] for a in rows)),
+        "same_verdict": int(sum(a["feasible"] == o["feasible"] for a, o in pairs)),
+        "oracle_feasible_method_not": [int(a["encounter"]) for a, o in pairs
+                                       if o["feasible"] and not a["feasible"]],
+        "method_feasible_oracle_not": [int(a["encounter"]) for a, o in pairs
+                                       if a["feasible"] and not o["feasible"]],
         "both_feasible": len(both),
-        "feasible": int(sum(a["feasible"] for a in ip)),
-        "pso_feasible_ipopt_not": int(sum(b["feasible"] and not a["feasible"]
-                                          for a, b in zip(ip, ps, strict=True))),
-        "ipopt_feasible_pso_not": int(sum(a["feasible"] and not b["feasible"]
-                                          for a, b in zip(ip, ps, strict=True))),
-        "within_tol_pct": float(100 * np.mean(gap <= GAP_TOL_PCT)) if gap.size else None,
+        "gap_tol_pct": tol_pct,
+        "within_tol_pct": float(100 * np.mean(gap <= tol_pct)) if gap.size else None,
         "gap_pct_median": _median(gap),
         "gap_pct_min": float(gap.min()) if gap.size else None,
         "gap_pct_max": float(gap.max()) if gap.size else None,
-        "wall_s_median": float(np.median(t_ip)),
-        "wall_s_p90": float(np.percentile(t_ip, 90)),
-        "wall_s_median_where_feasible": _median([a["wall_s"] for a in ip if a["feasible"]]),
-        "time_ratio_pso_over_ipopt": float(np.median(t_ps) / np.median(t_ip)),
-        "iterations_median": float(np.median([a["iterations"] for a in ip])),
-        # Out of reach is the feasibility phase's converged verdict, not a failure.
-        "separation_out_of_reach": int(sum(a["status"] == SEPARATION_OUT_OF_REACH for a in ip)),
-        "solver_failures": int(sum(a["status"] not in (*CONVERGED, SEPARATION_OUT_OF_REACH)
-                                   for a in ip)),
-        "wall_s_total": float(t_ip.sum()),
-        "model_minus_sim_energy_pct_median": _median(gap_model),
-        "model_minus_sim_energy_pct_maxabs": (float(np.abs(gap_model).max()) if gap_model.size
-                                              else None),
+        "wall_s_median": float(np.median(wall)),
+        "wall_s_p90": float(np.percentile(wall, 90)),
+        "wall_s_max": float(wall.max()),
+        "wall_s_total": float(wall.sum()),
+        "fallbacks": int(sum(bool(a.get("fallback")) for a in rows)),
     }
 
 
 def summarize(rows: list[dict]) -> dict:
-    """The comparison's figures: energy gap, feasibility, wall time, by approach-angle range."""
+    """The comparison's figures: verdicts, energy gap, wall time, by approach-angle range."""
     by = {(r["encounter"], r["strategy"], r["solver"]): r for r in rows}
-    methods = [m for m in IPOPT_METHODS if any(r["solver"] == m for r in rows)]
+    methods = [m for m in METHODS if any(r["solver"] == m for r in rows)]
     summary: dict = {"problems": {}, "by_angle": []}
     for strategy in sorted({r["strategy"] for r in rows}):
         keys = sorted({r["encounter"] for r in rows if r["strategy"] == strategy})
-        ps = [by[(i, strategy, "pso")] for i in keys]
-        t_ps = [b["wall_s"] for b in ps]
+        oracle = [by[(i, strategy, ORACLE)] for i in keys]
+        t_or = [o["wall_s"] for o in oracle]
         summary["problems"][strategy] = {
             "n": len(keys),
-            "pso_feasible": int(sum(b["feasible"] for b in ps)),
-            "pso_wall_s_median": float(np.median(t_ps)),
-            "pso_wall_s_p90": float(np.percentile(t_ps, 90)),
-            "pso_wall_s_total": float(np.sum(t_ps)),
-            **{m: _against_pso([by[(i, strategy, m)] for i in keys], ps) for m in methods},
+            "oracle_feasible": int(sum(o["feasible"] for o in oracle)),
+            "oracle_wall_s_median": float(np.median(t_or)),
+            "oracle_flights_median": float(np.median([o["evaluations"] for o in oracle])),
+            **{m: against_oracle([by[(i, strategy, m)] for i in keys], oracle, GAP_TOL_PCT[m])
+               for m in methods},
         }
     for k, (lo, hi) in enumerate(itertools.pairwise(ANGLE_EDGES_DEG)):
         rng: dict = {"range_deg": [lo, hi]}
         for strategy in sorted({r["strategy"] for r in rows}):
-            for m in [*methods, "pso"]:
+            for m in [*methods, ORACLE]:
                 sel = [r for r in rows if r["strategy"] == strategy and r["solver"] == m
                        and angle_bin(r["approach_angle_deg"]) == k]
                 rng[f"{strategy}_{m}_feasible"] = [int(sum(r["feasible"] for r in sel)),
                                                    len(sel)]
                 rng[f"{strategy}_{m}_wall_s_median"] = _median([r["wall_s"] for r in sel])
-                if m == "pso":
+                if m == ORACLE:
                     continue
-                gaps = [_gap_pct(r, by[(r["encounter"], strategy, "pso")]) for r in sel
-                        if r["feasible"] and by[(r["encounter"], strategy, "pso")]["feasible"]]
+                gaps = [_gap_pct(r, by[(r["encounter"], strategy, ORACLE)]) for r in sel
+                        if r["feasible"] and by[(r["encounter"], strategy, ORACLE)]["feasible"]]
                 rng[f"{strategy}_{m}_gap_pct_median"] = _median(gaps)
         summary["by_angle"].append(rng)
     return summary
 
 
 def plot(rows: list[dict], out: Path) -> None:
+    """energy_gap.png, feasibility.png and wall_time.png of a comparison."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     strategies = sorted({r["strategy"] for r in rows})
-    present = [m for m in METHODS if any(r["solver"] == m for r in rows)]
-    methods = [m for m in present if m != "pso"]
+    methods = [m for m in METHODS if any(r["solver"] == m for r in rows)]
     by = {(r["encounter"], r["strategy"], r["solver"]): r for r in rows}
-    fig, axes = plt.subplots(1, len(strategies), figsize=(5.5 * len(strategies), 4))
+    fig, axes = plt.subplots(1, len(strategies), figsize=(6 * len(strategies), 4.2))
     for ax, s in zip(np.atleast_1d(axes), strategies, strict=True):
         encounters = sorted({r["encounter"] for r in rows if r["strategy"] == s})
-        gaps = []
+        data = []
         for m in methods:
-            pairs = [(by[(i, s, m)], by[(i, s, "pso")]) for i in encounters]
-            gaps.append([_gap_pct(a, b) for a, b in pairs if a["feasible"] and b["feasible"]])
-        ax.hist(gaps, bins=30, label=methods)
-        ax.axvline(GAP_TOL_PCT, color="tab:red", ls="--", label=f"+{GAP_TOL_PCT} %")
-        ax.set_xlabel("energy, IPOPT - PSO (% of PSO), both feasible")
-        ax.set_ylabel("problems")
-        ax.set_title(s)
-        ax.legend()
+            pairs = [(by[(i, s, m)], by[(i, s, ORACLE)]) for i in encounters]
+            gaps = [_gap_pct(a, o) for a, o in pairs if a["feasible"] and o["feasible"]]
+            # Symmetric log scale of the gap: most are within 1e-5 %, a few at 1e-2 %.
+            data.append(gaps if gaps else [np.nan])
+        ax.boxplot(data, tick_labels=methods, whis=(0, 100))
+        ax.set_yscale("symlog", linthresh=1e-5)
+        for m_tol in sorted({GAP_TOL_PCT[m] for m in methods}):
+            ax.axhline(m_tol, color="tab:red", ls="--", lw=0.8)
+        ax.set_ylabel("energy minus oracle (% of oracle), both feasible")
+        ax.set_title(f"{s}: whiskers at min and max; red: targets")
+        ax.tick_params(axis="x", labelrotation=15)
     fig.tight_layout()
     fig.savefig(out / "energy_gap.png", dpi=110)
     plt.close(fig)
 
-    fig, axes = plt.subplots(1, len(strategies), figsize=(5.5 * len(strategies), 4))
+    present = [*methods, ORACLE]
+    fig, axes = plt.subplots(1, len(strategies), figsize=(6 * len(strategies), 4.2))
     centres = 0.5 * (np.array(ANGLE_EDGES_DEG[:-1]) + np.array(ANGLE_EDGES_DEG[1:]))
-    width = 36.0 / len(present)
+    width = 40.0 / len(present)
     for ax, s in zip(np.atleast_1d(axes), strategies, strict=True):
         for j, m in enumerate(present):
             rate = []
@@ -220,42 +254,58 @@ def plot(rows: list[dict], out: Path) -> None:
         ax.set_ylabel("feasible (%)")
         ax.set_xlabel("approach angle")
         ax.set_title(s)
-        ax.legend(loc="lower left")
+        ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "feasibility.png", dpi=110)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(3 + 1.6 * len(present) * len(strategies), 4))
-    data, labels = [], []
+    fig, ax = plt.subplots(figsize=(3 + 1.3 * len(present) * len(strategies), 4.2))
+    data, ticks = [], []
     for s in strategies:
         for m in present:
             data.append([r["wall_s"] for r in rows if r["strategy"] == s and r["solver"] == m])
-            labels.append(f"{s}\n{m}")
-    ax.boxplot(data, tick_labels=labels)
+            ticks.append(f"{s}\n{m}")
+    ax.boxplot(data, tick_labels=ticks, whis=(0, 100))
     ax.set_yscale("log")
-    ax.set_ylabel("wall time per problem (s, one core)")
+    ax.set_ylabel("wall time per problem (s, one core); whiskers: min, max")
     ax.grid(True, alpha=0.3)
+    ax.tick_params(axis="x", labelsize=7)
     fig.tight_layout()
     fig.savefig(out / "wall_time.png", dpi=110)
     plt.close(fig)
 
 
+def _write_csv(rows: list[dict], path: Path) -> None:
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m trace_ocp.compare", description=__doc__)
-    parser.add_argument("--n", type=int, default=100)
+    parser.add_argument("--n", type=int, default=300)
     parser.add_argument("--seed", type=int, default=2024)
     parser.add_argument("--out", type=Path, default=Path("docs/comparison"))
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
+    parser.add_argument("--fixture", type=Path, help="write only the oracle's results, as "
+                        "JSON, to this file (the committed test fixture)")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.n < 1:
         parser.error("--n: must be >= 1")
+    if args.fixture is not None:
+        rows = oracle_rows(args.n, args.seed, settings=ORACLE_SETTINGS, progress=args.progress)
+        args.fixture.write_text(json.dumps({"n": args.n, "seed": args.seed,
+                                            "settings": vars(ORACLE_SETTINGS),
+                                            "rows": rows}, indent=1) + "\n")
+        return 0
     args.out.mkdir(parents=True, exist_ok=True)
-    rows, build_s = run(args.n, args.seed, progress=args.progress)
-    with (args.out / "results.csv").open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
-    summary = summarize(rows) | {"n": args.n, "seed": args.seed, "build_s": build_s}
+    rows, build_s = run(args.n, args.seed, methods=args.methods, settings=ORACLE_SETTINGS,
+                        progress=args.progress)
+    _write_csv(rows, args.out / "results.csv")
+    summary = summarize(rows) | {"n": args.n, "seed": args.seed, "build_s": build_s,
+                                 "oracle_settings": vars(ORACLE_SETTINGS)}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot(rows, args.out)
     print(json.dumps(summary["problems"], indent=2))

@@ -118,6 +118,11 @@ class TraceConfig:
     v_max_mps: float = 15.0
     d_col_m: float = 1.5
     d_safe_m: float = 3.0
+    # Feasibility tolerances (labels.py): the simulator's floating-point noise on a flight's
+    # peak speed and smallest separation is ~1e-13; a verdict must not flip on it. A flight is
+    # feasible when it keeps d_safe − tol_m and V_max + tol_mps; the NLPs and PSO use the same.
+    feasibility_tol_m: float = 1e-6
+    feasibility_tol_mps: float = 1e-6
     # Timing (§3.2, Table 2, SPEC.md §1).
     t_col_doe_s: float = 5.0
     mu: float = 0.6
@@ -147,7 +152,12 @@ class TraceConfig:
             "t2_min_s", "horizon_s", "outer_dt_s", "inner_dt_s", "phi_max_deg", "psi_max_deg",
             "doe_speed_min_mps", "pso_rel_tol",
         ))
-        _finite_nonnegative(self, ("drag_kgps", "rotor_thrust_min_N"))
+        _finite_nonnegative(self, ("drag_kgps", "rotor_thrust_min_N", "feasibility_tol_m",
+                                   "feasibility_tol_mps"))
+        _require(self.feasibility_tol_m < 1e-3 * self.d_safe_m, "feasibility_tol_m",
+                 "must be below a thousandth of d_safe_m")
+        _require(self.feasibility_tol_mps < 1e-3 * self.v_max_mps, "feasibility_tol_mps",
+                 "must be below a thousandth of v_max_mps")
         _require(self.rotor_thrust_min_N < self.rotor_thrust_max_N, "rotor_thrust_max_N",
                  "must exceed rotor_thrust_min_N")
         _require(4 * self.rotor_thrust_max_N > self.mass_kg * self.gravity_mps2,
@@ -182,6 +192,16 @@ class TraceConfig:
     @property
     def weight_N(self) -> float:
         return self.mass_kg * self.gravity_mps2
+
+    @property
+    def separation_limit_m(self) -> float:
+        """Smallest flown separation that counts as feasible: d_safe less its tolerance."""
+        return self.d_safe_m - self.feasibility_tol_m
+
+    @property
+    def speed_limit_mps(self) -> float:
+        """Largest flown speed that counts as feasible: V_max plus its tolerance."""
+        return self.v_max_mps + self.feasibility_tol_mps
 
     @property
     def t2_max_s(self) -> float:

@@ -7,16 +7,20 @@ flight in the reference simulator: total energy of both UAVs (eq. 25), minimum s
 largest speed over the horizon.
 
 Feasible (SPEC.md §2, §4.1 of the paper): separation ≥ ``config.d_safe_m`` (3.0 m, twice d_col)
-and every UAV's speed ≤ ``config.v_max_mps``.
+and every UAV's speed ≤ ``config.v_max_mps``, each up to its tolerance
+(``config.feasibility_tol_m``, ``config.feasibility_tol_mps``, 1e-6 by default): a straight
+flight at exactly V_max peaks at V_max + 2e-13 in floating point, and a verdict must not flip on
+that. The limits are ``config.separation_limit_m`` and ``config.speed_limit_mps``.
 
 Violation (our definition; the paper only says "the smaller constraint violation"): the sum of
 the two constraint shortfalls, each relative to its limit so that they add up without units,
 
-    violation = max(0, d_safe − d_min)/d_safe + max(0, v_peak − V_max)/V_max,
+    violation = max(0, d_lim − d_min)/d_safe + max(0, v_peak − v_lim)/V_max,
 
-zero exactly when feasible. A flight that lost control (non-finite energy, speed or separation,
-which the simulator reports as +inf, never NaN) has violation +inf: it is worse than every flight
-that stayed in control, feasible or not.
+with d_lim = d_safe − tol_m and v_lim = V_max + tol_mps; zero exactly when feasible. A flight
+that lost control (non-finite energy, speed or separation, which the simulator reports as +inf,
+never NaN) has violation +inf: it is worse than every flight that stayed in control, feasible
+or not.
 
 Ranking (:func:`dominates`, :func:`sort_key`): feasible before infeasible; two feasible outcomes
 by lower energy (Case I); one feasible wins (Case II); two infeasible by smaller violation
@@ -76,7 +80,7 @@ class Outcome:
                                config))
 
     def feasible(self, config: TraceConfig = DEFAULT_CONFIG) -> bool:
-        """Separation ≥ d_safe and speed ≤ V_max (SPEC.md §2)."""
+        """Separation ≥ d_safe and speed ≤ V_max, up to the config's tolerances (SPEC.md §2)."""
         return self.violation(config) == 0.0
 
     @classmethod
@@ -114,8 +118,8 @@ def violation(energy_J: object, min_separation_m: object, max_speed_mps: object,
     e, d, v = _arrays(energy_J, min_separation_m, max_speed_mps)
     lost = ~np.isfinite(e) | ~np.isfinite(v) | np.isneginf(d)
     with np.errstate(invalid="ignore"):
-        sep_short = np.maximum(0.0, config.d_safe_m - d) / config.d_safe_m
-        speed_excess = np.maximum(0.0, v - config.v_max_mps) / config.v_max_mps
+        sep_short = np.maximum(0.0, config.separation_limit_m - d) / config.d_safe_m
+        speed_excess = np.maximum(0.0, v - config.speed_limit_mps) / config.v_max_mps
     return np.where(lost, np.inf, sep_short + speed_excess)
 
 

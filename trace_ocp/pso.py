@@ -70,14 +70,13 @@ from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, MdpsoSettings, TraceConfig
 from trace_ocp.flight import fly_plan
 from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, plan, t2_bounds
+from trace_ocp.result import ManeuverResult
 
 STATUS_CONVERGED = "converged: relative tolerance"
 STATUS_MAX_ITERATIONS = "max iterations"
 N_VARIABLES = 2  # (t2, attribute)
 # σ_c of the diversity coefficient's Gaussian: 1/√(2π) makes γ_c = γ_c0 at zero diversity.
 DIVERSITY_SIGMA = 1.0 / math.sqrt(2.0 * math.pi)
-
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,6 +116,14 @@ class PsoResult:
         """The result as a :class:`~trace_ocp.labels.Outcome` (for :func:`labels.label`)."""
         return labels.Outcome(self.total_energy_J, self.min_separation_m,
                               float(np.max(self.max_speed_mps)))
+
+    def result(self) -> ManeuverResult:
+        """The common result type of every optimizer."""
+        return ManeuverResult(self.strategy, "pso", self.t2_s, self.attribute,
+                              self.total_energy_J, self.min_separation_m,
+                              float(np.max(self.max_speed_mps)), self.status,
+                              self.status == STATUS_CONVERGED, self.iterations,
+                              self.evaluations, self.wall_s, 0.0, {"seed": self.seed})
 
 
 def diversity_metric(unit_positions: np.ndarray) -> float:

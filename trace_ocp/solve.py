@@ -27,9 +27,11 @@ from trace_ocp.flight import (
 from trace_ocp.labels import Outcome, label
 from trace_ocp.maneuvers import Strategy, plan
 from trace_ocp.quadrotor import FlightResult
+from trace_ocp.result import ManeuverResult
 from trace_ocp.scenario import Scenario
 
-SOLVERS = ("ipopt", "pso")
+# IPOPT on the maneuver NLP, the paper's PSO, and the structure-exploiting boundary method.
+SOLVERS = ("ipopt", "pso", "boundary")
 # The IPOPT NLP's transcriptions, as trace_ocp.ocp.driver names them (kept here so that the CLI
 # can list them without importing CasADi; a test checks the two agree).
 TRANSCRIPTIONS = ("collocation", "shooting")
@@ -132,30 +134,29 @@ def baseline(enc: PreparedEncounter, config: TraceConfig = DEFAULT_CONFIG) -> Fl
 
 
 def run_solver(enc: PreparedEncounter, strategy: Strategy, solver: str,
-               config: TraceConfig, seed: int, transcription: str = "collocation") -> dict:
-    """Optimize one strategy with one solver; the solver's own fields, attributes in SI.
+               config: TraceConfig, seed: int, transcription: str = "collocation",
+               baseline_energy_J: float | None = None) -> ManeuverResult:
+    """Optimize one strategy with one solver of :data:`SOLVERS`: one result type for all.
 
-    ``wall_s`` is the solver's time for this problem (IPOPT's one-off build is ``build_s``);
-    ``transcription`` selects IPOPT's NLP (PSO ignores it).
+    ``seed`` is PSO's; ``transcription`` selects IPOPT's NLP (the others ignore it);
+    ``baseline_energy_J`` (the straight flights) spares the boundary method one flight.
     """
     p, v, t_col = enc.positions_m, enc.velocities_mps, enc.detection.t_col
     if solver == "ipopt":
         from trace_ocp.ocp import solve_maneuver
 
         sol = solve_maneuver(p, v, t_col, strategy, config, transcription=transcription)
-        # The one-off solver build (first use in a process) is reported apart from the solve.
-        return {"t2_s": sol.t2_s, "attribute": sol.attribute, "status": sol.status,
-                "transcription": sol.transcription, "phase": sol.phase,
-                "solver_success": bool(sol.success), "iterations": int(sol.iterations),
-                "model_energy_J": float(sol.model_energy_J),
-                "model_separation_m": float(sol.model_separation_m), "wall_s": float(sol.wall_s),
-                "build_s": float(sol.build_s)}
-    from trace_ocp.pso import solve_pso
+        return sol.result()
+    if solver == "boundary":
+        from trace_ocp.boundary import solve_boundary
 
-    res = solve_pso(p, v, t_col, strategy, config, seed=seed)
-    return {"t2_s": res.t2_s, "attribute": res.attribute, "status": res.status,
-            "iterations": int(res.iterations), "evaluations": int(res.evaluations),
-            "wall_s": float(res.wall_s)}
+        return solve_boundary(p, v, t_col, strategy, config,
+                              baseline_energy_J=baseline_energy_J)
+    if solver == "pso":
+        from trace_ocp.pso import solve_pso
+
+        return solve_pso(p, v, t_col, strategy, config, seed=seed).result()
+    raise ValueError(f"--solver: must be one of {SOLVERS}, got {solver!r}")
 
 
 def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = ("SC", "DC"),
@@ -191,11 +192,11 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
         return result
     for strategy in strategies:
         for solver in solvers:
-            fields = run_solver(enc, strategy, solver, config, seed, transcription)
-            flight, planned = fly_attributes(enc, strategy, fields["t2_s"],
-                                             fields["attribute"], config)
+            res = run_solver(enc, strategy, solver, config, seed, transcription, base_energy)
+            flight, planned = fly_attributes(enc, strategy, res.t2_s, res.attribute, config)
             name, scale = ATTRIBUTE_OUTPUT[strategy]
-            entry = {"strategy": strategy.value, "solver": solver,
+            fields = res.to_dict()
+            entry = {"strategy": fields.pop("strategy"), "solver": fields.pop("solver"),
                      "t2_s": float(fields.pop("t2_s")),
                      name: float(fields.pop("attribute")) * scale}
             entry |= flight_summary(enc, flight, 0, base_energy, config)
@@ -203,8 +204,7 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
             if with_trajectories:
                 entry["trajectory"] = trajectory_record(enc, flight, 0, planned)
             result["maneuvers"].append(entry)
-    pool = [m for m in result["maneuvers"] if m["solver"] == ("ipopt" if "ipopt" in solvers
-                                                              else solvers[0])]
+    pool = [m for m in result["maneuvers"] if m["solver"] == solvers[0]]
     if pool:
         result["chosen"] = label({m["strategy"]: _outcome(m) for m in pool}, config)
     return result

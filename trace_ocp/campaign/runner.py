@@ -57,12 +57,11 @@ from trace_ocp.campaign.store import (
 )
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 
-SOLVER_CHOICES = ("pso", "ipopt")
+SOLVER_CHOICES = ("boundary", "pso", "ipopt")
 # The campaign's solver when --solver is not given; everything else follows from this one name.
-# PSO: a campaign's cost is the total over problems, not the median, and PSO gives up on
-# infeasible SC problems sooner, which keeps its total the smallest (docs/comparison.md: 102 s for
-# collocation, 105 s for shooting, 89 s for PSO on the same 200 problems).
-DEFAULT_SOLVER = "pso"
+# The boundary method: the fastest one that matches the dense-grid oracle (docs/comparison.md:
+# same verdicts as the oracle, within 0.001 % of its energy, about 10x faster than PSO or IPOPT).
+DEFAULT_SOLVER = "boundary"
 # Parameters that make a campaign: a database holding other values is refused.
 IDENTITY_KEYS = ("kind", "schema_version", "n", "seed", "solver", "strategies", "config_hash")
 # Tasks kept in flight per worker thread: enough to hide the scheduling round trip, few enough

@@ -52,26 +52,29 @@ from trace_ocp.ocp import collocation, shooting
 from trace_ocp.ocp.collocation import CollocationSettings
 from trace_ocp.ocp.ipopt import separation_price_J_per_m
 from trace_ocp.ocp.shooting import ShootingSettings
+from trace_ocp.result import ManeuverResult
 
 __all__ = ["SEPARATION_OUT_OF_REACH", "OcpSolution", "SolveRecord", "solve_maneuver"]
 
 SEED_T2_POINTS = 5
 SEED_ATTRIBUTE_POINTS = 8
 N_STARTS = 1
-FEASIBILITY_ROUNDS = 5
+# Re-solves after the first flight: raising the target where it flew short, or trimming.
+FEASIBILITY_ROUNDS = 6
 # Extra target on top of the measured shortfall (the shortfall itself moves a little when the
 # maneuver changes).
 TARGET_MARGIN_M = 0.002
 TARGET_MARGIN_MPS = 0.002
 # A feasible optimum whose flown separation exceeds d_safe by more than TRIM_KEEP_M is
-# re-solved once with the target lowered by that surplus when the multipliers predict a saving
-# above this fraction of the energy: a quarter of the 0.1 % that the comparison with PSO allows
-# (collocation's margin for the closest approach between its checks costs ~1e-5 on DC problems,
-# up to 5e-3 on SC ones near head-on); a warm re-solve costs 7–15 iterations.
-TRIM_MIN_SAVING = 2.5e-4
-# The surplus a trim keeps: the flown gap moves by a few mm with the optimum, and a trim that
-# flies short is not re-solved again.
-TRIM_KEEP_M = 0.01
+# re-solved with the target lowered by that surplus while the multipliers predict a saving
+# above this fraction of the energy: a fifth of the 0.01 % that issue #11 allows against the
+# oracle (collocation's margin for the closest approach between its checks flies 3.1–3.3 m
+# and costs 1e-4–2e-4 of the energy on DoE problems); a warm re-solve costs 7–15 iterations.
+TRIM_MIN_SAVING = 2e-5
+# The surplus a trim keeps: the flown gap moves by a millimetre or so with the optimum.
+TRIM_KEEP_M = 0.002
+# At most this many trims; a trim that flies short moves the target back halfway, once.
+MAX_TRIMS = 3
 # Each transcription and the settings type it takes.
 SETTINGS: dict[str, type] = {"collocation": CollocationSettings, "shooting": ShootingSettings}
 TRANSCRIPTIONS = tuple(SETTINGS)
@@ -139,6 +142,17 @@ class OcpSolution:
     flown_max_speed_mps: float
     flown_feasible: bool
     minsnap_error: float
+    flights: int = 0
+
+    def result(self) -> ManeuverResult:
+        """The common result type of every optimizer (the flown point's outcome)."""
+        return ManeuverResult(
+            self.strategy, "ipopt", self.t2_s, self.attribute, self.flown_energy_J,
+            self.flown_separation_m, self.flown_max_speed_mps, self.status, self.success,
+            self.iterations, self.flights, self.wall_s, self.build_s,
+            {"transcription": self.transcription, "phase": self.phase,
+             "model_energy_J": float(self.model_energy_J),
+             "model_separation_m": float(self.model_separation_m)})
 
 
 def _rank(energy: np.ndarray, violation: np.ndarray) -> np.ndarray:
@@ -262,6 +276,8 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         raise ValueError(f"n_starts: must be an integer >= 1, got {n_starts!r}")
     if starts is None:
         start_points = _seeds(strategy, p, v, t_col, t2_lim, attr_lim, config, n_starts)
+        seed_flights = SEED_T2_POINTS * (SEED_ATTRIBUTE_POINTS if attr_lim[1] > attr_lim[0]
+                                         else 1)
     else:
         given = []
         for i, sp in enumerate(starts):
@@ -279,6 +295,7 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         flown_given = _fly_points(strategy, p, v, t_col, t2_given, a_given, config)
         start_points = [(t2_i, a_i, bool(f)) for (t2_i, a_i), f
                         in zip(given, labels.feasible(*flown_given, config=config), strict=True)]
+        seed_flights = len(given)
 
     params = solver.parameters(p, v, t_col)
     records: list[SolveRecord] = []
@@ -341,38 +358,42 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         success, status = False, SEPARATION_OUT_OF_REACH
     t2_s, attr = solver.attributes(raw.w, t2_lim, attr_lim)
     flown = _fly(strategy, p, v, t_col, t2_s, attr, config)
-    # The feasible optimum a trim started from; the trim is tried once: the flown gap moves
-    # with the optimum, and a second trim chased it.
-    untrimmed: tuple[Any, ...] | None = None
+    # The cheapest feasible flight so far (a trim that flies short falls back to it).
+    best: tuple[Any, ...] | None = None
+    trims = 0
     for _ in range(feasibility_rounds if success else 0):
         sep_short = config.d_safe_m - flown[1]
         speed_over = flown[2] - config.v_max_mps
         if _feasible(flown, config):
+            if best is None or flown[0] < best[5][0]:
+                best = (raw, success, status, t2_s, attr, flown)
             # The separation surplus costs dE/d(target) per metre, which IPOPT's multipliers
-            # give: trim it only when that saves more than a re-solve is worth.
+            # give: trim it while that saves more than a re-solve is worth.
             trim = -sep_short - TRIM_KEEP_M
-            if untrimmed is not None or trim <= 0.0 or trim * separation_price_J_per_m(
+            if trims >= MAX_TRIMS or trim <= 0.0 or trim * separation_price_J_per_m(
                     raw.lam_g, solver.n_sep, sep_target) < TRIM_MIN_SAVING * flown[0]:
                 break
-            untrimmed = (raw, success, status, t2_s, attr, flown)
             sep_target -= trim
-        elif untrimmed is not None:
-            break  # the trim flew short: the optimum before it stands (restored below)
+            trims += 1
         else:
-            if sep_short > 0.0:
-                sep_target += sep_short + TARGET_MARGIN_M
-            if speed_over > 0.0:
-                speed_target -= speed_over + TARGET_MARGIN_MPS
+            if best is not None:
+                # A trim flew short: move back halfway to the target of the best flight.
+                sep_target += 0.5 * (sep_short + TRIM_KEEP_M)
+                trims = MAX_TRIMS  # no further trims: the gap moves with the optimum
+            else:
+                if sep_short > 0.0:
+                    sep_target += sep_short + TARGET_MARGIN_M
+                if speed_over > 0.0:
+                    speed_target -= speed_over + TARGET_MARGIN_MPS
         raw = run("refine", t2_s, attr, raw.w)
+        if not raw.success:
+            break
         success, status = raw.success, raw.status
         t2_s, attr = solver.attributes(raw.w, t2_lim, attr_lim)
         flown = _fly(strategy, p, v, t_col, t2_s, attr, config)
-        if not raw.success:
-            break
-    if untrimmed is not None and not (success and _feasible(flown, config)
-                                      and flown[0] <= untrimmed[5][0]):
-        # The trimmed re-solve flew short, failed or saved nothing: the earlier optimum stands.
-        raw, success, status, t2_s, attr, flown = untrimmed
+    if best is not None and not (_feasible(flown, config) and flown[0] <= best[5][0]):
+        # The last re-solve flew short, failed or saved nothing: the best feasible flight stands.
+        raw, success, status, t2_s, attr, flown = best
     model = solver.evaluate(raw.w, params)
     return OcpSolution(
         strategy=strategy, transcription=transcription, t2_s=t2_s, attribute=attr,
@@ -384,4 +405,5 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         starts=tuple(records), separation_target_m=sep_target, speed_target_mps=speed_target,
         flown_energy_J=flown[0], flown_separation_m=flown[1], flown_max_speed_mps=flown[2],
         flown_feasible=_feasible(flown, config),
-        minsnap_error=_minsnap_error(solver, raw.w, params, p, v, t_col, t2_s, attr))
+        minsnap_error=_minsnap_error(solver, raw.w, params, p, v, t_col, t2_s, attr),
+        flights=seed_flights + 1 + sum(r.kind == "refine" for r in records))
