@@ -43,7 +43,7 @@ def test_root_is_the_smallest_feasible_attribute_at_t2_min(name, strategy):
     assert res.t2_s == t2_bounds(t_col, C)[0]
     # The separation constraint is active: a flight 1e-4 of the range below the root is short.
     lo, hi = attribute_bounds(strategy, v, C)
-    energy, sep, speed = _fly(p, v, t_col, strategy, [res.t2_s] * 2,
+    energy, sep, _ = _fly(p, v, t_col, strategy, [res.t2_s] * 2,
                               [res.attribute, res.attribute - 1e-4 * (hi - lo)])
     assert energy[0] == pytest.approx(res.energy_J, rel=1e-12)
     assert C.d_safe_m - 1e-6 <= sep[0] < C.d_safe_m + 1e-3
