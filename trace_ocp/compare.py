@@ -100,11 +100,11 @@ def oracle_rows(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
 
 def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
         strategies: Sequence[str] = ("SC", "DC"), methods: Sequence[str] = tuple(METHODS),
-        settings: OracleSettings | None = None, progress: bool = True
-        ) -> tuple[list[dict], dict[str, float]]:
+        settings: OracleSettings | None = None, progress: bool = True,
+        csv_path: Path | None = None) -> tuple[list[dict], dict[str, float]]:
     """Solve and fly every (encounter, strategy, method) and the oracle: rows of
-    ``results.csv``, and each method's one-off build time in s (solver construction and JIT
-    compilation, summed over the run)."""
+    ``results.csv`` (appended to ``csv_path`` as they come, when given), and each method's
+    one-off build time in s (solver construction and JIT compilation, summed over the run)."""
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"methods: {m!r} is not one of {tuple(METHODS)}")
@@ -121,6 +121,11 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
             build_s[m] += out.build_s
     # Interleaved, so that a slow spell of the machine hits every method alike.
     jobs = [(i, s, m) for i in range(n) for s in strategies for m in (*methods, ORACLE)]
+    sink = None
+    if csv_path is not None:
+        sink = csv_path.open("w", newline="")
+        writer = csv.DictWriter(sink, fieldnames=FIELDS)
+        writer.writeheader()
     for i, strategy, m in tqdm(jobs, disable=not progress, desc="problems"):
         e = prepared[i]
         strategy = Strategy.parse(strategy)
@@ -134,7 +139,25 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
             # Builds at first use (the feasibility phase's NLP, a new shooting grid) count too.
             build_s[m] += res.build_s
         rows.append(_row(i, float(angle[i]), m, res, baseline_J[i], config))
+        if sink is not None:
+            writer.writerow(rows[-1])
+            sink.flush()
+    if sink is not None:
+        sink.close()
     return rows, build_s
+
+
+def read_csv(path: Path) -> list[dict]:
+    """Rows of a ``results.csv`` (of a finished or an interrupted run), typed."""
+    ints = {"encounter", "iterations", "evaluations"}
+    bools = {"feasible", "success"}
+    strs = {"strategy", "solver", "status", "phase", "fallback"}
+    out = []
+    with path.open(newline="") as fh:
+        for raw in csv.DictReader(fh):
+            out.append({k: (int(v) if k in ints else v == "True" if k in bools
+                            else v if k in strs else float(v)) for k, v in raw.items()})
+    return out
 
 
 def _median(x: Sequence[float]) -> float | None:
@@ -290,6 +313,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     parser.add_argument("--fixture", type=Path, help="write only the oracle's results, as "
                         "JSON, to this file (the committed test fixture)")
+    parser.add_argument("--from-csv", type=Path, help="summarize and plot an existing "
+                        "results.csv (complete problems only) instead of running")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.n < 1:
@@ -301,10 +326,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                                             "rows": rows}, indent=1) + "\n")
         return 0
     args.out.mkdir(parents=True, exist_ok=True)
-    rows, build_s = run(args.n, args.seed, methods=args.methods, settings=ORACLE_SETTINGS,
-                        progress=args.progress)
-    _write_csv(rows, args.out / "results.csv")
-    summary = summarize(rows) | {"n": args.n, "seed": args.seed, "build_s": build_s,
+    if args.from_csv is not None:
+        rows = read_csv(args.from_csv)
+        per = len({r["solver"] for r in rows})
+        # An interrupted run: keep the problems every method (and the oracle) finished.
+        done = {k for k in {(r["encounter"], r["strategy"]) for r in rows}
+                if sum((r["encounter"], r["strategy"]) == k for r in rows) == per}
+        rows = [r for r in rows if (r["encounter"], r["strategy"]) in done]
+        build_s = {}
+        if args.from_csv.resolve() != (args.out / "results.csv").resolve():
+            _write_csv(rows, args.out / "results.csv")
+    else:
+        rows, build_s = run(args.n, args.seed, methods=args.methods, settings=ORACLE_SETTINGS,
+                            progress=args.progress, csv_path=args.out / "results.csv")
+    n_done = len({r["encounter"] for r in rows})
+    summary = summarize(rows) | {"n": n_done, "seed": args.seed, "build_s": build_s,
                                  "oracle_settings": vars(ORACLE_SETTINGS)}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot(rows, args.out)

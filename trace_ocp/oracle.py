@@ -8,12 +8,13 @@ than to t2 (a grid point just above a separation boundary wins by its distance t
 its t2), so the refinement is anisotropic: first every t2 row is zoomed in the attribute
 (``refine_points`` attributes over ±1 coarse cell around the row's best flight, shrinking by
 2/(refine_points − 1) per level, ``attribute_levels`` times); then around each of the
-``n_seeds`` best rows (not neighbours), new rows are put between the neighbouring rows and
-zoomed the same way, ``t2_levels`` times. Each row's zoom follows its own best flight, so
-nothing assumes a boundary, a monotone constraint or t2 at a bound; it assumes only that the
-coarse 30 × 60 grid has a point in the basin of the optimum. Every flight is a candidate; the
-best one is the oracle's answer. The defaults fly about 5000 points per problem, 2–3 s on one
-core; the final spacing is 2e-5 of the attribute range and 4e-3 s in t2.
+``n_seeds`` best rows (not neighbours), ``t2_refine_points`` new rows are put between the
+neighbouring rows and zoomed the same way from ±2 coarse cells, ``t2_levels`` times. Each row's
+zoom follows its own best flight, so nothing assumes a boundary, a monotone constraint or t2 at
+a bound; it assumes only that the coarse 24 × 48 grid has a point in the basin of the
+optimum. Every flight is a candidate; the best one is the oracle's answer. The defaults fly
+about 3500 points per problem (1.5 s on one idle core); the final spacing is 1.3e-4 of the
+attribute range on the coarse rows, 5e-5 on the refined ones, and 0.01 s in t2.
 
 The comparison (:mod:`trace_ocp.compare`) grades every optimizer against it: feasibility
 verdicts (the oracle is feasible when any of its flights is) and energy gaps.
@@ -40,16 +41,18 @@ STATUS = "dense_grid"
 class OracleSettings:
     """Grid sizes of the oracle (module docstring)."""
 
-    t2_points: int = 30
-    attribute_points: int = 60
+    t2_points: int = 24
+    attribute_points: int = 48
     refine_points: int = 12
-    attribute_levels: int = 4
+    attribute_levels: int = 3
+    t2_refine_points: int = 8
     t2_levels: int = 2
     n_seeds: int = 2
 
     def __post_init__(self) -> None:
         for name, lo in (("t2_points", 2), ("attribute_points", 2), ("refine_points", 3),
-                         ("attribute_levels", 0), ("t2_levels", 0), ("n_seeds", 1)):
+                         ("attribute_levels", 0), ("t2_refine_points", 3), ("t2_levels", 0),
+                         ("n_seeds", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < lo:
                 raise ValueError(f"{name}: must be an integer >= {lo}, got {value!r}")
@@ -59,7 +62,7 @@ class OracleSettings:
         """Most flights per problem (fewer where points fall outside the box)."""
         m, la = self.refine_points, self.attribute_levels
         return (self.t2_points * (self.attribute_points + la * m)
-                + self.n_seeds * self.t2_levels * m * (1 + la) * m)
+                + self.n_seeds * self.t2_levels * self.t2_refine_points * (1 + la) * m)
 
 
 class _Rows:
@@ -137,7 +140,8 @@ def solve_oracle(positions_m: object, velocities_mps: object, t_col_s: float,
         c, h = centre_t, cell_t
         for _ in range(settings.t2_levels):
             known = np.unique(rows.x[:, 0])
-            new_t = np.setdiff1d(np.clip(c + h * np.linspace(-1.0, 1.0, m), lo[0], hi[0]), known)
+            new_t = np.setdiff1d(np.clip(c + h * np.linspace(-1.0, 1.0, settings.t2_refine_points),
+                                         lo[0], hi[0]), known)
             if new_t.size:
                 # Each new row starts around the best attribute of its nearest flown row.
                 nearest = known[np.abs(known[None, :] - new_t[:, None]).argmin(axis=1)]
@@ -145,7 +149,7 @@ def solve_oracle(positions_m: object, velocities_mps: object, t_col_s: float,
                           settings.attribute_levels + 1)
             near = np.abs(rows.x[:, 0] - c) <= h * (1 + 1e-9)
             c = rows.x[rows.order(near)[0], 0]
-            h *= 2.0 / (m - 1)
+            h *= 2.0 / (settings.t2_refine_points - 1)
     b = rows.order()[0]
     e, d, s = rows.out[:, 0], rows.out[:, 1], rows.out[:, 2]
     return ManeuverResult(strategy, SOLVER_NAME, float(rows.x[b, 0]), float(rows.x[b, 1]),

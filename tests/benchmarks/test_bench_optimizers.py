@@ -1,5 +1,6 @@
-"""One maneuver problem, three optimizers, one group: IPOPT on the collocation NLP, IPOPT on the
-single-shooting NLP, and the paper's MDPSO, each flying its optimum in the reference simulator.
+"""One maneuver problem, four optimizers, one group: IPOPT on the collocation NLP, IPOPT on the
+single-shooting NLP, the paper's MDPSO and the boundary method, each flying its optimum in the
+reference simulator.
 
 ``python -m pytest tests/benchmarks/test_bench_optimizers.py --benchmark-enable
 --benchmark-group-by=param:strategy`` prints them side by side, so the ratios come from one
@@ -10,6 +11,7 @@ Without ``--benchmark-enable`` each runs once as a smoke test.
 import numpy as np
 import pytest
 
+from trace_ocp.boundary import solve_boundary
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.doe import sample_encounters
 from trace_ocp.ocp import solve_maneuver
@@ -28,18 +30,22 @@ def _ipopt(transcription):
 
 
 def _pso(p, v, t_col, strategy):
-    return solve_pso(p, v, t_col, strategy, seed=0)
+    return solve_pso(p, v, t_col, strategy, seed=0).result()
+
+
+def _boundary(p, v, t_col, strategy):
+    return solve_boundary(p, v, t_col, strategy)
 
 
 @pytest.mark.parametrize("strategy", ["DC", "SC"])
-@pytest.mark.parametrize("method", ["ipopt-collocation", "ipopt-shooting", "pso"])
+@pytest.mark.parametrize("method", ["ipopt-collocation", "ipopt-shooting", "pso", "boundary"])
 def test_bench_optimizer(benchmark, strategy, method):
     p, v = _pair()
     t_col = DEFAULT_CONFIG.t_col_doe_s
     run = {"ipopt-collocation": _ipopt("collocation"), "ipopt-shooting": _ipopt("shooting"),
-           "pso": _pso}[method]
+           "pso": _pso, "boundary": _boundary}[method]
     run(p, v, t_col, strategy)  # build, compile, warm the simulator
     result = benchmark.pedantic(run, args=(p, v, t_col, strategy), rounds=3, iterations=1)
-    energy = (result.flown_energy_J if method != "pso" else float(np.sum(result.energy_J)))
+    energy = result.flown_energy_J if method.startswith("ipopt") else result.energy_J
     benchmark.extra_info["energy_J"] = energy
     assert np.isfinite(energy) and energy > 0

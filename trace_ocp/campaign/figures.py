@@ -115,15 +115,21 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
 
     # Fig. 10: share of feasible outcomes per approach-angle range.
     bins = angle_bin(angle)
-    fig, axes = plt.subplots(1, 4, figsize=(14, 3.8))
+    fig, axes = plt.subplots(1, 4, figsize=(14, 4.6))
     colors = ("tab:blue", "tab:orange", "tab:green", "tab:gray")
     for k, (ax, name) in enumerate(zip(axes, _ranges(), strict=True)):
         counts = _outcome_counts(cols["sc_feasible"][bins == k], cols["dc_feasible"][bins == k])
-        ax.set_title(f"({'abcd'[k]}) {name}  n={int(counts.sum())}")
-        if counts.sum():
-            keep = counts > 0
-            ax.pie(counts[keep], labels=np.array(OUTCOME_NAMES)[keep], autopct="%1.1f%%",
-                   colors=np.array(colors)[keep], startangle=90, counterclock=False)
+        total = int(counts.sum())
+        ax.set_title(f"({'abcd'[k]}) {name}  n={total}")
+        if total:
+            # Small slices (a few SC-only or neither cases) would overlap their neighbours'
+            # labels on the pie: every number goes into the legend below it instead.
+            wedges, _ = ax.pie(counts, colors=colors, startangle=90, counterclock=False,
+                               wedgeprops={"linewidth": 0.5, "edgecolor": "white"})
+            ax.legend(wedges, [f"{o}: {c} ({100.0 * c / total:.1f} %)"
+                               for o, c in zip(OUTCOME_NAMES, counts, strict=True)],
+                      loc="upper center", bbox_to_anchor=(0.5, 0.02), fontsize=9,
+                      frameon=False)
         ax.set_aspect("equal")
     fig.suptitle("Fig. 10 — feasible (separation ≥ d_safe, speed ≤ V_max) optimized maneuvers "
                  "by approach angle")

@@ -39,7 +39,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -59,6 +59,9 @@ __all__ = ["SEPARATION_OUT_OF_REACH", "OcpSolution", "SolveRecord", "solve_maneu
 SEED_T2_POINTS = 5
 SEED_ATTRIBUTE_POINTS = 8
 N_STARTS = 1
+# Flights of the feasibility phase's point, each followed by a re-solve with the cap raised by
+# the model-minus-flight gap when it flies short.
+REACH_FLIGHT_CHECKS = 2
 # Re-solves after the first flight: raising the target where it flew short, or trimming.
 FEASIBILITY_ROUNDS = 6
 # Extra target on top of the measured shortfall (the shortfall itself moves a little when the
@@ -224,6 +227,175 @@ def _minsnap_error(solver: Any, w: np.ndarray, params: np.ndarray,
     return err
 
 
+@dataclass
+class _Problem:
+    """One maneuver NLP being solved: its solver and parameters, the current targets, and the
+    record of every solve and flight (the state the steps of :func:`solve_maneuver` share)."""
+
+    solver: Any
+    strategy: Strategy
+    p: np.ndarray
+    v: np.ndarray
+    t_col_s: float
+    t2_lim: tuple[float, float]
+    attr_lim: tuple[float, float]
+    config: TraceConfig
+    params: np.ndarray
+    sep_target: float
+    speed_target: float
+    build_s: float = 0.0
+    flights: int = 0
+    records: list[SolveRecord] = field(default_factory=list)
+
+    def attributes(self, w: np.ndarray) -> tuple[float, float]:
+        return self.solver.attributes(w, self.t2_lim, self.attr_lim)
+
+    def model_separation_m(self, w: np.ndarray) -> float:
+        return float(self.solver.evaluate(w, self.params)["separation_m"].min())
+
+    def fly(self, w: np.ndarray) -> tuple[float, float, float]:
+        """(energy, separation, peak speed) of the point ``w`` flown in the simulator."""
+        self.flights += 1
+        return _fly(self.strategy, self.p, self.v, self.t_col_s, *self.attributes(w),
+                    self.config)
+
+    def record(self, kind: str, t2_0: float, a_0: float, raw: Any) -> Any:
+        t2_o, a_o = self.attributes(raw.w)
+        self.records.append(SolveRecord(kind, t2_0, a_0, raw.status, raw.success,
+                                        raw.objective_J, raw.iterations, raw.wall_s, t2_o, a_o,
+                                        self.sep_target, self.speed_target))
+        return raw
+
+    def energy(self, kind: str, t2_0: float, a_0: float, w0: np.ndarray) -> Any:
+        """One energy solve (eqs. 13–19) at the current targets."""
+        raw = self.solver.solve(self.params, w0, self.t2_lim, self.attr_lim, self.sep_target,
+                                self.speed_target)
+        return self.record(kind, t2_0, a_0, raw)
+
+    def separation(self, w0: np.ndarray, cap_m: float, t2_0: float, a_0: float) -> Any:
+        """One feasibility-phase solve (:class:`~trace_ocp.ocp.ipopt.MaxSeparation`)."""
+        raw, build_s = self.solver.solve_separation(self.params, w0, self.t2_lim,
+                                                    self.attr_lim, cap_m, self.speed_target)
+        self.build_s += build_s
+        return self.record("separation", t2_0, a_0, raw)
+
+
+def _check_starts(starts: Any, t2_lim: tuple[float, float], attr_lim: tuple[float, float]
+                  ) -> list[tuple[float, float]]:
+    given = []
+    for i, sp in enumerate(starts):
+        try:
+            t2_i, a_i = (float(x) for x in sp)
+        except (TypeError, ValueError):
+            raise ValueError(f"starts[{i}]: must be a (t2_s, attribute) pair") from None
+        if not (t2_lim[0] <= t2_i <= t2_lim[1] and attr_lim[0] <= a_i <= attr_lim[1]):
+            raise ValueError(f"starts[{i}]: ({t2_i}, {a_i}) outside the bounds "
+                             f"t2 {t2_lim}, attribute {attr_lim}")
+        given.append((t2_i, a_i))
+    if not given:
+        raise ValueError("starts: must contain at least one (t2_s, attribute) pair")
+    return given
+
+
+def _start_points(pb: _Problem, starts: Any, n_starts: int
+                  ) -> list[tuple[float, float, bool]]:
+    """(t2, attribute, flies feasible) of each start: the seeding grid's best, or the given
+    starts, flown as one batch."""
+    if starts is None:
+        pb.flights += SEED_T2_POINTS * (SEED_ATTRIBUTE_POINTS if pb.attr_lim[1] > pb.attr_lim[0]
+                                        else 1)
+        return _seeds(pb.strategy, pb.p, pb.v, pb.t_col_s, pb.t2_lim, pb.attr_lim, pb.config,
+                      n_starts)
+    given = _check_starts(starts, pb.t2_lim, pb.attr_lim)
+    t2_given, a_given = (np.array(x) for x in zip(*given, strict=True))
+    flown = _fly_points(pb.strategy, pb.p, pb.v, pb.t_col_s, t2_given, a_given, pb.config)
+    pb.flights += len(given)
+    return [(t2_i, a_i, bool(f)) for (t2_i, a_i), f
+            in zip(given, labels.feasible(*flown, config=pb.config), strict=True)]
+
+
+def _reach(pb: _Problem, w0: np.ndarray, t2_0: float, a_0: float
+           ) -> tuple[Any, float, bool]:
+    """The feasibility phase from an infeasible start: (its last solve, the model separation
+    the flight needs there, whether that is within the model's reach).
+
+    The model's reach is trusted only once flown: where the closest approach falls between the
+    model's checks, the model over-states the separation (by up to 2 m near head-on at 20 m/s
+    closing speed), so the cap is raised by the measured model-minus-flight gap until the
+    flight keeps d_safe or the model cannot reach it (:data:`REACH_FLIGHT_CHECKS` times).
+    """
+    d_safe = pb.config.d_safe_m
+    raw = pb.separation(w0, pb.sep_target, t2_0, a_0)
+    need_m = d_safe
+    for _ in range(REACH_FLIGHT_CHECKS):
+        if not raw.success or pb.model_separation_m(raw.w) < need_m:
+            break
+        flown = pb.fly(raw.w)
+        if flown[1] >= d_safe:
+            break
+        need_m = pb.model_separation_m(raw.w) + (d_safe - flown[1]) + TARGET_MARGIN_M
+        raw = pb.separation(raw.w, need_m, *pb.attributes(raw.w))
+    return raw, need_m, bool(raw.success and pb.model_separation_m(raw.w) >= need_m)
+
+
+def _refine(pb: _Problem, raw: Any, rounds: int) -> tuple[Any, tuple[float, float, float]]:
+    """Fly the optimum and re-solve until it flies feasible, then trim a costly separation
+    surplus (module docstring); returns the reported solve and its flight."""
+    flown = pb.fly(raw.w)
+    # The cheapest feasible flight so far (a trim that flies short falls back to it).
+    best: tuple[Any, tuple[float, float, float]] | None = None
+    trims = 0
+    config = pb.config
+    for _ in range(rounds if raw.success else 0):
+        sep_short = config.d_safe_m - flown[1]
+        speed_over = flown[2] - config.v_max_mps
+        if _feasible(flown, config):
+            if best is None or flown[0] < best[1][0]:
+                best = (raw, flown)
+            # The separation surplus costs dE/d(target) per metre, which IPOPT's multipliers
+            # give: trim it while that saves more than a re-solve is worth.
+            trim = -sep_short - TRIM_KEEP_M
+            if trims >= MAX_TRIMS or trim <= 0.0 or trim * separation_price_J_per_m(
+                    raw.lam_g, pb.solver.n_sep, pb.sep_target) < TRIM_MIN_SAVING * flown[0]:
+                break
+            pb.sep_target -= trim
+            trims += 1
+        elif best is not None:
+            # A trim flew short: move back halfway to the target of the best flight.
+            pb.sep_target += 0.5 * (sep_short + TRIM_KEEP_M)
+            trims = MAX_TRIMS  # no further trims: the gap moves with the optimum
+        else:
+            if sep_short > 0.0:
+                pb.sep_target += sep_short + TARGET_MARGIN_M
+            if speed_over > 0.0:
+                pb.speed_target -= speed_over + TARGET_MARGIN_MPS
+        new = pb.energy("refine", *pb.attributes(raw.w), raw.w)
+        if not new.success:
+            break
+        raw, flown = new, pb.fly(new.w)
+    if best is not None and not (_feasible(flown, config) and flown[0] <= best[1][0]):
+        # The last re-solve flew short, failed or saved nothing: the best feasible flight stands.
+        raw, flown = best
+    return raw, flown
+
+
+def _get_solver(transcription: str, settings: Any, strategy: Strategy, dim: int,
+                t_col_s: float, config: TraceConfig) -> tuple[Any, float]:
+    settings_type = SETTINGS[transcription]
+    settings = settings_type() if settings is None else settings
+    if not isinstance(settings, settings_type):
+        raise ValueError(f"settings: {transcription} takes {settings_type.__name__}, got "
+                         f"{type(settings).__name__}")
+    if transcription == "collocation":
+        return collocation.get_solver(strategy, dim, config, settings)
+    return shooting.get_solver(strategy, dim, t_col_s, config, settings)  # grid depends on t_col
+
+
+def _check_int(name: str, value: Any, lo: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise ValueError(f"{name}: must be an integer >= {lo}, got {value!r}")
+
+
 def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
                    strategy: Strategy | str, config: TraceConfig = DEFAULT_CONFIG, *,
                    transcription: str = "collocation",
@@ -247,9 +419,7 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
     if transcription not in TRANSCRIPTIONS:
         raise ValueError(f"transcription: must be one of {TRANSCRIPTIONS}, got {transcription!r}")
-    if (isinstance(feasibility_rounds, bool) or not isinstance(feasibility_rounds, int)
-            or feasibility_rounds < 0):
-        raise ValueError(f"feasibility_rounds: must be an integer >= 0, got {feasibility_rounds!r}")
+    _check_int("feasibility_rounds", feasibility_rounds, 0)
     p, v = check_state(positions_m, velocities_mps)
     if p.shape[0] != 2:
         raise ValueError(f"positions_m: a reciprocal maneuver needs 2 UAVs, got {p.shape[0]}")
@@ -261,61 +431,19 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     attr_lim = attribute_bounds(strategy, v, config)
     if strategy is Strategy.AC:
         plan(strategy, p, v, t_col, t2_lim[0], attr_lim[0], config)  # refuses vertical flight
-    settings_type = SETTINGS[transcription]
-    settings = settings_type() if settings is None else settings
-    if not isinstance(settings, settings_type):
-        raise ValueError(f"settings: {transcription} takes {settings_type.__name__}, got "
-                         f"{type(settings).__name__}")
-    if transcription == "collocation":
-        solver, build_s = collocation.get_solver(strategy, p.shape[1], config, settings)
-    else:  # the RK4 grid depends on t_col
-        solver, build_s = shooting.get_solver(strategy, p.shape[1], t_col, config, settings)
+    solver, build_s = _get_solver(transcription, settings, strategy, p.shape[1], t_col, config)
     wall0 += build_s  # the one-off build is reported separately
-
-    if isinstance(n_starts, bool) or not isinstance(n_starts, int) or n_starts < 1:
-        raise ValueError(f"n_starts: must be an integer >= 1, got {n_starts!r}")
-    if starts is None:
-        start_points = _seeds(strategy, p, v, t_col, t2_lim, attr_lim, config, n_starts)
-        seed_flights = SEED_T2_POINTS * (SEED_ATTRIBUTE_POINTS if attr_lim[1] > attr_lim[0]
-                                         else 1)
-    else:
-        given = []
-        for i, sp in enumerate(starts):
-            try:
-                t2_i, a_i = (float(x) for x in sp)
-            except (TypeError, ValueError):
-                raise ValueError(f"starts[{i}]: must be a (t2_s, attribute) pair") from None
-            if not (t2_lim[0] <= t2_i <= t2_lim[1] and attr_lim[0] <= a_i <= attr_lim[1]):
-                raise ValueError(f"starts[{i}]: ({t2_i}, {a_i}) outside the bounds "
-                                 f"t2 {t2_lim}, attribute {attr_lim}")
-            given.append((t2_i, a_i))
-        if not given:
-            raise ValueError("starts: must contain at least one (t2_s, attribute) pair")
-        t2_given, a_given = (np.array(x) for x in zip(*given, strict=True))
-        flown_given = _fly_points(strategy, p, v, t_col, t2_given, a_given, config)
-        start_points = [(t2_i, a_i, bool(f)) for (t2_i, a_i), f
-                        in zip(given, labels.feasible(*flown_given, config=config), strict=True)]
-        seed_flights = len(given)
-
-    params = solver.parameters(p, v, t_col)
-    records: list[SolveRecord] = []
+    _check_int("n_starts", n_starts, 1)
     closing_mps = float(np.linalg.norm(v[0] - v[1]))
-    sep_target = config.d_safe_m + solver.initial_separation_margin_m(closing_mps)
-    speed_target = config.v_max_mps
+    pb = _Problem(solver, strategy, p, v, t_col, t2_lim, attr_lim, config,
+                  solver.parameters(p, v, t_col),
+                  config.d_safe_m + solver.initial_separation_margin_m(closing_mps),
+                  config.v_max_mps)
+    start_points = _start_points(pb, starts, n_starts)
 
-    def record(kind: str, t2_0: float, a_0: float, raw: Any) -> None:
-        t2_o, a_o = solver.attributes(raw.w, t2_lim, attr_lim)
-        records.append(SolveRecord(kind, t2_0, a_0, raw.status, raw.success, raw.objective_J,
-                                   raw.iterations, raw.wall_s, t2_o, a_o, sep_target,
-                                   speed_target))
-
-    def run(kind: str, t2_0: float, a_0: float, w0: np.ndarray) -> Any:
-        raw = solver.solve(params, w0, t2_lim, attr_lim, sep_target, speed_target)
-        record(kind, t2_0, a_0, raw)
-        return raw
-
+    params = pb.params
     results = []
-    # The converged feasibility phase's best point: (its smallest model separation, raw solve).
+    # The feasibility phase's best point: (model separation above what the flight needs, solve).
     reach: tuple[float, Any] | None = None
     for t2_0, a_0, feasible0 in start_points:
         w0 = solver.initial_guess(p, v, t_col, t2_0, a_0, params)
@@ -323,26 +451,26 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
             # No flown feasible start: find out first whether the separation is within the
             # model's reach at all (a converging NLP), instead of letting the energy NLP
             # search for a feasible point (its restoration phase, 5–30 s near head-on).
-            raw_sep, sep_build_s = solver.solve_separation(params, w0, t2_lim, attr_lim,
-                                                           sep_target, speed_target)
-            build_s += sep_build_s
-            wall0 += sep_build_s
-            record("separation", t2_0, a_0, raw_sep)
+            build0 = pb.build_s
+            raw_sep, need_m, within = _reach(pb, w0, t2_0, a_0)
+            wall0 += pb.build_s - build0
             if raw_sep.success:
-                max_sep = float(solver.evaluate(raw_sep.w, params)["separation_m"].min())
-                if reach is None or max_sep > reach[0]:
-                    reach = (max_sep, raw_sep)
-                if max_sep < config.d_safe_m:
+                margin = pb.model_separation_m(raw_sep.w) - need_m
+                if reach is None or margin > reach[0]:
+                    reach = (margin, raw_sep)
+                if not within:
                     continue  # out of reach from this start: no energy solve
-                sep_target = min(sep_target, max_sep)
+                pb.sep_target = max(min(pb.sep_target, pb.model_separation_m(raw_sep.w)),
+                                    need_m)
                 w0 = raw_sep.w
             # Not converged: no verdict, the energy NLP starts from the seed as it would have.
-        results.append(run("start", t2_0, a_0, w0))
-        if results[-1].status == "Infeasible_Problem_Detected" and sep_target > config.d_safe_m:
+        results.append(pb.energy("start", t2_0, a_0, w0))
+        if (results[-1].status == "Infeasible_Problem_Detected"
+                and pb.sep_target > config.d_safe_m):
             # The margin may ask for more separation than the maneuver can give (e.g. φ at its
             # bound): try the bare d_safe once before calling the problem infeasible.
-            sep_target = config.d_safe_m
-            results.append(run("start", t2_0, a_0, w0))
+            pb.sep_target = config.d_safe_m
+            results.append(pb.energy("start", t2_0, a_0, w0))
         if results[-1].status == "Infeasible_Problem_Detected":
             break  # IPOPT found the constraints locally inconsistent: a further start costs
             # as much again and, on the encounters tried, never turned feasible
@@ -350,60 +478,25 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     if results:
         converged = [i for i, r in enumerate(results) if r.success]
         pick = (min(converged, key=lambda i: results[i].objective_J) if converged else 0)
-        raw = results[pick]
+        raw, flown = _refine(pb, results[pick], feasibility_rounds)
         success, status = raw.success, raw.status
     else:  # every start was out of reach: report the feasibility phase's best point
         assert reach is not None
         raw, phase = reach[1], "separation"
+        flown = pb.fly(raw.w)
         success, status = False, SEPARATION_OUT_OF_REACH
-    t2_s, attr = solver.attributes(raw.w, t2_lim, attr_lim)
-    flown = _fly(strategy, p, v, t_col, t2_s, attr, config)
-    # The cheapest feasible flight so far (a trim that flies short falls back to it).
-    best: tuple[Any, ...] | None = None
-    trims = 0
-    for _ in range(feasibility_rounds if success else 0):
-        sep_short = config.d_safe_m - flown[1]
-        speed_over = flown[2] - config.v_max_mps
-        if _feasible(flown, config):
-            if best is None or flown[0] < best[5][0]:
-                best = (raw, success, status, t2_s, attr, flown)
-            # The separation surplus costs dE/d(target) per metre, which IPOPT's multipliers
-            # give: trim it while that saves more than a re-solve is worth.
-            trim = -sep_short - TRIM_KEEP_M
-            if trims >= MAX_TRIMS or trim <= 0.0 or trim * separation_price_J_per_m(
-                    raw.lam_g, solver.n_sep, sep_target) < TRIM_MIN_SAVING * flown[0]:
-                break
-            sep_target -= trim
-            trims += 1
-        else:
-            if best is not None:
-                # A trim flew short: move back halfway to the target of the best flight.
-                sep_target += 0.5 * (sep_short + TRIM_KEEP_M)
-                trims = MAX_TRIMS  # no further trims: the gap moves with the optimum
-            else:
-                if sep_short > 0.0:
-                    sep_target += sep_short + TARGET_MARGIN_M
-                if speed_over > 0.0:
-                    speed_target -= speed_over + TARGET_MARGIN_MPS
-        raw = run("refine", t2_s, attr, raw.w)
-        if not raw.success:
-            break
-        success, status = raw.success, raw.status
-        t2_s, attr = solver.attributes(raw.w, t2_lim, attr_lim)
-        flown = _fly(strategy, p, v, t_col, t2_s, attr, config)
-    if best is not None and not (_feasible(flown, config) and flown[0] <= best[5][0]):
-        # The last re-solve flew short, failed or saved nothing: the best feasible flight stands.
-        raw, success, status, t2_s, attr, flown = best
+    t2_s, attr = pb.attributes(raw.w)
     model = solver.evaluate(raw.w, params)
     return OcpSolution(
         strategy=strategy, transcription=transcription, t2_s=t2_s, attribute=attr,
         model_energy_J=float(model["energy_J"]),
         model_separation_m=float(model["separation_m"].min()), phase=phase,
         success=success, status=status,
-        iterations=sum(r.iterations for r in records),
-        wall_s=time.perf_counter() - wall0, build_s=build_s, n_variables=solver.n_variables,
-        starts=tuple(records), separation_target_m=sep_target, speed_target_mps=speed_target,
+        iterations=sum(r.iterations for r in pb.records),
+        wall_s=time.perf_counter() - wall0, build_s=build_s + pb.build_s,
+        n_variables=solver.n_variables, starts=tuple(pb.records),
+        separation_target_m=pb.sep_target, speed_target_mps=pb.speed_target,
         flown_energy_J=flown[0], flown_separation_m=flown[1], flown_max_speed_mps=flown[2],
         flown_feasible=_feasible(flown, config),
         minsnap_error=_minsnap_error(solver, raw.w, params, p, v, t_col, t2_s, attr),
-        flights=seed_flights + 1 + sum(r.kind == "refine" for r in records))
+        flights=pb.flights)
