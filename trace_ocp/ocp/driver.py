@@ -243,7 +243,7 @@ class _Problem:
     params: np.ndarray
     sep_target: float
     speed_target: float
-    build_s: float = 0.0
+    build_s: float = 0.0  # one-off builds at first use (the feasibility phase's NLP)
     flights: int = 0
     records: list[SolveRecord] = field(default_factory=list)
 
@@ -451,9 +451,7 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
             # No flown feasible start: find out first whether the separation is within the
             # model's reach at all (a converging NLP), instead of letting the energy NLP
             # search for a feasible point (its restoration phase, 5–30 s near head-on).
-            build0 = pb.build_s
             raw_sep, need_m, within = _reach(pb, w0, t2_0, a_0)
-            wall0 += pb.build_s - build0
             if raw_sep.success:
                 margin = pb.model_separation_m(raw_sep.w) - need_m
                 if reach is None or margin > reach[0]:
@@ -493,7 +491,7 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         model_separation_m=float(model["separation_m"].min()), phase=phase,
         success=success, status=status,
         iterations=sum(r.iterations for r in pb.records),
-        wall_s=time.perf_counter() - wall0, build_s=build_s + pb.build_s,
+        wall_s=time.perf_counter() - wall0 - pb.build_s, build_s=build_s + pb.build_s,
         n_variables=solver.n_variables, starts=tuple(pb.records),
         separation_target_m=pb.sep_target, speed_target_mps=pb.speed_target,
         flown_energy_J=flown[0], flown_separation_m=flown[1], flown_max_speed_mps=flown[2],
