@@ -207,5 +207,14 @@ class TraceConfig:
             _require(name in known, name, "is not a TraceConfig field")
         return dataclasses.replace(self, **overrides)
 
+    def digest(self) -> str:
+        """sha256 of the canonical JSON of every field (nested gains and PSO included): the
+        config's identity in the campaign store and the solver cache."""
+        import hashlib
+        import json
+
+        text = json.dumps(dataclasses.asdict(self), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
 
 DEFAULT_CONFIG = TraceConfig()

@@ -16,8 +16,9 @@ targets enter as bounds on |v|² and |Δp|² that are set per solve.
 
 Parameters. The encounter (positions, velocities, t_col), the trim state, the reciprocal signs
 and the minimum-snap scaling factors are NLP parameters, so one solver per
-(strategy, dimension, config, settings) is built per process and cached
-(:func:`get_solver`); bounds on t2 and the attribute are set per solve.
+(strategy, dimension, config, settings) is built and cached, in the process and on disk
+(:func:`get_solver`, :mod:`trace_ocp.ocp.cache`); bounds on t2 and the attribute are set per
+solve.
 """
 
 from __future__ import annotations
@@ -32,8 +33,10 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.maneuvers import Strategy, plan
 from trace_ocp.minsnap import N_COEF
+from trace_ocp.ocp import cache
 from trace_ocp.ocp.ipopt import (
     BASE_IPOPT_OPTIONS,
+    NLPSOL_OPTIONS,
     MaxSeparation,
     RawSolve,
     clip_attributes,
@@ -189,6 +192,13 @@ class CollocationSolver:
     def __init__(self, strategy: Strategy, dim: int, config: TraceConfig = DEFAULT_CONFIG,
                  settings: CollocationSettings = CollocationSettings()) -> None:
         t0 = time.perf_counter()
+        self._setup(strategy, dim, config, settings)
+        self._build()
+        self.build_s = time.perf_counter() - t0
+
+    def _setup(self, strategy: Strategy, dim: int, config: TraceConfig,
+               settings: CollocationSettings) -> None:
+        """What both a build and a restore from the disk cache start from (cheap, numeric)."""
         self.strategy = strategy
         self.dim = dim
         self.config = config
@@ -197,8 +207,6 @@ class CollocationSolver:
         self.rdim = reference_dim(strategy, dim)
         self.nx = n_states(config)
         self.basis = _basis(settings.degree, settings.checks_per_interval)
-        self._build()
-        self.build_s = time.perf_counter() - t0
 
     # -- construction ---------------------------------------------------------------------------
 
@@ -309,15 +317,25 @@ class CollocationSolver:
         self.interval_info = interval_info
 
         nlp = {"x": w, "p": params, "f": energy / OBJECTIVE_SCALE_J, "g": g}
-        opts = {"ipopt": self.settings.ipopt_options(), "print_time": False,
-                "error_on_fail": False}
-        self.solver = ca.nlpsol("maneuver_collocation", "ipopt", nlp, opts)
-        self.diagnostics = ca.Function(
+        solver = ca.nlpsol("maneuver_collocation", "ipopt", nlp,
+                           NLPSOL_OPTIONS | {"ipopt": self.settings.ipopt_options()})
+        diagnostics = ca.Function(
             "diagnostics", [w, params],
             [energy, ca.sqrt(speed), ca.sqrt(sep), g_eq_v, *[ca.vec(a) for a in alphas]])
+        parts = ca.Function("separation_parts", [w, params], [g_eq_v, speed, sep])
+        self._finish(solver, diagnostics, parts)
+
+    def _finish(self, solver: Any, diagnostics: Any, separation_parts: Any) -> None:
+        """The built (or restored) Functions, and what follows from them and the layout.
+        ``solver`` is the nlpsol, or a loader of it (a restored entry reads it at first use)."""
+        lay, d = self.layout, self.settings.degree
+        loaded = isinstance(solver, ca.Function)
+        self._solver = solver if loaded else None
+        self._solver_loader = None if loaded else solver
+        self.diagnostics = diagnostics
         self._separation = MaxSeparation(
-            "maneuver_collocation_separation", w, params, g_eq_v, speed, sep,
-            self.settings.ipopt_options(), cfg.d_safe_m)
+            "maneuver_collocation_separation", separation_parts, self.settings.ipopt_options(),
+            self.config.d_safe_m, cache_key=self.cache_key())
         # Node state indices for warm starts: (interval, node r, uav) → slice in w.
         self._node_slices = {}
         for i in range(self.n_intervals):
@@ -335,6 +353,69 @@ class CollocationSolver:
             ubx[idx[6:8]] = EULER_BOUND_RAD
         self._lbx = lbx
         self._ubx = ubx
+
+    @property
+    def solver(self) -> Any:
+        """The energy NLP's IPOPT nlpsol."""
+        self.prepare_solve()
+        return self._solver
+
+    def prepare_solve(self) -> float:
+        """Read the energy NLP from the disk cache if that is still to do: the seconds it took
+        (0 when it is in memory). A solver restored from the cache defers this ~100 MB read
+        to its first solve, which many problems never make (the feasibility phase finds the
+        separation out of reach). Should the file fail its check by then, the NLP is built."""
+        if self._solver is not None:
+            return 0.0
+        t0 = time.perf_counter()
+        try:
+            self._solver = self._solver_loader()
+        except cache.CacheEntryError:
+            self._solver = CollocationSolver(self.strategy, self.dim, self.config,
+                                             self.settings)._solver
+        self._solver_loader = None
+        seconds = time.perf_counter() - t0
+        self.build_s += seconds
+        return seconds
+
+    # -- disk cache (trace_ocp.ocp.cache) ---------------------------------------------------------
+
+    def cache_key(self) -> dict[str, Any]:
+        """The disk-cache key of this solver (:func:`~trace_ocp.ocp.cache.transcription_key`)."""
+        return cache.transcription_key("collocation", self.strategy, self.dim, self.config,
+                                       self.settings)
+
+    def _dump(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """The layout (JSON-ready) and the Functions that :meth:`_restore` rebuilds it from."""
+        lay = self.layout
+        data = {"n_w": lay.n_w, "n_p": lay.n_p, "w_slices": cache.slices_to_json(lay.w_slices),
+                "p_slices": cache.slices_to_json(lay.p_slices), "n_eq": self.n_eq,
+                "n_speed": self.n_speed, "n_sep": self.n_sep, "n_intervals": self.n_intervals,
+                "path_times": self.path_times, "interval_info": self.interval_info}
+        return data, {"solver": self.solver, "diagnostics": self.diagnostics,
+                      "separation_parts": self._separation.parts}
+
+    @classmethod
+    def _restore(cls, strategy: Strategy, dim: int, config: TraceConfig,
+                 settings: CollocationSettings, data: dict[str, Any],
+                 functions: dict[str, Any]) -> CollocationSolver:
+        self = cls.__new__(cls)
+        self._setup(strategy, dim, config, settings)
+        self.layout = _Layout(n_w=int(data["n_w"]), n_p=int(data["n_p"]),
+                              w_slices=cache.slices_from_json(data["w_slices"]),
+                              p_slices=cache.slices_from_json(data["p_slices"]))
+        self.n_eq, self.n_speed, self.n_sep = (int(data[k]) for k in ("n_eq", "n_speed", "n_sep"))
+        self.n_intervals = int(data["n_intervals"])
+        self.n_variables = self.layout.n_w
+        self.path_times = [(int(k), int(j), float(t)) for k, j, t in data["path_times"]]
+        self.interval_info = [(int(k), int(j)) for k, j in data["interval_info"]]
+        parts = functions["separation_parts"]
+        if ((parts.numel_in(0), parts.numel_in(1), *(parts.numel_out(i) for i in range(3)))
+                != (self.n_variables, self.layout.n_p, self.n_eq, self.n_speed, self.n_sep)):
+            raise ValueError("cached solver: sizes disagree with its layout")
+        self.build_s = 0.0
+        self._finish(functions["solver"], functions["diagnostics"], parts)
+        return self
 
     # -- numeric helpers ------------------------------------------------------------------------
 
@@ -467,10 +548,20 @@ _CACHE: dict[tuple[Any, ...], CollocationSolver] = {}
 def get_solver(strategy: Strategy, dim: int, config: TraceConfig = DEFAULT_CONFIG,
                settings: CollocationSettings = CollocationSettings()
                ) -> tuple[CollocationSolver, float]:
-    """The cached solver for this key and its build time (0 when it came from the cache)."""
+    """The solver for this key and the seconds it took: 0 when this process already has it,
+    the load time when it came from the disk cache (:mod:`trace_ocp.ocp.cache`; the energy
+    NLP itself is read at its first solve, :meth:`CollocationSolver.prepare_solve`), the build
+    (and store) time otherwise."""
     key = (strategy, dim, config, settings)
     if key in _CACHE:
         return _CACHE[key], 0.0
-    solver = CollocationSolver(strategy, dim, config, settings)
+    solver, seconds, _ = cache.cached(
+        cache.transcription_key("collocation", strategy, dim, config, settings),
+        lambda: CollocationSolver(strategy, dim, config, settings),
+        CollocationSolver._dump,
+        lambda data, functions: CollocationSolver._restore(strategy, dim, config, settings,
+                                                           data, functions),
+        deferred=("solver",))
+    solver.build_s = seconds
     _CACHE[key] = solver
-    return solver, solver.build_s
+    return solver, seconds

@@ -293,6 +293,12 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
                                    speed_target))
 
     def run(kind: str, t2_0: float, a_0: float, w0: np.ndarray) -> Any:
+        nonlocal build_s, wall0
+        # A solver restored from the disk cache reads its energy NLP at the first solve
+        # (trace_ocp.ocp.cache): a one-off cost, reported in build_s.
+        load_s = solver.prepare_solve()
+        build_s += load_s
+        wall0 += load_s
         raw = solver.solve(params, w0, t2_lim, attr_lim, sep_target, speed_target)
         record(kind, t2_0, a_0, raw)
         return raw

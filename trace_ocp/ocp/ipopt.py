@@ -29,6 +29,10 @@ BASE_IPOPT_OPTIONS: dict[str, Any] = {
 }
 
 
+# nlpsol options every solver is built with (IPOPT's own go under "ipopt").
+NLPSOL_OPTIONS: dict[str, Any] = {"print_time": False, "error_on_fail": False}
+
+
 @dataclass
 class RawSolve:
     """One IPOPT solve: the decision vector, multipliers and solver statistics."""
@@ -88,29 +92,49 @@ class MaxSeparation:
     more variable s ≤ |Δp|² at every separation check, and the objective −s: it is feasible
     from any start, so IPOPT converges where the energy NLP would wander in its restoration
     phase. Its optimum says whether d_safe is within the model's reach (locally, from the
-    start), and is a feasible start for the energy NLP when it is. Built on first use: most
-    problems never need it.
+    start), and is a feasible start for the energy NLP when it is. Built (or loaded from the disk
+    cache) on first use: most problems never need it.
     """
 
-    def __init__(self, name: str, w: Any, params: Any, g_eq: Any, speed_sq: Any, sep_sq: Any,
-                 options: dict[str, Any], d_safe_m: float) -> None:
+    def __init__(self, name: str, parts: Any, options: dict[str, Any], d_safe_m: float,
+                 cache_key: dict[str, Any] | None = None) -> None:
+        """``parts``: a CasADi Function (w, p) → (equalities, |v|², |Δp|²) of the energy NLP
+        (a Function rather than expressions, so that a solver restored from the disk cache can
+        build this one too); ``cache_key``: the energy NLP's key, to keep this solver in the
+        disk cache (:mod:`trace_ocp.ocp.cache`) beside it, None for no disk cache."""
         self._name = name
-        self._parts = (w, params, g_eq, speed_sq, sep_sq)
+        self.parts = parts
         self._options = options
         # s is a squared distance ~d_safe²: scaled to O(1) for IPOPT.
         self._scale_m2 = d_safe_m ** 2
+        self._cache_key = cache_key
+        self.n_eq, self.n_speed, self.n_sep = (parts.numel_out(i) for i in range(3))
         self._solver: Any = None
 
-    def _build(self) -> float:
-        t0 = time.perf_counter()
-        w, params, g_eq, speed_sq, sep_sq = self._parts
-        s = type(w).sym("separation_sq")
+    def _build_solver(self) -> Any:
+        sym = ca.SX if self.parts.is_a("SXFunction") else ca.MX
+        w = sym.sym("w", self.parts.numel_in(0))
+        params = sym.sym("p", self.parts.numel_in(1))
+        # Inlined, so that the NLP is the energy NLP's own expressions, not a call to them.
+        g_eq, speed_sq, sep_sq = self.parts.call([w, params], True, False)
+        s = sym.sym("separation_sq")
         nlp = {"x": ca.vertcat(w, s), "p": params, "f": -s / self._scale_m2,
                "g": ca.vertcat(g_eq, speed_sq, sep_sq - s)}
-        self._solver = ca.nlpsol(self._name, "ipopt", nlp,
-                                 {"ipopt": self._options, "print_time": False,
-                                  "error_on_fail": False})
-        return time.perf_counter() - t0
+        return ca.nlpsol(self._name, "ipopt", nlp, NLPSOL_OPTIONS | {"ipopt": self._options})
+
+    def _build(self) -> float:
+        """Build (or load from the disk cache) the solver; the seconds it took."""
+        from trace_ocp.ocp import cache
+
+        if self._cache_key is None:
+            t0 = time.perf_counter()
+            self._solver = self._build_solver()
+            return time.perf_counter() - t0
+        key = {**self._cache_key, "kind": self._cache_key["kind"] + "-separation"}
+        self._solver, seconds, _ = cache.cached(
+            key, self._build_solver, lambda solver: ({}, {"solver": solver}),
+            lambda _, functions: functions["solver"])
+        return seconds
 
     def solve(self, params: np.ndarray, w0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
               separation_cap_m: float, speed_target_mps: float,
@@ -123,9 +147,7 @@ class MaxSeparation:
         build_s = self._build() if self._solver is None else 0.0
         w0 = np.clip(w0, lbx, ubx)
         separation0_m = float(evaluate(w0, params)["separation_m"].min())
-        _, _, g_eq, speed_sq, sep_sq = self._parts
-        lbg, ubg = constraint_bounds(g_eq.numel(), speed_sq.numel(), sep_sq.numel(), 0.0,
-                                     speed_target_mps)
+        lbg, ubg = constraint_bounds(self.n_eq, self.n_speed, self.n_sep, 0.0, speed_target_mps)
         cap = separation_cap_m ** 2
         raw = run_ipopt(self._solver, x0=np.append(w0, min(separation0_m ** 2, cap)), p=params,
                         lbx=np.append(lbx, 0.0), ubx=np.append(ubx, cap), lbg=lbg, ubg=ubg)

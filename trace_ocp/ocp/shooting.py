@@ -44,8 +44,10 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.maneuvers import Strategy, t2_bounds
 from trace_ocp.minsnap import FALLING, N_COEF
+from trace_ocp.ocp import cache
 from trace_ocp.ocp.ipopt import (
     BASE_IPOPT_OPTIONS,
+    NLPSOL_OPTIONS,
     MaxSeparation,
     RawSolve,
     clip_attributes,
@@ -143,6 +145,13 @@ class ShootingSolver:
                  config: TraceConfig = DEFAULT_CONFIG,
                  settings: ShootingSettings = ShootingSettings()) -> None:
         t0 = time.perf_counter()
+        self._setup(strategy, dim, steps, config, settings)
+        self._build()
+        self.build_s = time.perf_counter() - t0
+
+    def _setup(self, strategy: Strategy, dim: int, steps: tuple[int, ...], config: TraceConfig,
+               settings: ShootingSettings) -> None:
+        """What both a build and a restore from the disk cache start from (cheap)."""
         self.strategy = strategy
         self.dim = dim
         self.steps = tuple(steps)
@@ -152,8 +161,6 @@ class ShootingSolver:
         self.rdim = reference_dim(strategy, dim)
         self.loop = ClosedLoop(config)
         self.nx = self.loop.nx
-        self._build()
-        self.build_s = time.perf_counter() - t0
 
     # -- construction ---------------------------------------------------------------------------
 
@@ -182,7 +189,10 @@ class ShootingSolver:
         if self.settings.jit:
             # The directory is removed at exit as a whole, so CasADi need not remove its files
             # (it would try after the directory is gone, and warn).
+            # "embed": a saved solver (trace_ocp.ocp.cache) carries the compiled code, so
+            # loading it compiles nothing.
             opts = {"jit": True, "compiler": "shell", "jit_cleanup": False,
+                    "jit_serialize": "embed",
                     "jit_options": {"flags": list(self.settings.jit_flags), "verbose": False,
                                     "directory": _jit_directory(), "cleanup": False}}
         try:
@@ -270,21 +280,55 @@ class ShootingSolver:
 
         w = ca.vertcat(t2, attr, e_J)
         g = ca.vertcat(energy - e_J, speed, sep)
-        self.n_eq, self.n_speed, self.n_sep = 1, speed.numel(), sep.numel()
-        self.n_variables = w.numel()
-        opts = {"ipopt": self.settings.ipopt_options(), "print_time": False,
-                "error_on_fail": False}
-        self.solver = ca.nlpsol("maneuver_shooting", "ipopt",
-                                {"x": w, "p": params, "f": e_J, "g": g}, opts)
-        self.diagnostics = ca.Function(
+        solver = ca.nlpsol("maneuver_shooting", "ipopt",
+                           {"x": w, "p": params, "f": e_J, "g": g},
+                           NLPSOL_OPTIONS | {"ipopt": self.settings.ipopt_options()})
+        diagnostics = ca.Function(
             "diagnostics", [w, params],
             [energy, ca.sqrt(speed), ca.sqrt(sep), ca.mtimes(a_mat, kd) + r0, *alphas])
         # Reuses the compiled RK4 roll: no second JIT build. L-BFGS here too: on 7 infeasible
         # DoE SC problems the exact Hessian converged on all (L-BFGS hit the iteration limit on
         # 2 flat ones) and saved 2 s, but its build took 8.6 s.
+        parts = ca.Function("separation_parts", [w, params], [energy - e_J, speed, sep])
+        self._finish(solver, diagnostics, parts)
+
+    def _finish(self, solver: Any, diagnostics: Any, separation_parts: Any) -> None:
+        """The built (or restored) Functions."""
+        self.solver = solver
+        self.diagnostics = diagnostics
         self._separation = MaxSeparation(
-            "maneuver_shooting_separation", w, params, energy - e_J, speed, sep,
-            self.settings.ipopt_options(), cfg.d_safe_m)
+            "maneuver_shooting_separation", separation_parts, self.settings.ipopt_options(),
+            self.config.d_safe_m, cache_key=self.cache_key())
+        self.n_eq, self.n_speed, self.n_sep = (self._separation.n_eq, self._separation.n_speed,
+                                               self._separation.n_sep)
+        self.n_variables = diagnostics.numel_in(0)
+
+    def prepare_solve(self) -> float:
+        """As :meth:`CollocationSolver.prepare_solve
+        <trace_ocp.ocp.collocation.CollocationSolver.prepare_solve>`: 0, this solver is read
+        whole (its compiled code is ~10 MB)."""
+        return 0.0
+
+    # -- disk cache (trace_ocp.ocp.cache) ---------------------------------------------------------
+
+    def cache_key(self) -> dict[str, Any]:
+        """The disk-cache key of this solver (:func:`~trace_ocp.ocp.cache.transcription_key`,
+        with the RK4 grid)."""
+        return cache.transcription_key("shooting", self.strategy, self.dim, self.config,
+                                       self.settings, steps=list(self.steps))
+
+    def _dump(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        return {}, {"solver": self.solver, "diagnostics": self.diagnostics,
+                    "separation_parts": self._separation.parts}
+
+    @classmethod
+    def _restore(cls, strategy: Strategy, dim: int, steps: tuple[int, ...],
+                 config: TraceConfig, settings: ShootingSettings, functions: dict[str, Any]
+                 ) -> ShootingSolver:
+        self = cls.__new__(cls)
+        self._setup(strategy, dim, steps, config, settings)
+        self._finish(functions["solver"], functions["diagnostics"], functions["separation_parts"])
+        return self
 
     # -- numeric helpers ------------------------------------------------------------------------
 
@@ -357,11 +401,19 @@ _CACHE: dict[tuple[Any, ...], ShootingSolver] = {}
 def get_solver(strategy: Strategy, dim: int, t_col_s: float,
                config: TraceConfig = DEFAULT_CONFIG,
                settings: ShootingSettings = ShootingSettings()) -> tuple[ShootingSolver, float]:
-    """The cached solver for this encounter's grid and its build time (0 when cached)."""
+    """The solver for this encounter's grid and the seconds it took: 0 when this process
+    already has it, the load time when it came from the disk cache
+    (:mod:`trace_ocp.ocp.cache`), the build (and store) time otherwise."""
     steps = steps_per_phase(t_col_s, config, settings)
     key = (strategy, dim, config, settings, steps)
     if key in _CACHE:
         return _CACHE[key], 0.0
-    solver = ShootingSolver(strategy, dim, steps, config, settings)
+    solver, seconds, _ = cache.cached(
+        cache.transcription_key("shooting", strategy, dim, config, settings, steps=list(steps)),
+        lambda: ShootingSolver(strategy, dim, steps, config, settings),
+        ShootingSolver._dump,
+        lambda _, functions: ShootingSolver._restore(strategy, dim, steps, config, settings,
+                                                      functions))
+    solver.build_s = seconds
     _CACHE[key] = solver
-    return solver, solver.build_s
+    return solver, seconds
