@@ -373,3 +373,20 @@ def test_restored_shooting_solves_as_fresh(cache_dir: Path,
                                            transcription="shooting", settings=settings)
     _same_solution(built, restored)
     assert restored.build_s < 0.5 * built.build_s
+
+
+def test_numba_functions_cache_their_compile_across_processes() -> None:
+    """The simulator's compiled functions (and minimum snap's) keep numba's machine code on
+    disk, so a second process does not compile them again."""
+    import numba
+    from numba.core.caching import NullCache
+
+    from trace_ocp import minsnap
+    from trace_ocp.quadrotor import controller, dynamics, simulator
+
+    dispatchers = [obj for module in (dynamics, controller, simulator, minsnap)
+                   for obj in vars(module).values()
+                   if isinstance(obj, numba.core.registry.CPUDispatcher)]
+    assert len(dispatchers) >= 10
+    uncached = [d.py_func.__name__ for d in dispatchers if isinstance(d._cache, NullCache)]
+    assert uncached == []
