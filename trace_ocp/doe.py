@@ -62,7 +62,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import qmc
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.encounter import approach_angle_deg, designate_batch, detect_batch
@@ -255,6 +254,10 @@ def sample_encounters(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG) -
     seed = _int_arg("seed", seed, 0)
     if not isinstance(config, TraceConfig):
         raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
+    # Imported here: scipy.stats takes ~0.8 s to import, and `import trace_ocp` (every CLI
+    # command, every worker) should not pay it unless it samples a DoE.
+    from scipy.stats import qmc
+
     engine = qmc.LatinHypercube(N_INPUTS, scramble=True, optimization=LHS_OPTIMIZATION,
                                 rng=np.random.default_rng(seed))
     u = engine.random(n)
