@@ -326,6 +326,7 @@ def test_restored_solver_reads_its_nlp_at_first_solve(cache_dir: Path) -> None:
     collocation._CACHE.clear()
     restored, load_s = collocation.get_solver(Strategy.DC, 2, DEFAULT_CONFIG, SMALL)
     assert restored is not solver and restored._solver is None and load_s > 0.0
+    assert restored._separation._parts is None  # read only if its NLP must be built
     assert restored.prepare_solve() > 0.0 and restored._solver is not None
     assert restored.prepare_solve() == 0.0
     # Same layout as the fresh build.
@@ -334,23 +335,33 @@ def test_restored_solver_reads_its_nlp_at_first_solve(cache_dir: Path) -> None:
     np.testing.assert_array_equal(restored._lbx, solver._lbx)
 
 
-def test_restored_solver_with_damaged_nlp_builds_it(cache_dir: Path) -> None:
-    p, v, t_col = _encounter("crossing")
-    fresh = CollocationSolver(Strategy.DC, 2, DEFAULT_CONFIG, SMALL)
-    collocation.get_solver(Strategy.DC, 2, DEFAULT_CONFIG, SMALL)
+def test_restored_solver_with_damaged_files_builds_them(cache_dir: Path) -> None:
+    """The deferred files (energy NLP, feasibility-phase rows) go bad after the restore: the
+    solver builds what it needs and gives the fresh build's iterates."""
+    p, v, t_col = _encounter("head-on")
+    fresh = CollocationSolver(Strategy.SC, 2, DEFAULT_CONFIG, SMALL_CAPPED)
+    collocation.get_solver(Strategy.SC, 2, DEFAULT_CONFIG, SMALL_CAPPED)
     collocation._CACHE.clear()
-    restored, _ = collocation.get_solver(Strategy.DC, 2, DEFAULT_CONFIG, SMALL)
+    restored, _ = collocation.get_solver(Strategy.SC, 2, DEFAULT_CONFIG, SMALL_CAPPED)
     (entry,) = _entries(cache_dir)
-    (entry / "solver.casadi").write_bytes(b"garbage")
+    for name in ("solver", "separation_parts"):
+        (entry / f"{name}.casadi").write_bytes(b"garbage")
     params = fresh.parameters(p, v, t_col)
     t2_lim = t2_bounds(t_col, DEFAULT_CONFIG)
-    a_lim = attribute_bounds(Strategy.DC, v, DEFAULT_CONFIG)
+    a_lim = attribute_bounds(Strategy.SC, v, DEFAULT_CONFIG)
     w0 = fresh.initial_guess(p, v, t_col, t2_lim[0], 0.5 * a_lim[1], params)
     a = fresh.solve(params, w0, t2_lim, a_lim, 3.05, 15.0)
     b = restored.solve(params, w0, t2_lim, a_lim, 3.05, 15.0)
-    assert b.iterations == a.iterations and b.objective_J == pytest.approx(a.objective_J,
-                                                                          abs=1e-9)
+    assert b.iterations == a.iterations > 5
+    assert b.objective_J == pytest.approx(a.objective_J, abs=1e-9)
     assert _entries(cache_dir) == []  # the damaged entry is gone
+    # The restored solver first: it builds the feasibility phase's NLP (from rows it has to
+    # build anew) and stores it; the fresh one then loads that.
+    (b, _), (a, _) = (s.solve_separation(params, w0, t2_lim, a_lim, 3.05, 15.0)
+                      for s in (restored, fresh))
+    assert restored._separation._parts is not None
+    assert b.iterations == a.iterations > 5
+    np.testing.assert_allclose(b.w, a.w, rtol=0, atol=1e-9)
 
 
 @pytest.mark.slow

@@ -333,9 +333,12 @@ class CollocationSolver:
         self._solver = solver if loaded else None
         self._solver_loader = None if loaded else solver
         self.diagnostics = diagnostics
+        if not isinstance(separation_parts, ca.Function):
+            separation_parts = self._parts_loader(separation_parts)
         self._separation = MaxSeparation(
             "maneuver_collocation_separation", separation_parts, self.settings.ipopt_options(),
-            self.config.d_safe_m, cache_key=self.cache_key())
+            self.config.d_safe_m, cache_key=self.cache_key(),
+            sizes=(self.n_eq, self.n_speed, self.n_sep))
         # Node state indices for warm starts: (interval, node r, uav) → slice in w.
         self._node_slices = {}
         for i in range(self.n_intervals):
@@ -378,6 +381,17 @@ class CollocationSolver:
         self.build_s += seconds
         return seconds
 
+    def _parts_loader(self, load: Any) -> Any:
+        """The feasibility phase's rows, read from the disk cache only when its NLP must be
+        built (not when that NLP is itself in the cache); built anew if the file went bad."""
+        def parts() -> Any:
+            try:
+                return load()
+            except cache.CacheEntryError:
+                return CollocationSolver(self.strategy, self.dim, self.config,
+                                         self.settings)._separation.parts
+        return parts
+
     # -- disk cache (trace_ocp.ocp.cache) ---------------------------------------------------------
 
     def cache_key(self) -> dict[str, Any]:
@@ -409,12 +423,13 @@ class CollocationSolver:
         self.n_variables = self.layout.n_w
         self.path_times = [(int(k), int(j), float(t)) for k, j, t in data["path_times"]]
         self.interval_info = [(int(k), int(j)) for k, j in data["interval_info"]]
-        parts = functions["separation_parts"]
-        if ((parts.numel_in(0), parts.numel_in(1), *(parts.numel_out(i) for i in range(3)))
+        diagnostics = functions["diagnostics"]
+        if ((diagnostics.numel_in(0), diagnostics.numel_in(1),
+             *(diagnostics.numel_out(i) for i in (3, 1, 2)))
                 != (self.n_variables, self.layout.n_p, self.n_eq, self.n_speed, self.n_sep)):
             raise ValueError("cached solver: sizes disagree with its layout")
         self.build_s = 0.0
-        self._finish(functions["solver"], functions["diagnostics"], parts)
+        self._finish(functions["solver"], diagnostics, functions["separation_parts"])
         return self
 
     # -- numeric helpers ------------------------------------------------------------------------
@@ -561,7 +576,7 @@ def get_solver(strategy: Strategy, dim: int, config: TraceConfig = DEFAULT_CONFI
         CollocationSolver._dump,
         lambda data, functions: CollocationSolver._restore(strategy, dim, config, settings,
                                                            data, functions),
-        deferred=("solver",))
+        deferred=("solver", "separation_parts"))
     solver.build_s = seconds
     _CACHE[key] = solver
     return solver, seconds

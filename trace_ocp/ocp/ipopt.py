@@ -97,26 +97,41 @@ class MaxSeparation:
     """
 
     def __init__(self, name: str, parts: Any, options: dict[str, Any], d_safe_m: float,
-                 cache_key: dict[str, Any] | None = None) -> None:
+                 cache_key: dict[str, Any] | None = None,
+                 sizes: tuple[int, int, int] | None = None) -> None:
         """``parts``: a CasADi Function (w, p) → (equalities, |v|², |Δp|²) of the energy NLP
         (a Function rather than expressions, so that a solver restored from the disk cache can
-        build this one too); ``cache_key``: the energy NLP's key, to keep this solver in the
-        disk cache (:mod:`trace_ocp.ocp.cache`) beside it, None for no disk cache."""
+        build this one too), or a loader of it called only if this NLP must be built (then
+        ``sizes`` gives its three row counts); ``cache_key``: the energy NLP's key, to keep
+        this solver in the disk cache (:mod:`trace_ocp.ocp.cache`) beside it, None for no disk
+        cache."""
         self._name = name
-        self.parts = parts
+        self._parts = parts if isinstance(parts, ca.Function) else None
+        self._parts_loader = None if self._parts is not None else parts
         self._options = options
         # s is a squared distance ~d_safe²: scaled to O(1) for IPOPT.
         self._scale_m2 = d_safe_m ** 2
         self._cache_key = cache_key
-        self.n_eq, self.n_speed, self.n_sep = (parts.numel_out(i) for i in range(3))
+        if sizes is None:
+            sizes = tuple(self.parts.numel_out(i) for i in range(3))
+        self.n_eq, self.n_speed, self.n_sep = (int(n) for n in sizes)
         self._solver: Any = None
 
+    @property
+    def parts(self) -> Any:
+        """The (w, p) → (equalities, |v|², |Δp|²) Function."""
+        if self._parts is None:
+            self._parts = self._parts_loader()
+            self._parts_loader = None
+        return self._parts
+
     def _build_solver(self) -> Any:
-        sym = ca.SX if self.parts.is_a("SXFunction") else ca.MX
-        w = sym.sym("w", self.parts.numel_in(0))
-        params = sym.sym("p", self.parts.numel_in(1))
+        parts = self.parts
+        sym = ca.SX if parts.is_a("SXFunction") else ca.MX
+        w = sym.sym("w", parts.numel_in(0))
+        params = sym.sym("p", parts.numel_in(1))
         # Inlined, so that the NLP is the energy NLP's own expressions, not a call to them.
-        g_eq, speed_sq, sep_sq = self.parts.call([w, params], True, False)
+        g_eq, speed_sq, sep_sq = parts.call([w, params], True, False)
         s = sym.sym("separation_sq")
         nlp = {"x": ca.vertcat(w, s), "p": params, "f": -s / self._scale_m2,
                "g": ca.vertcat(g_eq, speed_sq, sep_sq - s)}
