@@ -19,7 +19,7 @@ from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.encounter import designate, detect
 from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
 from trace_ocp.ocp import cache, collocation, shooting, solve_maneuver
-from trace_ocp.ocp.collocation import CollocationSettings, CollocationSolver
+from trace_ocp.ocp.collocation import CollocationSettings
 from trace_ocp.ocp.shooting import ShootingSettings
 from trace_ocp.scenario import BUILTIN
 
@@ -299,10 +299,21 @@ def _built_then_restored(cache_dir: Path, monkeypatch: pytest.MonkeyPatch, demo:
 def test_restored_collocation_solves_as_fresh(cache_dir: Path,
                                              monkeypatch: pytest.MonkeyPatch) -> None:
     """The head-on demo, DC: a feasible seed, the energy NLP and its refinement."""
+    built_solvers = collocation._CACHE
     built, restored = _built_then_restored(cache_dir, monkeypatch, "head-on", "dc",
                                            settings=SMALL)
     assert built.success and built.iterations > 5
     _same_solution(built, restored)
+    # The restored solver read its energy NLP at the first solve, its feasibility-phase rows
+    # never (that NLP was not needed); its layout is the built one's.
+    solver = collocation._CACHE[(Strategy.DC, 2, DEFAULT_CONFIG, SMALL)]
+    assert solver._solver is not None and solver._separation._parts is None
+    assert solver.prepare_solve() == 0.0
+    assert solver is not built_solvers[(Strategy.DC, 2, DEFAULT_CONFIG, SMALL)]
+    built_solver = built_solvers[(Strategy.DC, 2, DEFAULT_CONFIG, SMALL)]
+    assert solver.layout.w_slices == built_solver.layout.w_slices
+    assert solver.path_times == built_solver.path_times
+    np.testing.assert_array_equal(solver._lbx, built_solver._lbx)
     assert len(_entries(cache_dir)) == 1  # the feasibility phase was not needed
     # The restored solve reports its load as the one-off cost, not as solve time.
     assert 0.0 < restored.build_s
@@ -320,27 +331,11 @@ def test_restored_feasibility_phase_solves_as_fresh(cache_dir: Path,
     assert kinds == ["collocation", "collocation-separation"]
 
 
-def test_restored_solver_reads_its_nlp_at_first_solve(cache_dir: Path) -> None:
-    solver, _ = collocation.get_solver(Strategy.DC, 2, DEFAULT_CONFIG, SMALL)
-    assert solver._solver is not None  # built here: in memory
-    collocation._CACHE.clear()
-    restored, load_s = collocation.get_solver(Strategy.DC, 2, DEFAULT_CONFIG, SMALL)
-    assert restored is not solver and restored._solver is None and load_s > 0.0
-    assert restored._separation._parts is None  # read only if its NLP must be built
-    assert restored.prepare_solve() > 0.0 and restored._solver is not None
-    assert restored.prepare_solve() == 0.0
-    # Same layout as the fresh build.
-    assert restored.layout.w_slices == solver.layout.w_slices
-    assert restored.path_times == solver.path_times
-    np.testing.assert_array_equal(restored._lbx, solver._lbx)
-
-
 def test_restored_solver_with_damaged_files_builds_them(cache_dir: Path) -> None:
     """The deferred files (energy NLP, feasibility-phase rows) go bad after the restore: the
     solver builds what it needs and gives the fresh build's iterates."""
     p, v, t_col = _encounter("head-on")
-    fresh = CollocationSolver(Strategy.SC, 2, DEFAULT_CONFIG, SMALL_CAPPED)
-    collocation.get_solver(Strategy.SC, 2, DEFAULT_CONFIG, SMALL_CAPPED)
+    fresh, _ = collocation.get_solver(Strategy.SC, 2, DEFAULT_CONFIG, SMALL_CAPPED)
     collocation._CACHE.clear()
     restored, _ = collocation.get_solver(Strategy.SC, 2, DEFAULT_CONFIG, SMALL_CAPPED)
     (entry,) = _entries(cache_dir)

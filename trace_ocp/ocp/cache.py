@@ -3,7 +3,7 @@
 Building a maneuver NLP is a one-off cost per process that dwarfs one solve: CasADi derives
 the exact Jacobian and Hessian of the collocation NLP (1.5 million SX instructions, ~2 s), and
 shooting compiles its RK4 step and the step's derivatives to C (~4 s). This module stores what
-the build produced — CasADi Functions (``Function.save``: the ``nlpsol`` with its derivative
+the build produced — CasADi Functions (``Function.serialize``: the ``nlpsol`` with its derivative
 functions; shooting's compiled code embedded, ``jit_serialize="embed"``) and the small layout
 that goes with them (JSON) — so that a later process loads it instead of building it.
 
@@ -127,14 +127,6 @@ def entry_name(key: dict[str, Any]) -> str:
     return f"{key['kind']}-{digest}"
 
 
-def _crc32(path: Path) -> int:
-    crc = 0
-    with path.open("rb") as fh:
-        while chunk := fh.read(1 << 22):
-            crc = zlib.crc32(chunk, crc)
-    return crc
-
-
 def _discard(path: Path) -> None:
     """Remove an entry: renamed out of the way first, so no reader sees it half-deleted."""
     trash = path.with_name(f".trash-{uuid.uuid4().hex}")
@@ -150,10 +142,14 @@ class CacheEntryError(RuntimeError):
 
 
 def _load_file(directory: Path, name: str, info: dict[str, Any]) -> Any:
-    path = directory / f"{name}.casadi"
-    if path.stat().st_size != info["size"] or _crc32(path) != info["crc32"]:
-        raise ValueError(f"{path.name}: size or checksum mismatch")
-    return ca.Function.load(str(path))
+    data = (directory / f"{name}.casadi").read_bytes()
+    if len(data) != info["size"] or zlib.crc32(data) != info["crc32"]:
+        raise ValueError(f"{name}.casadi: size or checksum mismatch")
+    # Read once for the checksum and the parse (CasADi's format is ASCII text).
+    fn = ca.Function.deserialize(data.decode("ascii"))
+    if fn.is_null():  # what deserialize makes of text in another format
+        raise ValueError(f"{name}.casadi: not a serialized Function")
+    return fn
 
 
 def load_entry(directory: Path, key: dict[str, Any], deferred: tuple[str, ...] = ()
@@ -207,9 +203,9 @@ def store_entry(directory: Path, key: dict[str, Any], data: dict[str, Any],
         tmp.mkdir(parents=True)
         files = {}
         for name, fn in functions.items():
-            path = tmp / f"{name}.casadi"
-            fn.save(str(path))
-            files[name] = {"size": path.stat().st_size, "crc32": _crc32(path)}
+            blob = fn.serialize().encode("ascii")
+            (tmp / f"{name}.casadi").write_bytes(blob)
+            files[name] = {"size": len(blob), "crc32": zlib.crc32(blob)}
         (tmp / META_FILE).write_text(json.dumps({"key": key, "files": files, "data": data}))
         try:
             tmp.rename(directory)
@@ -218,7 +214,7 @@ def store_entry(directory: Path, key: dict[str, Any], data: dict[str, Any],
                 raise
             # Another process stored the same key first: its entry is as good as ours.
         return True
-    except (OSError, RuntimeError):
+    except (OSError, RuntimeError, ValueError):
         return False
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
