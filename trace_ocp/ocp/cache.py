@@ -3,7 +3,7 @@
 Building a maneuver NLP is a one-off cost per process that dwarfs one solve: CasADi derives
 the exact Jacobian and Hessian of the collocation NLP (1.5 million SX instructions, ~2 s), and
 shooting compiles its RK4 step and the step's derivatives to C (~4 s). This module stores what
-the build produced — CasADi Functions (``Function.serialize``: the ``nlpsol`` with its derivative
+the build produced — CasADi Functions (``Function.save``: the ``nlpsol`` with its derivative
 functions; shooting's compiled code embedded, ``jit_serialize="embed"``) and the small layout
 that goes with them (JSON) — so that a later process loads it instead of building it.
 
@@ -141,14 +141,22 @@ class CacheEntryError(RuntimeError):
     """A deferred file of an entry could not be loaded (the entry has been removed)."""
 
 
+def _crc32(path: Path) -> int:
+    crc = 0
+    with path.open("rb") as fh:
+        while chunk := fh.read(1 << 22):
+            crc = zlib.crc32(chunk, crc)
+    return crc
+
+
 def _load_file(directory: Path, name: str, info: dict[str, Any]) -> Any:
-    data = (directory / f"{name}.casadi").read_bytes()
-    if len(data) != info["size"] or zlib.crc32(data) != info["crc32"]:
-        raise ValueError(f"{name}.casadi: size or checksum mismatch")
-    # Read once for the checksum and the parse (CasADi's format is ASCII text).
-    fn = ca.Function.deserialize(data.decode("ascii"))
-    if fn.is_null():  # what deserialize makes of text in another format
-        raise ValueError(f"{name}.casadi: not a serialized Function")
+    path = directory / f"{name}.casadi"
+    if path.stat().st_size != info["size"] or _crc32(path) != info["crc32"]:
+        raise ValueError(f"{path.name}: size or checksum mismatch")
+    # Function.load, not deserialize from a string: 1.3 s against 1.7 s for 127 MB.
+    fn = ca.Function.load(str(path))
+    if fn.is_null():
+        raise ValueError(f"{path.name}: not a saved Function")
     return fn
 
 
@@ -203,9 +211,9 @@ def store_entry(directory: Path, key: dict[str, Any], data: dict[str, Any],
         tmp.mkdir(parents=True)
         files = {}
         for name, fn in functions.items():
-            blob = fn.serialize().encode("ascii")
-            (tmp / f"{name}.casadi").write_bytes(blob)
-            files[name] = {"size": len(blob), "crc32": zlib.crc32(blob)}
+            path = tmp / f"{name}.casadi"
+            fn.save(str(path))
+            files[name] = {"size": path.stat().st_size, "crc32": _crc32(path)}
         (tmp / META_FILE).write_text(json.dumps({"key": key, "files": files, "data": data}))
         try:
             tmp.rename(directory)
