@@ -258,6 +258,19 @@ def cached(key: dict[str, Any], build: Callable[[], T],
     return obj, time.perf_counter() - t0, False
 
 
+def peek(key: dict[str, Any]) -> dict[str, Any] | None:
+    """The JSON data of the entry for ``key`` without loading (or checking) its Functions;
+    None if there is no readable entry."""
+    root = cache_root()
+    if root is None:
+        return None
+    try:
+        meta = json.loads((root / "solvers" / entry_name(key) / META_FILE).read_text())
+        return meta["data"] if meta.get("key") == key else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def clear() -> int:
     """Remove every stored solver; returns how many entries there were."""
     root = cache_root()

@@ -11,6 +11,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from trace_ocp.ocp import cache
+
 # Options every transcription starts from; each adds its linear-algebra and Hessian choices.
 BASE_IPOPT_OPTIONS: dict[str, Any] = {
     "print_level": 0,
@@ -139,8 +141,6 @@ class MaxSeparation:
 
     def _build(self) -> float:
         """Build (or load from the disk cache) the solver; the seconds it took."""
-        from trace_ocp.ocp import cache
-
         if self._cache_key is None:
             t0 = time.perf_counter()
             self._solver = self._build_solver()

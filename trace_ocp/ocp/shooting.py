@@ -36,6 +36,7 @@ import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -318,8 +319,11 @@ class ShootingSolver:
                                        self.settings, steps=list(self.steps))
 
     def _dump(self) -> tuple[dict[str, Any], dict[str, Any]]:
-        return {}, {"solver": self.solver, "diagnostics": self.diagnostics,
-                    "separation_parts": self._separation.parts}
+        # The compiled code is embedded, but loading it writes the shared objects back to the
+        # JIT directory the builder used: see get_solver.
+        data = {"jit_directory": _jit_directory() if self.settings.jit else None}
+        return data, {"solver": self.solver, "diagnostics": self.diagnostics,
+                      "separation_parts": self._separation.parts}
 
     @classmethod
     def _restore(cls, strategy: Strategy, dim: int, steps: tuple[int, ...],
@@ -408,8 +412,16 @@ def get_solver(strategy: Strategy, dim: int, t_col_s: float,
     key = (strategy, dim, config, settings, steps)
     if key in _CACHE:
         return _CACHE[key], 0.0
+    disk_key = cache.transcription_key("shooting", strategy, dim, config, settings,
+                                       steps=list(steps))
+    # CasADi writes an entry's embedded shared objects back to the builder's JIT directory
+    # when it loads them. If that directory is gone (its process ended), the one CasADi
+    # re-creates is this process's to remove at exit, as its own JIT directory is.
+    jit_dir = (cache.peek(disk_key) or {}).get("jit_directory")
+    if jit_dir and not Path(jit_dir).exists():
+        atexit.register(shutil.rmtree, jit_dir, ignore_errors=True)
     solver, seconds, _ = cache.cached(
-        cache.transcription_key("shooting", strategy, dim, config, settings, steps=list(steps)),
+        disk_key,
         lambda: ShootingSolver(strategy, dim, steps, config, settings),
         ShootingSolver._dump,
         lambda _, functions: ShootingSolver._restore(strategy, dim, steps, config, settings,
