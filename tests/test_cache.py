@@ -396,3 +396,31 @@ def test_numba_functions_cache_their_compile_across_processes() -> None:
     assert len(dispatchers) >= 10
     uncached = [d.py_func.__name__ for d in dispatchers if isinstance(d._cache, NullCache)]
     assert uncached == []
+
+
+JIT_PROCESS = textwrap.dedent("""
+    from trace_ocp.maneuvers import Strategy
+    from trace_ocp.ocp import shooting
+    from trace_ocp.ocp.shooting import ShootingSettings
+
+    _, seconds = shooting.get_solver(Strategy.DC, 2, 4.8, settings=ShootingSettings(max_step_s=0.1))
+    print(seconds)
+""")
+
+
+@pytest.mark.slow
+def test_shooting_entry_leaves_no_jit_directory(cache_dir: Path, tmp_path: Path) -> None:
+    """A process that builds a shooting entry and one that loads it both leave their temporary
+    directory clean (CasADi writes a loaded entry's shared objects back to the builder's JIT
+    directory, which the loader then removes)."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**__import__("os").environ, cache.CACHE_ENV: str(cache_dir), "TMPDIR": str(tmp),
+           "PYTHONPATH": str(PACKAGE.parent)}
+    seconds = []
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", JIT_PROCESS], env=env, capture_output=True,
+                             text=True, timeout=600, check=True).stdout
+        seconds.append(float(out.split()[-1]))
+        assert sorted(p.name for p in tmp.iterdir() if p.name.startswith("trace_ocp_jit")) == []
+    assert seconds[1] < 0.5 * seconds[0]  # the second process loaded, compiled nothing
