@@ -118,8 +118,9 @@ class OcpSolution:
     reach). ``success``/``status`` belong to the solve that produced the reported point, except
     when d_safe is out of reach: then ``success`` is False and ``status`` is
     :data:`SEPARATION_OUT_OF_REACH`. ``iterations`` and ``wall_s`` cover every solve, the
-    seeding and the flights (not the one-off solver builds, ``build_s``, 0 when cached; the
-    feasibility phase's NLP is built at its first use). ``minsnap_error`` is the largest
+    seeding and the flights (not the one-off costs in ``build_s``: a solver's build at first
+    use, its load from the disk cache, trace_ocp.ocp.cache, and the feasibility phase's NLP
+    built at its first use; 0 once the process has them). ``minsnap_error`` is the largest
     difference between the model's minimum-snap coefficients and numpy's at the solution,
     relative to their largest magnitude.
     """
@@ -243,7 +244,8 @@ class _Problem:
     params: np.ndarray
     sep_target: float
     speed_target: float
-    build_s: float = 0.0  # one-off builds at first use (the feasibility phase's NLP)
+    # One-off costs at first use: the feasibility phase's NLP built, a cached NLP read.
+    build_s: float = 0.0
     flights: int = 0
     records: list[SolveRecord] = field(default_factory=list)
 
@@ -268,6 +270,9 @@ class _Problem:
 
     def energy(self, kind: str, t2_0: float, a_0: float, w0: np.ndarray) -> Any:
         """One energy solve (eqs. 13–19) at the current targets."""
+        # A solver restored from the disk cache reads its energy NLP at the first solve
+        # (trace_ocp.ocp.cache): a one-off cost, reported in build_s.
+        self.build_s += self.solver.prepare_solve()
         raw = self.solver.solve(self.params, w0, self.t2_lim, self.attr_lim, self.sep_target,
                                 self.speed_target)
         return self.record(kind, t2_0, a_0, raw)
