@@ -58,6 +58,17 @@ from typing import Any
 import numpy as np
 
 from trace_ocp.config import TraceConfig
+from trace_ocp.dataset import (
+    DATASET_COLUMNS,
+    DATASET_FORMAT_VERSION,
+    DATASET_KIND,
+    FEATURE_COLUMNS,
+    LABEL_CODES,
+    column_array,
+    data_hash,
+    write_dataset,
+)
+from trace_ocp.dataset import load_dataset as load_dataset  # re-export for existing readers
 
 APPLICATION_ID = 0x54524345  # "TRCE"
 SCHEMA_VERSION = 1
@@ -76,9 +87,6 @@ DESIGN_COLUMNS = (
     "p_a_x_m", "p_a_y_m", "v_a_x_mps", "v_a_y_mps", "p_b_x_m", "p_b_y_m", "v_b_x_mps",
     "v_b_y_mps",
 )
-# The paper's 8 model inputs (§3.5.1–3.5.2): P_A, V_A, P_B, V_B.
-FEATURE_COLUMNS = ("p_a_x_m", "p_a_y_m", "v_a_x_mps", "v_a_y_mps", "p_b_x_m", "p_b_y_m",
-                   "v_b_x_mps", "v_b_y_mps")
 RESULT_COLUMNS = ("collision", "t_col_s", "t_min_s", "d_min_m", "baseline_energy_J",
                   "baseline_min_separation_m", "chosen", "code_version", "wall_s", "worker",
                   "finished_utc")
@@ -509,38 +517,8 @@ def _lock(path: Path) -> int:
 # Export: the data set of the training step
 # ----------------------------------------------------------------------------------------------
 
-DATASET_KIND = "trace-ocp dataset"
-DATASET_FORMAT_VERSION = 1
-LABEL_CODES = {"SC": 0, "DC": 1}
-# Export columns in file order (the CSV header; npz keys besides ``features``/``provenance``).
-# Per strategy s ∈ {sc, dc}: its optimal attributes, feasibility, energy increase (+inf for a
-# flight that lost control) and minimum separation, all from the reference simulator.
-DATASET_COLUMNS = (
-    "id", "split", "label", "label_code", *FEATURE_COLUMNS,
-    "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_deg",
-    "sc_feasible", "dc_feasible", "sc_energy_increase_pct", "dc_energy_increase_pct",
-    "sc_min_separation_m", "dc_min_separation_m", "approach_angle_deg",
-)
-_INT_COLUMNS = frozenset({"id", "label_code"})
-_BOOL_COLUMNS = frozenset({"sc_feasible", "dc_feasible"})
-_STR_COLUMNS = frozenset({"split", "label"})
-
-
-def _column_bytes(name: str, values: np.ndarray) -> bytes:
-    if name in _STR_COLUMNS:
-        return "\0".join(str(v) for v in values).encode()
-    if name in _INT_COLUMNS or name in _BOOL_COLUMNS:
-        return np.asarray(values, dtype="<i8").tobytes()
-    return np.asarray(values, dtype="<f8").tobytes()
-
-
-def data_hash(columns: Mapping[str, np.ndarray]) -> str:
-    """sha256 of the exported columns (in :data:`DATASET_COLUMNS` order), format-independent:
-    the npz and the csv export of one database have the same hash."""
-    digest = hashlib.sha256()
-    for name in DATASET_COLUMNS:
-        digest.update(name.encode() + b"\0" + _column_bytes(name, columns[name]) + b"\0")
-    return digest.hexdigest()
+# The format itself (columns, label codes, hash, reader, writer) lives in trace_ocp.dataset
+# (numpy only); the store fills it from SQLite.
 
 
 def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
@@ -578,16 +556,7 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
             inc = row["energy_increase_pct"]
             cols[f"{tag}_energy_increase_pct"].append(math.inf if inc is None else inc)
             cols[f"{tag}_min_separation_m"].append(row["min_separation_m"])
-    arrays: dict[str, np.ndarray] = {}
-    for name, values in cols.items():
-        if name in _STR_COLUMNS:
-            arrays[name] = np.array(values, dtype=str)
-        elif name in _INT_COLUMNS:
-            arrays[name] = np.array(values, dtype=np.int64)
-        elif name in _BOOL_COLUMNS:
-            arrays[name] = np.array(values, dtype=bool)
-        else:
-            arrays[name] = np.array(values, dtype=float)
+    arrays = {name: column_array(name, values) for name, values in cols.items()}
     versions = sorted({r[0] for r in store.con.execute(
         "SELECT DISTINCT code_version FROM encounters WHERE done = 1")})
     provenance = {
@@ -609,14 +578,6 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
     return arrays, provenance
 
 
-def _format_csv(name: str, value: object) -> str:
-    if name in _BOOL_COLUMNS:
-        return "1" if value else "0"
-    if name in _STR_COLUMNS or name in _INT_COLUMNS:
-        return str(value)
-    return repr(float(value))  # shortest round-trip repr: the csv reproduces the floats exactly
-
-
 def export_dataset(db: str | os.PathLike, out: str | os.PathLike, *,
                    allow_partial: bool = False) -> dict[str, Any]:
     """Write the data set of a campaign database; the suffix of ``out`` picks the format.
@@ -626,65 +587,9 @@ def export_dataset(db: str | os.PathLike, out: str | os.PathLike, *,
     ``.csv``: a header line and one line per encounter; the provenance JSON goes to the sidecar
     ``<out>.json``. Returns the provenance.
     """
-    out = Path(out)
-    suffix = out.suffix.lower()
-    if suffix not in (".npz", ".csv"):
-        raise ValueError(f"--out: the suffix must be .npz or .csv, got {out.name!r}")
+    if Path(out).suffix.lower() not in (".npz", ".csv"):
+        raise ValueError(f"--out: the suffix must be .npz or .csv, got {Path(out).name!r}")
     with CampaignStore.open(db) as store:
         arrays, provenance = dataset_columns(store, allow_partial=allow_partial)
-    text = json.dumps(provenance, sort_keys=True)
-    try:
-        if suffix == ".npz":
-            features = np.stack([arrays[c] for c in FEATURE_COLUMNS], axis=1)
-            with open(out, "wb") as fh:
-                np.savez_compressed(fh, **arrays, features=features,
-                                    provenance=np.array([text]))
-        else:
-            lines = [",".join(DATASET_COLUMNS)]
-            for i in range(arrays["id"].size):
-                lines.append(",".join(_format_csv(c, arrays[c][i]) for c in DATASET_COLUMNS))
-            out.write_text("\n".join(lines) + "\n")
-            Path(f"{out}.json").write_text(text + "\n")
-    except OSError as exc:
-        raise ValueError(f"--out: cannot write {out}: {exc.strerror}") from None
+    write_dataset(arrays, provenance, out)
     return provenance
-
-
-def load_dataset(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Read an exported data set (npz, or csv + sidecar) and verify it against its provenance
-    (``data_sha256``); returns (columns, provenance). ``features`` is (n, 8)."""
-    path = Path(path)
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".npz":
-            with np.load(path, allow_pickle=False) as data:
-                provenance = json.loads(str(data["provenance"][0]))
-                arrays = {c: data[c] for c in DATASET_COLUMNS}
-        elif suffix == ".csv":
-            provenance = json.loads(Path(f"{path}.json").read_text())
-            lines = path.read_text().splitlines()
-            header = lines[0].split(",")
-            if tuple(header) != DATASET_COLUMNS:
-                raise ValueError(f"{path}: unexpected csv header")
-            cells = [line.split(",") for line in lines[1:]]
-            arrays = {}
-            for j, name in enumerate(header):
-                raw = [row[j] for row in cells]
-                if name in _STR_COLUMNS:
-                    arrays[name] = np.array(raw, dtype=str)
-                elif name in _INT_COLUMNS:
-                    arrays[name] = np.array([int(x) for x in raw], dtype=np.int64)
-                elif name in _BOOL_COLUMNS:
-                    arrays[name] = np.array([x == "1" for x in raw], dtype=bool)
-                else:
-                    arrays[name] = np.array([float(x) for x in raw], dtype=float)
-        else:
-            raise ValueError(f"path: the suffix must be .npz or .csv, got {path.name!r}")
-    except (OSError, KeyError, json.JSONDecodeError) as exc:
-        raise ValueError(f"path: {path} is not a trace-ocp data set ({exc})") from None
-    if provenance.get("kind") != DATASET_KIND:
-        raise ValueError(f"path: {path} is not a trace-ocp data set")
-    if data_hash(arrays) != provenance.get("data_sha256"):
-        raise ValueError(f"path: {path} does not match its provenance (data_sha256)")
-    arrays["features"] = np.stack([arrays[c] for c in FEATURE_COLUMNS], axis=1)
-    return arrays, provenance

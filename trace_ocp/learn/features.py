@@ -1,0 +1,100 @@
+"""Model inputs of the decision (§3.5.1–3.5.2): the paper's 8 and a frame-invariant set.
+
+Every feature set is a pure function of the two states at t1 in designation order (UAV-A
+first, :func:`trace_ocp.encounter.designate`). The designation is symmetric in the two UAVs
+(with an exact tie-break), so both UAVs feed the same designated arrays into the same
+arithmetic and obtain bit-identical features: that is the reciprocity of the decision. The
+formulas below use only +, −, ×, ÷, sqrt and atan2 in a fixed order, so the generated C helper
+reproduces them exactly (IEEE-754 double, no fused multiply-add).
+
+Only the horizontal components (x, y) are used: the DoE and the SC/DC maneuvers are planar.
+
+``paper`` (8): P_A, V_A, P_B, V_B as given (§3.5.2):
+    [p_Ax, p_Ay, v_Ax, v_Ay, p_Bx, p_By, v_Bx, v_By].
+    They are tied to the DoE's frame, whose predicted collision point is the origin; a rotated
+    or translated copy of an encounter gets different inputs.
+
+``relative`` (9): B's state in A's heading frame, invariant under rotations and translations
+of the plane. With s_A = sqrt(v_Ax² + v_Ay²), ê = V_A / s_A and n̂ = (−ê_y, ê_x) (ê rotated
+90° counter-clockwise), r = P_B − P_A, w = V_A − V_B:
+    0 r_e   = r_x·ê_x + r_y·ê_y                 (m)    B ahead of A along A's heading
+    1 r_n   = r_y·ê_x − r_x·ê_y                 (m)    B to A's left
+    2 vb_e  = v_Bx·ê_x + v_By·ê_y               (m/s)
+    3 vb_n  = v_By·ê_x − v_Bx·ê_y               (m/s)
+    4 s_A                                       (m/s)
+    5 s_B   = sqrt(v_Bx² + v_By²)               (m/s)
+    6 angle = atan2(|v_Ax·v_By − v_Ay·v_Bx|, v_Ax·v_Bx + v_Ay·v_By)   (rad, eq. 1)
+    7 s_rel = sqrt(w_x² + w_y²)                 (m/s)  closing speed
+    8 d_perp = |r_x·w_y − r_y·w_x| / s_rel      (m)    miss distance of the straight paths
+    (0 when s_rel = 0). The designation already fixes the handedness (A is counter-clockwise
+    of B), so the set is not, and need not be, invariant under mirror images.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FEATURE_SETS: tuple[str, ...] = ("paper", "relative")
+# Bumped whenever a formula below changes: saved models record it and refuse another one.
+FEATURES_VERSION = 1
+FEATURE_NAMES: dict[str, tuple[str, ...]] = {
+    "paper": ("p_a_x_m", "p_a_y_m", "v_a_x_mps", "v_a_y_mps", "p_b_x_m", "p_b_y_m",
+              "v_b_x_mps", "v_b_y_mps"),
+    "relative": ("r_e_m", "r_n_m", "vb_e_mps", "vb_n_mps", "speed_a_mps", "speed_b_mps",
+                 "approach_angle_rad", "closing_speed_mps", "miss_distance_m"),
+}
+
+
+def _pair_arrays(positions_m: object, velocities_mps: object) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        p = np.asarray(positions_m, dtype=np.float64)
+        v = np.asarray(velocities_mps, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"positions_m: must be an array of numbers ({exc})") from None
+    for name, x in (("positions_m", p), ("velocities_mps", v)):
+        if x.ndim != 3 or x.shape[1] != 2 or x.shape[2] not in (2, 3):
+            raise ValueError(f"{name}: must have shape (N, 2, 2) or (N, 2, 3) (pair, UAV-A "
+                             f"first, dim), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"{name}: must be finite (no NaN or inf)")
+    if p.shape != v.shape:
+        raise ValueError(f"velocities_mps: shape {v.shape} does not match positions_m {p.shape}")
+    return p[:, :, :2], v[:, :, :2]
+
+
+def pair_features(positions_m: object, velocities_mps: object, kind: str) -> np.ndarray:
+    """Features of N designated pairs: (N, 2, dim) positions and velocities, UAV-A first.
+
+    Returns (N, n_features) float64 in the order of :data:`FEATURE_NAMES` ``[kind]`` (formulas
+    in the module docstring). UAV-A needs a non-zero horizontal speed for ``relative``.
+    """
+    if kind not in FEATURE_SETS:
+        raise ValueError(f"kind: must be one of {FEATURE_SETS}, got {kind!r}")
+    p, v = _pair_arrays(positions_m, velocities_mps)
+    if kind == "paper":
+        return np.ascontiguousarray(np.concatenate([p[:, 0], v[:, 0], p[:, 1], v[:, 1]],
+                                                   axis=1))
+    pax, pay, pbx, pby = p[:, 0, 0], p[:, 0, 1], p[:, 1, 0], p[:, 1, 1]
+    vax, vay, vbx, vby = v[:, 0, 0], v[:, 0, 1], v[:, 1, 0], v[:, 1, 1]
+    s_a = np.sqrt(vax * vax + vay * vay)
+    if np.any(s_a == 0.0):
+        raise ValueError("velocities_mps: UAV-A has no horizontal heading (zero speed)")
+    ex, ey = vax / s_a, vay / s_a
+    rx, ry = pbx - pax, pby - pay
+    wx, wy = vax - vbx, vay - vby
+    s_rel = np.sqrt(wx * wx + wy * wy)
+    moving = s_rel > 0.0
+    d_perp = np.where(moving, np.abs(rx * wy - ry * wx) / np.where(moving, s_rel, 1.0), 0.0)
+    cols = (rx * ex + ry * ey, ry * ex - rx * ey, vbx * ex + vby * ey, vby * ex - vbx * ey,
+            s_a, np.sqrt(vbx * vbx + vby * vby),
+            np.arctan2(np.abs(vax * vby - vay * vbx), vax * vbx + vay * vby), s_rel, d_perp)
+    return np.ascontiguousarray(np.stack(cols, axis=1))
+
+
+def dataset_pairs(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2, 2) positions and velocities in designation order from data-set columns."""
+    p = np.stack([np.stack([columns["p_a_x_m"], columns["p_a_y_m"]], axis=1),
+                  np.stack([columns["p_b_x_m"], columns["p_b_y_m"]], axis=1)], axis=1)
+    v = np.stack([np.stack([columns["v_a_x_mps"], columns["v_a_y_mps"]], axis=1),
+                  np.stack([columns["v_b_x_mps"], columns["v_b_y_mps"]], axis=1)], axis=1)
+    return p, v

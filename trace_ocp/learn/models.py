@@ -1,0 +1,178 @@
+"""The learned decision of Fig. 3: strategy (SC/DC), t2 and the attribute, with a safety margin.
+
+:class:`DecisionModels` holds the selected classifier and the four attribute regressors
+(SC t2, SC δV, DC t2, DC φ), the feature set each reads, and the out-of-fold CV residuals of
+the attribute models. :meth:`DecisionModels.predict` is batched over designated pairs.
+
+Safety margin
+-------------
+The data set's optimal attribute is (nearly always) the smallest one whose flight keeps
+3.0 m, so a prediction a little below it flies closer than 3.0 m. With ``margin_quantile`` q,
+the attribute is raised by the q-quantile of the CV residuals (target − prediction, over the
+training rows where that strategy is feasible), never lowered:
+
+    δV = clip(δV̂ + max(Q_q(r_δV), 0), bounds),   φ = clip(φ̂ + max(Q_q(r_φ), 0), bounds).
+
+So q is (on the cross-validation rows) the fraction of encounters whose raised attribute
+reaches the optimum; q = None means no margin. t2 gets no margin (an earlier start is not
+safer for SC/DC in this data set, and the optimum sits at its lower bound).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from sklearn.base import BaseEstimator
+
+from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.dataset import LABEL_CODES
+from trace_ocp.encounter import designate_batch
+from trace_ocp.learn.features import pair_features
+from trace_ocp.learn.persist import DEFAULT_MODEL_DIR, load_models, save_models
+from trace_ocp.learn.zoo import OUTPUTS
+from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
+
+MARGIN_OUTPUTS = ("sc_delta_v_mps", "dc_phi_rad")
+
+
+@dataclass(frozen=True, eq=False)
+class Prediction:
+    """Decisions of N designated pairs, arrays (N,). ``strategy`` holds LABEL_CODES (SC 0,
+    DC 1); ``t2_s`` and ``attribute`` (SC: δV in m/s, DC: φ in rad) are those of the chosen
+    strategy, clipped to their bounds with the margin applied; the per-strategy values and
+    the classifier's probability of DC come along for inspection."""
+
+    strategy: np.ndarray
+    t2_s: np.ndarray
+    attribute: np.ndarray
+    p_dc: np.ndarray
+    sc_t2_s: np.ndarray
+    sc_delta_v_mps: np.ndarray
+    dc_t2_s: np.ndarray
+    dc_phi_rad: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.strategy.shape[0])
+
+    def strategy_names(self) -> list[str]:
+        names = {code: name for name, code in LABEL_CODES.items()}
+        return [names[int(c)] for c in self.strategy]
+
+
+def _states(positions_m: object, velocities_mps: object) -> tuple[np.ndarray, np.ndarray]:
+    p = np.asarray(positions_m, dtype=np.float64)
+    v = np.asarray(velocities_mps, dtype=np.float64)
+    if p.ndim == 2:  # one pair
+        p, v = p[None], v[None]
+    return p, v
+
+
+@dataclass(eq=False)
+class DecisionModels:
+    """Selected models (``estimators`` per output of :data:`~trace_ocp.learn.zoo.OUTPUTS`),
+    their feature sets, CV residuals, manifest and the safety margin (module docstring)."""
+
+    estimators: Mapping[str, BaseEstimator]
+    feature_sets: Mapping[str, str]
+    residuals: Mapping[str, np.ndarray]
+    manifest: dict[str, Any]
+    margin_quantile: float | None = None
+    config: TraceConfig = DEFAULT_CONFIG
+    margins: dict[str, float] = field(init=False)
+
+    def __post_init__(self) -> None:
+        missing = [o for o in OUTPUTS if o not in self.estimators or o not in self.feature_sets]
+        if missing:
+            raise ValueError(f"estimators: missing outputs {missing}")
+        q = self.margin_quantile
+        if q is not None and not (isinstance(q, int | float) and 0.0 <= q <= 1.0):
+            raise ValueError(f"margin_quantile: must be None or in [0, 1], got {q!r}")
+        self.margins = {}
+        for name in MARGIN_OUTPUTS:
+            r = np.asarray(self.residuals.get(name, np.zeros(0)), dtype=float)
+            self.margins[name] = (0.0 if q is None or r.size == 0
+                                  else max(float(np.quantile(r, q)), 0.0))
+        self.manifest = {**self.manifest, "margin": {"quantile": q, **self.margins}}
+
+    # -- persistence -----------------------------------------------------------------------
+    @classmethod
+    def load(cls, directory: str | os.PathLike | None = None, *,
+             margin_quantile: float | str | None = "saved", data_sha256: str | None = None,
+             config: TraceConfig = DEFAULT_CONFIG) -> DecisionModels:
+        """Load a model directory (None: the committed default). ``margin_quantile`` defaults
+        to the saved one; ``data_sha256`` (optional) must match the training data set.
+        Mismatched format, features, data hash or scikit-learn version raise ``ValueError``."""
+        directory = DEFAULT_MODEL_DIR if directory is None else directory
+        estimators, residuals, manifest = load_models(directory, data_sha256=data_sha256)
+        q = manifest.get("margin", {}).get("quantile") if margin_quantile == "saved" \
+            else margin_quantile
+        feature_sets = {o: manifest["outputs"][o]["feature_set"] for o in OUTPUTS}
+        return cls(estimators, feature_sets, residuals, manifest, q, config)
+
+    def save(self, directory: str | os.PathLike) -> None:
+        save_models(directory, self.estimators, self.residuals, self.manifest)
+
+    def with_margin(self, margin_quantile: float | None) -> DecisionModels:
+        """The same models with another safety margin (no retraining)."""
+        return DecisionModels(self.estimators, self.feature_sets, self.residuals,
+                              self.manifest, margin_quantile, self.config)
+
+    # -- prediction ------------------------------------------------------------------------
+    def features(self, positions_m: object, velocities_mps: object) -> dict[str, np.ndarray]:
+        """The feature matrices of every feature set the models read."""
+        p, v = _states(positions_m, velocities_mps)
+        return {kind: pair_features(p, v, kind) for kind in sorted(set(self.feature_sets.values()))}
+
+    def raw_outputs(self, feats: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Unclipped model outputs: ``strategy`` codes, ``p_dc`` and the four regressions."""
+        clf = self.estimators["strategy"]
+        x = feats[self.feature_sets["strategy"]]
+        proba = clf.predict_proba(x)
+        dc_col = int(np.flatnonzero(clf.classes_ == LABEL_CODES["DC"])[0])
+        out = {"strategy": np.asarray(clf.predict(x), dtype=np.int64),
+               "p_dc": proba[:, dc_col]}
+        for name in OUTPUTS[1:]:
+            out[name] = np.asarray(self.estimators[name].predict(feats[self.feature_sets[name]]),
+                                   dtype=np.float64).reshape(-1)
+        return out
+
+    def predict(self, positions_m: object, velocities_mps: object, t_col_s: object, *,
+                check_designation: bool = True) -> Prediction:
+        """Decide for N designated pairs ((N, 2, dim) states, UAV-A first; a single (2, dim)
+        pair is accepted) with predicted collision times ``t_col_s`` (N,) or scalar."""
+        p, v = _states(positions_m, velocities_mps)
+        feats = self.features(p, v)
+        n = p.shape[0]
+        if check_designation:
+            des = designate_batch(p[:, 0], v[:, 0], p[:, 1], v[:, 1])
+            if np.any(des.swapped):
+                i = int(np.flatnonzero(des.swapped)[0])
+                raise ValueError(f"positions_m: pair {i} is not in designation order "
+                                 "(UAV-A first; see trace_ocp.encounter.designate)")
+        return self.finish(self.raw_outputs(feats), v, t_col_s, n)
+
+    def finish(self, raw: Mapping[str, np.ndarray], velocities: np.ndarray, t_col_s: object,
+               n: int) -> Prediction:
+        """Margin and clipping (t2_bounds, attribute_bounds) of raw model outputs."""
+        t_col = np.broadcast_to(np.asarray(t_col_s, dtype=np.float64), (n,))
+        lo_t2, hi_t2, hi_dv = np.empty(n), np.empty(n), np.empty(n)
+        for i in range(n):
+            try:
+                lo_t2[i], hi_t2[i] = t2_bounds(float(t_col[i]), self.config)
+            except ValueError as exc:
+                raise ValueError(f"t_col_s[{i}]: {exc}") from None
+            hi_dv[i] = attribute_bounds(Strategy.SC, velocities[i], self.config)[1]
+        hi_phi = attribute_bounds(Strategy.DC, velocities[0], self.config)[1]
+        sc_t2 = np.clip(raw["sc_t2_s"], lo_t2, hi_t2)
+        dc_t2 = np.clip(raw["dc_t2_s"], lo_t2, hi_t2)
+        dv = np.clip(raw["sc_delta_v_mps"] + self.margins["sc_delta_v_mps"], 0.0, hi_dv)
+        phi = np.clip(raw["dc_phi_rad"] + self.margins["dc_phi_rad"], 0.0, hi_phi)
+        code = np.asarray(raw["strategy"], dtype=np.int64)
+        is_sc = code == LABEL_CODES["SC"]
+        return Prediction(strategy=code, t2_s=np.where(is_sc, sc_t2, dc_t2),
+                          attribute=np.where(is_sc, dv, phi), p_dc=np.asarray(raw["p_dc"]),
+                          sc_t2_s=sc_t2, sc_delta_v_mps=dv, dc_t2_s=dc_t2, dc_phi_rad=phi)

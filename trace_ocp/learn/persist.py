@@ -1,0 +1,127 @@
+"""Saved decision models: one directory, a manifest and one file per output.
+
+Layout of a model directory (format :data:`MODEL_FORMAT_VERSION`)::
+
+    manifest.json     kind, format_version, feature definition (set, version, names), the
+                      data set's data_sha256, per output: candidate, family, feature set,
+                      summary, size/cost, CV and test figures; scikit-learn version; margin;
+                      sha256 of every other file
+    <output>.pkl      the fitted scikit-learn estimator (pickle; scikit-learn-version bound)
+    residuals.npz     out-of-fold CV residuals (target − prediction) of the attribute models,
+                      from which the safety margin is taken
+
+Loading refuses, with one line naming the directory, anything that does not match this code:
+another kind or format version, a feature definition this code does not compute the same way,
+another scikit-learn minor version (pickles are not portable across them), a file whose hash
+differs from the manifest, or (when the caller gives one) another data-set hash. Pickles
+execute code when loaded: load only model directories you trust (the committed ones).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import sklearn
+from sklearn.base import BaseEstimator
+
+from trace_ocp.learn.features import FEATURE_NAMES, FEATURES_VERSION
+from trace_ocp.learn.zoo import OUTPUTS
+
+MODEL_KIND = "trace-ocp decision models"
+MODEL_FORMAT_VERSION = 1
+DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "models"
+_RESIDUALS = "residuals.npz"
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _minor(version: str) -> tuple[str, ...]:
+    return tuple(version.split(".")[:2])
+
+
+def save_models(directory: str | os.PathLike, estimators: Mapping[str, BaseEstimator],
+                residuals: Mapping[str, np.ndarray], manifest: Mapping[str, Any]) -> None:
+    """Write a model directory (layout in the module docstring); the bytes depend only on the
+    models and the manifest (no timestamps), so a reproducible training run reproduces them."""
+    directory = Path(directory)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        files: dict[str, str] = {}
+        for name in OUTPUTS:
+            path = directory / f"{name}.pkl"
+            path.write_bytes(pickle.dumps(estimators[name], protocol=5))
+            files[path.name] = _sha256(path)
+        with open(directory / _RESIDUALS, "wb") as fh:
+            np.savez(fh, **{k: np.asarray(v, dtype=np.float64) for k, v in residuals.items()})
+        files[_RESIDUALS] = _sha256(directory / _RESIDUALS)
+        full = {**manifest, "kind": MODEL_KIND, "format_version": MODEL_FORMAT_VERSION,
+                "sklearn_version": sklearn.__version__, "files": files}
+        (directory / "manifest.json").write_text(json.dumps(full, indent=1, sort_keys=True)
+                                                 + "\n")
+    except OSError as exc:
+        raise ValueError(f"--out: cannot write {directory}: {exc.strerror}") from None
+
+
+def read_manifest(directory: str | os.PathLike) -> dict[str, Any]:
+    """The manifest of a model directory, checked for kind, format, feature definition and
+    scikit-learn version (``ValueError`` with one line otherwise)."""
+    directory = Path(directory)
+    try:
+        manifest = json.loads((directory / "manifest.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"models: {directory} has no readable manifest.json ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("kind") != MODEL_KIND:
+        raise ValueError(f"models: {directory} is not a trace-ocp model directory")
+    if manifest.get("format_version") != MODEL_FORMAT_VERSION:
+        raise ValueError(f"models: {directory} has model format {manifest.get('format_version')!r}"
+                         f", this code reads {MODEL_FORMAT_VERSION}")
+    feats = manifest.get("features", {})
+    if feats.get("version") != FEATURES_VERSION:
+        raise ValueError(f"models: {directory} was trained on feature definition "
+                         f"{feats.get('version')!r}, this code computes {FEATURES_VERSION}")
+    for kind, names in feats.get("names", {}).items():
+        if tuple(names) != FEATURE_NAMES.get(kind):
+            raise ValueError(f"models: {directory} uses feature set {kind!r} with features "
+                             f"{names}, this code computes {FEATURE_NAMES.get(kind)}")
+    saved = str(manifest.get("sklearn_version"))
+    if _minor(saved) != _minor(sklearn.__version__):
+        raise ValueError(f"models: {directory} was saved with scikit-learn {saved}, this is "
+                         f"{sklearn.__version__} (retrain with `python -m trace_ocp train`)")
+    return manifest
+
+
+def load_models(directory: str | os.PathLike, *, data_sha256: str | None = None
+                ) -> tuple[dict[str, BaseEstimator], dict[str, np.ndarray], dict[str, Any]]:
+    """(estimators, residuals, manifest) of a model directory, after every check of the
+    module docstring; ``data_sha256`` (optional) must equal the manifest's."""
+    directory = Path(directory)
+    manifest = read_manifest(directory)
+    if data_sha256 is not None and manifest.get("data_sha256") != data_sha256:
+        raise ValueError(f"models: {directory} was trained on data set "
+                         f"{str(manifest.get('data_sha256'))[:12]}…, not {data_sha256[:12]}…")
+    files = manifest.get("files", {})
+    for name in [f"{o}.pkl" for o in OUTPUTS] + [_RESIDUALS]:
+        path = directory / name
+        if name not in files or not path.is_file() or _sha256(path) != files[name]:
+            raise ValueError(f"models: {path} is missing or does not match its manifest hash")
+    estimators: dict[str, BaseEstimator] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sklearn.exceptions.InconsistentVersionWarning)
+        for name in OUTPUTS:
+            est = pickle.loads((directory / f"{name}.pkl").read_bytes())
+            if not isinstance(est, BaseEstimator):
+                raise ValueError(f"models: {directory / name}.pkl is not an estimator")
+            estimators[name] = est
+    with np.load(directory / _RESIDUALS, allow_pickle=False) as data:
+        residuals = {k: data[k] for k in data.files}
+    return estimators, residuals, manifest

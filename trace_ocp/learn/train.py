@@ -1,0 +1,232 @@
+"""Training: every candidate of every output through K-fold CV, selection, refit, test figures.
+
+``python -m trace_ocp train --data FILE.npz --out DIR [--seed N]`` runs :func:`run_train`:
+
+1. load the data set (:func:`trace_ocp.dataset.load_dataset`, hash-checked); its ``split``
+   column gives the training rows (CV and refit) and the test rows (reported, never used to
+   choose);
+2. per output, K-fold CV of every candidate (:mod:`trace_ocp.learn.zoo`) on the training rows
+   (the attribute models on the rows where their strategy is feasible), selection by
+   :func:`trace_ocp.learn.selection.select`;
+3. refit of the selected candidate on all its training rows; the out-of-fold residuals of the
+   attribute models give the safety margin;
+4. test-split figures of the selected models, a manifest (:mod:`trace_ocp.learn.persist`) and
+   the CV table.
+
+Every random draw is seeded from ``--seed`` (fold split, MLP initialisation, forests, support
+subsets) and every estimator runs on one thread, so a run is reproducible bit for bit.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from trace_ocp.dataset import load_dataset
+from trace_ocp.learn.features import (
+    FEATURE_NAMES,
+    FEATURE_SETS,
+    FEATURES_VERSION,
+    dataset_pairs,
+    pair_features,
+)
+from trace_ocp.learn.models import DecisionModels
+from trace_ocp.learn.selection import (
+    CvResult,
+    confusion,
+    cross_validate,
+    fit_candidate,
+    select,
+    spec_accuracy,
+    strategy_costs,
+    unsafe_rows,
+)
+from trace_ocp.learn.zoo import (
+    BUDGET,
+    OUTPUT_STRATEGY,
+    OUTPUTS,
+    UNSAFE_COST,
+    Candidate,
+    classifier_candidates,
+    describe,
+    regressor_candidates,
+)
+
+# Default safety margin of the saved models (see trace_ocp.learn.models): the CV-residual
+# quantile added to δV and φ.
+DEFAULT_MARGIN_QUANTILE = 0.75
+DEFAULT_FOLDS = 5
+
+
+def targets(cols: Mapping[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per output: (target values, rows that train it). The classifier learns the label on
+    every row; an attribute model learns its strategy's optimum where that is feasible."""
+    out = {"strategy": (cols["label_code"], np.ones(cols["label_code"].size, dtype=bool))}
+    values = {"sc_t2_s": cols["sc_t2_s"], "sc_delta_v_mps": cols["sc_delta_v_mps"],
+              "dc_t2_s": cols["dc_t2_s"], "dc_phi_rad": np.deg2rad(cols["dc_phi_deg"])}
+    for name, y in values.items():
+        out[name] = (y, cols[f"{OUTPUT_STRATEGY[name].lower()}_feasible"].copy())
+    return out
+
+
+def _subset(cols: Mapping[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
+    return {k: v[mask] for k, v in cols.items()}
+
+
+def train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any], *,
+                 seed: int = 0, folds: int = DEFAULT_FOLDS, quick: bool = False,
+                 feature_sets: tuple[str, ...] = FEATURE_SETS,
+                 margin_quantile: float | None = DEFAULT_MARGIN_QUANTILE,
+                 progress: bool = True) -> tuple[DecisionModels, dict[str, Any]]:
+    """Select and fit the decision models on data-set columns ``cols`` (see the module
+    docstring). ``quick`` uses a three-candidate zoo per output (tests). Returns the models
+    and a report (CV table, selection, test figures)."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
+    if not isinstance(folds, int) or folds < 2:
+        raise ValueError(f"folds: must be an integer >= 2, got {folds!r}")
+    train = cols["split"] == "train"
+    test = cols["split"] == "test"
+    if train.sum() < 2 * folds:
+        raise ValueError(f"data: {int(train.sum())} training rows, need at least {2 * folds}")
+    p, v = dataset_pairs(cols)
+    feats = {k: pair_features(p, v, k) for k in feature_sets}
+    tg = targets(cols)
+    plan: list[Candidate] = classifier_candidates(feature_sets, quick)
+    for name in OUTPUTS[1:]:
+        plan += regressor_candidates(name, feature_sets, quick)
+    results: dict[str, list[CvResult]] = {o: [] for o in OUTPUTS}
+    weight_all = np.where(unsafe_rows(cols["label_code"], cols["sc_feasible"],
+                                      cols["dc_feasible"]), UNSAFE_COST, 1.0)
+    bar = tqdm(plan, desc="train", unit="model", disable=not progress)
+    for cand in bar:
+        bar.set_postfix_str(f"{cand.output}: {cand.key}")
+        y, rows = tg[cand.output]
+        rows = rows & train
+        if rows.sum() < 2 * folds:
+            raise ValueError(f"data: {int(rows.sum())} training rows for {cand.output}, need "
+                             f"at least {2 * folds}")
+        results[cand.output].append(cross_validate(
+            cand, feats[cand.feature_set][rows], y[rows], folds=folds, seed=seed,
+            weight=weight_all[rows], cols=_subset(cols, rows)))
+    bar.close()
+
+    estimators, chosen_fs, residuals, outputs = {}, {}, {}, {}
+    for name in OUTPUTS:
+        best = select(results[name])
+        y, rows = tg[name]
+        rows_tr = rows & train
+        est = fit_candidate(best.candidate, feats[best.candidate.feature_set][rows_tr],
+                            y[rows_tr], weight_all[rows_tr], seed)
+        estimators[name] = est
+        chosen_fs[name] = best.candidate.feature_set
+        summary = {"candidate": best.candidate.name, "family": best.candidate.family,
+                   "feature_set": best.candidate.feature_set,
+                   "cost_sensitive": best.candidate.weighted,
+                   "cv_score_pct": best.score, "cv_se_pct": best.se,
+                   "budget": {"n_params": BUDGET[name][0], "n_ops": BUDGET[name][1]},
+                   "model": describe(est), "n_train": int(rows_tr.sum())}
+        if name != "strategy":
+            residuals[name] = y[rows_tr] - best.oof
+            rows_te = rows & test
+            if rows_te.any():
+                pred = est.predict(feats[best.candidate.feature_set][rows_te])
+                summary["test_accuracy_pct"] = spec_accuracy(name, y[rows_te], pred)
+                summary["n_test"] = int(rows_te.sum())
+        else:
+            summary.update({k: v for k, v in best.extra.items()})
+            if test.any():
+                pred = est.predict(feats[best.candidate.feature_set][test])
+                summary["test"] = strategy_costs(np.asarray(pred, dtype=np.int64),
+                                                 _subset(cols, test))
+                summary["test"]["confusion"] = confusion(pred, cols["label_code"][test])
+        outputs[name] = summary
+    cv_table = [{k: v for k, v in r.row().items() if k != "fit_s"}
+                for name in OUTPUTS for r in results[name]]
+    used = sorted(set(chosen_fs.values()))
+    manifest = {
+        "features": {"version": FEATURES_VERSION,
+                     "names": {k: list(FEATURE_NAMES[k]) for k in used}},
+        "data_sha256": provenance.get("data_sha256"),
+        "data": {"n_rows": int(cols["id"].size), "n_train": int(train.sum()),
+                 "n_test": int(test.sum()),
+                 "config_hash": (provenance.get("campaign") or {}).get("config_hash"),
+                 "code_versions": provenance.get("code_versions")},
+        "training": {"seed": int(seed), "folds": folds, "quick": quick,
+                     "feature_sets": list(feature_sets), "unsafe_cost": UNSAFE_COST,
+                     "selection": "one-standard-error rule among admissible candidates"},
+        "outputs": outputs,
+        "cv_table": cv_table,
+        "total": {"n_params": sum(o["model"]["n_params"] for o in outputs.values()),
+                  "n_ops": sum(o["model"]["n_ops"] for o in outputs.values())},
+    }
+    models = DecisionModels(estimators, chosen_fs, residuals, manifest, margin_quantile)
+    report = {"manifest": models.manifest,
+              "fit_s": {r.candidate.output + ":" + r.candidate.key: r.fit_s
+                        for name in OUTPUTS for r in results[name]}}
+    return models, report
+
+
+def format_cv_table(manifest: Mapping[str, Any]) -> str:
+    """The CV table (one line per candidate; ``*`` marks the selection, ``x`` over budget)."""
+    lines = [f"{'output':<15} {'candidate':<30} {'features':<9} {'CV %':>7} {'±SE':>5} "
+             f"{'acc %':>6} {'unsafe':>6} {'params':>7} {'ops':>7}"]
+    for r in manifest["cv_table"]:
+        sel = manifest["outputs"][r["output"]]
+        mark = ("*" if (sel["candidate"], sel["feature_set"]) == (r["candidate"],
+                                                                   r["feature_set"])
+                else " " if r["admissible"] else "x")
+        acc = f"{r['cv_accuracy_pct']:6.2f}" if "cv_accuracy_pct" in r else f"{'':6}"
+        uns = f"{r['cv_unsafe']:6d}" if "cv_unsafe" in r else f"{'':6}"
+        lines.append(f"{r['output']:<15} {mark}{r['candidate']:<29} {r['feature_set']:<9} "
+                     f"{r['cv_score_pct']:7.2f} {r['cv_se_pct']:5.2f} {acc} {uns} "
+                     f"{r['n_params']:7d} {r['n_ops']:7d}")
+    return "\n".join(lines)
+
+
+def format_summary(manifest: Mapping[str, Any]) -> str:
+    """Selected models with their test-split figures."""
+    out = manifest["outputs"]
+    s = out["strategy"]
+    t = s.get("test", {})
+    lines = ["selected (test split):",
+             f"  strategy       {s['candidate']}@{s['feature_set']}: accuracy "
+             f"{t.get('accuracy_pct', float('nan')):.2f} %, unsafe {t.get('unsafe', '-')}, "
+             f"regret p90 {t.get('regret_p90_pp', float('nan')):.4f} pp, confusion "
+             f"{t.get('confusion')}"]
+    for name in OUTPUTS[1:]:
+        o = out[name]
+        lines.append(f"  {name:<14} {o['candidate']}@{o['feature_set']}: accuracy "
+                     f"{o.get('test_accuracy_pct', float('nan')):.2f} % "
+                     f"(CV {o['cv_score_pct']:.2f})")
+    m = manifest["margin"]
+    lines.append(f"  total {manifest['total']['n_params']} float parameters "
+                 f"({4 * manifest['total']['n_params'] / 1024:.1f} KB as float32), "
+                 f"{manifest['total']['n_ops']} operations; margin q={m['quantile']}: "
+                 f"δV +{m['sc_delta_v_mps']:.4f} m/s, φ +{np.rad2deg(m['dc_phi_rad']):.3f}°")
+    return "\n".join(lines)
+
+
+def run_train(data: str | os.PathLike, out: str | os.PathLike, *, seed: int = 0,
+              folds: int = DEFAULT_FOLDS, quick: bool = False,
+              margin_quantile: float | None = DEFAULT_MARGIN_QUANTILE,
+              progress: bool = True, log: Callable[[str], None] | None = print
+              ) -> dict[str, Any]:
+    """Train on the data set at ``data`` and save the models to ``out``; returns a JSON-ready
+    result (output directory, manifest, wall time)."""
+    t0 = time.perf_counter()
+    cols, provenance = load_dataset(data)
+    models, report = train_models(cols, provenance, seed=seed, folds=folds, quick=quick,
+                                  margin_quantile=margin_quantile, progress=progress)
+    models.manifest["data"]["file"] = Path(data).name
+    models.save(out)
+    if log is not None:
+        log(format_cv_table(models.manifest))
+    return {"out": str(out), "manifest": models.manifest,
+            "wall_s": time.perf_counter() - t0, "fit_s": report["fit_s"]}

@@ -1,0 +1,287 @@
+"""The candidate models of each output (the role of COSMOS's model pool, §3.5, Table 3).
+
+Outputs (:data:`OUTPUTS`): the strategy classifier and four regressors, SC t2, SC δV, DC t2 and
+DC φ (radians). Every candidate is a scikit-learn estimator (``__init__`` stores parameters,
+``fit`` returns ``self``) from a family the C generator evaluates exactly and cheaply: dense
+MLPs, tree ensembles, Gaussian processes on a small support set, linear models, constants.
+
+:func:`model_size` and :func:`model_cost` measure a fitted candidate: float parameters (what
+goes onboard as float32) and arithmetic operations of one evaluation. :data:`BUDGET` caps them
+per output so that the whole decision fits 128 KB of float32 parameters (32 768 numbers) and
+about 5 µs in C (≈ 20 000 operations at a few operations per ns).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.base import BaseEstimator, RegressorMixin, clone
+from sklearn.ensemble import (
+    BaggingClassifier,
+    GradientBoostingClassifier,
+    GradientBoostingRegressor,
+    RandomForestClassifier,
+)
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import ConstantKernel, DotProduct, Matern, WhiteKernel
+from sklearn.linear_model import Ridge
+from sklearn.neural_network import MLPClassifier, MLPRegressor
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import StandardScaler
+from sklearn.tree import DecisionTreeClassifier
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+OUTPUTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
+REGRESSION_OUTPUTS = OUTPUTS[1:]
+# SPEC.md §2 accuracy: 100 − MAE as % of these ranges (3 s t2, 5 m/s δV, 30° φ).
+ACCURACY_RANGE = {"sc_t2_s": 3.0, "sc_delta_v_mps": 5.0, "dc_t2_s": 3.0,
+                  "dc_phi_rad": float(np.deg2rad(30.0))}
+# Strategy each regression output belongs to (its training rows: where that strategy is
+# feasible, so the target is a true optimum).
+OUTPUT_STRATEGY = {"sc_t2_s": "SC", "sc_delta_v_mps": "SC", "dc_t2_s": "DC", "dc_phi_rad": "DC"}
+FAMILIES = ("mlp", "trees", "gp", "linear", "constant")
+# (float parameters, operations) per output; the totals are 32 768 and 20 000 (module doc).
+BUDGET = {"strategy": (16384, 8000), "sc_t2_s": (1024, 1000), "sc_delta_v_mps": (6144, 4500),
+          "dc_t2_s": (1024, 1000), "dc_phi_rad": (6144, 4500)}
+# Misclassification cost of an unsafe pick (a strategy infeasible for that encounter while the
+# other one is feasible) relative to a cheap one (both feasible: median energy cost 0.11 %).
+UNSAFE_COST = 5.0
+# Cost of one exp() in the operation count (a polynomial evaluation in C).
+EXP_OPS = 20
+
+
+class ConstantRegressor(RegressorMixin, BaseEstimator):
+    """Predicts one constant: the median of the training targets (a legitimate t2 model when
+    the optimum sits at its bound)."""
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> ConstantRegressor:
+        X, y = validate_data(self, X, y)
+        self.constant_ = float(np.median(y))
+        return self
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        check_is_fitted(self)
+        X = validate_data(self, X, reset=False)
+        return np.full(X.shape[0], self.constant_)
+
+
+class SubsetRegressor(RegressorMixin, BaseEstimator):
+    """Fits ``estimator`` on a seeded random subset of ``n_support`` training rows: the small
+    support set that keeps a Gaussian process cheap enough to evaluate onboard."""
+
+    def __init__(self, estimator: BaseEstimator | None = None, n_support: int = 256,
+                 random_state: int = 0) -> None:
+        self.estimator = estimator
+        self.n_support = n_support
+        self.random_state = random_state
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> SubsetRegressor:
+        X, y = validate_data(self, X, y)
+        if self.estimator is None or self.n_support < 1:
+            raise ValueError("n_support: must be >= 1 with an estimator")
+        rng = np.random.default_rng(self.random_state)
+        rows = np.sort(rng.permutation(X.shape[0])[:self.n_support])
+        self.estimator_ = clone(self.estimator).fit(X[rows], y[rows])
+        return self
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        check_is_fitted(self)
+        return self.estimator_.predict(X)
+
+
+def _scaled(est: BaseEstimator) -> Pipeline:
+    return Pipeline([("scale", StandardScaler()), ("model", est)])
+
+
+def _gp(kernel: str, n_features: int, seed: int, n_support: int) -> SubsetRegressor:
+    # Double precision throughout (ONNX export too); no return_std, no normalize_y (skl2onnx
+    # 1.20.0 crashes on return_std with normalize_y, and the decision needs the mean only).
+    if kernel == "matern12":
+        k = ConstantKernel(1.0) * Matern(length_scale=np.ones(n_features), nu=0.5)
+    else:
+        k = ConstantKernel(1.0) * DotProduct(sigma_0=1.0)
+    gp = GaussianProcessRegressor(k + WhiteKernel(1e-3), normalize_y=False, random_state=seed)
+    return SubsetRegressor(_scaled(gp), n_support=n_support, random_state=seed)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One candidate of one output: ``build(seed, n_features)`` gives the unfitted estimator;
+    ``weighted`` trains with the cost-sensitive sample weights (unsafe rows × UNSAFE_COST)."""
+
+    output: str
+    name: str
+    family: str
+    feature_set: str
+    build: Callable[[int, int], BaseEstimator]
+    weighted: bool = False
+
+    @property
+    def key(self) -> str:
+        return f"{self.name}@{self.feature_set}"
+
+
+def classifier_candidates(feature_sets: tuple[str, ...], quick: bool = False
+                          ) -> list[Candidate]:
+    """Strategy classifiers: the paper's bagged trees, random forests (unbounded and bounded
+    to fit the budget), gradient boosting, MLPs, and cost-sensitive variants."""
+    out: list[Candidate] = []
+
+    def add(name: str, family: str, fs: str, build: Callable[[int, int], BaseEstimator],
+            weighted: bool = False) -> None:
+        out.append(Candidate("strategy", name, family, fs, build, weighted))
+
+    for fs in feature_sets:
+        add("mlp_32x32", "mlp", fs, lambda s, f: _scaled(MLPClassifier(
+            hidden_layer_sizes=(32, 32), max_iter=1500, random_state=s)))
+        add("random_forest_small", "trees", fs, lambda s, f: RandomForestClassifier(
+            32, max_leaf_nodes=48, random_state=s, n_jobs=1))
+        if quick:
+            continue
+        add("bagged_trees", "trees", fs, lambda s, f: BaggingClassifier(
+            DecisionTreeClassifier(), n_estimators=100, random_state=s, n_jobs=1))
+        add("random_forest", "trees", fs, lambda s, f: RandomForestClassifier(
+            200, random_state=s, n_jobs=1))
+        add("gradient_boosting", "trees", fs, lambda s, f: GradientBoostingClassifier(
+            n_estimators=200, max_depth=3, random_state=s))
+        add("mlp_64x64", "mlp", fs, lambda s, f: _scaled(MLPClassifier(
+            hidden_layer_sizes=(64, 64), max_iter=1500, random_state=s)))
+        add("mlp_32x32_costsens", "mlp", fs, lambda s, f: _scaled(MLPClassifier(
+            hidden_layer_sizes=(32, 32), max_iter=1500, random_state=s)), weighted=True)
+        add("random_forest_small_costsens", "trees", fs, lambda s, f: RandomForestClassifier(
+            32, max_leaf_nodes=48, random_state=s, n_jobs=1), weighted=True)
+        add("gradient_boosting_costsens", "trees", fs, lambda s, f: GradientBoostingClassifier(
+            n_estimators=200, max_depth=3, random_state=s), weighted=True)
+    return out
+
+
+def _mlp_reg(hidden: tuple[int, ...]) -> Callable[[int, int], BaseEstimator]:
+    return lambda s, f: _scaled(MLPRegressor(hidden_layer_sizes=hidden, solver="lbfgs",
+                                             max_iter=3000, random_state=s))
+
+
+def regressor_candidates(output: str, feature_sets: tuple[str, ...], quick: bool = False
+                         ) -> list[Candidate]:
+    """Regressors of one attribute output: the paper's MLPs (3 and 20 hidden neurons),
+    Kriging (Matérn-½ and linear kernels) on a support subset, a wider MLP, gradient boosting,
+    ridge and a constant. t2 outputs get the cheap ones only (their optimum sits at the bound)."""
+    out: list[Candidate] = []
+    main = "relative" if "relative" in feature_sets else feature_sets[0]
+
+    def add(name: str, family: str, fs: str, build: Callable[[int, int], BaseEstimator]
+            ) -> None:
+        out.append(Candidate(output, name, family, fs, build))
+
+    add("constant", "constant", main, lambda s, f: ConstantRegressor())
+    add("ridge", "linear", main, lambda s, f: _scaled(Ridge(alpha=1e-3)))
+    add("mlp_3", "mlp", main, _mlp_reg((3,)))
+    if quick:
+        return out
+    if output.endswith("t2_s"):
+        add("gradient_boosting_small", "trees", main, lambda s, f: GradientBoostingRegressor(
+            n_estimators=50, max_depth=2, random_state=s))
+        return out
+    add("mlp_20", "mlp", main, _mlp_reg((20,)))
+    add("mlp_32x32", "mlp", main, _mlp_reg((32, 32)))
+    add("gradient_boosting", "trees", main, lambda s, f: GradientBoostingRegressor(
+        n_estimators=300, max_depth=3, learning_rate=0.1, random_state=s))
+    add("kriging_matern12_300", "gp", main, lambda s, f: _gp("matern12", f, s, 300))
+    add("kriging_linear_300", "gp", main, lambda s, f: _gp("linear", f, s, 300))
+    add("kriging_matern12_64", "gp", main, lambda s, f: _gp("matern12", f, s, 64))
+    for fs in feature_sets:
+        if fs != main:
+            add("mlp_20", "mlp", fs, _mlp_reg((20,)))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Size and cost of a fitted model
+# ----------------------------------------------------------------------------------------------
+
+def _steps(est: BaseEstimator) -> list[BaseEstimator]:
+    if isinstance(est, SubsetRegressor):
+        return _steps(est.estimator_)
+    if isinstance(est, Pipeline):
+        return [s for _, s in est.steps]
+    return [est]
+
+
+def _trees(est: BaseEstimator) -> list:
+    if isinstance(est, GradientBoostingClassifier | GradientBoostingRegressor):
+        return [t.tree_ for t in est.estimators_.ravel()]
+    if isinstance(est, RandomForestClassifier | BaggingClassifier):
+        return [t.tree_ for t in est.estimators_]
+    if isinstance(est, DecisionTreeClassifier):
+        return [est.tree_]
+    return []
+
+
+def _size_cost_step(step: BaseEstimator) -> tuple[int, int]:
+    if isinstance(step, StandardScaler):
+        n = int(step.n_features_in_)
+        return 2 * n, 2 * n
+    if isinstance(step, MLPClassifier | MLPRegressor):
+        w = sum(c.size for c in step.coefs_)
+        b = sum(c.size for c in step.intercepts_)
+        act = EXP_OPS if step.activation in ("logistic", "tanh") else 1
+        return int(w + b), int(2 * w + b * (1 + act))
+    if isinstance(step, GaussianProcessRegressor):
+        m, f = step.X_train_.shape
+        # Support points, dual weights, per-feature length scales, amplitude, target offset.
+        return int(m * f + m + f + 3), int(m * (3 * f + EXP_OPS + 2))
+    if isinstance(step, Ridge):
+        return int(step.coef_.size + 1), int(2 * step.coef_.size)
+    if isinstance(step, ConstantRegressor):
+        return 1, 1
+    trees = _trees(step)
+    if trees:
+        # Per node: feature, threshold, two children, value; one comparison per level walked.
+        nodes = sum(int(t.node_count) for t in trees)
+        return 5 * nodes, int(sum(3 * int(t.max_depth) for t in trees) + len(trees))
+    raise ValueError(f"model: no size rule for {type(step).__name__}")
+
+
+def model_size(est: BaseEstimator) -> int:
+    """Float parameters of a fitted candidate (each a float32 onboard)."""
+    return sum(_size_cost_step(s)[0] for s in _steps(est))
+
+
+def model_cost(est: BaseEstimator) -> int:
+    """Arithmetic operations of one evaluation of a fitted candidate (exp = EXP_OPS)."""
+    return sum(_size_cost_step(s)[1] for s in _steps(est))
+
+
+def describe(est: BaseEstimator) -> dict:
+    """A JSON summary of a fitted candidate for the manifest (kind and the numbers that
+    matter: layers, trees and nodes, support size, kernel, constant)."""
+    info: dict = {"estimator": type(est).__name__}
+    for step in _steps(est):
+        if isinstance(step, MLPClassifier | MLPRegressor):
+            info.update(kind="mlp", layers=[int(step.n_features_in_),
+                                            *map(int, step.hidden_layer_sizes),
+                                            int(step.n_outputs_)],
+                        activation=step.activation, output_activation=step.out_activation_)
+        elif isinstance(step, GaussianProcessRegressor):
+            info.update(kind="gp", n_support=int(step.X_train_.shape[0]),
+                        kernel=str(step.kernel_))
+        elif isinstance(step, Ridge):
+            info.update(kind="linear")
+        elif isinstance(step, ConstantRegressor):
+            info.update(kind="constant", constant=step.constant_)
+        elif isinstance(step, StandardScaler):
+            info["scaled"] = True
+        elif _trees(step):
+            trees = _trees(step)
+            info.update(kind="trees", estimator=type(step).__name__, n_trees=len(trees),
+                        n_nodes=sum(int(t.node_count) for t in trees),
+                        max_depth=max(int(t.max_depth) for t in trees))
+    info.update(n_params=model_size(est), n_ops=model_cost(est))
+    return info
+
+
+__all__ = ["ACCURACY_RANGE", "BUDGET", "FAMILIES", "OUTPUTS", "REGRESSION_OUTPUTS",
+           "UNSAFE_COST", "Candidate", "ConstantRegressor",
+           "SubsetRegressor", "classifier_candidates", "describe", "model_cost", "model_size",
+           "regressor_candidates"]
