@@ -89,6 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--seed", type=int, default=0, help="PSO seed")
     _add_io(solve)
     _add_campaign_parsers(sub)
+    _add_train(sub)
     return parser
 
 
@@ -224,6 +225,42 @@ def dataset_summary(result: dict) -> str:
             f"data sha256 {result['data_sha256'][:12]}")
 
 
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    train = sub.add_parser("train", help="cross-validate the candidate models on a data set, "
+                                         "select one per output and save them")
+    train.add_argument("--data", type=Path, required=True, help="data set FILE.npz or FILE.csv")
+    train.add_argument("--out", type=Path, required=True, help="model directory to write")
+    train.add_argument("--seed", type=int, default=0, help="seed of every random draw")
+    train.add_argument("--folds", type=int, default=5, help="K of the K-fold CV")
+    train.add_argument("--margin-quantile", type=_number, default=None,
+                       help="safety margin saved with the models: CV-residual quantile in "
+                            "[0, 1] (default: trace_ocp.learn.train.DEFAULT_MARGIN_QUANTILE)")
+    train.add_argument("--quick", action="store_true",
+                       help="three candidates per output (a fast check, not for release)")
+    train.add_argument("--json", type=Path, dest="json_out", help="write the manifest as JSON")
+
+
+def _cmd_train(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
+    from trace_ocp.learn.train import DEFAULT_MARGIN_QUANTILE, run_train
+
+    if args.seed < 0:
+        raise ValueError(f"--seed: must be >= 0, got {args.seed}")
+    if args.folds < 2:
+        raise ValueError(f"--folds: must be >= 2, got {args.folds}")
+    q = DEFAULT_MARGIN_QUANTILE if args.margin_quantile is None else args.margin_quantile
+    if not 0.0 <= q <= 1.0:
+        raise ValueError(f"--margin-quantile: must be in [0, 1], got {q}")
+    return run_train(args.data, args.out, seed=args.seed, folds=args.folds, quick=args.quick,
+                     margin_quantile=q, log=None)
+
+
+def _train_summary(result: dict) -> str:
+    from trace_ocp.learn.train import format_cv_table, format_summary
+
+    return (f"{format_cv_table(result['manifest'])}\n{format_summary(result['manifest'])}\n"
+            f"models {result['out']} ({result['wall_s']:.0f} s)")
+
+
 def _write_plot(fn, result: dict, config: TraceConfig, path: Path) -> None:
     try:
         fn(result, config, path)
@@ -286,7 +323,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         run, summary = {"fly": (run_fly, fly_summary),
                         "solve": (run_solve, solve_summary),
                         "campaign": (run_campaign, campaign_summary),
-                        "dataset": (run_dataset, dataset_summary)}[args.command]
+                        "dataset": (run_dataset, dataset_summary),
+                        "train": (_cmd_train, _train_summary)}[args.command]
         result = run(args)
         if args.json_out is not None:
             try:
