@@ -1,4 +1,4 @@
-"""Command line: ``python -m trace_ocp fly|solve|campaign|dataset …``.
+"""Command line: ``python -m trace_ocp fly|solve|campaign|dataset|train|decide|evaluate …``.
 
 Bad input of any kind ends with one line on stderr naming the problem and exit status 2.
 """
@@ -90,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_io(solve)
     _add_campaign_parsers(sub)
     _add_train(sub)
+    _add_decide_evaluate(sub)
     return parser
 
 
@@ -261,6 +262,159 @@ def _train_summary(result: dict) -> str:
             f"models {result['out']} ({result['wall_s']:.0f} s)")
 
 
+def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
+    decide = sub.add_parser("decide", help="the online decision (Fig. 3): each UAV decides from "
+                                           "its own view with the learned models; both "
+                                           "decisions are flown in the reference simulator")
+    decide.add_argument("--scenario", type=Path, help="scenario JSON with 2 UAVs (default: the "
+                        "built-in head-on encounter)")
+    _add_model_options(decide)
+    _add_io(decide)
+    evaluate = sub.add_parser("evaluate", help="the learned decision on the test split: "
+                                               "Tables 5-7, closed loop, reciprocity, margin "
+                                               "and noise studies")
+    evaluate.add_argument("--data", type=Path, help="data set FILE.npz or FILE.csv (default: "
+                          "the committed data set the models were trained on)")
+    _add_model_options(evaluate, policy=False)
+    evaluate.add_argument("--seed", type=int, default=0, help="first seed of the noise draws "
+                          "(three seeds from it)")
+    evaluate.add_argument("--plots", type=Path, help="directory for the PNG figures")
+    evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
+    evaluate.add_argument("--json", type=Path, dest="json_out", help="write every figure as JSON")
+
+
+def _add_model_options(parser: argparse.ArgumentParser, policy: bool = True) -> None:
+    parser.add_argument("--models", type=Path, help="model directory (default: the committed "
+                        "models, trace_ocp/learn/models)")
+    parser.add_argument("--margin-quantile", type=_number, help="safety margin as a CV-residual "
+                        "quantile in [0, 1], overriding the saved one")
+    if policy:
+        parser.add_argument("--policy", default="paper", choices=["paper", "robust"],
+                            type=str.lower, help="paper: the paper's pipeline; robust: maneuver "
+                            "whenever the paths come within d_safe, always DC (docs/learning.md)")
+
+
+def _load_models(args: argparse.Namespace, data_sha256: str | None = None):
+    from trace_ocp.learn import DecisionModels
+
+    q = args.margin_quantile
+    if q is not None and not 0.0 <= q <= 1.0:
+        raise ValueError(f"--margin-quantile: must be in [0, 1], got {q}")
+    try:
+        models = DecisionModels.load(args.models, data_sha256=data_sha256)
+    except ValueError as exc:
+        raise ValueError(f"--models: {exc}") from None
+    return models if q is None else models.with_margin(q)
+
+
+def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
+    """Both UAVs decide from their own (exact) views; both decisions flown together."""
+    from trace_ocp.decide import PAPER_POLICY, ROBUST_POLICY, decide_batch, fly_decisions
+    from trace_ocp.evaluate import reciprocity
+    from trace_ocp.flight import energy_increase_pct, inner_times_s
+    from trace_ocp.labels import Outcome
+
+    scenario = (load_scenario(args.scenario) if args.scenario is not None
+                else BUILTIN["head-on"])
+    if scenario.n_uavs != 2:
+        raise ValueError(f"uavs: the reciprocal decision takes 2 UAVs, got {scenario.n_uavs}")
+    models = _load_models(args)
+    policy = {"paper": PAPER_POLICY, "robust": ROBUST_POLICY}[args.policy]
+    p, v = scenario.positions_m, scenario.velocities_mps
+    views = [decide_batch(p[i][None], v[i][None], p[1 - i][None], v[1 - i][None], models, config,
+                          policy) for i in (0, 1)]
+    decisions = [d[0] for d in views]
+    flight, base = fly_decisions(views[0], views[1], config, record=True)
+    energy = float(flight.energy_J[0].sum())
+    base_energy = float(base.energy_J[0].sum())
+    separation = float(flight.min_separation_m[0])
+    speed = float(flight.max_speed_mps[0].max())
+    finite = bool(np.isfinite(energy) and np.isfinite(speed))
+    result: dict = {
+        "scenario": scenario.to_dict(), "policy": policy.to_dict(),
+        "models": {"dir": str(args.models) if args.models else "committed",
+                   "margin": models.manifest.get("margin")},
+        "detection": decisions[0].detection.to_dict(),
+        "roles": [d.role for d in decisions],
+        "reciprocal": bool(reciprocity(views[0], views[1])["all"][0]),
+        "uavs": [d.to_dict() for d in decisions],
+        "baseline": {"energy_J": base_energy,
+                     "min_separation_m": float(base.min_separation_m[0])},
+        "energy_J": energy if finite else None,
+        "energy_increase_pct": (float(energy_increase_pct(energy, base_energy)) if finite
+                                else None),
+        "min_separation_m": separation, "max_speed_mps": speed if finite else None,
+        "feasible": bool(finite and Outcome(energy, separation, speed).feasible(config)),
+        "collision_free": bool(separation >= config.d_col_m and finite),
+        "lost_control": bool(flight.lost_control[0].any()),
+    }
+    if decisions[0].strategy is not None and decisions[0].strategy == decisions[1].strategy:
+        result |= {"strategy": decisions[0].strategy.value, "t2_s": decisions[0].t2_s}
+    t = inner_times_s(config)
+    result["trajectory"] = {"t": flight.t_s.tolist(),
+                            "positions": [flight.positions[0, j].tolist() for j in (0, 1)],
+                            "planned_positions": [d.reference(t)[0][0].tolist() for d in views]}
+    if args.plot_out is not None:
+        from trace_ocp.plotting import plot_flight
+
+        _write_plot(plot_flight, result, config, args.plot_out)
+    return result
+
+
+def decide_summary(result: dict) -> str:
+    lines = [_detection_line(result)]
+    for k, uav in enumerate(result["uavs"]):
+        head = f"UAV {k + 1}: role {uav['role']}" + (" (tie broken)" if uav["tie_broken"] else "")
+        if uav["strategy"] is None:
+            lines.append(f"{head}, no maneuver ({uav['note']})")
+            continue
+        attr = (f"delta_v={uav['delta_v_mps']:.4f} m/s" if uav["strategy"] == "SC"
+                else f"phi={uav['phi_deg']:.4f} deg")
+        lines.append(f"{head}, {uav['strategy']} t2={uav['t2_s']:.3f} s {attr} "
+                     f"(t3={uav['t3_s']:.3f} s)")
+        lines.append("  waypoints P1..P5 (m): " + " ".join(
+            "(" + ", ".join(f"{x:.3f}" for x in wp) + ")" for wp in uav["waypoints_m"]))
+    lines.append(f"reciprocal (same strategy and attributes, complementary roles, bit for bit): "
+                 f"{result['reciprocal']}")
+    increase = _fmt(result["energy_increase_pct"], "+.3f")
+    lines.append(f"executed: min separation {result['min_separation_m']:.3f} m, energy "
+                 f"{_fmt(result['energy_J'], '.2f')} J ({increase} % vs the straight paths, "
+                 f"{result['baseline']['energy_J']:.2f} J), collision "
+                 f"free (>= d_col): {result['collision_free']}, feasible (>= d_safe, <= V_max): "
+                 f"{result['feasible']}")
+    return "\n".join(lines)
+
+
+def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
+    from trace_ocp.dataset import load_dataset
+    from trace_ocp.evaluate import run_evaluation
+    from trace_ocp.learn import DecisionModels
+
+    if args.seed < 0:
+        raise ValueError(f"--seed: must be >= 0, got {args.seed}")
+    data = args.data
+    if data is None:
+        name = DecisionModels.load(args.models).manifest.get("data", {}).get("file")
+        data = Path(__file__).resolve().parent.parent / "data" / str(name)
+        if name is None or not data.exists():
+            raise ValueError("--data: the models do not name a data set in data/; give --data")
+    try:
+        columns, provenance = load_dataset(data)
+    except ValueError as exc:
+        raise ValueError(f"--data: {exc}") from None
+    models = _load_models(args, data_sha256=provenance.get("data_sha256"))
+    result = run_evaluation(models, columns, provenance | {"file": str(data)}, config,
+                            plots=args.plots, seeds=tuple(args.seed + k for k in range(3)),
+                            progress=not args.no_progress)
+    return result
+
+
+def evaluate_summary(result: dict) -> str:
+    from trace_ocp.evaluate import evaluation_text
+
+    return evaluation_text(result)
+
+
 def _write_plot(fn, result: dict, config: TraceConfig, path: Path) -> None:
     try:
         fn(result, config, path)
@@ -324,7 +478,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "solve": (run_solve, solve_summary),
                         "campaign": (run_campaign, campaign_summary),
                         "dataset": (run_dataset, dataset_summary),
-                        "train": (_cmd_train, _train_summary)}[args.command]
+                        "train": (_cmd_train, _train_summary),
+                        "decide": (run_decide, decide_summary),
+                        "evaluate": (run_evaluate, evaluate_summary)}[args.command]
         result = run(args)
         if args.json_out is not None:
             try:
