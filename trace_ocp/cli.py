@@ -388,13 +388,13 @@ def decide_summary(result: dict) -> str:
 def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
     from trace_ocp.dataset import load_dataset
     from trace_ocp.evaluate import run_evaluation
-    from trace_ocp.learn import DecisionModels
 
     if args.seed < 0:
         raise ValueError(f"--seed: must be >= 0, got {args.seed}")
+    models = _load_models(args)
     data = args.data
     if data is None:
-        name = DecisionModels.load(args.models).manifest.get("data", {}).get("file")
+        name = models.manifest.get("data", {}).get("file")
         data = Path(__file__).resolve().parent.parent / "data" / str(name)
         if name is None or not data.exists():
             raise ValueError("--data: the models do not name a data set in data/; give --data")
@@ -402,7 +402,11 @@ def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
         columns, provenance = load_dataset(data)
     except ValueError as exc:
         raise ValueError(f"--data: {exc}") from None
-    models = _load_models(args, data_sha256=provenance.get("data_sha256"))
+    # The test split must be unseen by the models: refuse another data set.
+    if provenance.get("data_sha256") != models.manifest.get("data_sha256"):
+        raise ValueError(f"--data: {data} is not the data set the models were trained on "
+                         f"(data_sha256 {str(provenance.get('data_sha256'))[:12]} vs "
+                         f"{str(models.manifest.get('data_sha256'))[:12]})")
     result = run_evaluation(models, columns, provenance | {"file": str(data)}, config,
                             plots=args.plots, seeds=tuple(args.seed + k for k in range(3)),
                             progress=not args.no_progress)
