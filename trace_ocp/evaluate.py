@@ -667,7 +667,9 @@ def _policies() -> dict[str, Any]:
 
     return {"paper": PAPER_POLICY,
             "radius d_safe": DecisionPolicy(detection_radius_m=DEFAULT_CONFIG.d_safe_m),
-            "robust (radius d_safe, DC only)": ROBUST_POLICY}
+            "robust (radius d_safe, DC only)": ROBUST_POLICY,
+            "radius 2 d_safe, DC only": DecisionPolicy(
+                detection_radius_m=2.0 * DEFAULT_CONFIG.d_safe_m, allow_sc=False)}
 
 
 def noise_study(table: Encounters, models: DecisionModel, config: TraceConfig = DEFAULT_CONFIG,
@@ -682,14 +684,19 @@ def noise_study(table: Encounters, models: DecisionModel, config: TraceConfig = 
                 loop = closed_loop(table, models, config, sigma_position_m=level[0],
                                    sigma_velocity_mps=level[1], seed=seed, policy=policy)
                 a = agreement(loop.first, loop.second)
+                fail = ~loop.success
+                split = a["rows"]["maneuver"] | a["rows"]["strategy"]
                 per_seed.append(loop_summary(loop, config) | {
                     k: a[k] for k in ("role_conflict_pct", "maneuver_disagree_pct",
-                                      "strategy_disagree_pct", "any_discrete_disagree_pct")})
+                                      "strategy_disagree_pct", "any_discrete_disagree_pct")} | {
+                    "failures_maneuver_or_strategy_differ": int((fail & split).sum()),
+                    "failures_same_strategy": int((fail & ~split).sum())})
                 if progress is not None:
                     progress.update(1)
             keys = ("success_pct", "safe_pct", "median_energy_increase_pct", "p90_regret_pp",
                     "role_conflict_pct", "maneuver_disagree_pct", "strategy_disagree_pct",
-                    "any_discrete_disagree_pct")
+                    "any_discrete_disagree_pct", "failures_maneuver_or_strategy_differ",
+                    "failures_same_strategy")
             rows.append({"policy": name, "noise": level, "seeds": len(per_seed),
                          **{k: float(np.mean([r[k] for r in per_seed])) for k in keys},
                          "min_success_pct": float(min(r["success_pct"] for r in per_seed))})
@@ -822,12 +829,16 @@ def evaluation_text(result: dict[str, Any]) -> str:
     lines.append("  " + "; ".join(f"{r['quantile']}: {r['success_pct']:.1f}, "
                                   f"{r['safe_pct']:.1f}, {r['median_energy_increase_pct']:.4f}"
                                   for r in result["margin_sweep"]))
-    lines.append("noise (policy, sigma m & m/s: success %, >=3.0 m %, decide differently %, "
-                 "strategy differs %):")
+    lines.append("noise, mean of the seeds (policy, sigma m/m/s: success %, >=3.0 m %, median "
+                 "dE %, maneuver differs %, strategy differs %, failures where they differ / "
+                 "agree):")
     for r in result["noise"]:
         lines.append(f"  {r['policy']:32} {r['noise'][0]:.1f}/{r['noise'][1]:.1f}: "
                      f"{r['success_pct']:6.2f} {r['safe_pct']:6.2f} "
-                     f"{r['any_discrete_disagree_pct']:6.2f} {r['strategy_disagree_pct']:6.2f}")
+                     f"{r['median_energy_increase_pct']:7.4f} {r['maneuver_disagree_pct']:6.2f} "
+                     f"{r['strategy_disagree_pct']:6.2f} "
+                     f"{r['failures_maneuver_or_strategy_differ']:5.1f} / "
+                     f"{r['failures_same_strategy']:5.1f}")
     for p in result.get("plots", []):
         lines.append(f"plot: {p}")
     return "\n".join(lines)
