@@ -278,3 +278,17 @@ def test_no_maneuver_codes_are_consistent(models):
     np.testing.assert_array_equal(vel[0, 0], [3.0, 0.0, 0.0])
     np.testing.assert_array_equal(pos[0, 1], [3.0, 0.0, 0.0])
     np.testing.assert_array_equal(acc, 0.0)
+
+
+def test_decision_does_not_import_the_simulator_or_optimizers():
+    """LAYOUT.md: the decision needs config, detection, models, maneuvers and minimum snap
+    only; the simulator is imported lazily by the executed check."""
+    import subprocess
+    import sys
+
+    code = ("import sys, trace_ocp.decide, trace_ocp.learn; "
+            "bad = [m for m in sys.modules if m.startswith(('trace_ocp.quadrotor', "
+            "'trace_ocp.flight', 'trace_ocp.ocp', 'trace_ocp.pso', 'trace_ocp.campaign', "
+            "'casadi'))]; print(bad); sys.exit(bool(bad))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
