@@ -108,6 +108,10 @@ class DecisionModels:
         Mismatched format, features, data hash or scikit-learn version raise ``ValueError``."""
         directory = DEFAULT_MODEL_DIR if directory is None else directory
         estimators, residuals, manifest = load_models(directory, data_sha256=data_sha256)
+        v_max = manifest["features"].get("v_max_mps")
+        if v_max != config.v_max_mps:
+            raise ValueError(f"models: {directory} computes features with V_max {v_max} m/s, "
+                             f"the config has {config.v_max_mps} m/s")
         q = manifest.get("margin", {}).get("quantile") if margin_quantile == "saved" \
             else margin_quantile
         feature_sets = {o: manifest["outputs"][o]["feature_set"] for o in OUTPUTS}
@@ -125,7 +129,8 @@ class DecisionModels:
     def features(self, positions_m: object, velocities_mps: object) -> dict[str, np.ndarray]:
         """The feature matrices of every feature set the models read."""
         p, v = _states(positions_m, velocities_mps)
-        return {kind: pair_features(p, v, kind) for kind in sorted(set(self.feature_sets.values()))}
+        return {kind: pair_features(p, v, kind, v_max_mps=self.config.v_max_mps)
+                for kind in sorted(set(self.feature_sets.values()))}
 
     def raw_outputs(self, feats: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Unclipped model outputs: ``strategy`` codes, ``p_dc`` and the four regressions."""

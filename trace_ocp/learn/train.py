@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import load_dataset
 from trace_ocp.learn.features import (
     FEATURE_NAMES,
@@ -151,7 +152,7 @@ def train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any], 
                 for name in OUTPUTS for r in results[name]]
     used = sorted(set(chosen_fs.values()))
     manifest = {
-        "features": {"version": FEATURES_VERSION,
+        "features": {"version": FEATURES_VERSION, "v_max_mps": DEFAULT_CONFIG.v_max_mps,
                      "names": {k: list(FEATURE_NAMES[k]) for k in used}},
         "data_sha256": provenance.get("data_sha256"),
         "data": {"n_rows": int(cols["id"].size), "n_train": int(train.sum()),

@@ -140,14 +140,16 @@ def classifier_candidates(feature_sets: tuple[str, ...], quick: bool = False
             32, max_leaf_nodes=48, random_state=s, n_jobs=1))
         if quick:
             continue
+        # The paper's reference models on every feature set.
         add("bagged_trees", "trees", fs, lambda s, f: BaggingClassifier(
             DecisionTreeClassifier(), n_estimators=100, random_state=s, n_jobs=1))
         add("random_forest", "trees", fs, lambda s, f: RandomForestClassifier(
             200, random_state=s, n_jobs=1))
         add("gradient_boosting", "trees", fs, lambda s, f: GradientBoostingClassifier(
             n_estimators=200, max_depth=3, random_state=s))
-        add("mlp_64x64", "mlp", fs, lambda s, f: _scaled(MLPClassifier(
-            hidden_layer_sizes=(64, 64), max_iter=1500, random_state=s)))
+        if fs != "relative":
+            continue
+        # Cost-sensitive variants on the invariant set only (training time).
         add("mlp_32x32_costsens", "mlp", fs, lambda s, f: _scaled(MLPClassifier(
             hidden_layer_sizes=(32, 32), max_iter=1500, random_state=s)), weighted=True)
         add("random_forest_small_costsens", "trees", fs, lambda s, f: RandomForestClassifier(
@@ -157,9 +159,13 @@ def classifier_candidates(feature_sets: tuple[str, ...], quick: bool = False
     return out
 
 
-def _mlp_reg(hidden: tuple[int, ...]) -> Callable[[int, int], BaseEstimator]:
-    return lambda s, f: _scaled(MLPRegressor(hidden_layer_sizes=hidden, solver="lbfgs",
-                                             max_iter=3000, random_state=s))
+def _mlp_reg(hidden: tuple[int, ...], activation: str = "relu"
+             ) -> Callable[[int, int], BaseEstimator]:
+    # tol well below the default 1e-4: φ in radians has a squared loss of ~1e-4, where L-BFGS
+    # would stop early (CV accuracy 97.7 % instead of 99.3 % for 32 × 32).
+    return lambda s, f: _scaled(MLPRegressor(hidden_layer_sizes=hidden, activation=activation,
+                                             solver="lbfgs", max_iter=3000, tol=1e-8,
+                                             random_state=s))
 
 
 def regressor_candidates(output: str, feature_sets: tuple[str, ...], quick: bool = False
@@ -184,9 +190,10 @@ def regressor_candidates(output: str, feature_sets: tuple[str, ...], quick: bool
             n_estimators=50, max_depth=2, random_state=s))
         return out
     add("mlp_20", "mlp", main, _mlp_reg((20,)))
-    add("mlp_32x32", "mlp", main, _mlp_reg((32, 32)))
-    add("gradient_boosting", "trees", main, lambda s, f: GradientBoostingRegressor(
-        n_estimators=300, max_depth=3, learning_rate=0.1, random_state=s))
+    add("mlp_20_tanh", "mlp", main, _mlp_reg((20,), "tanh"))
+    add("mlp_32x32_tanh", "mlp", main, _mlp_reg((32, 32), "tanh"))
+    add("gradient_boosting_60", "trees", main, lambda s, f: GradientBoostingRegressor(
+        n_estimators=60, max_depth=3, learning_rate=0.2, random_state=s))
     add("kriging_matern12_300", "gp", main, lambda s, f: _gp("matern12", f, s, 300))
     add("kriging_linear_300", "gp", main, lambda s, f: _gp("linear", f, s, 300))
     add("kriging_matern12_64", "gp", main, lambda s, f: _gp("matern12", f, s, 64))

@@ -1,0 +1,127 @@
+"""The data-set format (trace_ocp.dataset): committed file, round trips, refusal of bad files."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trace_ocp import dataset
+from trace_ocp.dataset import (
+    DATASET_COLUMNS,
+    FEATURE_COLUMNS,
+    data_hash,
+    load_dataset,
+    write_dataset,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMITTED = ROOT / "data" / "trace-doe-4271-seed0.npz"
+# data_sha256 of the committed data set when it was exported by campaign/store.py, before the
+# format moved to trace_ocp/dataset.py: the move must not change a byte of the hashed content.
+COMMITTED_SHA256 = "c716be177dd608b4a5142199744453e1f6ef065b2761207b6595abc8b47fb4f4"
+
+
+@pytest.fixture(scope="module")
+def committed() -> tuple[dict, dict]:
+    return load_dataset(COMMITTED)
+
+
+def _small(committed: tuple[dict, dict], n: int = 12) -> tuple[dict, dict]:
+    cols, prov = committed
+    arrays = {c: cols[c][:n] for c in DATASET_COLUMNS}
+    prov = {**prov, "n_rows": n, "data_sha256": data_hash(arrays)}
+    return arrays, prov
+
+
+def test_committed_dataset_loads_with_its_recorded_hash(committed) -> None:
+    cols, prov = committed
+    assert prov["data_sha256"] == COMMITTED_SHA256
+    assert cols["features"].shape == (4271, 8)
+    assert np.array_equal(cols["features"][:, 0], cols[FEATURE_COLUMNS[0]])
+    assert int(np.sum(cols["split"] == "test")) == 425
+    # Independent recomputation of the hash from the raw npz arrays (no trace_ocp code).
+    with np.load(COMMITTED) as raw:
+        digest = hashlib.sha256()
+        for name in DATASET_COLUMNS:
+            a = raw[name]
+            body = ("\0".join(map(str, a)).encode() if a.dtype.kind == "U"
+                    else a.astype("<i8" if a.dtype.kind in "bi" else "<f8").tobytes())
+            digest.update(name.encode() + b"\0" + body + b"\0")
+    assert digest.hexdigest() == COMMITTED_SHA256
+
+
+def test_store_uses_the_dataset_module() -> None:
+    from trace_ocp.campaign import store
+
+    assert store.load_dataset is dataset.load_dataset
+    assert store.DATASET_COLUMNS is dataset.DATASET_COLUMNS
+    assert store.FEATURE_COLUMNS is dataset.FEATURE_COLUMNS
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_round_trip_is_exact(committed, tmp_path: Path, suffix: str) -> None:
+    arrays, prov = _small(committed)
+    out = tmp_path / f"d{suffix}"
+    write_dataset(arrays, prov, out)
+    cols, prov2 = load_dataset(out)
+    assert prov2["data_sha256"] == prov["data_sha256"]
+    for c in DATASET_COLUMNS:
+        assert np.array_equal(cols[c], arrays[c]), c
+        assert cols[c].dtype.kind == arrays[c].dtype.kind, c
+
+
+def _one_line_error(path: Path) -> str:
+    with pytest.raises(ValueError) as err:
+        load_dataset(path)
+    text = str(err.value)
+    assert "\n" not in text
+    assert str(path) in text
+    return text
+
+
+def test_truncated_and_garbage_files_are_refused(committed, tmp_path: Path) -> None:
+    arrays, prov = _small(committed)
+    good = tmp_path / "good.npz"
+    write_dataset(arrays, prov, good)
+    blob = good.read_bytes()
+    for k, cut in enumerate((10, len(blob) // 2, len(blob) - 5)):
+        bad = tmp_path / f"cut{k}.npz"
+        bad.write_bytes(blob[:cut])
+        assert "not a trace-ocp data set" in _one_line_error(bad)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"\x00garbage" * 50)
+    _one_line_error(junk)
+    _one_line_error(tmp_path / "absent.npz")
+    with pytest.raises(ValueError, match="suffix"):
+        load_dataset(tmp_path / "d.txt")
+
+
+def test_tampered_and_malformed_contents_are_refused(committed, tmp_path: Path) -> None:
+    arrays, prov = _small(committed)
+    tampered = dict(arrays, dc_phi_deg=arrays["dc_phi_deg"] + 1e-12)
+    write_dataset(tampered, prov, tmp_path / "t.npz")
+    assert "data_sha256" in _one_line_error(tmp_path / "t.npz")
+    write_dataset(arrays, {**prov, "kind": "other"}, tmp_path / "k.npz")
+    _one_line_error(tmp_path / "k.npz")
+    csv = tmp_path / "d.csv"
+    write_dataset(arrays, prov, csv)
+    lines = csv.read_text().splitlines()
+    csv.write_text("\n".join([*lines[:3], lines[3] + ",1.0", *lines[4:]]) + "\n")
+    assert "cells" in _one_line_error(csv)
+    csv.write_text("\n".join(lines[:5]) + "\n")  # fewer rows than the hash covers
+    _one_line_error(csv)
+    Path(f"{csv}.json").write_text("{not json")
+    _one_line_error(csv)
+    short = {**arrays, "id": arrays["id"][:-1]}
+    np.savez(tmp_path / "s.npz", **short, provenance=np.array([json.dumps(prov)]))
+    assert "shape" in _one_line_error(tmp_path / "s.npz")
+
+
+def test_write_refuses_bad_suffix(committed, tmp_path: Path) -> None:
+    arrays, prov = _small(committed)
+    with pytest.raises(ValueError, match="--out"):
+        write_dataset(arrays, prov, tmp_path / "d.parquet")
