@@ -667,6 +667,8 @@ def _policies() -> dict[str, Any]:
 
     return {"paper": PAPER_POLICY,
             "radius d_safe": DecisionPolicy(detection_radius_m=DEFAULT_CONFIG.d_safe_m),
+            "radius d_safe, SC only if p_dc <= 0.05": DecisionPolicy(
+                detection_radius_m=DEFAULT_CONFIG.d_safe_m, sc_max_p_dc=0.05),
             "robust (radius d_safe, DC only)": ROBUST_POLICY,
             "radius 2 d_safe, DC only": DecisionPolicy(
                 detection_radius_m=2.0 * DEFAULT_CONFIG.d_safe_m, allow_sc=False)}
@@ -833,7 +835,7 @@ def evaluation_text(result: dict[str, Any]) -> str:
                  "dE %, maneuver differs %, strategy differs %, failures where they differ / "
                  "agree):")
     for r in result["noise"]:
-        lines.append(f"  {r['policy']:32} {r['noise'][0]:.1f}/{r['noise'][1]:.1f}: "
+        lines.append(f"  {r['policy']:40} {r['noise'][0]:.1f}/{r['noise'][1]:.1f}: "
                      f"{r['success_pct']:6.2f} {r['safe_pct']:6.2f} "
                      f"{r['median_energy_increase_pct']:7.4f} {r['maneuver_disagree_pct']:6.2f} "
                      f"{r['strategy_disagree_pct']:6.2f} "
