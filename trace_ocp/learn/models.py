@@ -165,11 +165,16 @@ class DecisionModels:
         """Margin and clipping (t2_bounds, attribute_bounds) of raw model outputs."""
         t_col = np.broadcast_to(np.asarray(t_col_s, dtype=np.float64), (n,))
         lo_t2, hi_t2, hi_dv = np.empty(n), np.empty(n), np.empty(n)
-        for i in range(n):
+        # t2 bounds once per distinct t_col (a batch of DoE encounters shares one).
+        values, inverse = np.unique(t_col, return_inverse=True)
+        for k, value in enumerate(values):
             try:
-                lo_t2[i], hi_t2[i] = t2_bounds(float(t_col[i]), self.config)
+                lo, hi = t2_bounds(float(value), self.config)
             except ValueError as exc:
+                i = int(np.flatnonzero(inverse == k)[0])
                 raise ValueError(f"t_col_s[{i}]: {exc}") from None
+            lo_t2[inverse == k], hi_t2[inverse == k] = lo, hi
+        for i in range(n):
             hi_dv[i] = attribute_bounds(Strategy.SC, velocities[i], self.config)[1]
         hi_phi = attribute_bounds(Strategy.DC, velocities[0], self.config)[1]
         sc_t2 = np.clip(raw["sc_t2_s"], lo_t2, hi_t2)

@@ -21,11 +21,13 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sklearn.exceptions import ConvergenceWarning
 from tqdm import tqdm
 
 from trace_ocp.config import DEFAULT_CONFIG
@@ -86,8 +88,21 @@ def train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any], 
                  margin_quantile: float | None = DEFAULT_MARGIN_QUANTILE,
                  progress: bool = True) -> tuple[DecisionModels, dict[str, Any]]:
     """Select and fit the decision models on data-set columns ``cols`` (see the module
-    docstring). ``quick`` uses a three-candidate zoo per output (tests). Returns the models
-    and a report (CV table, selection, test figures)."""
+    docstring). ``quick`` uses a two- or three-candidate zoo per output (tests). Returns the
+    models and a report (CV table, selection, test figures)."""
+    with warnings.catch_warnings():
+        # L-BFGS and Adam stop at max_iter on some folds (tol 1e-8 is deliberately strict);
+        # the CV score, not the warning, says whether that matters.
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        return _train_models(cols, provenance, seed=seed, folds=folds, quick=quick,
+                             feature_sets=feature_sets, margin_quantile=margin_quantile,
+                             progress=progress)
+
+
+def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any], *,
+                  seed: int, folds: int, quick: bool, feature_sets: tuple[str, ...],
+                  margin_quantile: float | None, progress: bool
+                  ) -> tuple[DecisionModels, dict[str, Any]]:
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
     if not isinstance(folds, int) or folds < 2:
@@ -227,6 +242,11 @@ def run_train(data: str | os.PathLike, out: str | os.PathLike, *, seed: int = 0,
                                   margin_quantile=margin_quantile, progress=progress)
     models.manifest["data"]["file"] = Path(data).name
     models.save(out)
+    # The ONNX graphs next to the pickles (same directory, <output>.onnx), for onnxruntime
+    # and for anyone who reads the models without scikit-learn.
+    from trace_ocp.learn.onnx import export_onnx
+
+    export_onnx(models, out)
     if log is not None:
         log(format_cv_table(models.manifest))
     return {"out": str(out), "manifest": models.manifest,

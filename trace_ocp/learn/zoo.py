@@ -194,8 +194,8 @@ def regressor_candidates(output: str, feature_sets: tuple[str, ...], quick: bool
     add("mlp_32x32_tanh", "mlp", main, _mlp_reg((32, 32), "tanh"))
     add("gradient_boosting_60", "trees", main, lambda s, f: GradientBoostingRegressor(
         n_estimators=60, max_depth=3, learning_rate=0.2, random_state=s))
-    add("kriging_matern12_300", "gp", main, lambda s, f: _gp("matern12", f, s, 300))
-    add("kriging_linear_300", "gp", main, lambda s, f: _gp("linear", f, s, 300))
+    add("kriging_matern12_200", "gp", main, lambda s, f: _gp("matern12", f, s, 200))
+    add("kriging_linear_200", "gp", main, lambda s, f: _gp("linear", f, s, 200))
     add("kriging_matern12_64", "gp", main, lambda s, f: _gp("matern12", f, s, 64))
     for fs in feature_sets:
         if fs != main:
