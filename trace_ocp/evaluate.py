@@ -628,12 +628,12 @@ def plot_noise(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     decision policy."""
     plt = _plt()
     policies = list(dict.fromkeys(r["policy"] for r in rows))
-    levels = list(dict.fromkeys(r["noise"] for r in rows))
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4))
+    levels = list(dict.fromkeys(tuple(r["noise"]) for r in rows))
+    fig, axes = plt.subplots(1, 2, figsize=(15, 5.0))
     width = 0.8 / len(policies)
     x = np.arange(len(levels))
     for k, name in enumerate(policies):
-        mine = [next(r for r in rows if r["policy"] == name and r["noise"] == lv)
+        mine = [next(r for r in rows if r["policy"] == name and tuple(r["noise"]) == lv)
                 for lv in levels]
         axes[0].bar(x + k * width, [r["success_pct"] for r in mine], width, label=name)
         axes[1].bar(x + k * width, [r["any_discrete_disagree_pct"] for r in mine], width,
@@ -644,9 +644,10 @@ def plot_noise(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
                       [f"sigma {lv[0]:g} m, {lv[1]:g} m/s" for lv in levels])
         ax.set_title(title, fontsize=10)
         ax.grid(True, axis="y", alpha=0.3)
-        ax.legend(fontsize=8)
     axes[0].set_ylim(min(r["success_pct"] for r in rows) - 5, 100.5)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -662,28 +663,36 @@ MARGIN_SWEEP = (None, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.0)
 NOISE_SEEDS = (0, 1, 2)
 
 
-def _policies() -> dict[str, Any]:
+SAVED_MARGIN = "saved"
+
+
+def _policies() -> dict[str, tuple[Any, Any]]:
+    """Decision policies of the noise study: name → (policy, margin quantile or the models'
+    saved one)."""
     from trace_ocp.decide import PAPER_POLICY, ROBUST_POLICY, DecisionPolicy
 
-    return {"paper": PAPER_POLICY,
-            "radius d_safe": DecisionPolicy(detection_radius_m=DEFAULT_CONFIG.d_safe_m),
-            "radius d_safe, SC only if p_dc <= 0.05": DecisionPolicy(
-                detection_radius_m=DEFAULT_CONFIG.d_safe_m, sc_max_p_dc=0.05),
-            "robust (radius d_safe, DC only)": ROBUST_POLICY,
-            "radius 2 d_safe, DC only": DecisionPolicy(
-                detection_radius_m=2.0 * DEFAULT_CONFIG.d_safe_m, allow_sc=False)}
+    d_safe = DEFAULT_CONFIG.d_safe_m
+    wide = DecisionPolicy(detection_radius_m=2.0 * d_safe, allow_sc=False)
+    return {"paper": (PAPER_POLICY, SAVED_MARGIN),
+            "radius d_safe": (DecisionPolicy(detection_radius_m=d_safe), SAVED_MARGIN),
+            "radius d_safe, SC only if p_dc <= 0.05": (
+                DecisionPolicy(detection_radius_m=d_safe, sc_max_p_dc=0.05), SAVED_MARGIN),
+            "robust (radius d_safe, DC only)": (ROBUST_POLICY, SAVED_MARGIN),
+            "radius 2 d_safe, DC only": (wide, SAVED_MARGIN),
+            "radius 2 d_safe, DC only, margin q 0.99": (wide, 0.99)}
 
 
-def noise_study(table: Encounters, models: DecisionModel, config: TraceConfig = DEFAULT_CONFIG,
+def noise_study(table: Encounters, models: Any, config: TraceConfig = DEFAULT_CONFIG,
                 seeds: Sequence[int] = NOISE_SEEDS, progress: Any = None) -> list[dict[str, Any]]:
     """Per decision policy and noise level: disagreement and closed loop, averaged over the
     seeds (each seed draws both UAVs' noise afresh)."""
     rows = []
-    for name, policy in _policies().items():
+    for name, (policy, q) in _policies().items():
+        m = models if q == SAVED_MARGIN else models.with_margin(q)
         for level in ((0.0, 0.0), *NOISE_LEVELS):
             per_seed = []
             for seed in (seeds if level != (0.0, 0.0) else seeds[:1]):
-                loop = closed_loop(table, models, config, sigma_position_m=level[0],
+                loop = closed_loop(table, m, config, sigma_position_m=level[0],
                                    sigma_velocity_mps=level[1], seed=seed, policy=policy)
                 a = agreement(loop.first, loop.second)
                 fail = ~loop.success
