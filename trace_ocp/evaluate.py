@@ -659,7 +659,7 @@ def plot_noise(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
 # ----------------------------------------------------------------------------------------------
 
 # Safety-margin quantiles of the trade-off sweep (None: no margin).
-MARGIN_SWEEP = (None, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.0)
+MARGIN_SWEEP = (None, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.96, 0.97, 0.98, 0.99, 1.0)
 NOISE_SEEDS = (0, 1, 2)
 
 
