@@ -68,6 +68,8 @@ def _states(positions_m: object, velocities_mps: object) -> tuple[np.ndarray, np
     v = np.asarray(velocities_mps, dtype=np.float64)
     if p.ndim == 2:  # one pair
         p, v = p[None], v[None]
+    if p.ndim == 3 and p.shape[0] == 0:
+        raise ValueError("positions_m: needs at least one pair")
     return p, v
 
 

@@ -123,6 +123,14 @@ class Candidate:
         return f"{self.name}@{self.feature_set}"
 
 
+def _mlp_clf(activation: str, max_iter: int = 1500) -> Callable[[int, int], BaseEstimator]:
+    # L-BFGS rather than Adam: on this data set +1.4 points of CV accuracy for 32 × 32 and
+    # half the training time (full-batch problem of a few thousand rows).
+    return lambda s, f: _scaled(MLPClassifier(hidden_layer_sizes=(32, 32),
+                                              activation=activation, solver="lbfgs",
+                                              max_iter=max_iter, random_state=s))
+
+
 def classifier_candidates(feature_sets: tuple[str, ...], quick: bool = False
                           ) -> list[Candidate]:
     """Strategy classifiers: the paper's bagged trees, random forests (unbounded and bounded
@@ -134,8 +142,9 @@ def classifier_candidates(feature_sets: tuple[str, ...], quick: bool = False
         out.append(Candidate("strategy", name, family, fs, build, weighted))
 
     for fs in feature_sets:
-        add("mlp_32x32", "mlp", fs, lambda s, f: _scaled(MLPClassifier(
-            hidden_layer_sizes=(32, 32), max_iter=1500, random_state=s)))
+        # On the paper's features L-BFGS runs to any max_iter without a better CV score (83.9 %
+        # after 1500 iterations, 2.5 min of the training run): 400 keeps the reference cheap.
+        add("mlp_32x32", "mlp", fs, _mlp_clf("relu", 1500 if fs == "relative" else 400))
         add("random_forest_small", "trees", fs, lambda s, f: RandomForestClassifier(
             32, max_leaf_nodes=48, random_state=s, n_jobs=1))
         if quick:
@@ -149,9 +158,10 @@ def classifier_candidates(feature_sets: tuple[str, ...], quick: bool = False
             n_estimators=200, max_depth=3, random_state=s))
         if fs != "relative":
             continue
-        # Cost-sensitive variants on the invariant set only (training time).
-        add("mlp_32x32_costsens", "mlp", fs, lambda s, f: _scaled(MLPClassifier(
-            hidden_layer_sizes=(32, 32), max_iter=1500, random_state=s)), weighted=True)
+        # tanh and cost-sensitive variants on the invariant set only (training time).
+        add("mlp_32x32_tanh", "mlp", fs, _mlp_clf("tanh"))
+        add("mlp_32x32_costsens", "mlp", fs, _mlp_clf("relu"), weighted=True)
+        add("mlp_32x32_tanh_costsens", "mlp", fs, _mlp_clf("tanh"), weighted=True)
         add("random_forest_small_costsens", "trees", fs, lambda s, f: RandomForestClassifier(
             32, max_leaf_nodes=48, random_state=s, n_jobs=1), weighted=True)
         add("gradient_boosting_costsens", "trees", fs, lambda s, f: GradientBoostingClassifier(
