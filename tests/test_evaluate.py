@@ -187,6 +187,12 @@ def test_full_evaluation(columns, models, tmp_path):
     assert ref["success_pct"] >= 99.5 and ref["p90_regret_pp"] == pytest.approx(0, abs=1e-9)
     assert len(result["plots"]) == 3 and all((tmp_path / p).exists() for p in result["plots"])
     assert "closed loop" in evaluation_text(result)
+    # The committed models: the success target at the saved margin, and all four
+    # closed-loop targets at some margin of the sweep (docs/learning.md "Safety margin").
+    assert result["closed_loop"]["success_pct"] >= 99.5
+    assert any(r["success_pct"] >= 99.5 and r["safe_pct"] >= 97.0
+               and r["median_energy_increase_pct"] < 0.1 and r["p90_regret_pp"] < 0.05
+               for r in result["margin_sweep"])
 
 
 @pytest.mark.slow
