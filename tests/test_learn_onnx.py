@@ -59,6 +59,7 @@ def test_tree_ensembles_compare_float32_features_like_sklearn(data) -> None:
         assert np.array_equal(label, clf.predict(data["x_test"]))
 
 
+@pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
 def test_matern_gp_in_double_precision(data) -> None:
     gp = _gp("matern12", data["x_train"].shape[1], 0, 80).fit(data["x_train"],
                                                               data["phi_train"])

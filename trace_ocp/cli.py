@@ -237,7 +237,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
                        help="safety margin saved with the models: CV-residual quantile in "
                             "[0, 1] (default: trace_ocp.learn.train.DEFAULT_MARGIN_QUANTILE)")
     train.add_argument("--quick", action="store_true",
-                       help="three candidates per output (a fast check, not for release)")
+                       help="two or three candidates per output (a fast check, not for "
+                            "release)")
     train.add_argument("--json", type=Path, dest="json_out", help="write the manifest as JSON")
 
 

@@ -71,12 +71,15 @@ DEFAULT_FOLDS = 5
 
 def targets(cols: Mapping[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per output: (target values, rows that train it). The classifier learns the label on
-    every row; an attribute model learns its strategy's optimum where that is feasible."""
+    every row; an attribute model learns its strategy's optimum where that is feasible (and
+    finite)."""
     out = {"strategy": (cols["label_code"], np.ones(cols["label_code"].size, dtype=bool))}
     values = {"sc_t2_s": cols["sc_t2_s"], "sc_delta_v_mps": cols["sc_delta_v_mps"],
               "dc_t2_s": cols["dc_t2_s"], "dc_phi_rad": np.deg2rad(cols["dc_phi_deg"])}
     for name, y in values.items():
-        out[name] = (y, cols[f"{OUTPUT_STRATEGY[name].lower()}_feasible"].copy())
+        # A feasible row always has a finite optimum; the guard keeps a malformed export
+        # from reaching the estimators as NaN.
+        out[name] = (y, cols[f"{OUTPUT_STRATEGY[name].lower()}_feasible"] & np.isfinite(y))
     return out
 
 
