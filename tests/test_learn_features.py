@@ -11,7 +11,7 @@ import pytest
 from trace_ocp.dataset import load_dataset
 from trace_ocp.encounter import designate_batch
 from trace_ocp.learn import FEATURE_NAMES, FEATURE_SETS, DecisionModels, pair_features
-from trace_ocp.learn.features import dataset_pairs
+from trace_ocp.learn.features import PairFeatures, dataset_pairs
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data" / "trace-doe-4271-seed0.npz"
@@ -155,3 +155,24 @@ def test_identical_states_cannot_be_designated() -> None:
     x = np.array([[1.0, 2.0]])
     with pytest.raises(ValueError, match="identical"):
         designate_batch(x, x, x.copy(), x.copy())
+
+
+def test_transformer_matches_pair_features_and_fits_a_pipeline(test_pairs) -> None:
+    from sklearn.base import clone
+    from sklearn.linear_model import Ridge
+    from sklearn.pipeline import make_pipeline
+
+    p, v, _ = test_pairs
+    x8 = np.concatenate([p[:, 0], v[:, 0], p[:, 1], v[:, 1]], axis=1)
+    for kind in FEATURE_SETS:
+        t = PairFeatures(kind).fit(x8)
+        assert np.array_equal(t.transform(x8), pair_features(p, v, kind))
+        assert tuple(t.get_feature_names_out()) == FEATURE_NAMES[kind]
+    # The closing speed is nonlinear in the 8 inputs but a column of the relative set.
+    target = pair_features(p, v, "relative")[:, 7]
+    pipe = clone(make_pipeline(PairFeatures("relative"), Ridge(alpha=1e-9))).fit(x8, target)
+    np.testing.assert_allclose(pipe.predict(x8), target, atol=1e-6)
+    with pytest.raises(ValueError, match="kind"):
+        PairFeatures("polar").fit(x8)
+    with pytest.raises(ValueError, match="8 columns"):
+        PairFeatures().fit(x8[:, :5])

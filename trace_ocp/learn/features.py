@@ -41,6 +41,8 @@ n̂ = (−ê_y, ê_x) (ê rotated 90° counter-clockwise), r = P_B − P_A, w = 
 from __future__ import annotations
 
 import numpy as np
+from sklearn.base import BaseEstimator, TransformerMixin
+from sklearn.utils.validation import check_is_fitted, validate_data
 
 from trace_ocp.config import DEFAULT_CONFIG
 
@@ -112,3 +114,44 @@ def dataset_pairs(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarra
     v = np.stack([np.stack([columns["v_a_x_mps"], columns["v_a_y_mps"]], axis=1),
                   np.stack([columns["v_b_x_mps"], columns["v_b_y_mps"]], axis=1)], axis=1)
     return p, v
+
+
+def paper_to_pairs(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 8) rows [p_Ax, p_Ay, v_Ax, v_Ay, p_Bx, p_By, v_Bx, v_By] (the data set's
+    ``features``) as (N, 2, 2) positions and velocities."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 8:
+        raise ValueError(f"X: must have shape (N, 8) (the paper's inputs), got {x.shape}")
+    p = np.stack([x[:, 0:2], x[:, 4:6]], axis=1)
+    v = np.stack([x[:, 2:4], x[:, 6:8]], axis=1)
+    return p, v
+
+
+class PairFeatures(TransformerMixin, BaseEstimator):
+    """scikit-learn transformer from the paper's 8 inputs (designation order) to the feature
+    set ``kind``, so that a feature set can sit at the head of a Pipeline or a search."""
+
+    def __init__(self, kind: str = "relative", v_max_mps: float = DEFAULT_CONFIG.v_max_mps
+                 ) -> None:
+        self.kind = kind
+        self.v_max_mps = v_max_mps
+
+    def fit(self, X: np.ndarray, y: object = None) -> PairFeatures:
+        if self.kind not in FEATURE_SETS:
+            raise ValueError(f"kind: must be one of {FEATURE_SETS}, got {self.kind!r}")
+        validate_data(self, X)
+        if self.n_features_in_ != 8:
+            raise ValueError(f"X: must have 8 columns (the paper's inputs), got "
+                             f"{self.n_features_in_}")
+        self.feature_names_out_ = np.array(FEATURE_NAMES[self.kind], dtype=object)
+        return self
+
+    def transform(self, X: np.ndarray) -> np.ndarray:
+        check_is_fitted(self)
+        X = validate_data(self, X, reset=False)
+        p, v = paper_to_pairs(X)
+        return pair_features(p, v, self.kind, v_max_mps=self.v_max_mps)
+
+    def get_feature_names_out(self, input_features: object = None) -> np.ndarray:
+        check_is_fitted(self)
+        return self.feature_names_out_
