@@ -91,7 +91,8 @@ class DecisionModels:
         if missing:
             raise ValueError(f"estimators: missing outputs {missing}")
         q = self.margin_quantile
-        if q is not None and not (isinstance(q, int | float) and 0.0 <= q <= 1.0):
+        if q is not None and (isinstance(q, bool) or not isinstance(q, int | float)
+                              or not 0.0 <= q <= 1.0):
             raise ValueError(f"margin_quantile: must be None or in [0, 1], got {q!r}")
         self.margins = {}
         for name in MARGIN_OUTPUTS:
