@@ -487,7 +487,9 @@ def failures(loop: ClosedLoop, config: TraceConfig = DEFAULT_CONFIG) -> list[dic
 def loop_summary(loop: ClosedLoop, config: TraceConfig = DEFAULT_CONFIG) -> dict[str, Any]:
     """The closed-loop figures against the targets; JSON-ready."""
     n = len(loop.table)
-    safe = (loop.min_separation_m >= config.d_safe_m) & ~loop.lost_control
+    # ≥ d_safe as labels.py counts it (up to feasibility_tol_m): the data set's optima fly at
+    # d_safe to a micrometre, and a verdict must not flip on that.
+    safe = (loop.min_separation_m >= config.separation_limit_m) & ~loop.lost_control
     inc = loop.energy_increase_pct
     regret = loop.regret_pp
     finite = np.isfinite(regret)

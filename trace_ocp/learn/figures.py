@@ -96,7 +96,7 @@ def plot_residuals(models: DecisionModels, path: Path) -> Path:
         r = np.asarray(models.residuals[name]) * scale
         lo, hi = np.quantile(r, [0.005, 0.995])
         ax.hist(np.clip(r, lo, hi), bins=80, color="tab:blue", alpha=0.8)
-        for q, ls in ((0.5, ":"), (0.75, "--"), (0.9, "-."), (0.97, "-")):
+        for q, ls in ((0.5, ":"), (0.75, "--"), (0.9, "-."), (0.98, "-")):
             ax.axvline(np.quantile(r, q), color="k", ls=ls, lw=0.8, label=f"q={q}")
         ax.set_title(f"{_TITLES[name]}: out-of-fold residual", fontsize=9)
         ax.set_xlabel(f"optimum - prediction ({unit}), central 99 %")
