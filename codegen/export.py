@@ -1,0 +1,316 @@
+"""scikit-learn estimators → the C model description (trace_internal.h: ``trace_model``).
+
+Each exporter reads only the fitted attributes that scikit-learn's own ``predict`` uses and
+prepares them so that the fixed C evaluators (codegen/c/src/trace_models.c) repeat scikit-learn's
+arithmetic: MLP weights transposed to (out, in) rows, tree thresholds rounded down to float32
+(scikit-learn compares float32 inputs with float64 thresholds; for a float32 ``f``,
+``f <= t`` ⇔ ``f <= round_down_f32(t)``), classifier leaf values normalised the way
+``predict_proba`` does, Gaussian-process support vectors divided by the length scales the way the
+kernel does before its distance.
+
+Supported: Pipeline (StandardScaler + one estimator), DummyRegressor/DummyClassifier, plain
+numbers, LinearRegression/Ridge/Lasso/ElasticNet/LogisticRegression, MLPRegressor/MLPClassifier,
+DecisionTree*, RandomForest*, ExtraTrees*, Bagging* (of trees), GradientBoosting*,
+GaussianProcessRegressor (sums of [constant ×] RBF / Matern ν ∈ {0.5, 1.5, 2.5} / DotProduct /
+ConstantKernel, WhiteKernel dropped: it is zero between distinct points). Anything else raises
+``ValueError`` naming the estimator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+# Values of the C enums in trace_internal.h (trace_model_kind, trace_activation,
+# trace_decision_rule, trace_kernel_kind).
+KIND = {"constant": 0, "linear": 1, "mlp": 2, "trees": 3, "kernel": 4}
+ACTIVATION = {"identity": 0, "relu": 1, "tanh": 2, "logistic": 3}
+RULE = {"none": 0, "gt_half": 1, "gt_zero": 2, "argmax2": 3, "ge_zero": 4}
+KERNEL = {"rbf": 0, "matern05": 1, "matern15": 2, "matern25": 3, "dot": 4, "constant": 5}
+# Class codes of the data set (trace_ocp/dataset.py LABEL_CODES): SC 0, DC 1.
+SC_CODES = (0, "SC")
+DC_CODES = (1, "DC")
+MAX_FEATURES = 16  # TRACE_MAX_FEATURES
+MAX_HIDDEN = 128  # TRACE_MAX_HIDDEN
+MAX_KERNEL_TERMS = 4  # TRACE_MAX_KERNEL_TERMS
+
+
+@dataclass
+class ModelIR:
+    """One exported model: the fields of ``trace_model`` and the arrays behind its pointers."""
+
+    name: str
+    source: str  # what it was exported from, for the comment in trace_data.c
+    kind: str
+    n_in: int
+    n_out: int = 1
+    rule: str = "none"
+    class1_is_dc: int = 1
+    in_offset: np.ndarray | None = None
+    in_scale: np.ndarray | None = None
+    out_scale: float = 1.0
+    out_offset: float = 0.0
+    constant: float = 0.0
+    linear_w: np.ndarray | None = None
+    linear_b: float = 0.0
+    layers: list[dict[str, Any]] = field(default_factory=list)
+    trees: dict[str, Any] | None = None
+    kernel: dict[str, Any] | None = None
+
+    def parameter_count(self) -> int:
+        arrays = [self.in_offset, self.in_scale, self.linear_w]
+        for layer in self.layers:
+            arrays += [layer["weights"], layer["bias"]]
+        if self.trees is not None:
+            arrays += [self.trees[k] for k in ("threshold", "values")]
+        if self.kernel is not None:
+            arrays += [self.kernel["alpha"], self.kernel.get("raw_support")]
+            arrays += [t.get("support") for t in self.kernel["terms"]]
+        return int(sum(a.size for a in arrays if a is not None))
+
+
+def _name(est: Any) -> str:
+    return type(est).__name__
+
+
+def _class1_is_dc(est: Any) -> int:
+    classes = list(getattr(est, "classes_", []))
+    if len(classes) != 2:
+        raise ValueError(f"{_name(est)}: the strategy classifier must have 2 classes (SC, DC), "
+                         f"got {classes}")
+    norm = [c.item() if isinstance(c, np.generic) else c for c in classes]
+    if norm[0] in SC_CODES and norm[1] in DC_CODES:
+        return 1
+    if norm[0] in DC_CODES and norm[1] in SC_CODES:
+        return 0
+    raise ValueError(f"{_name(est)}: classes {classes} are not SC/DC (0/1)")
+
+
+def round_down_f32(threshold: np.ndarray) -> np.ndarray:
+    """Largest float32 ≤ each float64 threshold (exact float32 comparison, module docstring)."""
+    t = np.asarray(threshold, dtype=np.float64)
+    f = t.astype(np.float32)
+    above = f.astype(np.float64) > t
+    f[above] = np.nextafter(f[above], np.float32(-np.inf))
+    return f
+
+
+# ----------------------------------------------------------------------------------------------
+# Families
+# ----------------------------------------------------------------------------------------------
+
+def _mlp(est: Any, ir: ModelIR, classifier: bool) -> None:
+    layers = []
+    n = len(est.coefs_)
+    for i, (w, b) in enumerate(zip(est.coefs_, est.intercepts_, strict=True)):
+        act = est.out_activation_ if i == n - 1 else est.activation
+        if act not in ACTIVATION:
+            raise ValueError(f"{_name(est)}: activation {act!r} is not supported")
+        w = np.asarray(w, dtype=np.float64)
+        if w.shape[1] > MAX_HIDDEN and i < n - 1:
+            raise ValueError(f"{_name(est)}: layer {i} has {w.shape[1]} units > {MAX_HIDDEN}")
+        layers.append({"weights": np.ascontiguousarray(w.T), "bias": np.asarray(b, float),
+                       "activation": act})
+    if layers[-1]["weights"].shape[0] != 1:
+        raise ValueError(f"{_name(est)}: only one output is supported")
+    ir.kind = "mlp"
+    ir.layers = layers
+    if classifier:
+        if est.out_activation_ != "logistic":
+            raise ValueError(f"{_name(est)}: a binary MLP classifier has a logistic output")
+        ir.rule = "gt_half"
+
+
+def _tree_list(est: Any) -> tuple[list[Any], list[np.ndarray] | None, bool, float, Any]:
+    """(trees, feature subsets or None, average, scale, init) of a tree model."""
+    name = _name(est)
+    if name.startswith("DecisionTree"):
+        return [est], None, False, 1.0, None
+    if name.startswith(("RandomForest", "ExtraTrees")):
+        return list(est.estimators_), None, True, 1.0, None
+    if name.startswith("Bagging"):
+        trees = list(est.estimators_)
+        for t in trees:
+            if not _name(t).startswith(("DecisionTree", "ExtraTree")):
+                raise ValueError(f"{name}: only bagged trees are supported, got {_name(t)}")
+        feats = [np.asarray(f, dtype=np.int64) for f in est.estimators_features_]
+        identity = all(f.size == est.n_features_in_
+                       and np.array_equal(f, np.arange(est.n_features_in_)) for f in feats)
+        return trees, None if identity else feats, True, 1.0, None
+    if name.startswith("GradientBoosting"):
+        stages = np.asarray(est.estimators_)
+        if stages.ndim != 2 or stages.shape[1] != 1:
+            raise ValueError(f"{name}: only one output (binary or regression) is supported")
+        init = est._raw_predict_init(np.zeros((1, est.n_features_in_)))
+        return list(stages[:, 0]), None, False, float(est.learning_rate), float(init.ravel()[0])
+    raise ValueError(f"{name}: not a supported tree model")
+
+
+def _trees(est: Any, ir: ModelIR, classifier: bool) -> None:
+    trees, subsets, average, scale, init = _tree_list(est)
+    boosting = _name(est).startswith("GradientBoosting")
+    n_values = 2 if classifier and not boosting else 1
+    starts, feature, threshold, left, right, values = [], [], [], [], [], []
+    node0 = leaf0 = 0
+    for tree in trees:
+        t = tree.tree_
+        leaf = t.children_left < 0
+        leaf_index = np.cumsum(leaf) - 1 + leaf0
+        starts.append(node0)
+        feature.append(np.where(leaf, -1, t.feature))
+        threshold.append(np.where(leaf, 0.0, t.threshold))
+        left.append(np.where(leaf, leaf_index, t.children_left))
+        right.append(np.where(leaf, 0, t.children_right))
+        v = t.value[leaf]
+        if n_values == 2:
+            if t.n_classes[0] != 2:
+                raise ValueError(f"{_name(est)}: a tree saw {t.n_classes[0]} classes, need 2")
+            proba = v[:, 0, :2].astype(np.float64)
+            norm = proba.sum(axis=1)
+            norm[norm == 0.0] = 1.0
+            values.append(proba / norm[:, None])
+        else:
+            values.append(v[:, 0, :1].astype(np.float64))
+        node0 += t.node_count
+        leaf0 += int(leaf.sum())
+    if node0 > 65535 or leaf0 > 65535:
+        raise ValueError(f"{_name(est)}: {node0} nodes / {leaf0} leaves exceed 65535")
+    feat = np.concatenate(feature)
+    n_tree_in = max(len(s) for s in subsets) if subsets else ir.n_in
+    if feat.max(initial=-1) >= min(n_tree_in, 127):
+        raise ValueError(f"{_name(est)}: feature index out of range")
+    ir.kind = "trees"
+    ir.trees = {
+        "n_trees": len(trees), "n_values": n_values,
+        "tree_start": np.asarray(starts, dtype=np.int64),
+        "feature": feat.astype(np.int64),
+        "threshold": round_down_f32(np.concatenate(threshold)),
+        "left": np.concatenate(left).astype(np.int64),
+        "right": np.concatenate(right).astype(np.int64),
+        "values": np.concatenate(values).reshape(-1),
+        "tree_features": None if subsets is None else np.concatenate(subsets).astype(np.int64),
+        "n_tree_features": 0 if subsets is None else len(subsets[0]),
+        "average": int(average), "scale": scale,
+        "init": None if init is None else np.array([init]),
+    }
+    if subsets is not None and len({len(s) for s in subsets}) != 1:
+        raise ValueError(f"{_name(est)}: feature subsets of different sizes")
+    if classifier:
+        ir.rule = "ge_zero" if boosting else "argmax2"
+
+
+def _kernel_terms(kernel: Any, n_in: int) -> list[dict[str, Any]]:
+    from sklearn.gaussian_process import kernels as k
+
+    if isinstance(kernel, k.Sum):
+        return _kernel_terms(kernel.k1, n_in) + _kernel_terms(kernel.k2, n_in)
+    if isinstance(kernel, k.WhiteKernel):
+        return []  # zero between a query and the training points
+    if isinstance(kernel, k.Product):
+        for amp, base in ((kernel.k1, kernel.k2), (kernel.k2, kernel.k1)):
+            if isinstance(amp, k.ConstantKernel):
+                terms = _kernel_terms(base, n_in)
+                if len(terms) != 1:
+                    break
+                terms[0]["amplitude"] = float(amp.constant_value) * terms[0]["amplitude"]
+                return terms
+        raise ValueError(f"kernel: only constant × base products are supported, got {kernel}")
+    if isinstance(kernel, k.ConstantKernel):
+        return [{"kind": "constant", "amplitude": float(kernel.constant_value)}]
+    if isinstance(kernel, k.DotProduct):
+        return [{"kind": "dot", "amplitude": 1.0, "sigma0_sq": float(kernel.sigma_0) ** 2}]
+    if isinstance(kernel, k.RBF | k.Matern):
+        ls = np.broadcast_to(np.asarray(kernel.length_scale, dtype=np.float64), (n_in,)).copy()
+        if isinstance(kernel, k.Matern):
+            kinds = {0.5: "matern05", 1.5: "matern15", 2.5: "matern25", np.inf: "rbf"}
+            if kernel.nu not in kinds:
+                raise ValueError(f"kernel: Matern nu={kernel.nu} is not supported")
+            kind = kinds[kernel.nu]
+        else:
+            kind = "rbf"
+        return [{"kind": kind, "amplitude": 1.0, "length_scale": ls}]
+    raise ValueError(f"kernel: {type(kernel).__name__} is not supported")
+
+
+def _gp(est: Any, ir: ModelIR) -> None:
+    x_train = np.asarray(est.X_train_, dtype=np.float64)
+    terms = _kernel_terms(est.kernel_, ir.n_in)
+    if not 1 <= len(terms) <= MAX_KERNEL_TERMS:
+        raise ValueError(f"{_name(est)}: {len(terms)} kernel terms (1…{MAX_KERNEL_TERMS})")
+    for term in terms:
+        if "length_scale" in term:
+            term["support"] = x_train / term["length_scale"]
+    alpha = np.asarray(est.alpha_, dtype=np.float64)
+    if alpha.ndim == 2:
+        if alpha.shape[1] != 1:
+            raise ValueError(f"{_name(est)}: only one output is supported")
+        alpha = alpha[:, 0]
+    ir.kind = "kernel"
+    ir.kernel = {"terms": terms, "alpha": alpha,
+                 "raw_support": x_train if any(t["kind"] == "dot" for t in terms) else None}
+    ir.out_scale = float(np.ravel(est._y_train_std)[0])
+    ir.out_offset = float(np.ravel(est._y_train_mean)[0])
+
+
+# ----------------------------------------------------------------------------------------------
+# Entry point
+# ----------------------------------------------------------------------------------------------
+
+def export_model(name: str, est: Any, n_in: int, *, classifier: bool) -> ModelIR:
+    """The C description of one fitted estimator (or number) reading ``n_in`` features."""
+    if n_in > MAX_FEATURES:
+        raise ValueError(f"{name}: {n_in} features > {MAX_FEATURES}")
+    if isinstance(est, int | float | np.floating | np.integer) and not isinstance(est, bool):
+        return ModelIR(name, "constant", "constant", n_in, constant=float(est),
+                       rule="gt_half" if classifier else "none")
+    ir = ModelIR(name, _name(est), "constant", n_in)
+    steps = getattr(est, "steps", None)
+    if steps is not None:
+        *pre, (_, final) = steps
+        if len(pre) > 1:
+            raise ValueError(f"{name}: a Pipeline may hold one scaler before the estimator")
+        for _, scaler in pre:
+            if _name(scaler) != "StandardScaler":
+                raise ValueError(f"{name}: only StandardScaler is supported in a Pipeline, got "
+                                 f"{_name(scaler)}")
+            ir.in_offset = (np.asarray(scaler.mean_, float) if scaler.with_mean
+                            else np.zeros(n_in))
+            ir.in_scale = (np.asarray(scaler.scale_, float) if scaler.with_std
+                           else np.ones(n_in))
+        ir.source = " → ".join(_name(s) for _, s in steps)
+        est = final
+    fitted_in = getattr(est, "n_features_in_", n_in)
+    if fitted_in != n_in:
+        raise ValueError(f"{name}: {_name(est)} reads {fitted_in} features, expected {n_in}")
+    if classifier:
+        ir.class1_is_dc = _class1_is_dc(est)
+    cls = _name(est)
+    if cls in ("DummyRegressor", "DummyClassifier"):
+        if classifier:
+            prior = np.asarray(est.class_prior_, dtype=np.float64)
+            ir.constant, ir.rule = float(prior[1] > prior[0]), "gt_half"
+        else:
+            ir.constant = float(np.ravel(est.constant_)[0])
+    elif cls in ("LinearRegression", "Ridge", "Lasso", "ElasticNet", "LogisticRegression",
+                 "SGDRegressor", "HuberRegressor", "QuantileRegressor", "LinearSVR"):
+        coef = np.atleast_2d(np.asarray(est.coef_, dtype=np.float64))
+        if coef.shape[0] != 1:
+            raise ValueError(f"{name}: {cls} with {coef.shape[0]} outputs is not supported")
+        ir.kind, ir.linear_w = "linear", coef[0]
+        ir.linear_b = float(np.ravel(est.intercept_)[0]) if np.size(est.intercept_) else 0.0
+        if classifier:
+            ir.rule = "gt_zero"
+    elif cls in ("MLPRegressor", "MLPClassifier"):
+        _mlp(est, ir, classifier)
+    elif cls.startswith(("DecisionTree", "RandomForest", "ExtraTrees", "Bagging",
+                         "GradientBoosting")) and "Hist" not in cls:
+        _trees(est, ir, classifier)
+    elif cls == "GaussianProcessRegressor":
+        if classifier:
+            raise ValueError(f"{name}: a GaussianProcessRegressor cannot be the classifier")
+        _gp(est, ir)
+    else:
+        raise ValueError(f"{name}: {cls} is not supported by the C export")
+    return ir
