@@ -158,7 +158,8 @@ def model(ir: ModelIR) -> tuple[str, str]:
             ("raw_support", _ptr(raw)), ("alpha", f"{p}_alpha")]))
         kernel = f"&{p}_kernel"
     out.append(struct("trace_model", p, [
-        ("name", f'"{ir.name}"'), ("kind", f"{KIND[ir.kind]} /* {ir.kind} */"),
+        ("name", f'"{ir.name}"'), ("feature_kind", str(ir.feature_kind)),
+        ("kind", f"{KIND[ir.kind]} /* {ir.kind} */"),
         ("n_in", str(ir.n_in)), ("n_out", str(ir.n_out)),
         ("rule", f"{RULE[ir.rule]} /* {ir.rule} */"), ("class1_is_dc", str(ir.class1_is_dc)),
         ("in_offset", _ptr(in_off)), ("in_scale", _ptr(in_sc)),

@@ -45,6 +45,7 @@ class ModelIR:
     source: str  # what it was exported from, for the comment in trace_data.c
     kind: str
     n_in: int
+    feature_kind: int = 0
     n_out: int = 1
     rule: str = "none"
     class1_is_dc: int = 1
@@ -216,7 +217,7 @@ def _kernel_terms(kernel: Any, n_in: int) -> list[dict[str, Any]]:
                     break
                 terms[0]["amplitude"] = float(amp.constant_value) * terms[0]["amplitude"]
                 return terms
-        raise ValueError(f"kernel: only constant × base products are supported, got {kernel}")
+        raise ValueError(f"kernel: only constant * base products are supported, got {kernel}")
     if isinstance(kernel, k.ConstantKernel):
         return [{"kind": "constant", "amplitude": float(kernel.constant_value)}]
     if isinstance(kernel, k.DotProduct):
@@ -266,6 +267,10 @@ def export_model(name: str, est: Any, n_in: int, *, classifier: bool) -> ModelIR
         return ModelIR(name, "constant", "constant", n_in, constant=float(est),
                        rule="gt_half" if classifier else "none")
     ir = ModelIR(name, _name(est), "constant", n_in)
+    wrappers = []
+    while _name(est) == "SubsetRegressor":  # trace_ocp.learn.zoo: fitted on a row subset
+        wrappers.append(_name(est))
+        est = est.estimator_
     steps = getattr(est, "steps", None)
     if steps is not None:
         *pre, (_, final) = steps
@@ -281,13 +286,17 @@ def export_model(name: str, est: Any, n_in: int, *, classifier: bool) -> ModelIR
                            else np.ones(n_in))
         ir.source = " → ".join(_name(s) for _, s in steps)
         est = final
+    if wrappers:
+        ir.source = " → ".join([*wrappers, ir.source])
     fitted_in = getattr(est, "n_features_in_", n_in)
     if fitted_in != n_in:
         raise ValueError(f"{name}: {_name(est)} reads {fitted_in} features, expected {n_in}")
     if classifier:
         ir.class1_is_dc = _class1_is_dc(est)
     cls = _name(est)
-    if cls in ("DummyRegressor", "DummyClassifier"):
+    if cls == "ConstantRegressor":  # trace_ocp.learn.zoo
+        ir.constant = float(est.constant_)
+    elif cls in ("DummyRegressor", "DummyClassifier"):
         if classifier:
             prior = np.asarray(est.class_prior_, dtype=np.float64)
             ir.constant, ir.rule = float(prior[1] > prior[0]), "gt_half"

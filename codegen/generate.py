@@ -15,6 +15,7 @@ hash and the models' hash, and no timestamp, so the directory regenerates byte f
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,56 +36,77 @@ FIXED_FILES = ("CMakeLists.txt", "Makefile", "examples/main.c", "include/trace.h
 DATA_FILE = "src/trace_data.c"
 # Feature maps of trace_models.c (trace__features) and their sizes (learn/features.py).
 FEATURE_KINDS = {"paper": (0, 8), "relative": (1, 9)}
-MODEL_SLOTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi")
+MODEL_SLOTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
 # Relative residual accepted from the scaled minimum-snap solve: minsnap.RESIDUAL_TOL (~5e6
-# epsilons) in the double build; in the float build ~800 float epsilons (measured residuals are
-# below 1e-6, docs/onboard.md).
+# epsilons) in the double build; in the float build ~800 float epsilons (measured residuals,
+# docs/onboard.md).
 RESIDUAL_TOL_DOUBLE = 1e-9
 RESIDUAL_TOL_FLOAT = 1e-4
 
 
 @dataclass
 class DecisionSpec:
-    """What the generator needs to know about the committed decision models.
+    """What the generator needs to know about the decision models.
 
-    ``models`` maps each slot of :data:`MODEL_SLOTS` to a fitted estimator or a number.
-    ``dc_phi_unit`` is the unit of the ``dc_phi`` model's output ('rad' or 'deg'); margins are
-    added to the raw predictions (δV in m/s, φ in that unit) before clipping to the bounds.
+    ``models`` maps each slot of :data:`MODEL_SLOTS` to a fitted estimator or a number, and
+    ``feature_sets`` each slot to the feature set it reads ('paper' or 'relative'). Margins
+    (SI: m/s, rad) are added to the raw δV and φ predictions before clipping, as
+    :meth:`trace_ocp.learn.DecisionModels.finish` does. ``policy`` holds the fields of
+    :class:`trace_ocp.decide.DecisionPolicy` (None: the paper's policy).
     """
 
-    feature_kind: str
     models: dict[str, Any]
+    feature_sets: dict[str, str]
     format_version: int
     dataset_sha256: str
     models_sha256: str
     source: str
-    dc_phi_unit: str = "rad"
     sc_delta_v_margin_mps: float = 0.0
-    dc_phi_margin: float = 0.0
+    dc_phi_margin_rad: float = 0.0
+    policy: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        if self.feature_kind not in FEATURE_KINDS:
-            raise ValueError(f"feature_kind: must be one of {sorted(FEATURE_KINDS)}, got "
-                             f"{self.feature_kind!r}")
-        missing = [s for s in MODEL_SLOTS if s not in self.models]
+        missing = [s for s in MODEL_SLOTS if s not in self.models or s not in self.feature_sets]
         if missing:
             raise ValueError(f"models: missing {missing}")
-        if self.dc_phi_unit not in ("rad", "deg"):
-            raise ValueError(f"dc_phi_unit: must be 'rad' or 'deg', got {self.dc_phi_unit!r}")
+        for slot, kind in self.feature_sets.items():
+            if kind not in FEATURE_KINDS:
+                raise ValueError(f"feature_sets: {slot} reads {kind!r}, the C library computes "
+                                 f"{sorted(FEATURE_KINDS)}")
+
+    @classmethod
+    def from_models(cls, models: Any, source: str, policy: Any = None) -> DecisionSpec:
+        """From a :class:`trace_ocp.learn.DecisionModels` (the committed ones: ``load()``)."""
+        manifest = models.manifest
+        digest = hashlib.sha256(json.dumps({k: v for k, v in manifest.items()
+                                            if k != "margin"}, sort_keys=True).encode())
+        return cls(models=dict(models.estimators), feature_sets=dict(models.feature_sets),
+                   format_version=int(manifest["format_version"]),
+                   dataset_sha256=str(manifest["data_sha256"]),
+                   models_sha256=digest.hexdigest(), source=source,
+                   sc_delta_v_margin_mps=float(models.margins["sc_delta_v_mps"]),
+                   dc_phi_margin_rad=float(models.margins["dc_phi_rad"]),
+                   policy=None if policy is None else policy.to_dict(),
+                   notes=[f"Safety margin: quantile {manifest['margin']['quantile']} of the CV "
+                          "residuals (learn/models.py)."])
 
 
 def export_spec(spec: DecisionSpec) -> list[ModelIR]:
-    n_in = FEATURE_KINDS[spec.feature_kind][1]
-    return [export_model(slot, spec.models[slot], n_in, classifier=slot == "strategy")
-            for slot in MODEL_SLOTS]
+    irs = []
+    for slot in MODEL_SLOTS:
+        kind_id, n_in = FEATURE_KINDS[spec.feature_sets[slot]]
+        ir = export_model(slot, spec.models[slot], n_in, classifier=slot == "strategy")
+        ir.feature_kind = kind_id
+        ir.source += f" on the {spec.feature_sets[slot]!r} features"
+        irs.append(ir)
+    return irs
 
 
 def params_c(config: TraceConfig) -> str:
     fields = [
         ("d_col_m", real(config.d_col_m)),
-        ("detection_threshold_m (d_col (1 + encounter.DETECTION_REL_TOL))",
-         real(config.d_col_m * (1.0 + DETECTION_REL_TOL))),
+        ("detection_rel_tol (encounter.DETECTION_REL_TOL)", real(DETECTION_REL_TOL)),
         ("horizon_s", real(config.horizon_s)),
         ("v_max_mps", real(config.v_max_mps)),
         ("mu", real(config.mu)),
@@ -97,15 +119,29 @@ def params_c(config: TraceConfig) -> str:
                   comment="TraceConfig (SPEC.md 1): the fixed parameters the decision uses")
 
 
+def policy_c(policy: dict[str, Any] | None, config: TraceConfig) -> str:
+    p = {"detection_radius_m": None, "sc_min_speed_gap_mps": 0.0, "sc_max_p_dc": None,
+         "allow_sc": True, **(policy or {})}
+    radius = config.d_col_m if p["detection_radius_m"] is None else p["detection_radius_m"]
+    if radius < config.d_col_m:
+        raise ValueError(f"policy: detection_radius_m {radius} < d_col {config.d_col_m}")
+    inner = [("detection_radius_m", real(radius)),
+             ("sc_min_speed_gap_mps", real(p["sc_min_speed_gap_mps"])),
+             ("sc_max_p_dc (2: no rule)", real(2.0 if p["sc_max_p_dc"] is None
+                                              else p["sc_max_p_dc"])),
+             ("allow_sc", str(int(bool(p["allow_sc"]))))]
+    return "{" + ", ".join(f"{v} /* {k} */" for k, v in inner) + "}"
+
+
 def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG) -> str:
     """The text of trace_data.c."""
     irs = export_spec(spec)
-    kind_id, n_features = FEATURE_KINDS[spec.feature_kind]
+    kinds = sorted({spec.feature_sets[s] for s in MODEL_SLOTS})
     lines = [
         "/*",
         " * trace_data.c - GENERATED by `python -m codegen`; do not edit (docs/onboard.md).",
         f" * Models: {spec.source}",
-        f" * Model format version {spec.format_version}; feature kind \"{spec.feature_kind}\".",
+        f" * Model format version {spec.format_version}; feature sets {', '.join(kinds)}.",
         f" * Data set sha256 {spec.dataset_sha256}",
         f" * Models sha256   {spec.models_sha256}",
     ]
@@ -127,19 +163,16 @@ def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG) -> str:
         text, name = model(ir)
         lines += [text]
         names[ir.name] = name
-    phi_to_rad = 1.0 if spec.dc_phi_unit == "rad" else float(np.pi / 180.0)
     lines.append(struct("trace_decision_models", "trace_default_models", [
         ("format_version", str(int(spec.format_version))),
         ("dataset_sha256", f'"{spec.dataset_sha256}"'),
         ("models_sha256", f'"{spec.models_sha256}"'),
-        ("feature_kind_name", f'"{spec.feature_kind}"'),
-        ("feature_kind", str(kind_id)),
-        ("n_features", str(n_features)),
+        ("feature_kind_name", f'"{",".join(kinds)}"'),
         *[(slot, f"&{names[slot]}") for slot in MODEL_SLOTS],
-        (f"dc_phi_to_rad ({spec.dc_phi_unit})", real(phi_to_rad)),
         ("sc_delta_v_margin_mps", real(spec.sc_delta_v_margin_mps)),
-        (f"dc_phi_margin ({spec.dc_phi_unit})", real(spec.dc_phi_margin)),
-    ], static=False, comment="the decision: feature map and the five models"))
+        ("dc_phi_margin_rad", real(spec.dc_phi_margin_rad)),
+        ("policy (decide.DecisionPolicy)", policy_c(spec.policy, config)),
+    ], static=False, comment="the decision: the five models, margins and policy"))
     return "\n".join(lines)
 
 

@@ -32,6 +32,7 @@ N_KNOTS, N_SEGMENTS, N_COEF, MAX_DIM = 5, 4, 8, 3  # trace.h
 STATUS = {0: "TRACE_OK", 1: "TRACE_NO_TIME", -1: "TRACE_ERR_NULL", -2: "TRACE_ERR_BUFFER",
           -3: "TRACE_ERR_DIM", -4: "TRACE_ERR_NONFINITE", -5: "TRACE_ERR_SPEED",
           -6: "TRACE_ERR_COINCIDENT", -7: "TRACE_ERR_NUMERIC"}
+STATUS_OK, STATUS_NO_TIME = 0, 1
 STRATEGY_NONE, STRATEGY_SC, STRATEGY_DC = -1, 0, 1  # enum trace_strategy (= dataset codes)
 # -O2 and no fused multiply-add: the double build then repeats numpy's arithmetic.
 CFLAGS = ("-O2", "-std=c99", "-ffp-contract=off", "-fPIC", "-shared")

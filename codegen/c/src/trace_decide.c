@@ -46,32 +46,57 @@ static trace_real speed(const trace_real *s, int dim)
     return T_SQRT(q);
 }
 
-/* The learned decision on the designated pair (learn.DecisionModels.predict). */
+/* The learned decision on the designated pair: learn.DecisionModels.predict (features, the
+ * five models, margins, clipping to the bounds) and DecisionPolicy.prefer_dc. */
 static int predict(const trace_decision_models *m, const trace_params *prm,
                    const trace_real *sa, const trace_real *sb, int dim, trace_real t2_lo,
                    trace_real t2_hi, int *strategy, trace_real *t2, trace_real *attribute)
 {
-    trace_real x[TRACE_MAX_FEATURES], y[2];
-    int status = trace__features(m, sa, sb, dim, x);
-    if (status != TRACE_OK) {
-        return status;
+    const trace_model *all[5];
+    trace_real x[TRACE_N_FEATURE_KINDS][TRACE_MAX_FEATURES], y[2], p_dc = TR(0.0);
+    trace_real v_a = speed(sa, dim), v_b = speed(sb, dim);
+    const trace_policy *policy = &m->policy;
+    int have[TRACE_N_FEATURE_KINDS] = {0, 0}, k, switch_dc;
+    all[0] = m->strategy;
+    all[1] = m->sc_t2_s;
+    all[2] = m->sc_delta_v_mps;
+    all[3] = m->dc_t2_s;
+    all[4] = m->dc_phi_rad;
+    for (k = 0; k < 5; ++k) { /* every feature set in use, as DecisionModels.features */
+        int kind = all[k]->feature_kind;
+        if (!have[kind]) {
+            int status = trace__features(kind, sa, sb, dim, x[kind]);
+            if (status != TRACE_OK) {
+                return status;
+            }
+            have[kind] = 1;
+        }
     }
-    *strategy = trace__model_class(m->strategy, x) ? TRACE_STRATEGY_DC : TRACE_STRATEGY_SC;
+    *strategy = trace__model_class(m->strategy, x[m->strategy->feature_kind], &p_dc)
+                    ? TRACE_STRATEGY_DC : TRACE_STRATEGY_SC;
+    switch_dc = !policy->allow_sc;
+    if (policy->sc_min_speed_gap_mps > TR(0.0)) {
+        switch_dc = switch_dc || T_FABS(v_a - v_b) < policy->sc_min_speed_gap_mps;
+    }
+    if (policy->sc_max_p_dc <= TR(1.0)) {
+        switch_dc = switch_dc || p_dc > policy->sc_max_p_dc;
+    }
+    if (*strategy == TRACE_STRATEGY_SC && switch_dc) {
+        *strategy = TRACE_STRATEGY_DC;
+    }
     if (*strategy == TRACE_STRATEGY_SC) {
-        trace_real v_a = speed(sa, dim), v_b = speed(sb, dim);
         trace_real lo = v_a < v_b ? v_a : v_b, hi = v_a > v_b ? v_a : v_b;
         trace_real dv_max = lo < prm->v_max_mps - hi ? lo : prm->v_max_mps - hi;
-        trace__model_eval(m->sc_t2_s, x, y);
+        trace__model_eval(m->sc_t2_s, x[m->sc_t2_s->feature_kind], y);
         *t2 = y[0];
-        trace__model_eval(m->sc_delta_v_mps, x, y);
+        trace__model_eval(m->sc_delta_v_mps, x[m->sc_delta_v_mps->feature_kind], y);
         *attribute = clip(y[0] + m->sc_delta_v_margin_mps, TR(0.0),
                           dv_max > TR(0.0) ? dv_max : TR(0.0));
     } else {
-        trace__model_eval(m->dc_t2_s, x, y);
+        trace__model_eval(m->dc_t2_s, x[m->dc_t2_s->feature_kind], y);
         *t2 = y[0];
-        trace__model_eval(m->dc_phi, x, y);
-        *attribute = clip((y[0] + m->dc_phi_margin) * m->dc_phi_to_rad, TR(0.0),
-                          prm->phi_max_rad);
+        trace__model_eval(m->dc_phi_rad, x[m->dc_phi_rad->feature_kind], y);
+        *attribute = clip(y[0] + m->dc_phi_margin_rad, TR(0.0), prm->phi_max_rad);
     }
     *t2 = clip(*t2, t2_lo, t2_hi);
     return TRACE_OK;
@@ -109,8 +134,8 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     const trace_real *sa, *sb, *own;
     trace_real t2_lo = TR(0.0), t2_hi = TR(0.0), v23[TRACE_MAX_DIM] = {0, 0, 0};
     trace_real *t;
-    int dim = 0, status, a_index, tie = 0, strategy = TRACE_STRATEGY_NONE, k;
-    trace_real t2 = TR(0.0), attribute = TR(0.0), signed_attribute;
+    int dim = 0, status, a_index, tie = 0, strategy = TRACE_STRATEGY_NONE, k, trigger;
+    trace_real t2 = TR(0.0), attribute = TR(0.0), signed_attribute, t3;
     if (out == NULL) {
         return TRACE_ERR_NULL;
     }
@@ -134,10 +159,22 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     sa = a_index == 0 ? own_state : other_state;
     sb = a_index == 0 ? other_state : own_state;
     trace__detect(sa, sb, dim, prm, &out->detection);
-    if (!out->detection.conflict) {
+    trigger = out->detection.conflict;
+    t3 = out->detection.t_col_s;
+    if (models->policy.detection_radius_m > prm->d_col_m) {
+        /* DecisionPolicy.detection_radius_m: maneuver when the paths come within the radius;
+         * t3 is t_col where they come within d_col, else the time of closest approach. */
+        trace_params wide = *prm;
+        trace_detection near_miss;
+        wide.d_col_m = models->policy.detection_radius_m;
+        trace__detect(sa, sb, dim, &wide, &near_miss);
+        trigger = near_miss.conflict;
+        t3 = out->detection.conflict ? out->detection.t_col_s : out->detection.t_min_s;
+    }
+    if (!trigger) {
         return TRACE_OK;
     }
-    if (!t2_bounds(out->detection.t_col_s, prm, &t2_lo, &t2_hi)) {
+    if (!t2_bounds(t3, prm, &t2_lo, &t2_hi)) {
         return TRACE_NO_TIME;
     }
     status = predict(models, prm, sa, sb, dim, t2_lo, t2_hi, &strategy, &t2, &attribute);
@@ -157,7 +194,7 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     t = out->knot_times_s;
     t[0] = TR(0.0);
     t[1] = t2;
-    t[2] = out->detection.t_col_s;
+    t[2] = t3;
     t[3] = TR(2.0) * t[2] - t2;
     t[4] = prm->horizon_s;
     maneuver_velocity(strategy, signed_attribute, own + dim, dim, v23);

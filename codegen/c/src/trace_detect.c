@@ -62,7 +62,7 @@ void trace__detect(const trace_real *a, const trace_real *b, int dim, const trac
                    trace_detection *out)
 {
     trace_real r[3] = {0, 0, 0}, w[3] = {0, 0, 0}, rm[3] = {0, 0, 0};
-    trace_real aa, rw, t_min, d_min, r_norm, thr = prm->detection_threshold_m;
+    trace_real aa, rw, t_min, d_min, r_norm, thr = prm->d_col_m * (TR(1.0) + prm->detection_rel_tol);
     trace_real d_col = prm->d_col_m;
     int k, inside, collision;
     for (k = 0; k < dim; ++k) {

@@ -43,7 +43,8 @@
 /* Fixed parameters (TraceConfig, SPEC.md 1) and numerical tolerances, from trace_data.c. */
 typedef struct {
     trace_real d_col_m;            /* collision threshold */
-    trace_real detection_threshold_m; /* d_col (1 + DETECTION_REL_TOL) */
+    trace_real detection_rel_tol;  /* encounter.DETECTION_REL_TOL: collision if d_min <= d_col
+                                      (1 + tol) */
     trace_real horizon_s;          /* t_H = t5 */
     trace_real v_max_mps;
     trace_real mu;                 /* decision-time factor: t2 <= mu t_col */
@@ -137,6 +138,7 @@ typedef struct {
 
 typedef struct {
     const char *name;              /* e.g. "strategy", "sc_t2_s" */
+    int feature_kind;              /* which feature map it reads (trace_features.c) */
     int kind;                      /* trace_model_kind */
     int n_in, n_out, rule;
     int class1_is_dc;              /* classifier: 1 if class index 1 is DC, 0 if it is SC */
@@ -155,22 +157,28 @@ typedef struct {
 
 enum { TRACE_MAX_FEATURES = 16, TRACE_MAX_HIDDEN = 128, TRACE_MAX_KERNEL_TERMS = 4 };
 
+/* The rules around the models (trace_ocp/decide.py: DecisionPolicy). */
+typedef struct {
+    trace_real detection_radius_m; /* maneuver when d_min <= this; d_col: the paper (eq. 4) */
+    trace_real sc_min_speed_gap_mps; /* SC only when the speeds differ by at least this */
+    trace_real sc_max_p_dc;        /* SC only when p(DC) <= this; > 1: no such rule */
+    int allow_sc;                  /* 0: always DC */
+} trace_policy;
+
 /* The decision's models and how they are wired (trace_data.c). */
 typedef struct {
     int format_version;
     const char *dataset_sha256;
     const char *models_sha256;
-    const char *feature_kind_name;
-    int feature_kind;              /* trace_features.c: which feature map */
-    int n_features;
-    const trace_model *strategy;   /* classifier: class 0 SC, class 1 DC */
+    const char *feature_kind_name; /* feature sets read, e.g. "relative" */
+    const trace_model *strategy;   /* classifier: SC or DC */
     const trace_model *sc_t2_s;
     const trace_model *sc_delta_v_mps;
     const trace_model *dc_t2_s;
-    const trace_model *dc_phi;     /* output in the unit below */
-    trace_real dc_phi_to_rad;      /* 1 if the model predicts radians, pi/180 for degrees */
+    const trace_model *dc_phi_rad;
     trace_real sc_delta_v_margin_mps; /* safety margins added before clipping */
-    trace_real dc_phi_margin;      /* in the model's unit */
+    trace_real dc_phi_margin_rad;
+    trace_policy policy;
 } trace_decision_models;
 
 extern const trace_params trace_default_params;
@@ -185,10 +193,12 @@ void trace__detect(const trace_real *a, const trace_real *b, int dim, const trac
 /* 0 if the first state is UAV-A, 1 if the second is; *tie set when the state order decided. */
 int trace__designate(const trace_real *s1, const trace_real *s2, int dim, int *tie);
 int trace__faster(const trace_real *s1, const trace_real *s2, int dim);
-int trace__features(const trace_decision_models *m, const trace_real *sa, const trace_real *sb,
-                    int dim, trace_real *out);
+enum { TRACE_FEATURES_PAPER = 0, TRACE_FEATURES_RELATIVE = 1, TRACE_N_FEATURE_KINDS = 2 };
+int trace__features(int kind, const trace_real *sa, const trace_real *sb, int dim,
+                    trace_real *out);
 void trace__model_eval(const trace_model *m, const trace_real *x, trace_real *y);
-int trace__model_class(const trace_model *m, const trace_real *x);
+/* 1 for DC, 0 for SC; *p_dc the classifier's probability of DC (predict_proba). */
+int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_dc);
 int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim,
                    const trace_real *v_start, const trace_real *v_end, trace_real residual_tol,
                    trace_real *coefficients, trace_real *residual);

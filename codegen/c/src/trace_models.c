@@ -5,16 +5,14 @@
  */
 #include "trace_internal.h"
 
-enum { FEATURES_PAPER = 0, FEATURES_RELATIVE = 1 };
-
 /* learn.features.pair_features for one designated pair (UAV-A first); horizontal components
  * only. Same operations in the same order as the numpy code, no fused multiply-add. */
-int trace__features(const trace_decision_models *m, const trace_real *sa, const trace_real *sb,
-                    int dim, trace_real *out)
+int trace__features(int kind, const trace_real *sa, const trace_real *sb, int dim,
+                    trace_real *out)
 {
     trace_real pax = sa[0], pay = sa[1], vax = sa[dim], vay = sa[dim + 1];
     trace_real pbx = sb[0], pby = sb[1], vbx = sb[dim], vby = sb[dim + 1];
-    if (m->feature_kind == FEATURES_PAPER) {
+    if (kind == TRACE_FEATURES_PAPER) {
         out[0] = pax;
         out[1] = pay;
         out[2] = vax;
@@ -223,24 +221,34 @@ void trace__model_eval(const trace_model *m, const trace_real *x_raw, trace_real
     }
 }
 
-int trace__model_class(const trace_model *m, const trace_real *x)
+static trace_real expit(trace_real x)
 {
-    trace_real y[2] = {TR(0.0), TR(0.0)};
+    return activate(TRACE_ACT_LOGISTIC, x);
+}
+
+int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_dc)
+{
+    trace_real y[2] = {TR(0.0), TR(0.0)}, p1;
     int index1;
     trace__model_eval(m, x, y);
     switch (m->rule) {
     case TRACE_RULE_GT_ZERO:
         index1 = y[0] > TR(0.0);
+        p1 = expit(y[0]);
         break;
     case TRACE_RULE_GE_ZERO:
         index1 = y[0] >= TR(0.0);
+        p1 = expit(y[0]);
         break;
     case TRACE_RULE_ARGMAX2:
         index1 = y[1] > y[0];
+        p1 = y[1];
         break;
     default: /* TRACE_RULE_GT_HALF */
         index1 = y[0] > TR(0.5);
+        p1 = y[0];
         break;
     }
+    *p_dc = m->class1_is_dc ? p1 : (m->rule == TRACE_RULE_ARGMAX2 ? y[0] : TR(1.0) - p1);
     return m->class1_is_dc ? index1 : !index1;
 }

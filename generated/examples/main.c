@@ -1,0 +1,60 @@
+/*
+ * main.c - example: two UAVs on a head-on course each decide on their own.
+ *
+ * Build and run (from generated/):  make example && ./build/example
+ * Each UAV calls trace_decide with its own state first; the decisions agree (same strategy,
+ * t2 and attribute) and the roles are complementary, without any message exchanged.
+ */
+#include <stdio.h>
+
+#include "trace.h"
+
+static void print_decision(const char *who, int status, const trace_decision *d)
+{
+    int i;
+    printf("%s: status %s, conflict %d, t_col %.3f s, t_min %.3f s, d_min %.3f m\n", who,
+           trace_status_name(status), d->detection.conflict, (double)d->detection.t_col_s,
+           (double)d->detection.t_min_s, (double)d->detection.d_min_m);
+    if (!d->decided) {
+        return;
+    }
+    printf("  role %c, strategy %s, t2 %.4f s, attribute %.6f (own %.6f)\n",
+           d->role == TRACE_ROLE_A ? 'A' : 'B', d->strategy == TRACE_STRATEGY_SC ? "SC" : "DC",
+           (double)d->t2_s, (double)d->attribute, (double)d->own_attribute);
+    for (i = 0; i < TRACE_N_KNOTS; ++i) {
+        printf("  t %6.3f s  waypoint (%8.3f, %8.3f)\n", (double)d->knot_times_s[i],
+               (double)d->waypoints_m[i][0], (double)d->waypoints_m[i][1]);
+    }
+    printf("  segment 1, x: %.6g + %.6g tau + ... + %.6g tau^7 (residual %.2g)\n",
+           (double)d->coefficients[1][0][0], (double)d->coefficients[1][1][0],
+           (double)d->coefficients[1][7][0], (double)d->minsnap_residual);
+}
+
+int main(void)
+{
+    /* {p_x, p_y, v_x, v_y}: 40 m apart, closing at 8 m/s, 0.5 m lateral offset. */
+    const trace_real uav1[4] = {-20.0f, 0.0f, 4.0f, 0.0f};
+    const trace_real uav2[4] = {20.0f, 0.5f, -4.0f, 0.0f};
+    trace_decision d1, d2;
+    int s1, s2;
+
+    printf("trace library: %s build, model format %d, features \"%s\"\n",
+           trace_real_size() == sizeof(double) ? "double" : "float",
+           trace_model_format_version(), trace_feature_kind());
+    printf("trained on data set sha256 %s\n", trace_dataset_sha256());
+    s1 = trace_decide(uav1, uav2, 4, &d1, sizeof d1);
+    s2 = trace_decide(uav2, uav1, 4, &d2, sizeof d2);
+    print_decision("UAV 1", s1, &d1);
+    print_decision("UAV 2", s2, &d2);
+    if (s1 < 0 || s2 < 0) {
+        return 1;
+    }
+    /* Reciprocity: the same decision and complementary roles, bit for bit. */
+    if (d1.decided != d2.decided || d1.strategy != d2.strategy || d1.t2_s != d2.t2_s
+        || d1.attribute != d2.attribute || d1.role == d2.role) {
+        printf("decisions disagree\n");
+        return 1;
+    }
+    printf("reciprocal: yes\n");
+    return 0;
+}

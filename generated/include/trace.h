@@ -1,0 +1,128 @@
+/*
+ * trace.h - onboard collision detection and reciprocal avoidance decision (TRACE).
+ *
+ * One call takes the own UAV's state and the other UAV's state and returns the whole decision
+ * of the TRACE pipeline (paper Fig. 3): closed-form detection (eqs. 2-4), the A/B designation
+ * with its deterministic tie-break (paper 3.3.2, SPEC.md 2), the learned strategy (SC or DC)
+ * and its attributes, clipped to their bounds (eqs. 15, 19), the own waypoints (eq. 20) and the
+ * own minimum-snap coefficients (eqs. 22-23), ready to fly.
+ *
+ * Properties: C99, libm only, no dynamic memory, no global or static mutable state: every
+ * function is reentrant and thread-safe. All model parameters are static const data in
+ * trace_data.c (generated from the committed models; see docs/onboard.md).
+ *
+ * Precision: trace_real is double, or float when the library and its callers are compiled with
+ * -DTRACE_FLOAT. Every translation unit that includes this header must agree on the macro;
+ * trace_real_size() lets a caller check at run time.
+ *
+ * Units: SI throughout (m, m/s, s, rad). States are arrays {p_x, p_y, v_x, v_y} (2-D,
+ * state_len 4) or {p_x, p_y, p_z, v_x, v_y, v_z} (3-D, state_len 6), at the decision time
+ * t1 = 0. Both states of a call must have the same dimension.
+ */
+#ifndef TRACE_H
+#define TRACE_H
+
+#include <stddef.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#ifdef TRACE_FLOAT
+typedef float trace_real;
+#else
+typedef double trace_real;
+#endif
+
+/* Status codes. Zero and positive: a valid result was written. Negative: an error, the result
+ * is zeroed where a result buffer was given and usable, and nothing else is written. */
+enum trace_status {
+    TRACE_OK = 0,              /* detection done; decision made where a conflict exists */
+    TRACE_NO_TIME = 1,         /* conflict, but no admissible maneuver: t_col is too early
+                                  (mu * t_col < t2_min, or already inside d_col) or too late
+                                  for the horizon (the maneuver would end after t_H) */
+    TRACE_ERR_NULL = -1,       /* a required pointer is NULL */
+    TRACE_ERR_BUFFER = -2,     /* a result buffer is smaller than required */
+    TRACE_ERR_DIM = -3,        /* state_len is not 4 (2-D) or 6 (3-D) */
+    TRACE_ERR_NONFINITE = -4,  /* a state component is NaN or infinite */
+    TRACE_ERR_SPEED = -5,      /* a speed is outside [0, V_max] (the decision also refuses a
+                                  zero speed in a conflict: a hovering UAV has no path) */
+    TRACE_ERR_COINCIDENT = -6, /* the two UAVs are at the same position */
+    TRACE_ERR_NUMERIC = -7     /* the minimum-snap solve failed its residual check */
+};
+
+enum trace_role { TRACE_ROLE_A = 0, TRACE_ROLE_B = 1 };
+
+enum trace_strategy { TRACE_STRATEGY_NONE = -1, TRACE_STRATEGY_SC = 0, TRACE_STRATEGY_DC = 1 };
+
+#define TRACE_N_KNOTS 5     /* t1 ... t5 (eq. 20) */
+#define TRACE_N_SEGMENTS 4  /* polynomial segments between the knots (eq. 22) */
+#define TRACE_N_COEF 8      /* 7th-degree polynomials */
+#define TRACE_MAX_DIM 3
+
+/* Detection (eqs. 2-4): both UAVs keep their velocity. */
+typedef struct {
+    int conflict;       /* 1: the separation reaches d_col within [0, t_H] */
+    trace_real t_col_s; /* first time the separation is d_col (0 if already inside); 0 when
+                           conflict is 0 */
+    trace_real t_min_s; /* time of closest approach, clipped to [0, t_H] */
+    trace_real d_min_m; /* separation at t_min_s */
+} trace_detection;
+
+/* The decision of one UAV. Fields after `decided` are meaningful only when decided is 1; they
+ * are zero otherwise (strategy TRACE_STRATEGY_NONE). */
+typedef struct {
+    trace_detection detection;
+    int dim;            /* 2 or 3 */
+    int role;           /* trace_role of the own UAV (designation, paper 3.3.2) */
+    int role_tie_broken;/* 1: headings tied exactly, the state order decided the role */
+    int decided;        /* 1: a maneuver was planned (status TRACE_OK and a conflict) */
+    int strategy;       /* trace_strategy */
+    trace_real t2_s;    /* maneuver start, clipped to its bounds (eqs. 15, 19) */
+    trace_real attribute; /* unsigned attribute, clipped: delta_V (m/s) for SC, phi (rad) DC */
+    trace_real own_attribute; /* the attribute as applied to the own UAV: SC +delta_V for the
+                                 faster UAV and -delta_V for the slower one; DC +phi (both
+                                 veer left) */
+    trace_real knot_times_s[TRACE_N_KNOTS];            /* 0, t2, t_col, 2 t_col - t2, t_H */
+    trace_real waypoints_m[TRACE_N_KNOTS][TRACE_MAX_DIM]; /* own P1...P5; unused axis 0 */
+    /* Own minimum-snap polynomials (eq. 22): on segment i, with tau = (t - t_i) / (t_{i+1} -
+     * t_i) in [0, 1], axis d is sum_j coefficients[i][j][d] * tau^j. Unused axis 0. */
+    trace_real coefficients[TRACE_N_SEGMENTS][TRACE_N_COEF][TRACE_MAX_DIM];
+    trace_real minsnap_residual; /* relative residual of the scaled eq. 23 solve */
+} trace_decision;
+
+/* Detection only (eqs. 2-4). Symmetric: swapping own and other gives the same result bit for
+ * bit. Errors: NULL, DIM, NONFINITE, SPEED, COINCIDENT. */
+int trace_detect(const trace_real *own_state, const trace_real *other_state, size_t state_len,
+                 trace_detection *out);
+
+/* The full decision of the own UAV. out_size is sizeof(trace_decision) as the caller sees it
+ * (guards against a header/library mismatch: TRACE_ERR_BUFFER if smaller). Returns TRACE_OK
+ * (with out->decided 1 if there is a conflict), TRACE_NO_TIME, or an error. Reciprocal: the
+ * other UAV calling with the arguments swapped gets the complementary role and the same
+ * strategy, t2 and attribute, bit for bit. */
+int trace_decide(const trace_real *own_state, const trace_real *other_state, size_t state_len,
+                 trace_decision *out, size_t out_size);
+
+/* n decisions: row k uses own_states[k * state_len ...] and other_states[k * state_len ...],
+ * writes out[k] and status[k] (the return value of trace_decide). Returns TRACE_ERR_NULL or
+ * TRACE_ERR_BUFFER (out_len < n, status_len < n) without writing, else the number of rows whose
+ * status is negative. For bindings (one call per batch). */
+int trace_decide_batch(const trace_real *own_states, const trace_real *other_states, size_t n,
+                       size_t state_len, trace_decision *out, size_t out_len, int *status,
+                       size_t status_len);
+
+/* Provenance compiled into the library. */
+size_t trace_real_size(void);            /* sizeof(trace_real): 8 or 4 */
+size_t trace_decision_size(void);        /* sizeof(trace_decision) */
+int trace_model_format_version(void);    /* format version of the exported models */
+const char *trace_dataset_sha256(void);  /* hash of the data set the models were trained on */
+const char *trace_models_sha256(void);   /* hash of the committed model files */
+const char *trace_feature_kind(void);    /* feature definition the models read */
+const char *trace_status_name(int status); /* "TRACE_OK", ... ("unknown" otherwise) */
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* TRACE_H */

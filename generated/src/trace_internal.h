@@ -1,0 +1,206 @@
+/*
+ * trace_internal.h - types shared by the fixed sources and the generated trace_data.c.
+ *
+ * The models are described by plain const structs pointing at static const arrays, so that the
+ * evaluators (trace_models.c) are fixed code and only trace_data.c changes when the models do.
+ */
+#ifndef TRACE_INTERNAL_H
+#define TRACE_INTERNAL_H
+
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "trace.h"
+
+/* Literals and libm calls in the precision of trace_real, so that the float build never
+ * promotes to double (a float build on a Cortex-M4 has no double FPU). */
+#define TR(x) ((trace_real)(x))
+#ifdef TRACE_FLOAT
+#define T_SQRT sqrtf
+#define T_FABS fabsf
+#define T_EXP expf
+#define T_TANH tanhf
+#define T_COS cosf
+#define T_SIN sinf
+#define T_POW powf
+#define T_FREXP frexpf
+#define T_LDEXP ldexpf
+#define T_ISFINITE(x) (isfinite(x))
+#else
+#define T_SQRT sqrt
+#define T_FABS fabs
+#define T_EXP exp
+#define T_TANH tanh
+#define T_COS cos
+#define T_SIN sin
+#define T_POW pow
+#define T_FREXP frexp
+#define T_LDEXP ldexp
+#define T_ISFINITE(x) (isfinite(x))
+#endif
+
+/* Fixed parameters (TraceConfig, SPEC.md 1) and numerical tolerances, from trace_data.c. */
+typedef struct {
+    trace_real d_col_m;            /* collision threshold */
+    trace_real detection_rel_tol;  /* encounter.DETECTION_REL_TOL: collision if d_min <= d_col
+                                      (1 + tol) */
+    trace_real horizon_s;          /* t_H = t5 */
+    trace_real v_max_mps;
+    trace_real mu;                 /* decision-time factor: t2 <= mu t_col */
+    trace_real t2_min_s;           /* earliest maneuver start */
+    trace_real phi_max_rad;        /* DC bound (eq. 19) */
+    trace_real residual_tol;       /* minimum-snap relative residual limit */
+} trace_params;
+
+/* ---- models ---------------------------------------------------------------------------- */
+
+enum trace_model_kind {
+    TRACE_MODEL_CONSTANT = 0,
+    TRACE_MODEL_LINEAR = 1,   /* y = w . x + b */
+    TRACE_MODEL_MLP = 2,      /* dense layers */
+    TRACE_MODEL_TREES = 3,    /* sum or mean of regression/classification trees */
+    TRACE_MODEL_KERNEL = 4    /* y = sum_i alpha_i k(x, x_i) (GP mean, kernel ridge) */
+};
+
+enum trace_activation {
+    TRACE_ACT_IDENTITY = 0, TRACE_ACT_RELU = 1, TRACE_ACT_TANH = 2, TRACE_ACT_LOGISTIC = 3
+};
+
+/* How a classifier turns its output into class 1 (DC) or class 0 (SC). */
+enum trace_decision_rule {
+    TRACE_RULE_NONE = 0,          /* regressor: the output is the value */
+    TRACE_RULE_GT_HALF = 1,       /* class 1 if output > 0.5 (MLP logistic output) */
+    TRACE_RULE_GT_ZERO = 2,       /* class 1 if output > 0 (decision function, log-odds) */
+    TRACE_RULE_ARGMAX2 = 3,       /* class 1 if output[1] > output[0] (tree probabilities) */
+    TRACE_RULE_GE_ZERO = 4        /* class 1 if output >= 0 (gradient boosting log-odds) */
+};
+
+typedef struct {
+    int n_in, n_out, activation;   /* activation applied to this layer's output */
+    const trace_real *weights;     /* n_out x n_in, row-major */
+    const trace_real *bias;        /* n_out */
+} trace_layer;
+
+typedef struct {
+    int n_layers;
+    const trace_layer *layers;
+} trace_mlp;
+
+/* Trees in one node table. Node k: feature[k] < 0 is a leaf whose values start at
+ * values[left[k] * n_values]; otherwise go to left[k] if (float)x[feature[k]] <= threshold[k]
+ * else right[k] (indices relative to the tree's first node). Thresholds are scikit-learn's
+ * float64 thresholds rounded down to float32: for a float32 feature f, f <= t exactly when
+ * f <= round_down_f32(t), which reproduces scikit-learn's float32 comparison bit for bit. */
+typedef struct {
+    int n_trees, n_values;
+    const int32_t *tree_start;     /* first node of each tree */
+    const int8_t *feature;
+    const float *threshold;
+    const uint16_t *left;
+    const uint16_t *right;
+    const trace_real *values;      /* n_leaves x n_values */
+    const uint8_t *tree_features;  /* per tree, the model input each tree feature reads
+                                      (feature subsets of bagging), n_trees x n_tree_features;
+                                      NULL: identity */
+    int n_tree_features;
+    int average;                   /* 1: divide the sum by n_trees (forests, bagging) */
+    trace_real scale;              /* multiplier of each tree's value (boosting rate) */
+    const trace_real *init;        /* n_values added first (boosting prior), or NULL */
+} trace_trees;
+
+enum trace_kernel_kind {
+    TRACE_KERNEL_RBF = 0,          /* exp(-d^2 / 2) */
+    TRACE_KERNEL_MATERN05 = 1,     /* exp(-d) */
+    TRACE_KERNEL_MATERN15 = 2,     /* (1 + sqrt3 d) exp(-sqrt3 d) */
+    TRACE_KERNEL_MATERN25 = 3,     /* (1 + sqrt5 d + 5 d^2 / 3) exp(-sqrt5 d) */
+    TRACE_KERNEL_DOT = 4,          /* sigma0^2 + x . x_i */
+    TRACE_KERNEL_CONSTANT = 5      /* 1 */
+};
+
+/* One term amplitude * k(x / length_scale, x_i / length_scale); support vectors are stored
+ * already divided by the length scales (as scikit-learn divides them before the distance). */
+typedef struct {
+    int kind;
+    trace_real amplitude;
+    trace_real sigma0_sq;          /* DOT only */
+    const trace_real *length_scale; /* n_in (RBF, Matern); NULL otherwise */
+    const trace_real *support;     /* n_support x n_in, divided by the length scales (RBF,
+                                      Matern); NULL for DOT and CONSTANT */
+} trace_kernel_term;
+
+typedef struct {
+    int n_support, n_terms;
+    const trace_kernel_term *terms;
+    const trace_real *raw_support; /* n_support x n_in, unscaled (DOT terms) */
+    const trace_real *alpha;       /* n_support */
+} trace_kernel;
+
+typedef struct {
+    const char *name;              /* e.g. "strategy", "sc_t2_s" */
+    int feature_kind;              /* which feature map it reads (trace_features.c) */
+    int kind;                      /* trace_model_kind */
+    int n_in, n_out, rule;
+    int class1_is_dc;              /* classifier: 1 if class index 1 is DC, 0 if it is SC */
+    /* Input standardisation x' = (x - in_offset) / in_scale (NULL: none), output y * out_scale
+     * + out_offset (target normalisation). */
+    const trace_real *in_offset;
+    const trace_real *in_scale;
+    trace_real out_scale, out_offset;
+    trace_real constant;           /* CONSTANT */
+    const trace_real *linear_w;    /* LINEAR: n_in */
+    trace_real linear_b;
+    const trace_mlp *mlp;
+    const trace_trees *trees;
+    const trace_kernel *kernel;
+} trace_model;
+
+enum { TRACE_MAX_FEATURES = 16, TRACE_MAX_HIDDEN = 128, TRACE_MAX_KERNEL_TERMS = 4 };
+
+/* The rules around the models (trace_ocp/decide.py: DecisionPolicy). */
+typedef struct {
+    trace_real detection_radius_m; /* maneuver when d_min <= this; d_col: the paper (eq. 4) */
+    trace_real sc_min_speed_gap_mps; /* SC only when the speeds differ by at least this */
+    trace_real sc_max_p_dc;        /* SC only when p(DC) <= this; > 1: no such rule */
+    int allow_sc;                  /* 0: always DC */
+} trace_policy;
+
+/* The decision's models and how they are wired (trace_data.c). */
+typedef struct {
+    int format_version;
+    const char *dataset_sha256;
+    const char *models_sha256;
+    const char *feature_kind_name; /* feature sets read, e.g. "relative" */
+    const trace_model *strategy;   /* classifier: SC or DC */
+    const trace_model *sc_t2_s;
+    const trace_model *sc_delta_v_mps;
+    const trace_model *dc_t2_s;
+    const trace_model *dc_phi_rad;
+    trace_real sc_delta_v_margin_mps; /* safety margins added before clipping */
+    trace_real dc_phi_margin_rad;
+    trace_policy policy;
+} trace_decision_models;
+
+extern const trace_params trace_default_params;
+extern const trace_decision_models trace_default_models;
+
+/* ---- internal functions ------------------------------------------------------------------ */
+
+int trace__check_states(const trace_real *a, const trace_real *b, size_t state_len,
+                        const trace_params *prm, int *dim);
+void trace__detect(const trace_real *a, const trace_real *b, int dim, const trace_params *prm,
+                   trace_detection *out);
+/* 0 if the first state is UAV-A, 1 if the second is; *tie set when the state order decided. */
+int trace__designate(const trace_real *s1, const trace_real *s2, int dim, int *tie);
+int trace__faster(const trace_real *s1, const trace_real *s2, int dim);
+enum { TRACE_FEATURES_PAPER = 0, TRACE_FEATURES_RELATIVE = 1, TRACE_N_FEATURE_KINDS = 2 };
+int trace__features(int kind, const trace_real *sa, const trace_real *sb, int dim,
+                    trace_real *out);
+void trace__model_eval(const trace_model *m, const trace_real *x, trace_real *y);
+/* 1 for DC, 0 for SC; *p_dc the classifier's probability of DC (predict_proba). */
+int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_dc);
+int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim,
+                   const trace_real *v_start, const trace_real *v_end, trace_real residual_tol,
+                   trace_real *coefficients, trace_real *residual);
+
+#endif /* TRACE_INTERNAL_H */

@@ -1,0 +1,254 @@
+/*
+ * trace_models.c - the model inputs (trace_ocp/learn/features.py) and the evaluators of the
+ * exported model families (dense MLPs, tree ensembles, kernel models, linear models,
+ * constants), each following scikit-learn's predict arithmetic.
+ */
+#include "trace_internal.h"
+
+/* learn.features.pair_features for one designated pair (UAV-A first); horizontal components
+ * only. Same operations in the same order as the numpy code, no fused multiply-add. */
+int trace__features(int kind, const trace_real *sa, const trace_real *sb, int dim,
+                    trace_real *out)
+{
+    trace_real pax = sa[0], pay = sa[1], vax = sa[dim], vay = sa[dim + 1];
+    trace_real pbx = sb[0], pby = sb[1], vbx = sb[dim], vby = sb[dim + 1];
+    if (kind == TRACE_FEATURES_PAPER) {
+        out[0] = pax;
+        out[1] = pay;
+        out[2] = vax;
+        out[3] = vay;
+        out[4] = pbx;
+        out[5] = pby;
+        out[6] = vbx;
+        out[7] = vby;
+        return TRACE_OK;
+    } else {
+        trace_real s_a = T_SQRT(vax * vax + vay * vay), ex, ey, rx, ry, wx, wy, s_rel;
+        if (s_a == TR(0.0)) {
+            return TRACE_ERR_SPEED; /* UAV-A has no horizontal heading */
+        }
+        ex = vax / s_a;
+        ey = vay / s_a;
+        rx = pbx - pax;
+        ry = pby - pay;
+        wx = vax - vbx;
+        wy = vay - vby;
+        s_rel = T_SQRT(wx * wx + wy * wy);
+        out[0] = rx * ex + ry * ey;
+        out[1] = ry * ex - rx * ey;
+        out[2] = vbx * ex + vby * ey;
+        out[3] = vby * ex - vbx * ey;
+        out[4] = s_a;
+        out[5] = T_SQRT(vbx * vbx + vby * vby);
+#ifdef TRACE_FLOAT
+        out[6] = atan2f(fabsf(vax * vby - vay * vbx), vax * vbx + vay * vby);
+#else
+        out[6] = atan2(fabs(vax * vby - vay * vbx), vax * vbx + vay * vby);
+#endif
+        out[7] = s_rel;
+        out[8] = s_rel > TR(0.0) ? T_FABS(rx * wy - ry * wx) / s_rel : TR(0.0);
+        return TRACE_OK;
+    }
+}
+
+static trace_real activate(int activation, trace_real x)
+{
+    switch (activation) {
+    case TRACE_ACT_RELU:
+        return x > TR(0.0) ? x : TR(0.0);
+    case TRACE_ACT_TANH:
+        return T_TANH(x);
+    case TRACE_ACT_LOGISTIC:
+        /* scipy.special.expit, written so that exp never overflows. */
+        if (x >= TR(0.0)) {
+            return TR(1.0) / (TR(1.0) + T_EXP(-x));
+        } else {
+            trace_real e = T_EXP(x);
+            return e / (TR(1.0) + e);
+        }
+    default:
+        return x;
+    }
+}
+
+static void mlp_eval(const trace_mlp *net, const trace_real *x, trace_real *y)
+{
+    trace_real buf[2][TRACE_MAX_HIDDEN];
+    const trace_real *in = x;
+    int l, i, j;
+    for (l = 0; l < net->n_layers; ++l) {
+        const trace_layer *layer = &net->layers[l];
+        trace_real *out = l == net->n_layers - 1 ? y : buf[l % 2];
+        for (i = 0; i < layer->n_out; ++i) {
+            const trace_real *w = layer->weights + (size_t)i * (size_t)layer->n_in;
+            trace_real s = TR(0.0);
+            for (j = 0; j < layer->n_in; ++j) {
+                s += in[j] * w[j];
+            }
+            out[i] = activate(layer->activation, s + layer->bias[i]);
+        }
+        in = out;
+    }
+}
+
+static void trees_eval(const trace_trees *t, const trace_real *x, trace_real *y)
+{
+    int k, v;
+    for (v = 0; v < t->n_values; ++v) {
+        y[v] = t->init != NULL ? t->init[v] : TR(0.0);
+    }
+    for (k = 0; k < t->n_trees; ++k) {
+        const int32_t base = t->tree_start[k];
+        const uint8_t *map = t->tree_features != NULL
+                                 ? t->tree_features + (size_t)k * (size_t)t->n_tree_features
+                                 : NULL;
+        int32_t node = base;
+        const trace_real *leaf;
+        while (t->feature[node] >= 0) {
+            int f = t->feature[node];
+            /* scikit-learn casts the inputs to float32 before the comparison. */
+            float xf = (float)x[map != NULL ? map[f] : f];
+            node = base + (xf <= t->threshold[node] ? t->left[node] : t->right[node]);
+        }
+        leaf = t->values + (size_t)t->left[node] * (size_t)t->n_values;
+        for (v = 0; v < t->n_values; ++v) {
+            y[v] += t->scale * leaf[v];
+        }
+    }
+    if (t->average) {
+        for (v = 0; v < t->n_values; ++v) {
+            y[v] /= (trace_real)t->n_trees;
+        }
+    }
+}
+
+static trace_real kernel_value(const trace_kernel_term *term, const trace_real *xs,
+                               const trace_real *x, const trace_real *sv, const trace_real *raw,
+                               int n_in)
+{
+    trace_real d2 = TR(0.0), d, k;
+    int j;
+    switch (term->kind) {
+    case TRACE_KERNEL_CONSTANT:
+        return term->amplitude;
+    case TRACE_KERNEL_DOT:
+        for (j = 0; j < n_in; ++j) {
+            d2 += x[j] * raw[j];
+        }
+        return term->amplitude * (d2 + term->sigma0_sq);
+    default:
+        break;
+    }
+    for (j = 0; j < n_in; ++j) {
+        trace_real diff = xs[j] - sv[j];
+        d2 += diff * diff;
+    }
+    switch (term->kind) {
+    case TRACE_KERNEL_RBF:
+        return term->amplitude * T_EXP(TR(-0.5) * d2);
+    case TRACE_KERNEL_MATERN05:
+        return term->amplitude * T_EXP(-T_SQRT(d2));
+    case TRACE_KERNEL_MATERN15:
+        d = T_SQRT(d2) * T_SQRT(TR(3.0));
+        return term->amplitude * ((TR(1.0) + d) * T_EXP(-d));
+    default: /* TRACE_KERNEL_MATERN25 */
+        d = T_SQRT(d2) * T_SQRT(TR(5.0));
+        k = TR(1.0) + d + d * d / TR(3.0);
+        return term->amplitude * (k * T_EXP(-d));
+    }
+}
+
+static trace_real kernel_eval(const trace_kernel *kr, const trace_real *x, int n_in)
+{
+    trace_real xs[TRACE_MAX_KERNEL_TERMS][TRACE_MAX_FEATURES];
+    trace_real acc = TR(0.0);
+    int i, t, j;
+    for (t = 0; t < kr->n_terms; ++t) {
+        const trace_real *ls = kr->terms[t].length_scale;
+        for (j = 0; j < n_in; ++j) {
+            xs[t][j] = ls != NULL ? x[j] / ls[j] : x[j];
+        }
+    }
+    for (i = 0; i < kr->n_support; ++i) {
+        trace_real k = TR(0.0);
+        for (t = 0; t < kr->n_terms; ++t) {
+            const trace_kernel_term *term = &kr->terms[t];
+            const trace_real *sv = term->support != NULL
+                                       ? term->support + (size_t)i * (size_t)n_in : NULL;
+            const trace_real *raw = kr->raw_support != NULL
+                                        ? kr->raw_support + (size_t)i * (size_t)n_in : NULL;
+            k += kernel_value(term, xs[t], x, sv, raw, n_in);
+        }
+        acc += k * kr->alpha[i];
+    }
+    return acc;
+}
+
+void trace__model_eval(const trace_model *m, const trace_real *x_raw, trace_real *y)
+{
+    trace_real x[TRACE_MAX_FEATURES];
+    int j;
+    for (j = 0; j < m->n_in; ++j) {
+        x[j] = x_raw[j];
+        if (m->in_offset != NULL) {
+            x[j] = (x[j] - m->in_offset[j]) / m->in_scale[j];
+        }
+    }
+    switch (m->kind) {
+    case TRACE_MODEL_CONSTANT:
+        y[0] = m->constant;
+        break;
+    case TRACE_MODEL_LINEAR: {
+        trace_real s = TR(0.0);
+        for (j = 0; j < m->n_in; ++j) {
+            s += x[j] * m->linear_w[j];
+        }
+        y[0] = s + m->linear_b;
+        break;
+    }
+    case TRACE_MODEL_MLP:
+        mlp_eval(m->mlp, x, y);
+        break;
+    case TRACE_MODEL_TREES:
+        trees_eval(m->trees, x, y);
+        break;
+    default: /* TRACE_MODEL_KERNEL */
+        y[0] = kernel_eval(m->kernel, x, m->n_in);
+        break;
+    }
+    if (m->rule == TRACE_RULE_NONE) {
+        y[0] = y[0] * m->out_scale + m->out_offset;
+    }
+}
+
+static trace_real expit(trace_real x)
+{
+    return activate(TRACE_ACT_LOGISTIC, x);
+}
+
+int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_dc)
+{
+    trace_real y[2] = {TR(0.0), TR(0.0)}, p1;
+    int index1;
+    trace__model_eval(m, x, y);
+    switch (m->rule) {
+    case TRACE_RULE_GT_ZERO:
+        index1 = y[0] > TR(0.0);
+        p1 = expit(y[0]);
+        break;
+    case TRACE_RULE_GE_ZERO:
+        index1 = y[0] >= TR(0.0);
+        p1 = expit(y[0]);
+        break;
+    case TRACE_RULE_ARGMAX2:
+        index1 = y[1] > y[0];
+        p1 = y[1];
+        break;
+    default: /* TRACE_RULE_GT_HALF */
+        index1 = y[0] > TR(0.5);
+        p1 = y[0];
+        break;
+    }
+    *p_dc = m->class1_is_dc ? p1 : (m->rule == TRACE_RULE_ARGMAX2 ? y[0] : TR(1.0) - p1);
+    return m->class1_is_dc ? index1 : !index1;
+}

@@ -1,0 +1,124 @@
+"""Encounters for the onboard C tests: the data set's, seeded random ones, adversarial ties."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from trace_ocp.config import DEFAULT_CONFIG
+
+DATA = Path(__file__).resolve().parent.parent / "data" / "trace-doe-4271-seed0.npz"
+
+
+def dataset_pairs() -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2, 2) positions and velocities of the committed data set's encounters."""
+    d = np.load(DATA)
+    p = np.stack([np.stack([d["p_a_x_m"], d["p_a_y_m"]], 1),
+                  np.stack([d["p_b_x_m"], d["p_b_y_m"]], 1)], 1)
+    v = np.stack([np.stack([d["v_a_x_mps"], d["v_a_y_mps"]], 1),
+                  np.stack([d["v_b_x_mps"], d["v_b_y_mps"]], 1)], 1)
+    return p, v
+
+
+def random_pairs(n: int, seed: int, dim: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """n seeded encounters (n, 2, dim): most close to within d_col at a random t_col in
+    (0.2, 9) s (so that both the maneuver and the no-time branches are hit), a fifth are
+    arbitrary pairs (mostly no conflict). Speeds in (0.1, V_max]; 3-D ones climb or descend
+    a little. Adversarial ties are mixed in: exactly opposite and equal headings, equal
+    speeds, mirrored and rotated copies."""
+    rng = np.random.default_rng(seed)
+    cfg = DEFAULT_CONFIG
+    speed = rng.uniform(0.1, cfg.v_max_mps, (n, 2))
+    heading = rng.uniform(-np.pi, np.pi, (n, 2))
+    v = np.zeros((n, 2, dim))
+    v[..., 0] = speed * np.cos(heading)
+    v[..., 1] = speed * np.sin(heading)
+    if dim == 3:
+        v[..., 2] = rng.normal(0.0, 0.5, (n, 2))
+    t_col = rng.uniform(0.2, 9.0, n)
+    miss = rng.uniform(-1.0, 1.0, (n, dim)) * cfg.d_col_m / np.sqrt(dim)
+    meet = rng.uniform(-50, 50, (n, dim))
+    p = np.empty((n, 2, dim))
+    p[:, 0] = meet - v[:, 0] * t_col[:, None]
+    p[:, 1] = meet + miss - v[:, 1] * t_col[:, None]
+    free = rng.random(n) < 0.2
+    p[free] = rng.uniform(-80, 80, (int(free.sum()), 2, dim))
+    kind = rng.integers(0, 6, n)
+    # 1: exactly opposite headings (head-on), 2: equal headings, 3: equal speeds,
+    # 4: mirrored copy (y -> -y), 5: rotated by 90 degrees exactly.
+    opp = kind == 1
+    v[opp, 1] = -v[opp, 0] * rng.choice([1.0, 0.5, 2.0], (int(opp.sum()), 1))
+    same = kind == 2
+    v[same, 1] = v[same, 0] * rng.choice([1.0, 0.5, 1.5], (int(same.sum()), 1))
+    eq = kind == 3
+    v[eq, 1] = v[eq, 1] * (np.linalg.norm(v[eq, 0], axis=-1)
+                           / np.linalg.norm(v[eq, 1], axis=-1))[:, None]
+    mir = kind == 4
+    p[mir, :, 1] *= -1.0
+    v[mir, :, 1] *= -1.0
+    rot = kind == 5
+    for x in (p, v):
+        x[rot, :, 0], x[rot, :, 1] = -x[rot, :, 1].copy(), x[rot, :, 0].copy()
+    # Keep speeds within V_max after the edits (the C refuses faster UAVs).
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    cap = 0.999 * cfg.v_max_mps
+    v = np.where(s > cap, v * (cap / s), v)
+    return p, v
+
+
+def both_views(p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Rows 0…N−1: the first UAV's view, N…2N−1: the second's (own p, own v, other p, v)."""
+    own_p = np.concatenate([p[:, 0], p[:, 1]])
+    own_v = np.concatenate([v[:, 0], v[:, 1]])
+    oth_p = np.concatenate([p[:, 1], p[:, 0]])
+    oth_v = np.concatenate([v[:, 1], v[:, 0]])
+    return own_p, own_v, oth_p, oth_v
+
+
+def exact_minimum_snap(times_s: np.ndarray, waypoints_m: np.ndarray,
+                       velocity_mps: np.ndarray) -> np.ndarray:
+    """Exact rational solution (4, 8, dim) of the eq. 23 system (minsnap.system_structure) for
+    float inputs, rounded to float at the end: the independent reference where two float
+    solvers disagree. Sparse fraction-free-enough Gaussian elimination on exact fractions."""
+    from fractions import Fraction
+
+    from trace_ocp.minsnap import system_structure
+
+    st = system_structure(4)
+    h = [Fraction(float(times_s[i + 1])) - Fraction(float(times_s[i])) for i in range(4)]
+    data = np.concatenate([waypoints_m, velocity_mps[None], velocity_mps[None]])
+    out = np.empty((32, data.shape[1]))
+    for d in range(data.shape[1]):
+        rows = []
+        for r in range(32):
+            k = int(st.row_order[r])
+            row = {int(c): Fraction(float(st.coeff[r, c])) / h[int(st.col_segment[c])] ** k
+                   for c in np.flatnonzero(st.coeff[r])}
+            rhs = sum((Fraction(float(st.rhs_map[r, s])) * Fraction(float(data[s, d]))
+                       for s in np.flatnonzero(st.rhs_map[r])), Fraction(0))
+            rows.append((row, rhs))
+        solved: dict[int, tuple[dict[int, Fraction], Fraction]] = {}
+        pending = rows
+        for col in range(32):
+            pivot = min((i for i, (row, _) in enumerate(pending) if col in row),
+                        key=lambda i: len(pending[i][0]))
+            prow, prhs = pending.pop(pivot)
+            pv = prow[col]
+            prow = {c: x / pv for c, x in prow.items()}
+            prhs = prhs / pv
+            for i, (row, rhs) in enumerate(pending):
+                f = row.get(col)
+                if f:
+                    new = dict(row)
+                    for c, x in prow.items():
+                        new[c] = new.get(c, Fraction(0)) - f * x
+                    new.pop(col)
+                    pending[i] = ({c: x for c, x in new.items() if x}, rhs - f * prhs)
+            solved[col] = (prow, prhs)
+        x: dict[int, Fraction] = {}
+        for col in range(31, -1, -1):
+            row, rhs = solved[col]
+            x[col] = rhs - sum((a * x[c] for c, a in row.items() if c != col), Fraction(0))
+        out[:, d] = [float(x[c]) for c in range(32)]
+    return out.reshape(4, 8, -1)
