@@ -3,6 +3,8 @@
  * exported model families (dense MLPs, tree ensembles, kernel models, linear models,
  * constants), each following scikit-learn's predict arithmetic.
  */
+#include <float.h>
+
 #include "trace_internal.h"
 
 /* learn.features.pair_features for one designated pair (UAV-A first); horizontal components
@@ -91,6 +93,19 @@ static void mlp_eval(const trace_mlp *net, const trace_real *x, trace_real *y)
     }
 }
 
+/* x rounded to float32 as numpy's astype does, without the undefined behaviour of a C cast
+ * of a value beyond FLT_MAX (it becomes +-inf, which compares like numpy's rounding). */
+static float to_float32(trace_real x)
+{
+    if (x > (trace_real)FLT_MAX) {
+        return HUGE_VALF;
+    }
+    if (x < -(trace_real)FLT_MAX) {
+        return -HUGE_VALF;
+    }
+    return (float)x;
+}
+
 static void trees_eval(const trace_trees *t, const trace_real *x, trace_real *y)
 {
     int k, v;
@@ -107,7 +122,7 @@ static void trees_eval(const trace_trees *t, const trace_real *x, trace_real *y)
         while (t->feature[node] >= 0) {
             int f = t->feature[node];
             /* scikit-learn casts the inputs to float32 before the comparison. */
-            float xf = (float)x[map != NULL ? map[f] : f];
+            float xf = to_float32(x[map != NULL ? map[f] : f]);
             node = base + (xf <= t->threshold[node] ? t->left[node] : t->right[node]);
         }
         leaf = t->values + (size_t)t->left[node] * (size_t)t->n_values;

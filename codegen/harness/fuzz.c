@@ -1,0 +1,144 @@
+/*
+ * fuzz.c - libFuzzer harness for the public API (docs/onboard.md "Fuzzing").
+ *
+ *   clang -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all \
+ *         -I generated/include -I generated/src codegen/harness/fuzz.c generated/src/[all .c] -lm
+ *
+ * The input bytes are read as: one selector byte (state length, buffer size, batch size), then
+ * up to 12 raw IEEE doubles for the two states, any bit pattern (NaN, inf, subnormals, huge).
+ * Besides the sanitizers' checks, the harness aborts when an invariant of trace.h breaks: a
+ * status outside the enum, a non-finite or out-of-range output of a decided call, or a
+ * decision that is not reciprocal (swapping the UAVs must give the complementary role and the
+ * same strategy, t2 and attribute bit for bit).
+ */
+#include <float.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "trace.h"
+
+static void check(int ok)
+{
+    if (!ok) {
+        abort();
+    }
+}
+
+static void check_decision(int status, const trace_decision *d)
+{
+    int i, j, k;
+    check(status >= TRACE_ERR_NUMERIC && status <= TRACE_NO_TIME);
+    if (status == TRACE_ERR_BUFFER || status == TRACE_ERR_NULL) {
+        return; /* nothing written, by contract */
+    }
+    if (status < 0) {
+        check(d->decided == 0 && d->strategy == TRACE_STRATEGY_NONE);
+        return;
+    }
+    check(d->role == TRACE_ROLE_A || d->role == TRACE_ROLE_B);
+    check(d->detection.conflict == 0 || d->detection.conflict == 1);
+    check(d->detection.t_min_s >= 0 && isfinite(d->detection.d_min_m)
+          ? 1 : !d->detection.conflict);
+    if (!d->decided) {
+        check(d->strategy == TRACE_STRATEGY_NONE);
+        return;
+    }
+    check(status == TRACE_OK);
+    check(d->strategy == TRACE_STRATEGY_SC || d->strategy == TRACE_STRATEGY_DC);
+    check(isfinite(d->t2_s) && d->t2_s > 0 && isfinite(d->attribute) && d->attribute >= 0);
+    for (i = 0; i + 1 < TRACE_N_KNOTS; ++i) {
+        check(d->knot_times_s[i] < d->knot_times_s[i + 1]);
+    }
+    for (i = 0; i < TRACE_N_SEGMENTS; ++i) {
+        for (j = 0; j < TRACE_N_COEF; ++j) {
+            for (k = 0; k < TRACE_MAX_DIM; ++k) {
+                check(isfinite(d->coefficients[i][j][k]));
+            }
+        }
+    }
+}
+
+/* A double as trace_real without the undefined behaviour of casting beyond FLT_MAX. */
+static trace_real to_real(double x)
+{
+#ifdef TRACE_FLOAT
+    if (x > FLT_MAX) {
+        return HUGE_VALF;
+    }
+    if (x < -FLT_MAX) {
+        return -HUGE_VALF;
+    }
+#endif
+    return (trace_real)x;
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    trace_real own[6] = {0, 0, 0, 0, 0, 0}, other[6] = {0, 0, 0, 0, 0, 0};
+    trace_real batch_own[12], batch_other[12];
+    trace_decision d1, d2, batch[2];
+    trace_detection det;
+    double raw[12];
+    int s1, s2, statuses[2];
+    size_t state_len, k, n_raw;
+    uint8_t sel;
+    if (size < 1) {
+        return 0;
+    }
+    sel = data[0];
+    memset(raw, 0, sizeof raw);
+    n_raw = (size - 1) / sizeof(double);
+    if (n_raw > 12) {
+        n_raw = 12;
+    }
+    memcpy(raw, data + 1, n_raw * sizeof(double));
+    state_len = (sel & 3) == 0 ? 4 : (sel & 3) == 1 ? 6 : (sel & 3) == 2 ? 4 : (size_t)(sel >> 4);
+    for (k = 0; k < 6; ++k) {
+        own[k] = to_real(raw[k]);
+        other[k] = to_real(raw[6 + k]);
+    }
+    if (sel & 4) { /* keep speeds plausible so that deeper code is reached more often */
+        for (k = 0; k < 6; ++k) {
+            if (isfinite(own[k])) {
+                own[k] = (trace_real)fmod((double)own[k], k % 3 == 2 || k >= 2 ? 8.0 : 60.0);
+            }
+            if (isfinite(other[k])) {
+                other[k] = (trace_real)fmod((double)other[k], k >= 2 ? 8.0 : 60.0);
+            }
+        }
+    }
+    memset(&d1, 0xA5, sizeof d1);
+    memset(&d2, 0x5A, sizeof d2);
+    s1 = trace_decide(own, other, state_len, &d1, (sel & 8) ? sizeof d1 - 1 : sizeof d1);
+    check_decision(s1, &d1);
+    if (sel & 8) {
+        check(s1 == TRACE_ERR_BUFFER);
+    }
+    s2 = trace_decide(other, own, state_len, &d2, sizeof d2);
+    if (!(sel & 8)) {
+        check_decision(s2, &d2);
+        check(s1 == s2);
+        if (s1 >= 0) {
+            check(d1.role != d2.role && d1.decided == d2.decided);
+            check(d1.strategy == d2.strategy);
+            check(memcmp(&d1.t2_s, &d2.t2_s, sizeof d1.t2_s) == 0);
+            check(memcmp(&d1.attribute, &d2.attribute, sizeof d1.attribute) == 0);
+            check(memcmp(&d1.detection.t_col_s, &d2.detection.t_col_s, sizeof(trace_real))
+                  == 0);
+        }
+    }
+    (void)trace_detect(own, other, state_len, &det);
+    (void)trace_detect(NULL, other, state_len, &det);
+    (void)trace_decide(own, NULL, state_len, &d1, sizeof d1);
+    if (state_len <= 6) {
+        memcpy(batch_own, own, sizeof own);
+        memcpy(batch_own + 6, other, sizeof other);
+        memcpy(batch_other, other, sizeof other);
+        memcpy(batch_other + 6, own, sizeof own);
+        (void)trace_decide_batch(batch_own, batch_other, state_len == 6 ? 2 : 1, state_len,
+                                 batch, 2, statuses, 2);
+    }
+    return 0;
+}
