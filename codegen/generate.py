@@ -34,8 +34,18 @@ FIXED_FILES = ("CMakeLists.txt", "Makefile", "examples/main.c", "include/trace.h
                "src/trace_decide.c", "src/trace_detect.c", "src/trace_internal.h",
                "src/trace_minsnap.c", "src/trace_models.c")
 DATA_FILE = "src/trace_data.c"
-# Feature maps of trace_models.c (trace__features) and their sizes (learn/features.py).
-FEATURE_KINDS = {"paper": (0, 8), "relative": (1, 9)}
+# Feature maps that trace_models.c (trace__features) implements: C id and the feature names of
+# learn/features.py version FEATURES_VERSION they were ported from. The generator refuses a
+# model whose feature definition differs (a changed features.py must be ported first).
+C_FEATURES_VERSION = 1
+C_FEATURES = {
+    "paper": (0, ("p_a_x_m", "p_a_y_m", "v_a_x_mps", "v_a_y_mps", "p_b_x_m", "p_b_y_m",
+                  "v_b_x_mps", "v_b_y_mps")),
+    "relative": (1, ("r_e_m", "r_n_m", "vb_e_mps", "vb_n_mps", "speed_a_mps", "speed_b_mps",
+                     "approach_angle_rad", "closing_speed_mps", "miss_distance_m",
+                     "speed_min_mps", "speed_max_mps", "speed_ratio", "sc_headroom_mps")),
+}
+FEATURE_KINDS = {kind: (cid, len(names)) for kind, (cid, names) in C_FEATURES.items()}
 MODEL_SLOTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
 # Relative residual accepted from the scaled minimum-snap solve: minsnap.RESIDUAL_TOL (~5e6
 # epsilons) in the double build; in the float build ~800 float epsilons (measured residuals,
@@ -70,10 +80,18 @@ class DecisionSpec:
         missing = [s for s in MODEL_SLOTS if s not in self.models or s not in self.feature_sets]
         if missing:
             raise ValueError(f"models: missing {missing}")
+        from trace_ocp.learn.features import FEATURE_NAMES, FEATURES_VERSION
+
         for slot, kind in self.feature_sets.items():
-            if kind not in FEATURE_KINDS:
+            if kind not in C_FEATURES:
                 raise ValueError(f"feature_sets: {slot} reads {kind!r}, the C library computes "
-                                 f"{sorted(FEATURE_KINDS)}")
+                                 f"{sorted(C_FEATURES)}")
+            if (FEATURES_VERSION != C_FEATURES_VERSION
+                    or tuple(FEATURE_NAMES[kind]) != C_FEATURES[kind][1]):
+                raise ValueError(f"feature_sets: learn/features.py {kind!r} (version "
+                                 f"{FEATURES_VERSION}) is not the definition trace_models.c "
+                                 "implements; port it (codegen/c/src/trace_models.c, "
+                                 "codegen/generate.py C_FEATURES)")
 
     @classmethod
     def from_models(cls, models: Any, source: str, policy: Any = None) -> DecisionSpec:

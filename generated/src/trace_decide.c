@@ -65,7 +65,7 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
     for (k = 0; k < 5; ++k) { /* every feature set in use, as DecisionModels.features */
         int kind = all[k]->feature_kind;
         if (!have[kind]) {
-            int status = trace__features(kind, sa, sb, dim, x[kind]);
+            int status = trace__features(kind, sa, sb, dim, prm->v_max_mps, x[kind]);
             if (status != TRACE_OK) {
                 return status;
             }

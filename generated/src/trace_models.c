@@ -8,9 +8,12 @@
 #include "trace_internal.h"
 
 /* learn.features.pair_features for one designated pair (UAV-A first); horizontal components
- * only. Same operations in the same order as the numpy code, no fused multiply-add. */
+ * only. Same operations in the same order as the numpy code, no fused multiply-add.
+ * paper (8): p_A, v_A, p_B, v_B. relative (13): B in A's heading frame (r_e, r_n, vb_e, vb_n),
+ * s_A, s_B, approach angle, closing speed, miss distance, s_min, s_max, s_min / s_max,
+ * min(s_min, V_max - s_max). */
 int trace__features(int kind, const trace_real *sa, const trace_real *sb, int dim,
-                    trace_real *out)
+                    trace_real v_max_mps, trace_real *out)
 {
     trace_real pax = sa[0], pay = sa[1], vax = sa[dim], vay = sa[dim + 1];
     trace_real pbx = sb[0], pby = sb[1], vbx = sb[dim], vby = sb[dim + 1];
@@ -25,7 +28,8 @@ int trace__features(int kind, const trace_real *sa, const trace_real *sb, int di
         out[7] = vby;
         return TRACE_OK;
     } else {
-        trace_real s_a = T_SQRT(vax * vax + vay * vay), ex, ey, rx, ry, wx, wy, s_rel;
+        trace_real s_a = T_SQRT(vax * vax + vay * vay), ex, ey, rx, ry, wx, wy, s_rel, s_b;
+        trace_real s_min, s_max;
         if (s_a == TR(0.0)) {
             return TRACE_ERR_SPEED; /* UAV-A has no horizontal heading */
         }
@@ -41,7 +45,10 @@ int trace__features(int kind, const trace_real *sa, const trace_real *sb, int di
         out[2] = vbx * ex + vby * ey;
         out[3] = vby * ex - vbx * ey;
         out[4] = s_a;
-        out[5] = T_SQRT(vbx * vbx + vby * vby);
+        s_b = T_SQRT(vbx * vbx + vby * vby);
+        s_min = s_a < s_b ? s_a : s_b; /* np.minimum / np.maximum (no NaN here) */
+        s_max = s_a > s_b ? s_a : s_b;
+        out[5] = s_b;
 #ifdef TRACE_FLOAT
         out[6] = atan2f(fabsf(vax * vby - vay * vbx), vax * vbx + vay * vby);
 #else
@@ -49,6 +56,10 @@ int trace__features(int kind, const trace_real *sa, const trace_real *sb, int di
 #endif
         out[7] = s_rel;
         out[8] = s_rel > TR(0.0) ? T_FABS(rx * wy - ry * wx) / s_rel : TR(0.0);
+        out[9] = s_min;
+        out[10] = s_max;
+        out[11] = s_min / s_max; /* s_max >= s_A > 0 */
+        out[12] = s_min < v_max_mps - s_max ? s_min : v_max_mps - s_max;
         return TRACE_OK;
     }
 }

@@ -195,7 +195,7 @@ int trace__designate(const trace_real *s1, const trace_real *s2, int dim, int *t
 int trace__faster(const trace_real *s1, const trace_real *s2, int dim);
 enum { TRACE_FEATURES_PAPER = 0, TRACE_FEATURES_RELATIVE = 1, TRACE_N_FEATURE_KINDS = 2 };
 int trace__features(int kind, const trace_real *sa, const trace_real *sb, int dim,
-                    trace_real *out);
+                    trace_real v_max_mps, trace_real *out);
 void trace__model_eval(const trace_model *m, const trace_real *x, trace_real *y);
 /* 1 for DC, 0 for SC; *p_dc the classifier's probability of DC (predict_proba). */
 int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_dc);
