@@ -89,9 +89,9 @@ def model(ir: ModelIR) -> tuple[str, str]:
         for i, layer in enumerate(ir.layers):
             w, b = layer["weights"], layer["bias"]
             out.append(reals(f"{p}_w{i}", w, f"layer {i} weights ({w.shape[0]} x {w.shape[1]}, "
-                                              "row = output unit)"))
+                                              "row = input)"))
             out.append(reals(f"{p}_b{i}", b, f"layer {i} biases ({b.size})"))
-            layer_items.append(f"    {{{w.shape[1]}, {w.shape[0]}, "
+            layer_items.append(f"    {{{w.shape[0]}, {w.shape[1]}, "
                                f"{ACTIVATION[layer['activation']]}, {p}_w{i}, {p}_b{i}}}, "
                                f"/* layer {i}: n_in, n_out, {layer['activation']}, weights, "
                                "biases */")

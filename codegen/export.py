@@ -2,7 +2,7 @@
 
 Each exporter reads only the fitted attributes that scikit-learn's own ``predict`` uses and
 prepares them so that the fixed C evaluators (codegen/c/src/trace_models.c) repeat scikit-learn's
-arithmetic: MLP weights transposed to (out, in) rows, tree thresholds rounded down to float32
+arithmetic: MLP weights as scikit-learn's (in, out) coefs_, tree thresholds rounded down to float32
 (scikit-learn compares float32 inputs with float64 thresholds; for a float32 ``f``,
 ``f <= t`` ⇔ ``f <= round_down_f32(t)``), classifier leaf values normalised the way
 ``predict_proba`` does, Gaussian-process support vectors divided by the length scales the way the
@@ -112,9 +112,9 @@ def _mlp(est: Any, ir: ModelIR, classifier: bool) -> None:
         w = np.asarray(w, dtype=np.float64)
         if w.shape[1] > MAX_HIDDEN and i < n - 1:
             raise ValueError(f"{_name(est)}: layer {i} has {w.shape[1]} units > {MAX_HIDDEN}")
-        layers.append({"weights": np.ascontiguousarray(w.T), "bias": np.asarray(b, float),
+        layers.append({"weights": np.ascontiguousarray(w), "bias": np.asarray(b, float),
                        "activation": act})
-    if layers[-1]["weights"].shape[0] != 1:
+    if layers[-1]["weights"].shape[1] != 1:
         raise ValueError(f"{_name(est)}: only one output is supported")
     ir.kind = "mlp"
     ir.layers = layers

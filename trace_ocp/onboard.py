@@ -34,8 +34,9 @@ STATUS = {0: "TRACE_OK", 1: "TRACE_NO_TIME", -1: "TRACE_ERR_NULL", -2: "TRACE_ER
           -6: "TRACE_ERR_COINCIDENT", -7: "TRACE_ERR_NUMERIC"}
 STATUS_OK, STATUS_NO_TIME = 0, 1
 STRATEGY_NONE, STRATEGY_SC, STRATEGY_DC = -1, 0, 1  # enum trace_strategy (= dataset codes)
-# -O2 and no fused multiply-add: the double build then repeats numpy's arithmetic.
-CFLAGS = ("-O2", "-std=c99", "-ffp-contract=off", "-fPIC", "-shared")
+# -O3 without fast-math or fused multiply-add: IEEE arithmetic in source order, so the double
+# build repeats numpy's arithmetic.
+CFLAGS = ("-O3", "-std=c99", "-ffp-contract=off", "-fPIC", "-shared")
 
 
 def _real(precision: str) -> type:

@@ -7,7 +7,7 @@ CC ?= cc
 AR ?= ar
 PRECISION ?= double
 BUILD ?= build
-CFLAGS ?= -O2
+CFLAGS ?= -O3
 WARN = -std=c99 -Wall -Wextra -Werror -pedantic
 ifeq ($(PRECISION),float)
 DEFS = -DTRACE_FLOAT

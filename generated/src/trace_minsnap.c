@@ -134,7 +134,8 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim
     /* KL zero rows and columns of padding: every loop below has a fixed trip count (the
      * compiler unrolls them), and the padding stays exactly zero. */
     trace_real h[NSEG], m[NS + KL][BW], a[NS + KL][BW], r[NS], cp[NS + 2 * KL];
-    trace_real rb[NS + KL][TRACE_MAX_DIM], z[NS + KL + KU][TRACE_MAX_DIM];
+    trace_real rb[NS + KL][TRACE_MAX_DIM], zp[KL + NS + KL + KU][TRACE_MAX_DIM], prow[KL + KU + 1];
+    trace_real(*z)[TRACE_MAX_DIM] = zp + KL; /* z[-KL .. NS + KL + KU - 1] */
     trace_real resid = TR(0.0), m_norm = TR(0.0), z_max = TR(0.0), rb_max = TR(0.0), scale;
     trace_real *c = cp + KL; /* column factors, c[-KL .. NS + KL - 1] */
     int src[NS];
@@ -147,7 +148,7 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim
     }
     memset(m, 0, sizeof m);
     memset(cp, 0, sizeof cp);
-    memset(z, 0, sizeof z);
+    memset(zp, 0, sizeof zp);
     memset(rb, 0, sizeof rb);
     assemble(h, m, src);
     /* One Ruiz sweep: rows, then columns, over the structural band (window offsets 0..2 KL). */
@@ -203,49 +204,65 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim
                 a[k][KL + o] = a[k + p][KL - p + o];
                 a[k + p][KL - p + o] = t;
             }
-            for (d = 0; d < dim; ++d) {
+            for (d = 0; d < TRACE_MAX_DIM; ++d) {
                 trace_real t = z[k][d];
                 z[k][d] = z[k + p][d];
                 z[k + p][d] = t;
             }
         }
         pivot = a[k][KL];
+        for (o = 0; o <= KL + KU; ++o) { /* a private copy: the updates below vectorize */
+            prow[o] = a[k][KL + o];
+        }
         for (s = 1; s <= KL; ++s) {
-            trace_real l = a[k + s][KL - s];
+            trace_real *row = &a[k + s][KL - s];
+            trace_real l = row[0];
             if (l == TR(0.0)) {
                 continue; /* structural zero, or padding */
             }
             l /= pivot;
-            a[k + s][KL - s] = TR(0.0);
+            row[0] = TR(0.0);
             for (o = 1; o <= KL + KU; ++o) {
-                a[k + s][KL - s + o] -= l * a[k][KL + o];
+                row[o] -= l * prow[o];
             }
-            for (d = 0; d < dim; ++d) {
-                z[k + s][d] -= l * z[k][d];
-            }
+            z[k + s][0] -= l * z[k][0];
+            z[k + s][1] -= l * z[k][1];
+            z[k + s][2] -= l * z[k][2];
         }
     }
+    /* Back substitution, the three axes at once (unused axes are zero throughout). */
     for (i = NS - 1; i >= 0; --i) {
-        for (d = 0; d < dim; ++d) {
-            trace_real s = z[i][d];
-            for (o = 1; o <= KL + KU; ++o) {
-                s -= a[i][KL + o] * z[i + o][d];
-            }
-            z[i][d] = s / a[i][KL];
+        trace_real s0 = z[i][0], s1 = z[i][1], s2 = z[i][2];
+        for (o = 1; o <= KL + KU; ++o) {
+            trace_real aij = a[i][KL + o];
+            s0 -= aij * z[i + o][0];
+            s1 -= aij * z[i + o][1];
+            s2 -= aij * z[i + o][2];
+        }
+        z[i][0] = s0 / a[i][KL];
+        z[i][1] = s1 / a[i][KL];
+        z[i][2] = s2 / a[i][KL];
+        for (d = 0; d < TRACE_MAX_DIM; ++d) {
             z_max = T_FABS(z[i][d]) > z_max ? T_FABS(z[i][d]) : z_max;
         }
     }
-    /* Relative residual of the scaled system, as minsnap._solve defines it. */
+    /* Relative residual of the scaled system, as minsnap._solve defines it. zp is z shifted
+     * by KL rows so that the window of every row stays inside it. */
     for (i = 0; i < NS; ++i) {
-        for (d = 0; d < dim; ++d) {
-            trace_real s = TR(0.0);
-            for (o = 0; o <= 2 * KL; ++o) {
-                j = i - KL + o;
-                s += m[i][o] * z[j < 0 ? 0 : j][d];
-            }
-            s = T_FABS(s - rb[i][d]);
-            resid = s > resid ? s : resid;
+        trace_real(*zw)[TRACE_MAX_DIM] = &zp[i];
+        trace_real s0 = TR(0.0), s1 = TR(0.0), s2 = TR(0.0);
+        for (o = 0; o <= 2 * KL; ++o) {
+            trace_real mij = m[i][o];
+            s0 += mij * zw[o][0];
+            s1 += mij * zw[o][1];
+            s2 += mij * zw[o][2];
         }
+        s0 = T_FABS(s0 - rb[i][0]);
+        s1 = T_FABS(s1 - rb[i][1]);
+        s2 = T_FABS(s2 - rb[i][2]);
+        s0 = s0 > s1 ? s0 : s1;
+        s0 = s0 > s2 ? s0 : s2;
+        resid = s0 > resid ? s0 : resid;
     }
     scale = m_norm * z_max + rb_max;
     *residual = scale > TR(0.0) ? resid / scale : resid;

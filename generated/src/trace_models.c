@@ -92,13 +92,20 @@ static void mlp_eval(const trace_mlp *net, const trace_real *x, trace_real *y)
     for (l = 0; l < net->n_layers; ++l) {
         const trace_layer *layer = &net->layers[l];
         trace_real *out = l == net->n_layers - 1 ? y : buf[l % 2];
-        for (i = 0; i < layer->n_out; ++i) {
-            const trace_real *w = layer->weights + (size_t)i * (size_t)layer->n_in;
-            trace_real s = TR(0.0);
-            for (j = 0; j < layer->n_in; ++j) {
-                s += in[j] * w[j];
+        const int n_out = layer->n_out;
+        /* out = in . W with W stored n_in x n_out (scikit-learn's coefs_): each output sums
+         * its terms in input order, and the inner loop over outputs vectorizes. */
+        for (i = 0; i < n_out; ++i) {
+            out[i] = TR(0.0);
+        }
+        for (j = 0; j < layer->n_in; ++j) {
+            const trace_real a = in[j], *w = layer->weights + (size_t)j * (size_t)n_out;
+            for (i = 0; i < n_out; ++i) {
+                out[i] += a * w[i];
             }
-            out[i] = activate(layer->activation, s + layer->bias[i]);
+        }
+        for (i = 0; i < n_out; ++i) {
+            out[i] = activate(layer->activation, out[i] + layer->bias[i]);
         }
         in = out;
     }

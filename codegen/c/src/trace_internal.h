@@ -78,7 +78,7 @@ enum trace_decision_rule {
 
 typedef struct {
     int n_in, n_out, activation;   /* activation applied to this layer's output */
-    const trace_real *weights;     /* n_out x n_in, row-major */
+    const trace_real *weights;     /* n_in x n_out, row-major (scikit-learn's coefs_) */
     const trace_real *bias;        /* n_out */
 } trace_layer;
 

@@ -1,0 +1,121 @@
+"""The onboard C decision against the same decision through onnxruntime and scikit-learn.
+
+One run, three groups (compare within a group; pytest-benchmark prints the ratios):
+
+* ``onboard-single``: one UAV's whole decision (detection → … → own minimum snap) through the
+  C library's batched entry point with one row, through decide.decide with the onnxruntime
+  twin of the models (learn/onnx.py), and with the scikit-learn models;
+* ``onboard-batch``: both UAVs of the 425 test encounters (850 decisions) in one call each;
+* ``onboard-c-harness``: the C harness (codegen/harness/bench.c) timing >= 100 000 single
+  calls of trace_decide in C, without Python: its median and 99th percentile are in the
+  benchmark's extra_info (``--benchmark-json``) and printed.
+
+Run: ``python -m pytest tests/benchmarks/test_bench_onboard.py --benchmark-only``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trace_ocp import onboard
+from trace_ocp.dataset import load_dataset
+from trace_ocp.decide import decide, decide_batch
+from trace_ocp.evaluate import encounters
+from trace_ocp.learn import DecisionModels
+from trace_ocp.learn.onnx import OnnxDecision
+
+ROOT = Path(__file__).resolve().parents[2]
+DATA = ROOT / "data" / "trace-doe-4271-seed0.npz"
+HARNESS = ROOT / "codegen" / "harness" / "bench.c"
+HARNESS_CALLS = 200_000
+
+
+@pytest.fixture(scope="module")
+def setup():
+    table = encounters(load_dataset(DATA)[0], "test")
+    models = DecisionModels.load()
+    p, v = table.positions_m, table.velocities_mps
+    views = (np.concatenate([p[:, 0], p[:, 1]]), np.concatenate([v[:, 0], v[:, 1]]),
+             np.concatenate([p[:, 1], p[:, 0]]), np.concatenate([v[:, 1], v[:, 0]]))
+    return models, OnnxDecision(models), onboard.load(precision="double"), views
+
+
+@pytest.mark.benchmark(group="onboard-single")
+def test_bench_single_c(benchmark, setup):
+    _, _, lib, views = setup
+    own = lib.states(views[0][:1], views[1][:1], "own")
+    other = lib.states(views[2][:1], views[3][:1], "other")
+    res = benchmark.pedantic(lib.decide_states, (own, other), rounds=2000, iterations=10,
+                             warmup_rounds=10)
+    assert res.decisions["decided"][0] == 1
+
+
+@pytest.mark.benchmark(group="onboard-single")
+def test_bench_single_onnxruntime(benchmark, setup):
+    _, twin, _, views = setup
+    args = [x[0] for x in views]
+    d = benchmark(decide, *args, twin)
+    assert d.strategy is not None
+
+
+@pytest.mark.benchmark(group="onboard-single")
+def test_bench_single_sklearn(benchmark, setup):
+    models, _, _, views = setup
+    args = [x[0] for x in views]
+    d = benchmark(decide, *args, models)
+    assert d.strategy is not None
+
+
+@pytest.mark.benchmark(group="onboard-batch")
+def test_bench_batch_c(benchmark, setup):
+    _, _, lib, views = setup
+    own = lib.states(views[0], views[1], "own")
+    other = lib.states(views[2], views[3], "other")
+    res = benchmark(lib.decide_states, own, other)
+    assert np.all(res.status >= 0)
+
+
+@pytest.mark.benchmark(group="onboard-batch")
+def test_bench_batch_onnxruntime(benchmark, setup):
+    _, twin, _, views = setup
+    out = benchmark(decide_batch, *views, twin)
+    assert out.maneuvering.any()
+
+
+@pytest.mark.benchmark(group="onboard-batch")
+def test_bench_batch_sklearn(benchmark, setup):
+    models, _, _, views = setup
+    out = benchmark(decide_batch, *views, models)
+    assert out.maneuvering.any()
+
+
+@pytest.mark.benchmark(group="onboard-c-harness")
+def test_bench_c_harness(benchmark, setup, tmp_path):
+    """The C harness: >= 100 000 timed calls of trace_decide, median and p99 (extra_info)."""
+    _, _, lib, views = setup
+    own = lib.states(views[0], views[1], "own")
+    other = lib.states(views[2], views[3], "other")
+    states = tmp_path / "states.bin"
+    with open(states, "wb") as fh:
+        np.array([own.shape[1]], dtype=np.int32).tofile(fh)
+        np.concatenate([own, other], axis=1).astype(np.float64).tofile(fh)
+    exe = tmp_path / "bench"
+    gen = onboard.GENERATED_DIR
+    subprocess.run(["cc", *onboard.CFLAGS[:3], f"-I{gen / 'include'}", f"-I{gen / 'src'}",
+                    str(HARNESS), *map(str, sorted((gen / "src").glob("*.c"))), "-lm", "-o",
+                    str(exe)], check=True)
+
+    def run() -> dict:
+        out = subprocess.run([str(exe), str(states), str(HARNESS_CALLS)], capture_output=True,
+                             text=True, check=True).stdout
+        return json.loads(out)
+
+    figures = benchmark.pedantic(run, rounds=1, iterations=1)
+    benchmark.extra_info.update(figures)
+    print(f"\nC harness: {figures}")
+    assert figures["calls"] == HARNESS_CALLS and figures["decided"] > 0
