@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Cross-compile the float build for a Cortex-M4 (Debian's gcc-arm-none-eabi), print code and
+# data sizes, and run the example on QEMU's mps2-an386 board (Cortex-M4 with FPU) through
+# semihosting. Needs: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm
+#   bash codegen/harness/cortex-m4/run.sh [BUILD_DIR]
+set -euo pipefail
+here=$(cd "$(dirname "$0")" && pwd)
+gen="$here/../../../generated"
+out=${1:-$(mktemp -d)}
+flags="-Os -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard"
+make -s -C "$gen" PRECISION=float CC=arm-none-eabi-gcc AR=arm-none-eabi-ar CFLAGS="$flags" \
+  BUILD="$out/lib" lib
+echo "object            code  rodata (bytes; -Os, float)"
+for o in "$out"/lib/*.o; do
+  arm-none-eabi-size -A "$o" | awk -v f="$(basename "$o")" \
+    '/^\.text/{t+=$2} /^\.rodata/{r+=$2} END{printf "%-16s %6d  %6d\n", f, t, r}'
+done
+if arm-none-eabi-nm "$out"/lib/*.o | grep -q "__aeabi_d"; then
+  echo "double-precision soft-float calls in the float build" >&2; exit 1
+fi
+# shellcheck disable=SC2086
+arm-none-eabi-gcc -std=c99 -DTRACE_FLOAT $flags -I"$gen/include" "$here/startup.c" \
+  "$gen/examples/main.c" "$out/lib/libtrace.a" -lm --specs=rdimon.specs -T "$here/mps2.ld" \
+  -o "$out/example.elf"
+arm-none-eabi-size "$out/example.elf"
+if command -v qemu-system-arm > /dev/null; then
+  timeout 60 qemu-system-arm -M mps2-an386 -nographic -semihosting -kernel "$out/example.elf"
+fi
