@@ -21,7 +21,7 @@ from trace_ocp import onboard
 from trace_ocp.decide import NO_MANEUVER, decide_batch
 from trace_ocp.encounter import detect
 from trace_ocp.learn.models import DecisionModels
-from trace_ocp.minsnap import equilibrate, system_matrix, system_structure
+from trace_ocp.minsnap import MinSnapBatch, equilibrate, system_matrix, system_structure
 
 ROOT = Path(__file__).resolve().parent.parent
 # SPEC.md §2 accuracy ranges: 3 s for t2, 5 m/s for δV, 30° for φ.
@@ -162,6 +162,13 @@ def test_float_build(lib: onboard.OnboardLibrary, lib_float: onboard.OnboardLibr
         k = a64["strategy"] == code
         err = np.max(np.abs(a64["attribute"][k] - a32["attribute"][k]))
         assert err <= 1e-3 * RANGE[code], f"strategy {code}: attribute error {err:.3g}"
+    # The float trajectory flies within 1 mm of the double one (the minimum-snap solve in
+    # float solves for the deviation from the straight path, trace_minsnap.c).
+    t = np.linspace(0.0, 12.0, 121)
+    paths = [MinSnapBatch(x["knot_times_s"].astype(float),
+                          x["coefficients"].astype(float), np.zeros(len(x))).evaluate(t, (0,))[0]
+             for x in (a64, a32)]
+    assert np.max(np.linalg.norm(paths[0] - paths[1], axis=-1)) < 1e-3
 
 
 def test_coefficients_solve_eq23(lib: onboard.OnboardLibrary) -> None:

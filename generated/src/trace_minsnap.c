@@ -33,6 +33,12 @@
 #define KU 4                  /* super-diagonals before pivoting */
 #define BW (2 * KL + KU + 1)  /* stored width of a row, with room for the pivoting fill */
 
+#ifdef TRACE_FLOAT
+#define TRACE_LINE 1 /* solve for the deviation from the straight path (see trace__minsnap) */
+#else
+#define TRACE_LINE 0
+#endif
+
 /* Entry (i, j) of row-window storage: row i holds columns i - KL ... i + KL + KU. */
 #define AB(a, i, j) ((a)[(i)][(j) - (i) + KL])
 
@@ -138,12 +144,34 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim
     trace_real(*z)[TRACE_MAX_DIM] = zp + KL; /* z[-KL .. NS + KL + KU - 1] */
     trace_real resid = TR(0.0), m_norm = TR(0.0), z_max = TR(0.0), rb_max = TR(0.0), scale;
     trace_real *c = cp + KL; /* column factors, c[-KL .. NS + KL - 1] */
+    trace_real line[NSEG][TRACE_MAX_DIM], dev[NSEG + 1][TRACE_MAX_DIM], line_v[TRACE_MAX_DIM];
     int src[NS];
     int i, j, k, d, o;
     for (i = 0; i < NSEG; ++i) {
         h[i] = times[i + 1] - times[i];
         if (!(h[i] > TR(0.0))) {
             return TRACE_ERR_NUMERIC;
+        }
+    }
+    /* Float build: the interpolant is linear in the data, and the straight line
+     * L(t) = w_0 + v_start (t - t_0) meets every condition with its own data; so solve for the
+     * deviation from it (zero at the waypoints on the original path: all but P3) and add L
+     * back. The ill-conditioned solve then sees metres of deviation instead of tens of metres
+     * of position, which takes the float coefficients' error from ~1e-3 to ~1e-6 of their
+     * size. In double the subtraction itself (rounding P3 - L(t3)) would cost more than it
+     * saves (the solve is already at ~1e-11), so the double build solves the data as given
+     * (TRACE_LINE = 0), as minsnap.py does. */
+    for (d = 0; d < dim; ++d) {
+        line_v[d] = TRACE_LINE ? v_start[d] : TR(0.0);
+    }
+    for (k = 0; k <= NSEG; ++k) {
+        for (d = 0; d < dim; ++d) {
+            trace_real l = TRACE_LINE ? waypoints[d] + v_start[d] * (times[k] - times[0])
+                                      : TR(0.0);
+            if (k < NSEG) {
+                line[k][d] = l;
+            }
+            dev[k][d] = waypoints[k * TRACE_MAX_DIM + d] - l;
         }
     }
     memset(m, 0, sizeof m);
@@ -178,8 +206,9 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim
         m_norm = row_sum > m_norm ? row_sum : m_norm;
         for (d = 0; d < dim; ++d) {
             trace_real datum = src[i] < 0 ? TR(0.0)
-                               : src[i] <= NSEG ? waypoints[src[i] * TRACE_MAX_DIM + d]
-                               : (src[i] == 5 ? v_start : v_end)[d];
+                               : src[i] <= NSEG ? dev[src[i]][d]
+                               : src[i] == 5 ? v_start[d] - line_v[d]
+                                             : v_end[d] - line_v[d];
             rb[i][d] = z[i][d] = r[i] * datum;
             rb_max = T_FABS(rb[i][d]) > rb_max ? T_FABS(rb[i][d]) : rb_max;
         }
@@ -272,6 +301,12 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim
     for (i = 0; i < NS; ++i) {
         for (d = 0; d < TRACE_MAX_DIM; ++d) {
             coefficients[i * TRACE_MAX_DIM + d] = c[i] * z[i][d];
+        }
+    }
+    for (i = 0; i < NSEG; ++i) { /* add the straight line back: alpha_0 = L(t_i), alpha_1 */
+        for (d = 0; d < dim; ++d) {
+            coefficients[(i * NC + 0) * TRACE_MAX_DIM + d] += line[i][d];
+            coefficients[(i * NC + 1) * TRACE_MAX_DIM + d] += line_v[d] * h[i];
         }
     }
     return TRACE_OK;
