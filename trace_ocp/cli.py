@@ -269,6 +269,9 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
     decide.add_argument("--scenario", type=Path, help="scenario JSON with 2 UAVs (default: the "
                         "built-in head-on encounter)")
     _add_model_options(decide)
+    decide.add_argument("--backend", default="python", choices=["python", "c"], type=str.lower,
+                        help="python: decide.py with the models; c: the generated C library "
+                        "(its compiled-in committed models, paper policy; docs/onboard.md)")
     _add_io(decide)
     evaluate = sub.add_parser("evaluate", help="the learned decision on the test split: "
                                                "Tables 5-7, closed loop, reciprocity, margin "
@@ -321,8 +324,11 @@ def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -
     models = _load_models(args)
     policy = {"paper": PAPER_POLICY, "robust": ROBUST_POLICY}[args.policy]
     p, v = scenario.positions_m, scenario.velocities_mps
-    views = [decide_batch(p[i][None], v[i][None], p[1 - i][None], v[1 - i][None], models, config,
-                          policy) for i in (0, 1)]
+    if getattr(args, "backend", "python") == "c":
+        views = _decide_c(args, p, v, policy, config)
+    else:
+        views = [decide_batch(p[i][None], v[i][None], p[1 - i][None], v[1 - i][None], models,
+                              config, policy) for i in (0, 1)]
     decisions = [d[0] for d in views]
     flight, base = fly_decisions(views[0], views[1], config, record=True)
     energy = float(flight.energy_J[0].sum())
@@ -359,6 +365,22 @@ def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -
 
         _write_plot(plot_flight, result, config, args.plot_out)
     return result
+
+
+def _decide_c(args: argparse.Namespace, p: np.ndarray, v: np.ndarray, policy: object,
+              config: TraceConfig) -> list:
+    """``decide --backend c``: both views through the generated C library (docs/onboard.md),
+    which holds the committed models, their saved margin and the paper's policy."""
+    from trace_ocp.decide import PAPER_POLICY
+    from trace_ocp.onboard import decide_batch_c
+
+    if args.models is not None or args.margin_quantile is not None or policy != PAPER_POLICY \
+            or config != DEFAULT_CONFIG:
+        raise ValueError("--backend: c runs the models, margin and policy compiled into "
+                         "generated/ (the committed ones, --policy paper); regenerate it with "
+                         "`python -m codegen --models DIR` for others")
+    return [decide_batch_c(p[i][None], v[i][None], p[1 - i][None], v[1 - i][None])
+            for i in (0, 1)]
 
 
 def decide_summary(result: dict) -> str:

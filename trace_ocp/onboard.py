@@ -22,8 +22,12 @@ import tempfile
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from trace_ocp.decide import DecisionBatch
 
 PRECISIONS = ("double", "float")
 GENERATED_DIR = Path(__file__).resolve().parent.parent / "generated"
@@ -217,3 +221,71 @@ def load(source_dir: str | Path = GENERATED_DIR, precision: str = "double") -> O
     """Build (if needed, cached) and load the C library of ``source_dir`` (default: the
     committed ``generated/``) in ``precision`` 'double' or 'float'."""
     return _load(Path(source_dir).resolve(), precision)
+
+
+def decide_batch_c(own_positions_m: object, own_velocities_mps: object,
+                   other_positions_m: object, other_velocities_mps: object, *,
+                   library: OnboardLibrary | None = None) -> DecisionBatch:
+    """:func:`trace_ocp.decide.decide_batch` computed by the C library (its compiled-in models
+    and the paper's policy): the same :class:`~trace_ocp.decide.DecisionBatch`, so the rest of
+    the pipeline (flying, reciprocity checks, JSON) is shared. The other UAV's waypoints come
+    from the C call with the two views swapped (reciprocity makes them what this UAV plans
+    for it). A negative C status raises ``ValueError`` naming the row."""
+    from trace_ocp.config import DEFAULT_CONFIG
+    from trace_ocp.decide import NO_MANEUVER, DecisionBatch
+    from trace_ocp.encounter import DetectionBatch
+    from trace_ocp.maneuvers import t2_bounds
+    from trace_ocp.minsnap import MinSnapBatch
+
+    lib = load() if library is None else library
+    p_own = np.asarray(own_positions_m, dtype=np.float64)
+    v_own = np.asarray(own_velocities_mps, dtype=np.float64)
+    p_oth = np.asarray(other_positions_m, dtype=np.float64)
+    v_oth = np.asarray(other_velocities_mps, dtype=np.float64)
+    mine = lib.decide_batch(p_own, v_own, p_oth, v_oth)
+    theirs = lib.decide_batch(p_oth, v_oth, p_own, v_own)
+    for res in (mine, theirs):
+        bad = np.flatnonzero(res.status < 0)
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f"own_positions_m: row {i}: the C decision failed with "
+                             f"{STATUS.get(int(res.status[i]), res.status[i])}")
+    d, o = mine.decisions, theirs.decisions
+    n, dim = p_own.shape
+    det = d["detection"]
+    hit = det["conflict"] == 1
+    decided = d["decided"] == 1
+    nan = np.full(n, np.nan)
+    notes = []
+    for i in range(n):
+        if decided[i]:
+            notes.append("maneuver")
+        elif not hit[i]:
+            notes.append("no collision predicted within the horizon")
+        elif not det["t_col_s"][i] > 0.0:
+            notes.append("no maneuver window: the UAVs are already within d_col")
+        else:
+            try:
+                t2_bounds(float(det["t_col_s"][i]), DEFAULT_CONFIG)
+                notes.append("no maneuver window")
+            except ValueError as exc:
+                notes.append("no maneuver window: " + str(exc).removeprefix("t_col_s: "))
+    rows = decided[:, None]
+    times = np.where(rows, d["knot_times_s"], np.nan)
+    trajectories = None
+    if decided.any():
+        trajectories = MinSnapBatch(d["knot_times_s"][decided],
+                                    d["coefficients"][decided][..., :dim],
+                                    d["minsnap_residual"][decided])
+    detection = DetectionBatch(collision=hit, t_col=np.where(hit, det["t_col_s"], np.nan),
+                               t_min=det["t_min_s"].astype(np.float64),
+                               d_min=det["d_min_m"].astype(np.float64))
+    return DecisionBatch(
+        own_positions_m=p_own, own_velocities_mps=v_own, own_is_a=d["role"] == 0,
+        tie_broken=d["role_tie_broken"] == 1, detection=detection,
+        t3_s=np.where(decided, d["knot_times_s"][:, 2], nan),
+        strategy=np.where(decided, d["strategy"], NO_MANEUVER),
+        t2_s=np.where(decided, d["t2_s"], nan), attribute=np.where(decided, d["attribute"], nan),
+        times_s=times, waypoints_m=np.where(rows[..., None], d["waypoints_m"][..., :dim], np.nan),
+        other_waypoints_m=np.where(rows[..., None], o["waypoints_m"][..., :dim], np.nan),
+        trajectories=trajectories, notes=tuple(notes))
