@@ -91,7 +91,7 @@ static void mlp_eval(const trace_mlp *net, const trace_real *x, trace_real *y)
     int l, i, j;
     for (l = 0; l < net->n_layers; ++l) {
         const trace_layer *layer = &net->layers[l];
-        trace_real *out = l == net->n_layers - 1 ? y : buf[l % 2];
+        trace_real *restrict out = l == net->n_layers - 1 ? y : buf[l % 2];
         const int n_out = layer->n_out;
         /* out = in . W with W stored n_in x n_out (scikit-learn's coefs_): each output sums
          * its terms in input order, and the inner loop over outputs vectorizes. */
@@ -99,7 +99,8 @@ static void mlp_eval(const trace_mlp *net, const trace_real *x, trace_real *y)
             out[i] = TR(0.0);
         }
         for (j = 0; j < layer->n_in; ++j) {
-            const trace_real a = in[j], *w = layer->weights + (size_t)j * (size_t)n_out;
+            const trace_real a = in[j];
+            const trace_real *restrict w = layer->weights + (size_t)j * (size_t)n_out;
             for (i = 0; i < n_out; ++i) {
                 out[i] += a * w[i];
             }
