@@ -88,8 +88,8 @@ def _assert_parity(lib: onboard.OnboardLibrary, models: DecisionModels,
         for k in np.flatnonzero(rel > 1e-9):
             i = np.flatnonzero(rows)[k]
             exact = exact_minimum_snap(py.times_s[i], py.waypoints_m[i], own_v[k])
-            c_err = np.abs(got[k] - exact).max() / scale[k].max()
-            py_err = np.abs(ref[k] - exact).max() / scale[k].max()
+            c_err = (np.abs(got[k] - exact) / scale[k]).max()  # per axis, as rel
+            py_err = (np.abs(ref[k] - exact) / scale[k]).max()
             assert c_err <= 1e-10 and py_err > c_err, (i, rel[k], c_err, py_err)
     return int(rows.sum())
 

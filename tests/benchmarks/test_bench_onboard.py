@@ -64,6 +64,18 @@ def test_bench_single_onnxruntime(benchmark, setup):
 
 
 @pytest.mark.benchmark(group="onboard-single")
+def test_bench_single_onnxruntime_models_only(benchmark, setup):
+    """onnxruntime on the five models alone (features prepared), no waypoints or minimum snap:
+    the part of the decision that onnxruntime can do at all."""
+    models, twin, _, views = setup
+    p = np.stack([views[0][:1], views[2][:1]], axis=1)
+    v = np.stack([views[1][:1], views[3][:1]], axis=1)
+    feats = models.features(p, v)
+    raw = benchmark(twin.raw_outputs, feats)
+    assert raw["strategy"].shape == (1,)
+
+
+@pytest.mark.benchmark(group="onboard-single")
 def test_bench_single_sklearn(benchmark, setup):
     models, _, _, views = setup
     args = [x[0] for x in views]
