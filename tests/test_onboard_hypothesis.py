@@ -91,6 +91,9 @@ def test_conflicts_match_python(lib: onboard.OnboardLibrary, models: DecisionMod
     p1 = np.array(meet)[None] - v1 * t_col
     p2 = np.array(meet)[None] + np.array(miss)[None] - v2 * t_col
     res = lib.decide_batch(p1, v1, p2, v2)
+    if np.array_equal(p1, p2):  # one point: the C refuses it, Python cannot designate
+        assert int(res.status[0]) == -6
+        return
     py = decide_batch(p1, v1, p2, v2, models)
     rec = res.decisions[0]
     assert int(res.status[0]) >= 0
