@@ -9,6 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from trace_ocp import onboard
+from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.decide import NO_MANEUVER, decide_batch
 from trace_ocp.learn.models import DecisionModels
 
@@ -30,7 +31,7 @@ coordinate = st.floats(-200.0, 200.0, allow_nan=False)
 velocity = st.floats(-10.0, 10.0, allow_nan=False)
 
 
-@settings(max_examples=300, deadline=None,
+@settings(max_examples=300, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.integers(2, 3).flatmap(lambda d: st.lists(any_float, min_size=4 * d,
                                                       max_size=4 * d)))
@@ -47,7 +48,7 @@ def test_any_input_gives_a_status(lib: onboard.OnboardLibrary, values: list[floa
         assert np.all(np.isfinite(rec["coefficients"])) and rec["t2_s"] > 0
 
 
-@settings(max_examples=200, deadline=None,
+@settings(max_examples=200, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.integers(2, 3).flatmap(lambda d: st.tuples(
     st.lists(coordinate, min_size=d, max_size=d), st.lists(velocity, min_size=d, max_size=d),
@@ -57,15 +58,20 @@ def test_valid_input_matches_python(lib: onboard.OnboardLibrary, models: Decisio
     p1, v1, p2, v2 = (np.array(s)[None] for s in state)
     res = lib.decide_batch(p1, v1, p2, v2)
     status = int(res.status[0])
-    try:
-        py = decide_batch(p1, v1, p2, v2, models)
-    except ValueError:
-        # Python refuses (hovering UAV, no horizontal heading): the C returns an error too
-        # (coincident positions are checked first).
-        assert status == (-6 if np.array_equal(p1, p2) else -5)
+    # The C checks in this order: speed above V_max (which Python does not check), same
+    # position, zero speed (Python: ValueError).
+    speeds = np.sqrt([np.sum(v1 * v1), np.sum(v2 * v2)])
+    if np.any(speeds > DEFAULT_CONFIG.v_max_mps):
+        assert status == -5
         return
     if np.array_equal(p1, p2):
         assert status == -6
+        return
+    try:
+        py = decide_batch(p1, v1, p2, v2, models)
+    except ValueError:
+        # Python refuses (hovering UAV, no horizontal heading): the C returns an error too.
+        assert status == -5
         return
     assert status >= 0
     rec = res.decisions[0]
@@ -77,7 +83,7 @@ def test_valid_input_matches_python(lib: onboard.OnboardLibrary, models: Decisio
         np.testing.assert_allclose(rec["attribute"], py.attribute[0], rtol=1e-9, atol=1e-12)
 
 
-@settings(max_examples=200, deadline=None,
+@settings(max_examples=200, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(velocity, min_size=4, max_size=4), st.lists(coordinate, min_size=2, max_size=2),
        st.floats(0.2, 9.0), st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2))
