@@ -86,27 +86,35 @@ static trace_real activate(int activation, trace_real x)
 
 static void mlp_eval(const trace_mlp *net, const trace_real *x, trace_real *y)
 {
-    trace_real buf[2][TRACE_MAX_HIDDEN];
+    trace_real buf[2][TRACE_MAX_HIDDEN], acc[TRACE_MAX_HIDDEN];
     const trace_real *in = x;
     int l, i, j;
     for (l = 0; l < net->n_layers; ++l) {
         const trace_layer *layer = &net->layers[l];
-        trace_real *restrict out = l == net->n_layers - 1 ? y : buf[l % 2];
-        const int n_out = layer->n_out;
-        /* out = in . W with W stored n_in x n_out (scikit-learn's coefs_): each output sums
-         * its terms in input order, and the inner loop over outputs vectorizes. */
-        for (i = 0; i < n_out; ++i) {
-            out[i] = TR(0.0);
-        }
-        for (j = 0; j < layer->n_in; ++j) {
-            const trace_real a = in[j];
-            const trace_real *restrict w = layer->weights + (size_t)j * (size_t)n_out;
+        const int n_in = layer->n_in, n_out = layer->n_out;
+        trace_real *out = l == net->n_layers - 1 ? y : buf[l % 2];
+        /* in . W with W stored n_in x n_out (scikit-learn's coefs_); every output sums its
+         * terms in input order. A local accumulator lets the loop over outputs vectorize. */
+        if (n_out == 1) {
+            trace_real s = TR(0.0);
+            for (j = 0; j < n_in; ++j) {
+                s += in[j] * layer->weights[j];
+            }
+            acc[0] = s;
+        } else {
             for (i = 0; i < n_out; ++i) {
-                out[i] += a * w[i];
+                acc[i] = TR(0.0);
+            }
+            for (j = 0; j < n_in; ++j) {
+                const trace_real a = in[j];
+                const trace_real *w = layer->weights + (size_t)j * (size_t)n_out;
+                for (i = 0; i < n_out; ++i) {
+                    acc[i] += a * w[i];
+                }
             }
         }
         for (i = 0; i < n_out; ++i) {
-            out[i] = activate(layer->activation, out[i] + layer->bias[i]);
+            out[i] = activate(layer->activation, acc[i] + layer->bias[i]);
         }
         in = out;
     }
