@@ -45,10 +45,12 @@ enum trace_status {
     TRACE_ERR_BUFFER = -2,     /* a result buffer is smaller than required */
     TRACE_ERR_DIM = -3,        /* state_len is not 4 (2-D) or 6 (3-D) */
     TRACE_ERR_NONFINITE = -4,  /* a state component is NaN or infinite */
-    TRACE_ERR_SPEED = -5,      /* a speed is outside [0, V_max] (the decision also refuses a
-                                  zero speed in a conflict: a hovering UAV has no path) */
+    TRACE_ERR_SPEED = -5,      /* a speed is above V_max; trace_decide also refuses a zero
+                                  speed (a hovering UAV has no path to return to) and, with
+                                  the relative features, a UAV-A without horizontal heading */
     TRACE_ERR_COINCIDENT = -6, /* the two UAVs are at the same position */
-    TRACE_ERR_NUMERIC = -7     /* the minimum-snap solve failed its residual check */
+    TRACE_ERR_NUMERIC = -7     /* the minimum-snap solve failed its residual check; float
+                                  build: also segment durations more than 64 times apart */
 };
 
 enum trace_role { TRACE_ROLE_A = 0, TRACE_ROLE_B = 1 };
