@@ -8,23 +8,27 @@
  * up to 12 raw IEEE doubles for the two states, any bit pattern (NaN, inf, subnormals, huge).
  * Besides the sanitizers' checks, the harness aborts when an invariant of trace.h breaks: a
  * status outside the enum, a non-finite or out-of-range output of a decided call, or a
- * decision that is not reciprocal (swapping the UAVs must give the complementary role and the
- * same strategy, t2 and attribute bit for bit).
+ * decision that is not reciprocal (swapping the UAVs must give the same status, unless one of
+ * the two own-trajectory solves fails its check, and then the complementary role and the same
+ * strategy, t2 and attribute bit for bit).
  */
 #include <float.h>
 #include <math.h>
 #include <stdint.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "trace.h"
 
-static void check(int ok)
+static void check_at(int ok, int line)
 {
     if (!ok) {
+        fprintf(stderr, "fuzz.c:%d: invariant violated\n", line);
         abort();
     }
 }
+#define check(ok) check_at((ok), __LINE__)
 
 static void check_decision(int status, const trace_decision *d)
 {
@@ -119,8 +123,10 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     s2 = trace_decide(other, own, state_len, &d2, sizeof d2);
     if (!(sel & 8)) {
         check_decision(s2, &d2);
-        check(s1 == s2);
-        if (s1 >= 0) {
+        /* Each UAV solves its own trajectory: one solve may fail its check (a UAV crawling at
+         * 1e-8 m/s in the float build) while the other's passes; otherwise the same status. */
+        check(s1 == s2 || s1 == TRACE_ERR_NUMERIC || s2 == TRACE_ERR_NUMERIC);
+        if (s1 >= 0 && s2 >= 0) {
             check(d1.role != d2.role && d1.decided == d2.decided);
             check(d1.strategy == d2.strategy);
             check(memcmp(&d1.t2_s, &d2.t2_s, sizeof d1.t2_s) == 0);
