@@ -62,19 +62,24 @@ from trace_ocp.learn.zoo import (
 )
 
 # Default safety margin of the saved models (see trace_ocp.learn.models): the CV-residual
-# quantile added to δV and φ.
-DEFAULT_MARGIN_QUANTILE = 0.75
+# quantile added to δV and φ. 0.97 is the smallest quantile of the closed-loop sweep
+# (docs/learning.md, "Closed loop") whose test-split flights keep ≥ 3.0 m in ≥ 97 % of the
+# encounters; it costs about 0.02 point of median energy increase over no margin.
+DEFAULT_MARGIN_QUANTILE = 0.97
 DEFAULT_FOLDS = 5
 
 
 def targets(cols: Mapping[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per output: (target values, rows that train it). The classifier learns the label on
-    every row; an attribute model learns its strategy's optimum where that is feasible."""
+    every row; an attribute model learns its strategy's optimum where that is feasible (and
+    finite)."""
     out = {"strategy": (cols["label_code"], np.ones(cols["label_code"].size, dtype=bool))}
     values = {"sc_t2_s": cols["sc_t2_s"], "sc_delta_v_mps": cols["sc_delta_v_mps"],
               "dc_t2_s": cols["dc_t2_s"], "dc_phi_rad": np.deg2rad(cols["dc_phi_deg"])}
     for name, y in values.items():
-        out[name] = (y, cols[f"{OUTPUT_STRATEGY[name].lower()}_feasible"].copy())
+        # A feasible row always has a finite optimum; the guard keeps a malformed export
+        # from reaching the estimators as NaN.
+        out[name] = (y, cols[f"{OUTPUT_STRATEGY[name].lower()}_feasible"] & np.isfinite(y))
     return out
 
 
