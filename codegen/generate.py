@@ -1,0 +1,221 @@
+"""Write ``generated/``: the fixed C sources copied verbatim plus the one data file.
+
+Layout (TinyMPC's shape, STYLE.md):
+
+    generated/include/trace.h         the documented API (copied)
+    generated/src/*.c, trace_internal.h   the algorithm (copied)
+    generated/src/trace_data.c        the models and the config (written here)
+    generated/examples/main.c         an example (copied)
+    generated/CMakeLists.txt, Makefile   build a static library (copied)
+
+Only ``trace_data.c`` depends on the models; it carries the model format version, the data set's
+hash and the models' hash, and no timestamp, so the directory regenerates byte for byte.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from codegen.emit import model, real, struct
+from codegen.export import ModelIR, export_model
+from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.encounter import DETECTION_REL_TOL
+
+C_DIR = Path(__file__).resolve().parent / "c"
+# Files copied verbatim from codegen/c into generated/ (relative paths, sorted).
+FIXED_FILES = ("CMakeLists.txt", "Makefile", "examples/main.c", "include/trace.h",
+               "src/trace_decide.c", "src/trace_detect.c", "src/trace_internal.h",
+               "src/trace_minsnap.c", "src/trace_models.c")
+DATA_FILE = "src/trace_data.c"
+# Feature maps that trace_models.c (trace__features) implements: C id and the feature names of
+# learn/features.py version FEATURES_VERSION they were ported from. The generator refuses a
+# model whose feature definition differs (a changed features.py must be ported first).
+C_FEATURES_VERSION = 1
+C_FEATURES = {
+    "paper": (0, ("p_a_x_m", "p_a_y_m", "v_a_x_mps", "v_a_y_mps", "p_b_x_m", "p_b_y_m",
+                  "v_b_x_mps", "v_b_y_mps")),
+    "relative": (1, ("r_e_m", "r_n_m", "vb_e_mps", "vb_n_mps", "speed_a_mps", "speed_b_mps",
+                     "approach_angle_rad", "closing_speed_mps", "miss_distance_m",
+                     "speed_min_mps", "speed_max_mps", "speed_ratio", "sc_headroom_mps")),
+}
+FEATURE_KINDS = {kind: (cid, len(names)) for kind, (cid, names) in C_FEATURES.items()}
+MODEL_SLOTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
+# Relative residual accepted from the scaled minimum-snap solve: minsnap.RESIDUAL_TOL (~5e6
+# epsilons) in the double build; in the float build ~800 float epsilons (measured residuals,
+# docs/onboard.md).
+RESIDUAL_TOL_DOUBLE = 1e-9
+RESIDUAL_TOL_FLOAT = 1e-4
+
+
+@dataclass
+class DecisionSpec:
+    """What the generator needs to know about the decision models.
+
+    ``models`` maps each slot of :data:`MODEL_SLOTS` to a fitted estimator or a number, and
+    ``feature_sets`` each slot to the feature set it reads ('paper' or 'relative'). Margins
+    (SI: m/s, rad) are added to the raw δV and φ predictions before clipping, as
+    :meth:`trace_ocp.learn.DecisionModels.finish` does. ``policy`` holds the fields of
+    :class:`trace_ocp.decide.DecisionPolicy` (None: the paper's policy).
+    """
+
+    models: dict[str, Any]
+    feature_sets: dict[str, str]
+    format_version: int
+    dataset_sha256: str
+    models_sha256: str
+    source: str
+    sc_delta_v_margin_mps: float = 0.0
+    dc_phi_margin_rad: float = 0.0
+    policy: dict[str, Any] | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        missing = [s for s in MODEL_SLOTS if s not in self.models or s not in self.feature_sets]
+        if missing:
+            raise ValueError(f"models: missing {missing}")
+        from trace_ocp.learn.features import FEATURE_NAMES, FEATURES_VERSION
+
+        for slot, kind in self.feature_sets.items():
+            if kind not in C_FEATURES:
+                raise ValueError(f"feature_sets: {slot} reads {kind!r}, the C library computes "
+                                 f"{sorted(C_FEATURES)}")
+            if (FEATURES_VERSION != C_FEATURES_VERSION
+                    or tuple(FEATURE_NAMES[kind]) != C_FEATURES[kind][1]):
+                raise ValueError(f"feature_sets: learn/features.py {kind!r} (version "
+                                 f"{FEATURES_VERSION}) is not the definition trace_models.c "
+                                 "implements; port it (codegen/c/src/trace_models.c, "
+                                 "codegen/generate.py C_FEATURES)")
+
+    @classmethod
+    def from_models(cls, models: Any, source: str, policy: Any = None) -> DecisionSpec:
+        """From a :class:`trace_ocp.learn.DecisionModels` (the committed ones: ``load()``)."""
+        manifest = models.manifest
+        digest = hashlib.sha256(json.dumps({k: v for k, v in manifest.items()
+                                            if k != "margin"}, sort_keys=True).encode())
+        return cls(models=dict(models.estimators), feature_sets=dict(models.feature_sets),
+                   format_version=int(manifest["format_version"]),
+                   dataset_sha256=str(manifest["data_sha256"]),
+                   models_sha256=digest.hexdigest(), source=source,
+                   sc_delta_v_margin_mps=float(models.margins["sc_delta_v_mps"]),
+                   dc_phi_margin_rad=float(models.margins["dc_phi_rad"]),
+                   policy=None if policy is None else policy.to_dict(),
+                   notes=[f"Safety margin: quantile {manifest['margin']['quantile']} of the CV "
+                          "residuals (learn/models.py)."])
+
+
+def export_spec(spec: DecisionSpec) -> list[ModelIR]:
+    irs = []
+    for slot in MODEL_SLOTS:
+        kind_id, n_in = FEATURE_KINDS[spec.feature_sets[slot]]
+        ir = export_model(slot, spec.models[slot], n_in, classifier=slot == "strategy")
+        ir.feature_kind = kind_id
+        ir.source += f" on the {spec.feature_sets[slot]!r} features"
+        irs.append(ir)
+    return irs
+
+
+def params_c(config: TraceConfig) -> str:
+    fields = [
+        ("d_col_m", real(config.d_col_m)),
+        ("detection_rel_tol (encounter.DETECTION_REL_TOL)", real(DETECTION_REL_TOL)),
+        ("horizon_s", real(config.horizon_s)),
+        ("v_max_mps", real(config.v_max_mps)),
+        ("mu", real(config.mu)),
+        ("t2_min_s", real(config.t2_min_s)),
+        ("phi_max_rad (np.deg2rad(phi_max_deg))", real(np.deg2rad(config.phi_max_deg))),
+        ("residual_tol (minsnap.RESIDUAL_TOL in double; see codegen/generate.py)",
+         "TRACE_RESIDUAL_TOL"),
+    ]
+    return struct("trace_params", "trace_default_params", fields, static=False,
+                  comment="TraceConfig (SPEC.md 1): the fixed parameters the decision uses")
+
+
+def policy_c(policy: dict[str, Any] | None, config: TraceConfig) -> str:
+    p = {"detection_radius_m": None, "sc_min_speed_gap_mps": 0.0, "sc_max_p_dc": None,
+         "allow_sc": True, **(policy or {})}
+    radius = config.d_col_m if p["detection_radius_m"] is None else p["detection_radius_m"]
+    if radius < config.d_col_m:
+        raise ValueError(f"policy: detection_radius_m {radius} < d_col {config.d_col_m}")
+    inner = [("detection_radius_m", real(radius)),
+             ("sc_min_speed_gap_mps", real(p["sc_min_speed_gap_mps"])),
+             ("sc_max_p_dc (2: no rule)", real(2.0 if p["sc_max_p_dc"] is None
+                                              else p["sc_max_p_dc"])),
+             ("allow_sc", str(int(bool(p["allow_sc"]))))]
+    return "{" + ", ".join(f"{v} /* {k} */" for k, v in inner) + "}"
+
+
+def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG) -> str:
+    """The text of trace_data.c."""
+    irs = export_spec(spec)
+    kinds = sorted({spec.feature_sets[s] for s in MODEL_SLOTS})
+    lines = [
+        "/*",
+        " * trace_data.c - GENERATED by `python -m codegen`; do not edit (docs/onboard.md).",
+        f" * Models: {spec.source}",
+        f" * Model format version {spec.format_version}; feature sets {', '.join(kinds)}.",
+        f" * Data set sha256 {spec.dataset_sha256}",
+        f" * Models sha256   {spec.models_sha256}",
+    ]
+    lines += [f" * {note}" for note in spec.notes]
+    lines += [
+        " */",
+        '#include "trace_internal.h"',
+        "",
+        "#ifdef TRACE_FLOAT",
+        f"#define TRACE_RESIDUAL_TOL {real(RESIDUAL_TOL_FLOAT)}f",
+        "#else",
+        f"#define TRACE_RESIDUAL_TOL {real(RESIDUAL_TOL_DOUBLE)}",
+        "#endif",
+        "",
+        params_c(config),
+    ]
+    names = {}
+    for ir in irs:
+        text, name = model(ir)
+        lines += [text]
+        names[ir.name] = name
+    lines.append(struct("trace_decision_models", "trace_default_models", [
+        ("format_version", str(int(spec.format_version))),
+        ("dataset_sha256", f'"{spec.dataset_sha256}"'),
+        ("models_sha256", f'"{spec.models_sha256}"'),
+        ("feature_kind_name", f'"{",".join(kinds)}"'),
+        *[(slot, f"&{names[slot]}") for slot in MODEL_SLOTS],
+        ("sc_delta_v_margin_mps", real(spec.sc_delta_v_margin_mps)),
+        ("dc_phi_margin_rad", real(spec.dc_phi_margin_rad)),
+        ("policy (decide.DecisionPolicy)", policy_c(spec.policy, config)),
+    ], static=False, comment="the decision: the five models, margins and policy"))
+    return "\n".join(lines)
+
+
+def generate(spec: DecisionSpec, out_dir: str | Path,
+             config: TraceConfig = DEFAULT_CONFIG) -> list[Path]:
+    """Write the library into ``out_dir`` (created); returns the files written, sorted.
+
+    Files of ``out_dir`` that the generator does not write are left alone (README.md).
+    """
+    out = Path(out_dir)
+    written = []
+    for rel in FIXED_FILES:
+        dst = out / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(C_DIR / rel, dst)
+        written.append(dst)
+    dst = out / DATA_FILE
+    dst.write_text(data_c(spec, config), encoding="utf-8")
+    written.append(dst)
+    return sorted(written)
+
+
+def tree_digest(paths: list[Path], root: Path) -> str:
+    """sha256 over the relative names and bytes of ``paths`` (what CI compares)."""
+    h = hashlib.sha256()
+    for p in sorted(paths):
+        h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()
