@@ -12,6 +12,7 @@ import json
 import numpy as np
 import pytest
 
+from trace_ocp import labels
 from trace_ocp.cli import main
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import LABEL_CODES, load_dataset
@@ -111,7 +112,9 @@ def test_dataset_optimum_flown_reproduces_the_campaign(table):
     sep = np.where(table.label == LABEL_CODES["SC"], 0, 1)
     want = np.array([[table.feasible["SC"][i], table.feasible["DC"][i]][sep[i]]
                      for i in range(len(table))])
-    assert np.all((flight.min_separation_m >= DEFAULT_CONFIG.d_safe_m) == want)
+    # Feasible as labels.py counts it (separation and speed, up to the config's tolerances):
+    # the data set's optima fly at d_safe to a micrometre.
+    assert np.all(labels.feasible(*labels.outcome_arrays(flight)) == want)
 
 
 @pytest.mark.parametrize("policy", [PAPER_POLICY, ROBUST_POLICY], ids=["paper", "robust"])
