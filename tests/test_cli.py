@@ -133,3 +133,33 @@ def test_module_entry_point_no_traceback(tmp_path):
                           check=False)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_json_output_never_holds_a_bare_infinity():
+    from trace_ocp.cli import json_safe
+
+    raw = {"a": float("inf"), "b": [float("nan"), 1.5, {"c": -float("inf")}], "d": "x", "e": 2}
+    assert json_safe(raw) == {"a": None, "b": [None, 1.5, {"c": None}], "d": "x", "e": 2}
+    json.dumps(json_safe(raw), allow_nan=False)  # strict JSON: raises on inf or NaN
+
+
+def test_ctrl_c_ends_with_one_line(monkeypatch, capsys):
+    import trace_ocp.cli as cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "run_fly", interrupted)
+    assert cli.main(["fly"]) == cli.EXIT_INTERRUPTED
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("interrupted")
+
+
+def test_closed_stdout_ends_quietly():
+    """`python -m trace_ocp fly | head -1`: the reader leaves, the command ends without a
+    traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "trace_ocp", "fly", "--strategy", "dc",
+                             "--phi-deg", "5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()
+    _, err = proc.communicate(timeout=300)
+    assert err == b"" and proc.returncode == 0

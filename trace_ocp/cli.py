@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -501,6 +503,22 @@ def solve_summary(result: dict) -> str:
     return "\n".join(lines)
 
 
+# Exit status after Ctrl-C (128 + SIGINT, the shell's convention).
+EXIT_INTERRUPTED = 130
+
+
+def json_safe(value: object) -> object:
+    """``value`` with every non-finite float replaced by None: JSON has no inf or NaN, and a
+    bare ``Infinity`` in the output is not valid JSON (``json.dumps`` would write one)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
@@ -514,14 +532,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = run(args)
         if args.json_out is not None:
             try:
-                args.json_out.write_text(json.dumps(result))
+                args.json_out.write_text(json.dumps(json_safe(result), allow_nan=False))
             except OSError as exc:
                 raise ValueError(f"--json: cannot write {args.json_out}: {exc.strerror}"
                                  ) from None
-        print(summary(result))
+        print(summary(result), flush=True)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        # One line, no traceback; a campaign keeps every encounter it stored and resumes.
+        print("interrupted (a campaign resumes when the same command is run again)",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # The reader of stdout went away (`fly | head -3`): end quietly. Python would print
+        # a second error when it flushes stdout at exit, so stdout goes to /dev/null first.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     return 0
 
 
