@@ -163,3 +163,14 @@ def test_closed_stdout_ends_quietly():
     proc.stdout.close()
     _, err = proc.communicate(timeout=300)
     assert err == b"" and proc.returncode == 0
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--strategy", "dc", "--phi-deg", "90"], "--phi-deg: must lie in [0, 30] deg"),
+    (["--strategy", "sc", "--delta-v", "9"], "--delta-v: must lie in [0, 4] m/s"),
+    (["--strategy", "dc", "--phi-deg", "5", "--t2", "4"], "--t2: must lie in [0.1, "),
+])
+def test_fly_refuses_out_of_bounds_in_the_unit_written(flags, message, capsys):
+    assert main(["fly", *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.maneuvers import Strategy, t2_bounds
+from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
 from trace_ocp.scenario import BUILTIN, Scenario, load_scenario
 from trace_ocp.solve import (
     ATTRIBUTE_OUTPUT,
@@ -168,7 +168,20 @@ def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> d
         if not enc.detection.collision:
             raise ValueError("--strategy: no collision is predicted within the horizon, so "
                              "there is nothing to avoid; use --strategy none")
-        t2_s = args.t2_s if args.t2_s is not None else t2_bounds(enc.detection.t_col, config)[0]
+        t2_lim = t2_bounds(enc.detection.t_col, config)
+        t2_s = args.t2_s if args.t2_s is not None else t2_lim[0]
+        if not t2_lim[0] <= t2_s <= t2_lim[1]:
+            raise ValueError(f"--t2: must lie in [{t2_lim[0]:.6g}, {t2_lim[1]:.6g}] s for this "
+                             f"encounter, got {t2_s:g}")
+        # Refused in the unit the user wrote (degrees for --phi-deg), before the maneuver
+        # layer would refuse it in SI.
+        dest, scale = ATTRIBUTE_OUTPUT[strategy]
+        lo, hi = attribute_bounds(strategy, enc.velocities_mps, config)
+        if not lo - 1e-12 <= value <= hi + 1e-12:  # the maneuver layer's rounding slack
+            unit = "m/s" if strategy is Strategy.SC else "deg"
+            raise ValueError(f"{MANEUVER_FLAGS[dest]}: must lie in [{lo * scale:.6g}, "
+                             f"{hi * scale:.6g}] {unit} for this encounter, got "
+                             f"{value * scale:g}")
         flight, planned = fly_attributes(enc, strategy, t2_s, value, config)
         name, scale = ATTRIBUTE_OUTPUT[strategy]
         result.update({"strategy": strategy.value, "t2_s": float(t2_s), name: value * scale})
