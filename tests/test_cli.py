@@ -174,3 +174,33 @@ def test_fly_refuses_out_of_bounds_in_the_unit_written(flags, message, capsys):
     assert main(["fly", *flags]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    ('{"uavs": [{"position": [' + "9" * 400 + ', 0], "velocity": [1, 0]}, '
+     '{"position": [0, 0], "velocity": [-1, 0]}]}', "float range"),
+    ("[" * 100000 + "]" * 100000, "nested too deeply"),
+    ('{"uavs": [{"position": [-20, 0], "velocity": [4, 0], "velocity_units": "km/h"}, '
+     '{"position": [20, 0.5], "velocity": [-4, 0]}]}', "uavs[0].velocity_units: is not a UAV key"),
+    ('{"uavs": [{"position": [-20, 0], "velocity": [4, 0]}, '
+     '{"position": [20, 0.5], "velocity": [-4, 0]}], "units": "ft"}', "units: is not a scenario"),
+    (b"\xe9t\xe9", "is not UTF-8 text"),
+    (b"\x00" * ((1 << 20) + 1), "larger than"),
+])
+def test_bad_scenario_files_get_one_line_naming_the_file(tmp_path, capsys, content, message):
+    path = tmp_path / "bad.json"
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    else:
+        path.write_text(content)
+    assert main(["fly", "--scenario", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and "bad.json" in err
+
+
+def test_scenario_with_a_byte_order_mark_is_read(tmp_path):
+    path = tmp_path / "bom.json"
+    path.write_bytes(b"\xef\xbb\xbf" + json.dumps(BUILTIN["head-on"].to_dict()).encode())
+    out = tmp_path / "out.json"
+    assert main(["fly", "--scenario", str(path), "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["scenario"] == BUILTIN["head-on"].to_dict()

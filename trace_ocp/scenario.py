@@ -2,6 +2,8 @@
 
 A scenario file is ``{"uavs": [{"position": [x, y], "velocity": [vx, vy]}, {...}]}``; positions in
 m and velocities in m/s at the decision time t1 = 0, 2-vectors or 3-vectors (all UAVs alike).
+Files are UTF-8 (a byte-order mark is accepted) and at most :data:`MAX_FILE_BYTES`; a key that
+is not part of the format (``"velocity_units"``, say) is refused rather than silently ignored.
 """
 
 from __future__ import annotations
@@ -11,6 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+# A scenario of a few UAVs is a few hundred bytes; a larger file is not a scenario.
+MAX_FILE_BYTES = 1 << 20
+UAV_KEYS = frozenset({"position", "velocity"})
+SCENARIO_KEYS = frozenset({"uavs"})
 
 
 @dataclass(frozen=True)
@@ -57,7 +64,11 @@ def _vector(entry: dict, key: str, index: int) -> list[float]:
     if (not isinstance(value, list) or len(value) not in (2, 3)
             or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
         raise ValueError(f"uavs[{index}].{key}: must be a list of 2 or 3 numbers, got {value!r}")
-    return [float(x) for x in value]
+    try:
+        return [float(x) for x in value]
+    except OverflowError:  # an integer literal beyond the float range
+        raise ValueError(f"uavs[{index}].{key}: numbers must lie within the float range "
+                         f"(about ±1.8e308)") from None
 
 
 def scenario_from_dict(data: object, name: str = "scenario") -> Scenario:
@@ -65,12 +76,19 @@ def scenario_from_dict(data: object, name: str = "scenario") -> Scenario:
     if not isinstance(data, dict) or "uavs" not in data:
         raise ValueError('uavs: the scenario must be an object with a "uavs" list')
     uavs = data["uavs"]
+    unknown = sorted(set(data) - SCENARIO_KEYS)
+    if unknown:
+        raise ValueError(f"{unknown[0]}: is not a scenario key (the file holds only \"uavs\")")
     if not isinstance(uavs, list) or len(uavs) < 2:
         raise ValueError("uavs: must be a list of at least 2 UAVs")
     positions, velocities = [], []
     for i, entry in enumerate(uavs):
         if not isinstance(entry, dict):
             raise ValueError(f"uavs[{i}]: must be an object with position and velocity")
+        extra = sorted(set(entry) - UAV_KEYS)
+        if extra:
+            raise ValueError(f"uavs[{i}].{extra[0]}: is not a UAV key (position in m, "
+                             "velocity in m/s)")
         positions.append(_vector(entry, "position", i))
         velocities.append(_vector(entry, "velocity", i))
     dims = {len(p) for p in positions} | {len(v) for v in velocities}
@@ -80,16 +98,32 @@ def scenario_from_dict(data: object, name: str = "scenario") -> Scenario:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario file; unreadable or malformed files raise ``ValueError``."""
+    """Read a scenario file; unreadable, oversized, non-UTF-8, too deeply nested or malformed
+    files raise ``ValueError`` naming the file."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        with path.open("rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise ValueError(f"--scenario: cannot read {path}: {exc.strerror}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ValueError(f"--scenario: {path} is larger than {MAX_FILE_BYTES // 1024} KiB; "
+                         "a scenario is a few UAV states")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"--scenario: {path} is not UTF-8 text (byte {exc.start})") from None
+    try:
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(f"--scenario: {path} is not valid JSON ({exc.msg}, line {exc.lineno})"
                          ) from None
-    return scenario_from_dict(data, name=path.stem)
+    except RecursionError:
+        raise ValueError(f"--scenario: {path} is nested too deeply to be a scenario") from None
+    try:
+        return scenario_from_dict(data, name=path.stem)
+    except ValueError as exc:
+        raise ValueError(f"--scenario {path}: {exc}") from None
 
 
 def _meeting(speed_a_mps: float, heading_a_deg: float, speed_b_mps: float,
