@@ -39,8 +39,8 @@ import numpy as np
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.flight import fly_plan
-from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, plan, t2_bounds
+from trace_ocp.flight import fly_outcomes
+from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, t2_bounds
 from trace_ocp.result import ManeuverResult
 
 SOLVER_NAME = "boundary"
@@ -96,9 +96,8 @@ class _Flights:
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t2, a = np.broadcast_arrays(np.asarray(t2, float), np.asarray(a, float))
         t2, a = t2.ravel(), a.ravel()
-        energy, sep, speed = labels.outcome_arrays(fly_plan(
-            plan(self.strategy, self.p, self.v, self.t_col_s, t2, a, self.config),
-            self.config, record=False))
+        energy, sep, speed = fly_outcomes(self.strategy, self.p, self.v, self.t_col_s, t2, a,
+                                          self.config)
         self.evaluations += t2.size
         self.rounds += 1
         for row in zip(t2, a, energy, sep, speed, strict=True):
@@ -318,13 +317,12 @@ def _fallback(fly: _Flights, reason: str, details: dict, result, config: TraceCo
     """Hand the problem to IPOPT from the best flown point; report the better of the two."""
     from trace_ocp.ocp import solve_maneuver
 
-    t2_0, a_0, *_ = fly.best_point()
+    own = fly.best_point()
     sol = solve_maneuver(fly.p, fly.v, fly.t_col_s, fly.strategy, fly.config,
-                         starts=[(t2_0, a_0)])
+                         starts=[own[:2]])
     details["fallback"] = "ipopt-collocation"
     details["fallback_reason"] = reason
     details["ipopt_status"] = sol.status
-    own = fly.best_point()
     ip = (sol.t2_s, sol.attribute, sol.flown_energy_J, sol.flown_separation_m,
           sol.flown_max_speed_mps)
     pick = labels.best_index(np.array([ip[2], own[2]]), np.array([ip[3], own[3]]),

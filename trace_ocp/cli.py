@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from collections.abc import Sequence
@@ -17,6 +16,7 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
+from trace_ocp.result import finite_or_none
 from trace_ocp.scenario import BUILTIN, Scenario, load_scenario
 from trace_ocp.solve import (
     ATTRIBUTE_OUTPUT,
@@ -524,7 +524,7 @@ def json_safe(value: object) -> object:
     """``value`` with every non-finite float replaced by None: JSON has no inf or NaN, and a
     bare ``Infinity`` in the output is not valid JSON (``json.dumps`` would write one)."""
     if isinstance(value, float):
-        return value if math.isfinite(value) else None
+        return finite_or_none(value)
     if isinstance(value, dict):
         return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

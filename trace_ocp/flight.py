@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.maneuvers import ManeuverPlan, check_state
+from trace_ocp.labels import outcome_arrays
+from trace_ocp.maneuvers import ManeuverPlan, Strategy, check_state, plan
 from trace_ocp.minsnap import MinSnapBatch, minimum_snap_batch
 from trace_ocp.quadrotor import FlightResult, simulate
 
@@ -89,6 +90,16 @@ def fly_plan(plan: ManeuverPlan, config: TraceConfig = DEFAULT_CONFIG, *,
              record: bool = True) -> FlightResult:
     """Fly every candidate of a plan (one compiled batch)."""
     return fly_reference(maneuver_reference(plan, config), config, record=record)
+
+
+def fly_outcomes(strategy: Strategy | str, positions_m: np.ndarray, velocities_mps: np.ndarray,
+                 t_col_s: float, t2_s: object, attribute: object,
+                 config: TraceConfig = DEFAULT_CONFIG
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(total energy, minimum separation, peak speed) of each (t2, attribute) candidate of one
+    encounter, flown as one unrecorded batch: what every optimizer ranks (labels.py)."""
+    return outcome_arrays(fly_plan(plan(strategy, positions_m, velocities_mps, t_col_s, t2_s,
+                                        attribute, config), config, record=False))
 
 
 def fly_straight(positions_m: np.ndarray, velocities_mps: np.ndarray,

@@ -29,8 +29,8 @@ import numpy as np
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.flight import fly_plan
-from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, plan, t2_bounds
+from trace_ocp.flight import fly_outcomes
+from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, t2_bounds
 from trace_ocp.result import ManeuverResult
 
 SOLVER_NAME = "oracle"
@@ -78,9 +78,7 @@ class _Rows:
 
     def fly(self, t2: np.ndarray, a: np.ndarray) -> None:
         x = np.unique(np.stack([t2, np.clip(a, self.lo[1], self.hi[1])], axis=1), axis=0)
-        strategy, p, v, t_col = self.args
-        e, d, s = labels.outcome_arrays(fly_plan(plan(strategy, p, v, t_col, x[:, 0], x[:, 1],
-                                                      self.config), self.config, record=False))
+        e, d, s = fly_outcomes(*self.args, x[:, 0], x[:, 1], self.config)
         self.x = np.concatenate([self.x, x])
         self.out = np.concatenate([self.out, np.stack([e, d, s], axis=1)])
         self.batches += 1

@@ -27,7 +27,7 @@ from trace_ocp.flight import (
 from trace_ocp.labels import Outcome, label
 from trace_ocp.maneuvers import Strategy, plan
 from trace_ocp.quadrotor import FlightResult
-from trace_ocp.result import ManeuverResult
+from trace_ocp.result import ManeuverResult, finite_or_none
 from trace_ocp.scenario import Scenario
 
 # IPOPT on the maneuver NLP, the paper's PSO, and the structure-exploiting boundary method.
@@ -38,12 +38,6 @@ TRANSCRIPTIONS = ("collocation", "shooting")
 # Output name of each strategy's attribute, and its conversion from SI (m/s or rad).
 ATTRIBUTE_OUTPUT = {Strategy.SC: ("delta_v_mps", 1.0), Strategy.DC: ("phi_deg", 180.0 / math.pi),
                     Strategy.AC: ("psi_deg", 180.0 / math.pi)}
-
-
-def _finite_or_none(x: float) -> float | None:
-    """JSON has no inf: a lost-control flight reports null rather than a fake number."""
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 @dataclass(frozen=True)
@@ -93,13 +87,13 @@ def flight_summary(enc: PreparedEncounter, flight: FlightResult, k: int,
     separation = float(flight.min_separation_m[k])
     speed = float(flight.max_speed_mps[k].max())
     return {
-        "energy_J": _finite_or_none(energy),
-        "energy_increase_pct": _finite_or_none(energy_increase_pct(energy, baseline_energy_J)),
-        "uavs": [{"role": enc.roles[i], "energy_J": _finite_or_none(flight.energy_J[k, j]),
-                  "max_speed_mps": _finite_or_none(flight.max_speed_mps[k, j])}
+        "energy_J": finite_or_none(energy),
+        "energy_increase_pct": finite_or_none(energy_increase_pct(energy, baseline_energy_J)),
+        "uavs": [{"role": enc.roles[i], "energy_J": finite_or_none(flight.energy_J[k, j]),
+                  "max_speed_mps": finite_or_none(flight.max_speed_mps[k, j])}
                  for i, j in enumerate(enc.file_order)],
         "min_separation_m": separation,
-        "max_speed_mps": _finite_or_none(speed),
+        "max_speed_mps": finite_or_none(speed),
         "feasible": Outcome(energy, separation, speed).feasible(config),
         "collision_free": bool(separation >= config.d_col_m),
         "lost_control": bool(flight.lost_control[k].any()),

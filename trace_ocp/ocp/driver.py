@@ -46,7 +46,7 @@ import numpy as np
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.flight import fly_plan
+from trace_ocp.flight import fly_outcomes
 from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, plan, t2_bounds
 from trace_ocp.ocp import collocation, shooting
 from trace_ocp.ocp.collocation import CollocationSettings
@@ -169,13 +169,6 @@ def _rank(energy: np.ndarray, violation: np.ndarray) -> np.ndarray:
     return np.concatenate([order_f, order_i])
 
 
-def _fly_points(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
-                t2_s: Any, attribute: Any, config: TraceConfig
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(energy, separation, peak speed) of each (t2, attribute) candidate, flown as one batch."""
-    return labels.outcome_arrays(fly_plan(plan(strategy, p, v, t_col_s, t2_s, attribute, config),
-                                          config, record=False))
-
 
 def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
            t2_lim: tuple[float, float], attr_lim: tuple[float, float],
@@ -188,7 +181,7 @@ def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
     else:
         a_grid = np.array([attr_lim[0]])
     tt, aa = (x.ravel() for x in np.meshgrid(t2_grid, a_grid, indexing="ij"))
-    energy, sep, speed = _fly_points(strategy, p, v, t_col_s, tt, aa, config)
+    energy, sep, speed = fly_outcomes(strategy, p, v, t_col_s, tt, aa, config)
     violation = labels.violation(energy, sep, speed, config)
     order = _rank(energy, violation)
     best = int(order[0])
@@ -204,7 +197,7 @@ def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
 
 def _fly(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float, t2_s: float,
          attribute: float, config: TraceConfig) -> tuple[float, float, float]:
-    energy, sep, speed = _fly_points(strategy, p, v, t_col_s, t2_s, attribute, config)
+    energy, sep, speed = fly_outcomes(strategy, p, v, t_col_s, t2_s, attribute, config)
     return float(energy[0]), float(sep[0]), float(speed[0])
 
 
@@ -313,7 +306,7 @@ def _start_points(pb: _Problem, starts: Any, n_starts: int
                       n_starts)
     given = _check_starts(starts, pb.t2_lim, pb.attr_lim)
     t2_given, a_given = (np.array(x) for x in zip(*given, strict=True))
-    flown = _fly_points(pb.strategy, pb.p, pb.v, pb.t_col_s, t2_given, a_given, pb.config)
+    flown = fly_outcomes(pb.strategy, pb.p, pb.v, pb.t_col_s, t2_given, a_given, pb.config)
     pb.flights += len(given)
     return [(t2_i, a_i, bool(f)) for (t2_i, a_i), f
             in zip(given, labels.feasible(*flown, config=pb.config), strict=True)]
@@ -333,12 +326,15 @@ def _reach(pb: _Problem, w0: np.ndarray, t2_0: float, a_0: float
     raw = pb.separation(w0, pb.sep_target, t2_0, a_0)
     need_m = d_safe
     for _ in range(REACH_FLIGHT_CHECKS):
-        if not raw.success or pb.model_separation_m(raw.w) < need_m:
+        if not raw.success:
+            break
+        model_m = pb.model_separation_m(raw.w)
+        if model_m < need_m:
             break
         flown = pb.fly(raw.w)
         if flown[1] >= d_safe:
             break
-        need_m = pb.model_separation_m(raw.w) + (d_safe - flown[1]) + TARGET_MARGIN_M
+        need_m = model_m + (d_safe - flown[1]) + TARGET_MARGIN_M
         raw = pb.separation(raw.w, need_m, *pb.attributes(raw.w))
     return raw, need_m, bool(raw.success and pb.model_separation_m(raw.w) >= need_m)
 
@@ -458,13 +454,12 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
             # search for a feasible point (its restoration phase, 5–30 s near head-on).
             raw_sep, need_m, within = _reach(pb, w0, t2_0, a_0)
             if raw_sep.success:
-                margin = pb.model_separation_m(raw_sep.w) - need_m
-                if reach is None or margin > reach[0]:
-                    reach = (margin, raw_sep)
+                model_m = pb.model_separation_m(raw_sep.w)
+                if reach is None or model_m - need_m > reach[0]:
+                    reach = (model_m - need_m, raw_sep)
                 if not within:
                     continue  # out of reach from this start: no energy solve
-                pb.sep_target = max(min(pb.sep_target, pb.model_separation_m(raw_sep.w)),
-                                    need_m)
+                pb.sep_target = max(min(pb.sep_target, model_m), need_m)
                 w0 = raw_sep.w
             # Not converged: no verdict, the energy NLP starts from the seed as it would have.
         results.append(pb.energy("start", t2_0, a_0, w0))
