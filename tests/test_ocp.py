@@ -10,7 +10,7 @@ import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.encounter import designate, detect
-from trace_ocp.flight import fly_plan, plan_trajectories
+from trace_ocp.flight import fly_outcomes, fly_plan, plan_trajectories
 from trace_ocp.maneuvers import Strategy, attribute_bounds, plan, t2_bounds
 from trace_ocp.ocp import OcpSolution, solve_maneuver
 from trace_ocp.ocp.collocation import CollocationSettings, get_solver
@@ -250,15 +250,27 @@ def test_out_of_reach_is_found_by_the_feasibility_phase() -> None:
     assert not sol.flown_feasible
 
 
-def test_unconverged_feasibility_phase_gives_no_verdict() -> None:
-    """A feasibility phase stopped by the iteration limit proves nothing: the energy NLP still
-    runs from the seed, and its own failure is what is reported."""
-    sol = solve_maneuver(*_builtin("head-on"), "SC",
-                         settings=CollocationSettings(ipopt=(("max_iter", 3),)))
+def test_unconverged_feasibility_phase_reports_the_least_violation() -> None:
+    """A feasibility phase stopped by its iteration limit found no feasible point: the energy
+    NLP is not run from the same infeasible start, and the result is the less violating flight
+    of the phase's last point and its start, with the phase's status."""
+    from trace_ocp import labels
+
+    p, v, t_col = _builtin("head-on")
+    sol = solve_maneuver(p, v, t_col, "SC", settings=CollocationSettings(ipopt=(("max_iter", 3),)))
     assert [(r.kind, r.status) for r in sol.starts] == [
-        ("separation", "Maximum_Iterations_Exceeded"), ("start", "Maximum_Iterations_Exceeded")]
+        ("separation", "Maximum_Iterations_Exceeded")]
     assert sol.status == "Maximum_Iterations_Exceeded" and not sol.success
-    assert sol.phase == "energy"
+    assert sol.phase == "separation" and not sol.flown_feasible
+    start = sol.starts[0]
+    candidates = [(start.start_t2_s, start.start_attribute), (start.t2_s, start.attribute)]
+    assert any(np.allclose((sol.t2_s, sol.attribute), c, rtol=0.0, atol=1e-9)
+               for c in candidates)
+    violations = [labels.violation(*(x[0] for x in fly_outcomes("SC", p, v, t_col, t2, a)))
+                  for t2, a in candidates]
+    reported = labels.violation(sol.flown_energy_J, sol.flown_separation_m,
+                                sol.flown_max_speed_mps)
+    assert reported == pytest.approx(min(violations), rel=1e-9)
 
 
 def test_infeasible_start_reaches_the_same_optimum() -> None:
@@ -290,13 +302,15 @@ NEAR_HEAD_ON_SC = _ordered(np.array([[-41.566, -14.673], [37.369, 20.23]]),
                            np.array([[8.353, 2.79], [-7.514, -3.901]]))
 
 
-def test_costly_separation_surplus_is_trimmed() -> None:
-    """Collocation's closing-speed margin leaves 22 cm of flown surplus here, which costs 0.5 %
-    of the energy: the multipliers price it, and re-solves with the target lowered by the
-    surplus fly within a few millimetres of d_safe. On crossing DC the surplus is cheap; any
-    trim there must still fly feasible and cost no more."""
+def test_costly_separation_surplus_is_trimmed(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A first solve that asks for 25 cm above d_safe leaves ~22 cm of flown surplus here,
+    which costs 0.5 % of the energy: the multipliers price it, and re-solves with the target
+    lowered by the surplus fly within a few millimetres of d_safe. On crossing DC the surplus is
+    cheap; any trim there must still fly feasible and cost no more."""
+    from trace_ocp.ocp import collocation
     from trace_ocp.ocp.driver import MAX_TRIMS, TRIM_KEEP_M
 
+    monkeypatch.setattr(collocation, "SEPARATION_MARGIN_M", 0.25)
     first = solve_maneuver(*NEAR_HEAD_ON_SC, "SC", feasibility_rounds=0)
     sol = solve_maneuver(*NEAR_HEAD_ON_SC, "SC")
     assert first.flown_feasible and first.flown_separation_m - D_SAFE > 0.2

@@ -67,16 +67,27 @@ EULER_BOUND_RAD = 1.4
 # The objective is scaled to O(1) for IPOPT (energies are ~10³ J).
 OBJECTIVE_SCALE_J = 1.0
 
-# The first solve asks for more separation than d_safe, so that most optima fly feasible without
-# a re-solve: 1 cm of separation costs ~0.01 J (1e-5 of the energy), far less than a second
-# IPOPT solve costs in time. The collocated states themselves fly true (node positions within
-# 1 mm of the flight), but the closest approach falls between the path checks, ~0.15 s apart
-# on 1.2 s intervals, so the shortfall grows with the closing speed: on DoE encounters the
-# flown separation fell short of the model's by 0.4–1.3 % of |V_A − V_B| in seconds × m/s, with
-# at least 3 cm at low speed. Twelve checks per interval and a flat 1 cm margin gave the same
-# optima as shooting (0.004 % less energy) but took 25 % longer (more re-solves).
-INITIAL_SEPARATION_MARGIN_M = 0.03
-SEPARATION_MARGIN_PER_CLOSING_SPEED_S = 0.013
+# The first solve asks for d_safe plus this margin, so that most optima fly feasible without a
+# re-solve: 1 cm of separation costs ~0.01 J (1e-5 of the energy), far less than a second IPOPT
+# solve costs in time. The margin can stay this small because the separation is checked densely
+# enough that the model's smallest separation is the flight's (CHECKS_PER_INTERVAL).
+SEPARATION_MARGIN_M = 0.01
+# Separation (and speed) checks per interval besides the Legendre points. The collocated states
+# fly true (node positions within 1 mm of the flight), but the closest approach falls between
+# the checks, and where it does the model's smallest separation jumps as the attribute moves
+# (kinks). With 4 checks on DoE encounters the flight fell 0.4–1.3 % of the closing speed (in
+# m per m/s) short of the model, and on a slow 19° SC encounter by 0.24–0.44 m, growing with
+# the attribute: the re-solves that raise the target by the shortfall never caught up, and the
+# problem was called infeasible where a 3.000 m maneuver exists (issue #11). With 12 the model
+# is within 2 cm of the flight there and all 600 verdicts of the 300-encounter comparison are
+# the oracle's; each iteration costs ~40 % more.
+CHECKS_PER_INTERVAL = 12
+# The feasibility phase's iteration limit (ipopt.MaxSeparation). On the 103 problems of the
+# 300-encounter comparison whose seeding flew no feasible point, 96 of the 101 phase solves
+# that converged within IPOPT's 150 iterations did so within 60 (median 21); the 4 beyond (62–99)
+# were out of reach; the 5 that ran to 150 (3.5 s each) were out of reach, or had a feasible
+# point that the driver's line of flights at the t2 bound finds.
+SEPARATION_MAX_ITER = 60
 
 DEFAULT_IPOPT_OPTIONS: dict[str, Any] = {
     **BASE_IPOPT_OPTIONS,
@@ -102,7 +113,7 @@ class CollocationSettings:
     # to 1e-4 J on the head-on encounter.
     intervals_per_phase: tuple[int, int, int, int] = (2, 4, 4, 4)
     degree: int = 3
-    checks_per_interval: int = 4
+    checks_per_interval: int = CHECKS_PER_INTERVAL
     ipopt: tuple[tuple[str, Any], ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -338,7 +349,7 @@ class CollocationSolver:
         self._separation = MaxSeparation(
             "maneuver_collocation_separation", separation_parts, self.settings.ipopt_options(),
             self.config.d_safe_m, cache_key=self.cache_key(),
-            sizes=(self.n_eq, self.n_speed, self.n_sep))
+            sizes=(self.n_eq, self.n_speed, self.n_sep), max_iter=SEPARATION_MAX_ITER)
         # Node state indices for warm starts: (interval, node r, uav) → slice in w.
         self._node_slices = {}
         for i in range(self.n_intervals):
@@ -435,10 +446,10 @@ class CollocationSolver:
     # -- numeric helpers ------------------------------------------------------------------------
 
     def initial_separation_margin_m(self, closing_speed_mps: float) -> float:
-        """Separation asked of the model above d_safe in the first solve (see
-        :data:`SEPARATION_MARGIN_PER_CLOSING_SPEED_S`)."""
-        return max(INITIAL_SEPARATION_MARGIN_M,
-                   SEPARATION_MARGIN_PER_CLOSING_SPEED_S * closing_speed_mps)
+        """Separation asked of the model above d_safe in the first solve: a constant
+        :data:`SEPARATION_MARGIN_M` (the dense checks make the model's separation the
+        flight's, whatever the closing speed)."""
+        return SEPARATION_MARGIN_M
 
     def node_times(self, t2_s: float, t_col_s: float) -> dict[tuple[int, int], float]:
         """Absolute time of every state node (interval, r) for a numeric t2."""

@@ -18,26 +18,33 @@
 * Feasibility in the reference simulator. The model checks speed and separation at a finite
   set of points, and its closed loop has no 20/100 Hz sample-and-hold, so once flown the
   separation can fall short of the model's. The first solve asks for d_safe plus the
-  transcription's ``initial_separation_margin_m`` (collocation: grows with the closing speed;
-  shooting: 1 cm). The winner is flown; while its
+  transcription's ``initial_separation_margin_m`` (1 cm for both). The winner is flown; while its
   executed separation is below d_safe (or its speed above V_max), the model's target is moved
   by the shortfall plus :data:`TARGET_MARGIN_M` (:data:`TARGET_MARGIN_MPS`) and the NLP is
   re-solved warm from the previous optimum, at most :data:`FEASIBILITY_ROUNDS` times. A
   feasible optimum whose surplus separation IPOPT's multipliers price above
   :data:`TRIM_MIN_SAVING` of the energy is re-solved with the target lowered by the surplus
-  (the earlier optimum stands if that flies short).
+  (the earlier optimum stands, and trimming ends, if that flies short).
 * Feasibility phase. A start that flies infeasible first goes to the transcription's
   ``solve_separation`` (:class:`~trace_ocp.ocp.ipopt.MaxSeparation`: the largest smallest
   separation under the same dynamics, speed limit and bounds, capped at the target). Converged
   below d_safe: the energy NLP is not solved, and the result is that point with ``status``
   :data:`SEPARATION_OUT_OF_REACH`. Converged at or above d_safe: the energy NLP starts from it,
-  a feasible point. Not converged: no verdict, the energy NLP starts from the seed.
+  a feasible point. Not converged within its iteration limit (the transcription's
+  ``SEPARATION_MAX_ITER``: 60 collocation, 120 shooting): if its last point flies feasible, the
+  energy NLP starts from it; if not, no feasible point was found, the energy NLP is not solved
+  either, and the result is the less violating flight of that point and the start (``status``
+  the phase's IPOPT status). Before the feasibility phase, a start that flies
+  infeasible gets one more batch of flights along the attribute at the t2 lower bound
+  (:data:`LINE_ATTRIBUTE_POINTS`); its best flight becomes the start if it is better by
+  constrained dominance (a feasible one, or a smaller violation for the feasibility phase).
 * IPOPT failures are reported (``success`` False, ``status`` the return_status), never
   replaced: every solve is listed in ``starts``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -58,6 +65,12 @@ __all__ = ["SEPARATION_OUT_OF_REACH", "OcpSolution", "SolveRecord", "solve_maneu
 
 SEED_T2_POINTS = 5
 SEED_ATTRIBUTE_POINTS = 8
+# When no seed flies feasible: one more batch of flights along the attribute at the t2 lower
+# bound, where every optimum of the DoE problems lies (docs/optimal-control.md). On the
+# 300-encounter comparison 7 of the 600 problems had a feasible optimum but no feasible seed;
+# this line found a feasible start for 4 (whose feasibility phase ran to its iteration limit);
+# where it finds none, its least violation may still be a better start for that phase.
+LINE_ATTRIBUTE_POINTS = 32
 N_STARTS = 1
 # Flights of the feasibility phase's point, each followed by a re-solve with the cap raised by
 # the model-minus-flight gap when it flies short.
@@ -76,7 +89,7 @@ TARGET_MARGIN_MPS = 0.002
 TRIM_MIN_SAVING = 2e-5
 # The surplus a trim keeps: the flown gap moves by a millimetre or so with the optimum.
 TRIM_KEEP_M = 0.002
-# At most this many trims; a trim that flies short moves the target back halfway, once.
+# At most this many trims; a trim that flies short ends them (the best feasible flight stands).
 MAX_TRIMS = 3
 # Each transcription and the settings type it takes.
 SETTINGS: dict[str, type] = {"collocation": CollocationSettings, "shooting": ShootingSettings}
@@ -172,8 +185,8 @@ def _rank(energy: np.ndarray, violation: np.ndarray) -> np.ndarray:
 
 def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
            t2_lim: tuple[float, float], attr_lim: tuple[float, float],
-           config: TraceConfig, n_starts: int) -> list[tuple[float, float, bool]]:
-    """Start points (t2, attribute, flies feasible) from one batch of reference-simulator
+           config: TraceConfig, n_starts: int) -> list[tuple[float, float, float]]:
+    """Start points (t2, attribute, flown violation) from one batch of reference-simulator
     flights over a (t2, attribute) grid."""
     t2_grid = np.linspace(*t2_lim, SEED_T2_POINTS)
     if attr_lim[1] > attr_lim[0]:
@@ -192,7 +205,7 @@ def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
             break
         if abs(tt[i] - tt[best]) >= half:
             chosen.append(int(i))
-    return [(float(tt[i]), float(aa[i]), bool(violation[i] == 0.0)) for i in chosen]
+    return [(float(tt[i]), float(aa[i]), float(violation[i])) for i in chosen]
 
 
 def _fly(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float, t2_s: float,
@@ -298,18 +311,38 @@ def _check_starts(starts: Any, t2_lim: tuple[float, float], attr_lim: tuple[floa
 def _start_points(pb: _Problem, starts: Any, n_starts: int
                   ) -> list[tuple[float, float, bool]]:
     """(t2, attribute, flies feasible) of each start: the seeding grid's best, or the given
-    starts, flown as one batch."""
+    starts, flown as one batch. When no seed flies feasible, :func:`_line_seed` flies one more
+    batch, and the best start becomes the best of both by constrained dominance (the
+    feasibility phase then starts from the least violation)."""
     if starts is None:
         pb.flights += SEED_T2_POINTS * (SEED_ATTRIBUTE_POINTS if pb.attr_lim[1] > pb.attr_lim[0]
                                         else 1)
-        return _seeds(pb.strategy, pb.p, pb.v, pb.t_col_s, pb.t2_lim, pb.attr_lim, pb.config,
-                      n_starts)
+        seeds = _seeds(pb.strategy, pb.p, pb.v, pb.t_col_s, pb.t2_lim, pb.attr_lim, pb.config,
+                       n_starts)
+        if seeds[0][2] > 0.0 and pb.attr_lim[1] > pb.attr_lim[0]:
+            line = _line_seed(pb)
+            if line[2] < seeds[0][2]:
+                seeds[0] = line
+        return [(t2_i, a_i, violation_i == 0.0) for t2_i, a_i, violation_i in seeds]
     given = _check_starts(starts, pb.t2_lim, pb.attr_lim)
     t2_given, a_given = (np.array(x) for x in zip(*given, strict=True))
     flown = fly_outcomes(pb.strategy, pb.p, pb.v, pb.t_col_s, t2_given, a_given, pb.config)
     pb.flights += len(given)
     return [(t2_i, a_i, bool(f)) for (t2_i, a_i), f
             in zip(given, labels.feasible(*flown, config=pb.config), strict=True)]
+
+
+def _line_seed(pb: _Problem) -> tuple[float, float, float]:
+    """(t2, attribute, flown violation) of the best of :data:`LINE_ATTRIBUTE_POINTS` flights
+    along the attribute at the t2 lower bound (one batch), by constrained dominance."""
+    a_line = np.linspace(*pb.attr_lim, LINE_ATTRIBUTE_POINTS + 1)[1:]
+    t2_line = np.full(a_line.size, pb.t2_lim[0])
+    energy, sep, speed = fly_outcomes(pb.strategy, pb.p, pb.v, pb.t_col_s, t2_line, a_line,
+                                      pb.config)
+    pb.flights += a_line.size
+    violation = labels.violation(energy, sep, speed, pb.config)
+    best = int(_rank(energy, violation)[0])
+    return float(t2_line[best]), float(a_line[best]), float(violation[best])
 
 
 def _reach(pb: _Problem, w0: np.ndarray, t2_0: float, a_0: float
@@ -344,7 +377,7 @@ def _refine(pb: _Problem, raw: Any, rounds: int) -> tuple[Any, tuple[float, floa
     surplus (module docstring); returns the reported solve and its flight."""
     flown = pb.fly(raw.w)
     # The cheapest feasible flight so far (a trim that flies short falls back to it).
-    best: tuple[Any, tuple[float, float, float]] | None = None
+    best: tuple[Any, tuple[float, float, float], float] | None = None
     trims = 0
     config = pb.config
     for _ in range(rounds if raw.success else 0):
@@ -352,7 +385,7 @@ def _refine(pb: _Problem, raw: Any, rounds: int) -> tuple[Any, tuple[float, floa
         speed_over = flown[2] - config.v_max_mps
         if _feasible(flown, config):
             if best is None or flown[0] < best[1][0]:
-                best = (raw, flown)
+                best = (raw, flown, pb.sep_target)
             # The separation surplus costs dE/d(target) per metre, which IPOPT's multipliers
             # give: trim it while that saves more than a re-solve is worth.
             trim = -sep_short - TRIM_KEEP_M
@@ -362,9 +395,9 @@ def _refine(pb: _Problem, raw: Any, rounds: int) -> tuple[Any, tuple[float, floa
             pb.sep_target -= trim
             trims += 1
         elif best is not None:
-            # A trim flew short: move back halfway to the target of the best flight.
-            pb.sep_target += 0.5 * (sep_short + TRIM_KEEP_M)
-            trims = MAX_TRIMS  # no further trims: the gap moves with the optimum
+            # A trim flew short: the best feasible flight stands. (Moving back halfway took up
+            # to 124 iterations where the model's separation has kinks, for less than 0.01 %.)
+            break
         else:
             if sep_short > 0.0:
                 pb.sep_target += sep_short + TARGET_MARGIN_M
@@ -376,7 +409,7 @@ def _refine(pb: _Problem, raw: Any, rounds: int) -> tuple[Any, tuple[float, floa
         raw, flown = new, pb.fly(new.w)
     if best is not None and not (_feasible(flown, config) and flown[0] <= best[1][0]):
         # The last re-solve flew short, failed or saved nothing: the best feasible flight stands.
-        raw, flown = best
+        raw, flown, pb.sep_target = best
     return raw, flown
 
 
@@ -446,6 +479,8 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     results = []
     # The feasibility phase's best point: (model separation above what the flight needs, solve).
     reach: tuple[float, Any] | None = None
+    # A feasibility phase that did not converge: (its solve, its flight, the start it came from).
+    unresolved: tuple[Any, tuple[float, float, float], np.ndarray] | None = None
     for t2_0, a_0, feasible0 in start_points:
         w0 = solver.initial_guess(p, v, t_col, t2_0, a_0, params)
         if not feasible0:
@@ -461,7 +496,16 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
                     continue  # out of reach from this start: no energy solve
                 pb.sep_target = max(min(pb.sep_target, model_m), need_m)
                 w0 = raw_sep.w
-            # Not converged: no verdict, the energy NLP starts from the seed as it would have.
+            else:
+                # Not converged within its iteration limit. A last point that flies feasible
+                # still starts the energy NLP; otherwise no feasible point was found, and the
+                # energy NLP from the same infeasible start never turned feasible on the
+                # comparison's problems either (its restoration phase took 1–3 s to say so).
+                flown_sep = pb.fly(raw_sep.w)
+                if not _feasible(flown_sep, config):
+                    unresolved = (raw_sep, flown_sep, w0)
+                    continue
+                w0 = raw_sep.w
         results.append(pb.energy("start", t2_0, a_0, w0))
         if (results[-1].status == "Infeasible_Problem_Detected"
                 and pb.sep_target > config.d_safe_m):
@@ -478,11 +522,18 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         pick = (min(converged, key=lambda i: results[i].objective_J) if converged else 0)
         raw, flown = _refine(pb, results[pick], feasibility_rounds)
         success, status = raw.success, raw.status
-    else:  # every start was out of reach: report the feasibility phase's best point
-        assert reach is not None
+    elif reach is not None:  # every start was out of reach: the feasibility phase's best point
         raw, phase = reach[1], "separation"
         flown = pb.fly(raw.w)
         success, status = False, SEPARATION_OUT_OF_REACH
+    else:  # the feasibility phase did not converge: the less violating of its point and start
+        assert unresolved is not None
+        raw, flown, w_start = unresolved
+        phase, success, status = "separation", False, raw.status
+        flown_start = pb.fly(w_start)
+        if labels.violation(*flown_start, config) < labels.violation(*flown, config):
+            raw = dataclasses.replace(raw, w=w_start)
+            flown = flown_start
     t2_s, attr = pb.attributes(raw.w)
     model = solver.evaluate(raw.w, params)
     return OcpSolution(

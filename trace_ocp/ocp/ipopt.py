@@ -31,6 +31,8 @@ BASE_IPOPT_OPTIONS: dict[str, Any] = {
 }
 
 
+
+
 # nlpsol options every solver is built with (IPOPT's own go under "ipopt").
 NLPSOL_OPTIONS: dict[str, Any] = {"print_time": False, "error_on_fail": False}
 
@@ -100,17 +102,20 @@ class MaxSeparation:
 
     def __init__(self, name: str, parts: Any, options: dict[str, Any], d_safe_m: float,
                  cache_key: dict[str, Any] | None = None,
-                 sizes: tuple[int, int, int] | None = None) -> None:
+                 sizes: tuple[int, int, int] | None = None, max_iter: int = 150) -> None:
         """``parts``: a CasADi Function (w, p) → (equalities, |v|², |Δp|²) of the energy NLP
         (a Function rather than expressions, so that a solver restored from the disk cache can
         build this one too), or a loader of it called only if this NLP must be built (then
         ``sizes`` gives its three row counts); ``cache_key``: the energy NLP's key, to keep
         this solver in the disk cache (:mod:`trace_ocp.ocp.cache`) beside it, None for no disk
-        cache."""
+        cache; ``max_iter``: its iteration limit (the transcription's, since the phase only has to
+        tell whether d_safe is within reach)."""
         self._name = name
         self._parts = parts if isinstance(parts, ca.Function) else None
         self._parts_loader = None if self._parts is not None else parts
-        self._options = options
+        # Its own iteration limit, or the energy NLP's if lower (a caller's budget).
+        self._options = {**options, "max_iter": min(int(options.get("max_iter", max_iter)),
+                                                    max_iter)}
         # s is a squared distance ~d_safe²: scaled to O(1) for IPOPT.
         self._scale_m2 = d_safe_m ** 2
         self._cache_key = cache_key

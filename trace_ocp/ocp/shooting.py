@@ -75,6 +75,10 @@ RK4_STAGES = 3  # distinct reference times of an RK4 step: t, t + h/2, t + h
 # 20/100 Hz sample-and-hold): on 10 DoE DC problems a first solve at d_safe + 1 cm flew at
 # 3.004–3.012 m, all feasible without a re-solve.
 SEPARATION_MARGIN_M = 0.01
+# The feasibility phase's iteration limit (ipopt.MaxSeparation): its L-BFGS iterations are
+# cheap (~10 ms) but many (head-on SC: 101 to the out-of-reach verdict); 120 keeps it under
+# ~1.5 s.
+SEPARATION_MAX_ITER = 120
 
 DEFAULT_IPOPT_OPTIONS: dict[str, Any] = {
     **BASE_IPOPT_OPTIONS,
@@ -299,7 +303,7 @@ class ShootingSolver:
         self.diagnostics = diagnostics
         self._separation = MaxSeparation(
             "maneuver_shooting_separation", separation_parts, self.settings.ipopt_options(),
-            self.config.d_safe_m, cache_key=self.cache_key())
+            self.config.d_safe_m, cache_key=self.cache_key(), max_iter=SEPARATION_MAX_ITER)
         self.n_eq, self.n_speed, self.n_sep = (self._separation.n_eq, self._separation.n_speed,
                                                self._separation.n_sep)
         self.n_variables = diagnostics.numel_in(0)
