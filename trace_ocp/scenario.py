@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+
 # A scenario of a few UAVs is a few hundred bytes; a larger file is not a scenario.
 MAX_FILE_BYTES = 1 << 20
 UAV_KEYS = frozenset({"position", "velocity"})
@@ -138,6 +140,25 @@ def _meeting(speed_a_mps: float, heading_a_deg: float, speed_b_mps: float,
     return Scenario(p + 0.0, v, name=name)
 
 
+def _passing(speed_a_mps: float, speed_b_mps: float, approach_angle_deg: float,
+             miss_m: float, name: str, t_col_s: float = 5.0, altitude_m: float = 10.0,
+             config: TraceConfig = DEFAULT_CONFIG) -> Scenario:
+    """A 3-D pair at one altitude: A flies along +x, B at ``approach_angle_deg`` to A's
+    heading (eq. 1), their straight paths pass ``miss_m`` apart (d_min, eq. 3) and close to
+    d_col at exactly ``t_col_s`` (eq. 4); the closest approach is near the origin."""
+    heading_b = np.deg2rad(approach_angle_deg)
+    v = np.array([[speed_a_mps, 0.0, 0.0],
+                  [speed_b_mps * np.cos(heading_b), speed_b_mps * np.sin(heading_b), 0.0]])
+    w = v[1] - v[0]
+    closing_mps = float(np.linalg.norm(w))
+    across = np.array([-w[1], w[0], 0.0]) / closing_mps
+    # From d_col to the closest approach the pair covers sqrt(d_col² − d_min²) of relative path.
+    t_min_s = t_col_s + np.sqrt(config.d_col_m ** 2 - miss_m ** 2) / closing_mps
+    p_a = np.array([0.0, 0.0, altitude_m]) - v[0] * t_min_s
+    p_b = p_a + miss_m * across - w * t_min_s
+    return Scenario(np.stack([p_a, p_b]), v, name=name)
+
+
 # Built-in encounters; each closes inside d_col shortly before t = 5 s (the DoE's t_col).
 BUILTIN = {
     # Head-on at 4 m/s each, B offset 0.5 m sideways: they would pass 0.5 m apart.
@@ -146,4 +167,7 @@ BUILTIN = {
     "crossing": _meeting(5.0, 0.0, 5.0, 90.0, "crossing"),
     # Near-parallel overtaking: 6 m/s catching up on 3 m/s, headings 20° apart.
     "overtaking": _meeting(6.0, 0.0, 3.0, 20.0, "overtaking"),
+    # The paper's altitude-change case (§5.2.1, Fig. 16), in 3-D: 146.3° at 1.07 and 1.29 m/s,
+    # straight paths 0.56 m apart (the paper gives no initial states; t_col = 5 s as in the DoE).
+    "paper-ac": _passing(1.07, 1.29, 146.3, 0.56, "paper-ac"),
 }
