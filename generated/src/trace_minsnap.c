@@ -1,330 +1,373 @@
 /*
  * trace_minsnap.c - minimum-snap coefficients through the five waypoints (eqs. 22-23).
  *
- * The same system as trace_ocp/minsnap.py (SPEC.md 2): per axis, 4 segments of 7th-degree
- * polynomials in normalized time; position at both ends of every segment, the original velocity
- * at t1 and t5, zero acceleration and jerk at t1 and t5, continuity of derivatives 1-6 at the
- * interior knots. Rows are in physical units (the k-th derivative of segment i carries
- * h_i^-k), so the right-hand side is independent of the durations.
+ * The same interpolant as trace_ocp/minsnap.py (SPEC.md 2): per axis, 4 segments of
+ * 7th-degree polynomials in normalized time; position at both ends of every segment, the
+ * original velocity at t1 and t5, zero acceleration and jerk at t1 and t5, continuity of
+ * derivatives 1-6 at the interior knots. It minimizes the integrated squared snap under the
+ * positions, C3 continuity and those end conditions, and continuity of derivatives 4-6 at an
+ * interior knot is the stationarity of the snap in that knot's velocity, acceleration and jerk
+ * (integration by parts). So instead of the 32 x 32 coefficient system of eq. 23 (condition
+ * number ~6e15 at t2 = 0.1 s), which minsnap.py solves densely, this file solves for those
+ * 9 free knot derivatives (the unconstrained QP of Richter et al.):
  *
- * Numerics (SPEC.md 2 warns of ill-conditioning: ~6e15 unscaled at t2 = 0.1 s):
- *  - the rows are ordered knot by knot (conditions at t1; for each interior knot the end
- *    position of the segment before, the six continuity rows, the start position of the
- *    segment after; conditions at t5), which makes the 32 x 32 matrix banded with 4 sub- and
- *    4 super-diagonals;
- *  - the matrix is equilibrated by one Ruiz sweep (rows, then columns) of power-of-two
- *    factors, as minsnap.equilibrate computes them, so the scaling itself is exact. minsnap.py
- *    makes three sweeps; on the DoE's worst cases the coefficients' error against an exact
- *    rational solve is 6.5e-11 of their size after one sweep and after three (1.1e-10 with
- *    none), while each sweep costs a third of this solve (docs/onboard.md);
- *  - it is solved by banded Gaussian elimination with partial pivoting (LAPACK's gbtf2
- *    scheme: pivoting widens the upper band to 8) in fixed-size arrays on the stack, the three
- *    axes as three right-hand sides of one factorization;
- *  - the relative residual of the scaled system is checked as minsnap._solve checks its own.
+ *  - segment i in Hermite form: X = (q(0), q'(0), q''(0)/2, q'''(0)/6, q(1), ..., q'''(1)/6)
+ *    in normalized time, q(tau) = p(t_i + h_i tau); its snap cost is h_i^-7 X^T K X with the
+ *    constant integer matrix K below, and its coefficients are alpha_0..3 = X_0..3 and
+ *    alpha_4..7 = integer combinations of X (the last loop below);
+ *  - the interpolant is linear in the data and the straight line L(t) = w_0 + v_start t meets
+ *    every condition with its own data, so the solve sees only the deviation from it: per
+ *    segment de_i = (w_{i+1} - w_i) - h_i v_start (the waypoints of eq. 20 are on the line but
+ *    for P3, so de is metres at most) and h_3 (v_end - v_start). The double build computes de
+ *    from the data as given with error-free transformations (TwoSum, Dekker's product): at
+ *    t_col ~ 0.2 s the exact solution turns a 1e-15 m change of a waypoint into 1e-9 of the
+ *    coefficients, and plain subtractions left 2.6e-11 where these leave 1.3e-12. The float
+ *    build takes de relative to the line as its float waypoints are computed (see
+ *    deviations());
+ *  - the unknowns of the knot between segments h and h' are scaled by s = min(h, h') (v s,
+ *    a s^2 / 2, j s^3 / 6) and each segment's cost is weighted by (h_min / h_i)^7, so that no
+ *    entry of the 9 x 9 symmetric positive definite Hessian exceeds twice K's; the Hessian
+ *    is block tridiagonal (3 x 3 blocks, one per knot), factorized as block LDL^T without
+ *    pivoting (positive definite; LDL^T's accuracy does not depend on the diagonal scaling),
+ *    the three axes as three right-hand sides;
+ *  - the relative residual of that system is checked as minsnap._solve checks its own; the
+ *    other conditions of eq. 23 hold by construction of the Hermite form, up to rounding.
+ *
+ * Against an exact rational solve of eq. 23 (tests/onboard_cases.py) the double build's
+ * coefficients are within 1.3e-12 of each axis' size, also at t_col ~ 0.2 s where
+ * minsnap.py's error reaches 4e-9 (docs/onboard.md). The error-free transformations need IEEE
+ * arithmetic rounding to nearest in double (FLT_EVAL_METHOD 0) without contraction into fused
+ * multiply-adds (-ffp-contract=off, no -ffast-math); otherwise the results stay close but lose
+ * that last digit.
  */
-#include <string.h>
-
 #include "trace_internal.h"
 
 #define NSEG TRACE_N_SEGMENTS
 #define NC TRACE_N_COEF
-#define NS (NSEG * NC)        /* 32 unknowns per axis */
-#define KL 4                  /* sub-diagonals */
-#define KU 4                  /* super-diagonals before pivoting */
-#define BW (2 * KL + KU + 1)  /* stored width of a row, with room for the pivoting fill */
+#define ND TRACE_MAX_DIM
+#define NA 4 /* axes in the working arrays: three and a zero one (whole SIMD registers) */
 
 #ifdef TRACE_FLOAT
-#define TRACE_LINE 1 /* solve for the deviation from the straight path (see trace__minsnap) */
 /* Longest / shortest segment duration the float solve accepts. Measured against the double
- * build on 8000 random encounters: up to a ratio of 70 the float trajectory stays within
- * 3 mm of the double one (the data set's t_col = 5 s gives 49: 0.2 mm); beyond, single
- * precision cannot hold the h^-7 spread of the rows and errors reach metres, so the call
- * returns TRACE_ERR_NUMERIC (t_col below ~1.5 s or above ~8.4 s; the double build has no
- * such limit). */
+ * build on 5064 random decisions: below a ratio of 64 the float trajectory stays within 0.25 mm
+ * of the double one (the data set's t_col = 5 s gives 49), between 64 and 100 within 7 mm,
+ * beyond it reaches decimetres (single precision cannot hold the data's h^-7 sensitivity);
+ * the call returns TRACE_ERR_NUMERIC above 64 (t_col below ~1.5 s or above ~8.4 s; the double
+ * build has no such limit). */
 #define TRACE_MAX_DURATION_RATIO 64.0f
 #else
-#define TRACE_LINE 0
 #define TRACE_MAX_DURATION_RATIO 1e300
 #endif
 
-/* Entry (i, j) of row-window storage: row i holds columns i - KL ... i + KL + KU. */
-#define AB(a, i, j) ((a)[(i)][(j) - (i) + KL])
+/* K, the snap cost int_0^1 q''''(tau)^2 dtau = X^T K X of one segment in the Hermite data X
+ * above, by blocks: the start derivatives (L), the end derivatives (R), and the coupling of
+ * each with q(1) - q(0) (K's q(0) column is minus its q(1) column). */
+static const trace_real K_LL[3][3] = {
+    {25920, 10800, 2880}, {10800, 4800, 1440}, {2880, 1440, 576}};
+static const trace_real K_RR[3][3] = {
+    {25920, -10800, 2880}, {-10800, 4800, -1440}, {2880, -1440, 576}};
+static const trace_real K_LR[3][3] = {
+    {24480, -9360, 2160}, {9360, -3360, 720}, {2160, -720, 144}};
+static const trace_real K_LY[3] = {-50400, -20160, -5040};
+static const trace_real K_RY[3] = {-50400, 20160, -5040};
 
-/* FALLING[k][j] = j! / (j - k)!: the k-th derivative of tau^j at tau = 1 (at tau = 0 only the
- * diagonal k! survives). */
-static const trace_real FALLING[7][NC] = {
-    {1, 1, 1, 1, 1, 1, 1, 1},
-    {0, 1, 2, 3, 4, 5, 6, 7},
-    {0, 0, 2, 6, 12, 20, 30, 42},
-    {0, 0, 0, 6, 24, 60, 120, 210},
-    {0, 0, 0, 0, 24, 120, 360, 840},
-    {0, 0, 0, 0, 0, 120, 720, 2520},
-    {0, 0, 0, 0, 0, 0, 720, 5040},
-};
-
-/* A power of two within a factor 2 of 1/sqrt(x): with x = f 2^e, f in [1/2, 1), 2^-floor(e/2)
- * (minsnap._pow2_inv_sqrt). Normal numbers read e from the IEEE-754 exponent field (libm's
- * frexp/ldexp cost more than the rest of the equilibration); others go through frexp. */
-static trace_real pow2_inv_sqrt(trace_real x)
-{
-    int e = 0, half;
+/* de[i] = (w_{i+1} - w_i) - h_i v_start per segment (unused axes zero). */
 #ifdef TRACE_FLOAT
-    uint32_t bits;
-    memcpy(&bits, &x, sizeof bits);
-    if (((bits >> 23) & 0xFFu) != 0 && ((bits >> 23) & 0xFFu) != 0xFFu) {
-        e = (int)((bits >> 23) & 0xFFu) - 126;
-        half = e >= 0 ? e / 2 : -((1 - e) / 2);
-        bits = (uint32_t)(127 - half) << 23;
-        memcpy(&x, &bits, sizeof x);
-        return x;
+/* Float: relative to the line as the float waypoints of eq. 20 are computed (w_0 + v t_k,
+ * t_0 = 0), so that P2, P4 and P5 deviate by exactly 0 and only P3 deviates. Solving the float
+ * data exactly would turn the rounding of P2 (~1e-6 m, 0.1 s after P1) into decimetres of
+ * excursion; the double build sees that rounding at ~1e-15 m. */
+static void deviations(const trace_real *times, const trace_real *w, const trace_real *h,
+                       const trace_real *v0, trace_real de[NSEG][NA])
+{
+    trace_real e[NSEG + 1][NA];
+    int i, d;
+    (void)h;
+    for (i = 0; i <= NSEG; ++i) {
+        for (d = 0; d < NA; ++d) {
+            e[i][d] = d < ND ? w[i * ND + d] - (w[d] + v0[d] * (times[i] - times[0]))
+                             : TR(0.0);
+        }
     }
+    for (i = 0; i < NSEG; ++i) {
+        for (d = 0; d < NA; ++d) {
+            de[i][d] = e[i + 1][d] - e[i][d];
+        }
+    }
+}
 #else
-    uint64_t bits;
-    memcpy(&bits, &x, sizeof bits);
-    if (((bits >> 52) & 0x7FFu) != 0 && ((bits >> 52) & 0x7FFu) != 0x7FFu) {
-        e = (int)((bits >> 52) & 0x7FFu) - 1022;
-        half = e >= 0 ? e / 2 : -((1 - e) / 2);
-        bits = (uint64_t)(1023 - half) << 52;
-        memcpy(&x, &bits, sizeof x);
-        return x;
-    }
-#endif
-    (void)T_FREXP(x, &e);
-    half = e >= 0 ? e / 2 : -((1 - e) / 2);
-    return T_LDEXP(TR(1.0), -half);
+/* Double: the data as given, as minsnap.py and the exact solve take them, with error-free
+ * transformations: a + b = s + sum_error exactly (Knuth's TwoSum), a * b = p + product_error
+ * exactly (Dekker's product with Veltkamp's split by 2^27 + 1; no FMA). */
+static double sum_error(double a, double b, double s)
+{
+    double bv = s - a;
+    return (a - (s - bv)) + (b - bv);
 }
 
-/* Assemble the rows in knot order into a (zeroed) band; src[i] says which datum feeds row i:
- * 0..4 a waypoint, 5 v_start, 6 v_end, -1 zero. */
-static void assemble(const trace_real *h, trace_real a[NS][BW], int src[NS])
+static double product_error(double a, double b, double p)
 {
-    trace_real ip[NSEG][NC];
-    int i, j, k, m, row;
-    for (i = 0; i < NSEG; ++i) { /* h_i^-k */
-        trace_real inv_h = TR(1.0) / h[i];
-        ip[i][0] = TR(1.0);
-        for (k = 1; k < 7; ++k) {
-            ip[i][k] = ip[i][k - 1] * inv_h;
+    double ta = 134217729.0 * a, tb = 134217729.0 * b;
+    double ah = ta - (ta - a), bh = tb - (tb - b);
+    double al = a - ah, bl = b - bh;
+    return ((ah * bh - p) + ah * bl + al * bh) + al * bl;
+}
+
+static void deviations(const trace_real *times, const trace_real *w, const trace_real *h,
+                       const trace_real *v0, trace_real de[NSEG][NA])
+{
+    int i, d;
+    (void)times;
+    for (i = 0; i < NSEG; ++i) {
+        for (d = 0; d < NA; ++d) {
+            double a = d < ND ? w[(i + 1) * ND + d] : 0.0, b = d < ND ? -w[i * ND + d] : 0.0;
+            double s = a + b, p = h[i] * v0[d];
+            de[i][d] = (s - p) + (sum_error(a, b, s) - product_error(h[i], v0[d], p));
         }
     }
-    for (k = 0; k < 4; ++k) { /* t1: position, velocity, acceleration, jerk of segment 0 */
-        AB(a, k, k) = FALLING[k][k] * ip[0][k];
+}
+#endif
+
+/* LDL^T of a symmetric 3 x 3 block (its lower triangle): l[1][0], l[2][0], l[2][1] and the
+ * inverse pivots; 0 unless every pivot is positive (and finite). */
+static int ldl3(trace_real s[3][3], trace_real l[3][3], trace_real dinv[3])
+{
+    trace_real d0 = s[0][0], d1, d2, a21;
+    if (!(d0 > TR(0.0))) {
+        return 0;
     }
-    src[0] = 0;
-    src[1] = 5;
-    src[2] = src[3] = -1;
-    for (m = 1; m < NSEG; ++m) {
-        int prev = NC * (m - 1), next = NC * m;
-        row = 4 + NC * (m - 1);
-        for (j = 0; j < NC; ++j) { /* position at the end of segment m - 1 */
-            AB(a, row, prev + j) = TR(1.0);
-        }
-        src[row] = m;
-        for (k = 1; k <= 6; ++k) { /* continuity of the k-th derivative at knot m */
-            for (j = k; j < NC; ++j) {
-                AB(a, row + k, prev + j) = FALLING[k][j] * ip[m - 1][k];
+    dinv[0] = TR(1.0) / d0;
+    l[1][0] = s[1][0] * dinv[0];
+    l[2][0] = s[2][0] * dinv[0];
+    d1 = s[1][1] - l[1][0] * s[1][0];
+    if (!(d1 > TR(0.0))) {
+        return 0;
+    }
+    dinv[1] = TR(1.0) / d1;
+    a21 = s[2][1] - l[2][0] * s[1][0];
+    l[2][1] = a21 * dinv[1];
+    d2 = (s[2][2] - l[2][0] * s[2][0]) - l[2][1] * a21;
+    if (!(d2 > TR(0.0))) {
+        return 0;
+    }
+    dinv[2] = TR(1.0) / d2;
+    return 1;
+}
+
+/* x <- S^-1 x for the NA columns of x, with S's factors from ldl3. */
+static void solve3(trace_real l[3][3], const trace_real dinv[3], trace_real x[3][NA])
+{
+    int d;
+    for (d = 0; d < NA; ++d) {
+        trace_real x0 = x[0][d], x1 = x[1][d] - l[1][0] * x0;
+        trace_real x2 = (x[2][d] - l[2][0] * x0) - l[2][1] * x1;
+        x2 *= dinv[2];
+        x1 = x1 * dinv[1] - l[2][1] * x2;
+        x0 = (x0 * dinv[0] - l[1][0] * x1) - l[2][0] * x2;
+        x[0][d] = x0;
+        x[1][d] = x1;
+        x[2][d] = x2;
+    }
+}
+
+/* y <- y - m^T x (transposed) or y - m x: a 3 x 3 block times NA columns. */
+static void sub_mul3(trace_real m[3][3], int transposed, trace_real x[3][NA],
+                     trace_real y[3][NA])
+{
+    int n, k, d;
+    for (n = 0; n < 3; ++n) {
+        for (k = 0; k < 3; ++k) {
+            trace_real f = transposed ? m[k][n] : m[n][k];
+            for (d = 0; d < NA; ++d) {
+                y[n][d] -= f * x[k][d];
             }
-            AB(a, row + k, next + k) = -FALLING[k][k] * ip[m][k];
-            src[row + k] = -1;
-        }
-        AB(a, row + 7, next) = TR(1.0); /* position at the start of segment m */
-        src[row + 7] = m;
-    }
-    row = NS - 4; /* t5: position, velocity, acceleration, jerk of the last segment */
-    for (k = 0; k < 4; ++k) {
-        for (j = k; j < NC; ++j) {
-            AB(a, row + k, NC * (NSEG - 1) + j) = FALLING[k][j] * ip[NSEG - 1][k];
         }
     }
-    src[row] = NSEG;
-    src[row + 1] = 6;
-    src[row + 2] = src[row + 3] = -1;
 }
 
 int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim,
                    const trace_real *v_start, const trace_real *v_end, trace_real residual_tol,
                    trace_real *coefficients, trace_real *residual)
 {
-    /* KL zero rows and columns of padding: every loop below has a fixed trip count (the
-     * compiler unrolls them), and the padding stays exactly zero. */
-    trace_real h[NSEG], m[NS + KL][BW], a[NS + KL][BW], r[NS], cp[NS + 2 * KL];
-    trace_real rb[NS + KL][TRACE_MAX_DIM], zp[KL + NS + KL + KU][TRACE_MAX_DIM], prow[KL + KU + 1];
-    trace_real(*z)[TRACE_MAX_DIM] = zp + KL; /* z[-KL .. NS + KL + KU - 1] */
-    trace_real resid = TR(0.0), m_norm = TR(0.0), z_max = TR(0.0), rb_max = TR(0.0), scale;
-    trace_real *c = cp + KL; /* column factors, c[-KL .. NS + KL - 1] */
-    trace_real line[NSEG][TRACE_MAX_DIM], dev[NSEG + 1][TRACE_MAX_DIM], line_v[TRACE_MAX_DIM];
-    int src[NS];
-    int i, j, k, d, o;
+    /* Segment i runs from knot i to knot i + 1; knots 1, 2, 3 (t2, t3, t4) carry the
+     * unknowns, block b = k - 1 of knot k. pl[i][n] = (h_i / s)^(n + 1) for the knot at the
+     * start of segment i, pr[i] for the knot at its end; c[i] = (h_min / h_i)^7. */
+    trace_real h[NSEG], c[NSEG], pl[NSEG][3], pr[NSEG][3];
+    /* The Hessian by 3 x 3 blocks: a[b] on the diagonal, e[b] coupling blocks b (rows) and
+     * b + 1; g: minus the gradient at zero unknowns; sf, sd: the factors of the Schur
+     * complements S_b; x[b] = S_b^-1 e[b]; w: the forward substitution; u: the unknowns. */
+    trace_real a[3][3][3], e[2][3][3], g[3][3][NA], x[2][3][NA], sf[3][3][3], sd[3][3];
+    trace_real w[3][3][NA], u[3][3][NA], de[NSEG][NA], v0[NA], b_end[NA];
+    trace_real h_min, h_max, resid = TR(0.0), m_norm = TR(0.0), u_max = TR(0.0);
+    trace_real g_max = TR(0.0), scale;
+    int i, b, n, m, k, d;
     for (i = 0; i < NSEG; ++i) {
         h[i] = times[i + 1] - times[i];
         if (!(h[i] > TR(0.0))) {
             return TRACE_ERR_NUMERIC;
         }
     }
-    {
-        trace_real h_min = h[0], h_max = h[0];
-        for (i = 1; i < NSEG; ++i) {
-            h_min = h[i] < h_min ? h[i] : h_min;
-            h_max = h[i] > h_max ? h[i] : h_max;
+    h_min = h_max = h[0];
+    for (i = 1; i < NSEG; ++i) {
+        h_min = h[i] < h_min ? h[i] : h_min;
+        h_max = h[i] > h_max ? h[i] : h_max;
+    }
+    if (!(h_max <= TRACE_MAX_DURATION_RATIO * h_min)) {
+        return TRACE_ERR_NUMERIC;
+    }
+    for (i = 0; i < NSEG; ++i) {
+        trace_real r = h_min / h[i], r2 = r * r, sl, sr, rl, rr;
+        c[i] = r2 * r2 * r2 * r;
+        sl = i > 0 && h[i - 1] < h[i] ? h[i - 1] : h[i];
+        sr = i < NSEG - 1 && h[i + 1] < h[i] ? h[i + 1] : h[i];
+        rl = h[i] / sl;
+        rr = h[i] / sr;
+        pl[i][0] = rl;
+        pl[i][1] = rl * rl;
+        pl[i][2] = rl * rl * rl;
+        pr[i][0] = rr;
+        pr[i][1] = rr * rr;
+        pr[i][2] = rr * rr * rr;
+    }
+    /* The data: the deviation from the straight line (unused axes zero). */
+    for (d = 0; d < NA; ++d) {
+        v0[d] = d < dim ? v_start[d] : TR(0.0);
+        b_end[d] = d < dim ? h[NSEG - 1] * (v_end[d] - v_start[d]) : TR(0.0);
+    }
+    deviations(times, waypoints, h, v0, de);
+    /* Knot b + 1 ends segment b and starts segment b + 1. */
+    for (b = 0; b < 3; ++b) {
+        for (n = 0; n < 3; ++n) {
+            for (m = 0; m <= n; ++m) {
+                a[b][n][m] = a[b][m][n] = c[b] * (pr[b][n] * pr[b][m]) * K_RR[n][m]
+                                          + c[b + 1] * (pl[b + 1][n] * pl[b + 1][m])
+                                                * K_LL[n][m];
+            }
+            for (m = 0; m < 3 && b < 2; ++m) {
+                e[b][n][m] = c[b + 1] * (pl[b + 1][n] * pr[b + 1][m]) * K_LR[n][m];
+            }
+            for (d = 0; d < NA; ++d) {
+                trace_real y = K_LY[n] * de[b + 1][d];
+                if (b == 2) {
+                    y += K_LR[n][0] * b_end[d];
+                }
+                g[b][n][d] = -(c[b] * pr[b][n] * (K_RY[n] * de[b][d]))
+                             - c[b + 1] * pl[b + 1][n] * y;
+            }
         }
-        if (!(h_max <= TRACE_MAX_DURATION_RATIO * h_min)) {
+    }
+    /* Block LDL^T of the block-tridiagonal Hessian (Schur complements S_0 = a_0, S_b = a_b -
+     * e_b-1^T S_b-1^-1 e_b-1) with the forward substitution, then the back substitution; the
+     * three axes at once. */
+    for (b = 0; b < 3; ++b) {
+        trace_real s[3][3];
+        for (n = 0; n < 3; ++n) {
+            for (m = 0; m <= n; ++m) {
+                trace_real t = a[b][n][m];
+                for (k = 0; k < 3 && b > 0; ++k) {
+                    t -= e[b - 1][k][n] * x[b - 1][k][m];
+                }
+                s[n][m] = t;
+            }
+        }
+        if (!ldl3(s, sf[b], sd[b])) {
             return TRACE_ERR_NUMERIC;
         }
-    }
-    /* Float build: the interpolant is linear in the data, and the straight line
-     * L(t) = w_0 + v_start (t - t_0) meets every condition with its own data; so solve for the
-     * deviation from it (zero at the waypoints on the original path: all but P3) and add L
-     * back. The ill-conditioned solve then sees metres of deviation instead of tens of metres
-     * of position, which takes the float coefficients' error from ~1e-3 to ~1e-6 of their
-     * size. In double the subtraction itself (rounding P3 - L(t3)) would cost more than it
-     * saves (the solve is already at ~1e-11), so the double build solves the data as given
-     * (TRACE_LINE = 0), as minsnap.py does. */
-    for (d = 0; d < dim; ++d) {
-        line_v[d] = TRACE_LINE ? v_start[d] : TR(0.0);
-    }
-    for (k = 0; k <= NSEG; ++k) {
-        for (d = 0; d < dim; ++d) {
-            trace_real l = TRACE_LINE ? waypoints[d] + v_start[d] * (times[k] - times[0])
-                                      : TR(0.0);
-            if (k < NSEG) {
-                line[k][d] = l;
+        if (b < 2) {
+            for (n = 0; n < 3; ++n) {
+                for (d = 0; d < NA; ++d) {
+                    x[b][n][d] = d < 3 ? e[b][n][d] : TR(0.0);
+                }
             }
-            dev[k][d] = waypoints[k * TRACE_MAX_DIM + d] - l;
+            solve3(sf[b], sd[b], x[b]);
         }
-    }
-    memset(m, 0, sizeof m);
-    memset(cp, 0, sizeof cp);
-    memset(zp, 0, sizeof zp);
-    memset(rb, 0, sizeof rb);
-    assemble(h, m, src);
-    /* One Ruiz sweep: rows, then columns, over the structural band (window offsets 0..2 KL). */
-    for (i = 0; i < NS; ++i) {
-        trace_real mx = TR(0.0);
-        for (o = 0; o <= 2 * KL; ++o) {
-            mx = T_FABS(m[i][o]) > mx ? T_FABS(m[i][o]) : mx;
-        }
-        r[i] = pow2_inv_sqrt(mx);
-        for (o = 0; o <= 2 * KL; ++o) {
-            m[i][o] *= r[i];
-            j = i - KL + o;
-            c[j] = T_FABS(m[i][o]) > c[j] ? T_FABS(m[i][o]) : c[j];
-        }
-    }
-    for (j = 0; j < NS; ++j) {
-        c[j] = pow2_inv_sqrt(c[j]);
-    }
-    /* m: the scaled matrix (kept for the residual); a: its factorization; z: the scaled
-     * right-hand sides, then the solution (unused axes stay 0). */
-    for (i = 0; i < NS; ++i) {
-        trace_real row_sum = TR(0.0);
-        for (o = 0; o <= 2 * KL; ++o) {
-            m[i][o] *= c[i - KL + o];
-            row_sum += T_FABS(m[i][o]);
-        }
-        m_norm = row_sum > m_norm ? row_sum : m_norm;
-        for (d = 0; d < dim; ++d) {
-            trace_real datum = src[i] < 0 ? TR(0.0)
-                               : src[i] <= NSEG ? dev[src[i]][d]
-                               : src[i] == 5 ? v_start[d] - line_v[d]
-                                             : v_end[d] - line_v[d];
-            rb[i][d] = z[i][d] = r[i] * datum;
-            rb_max = T_FABS(rb[i][d]) > rb_max ? T_FABS(rb[i][d]) : rb_max;
-        }
-    }
-    memcpy(a, m, sizeof a);
-    /* Row k's window offset KL is column k; row k + s holds column k at offset KL - s. */
-    for (k = 0; k < NS; ++k) {
-        int p = 0, s;
-        trace_real best = T_FABS(a[k][KL]), pivot;
-        for (s = 1; s <= KL; ++s) {
-            if (T_FABS(a[k + s][KL - s]) > best) {
-                best = T_FABS(a[k + s][KL - s]);
-                p = s;
+        for (n = 0; n < 3; ++n) {
+            for (d = 0; d < NA; ++d) {
+                w[b][n][d] = g[b][n][d];
             }
         }
-        if (!(best > TR(0.0))) {
-            return TRACE_ERR_NUMERIC;
+        if (b > 0) {
+            sub_mul3(e[b - 1], 1, w[b - 1], w[b]);
         }
-        if (p != 0) {
-            for (o = 0; o <= KL + KU; ++o) {
-                trace_real t = a[k][KL + o];
-                a[k][KL + o] = a[k + p][KL - p + o];
-                a[k + p][KL - p + o] = t;
-            }
-            for (d = 0; d < TRACE_MAX_DIM; ++d) {
-                trace_real t = z[k][d];
-                z[k][d] = z[k + p][d];
-                z[k + p][d] = t;
+        solve3(sf[b], sd[b], w[b]); /* w_b = S_b^-1 (g_b - e_b-1^T w_b-1) */
+    }
+    for (b = 2; b >= 0; --b) { /* u_b = w_b - S_b^-1 e_b u_b+1 */
+        for (n = 0; n < 3; ++n) {
+            for (d = 0; d < NA; ++d) {
+                u[b][n][d] = w[b][n][d];
             }
         }
-        pivot = a[k][KL];
-        for (o = 0; o <= KL + KU; ++o) { /* a private copy: the updates below vectorize */
-            prow[o] = a[k][KL + o];
-        }
-        for (s = 1; s <= KL; ++s) {
-            trace_real *row = &a[k + s][KL - s];
-            trace_real l = row[0];
-            if (l == TR(0.0)) {
-                continue; /* structural zero, or padding */
+        for (n = 0; n < 3 && b < 2; ++n) {
+            for (k = 0; k < 3; ++k) {
+                for (d = 0; d < NA; ++d) {
+                    u[b][n][d] -= x[b][n][k] * u[b + 1][k][d];
+                }
             }
-            l /= pivot;
-            row[0] = TR(0.0);
-            for (o = 1; o <= KL + KU; ++o) {
-                row[o] -= l * prow[o];
-            }
-            z[k + s][0] -= l * z[k][0];
-            z[k + s][1] -= l * z[k][1];
-            z[k + s][2] -= l * z[k][2];
         }
     }
-    /* Back substitution, the three axes at once (unused axes are zero throughout). */
-    for (i = NS - 1; i >= 0; --i) {
-        trace_real s0 = z[i][0], s1 = z[i][1], s2 = z[i][2];
-        for (o = 1; o <= KL + KU; ++o) {
-            trace_real aij = a[i][KL + o];
-            s0 -= aij * z[i + o][0];
-            s1 -= aij * z[i + o][1];
-            s2 -= aij * z[i + o][2];
+    /* Relative residual |H u - g| / (|H| |u| + |g|) (infinity norms), as minsnap._solve. */
+    for (b = 0; b < 3; ++b) {
+        trace_real r[3][NA];
+        for (n = 0; n < 3; ++n) {
+            trace_real row_sum = TR(0.0);
+            for (m = 0; m < 3; ++m) {
+                row_sum += T_FABS(a[b][n][m]);
+                row_sum += b > 0 ? T_FABS(e[b - 1][m][n]) : TR(0.0);
+                row_sum += b < 2 ? T_FABS(e[b][n][m]) : TR(0.0);
+            }
+            m_norm = row_sum > m_norm ? row_sum : m_norm;
+            for (d = 0; d < NA; ++d) {
+                r[n][d] = g[b][n][d];
+            }
         }
-        z[i][0] = s0 / a[i][KL];
-        z[i][1] = s1 / a[i][KL];
-        z[i][2] = s2 / a[i][KL];
-        for (d = 0; d < TRACE_MAX_DIM; ++d) {
-            z_max = T_FABS(z[i][d]) > z_max ? T_FABS(z[i][d]) : z_max;
+        sub_mul3(a[b], 0, u[b], r);
+        if (b > 0) {
+            sub_mul3(e[b - 1], 1, u[b - 1], r);
+        }
+        if (b < 2) {
+            sub_mul3(e[b], 0, u[b + 1], r);
+        }
+        for (n = 0; n < 3; ++n) {
+            for (d = 0; d < NA; ++d) {
+                resid = T_FABS(r[n][d]) > resid ? T_FABS(r[n][d]) : resid;
+                u_max = T_FABS(u[b][n][d]) > u_max ? T_FABS(u[b][n][d]) : u_max;
+                g_max = T_FABS(g[b][n][d]) > g_max ? T_FABS(g[b][n][d]) : g_max;
+            }
         }
     }
-    /* Relative residual of the scaled system, as minsnap._solve defines it. zp is z shifted
-     * by KL rows so that the window of every row stays inside it. */
-    for (i = 0; i < NS; ++i) {
-        trace_real(*zw)[TRACE_MAX_DIM] = &zp[i];
-        trace_real s0 = TR(0.0), s1 = TR(0.0), s2 = TR(0.0);
-        for (o = 0; o <= 2 * KL; ++o) {
-            trace_real mij = m[i][o];
-            s0 += mij * zw[o][0];
-            s1 += mij * zw[o][1];
-            s2 += mij * zw[o][2];
-        }
-        s0 = T_FABS(s0 - rb[i][0]);
-        s1 = T_FABS(s1 - rb[i][1]);
-        s2 = T_FABS(s2 - rb[i][2]);
-        s0 = s0 > s1 ? s0 : s1;
-        s0 = s0 > s2 ? s0 : s2;
-        resid = s0 > resid ? s0 : resid;
-    }
-    scale = m_norm * z_max + rb_max;
+    scale = m_norm * u_max + g_max;
     *residual = scale > TR(0.0) ? resid / scale : resid;
     if (!(*residual <= residual_tol)) {
         return TRACE_ERR_NUMERIC;
     }
-    for (i = 0; i < NS; ++i) {
-        for (d = 0; d < TRACE_MAX_DIM; ++d) {
-            coefficients[i * TRACE_MAX_DIM + d] = c[i] * z[i][d];
-        }
-    }
-    for (i = 0; i < NSEG; ++i) { /* add the straight line back: alpha_0 = L(t_i), alpha_1 */
-        for (d = 0; d < dim; ++d) {
-            coefficients[(i * NC + 0) * TRACE_MAX_DIM + d] += line[i][d];
-            coefficients[(i * NC + 1) * TRACE_MAX_DIM + d] += line_v[d] * h[i];
+    /* The coefficients from each segment's Hermite data, plus the straight line. */
+    for (i = 0; i < NSEG; ++i) {
+        for (d = 0; d < ND; ++d) {
+            trace_real *o = coefficients + (size_t)(i * NC * ND + d);
+            trace_real q = de[i][d], a1 = TR(0.0), a2 = TR(0.0), a3 = TR(0.0);
+            trace_real b1 = b_end[d], b2 = TR(0.0), b3 = TR(0.0);
+            if (i > 0) {
+                a1 = pl[i][0] * u[i - 1][0][d];
+                a2 = pl[i][1] * u[i - 1][1][d];
+                a3 = pl[i][2] * u[i - 1][2][d];
+            }
+            if (i < NSEG - 1) {
+                b1 = pr[i][0] * u[i][0][d];
+                b2 = pr[i][1] * u[i][1][d];
+                b3 = pr[i][2] * u[i][2][d];
+            }
+            o[0] = waypoints[i * ND + d];
+            o[1 * ND] = a1 + h[i] * v0[d];
+            o[2 * ND] = a2;
+            o[3 * ND] = a3;
+            o[4 * ND] = TR(35.0) * q - TR(20.0) * a1 - TR(10.0) * a2 - TR(4.0) * a3
+                        - TR(15.0) * b1 + TR(5.0) * b2 - b3;
+            o[5 * ND] = TR(-84.0) * q + TR(45.0) * a1 + TR(20.0) * a2 + TR(6.0) * a3
+                        + TR(39.0) * b1 - TR(14.0) * b2 + TR(3.0) * b3;
+            o[6 * ND] = TR(70.0) * q - TR(36.0) * a1 - TR(15.0) * a2 - TR(4.0) * a3
+                        - TR(34.0) * b1 + TR(13.0) * b2 - TR(3.0) * b3;
+            o[7 * ND] = TR(-20.0) * q + TR(10.0) * a1 + TR(4.0) * a2 + a3 + TR(10.0) * b1
+                        - TR(4.0) * b2 + b3;
         }
     }
     return TRACE_OK;

@@ -90,7 +90,7 @@ typedef struct {
     /* Own minimum-snap polynomials (eq. 22): on segment i, with tau = (t - t_i) / (t_{i+1} -
      * t_i) in [0, 1], axis d is sum_j coefficients[i][j][d] * tau^j. Unused axis 0. */
     trace_real coefficients[TRACE_N_SEGMENTS][TRACE_N_COEF][TRACE_MAX_DIM];
-    trace_real minsnap_residual; /* relative residual of the scaled eq. 23 solve */
+    trace_real minsnap_residual; /* relative residual of the scaled minimum-snap solve */
 } trace_decision;
 
 /* Detection only (eqs. 2-4). Symmetric: swapping own and other gives the same result bit for
