@@ -84,38 +84,88 @@ static trace_real activate(int activation, trace_real x)
     }
 }
 
+/* acc = in . W for one dense layer, W stored n_in x n_out (scikit-learn's coefs_); every
+ * output sums its terms in input order. Eight inputs per pass over the outputs (then four,
+ * then one): the compiler vectorizes the loop over the outputs, and each accumulator is loaded
+ * and stored once per eight terms. */
+static void mlp_layer(const trace_real *in, const trace_real *weights, int n_in, int n_out,
+                      trace_real *acc)
+{
+    int i, j = 0;
+    if (n_out == 1) { /* the output layer: a dot product */
+        trace_real s = TR(0.0);
+        for (; j < n_in; ++j) {
+            s += in[j] * weights[j];
+        }
+        acc[0] = s;
+        return;
+    }
+    for (i = 0; i < n_out; ++i) {
+        acc[i] = TR(0.0);
+    }
+    for (; j + 8 <= n_in; j += 8) {
+        const trace_real a0 = in[j], a1 = in[j + 1], a2 = in[j + 2], a3 = in[j + 3];
+        const trace_real a4 = in[j + 4], a5 = in[j + 5], a6 = in[j + 6], a7 = in[j + 7];
+        const trace_real *w0 = weights + (size_t)j * (size_t)n_out, *w1 = w0 + n_out;
+        const trace_real *w2 = w1 + n_out, *w3 = w2 + n_out, *w4 = w3 + n_out;
+        const trace_real *w5 = w4 + n_out, *w6 = w5 + n_out, *w7 = w6 + n_out;
+        for (i = 0; i < n_out; ++i) {
+            acc[i] = (((((((acc[i] + a0 * w0[i]) + a1 * w1[i]) + a2 * w2[i]) + a3 * w3[i])
+                        + a4 * w4[i]) + a5 * w5[i]) + a6 * w6[i]) + a7 * w7[i];
+        }
+    }
+    for (; j + 4 <= n_in; j += 4) {
+        const trace_real a0 = in[j], a1 = in[j + 1], a2 = in[j + 2], a3 = in[j + 3];
+        const trace_real *w0 = weights + (size_t)j * (size_t)n_out, *w1 = w0 + n_out;
+        const trace_real *w2 = w1 + n_out, *w3 = w2 + n_out;
+        for (i = 0; i < n_out; ++i) {
+            acc[i] = (((acc[i] + a0 * w0[i]) + a1 * w1[i]) + a2 * w2[i]) + a3 * w3[i];
+        }
+    }
+    for (; j < n_in; ++j) {
+        const trace_real a0 = in[j], *w0 = weights + (size_t)j * (size_t)n_out;
+        for (i = 0; i < n_out; ++i) {
+            acc[i] += a0 * w0[i];
+        }
+    }
+}
+
+/* out = activation(acc + bias), one loop per activation (the ReLU loop vectorizes). */
+static void mlp_activate(int activation, const trace_real *acc, const trace_real *bias, int n,
+                         trace_real *out)
+{
+    int i;
+    switch (activation) {
+    case TRACE_ACT_RELU:
+        for (i = 0; i < n; ++i) {
+            trace_real x = acc[i] + bias[i];
+            out[i] = x > TR(0.0) ? x : TR(0.0);
+        }
+        break;
+    case TRACE_ACT_TANH:
+        for (i = 0; i < n; ++i) {
+            out[i] = T_TANH(acc[i] + bias[i]);
+        }
+        break;
+    default:
+        for (i = 0; i < n; ++i) {
+            out[i] = activate(activation, acc[i] + bias[i]);
+        }
+        break;
+    }
+}
+
 static void mlp_eval(const trace_mlp *net, const trace_real *x, trace_real *y)
 {
-    trace_real buf[2][TRACE_MAX_HIDDEN], acc[TRACE_MAX_HIDDEN];
+    /* A layer's input is no longer needed once its sums are in acc: one buffer suffices. */
+    trace_real buf[TRACE_MAX_HIDDEN], acc[TRACE_MAX_HIDDEN];
     const trace_real *in = x;
-    int l, i, j;
+    int l;
     for (l = 0; l < net->n_layers; ++l) {
         const trace_layer *layer = &net->layers[l];
-        const int n_in = layer->n_in, n_out = layer->n_out;
-        trace_real *out = l == net->n_layers - 1 ? y : buf[l % 2];
-        /* in . W with W stored n_in x n_out (scikit-learn's coefs_); every output sums its
-         * terms in input order. A local accumulator lets the loop over outputs vectorize. */
-        if (n_out == 1) {
-            trace_real s = TR(0.0);
-            for (j = 0; j < n_in; ++j) {
-                s += in[j] * layer->weights[j];
-            }
-            acc[0] = s;
-        } else {
-            for (i = 0; i < n_out; ++i) {
-                acc[i] = TR(0.0);
-            }
-            for (j = 0; j < n_in; ++j) {
-                const trace_real a = in[j];
-                const trace_real *w = layer->weights + (size_t)j * (size_t)n_out;
-                for (i = 0; i < n_out; ++i) {
-                    acc[i] += a * w[i];
-                }
-            }
-        }
-        for (i = 0; i < n_out; ++i) {
-            out[i] = activate(layer->activation, acc[i] + layer->bias[i]);
-        }
+        trace_real *out = l == net->n_layers - 1 ? y : buf;
+        mlp_layer(in, layer->weights, layer->n_in, layer->n_out, acc);
+        mlp_activate(layer->activation, acc, layer->bias, layer->n_out, out);
         in = out;
     }
 }
