@@ -8,6 +8,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from trace_ocp.onboard import GENERATED_DIR
@@ -82,3 +83,44 @@ def test_model_data_size(build: Path) -> None:
     data = sum(int(m.group(2)) for m in re.finditer(r"^(\.rodata\S*|\.data\S*)\s+(\d+)", out,
                                                      re.MULTILINE))
     assert 0 < data <= MODEL_DATA_LIMIT_BYTES, out
+
+
+HARNESS_DIR = Path(__file__).resolve().parent.parent / "codegen" / "harness"
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_mlp_tanh_matches_libm(precision: str, tmp_path: Path) -> None:
+    """The MLPs' own tanh (trace_models.c, no libm; vectorized over a layer) against a long
+    double reference and libm's tanh: within 1.5 ulp of the reference (libm: ~2.2) and 2 ulp of
+    libm, on special values and 4e5 points log-uniform in magnitude from 1e-30 to 40."""
+    cc = _tool("cc")
+    real = np.float64 if precision == "double" else np.float32
+    rng = np.random.default_rng(0)
+    mag = np.concatenate([10.0 ** rng.uniform(-30, np.log10(40.0), 200_000),
+                          rng.uniform(0.0, 22.0, 200_000)])
+    special = [0.0, 1e-300, 5e-324, 1e-8, 0.5, 0.625, np.nextafter(0.625, 0), 1.0, 9.0, 9.5,
+               19.06, 19.5, 20.0, 354.0, 400.0, 1e300, np.inf]
+    with np.errstate(over="ignore"):  # 1e300 becomes inf in float
+        x = np.concatenate([mag * rng.choice([-1.0, 1.0], mag.size), special,
+                            -np.array(special), [np.nan]]).astype(real)
+    src, out, exe = tmp_path / "in.bin", tmp_path / "out.bin", tmp_path / "tanh_check"
+    with open(src, "wb") as fh:
+        np.array([x.size], dtype=np.int32).tofile(fh)
+        x.tofile(fh)
+    subprocess.run([cc, "-O3", "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror",
+                    *(["-DTRACE_FLOAT"] if precision == "float" else []),
+                    f"-I{GENERATED_DIR / 'include'}", f"-I{GENERATED_DIR / 'src'}",
+                    str(HARNESS_DIR / "tanh_check.c"), "-lm", "-o", str(exe)], check=True)
+    subprocess.run([str(exe), str(src), str(out)], check=True)
+    got = np.fromfile(out, dtype=real)
+    mine, libm = got[:x.size], got[x.size:]
+    assert np.isnan(mine[-1]) and np.isnan(libm[-1])
+    x, mine, libm = x[:-1], mine[:-1], libm[:-1]
+    ref = np.tanh(x.astype(np.longdouble))
+    # One ulp of the reference in this precision (2^(e - p) for |ref| in [2^(e-1), 2^e)).
+    digits = np.finfo(real).nmant + 1
+    ulp = np.ldexp(np.longdouble(1.0), np.frexp(ref)[1] - digits)
+    ulp = np.maximum(ulp, np.longdouble(np.finfo(real).smallest_subnormal))
+    assert np.max(np.abs(mine - ref) / ulp) <= 1.5
+    assert np.max(np.abs(mine.astype(np.longdouble) - libm) / ulp) <= 2.0
+    np.testing.assert_array_equal(np.signbit(mine), np.signbit(libm))  # also of zeros

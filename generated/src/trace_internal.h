@@ -20,7 +20,6 @@
 #define T_SQRT sqrtf
 #define T_FABS fabsf
 #define T_EXP expf
-#define T_TANH tanhf
 #define T_COS cosf
 #define T_SIN sinf
 #define T_POW powf
@@ -31,7 +30,6 @@
 #define T_SQRT sqrt
 #define T_FABS fabs
 #define T_EXP exp
-#define T_TANH tanh
 #define T_COS cos
 #define T_SIN sin
 #define T_POW pow

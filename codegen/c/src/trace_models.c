@@ -4,6 +4,7 @@
  * constants), each following scikit-learn's predict arithmetic.
  */
 #include <float.h>
+#include <string.h>
 
 #include "trace_internal.h"
 
@@ -64,13 +65,109 @@ int trace__features(int kind, const trace_real *sa, const trace_real *sb, int di
     }
 }
 
+/* tanh without libm, in a form the compiler vectorizes over a layer (libm's tanh, 64 calls,
+ * took half of the decision's time). Below |x| = 0.625 Cephes' approximation (S. Moshier):
+ * x + x^3 P(x^2) / Q(x^2) in double (relative error 8e-19), x + x^3 P(x^2) in float (4e-9);
+ * above, 1 - 2 / (e^{2|x|} + 1) with e^y = 2^k e^r, k = round(y / ln 2), |r| <= ln 2 / 2:
+ * e^r by its Taylor polynomial (degree 13 in double, error 4e-18; degree 7 in float, 5e-9),
+ * 2^k from the exponent bits; beyond |x| = 19.5 (double) or 9.5 (float), where tanh rounds
+ * to 1, the result is +-1 (and the large branch's garbage for |x| > 354 is never used). NaN
+ * propagates, the sign of zero is kept. Measured against long double tanhl on 2e7 points:
+ * within 1.3 ulp (libm's tanh: 2.2 ulp), never more than 2 ulp from libm (docs/onboard.md).
+ * Needs IEEE arithmetic rounding to nearest in the precision of trace_real (FLT_EVAL_METHOD
+ * 0). */
+#ifdef TRACE_FLOAT
+#define TRACE_TANH_ONE 9.5f
+static float tanh_small(float x)
+{
+    float s = x * x;
+    return ((((-5.70498872745e-3f * s + 2.06390887954e-2f) * s - 5.37397155531e-2f) * s
+             + 1.33314422036e-1f) * s - 3.33332819422e-1f) * s * x + x;
+}
+
+static float tanh_large(float ax)
+{
+    const float shifter = 12582912.0f; /* 1.5 2^23: adding it rounds to an integer */
+    float y = 2.0f * ax, t = y * 1.44269504088896341f + shifter, k, r, p, scale;
+    uint32_t bits;
+    memcpy(&bits, &t, sizeof bits); /* k in the low mantissa bits */
+    k = t - shifter;
+    r = (y - k * 6.93145751953125e-1f) - k * 1.42860676533018704e-6f;
+    p = 1.0f + r * (1.0f + r * (0.5f + r * (1.66666667e-1f + r * (4.16666667e-2f
+        + r * (8.33333333e-3f + r * (1.38888889e-3f + r * 1.98412698e-4f))))));
+    bits = (bits + 127u) << 23; /* 2^k */
+    memcpy(&scale, &bits, sizeof scale);
+    return 1.0f - 2.0f / (p * scale + 1.0f);
+}
+#else
+#define TRACE_TANH_ONE 19.5
+static double tanh_small(double x)
+{
+    double s = x * x;
+    return x + x * s * (((-9.64399179425052238628e-1 * s - 9.92877231001918586564e1) * s
+                         - 1.61468768441708447952e3)
+                        / (((s + 1.12811678491632931402e2) * s + 2.23548839060100448583e3) * s
+                           + 4.84406305325125486048e3));
+}
+
+static double tanh_large(double ax)
+{
+    const double shifter = 6755399441055744.0; /* 1.5 2^52: adding it rounds to an integer */
+    double y = 2.0 * ax, t = y * 1.44269504088896340736 + shifter, k, r, p, scale;
+    uint64_t bits;
+    memcpy(&bits, &t, sizeof bits); /* k in the low mantissa bits */
+    k = t - shifter;
+    r = (y - k * 6.93147180369123816490e-1) - k * 1.90821492927058770002e-10;
+    p = 1.0 + r * (1.0 + r * (0.5 + r * (1.66666666666666666667e-1
+        + r * (4.16666666666666666667e-2 + r * (8.33333333333333333333e-3
+        + r * (1.38888888888888888889e-3 + r * (1.98412698412698412698e-4
+        + r * (2.48015873015873015873e-5 + r * (2.75573192239858906526e-6
+        + r * (2.75573192239858906526e-7 + r * (2.50521083854417187751e-8
+        + r * (2.08767569878680989792e-9 + r * 1.60590438368216145994e-10))))))))))));
+    bits = (bits + 1023u) << 52; /* 2^k */
+    memcpy(&scale, &bits, sizeof scale);
+    return 1.0 - 2.0 / (p * scale + 1.0);
+}
+#endif
+
+/* tanh(x) from the two branches above. */
+static trace_real tanh_pick(trace_real x, trace_real small, trace_real large)
+{
+    trace_real ax = T_FABS(x);
+    small = x == TR(0.0) ? x : small; /* the sign of zero */
+    large = ax > TRACE_TANH_ONE ? TR(1.0) : large;
+    return ax < TR(0.625) ? small : (x < TR(0.0) ? -large : large);
+}
+
+/* out = tanh(acc + bias), TRACE_TANH_CHUNK outputs at a time in three loops (the large
+ * branch, the small branch, the choice), each of which the compiler vectorizes: in one loop it
+ * would turn the choice between two divisions into branches. */
+#define TRACE_TANH_CHUNK 16
+static void tanh_layer(const trace_real *acc, const trace_real *bias, int n, trace_real *out)
+{
+    trace_real x[TRACE_TANH_CHUNK], small[TRACE_TANH_CHUNK], large[TRACE_TANH_CHUNK];
+    int c0, i, m;
+    for (c0 = 0; c0 < n; c0 += TRACE_TANH_CHUNK) {
+        m = n - c0 < TRACE_TANH_CHUNK ? n - c0 : TRACE_TANH_CHUNK;
+        for (i = 0; i < m; ++i) {
+            x[i] = acc[c0 + i] + bias[c0 + i];
+            large[i] = tanh_large(T_FABS(x[i]));
+        }
+        for (i = 0; i < m; ++i) {
+            small[i] = tanh_small(x[i]);
+        }
+        for (i = 0; i < m; ++i) {
+            out[c0 + i] = tanh_pick(x[i], small[i], large[i]);
+        }
+    }
+}
+
+/* One activation other than tanh (tanh_layer does whole layers). */
 static trace_real activate(int activation, trace_real x)
 {
     switch (activation) {
     case TRACE_ACT_RELU:
         return x > TR(0.0) ? x : TR(0.0);
-    case TRACE_ACT_TANH:
-        return T_TANH(x);
     case TRACE_ACT_LOGISTIC:
         /* scipy.special.expit, written so that exp never overflows. */
         if (x >= TR(0.0)) {
@@ -143,9 +240,7 @@ static void mlp_activate(int activation, const trace_real *acc, const trace_real
         }
         break;
     case TRACE_ACT_TANH:
-        for (i = 0; i < n; ++i) {
-            out[i] = T_TANH(acc[i] + bias[i]);
-        }
+        tanh_layer(acc, bias, n, out);
         break;
     default:
         for (i = 0; i < n; ++i) {
