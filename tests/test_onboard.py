@@ -83,15 +83,15 @@ def _assert_parity(lib: onboard.OnboardLibrary, models: DecisionModels,
         rel = (np.abs(got - ref) / scale).max(axis=(1, 2, 3))
         # Where the two differ by more than 1e-9, an exact rational solve decides: it must be
         # the Python solve that is off (its error grows on very short segments, t_col < 1 s),
-        # while the C stays within the parity tolerance, 1e-9, of the exact coefficients (seen:
-        # up to 1.9e-10, where Python was 2.7e-9 off).
+        # while the C stays within 1e-10 of the exact coefficients (seen: up to 2.4e-12, where
+        # Python was 8.5e-9 off).
         own_v = views[1][rows]
         for k in np.flatnonzero(rel > 1e-9):
             i = np.flatnonzero(rows)[k]
             exact = exact_minimum_snap(py.times_s[i], py.waypoints_m[i], own_v[k])
             c_err = (np.abs(got[k] - exact) / scale[k]).max()  # per axis, as rel
             py_err = (np.abs(ref[k] - exact) / scale[k]).max()
-            assert c_err <= 1e-9 and py_err > c_err, (i, rel[k], c_err, py_err)
+            assert c_err <= 1e-10 and py_err > c_err, (i, rel[k], c_err, py_err)
     return int(rows.sum())
 
 
