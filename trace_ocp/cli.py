@@ -301,6 +301,9 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--seed", type=int, default=0, help="first seed of the noise draws "
                           "(three seeds from it)")
     evaluate.add_argument("--plots", type=Path, help="directory for the PNG figures")
+    evaluate.add_argument("--baselines", nargs="+", default=[], choices=["orca"],
+                          help="also fly these methods on the same test encounters, side by "
+                          "side with TRACE (orca: needs the extra '.[orca]'; docs/orca.md)")
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
     evaluate.add_argument("--json", type=Path, dest="json_out", help="write every figure as JSON")
 
@@ -450,7 +453,7 @@ def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
                          f"{str(models.manifest.get('data_sha256'))[:12]})")
     result = run_evaluation(models, columns, provenance | {"file": str(data)}, config,
                             plots=args.plots, seeds=tuple(args.seed + k for k in range(3)),
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, baselines=tuple(args.baselines))
     return result
 
 

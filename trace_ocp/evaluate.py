@@ -735,12 +735,16 @@ def margin_sweep(table: Encounters, models: Any, config: TraceConfig = DEFAULT_C
 
 def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict[str, Any],
                    config: TraceConfig = DEFAULT_CONFIG, *, plots: str | Path | None = None,
-                   seeds: Sequence[int] = NOISE_SEEDS, progress: bool = True) -> dict[str, Any]:
-    """Everything of ``python -m trace_ocp evaluate`` on the test split; JSON-ready."""
+                   seeds: Sequence[int] = NOISE_SEEDS, progress: bool = True,
+                   baselines: Sequence[str] = ()) -> dict[str, Any]:
+    """Everything of ``python -m trace_ocp evaluate`` on the test split; JSON-ready.
+    ``baselines`` (e.g. ``("orca",)``) adds :func:`baseline_comparison` on the same split."""
     from tqdm import tqdm
 
     table = encounters(columns, "test")
-    n_steps = 4 + len(MARGIN_SWEEP) + len(_policies()) * (1 + len(NOISE_LEVELS) * len(seeds))
+    check_baselines(baselines)
+    n_steps = (5 if baselines else 4) + len(MARGIN_SWEEP) \
+        + len(_policies()) * (1 + len(NOISE_LEVELS) * len(seeds))
     bar = tqdm(total=n_steps, desc="evaluate", unit="step", disable=not progress)
     tables = accuracy_tables(table, models, config)
     bar.update(1)
@@ -768,6 +772,9 @@ def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict
         "margin_sweep": sweep,
         "noise": noise,
     }
+    if baselines:
+        result["baselines"] = baseline_comparison(table, models, config, baselines)
+        bar.update(1)
     if plots is not None:
         out = Path(plots)
         try:
@@ -776,6 +783,9 @@ def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict
                                                     config)),
                                str(plot_margin_tradeoff(sweep, out / "margin_tradeoff.png")),
                                str(plot_noise(noise, out / "noise.png"))]
+            if baselines:
+                result["plots"].append(str(plot_baselines(result["baselines"],
+                                                          out / "baselines.png")))
         except OSError as exc:
             raise ValueError(f"--plots: cannot write {out}: {exc.strerror}") from None
     bar.update(1)
@@ -852,6 +862,233 @@ def evaluation_text(result: dict[str, Any]) -> str:
                      f"{r['strategy_disagree_pct']:6.2f} "
                      f"{r['failures_maneuver_or_strategy_differ']:5.1f} / "
                      f"{r['failures_same_strategy']:5.1f}")
+    if "baselines" in result:
+        lines.extend(baselines_text(result["baselines"]))
     for p in result.get("plots", []):
         lines.append(f"plot: {p}")
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# Baselines: ORCA next to TRACE (issue #14, `evaluate --baselines orca`, docs/orca.md)
+# ----------------------------------------------------------------------------------------------
+
+BASELINES = ("orca",)
+# The comparison's approach-angle ranges: 30° wide (issue #14), finer than Fig. 10's 45°.
+COMPARISON_ANGLE_EDGES_DEG = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 180.0)
+# ORCA's time horizons τ flown on the exact symmetric encounters besides the settings' own:
+# whether ORCA deadlocks there depends on τ against the time to collision (docs/orca.md).
+DEADLOCK_TIME_HORIZONS_S = (3.0, 5.0, 8.0)
+
+
+@dataclass(frozen=True, eq=False)
+class MethodFlight:
+    """One method flown on N encounters, (N,) arrays: what the comparison tabulates.
+    ``off_path_m`` / ``off_schedule_m``: the largest over the UAVs, at the horizon, of the
+    distance to the original straight line / to the original schedule's point."""
+
+    energy_increase_pct: np.ndarray
+    min_separation_m: np.ndarray
+    max_speed_mps: np.ndarray
+    lost_control: np.ndarray
+    off_path_m: np.ndarray
+    off_schedule_m: np.ndarray
+    deadlocked: np.ndarray
+
+
+def fly_decision_model(positions_m: np.ndarray, velocities_mps: np.ndarray, models: Any,
+                       config: TraceConfig = DEFAULT_CONFIG) -> MethodFlight:
+    """Both UAVs decide from exact views and fly their decisions, recorded so that the end of
+    each path is known (the closed loop of :func:`closed_loop`, plus the distance off the path
+    at the horizon)."""
+    from trace_ocp.decide import fly_decisions
+    from trace_ocp.flight import energy_increase_pct
+    from trace_ocp.orca import off_path_m
+
+    first, second = decide_views(positions_m, velocities_mps,
+                                 exact_views(positions_m, velocities_mps), models, config)
+    flight, base = fly_decisions(first, second, config, record=True)
+    with np.errstate(invalid="ignore"):
+        increase = energy_increase_pct(flight.energy_J.sum(axis=1), base.energy_J.sum(axis=1))
+    dim = positions_m.shape[-1]
+    line, sched = off_path_m(flight.positions[:, :, -1, :dim], positions_m, velocities_mps,
+                             config.horizon_s)
+    return MethodFlight(increase, flight.min_separation_m.copy(),
+                        flight.max_speed_mps.max(axis=1), flight.lost_control.any(axis=1),
+                        line.max(axis=1), sched.max(axis=1),
+                        np.zeros(positions_m.shape[0], dtype=bool))
+
+
+def fly_orca_method(positions_m: np.ndarray, velocities_mps: np.ndarray,
+                    config: TraceConfig = DEFAULT_CONFIG, settings: Any = None) -> MethodFlight:
+    """ORCA (:mod:`trace_ocp.orca`) flown on the same encounters."""
+    from trace_ocp.orca import DEFAULT_SETTINGS, fly_orca
+
+    f = fly_orca(positions_m, velocities_mps, config,
+                 DEFAULT_SETTINGS if settings is None else settings)
+    return MethodFlight(f.energy_increase_pct, f.min_separation_m, f.max_speed_mps,
+                        f.lost_control, f.off_path_m, f.off_schedule_m, f.deadlocked)
+
+
+def _method_row(m: MethodFlight, rows: np.ndarray, config: TraceConfig) -> dict[str, Any]:
+    from trace_ocp.labels import feasible
+
+    inc = m.energy_increase_pct[rows]
+    sep = m.min_separation_m[rows]
+    lost = m.lost_control[rows]
+    ok = feasible(np.where(lost, np.inf, 0.0), sep, m.max_speed_mps[rows], config)
+    n = int(rows.sum())
+
+    def pct(x: np.ndarray) -> float | None:
+        return 100.0 * float(np.mean(x)) if n else None
+
+    def q(x: np.ndarray, p: float) -> float | None:
+        return float(np.percentile(x, p)) if n else None
+
+    return {"n": n, "success_pct": pct((sep >= config.d_col_m) & ~lost),
+            "safe_pct": pct((sep >= config.separation_limit_m) & ~lost),
+            "feasible_pct": pct(ok),
+            "min_separation_m": float(sep.min()) if n else None,
+            "median_energy_increase_pct": q(inc, 50), "p90_energy_increase_pct": q(inc, 90),
+            "median_off_path_m": q(m.off_path_m[rows], 50),
+            "p90_off_path_m": q(m.off_path_m[rows], 90),
+            "max_off_path_m": float(m.off_path_m[rows].max()) if n else None,
+            "median_off_schedule_m": q(m.off_schedule_m[rows], 50),
+            "deadlocks": int(m.deadlocked[rows].sum())}
+
+
+def check_baselines(baselines: Sequence[str]) -> None:
+    """``ValueError`` naming ``--baselines`` for an unknown baseline or a missing extra."""
+    from trace_ocp.orca import MISSING_EXTRA, available
+
+    for b in baselines:
+        if b not in BASELINES:
+            raise ValueError(f"--baselines: unknown baseline {b!r} (known: "
+                             f"{', '.join(BASELINES)})")
+    if "orca" in baselines and not available():
+        raise ValueError(f"--baselines: {MISSING_EXTRA}")
+
+
+def comparison_bins(approach_angle_deg: np.ndarray) -> np.ndarray:
+    """Index of the 30° range (0…5) of each approach angle."""
+    edges = np.asarray(COMPARISON_ANGLE_EDGES_DEG)
+    return np.clip(np.searchsorted(edges, approach_angle_deg, side="right") - 1, 0,
+                   len(edges) - 2)
+
+
+def symmetric_cases(models: Any, config: TraceConfig = DEFAULT_CONFIG, settings: Any = None,
+                    time_horizons_s: Sequence[float] = DEADLOCK_TIME_HORIZONS_S
+                    ) -> list[dict[str, Any]]:
+    """The exact symmetric head-on and 90° crossing (:func:`trace_ocp.orca.symmetric_encounters`)
+    flown by TRACE's learned decision and by ORCA at its settings and at each τ of
+    ``time_horizons_s``: separation, energy, distance off the schedule, deadlock."""
+    import dataclasses
+
+    from trace_ocp.orca import DEFAULT_SETTINGS, symmetric_encounters
+
+    base = DEFAULT_SETTINGS if settings is None else settings
+    cases = symmetric_encounters(config)
+    p = np.stack([c[0] for c in cases.values()])
+    v = np.stack([c[1] for c in cases.values()])
+    methods = {"TRACE (learned)": fly_decision_model(p, v, models, config)}
+    taus = [base.time_horizon_s, *(t for t in time_horizons_s if t != base.time_horizon_s)]
+    for tau in taus:
+        methods[f"ORCA tau {tau:g} s"] = fly_orca_method(
+            p, v, config, dataclasses.replace(base, time_horizon_s=tau))
+    out = []
+    for i, name in enumerate(cases):
+        for method, m in methods.items():
+            out.append({"case": name, "method": method,
+                        "min_separation_m": float(m.min_separation_m[i]),
+                        "energy_increase_pct": float(m.energy_increase_pct[i]),
+                        "off_schedule_m": float(m.off_schedule_m[i]),
+                        "off_path_m": float(m.off_path_m[i]),
+                        "deadlocked": bool(m.deadlocked[i])})
+    return out
+
+
+def baseline_comparison(table: Encounters, models: Any, config: TraceConfig = DEFAULT_CONFIG,
+                        baselines: Sequence[str] = BASELINES, orca_settings: Any = None
+                        ) -> dict[str, Any]:
+    """TRACE's learned decision, the data set's optimum and each baseline flown on the same
+    encounters: overall and per 30° approach-angle range, plus the exact symmetric cases."""
+    check_baselines(baselines)
+    p, v = table.positions_m, table.velocities_mps
+    methods = {"TRACE (learned)": fly_decision_model(p, v, models, config),
+               "data-set optimum": fly_decision_model(p, v, DatasetOptimum(table), config)}
+    if "orca" in baselines:
+        methods["ORCA"] = fly_orca_method(p, v, config, orca_settings)
+    bins = comparison_bins(table.approach_angle_deg)
+    edges = COMPARISON_ANGLE_EDGES_DEG
+    everything = np.ones(len(table), dtype=bool)
+    result: dict[str, Any] = {
+        "methods": {name: _method_row(m, everything, config) for name, m in methods.items()},
+        "by_angle": [{"angle_deg": [edges[b], edges[b + 1]],
+                      **{name: _method_row(m, bins == b, config) for name, m in methods.items()}}
+                     for b in range(len(edges) - 1)],
+    }
+    if "orca" in baselines:
+        from dataclasses import asdict
+
+        from trace_ocp.orca import DEFAULT_SETTINGS
+
+        s = DEFAULT_SETTINGS if orca_settings is None else orca_settings
+        result["orca_settings"] = asdict(s)
+        result["symmetric_cases"] = symmetric_cases(models, config, s)
+    return result
+
+
+def plot_baselines(comparison: dict[str, Any], path: str | Path) -> Path:
+    """Median (bar) and 90th-percentile (marker) energy increase of every method by 30°
+    approach-angle range."""
+    plt = _plt()
+    names = list(comparison["methods"])
+    bins = comparison["by_angle"]
+    fig, ax = plt.subplots(figsize=(10, 4.8))
+    width = 0.8 / len(names)
+    x = np.arange(len(bins))
+    for k, name in enumerate(names):
+        med, p90 = ([np.nan if b[name][key] is None else b[name][key] for b in bins]
+                    for key in ("median_energy_increase_pct", "p90_energy_increase_pct"))
+        bars = ax.bar(x + k * width, med, width, label=f"{name} (median)")
+        ax.plot(x + k * width, p90, "v", color=bars.patches[0].get_facecolor(), ms=6,
+                label=f"{name} (90th pct)")
+    ax.set_xticks(x + width * (len(names) - 1) / 2,
+                  [f"{b['angle_deg'][0]:.0f}-{b['angle_deg'][1]:.0f}° "
+                   f"({b[names[0]]['n']})" for b in bins])
+    ax.set_xlabel("approach angle (encounters)")
+    ax.set_ylabel("energy increase vs straight flights (%)")
+    ax.set_title("energy increase by approach angle, flown by the same quadrotor")
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def baselines_text(comparison: dict[str, Any]) -> list[str]:
+    """Console lines of the baseline comparison."""
+    lines = ["baselines on the same test encounters (success >= 1.5 m, >= 3.0 m, feasible, "
+             "energy increase, distance off the path at the horizon):",
+             f"{'':18}{'success %':>10}{'>=3.0 m %':>10}{'feas. %':>9}{'median dE %':>12}"
+             f"{'p90 dE %':>10}{'off path m':>11}{'p90':>7}{'deadlocks':>10}"]
+    for name, r in comparison["methods"].items():
+        lines.append(f"{name:18}{r['success_pct']:10.2f}{r['safe_pct']:10.2f}"
+                     f"{r['feasible_pct']:9.2f}{r['median_energy_increase_pct']:12.4f}"
+                     f"{r['p90_energy_increase_pct']:10.4f}{r['median_off_path_m']:11.3f}"
+                     f"{r['p90_off_path_m']:7.3f}{r['deadlocks']:10d}")
+    names = list(comparison["methods"])
+    lines.append("median / p90 energy increase % by approach angle: "
+                 + "; ".join(names))
+    for b in comparison["by_angle"]:
+        cells = "  ".join(f"{_f(b[n]['median_energy_increase_pct'], '.4f')}/"
+                          f"{_f(b[n]['p90_energy_increase_pct'], '.4f')}" for n in names)
+        lines.append(f"  {b['angle_deg'][0]:3.0f}-{b['angle_deg'][1]:3.0f} deg "
+                     f"(n {b[names[0]]['n']:3d}): {cells}")
+    for c in comparison.get("symmetric_cases", []):
+        lines.append(f"  {c['case']:20} {c['method']:18} min sep {c['min_separation_m']:6.3f} m,"
+                     f" dE {c['energy_increase_pct']:8.4f} %, off schedule "
+                     f"{c['off_schedule_m']:6.2f} m, deadlock {c['deadlocked']}")
+    return lines
