@@ -31,13 +31,16 @@ maneuvers (:func:`trace_ocp.flight.fly_reference`), with the rotor energy of eqs
 the straight flights (:func:`trace_ocp.flight.energy_increase_pct`) and the feasibility rule of
 :mod:`trace_ocp.labels`.
 
-Deadlock. In an exactly symmetric encounter (head-on on one line, or a crossing where each sees
-the other straight along its relative velocity) the relative velocity is parallel to the
-relative position, ORCA's half-plane has no sideways component, and the two agents only brake:
-they stop nose to nose (head-on) or are pushed onto a common heading. A UAV is flagged
-*stalled* when its planned speed stays below ``stall_speed_fraction`` of its original speed for
-at least ``stall_duration_s`` (:attr:`OrcaFlight.stalled`). :func:`symmetric_encounters` builds
-the two exact cases.
+Deadlock. In an exactly symmetric encounter (head-on on one line, or a crossing at equal
+speeds where each sees the other straight along the relative velocity) the relative velocity is
+parallel to the relative position. While the meeting is further away than τ (w = v_rel − p/τ
+points back, w·p < 0), ORCA's half-plane has no sideways component (the cut-off circle), both
+agents only brake, the symmetry is never broken, and a head-on pair stops nose to nose. When τ
+reaches the time to the meeting (w·p ≥ 0), ORCA projects on a leg of the velocity obstacle, and
+RVO2's tie-break (det(p, w) = 0 → the right leg) sends both to their own right: no
+deadlock. Both are measured in docs/orca.md. A UAV is flagged *stalled* when its planned speed
+stays below ``stall_speed_fraction`` of its original speed for at least ``stall_duration_s``
+(:attr:`OrcaFlight.stalled`); :func:`symmetric_encounters` builds the two exact cases.
 """
 
 from __future__ import annotations
