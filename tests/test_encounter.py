@@ -28,7 +28,11 @@ T_H = DEFAULT_CONFIG.horizon_s
 GRID_T = np.linspace(0.0, T_H, 24001)  # 0.5 ms: brute-force reference only
 
 pos = st.floats(-200.0, 200.0, allow_nan=False, allow_infinity=False)
-vel = st.floats(-30.0, 30.0, allow_nan=False, allow_infinity=False)
+# Components of at most V_max/√3 keep every speed inside the envelope (|V| ≤ V_max), and half of
+# that for the two terms of a colliding pair's v_a = v_b + w.
+VEL_MAX = DEFAULT_CONFIG.v_max_mps / math.sqrt(3.0)
+vel = st.floats(-VEL_MAX, VEL_MAX, allow_nan=False, allow_infinity=False)
+half_vel = st.floats(-VEL_MAX / 2, VEL_MAX / 2, allow_nan=False, allow_infinity=False)
 
 
 def vectors(elements: st.SearchStrategy, dim: int) -> st.SearchStrategy:
@@ -49,8 +53,8 @@ def colliding_pairs(draw: st.DrawFn, dim: int | None = None) -> tuple[np.ndarray
     inside = draw(vectors(st.floats(-1.0, 1.0), dim))
     assume(np.linalg.norm(inside) > 1e-3)
     inside = inside / np.linalg.norm(inside) * draw(st.floats(0.0, 0.999)) * D_COL
-    w = draw(vectors(vel, dim))
-    p_b, v_b = draw(vectors(pos, dim)), draw(vectors(vel, dim))
+    w = draw(vectors(half_vel, dim))
+    p_b, v_b = draw(vectors(pos, dim)), draw(vectors(half_vel, dim))
     r0 = inside - w * t_in
     return p_b + r0, v_b + w, p_b, v_b
 

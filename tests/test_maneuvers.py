@@ -147,5 +147,11 @@ def test_bad_states_rejected():
     with pytest.raises(ValueError, match="positions_m"):
         plan("dc", p[:1], v[:1], T_COL, 1.0, 0.1)
     with pytest.raises(ValueError, match="AC"):
-        plan("ac", np.zeros((2, 3)), np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]), T_COL,
-             1.0, 0.1)
+        plan("ac", np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]]),
+             np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]), T_COL, 1.0, 0.1)
+    with pytest.raises(ValueError, match=r"positions_m\[1\]: coincides"):
+        plan("dc", np.zeros((2, 2)), v, T_COL, 1.0, 0.1)
+    with pytest.raises(ValueError, match=r"velocities_mps\[0\]: speed 100 m/s exceeds V_max"):
+        plan("dc", p, v * 100.0 / np.linalg.norm(v[0]), T_COL, 1.0, 0.1)
+    with pytest.raises(ValueError, match=r"positions_m\[1\]: coordinates must lie within"):
+        plan("dc", p * [[1.0], [1e300]], v, T_COL, 1.0, 0.1)

@@ -15,13 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
+from trace_ocp.maneuvers import Strategy, attribute_bounds
 from trace_ocp.result import finite_or_none
 from trace_ocp.scenario import BUILTIN, Scenario, load_scenario
 from trace_ocp.solve import (
     ATTRIBUTE_OUTPUT,
     TRANSCRIPTIONS,
     baseline,
+    check_maneuver,
     flight_summary,
     fly_attributes,
     prepare,
@@ -148,7 +149,7 @@ def _fly_attribute(args: argparse.Namespace, strategy: Strategy) -> float:
 
 def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
     """Fly the scenario with the requested maneuver; returns the JSON-ready result."""
-    scenario: Scenario = (load_scenario(args.scenario) if args.scenario is not None
+    scenario: Scenario = (load_scenario(args.scenario, config) if args.scenario is not None
                           else BUILTIN["head-on"])
     enc = prepare(scenario, config)
     base = baseline(enc, config)
@@ -168,7 +169,7 @@ def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> d
         if not enc.detection.collision:
             raise ValueError("--strategy: no collision is predicted within the horizon, so "
                              "there is nothing to avoid; use --strategy none")
-        t2_lim = t2_bounds(enc.detection.t_col, config)
+        t2_lim = check_maneuver(enc, strategy, config)
         t2_s = args.t2_s if args.t2_s is not None else t2_lim[0]
         if not t2_lim[0] <= t2_s <= t2_lim[1]:
             raise ValueError(f"--t2: must lie in [{t2_lim[0]:.6g}, {t2_lim[1]:.6g}] s for this "
@@ -195,7 +196,7 @@ def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> d
 
 
 def run_solve(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
-    scenario = (load_scenario(args.scenario) if args.scenario is not None
+    scenario = (load_scenario(args.scenario, config) if args.scenario is not None
                 else BUILTIN[args.demo or "head-on"])
     result = solve_encounter(scenario, STRATEGY_CHOICES[args.strategy],
                              SOLVER_CHOICES[args.solver], config, seed=args.seed,
@@ -336,7 +337,7 @@ def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -
     from trace_ocp.flight import energy_increase_pct, inner_times_s
     from trace_ocp.labels import Outcome
 
-    scenario = (load_scenario(args.scenario) if args.scenario is not None
+    scenario = (load_scenario(args.scenario, config) if args.scenario is not None
                 else BUILTIN["head-on"])
     if scenario.n_uavs != 2:
         raise ValueError(f"uavs: the reciprocal decision takes 2 UAVs, got {scenario.n_uavs}")

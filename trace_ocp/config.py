@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -123,6 +124,19 @@ class TraceConfig:
     # feasible when it keeps d_safe − tol_m and V_max + tol_mps; the NLPs and PSO use the same.
     feasibility_tol_m: float = 1e-6
     feasibility_tol_mps: float = 1e-6
+    # The physical envelope (trace_ocp.envelope, README "Bad input"): every UAV state given to
+    # trace-ocp (scenario files, the API) has speeds in [0, V_max] and coordinates within
+    # ±position_max_m. 1000 km is far beyond any encounter and keeps a coordinate's rounding
+    # (position_max_m · 2.2e-16 = 2e-10 m) far below feasibility_tol_m.
+    position_max_m: float = 1.0e6
+    # The one explicit override of the speed limit: a state a UAV *senses* of the other (the
+    # views of decide.py, the noise study of evaluate.py) carries estimation error, so it may
+    # exceed V_max by this much (the noise study's σ = 0.3 m/s per axis stays below ~2 m/s).
+    sensed_speed_margin_mps: float = 5.0
+    # A flight strayed from its reference when its largest distance from it exceeds this
+    # (flight.tracking_error_m). Half the margin d_safe − d_col: two UAVs that each stay this
+    # close to references keeping d_safe cannot come within d_col.
+    tracking_tol_m: float = 0.75
     # Timing (§3.2, Table 2, SPEC.md §1).
     t_col_doe_s: float = 5.0
     mu: float = 0.6
@@ -150,8 +164,12 @@ class TraceConfig:
             "inertia_zz_kgm2", "yaw_torque_per_thrust_m", "rotor_thrust_max_N", "power_coeff_W",
             "power_exponent", "v_max_mps", "d_col_m", "d_safe_m", "t_col_doe_s", "mu",
             "t2_min_s", "horizon_s", "outer_dt_s", "inner_dt_s", "phi_max_deg", "psi_max_deg",
-            "doe_speed_min_mps", "pso_rel_tol",
+            "doe_speed_min_mps", "pso_rel_tol", "position_max_m", "tracking_tol_m",
         ))
+        _finite_nonnegative(self, ("sensed_speed_margin_mps",))
+        _require(self.position_max_m * sys.float_info.epsilon < 1e-6 * self.d_col_m,
+                 "position_max_m", "too large: a coordinate's rounding (position_max_m · 2.2e-16) "
+                 "must stay below a millionth of d_col_m")
         _finite_nonnegative(self, ("drag_kgps", "rotor_thrust_min_N", "feasibility_tol_m",
                                    "feasibility_tol_mps"))
         _require(self.feasibility_tol_m < 1e-3 * self.d_safe_m, "feasibility_tol_m",
@@ -202,6 +220,11 @@ class TraceConfig:
     def speed_limit_mps(self) -> float:
         """Largest flown speed that counts as feasible: V_max plus its tolerance."""
         return self.v_max_mps + self.feasibility_tol_mps
+
+    @property
+    def sensed_speed_limit_mps(self) -> float:
+        """Largest speed accepted in a sensed state of another UAV (decide's views)."""
+        return self.speed_limit_mps + self.sensed_speed_margin_mps
 
     @property
     def t2_max_s(self) -> float:

@@ -34,6 +34,7 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.dataset import LABEL_CODES
 from trace_ocp.encounter import Detection, DetectionBatch, designate_batch, detect_batch
+from trace_ocp.envelope import check_positions, check_velocities
 from trace_ocp.maneuvers import ATTRIBUTE_NAME, Strategy, plan, t2_bounds
 from trace_ocp.minsnap import MinSnapBatch, MinSnapTrajectory, minimum_snap_batch
 
@@ -307,7 +308,13 @@ def decide_batch(own_positions_m: object, own_velocities_mps: object,
         if arr.shape != p_own.shape:
             raise ValueError(f"{name}: shape {arr.shape} does not match own_positions_m "
                              f"{p_own.shape}")
+    # The physical envelope (trace_ocp.envelope); states here are sensed, so their speeds may
+    # exceed V_max by the config's estimation margin.
+    for name, arr in (("own_positions_m", p_own), ("other_positions_m", p_oth)):
+        check_positions(name, arr, config)
     for name, arr in (("own_velocities_mps", v_own), ("other_velocities_mps", v_oth)):
+        check_velocities(name, arr, config, moving=True,
+                         speed_limit_mps=config.sensed_speed_limit_mps)
         if np.any(np.sum(arr * arr, axis=1) == 0.0):
             raise ValueError(f"{name}: every UAV needs a non-zero speed to define its path")
     if not isinstance(policy, DecisionPolicy):
@@ -315,10 +322,13 @@ def decide_batch(own_positions_m: object, own_velocities_mps: object,
     n, dim = p_own.shape
     own_is_a, tie_broken, positions, velocities = _pairs(p_own, v_own, p_oth, v_oth)
     pa, va, pb, vb = positions[:, 0], velocities[:, 0], positions[:, 1], velocities[:, 1]
-    detection = detect_batch(pa, va, pb, vb, d_col=config.d_col_m, horizon_s=config.horizon_s)
+    sensed = config.sensed_speed_limit_mps
+    detection = detect_batch(pa, va, pb, vb, d_col=config.d_col_m, horizon_s=config.horizon_s,
+                             config=config, speed_limit_mps=sensed)
     radius = policy.radius_m(config)
     if radius > config.d_col_m:
-        trigger = detect_batch(pa, va, pb, vb, d_col=radius, horizon_s=config.horizon_s).collision
+        trigger = detect_batch(pa, va, pb, vb, d_col=radius, horizon_s=config.horizon_s,
+                               config=config, speed_limit_mps=sensed).collision
         t3 = np.where(detection.collision, detection.t_col, detection.t_min)
     else:
         trigger, t3 = detection.collision, detection.t_col
@@ -354,7 +364,7 @@ def decide_batch(own_positions_m: object, own_velocities_mps: object,
         strategy[rows] = codes
         for i in rows:
             maneuver = plan(CODE_STRATEGY[int(strategy[i])], positions[i], velocities[i],
-                            float(t3[i]), t2[i], attribute[i], config)
+                            float(t3[i]), t2[i], attribute[i], config, speed_limit_mps=sensed)
             mine = 0 if own_is_a[i] else 1
             times[i] = maneuver.times_s[0, mine]
             own_wp[i] = maneuver.waypoints_m[0, mine]

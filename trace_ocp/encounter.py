@@ -53,6 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.envelope import check_positions, check_velocities
 
 # Relative tolerance on d_col in the collision test: a pair whose closest approach is within
 # this fraction above d_col counts as a collision. Numerical, not physical: it only absorbs the
@@ -189,24 +190,46 @@ def _detect_arrays(r: np.ndarray, w: np.ndarray, d_col: float,
     return collision, t_col, t_min, d_min
 
 
+def _in_envelope(arrays: tuple[np.ndarray, ...], config: TraceConfig,
+                 speed_limit_mps: float | None) -> None:
+    """The physical envelope (:mod:`trace_ocp.envelope`) on (p_a, v_a, p_b, v_b)."""
+    if speed_limit_mps is not None:
+        speed_limit_mps = _positive("speed_limit_mps", speed_limit_mps)
+    for name, p in (("p_a", arrays[0]), ("p_b", arrays[2])):
+        check_positions(name, p, config)
+    for name, v in (("v_a", arrays[1]), ("v_b", arrays[3])):
+        check_velocities(name, v, config, speed_limit_mps=speed_limit_mps)
+
+
 def detect(p_a: object, v_a: object, p_b: object, v_b: object, *, d_col: float | None = None,
-           horizon_s: float | None = None, config: TraceConfig = DEFAULT_CONFIG) -> Detection:
+           horizon_s: float | None = None, config: TraceConfig = DEFAULT_CONFIG,
+           speed_limit_mps: float | None = None) -> Detection:
     """Predict a collision of two constant-velocity UAVs within [0, t_H] (eqs. 2–4).
 
-    Positions (m) and velocities (m/s) are 2-D or 3-D vectors of equal shape. ``d_col`` and
+    Positions (m) and velocities (m/s) are 2-D or 3-D vectors of equal shape, inside the
+    physical envelope of ``config`` (:mod:`trace_ocp.envelope`: coordinates within
+    ±``position_max_m``, speeds at most V_max), so that no intermediate overflows and the
+    result is never NaN; ``speed_limit_mps`` overrides the speed limit (the decision's sensed
+    states, :attr:`~trace_ocp.config.TraceConfig.sensed_speed_limit_mps`). ``d_col`` and
     ``horizon_s`` default to ``config.d_col_m`` and ``config.horizon_s``.
     """
-    p_a, v_a, p_b, v_b = _four(p_a, v_a, p_b, v_b, False, ("p_a", "v_a", "p_b", "v_b"))
+    arrays = _four(p_a, v_a, p_b, v_b, False, ("p_a", "v_a", "p_b", "v_b"))
     d, h = _resolve(d_col, horizon_s, config)
+    _in_envelope(arrays, config, speed_limit_mps)
+    p_a, v_a, p_b, v_b = arrays
     return DetectionBatch(*_detect_arrays((p_a - p_b)[None], (v_a - v_b)[None], d, h))[0]
 
 
 def detect_batch(p_a: object, v_a: object, p_b: object, v_b: object, *,
                  d_col: float | None = None, horizon_s: float | None = None,
-                 config: TraceConfig = DEFAULT_CONFIG) -> DetectionBatch:
-    """:func:`detect` on n pairs at once; inputs have shape (n, 2) or (n, 3)."""
-    p_a, v_a, p_b, v_b = _four(p_a, v_a, p_b, v_b, True, ("p_a", "v_a", "p_b", "v_b"))
+                 config: TraceConfig = DEFAULT_CONFIG,
+                 speed_limit_mps: float | None = None) -> DetectionBatch:
+    """:func:`detect` on n pairs at once; inputs have shape (n, 2) or (n, 3); a refusal names
+    the first pair outside the envelope (``v_a[3]: speed …``)."""
+    arrays = _four(p_a, v_a, p_b, v_b, True, ("p_a", "v_a", "p_b", "v_b"))
     d, h = _resolve(d_col, horizon_s, config)
+    _in_envelope(arrays, config, speed_limit_mps)
+    p_a, v_a, p_b, v_b = arrays
     return DetectionBatch(*_detect_arrays(p_a - p_b, v_a - v_b, d, h))
 
 

@@ -72,7 +72,7 @@ def straight_reference(positions_m: np.ndarray, velocities_mps: np.ndarray,
                        config: TraceConfig = DEFAULT_CONFIG,
                        times_s: np.ndarray | None = None) -> Reference:
     """The no-maneuver reference: every UAV on its original straight path (eq. 2), B = 1."""
-    p, v = check_state(positions_m, velocities_mps)
+    p, v = check_state(positions_m, velocities_mps, config)
     t = outer_times_s(config) if times_s is None else times_s
     p3, v3 = _lift(p), _lift(v)
     pos = p3[:, None, :] + v3[:, None, :] * t[None, :, None]

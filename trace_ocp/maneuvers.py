@@ -26,6 +26,7 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.encounter import faster_uav
+from trace_ocp.envelope import check_distinct, check_positions, check_velocities
 
 # t1 is the decision time; the paper sets it to zero (§2.2).
 T1_S = 0.0
@@ -60,8 +61,14 @@ def _finite_array(name: str, value: object, ndim: int | None = None) -> np.ndarr
     return arr
 
 
-def check_state(positions_m: object, velocities_mps: object) -> tuple[np.ndarray, np.ndarray]:
-    """Validate the UAV states at t1: arrays (U, dim), dim 2 or 3, finite, non-zero speeds."""
+def check_state(positions_m: object, velocities_mps: object,
+                config: TraceConfig | None = None, *,
+                speed_limit_mps: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Validate the UAV states at t1: arrays (U, dim), dim 2 or 3, finite, non-zero speeds.
+
+    With ``config``, also the physical envelope (:mod:`trace_ocp.envelope`): coordinates within
+    ±``position_max_m``, speeds at most V_max (``speed_limit_mps`` overrides the limit).
+    """
     p = _finite_array("positions_m", positions_m, ndim=2)
     v = _finite_array("velocities_mps", velocities_mps, ndim=2)
     if p.shape != v.shape:
@@ -70,6 +77,10 @@ def check_state(positions_m: object, velocities_mps: object) -> tuple[np.ndarray
         raise ValueError(f"positions_m: dimension must be 2 or 3, got {p.shape[1]}")
     if p.shape[0] < 1:
         raise ValueError("positions_m: needs at least one UAV")
+    if config is not None:
+        check_positions("positions_m", p, config)
+        check_velocities("velocities_mps", v, config, moving=True,
+                         speed_limit_mps=speed_limit_mps)
     if np.any(np.linalg.norm(v, axis=1) <= 0.0):
         raise ValueError("velocities_mps: every UAV needs a non-zero speed to define its path")
     return p, v
@@ -211,17 +222,20 @@ class ManeuverPlan:
 
 def plan(strategy: Strategy | str, positions_m: object, velocities_mps: object, t_col_s: float,
          t2_s: object, attribute: object, config: TraceConfig = DEFAULT_CONFIG,
-         *, check_bounds: bool = True) -> ManeuverPlan:
+         *, check_bounds: bool = True, speed_limit_mps: float | None = None) -> ManeuverPlan:
     """Reciprocal two-UAV maneuver waypoints for scalar or 1-D arrays of (t2, attribute).
 
     ``attribute`` is δV (m/s) for SC, φ (rad) for DC, ψ (rad) for AC; UAV 0 is UAV-A. The
     bounds (eqs. 15, 19, 28) are enforced unless ``check_bounds`` is False (PSO never needs it
-    off; the optimal-control issue may probe outside).
+    off; the optimal-control issue may probe outside). The states must lie in the physical
+    envelope (:func:`check_state` with ``config``; ``speed_limit_mps`` overrides V_max for
+    sensed states) and the two UAVs at different points.
     """
     strategy = Strategy.parse(strategy)
-    p, v = check_state(positions_m, velocities_mps)
+    p, v = check_state(positions_m, velocities_mps, config, speed_limit_mps=speed_limit_mps)
     if p.shape[0] != 2:
         raise ValueError(f"positions_m: a reciprocal maneuver needs 2 UAVs, got {p.shape[0]}")
+    check_distinct("positions_m", p)
     t2 = np.atleast_1d(_finite_array("t2_s", t2_s))
     value = np.atleast_1d(_finite_array("attribute", attribute))
     if t2.ndim != 1 or value.shape != t2.shape:

@@ -14,6 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.envelope import check_states
+
 # A scenario of a few UAVs is a few hundred bytes; a larger file is not a scenario.
 MAX_FILE_BYTES = 1 << 20
 UAV_KEYS = frozenset({"position", "velocity"})
@@ -97,9 +100,19 @@ def scenario_from_dict(data: object, name: str = "scenario") -> Scenario:
     return Scenario(np.array(positions), np.array(velocities), name=name)
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario file; unreadable, oversized, non-UTF-8, too deeply nested or malformed
-    files raise ``ValueError`` naming the file."""
+def check_scenario(scenario: Scenario, config: TraceConfig = DEFAULT_CONFIG) -> Scenario:
+    """The physical envelope (:mod:`trace_ocp.envelope`) on every UAV of ``scenario``:
+    coordinates within ±``position_max_m``, speeds in (0, V_max], no two UAVs at one point;
+    refusals name ``uavs[i].position`` / ``uavs[i].velocity``. Returns the scenario."""
+    check_states(scenario.positions_m, scenario.velocities_mps, config,
+                 names=("uavs[{i}].position", "uavs[{i}].velocity"))
+    return scenario
+
+
+def load_scenario(path: str | Path, config: TraceConfig = DEFAULT_CONFIG) -> Scenario:
+    """Read a scenario file and check it against the physical envelope of ``config``;
+    unreadable, oversized, non-UTF-8, too deeply nested, malformed or out-of-envelope files
+    raise ``ValueError`` naming the file and the field."""
     path = Path(path)
     try:
         with path.open("rb") as fh:
@@ -121,7 +134,7 @@ def load_scenario(path: str | Path) -> Scenario:
     except RecursionError:
         raise ValueError(f"--scenario: {path} is nested too deeply to be a scenario") from None
     try:
-        return scenario_from_dict(data, name=path.stem)
+        return check_scenario(scenario_from_dict(data, name=path.stem), config)
     except ValueError as exc:
         raise ValueError(f"--scenario {path}: {exc}") from None
 

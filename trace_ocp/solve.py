@@ -25,10 +25,10 @@ from trace_ocp.flight import (
     maneuver_reference,
 )
 from trace_ocp.labels import Outcome, label
-from trace_ocp.maneuvers import Strategy, plan
+from trace_ocp.maneuvers import Strategy, plan, t2_bounds
 from trace_ocp.quadrotor import FlightResult
 from trace_ocp.result import ManeuverResult, finite_or_none
-from trace_ocp.scenario import Scenario
+from trace_ocp.scenario import Scenario, check_scenario
 
 # IPOPT on the maneuver NLP, the paper's PSO, and the structure-exploiting boundary method.
 SOLVERS = ("ipopt", "pso", "boundary")
@@ -72,12 +72,37 @@ class PreparedEncounter:
 
 
 def prepare(scenario: Scenario, config: TraceConfig = DEFAULT_CONFIG) -> PreparedEncounter:
-    """Detect (eqs. 2–4) and designate A/B for a 2-UAV scenario."""
+    """Detect (eqs. 2–4) and designate A/B for a 2-UAV scenario inside the physical envelope
+    (:func:`trace_ocp.scenario.check_scenario`)."""
     if scenario.n_uavs != 2:
         raise ValueError(f"uavs: a reciprocal maneuver takes 2 UAVs, got {scenario.n_uavs}")
+    check_scenario(scenario, config)
     p, v = scenario.positions_m, scenario.velocities_mps
-    detection = detect(p[0], v[0], p[1], v[1], d_col=config.d_col_m, horizon_s=config.horizon_s)
+    detection = detect(p[0], v[0], p[1], v[1], d_col=config.d_col_m, horizon_s=config.horizon_s,
+                       config=config)
     return PreparedEncounter(scenario, detection, designate(p[0], v[0], p[1], v[1]).a_index)
+
+
+def check_maneuver(enc: PreparedEncounter, strategy: Strategy,
+                   config: TraceConfig = DEFAULT_CONFIG) -> tuple[float, float]:
+    """Refuse, in one line, an encounter that ``strategy`` cannot serve: no collision ahead, a
+    collision that has begun (inside d_col at t = 0), one too soon or too late for the horizon,
+    AC on a 2-D scenario. Returns the bounds of t2 (s)."""
+    if strategy is Strategy.AC and enc.scenario.dim != 3:
+        raise ValueError("--strategy: AC needs a 3-D scenario (positions and velocities with z)")
+    det = enc.detection
+    if not det.collision:
+        raise ValueError("--strategy: no collision is predicted within the horizon, so there is "
+                         "nothing to avoid")
+    if det.t_col == 0.0:
+        gap = float(np.linalg.norm(enc.positions_m[0] - enc.positions_m[1]))
+        raise ValueError(f"uavs: the UAVs are {gap:.6g} m apart at t = 0, already within d_col "
+                         f"= {config.d_col_m:g} m: the collision has begun and no maneuver can "
+                         "avoid it")
+    try:
+        return t2_bounds(det.t_col, config)
+    except ValueError as exc:
+        raise ValueError("uavs: " + str(exc).removeprefix("t_col_s: ")) from None
 
 
 def flight_summary(enc: PreparedEncounter, flight: FlightResult, k: int,
@@ -113,9 +138,7 @@ def trajectory_record(enc: PreparedEncounter, flight: FlightResult, k: int,
 def fly_attributes(enc: PreparedEncounter, strategy: Strategy, t2_s: float, attribute: float,
                    config: TraceConfig = DEFAULT_CONFIG) -> tuple[FlightResult, np.ndarray]:
     """Fly one maneuver (recorded) and return it with its planned positions at the 100 Hz grid."""
-    if not enc.detection.collision:
-        raise ValueError("--strategy: no collision is predicted within the horizon, so there is "
-                         "nothing to avoid")
+    check_maneuver(enc, strategy, config)
     maneuver = plan(strategy, enc.positions_m, enc.velocities_mps, enc.detection.t_col, t2_s,
                     attribute, config)
     planned = maneuver_reference(maneuver, config, inner_times_s(config)).pos_m[0]
@@ -184,6 +207,8 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     }
     if not enc.detection.collision:
         return result
+    for strategy in strategies:
+        check_maneuver(enc, strategy, config)
     for strategy in strategies:
         for solver in solvers:
             res = run_solver(enc, strategy, solver, config, seed, transcription, base_energy)
