@@ -204,3 +204,25 @@ def test_scenario_with_a_byte_order_mark_is_read(tmp_path):
     out = tmp_path / "out.json"
     assert main(["fly", "--scenario", str(path), "--json", str(out)]) == 0
     assert json.loads(out.read_text())["scenario"] == BUILTIN["head-on"].to_dict()
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--strategy", "dc", "--phi-deg", "-1e9"], "--phi-deg: must lie in [0, 30] deg for this "
+     "encounter, got -1e+09"),
+    (["--strategy", "dc", "--phi-deg", "-.5"], "--phi-deg: must lie in [0, 30] deg"),
+    (["--strategy", "sc", "--delta-v", "-1E-3"], "--delta-v: must lie in [0, 4] m/s"),
+    (["--strategy", "dc", "--phi-deg", "5", "--t2", "-2"], "--t2: must lie in [0.1, "),
+    (["--strategy", "dc", "--phi-deg", "-inf"], "--phi-deg: must be finite: '-inf'"),
+    (["--strategy", "dc", "--phi-deg", "-nan"], "--phi-deg: must be finite"),
+])
+def test_negative_numbers_parse_and_meet_the_bounds(flags, message, capsys):
+    assert main(["fly", *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert message in err and "expected one argument" not in err
+
+
+def test_a_flag_after_a_negative_number_is_still_a_flag(capsys):
+    assert main(["fly", "--strategy", "dc", "--t2", "-2e0", "--phi-deg", "5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--t2: must lie in [0.1, " in err, err

@@ -8,9 +8,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -40,8 +42,20 @@ SOLVER_CHOICES = {"ipopt": ["ipopt"], "pso": ["pso"], "boundary": ["boundary"],
                   "both": ["ipopt", "pso"], "all": ["ipopt", "boundary", "pso"]}
 
 
+# A command-line word that is a number, not a flag: "-1e9", "-.5", "-inf", "-nan" (argparse's
+# own test knows only "-1" and "-1.5", and reads "-1e9" as an unknown flag that leaves
+# "--phi-deg" without its value). No option of ours looks like a number.
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$",
+                             re.IGNORECASE)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage problem in one line (not usage + message)."""
+    """argparse that reports a usage problem in one line (not usage + message) and reads
+    negative numbers in any float notation as values (then refused by the bounds checks)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise ValueError(message)
