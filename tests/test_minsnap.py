@@ -369,6 +369,93 @@ def test_straight_line_is_reproduced(t2_s: float) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
+# Long waypoint lists: the banded solve
+# ---------------------------------------------------------------------------------------------
+
+
+def _random_knots(rng: np.random.Generator, n: int, h_lo: float = 0.5, h_hi: float = 1.5
+                  ) -> tuple[np.ndarray, ...]:
+    t = np.r_[0.0, np.cumsum(rng.uniform(h_lo, h_hi, n))]
+    return t, 20.0 * rng.normal(size=(n + 1, 3)), 5.0 * rng.normal(size=3), 5.0 * rng.normal(
+        size=3)
+
+
+@pytest.mark.parametrize("n", [1, 2, 4, 7, 16])
+@pytest.mark.parametrize("spread", [(0.5, 1.5), (0.05, 3.0)])
+def test_banded_solve_equals_dense(n: int, spread: tuple[float, float]) -> None:
+    """Where both apply, the banded and the stacked dense LU agree to ~1e-13 of the
+    coefficients (different pivots, same Ruiz factors, same system)."""
+    rng = np.random.default_rng(n)
+    for _ in range(5):
+        t, w, vs, ve = _random_knots(rng, n, *spread)
+        banded, rel_b = ms._solve_banded(t, w, vs, ve, 0)
+        dense, rel_d = ms._solve_dense(t[None], w[None], vs[None], ve[None], 0)
+        assert np.abs(banded - dense).max() <= 1e-12 * np.abs(dense).max()
+        assert rel_b[0] < 1e-14 and rel_d[0] < 1e-14
+
+
+def test_banded_structure_is_the_dense_system_reordered() -> None:
+    n = 5
+    bs, st_ = ms.banded_structure(n), ms.system_structure(n)
+    h = np.linspace(0.3, 1.7, n)
+    banded = np.zeros((bs.size, bs.size))
+    banded[bs.rows, bs.cols] = bs.nonzero_values(h)
+    dense = system_matrix(h)
+    # Same rows (as sets), each with the same right-hand side source.
+    sources = st_.rhs_map.argmax(axis=1) - (st_.rhs_map.max(axis=1) == 0) * (n + 4)
+    key = {(tuple(row), int(src if src >= 0 else -1)) for row, src in zip(dense, sources,
+                                                                          strict=True)}
+    assert key == {(tuple(row), int(src)) for row, src in zip(banded, bs.source, strict=True)}
+    assert (bs.rows - bs.cols).max() == ms.BANDED_LOWER
+    assert (bs.cols - bs.rows).max() == ms.BANDED_UPPER
+
+
+def test_5000_segments_in_linear_time_and_memory() -> None:
+    """Dense, 5000 segments needed a (40000, 40000) matrix (11.9 GiB) and was killed; banded
+    it is a fraction of a second and a few tens of MB."""
+    import time
+    import tracemalloc
+
+    n = 5000
+    t, w, vs, ve = _random_knots(np.random.default_rng(5), n)
+    tracemalloc.start()
+    start = time.perf_counter()
+    traj = minimum_snap(t, w, vs, ve)
+    wall = time.perf_counter() - start
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert peak < 200e6, peak
+    assert wall < 10.0, wall
+    assert traj.n_segments == n and traj.residual < 1e-14
+    scale = np.abs(w).max()
+    np.testing.assert_allclose(traj(t), w, rtol=0, atol=1e-11 * scale)
+    np.testing.assert_allclose(traj(t[[0, -1]], 1), np.stack([vs, ve]), rtol=0,
+                               atol=1e-11 * scale)
+    for k in (2, 3):
+        assert np.abs(traj(t[[0, -1]], k)).max() < 1e-9 * scale
+    c, h = traj.coefficients, np.diff(t)
+    for i in (0, 1234, n - 2):  # interior knots: derivatives 0…6 continuous
+        for k in range(7):
+            left = _segment_derivative(c[i], h[i], 1.0, k)
+            right = _segment_derivative(c[i + 1], h[i + 1], 0.0, k)
+            np.testing.assert_allclose(left, right, rtol=0, atol=1e-9 * (1.0 + np.abs(
+                left).max()))
+
+
+def test_sizes_beyond_the_maximum_are_refused_by_name() -> None:
+    n = ms.MAX_SEGMENTS + 1
+    with pytest.raises(ValueError, match=f"times: {n} segments in one call; at most"):
+        minimum_snap(np.arange(n + 1.0), np.zeros((n + 1, 1)), [0.0], [0.0])
+    with pytest.raises(ValueError, match=r"times: .* segments in one call"):
+        minimum_snap_batch(np.tile(np.arange(5.0), (ms.MAX_SEGMENTS // 4 + 1, 1)),
+                           np.zeros((ms.MAX_SEGMENTS // 4 + 1, 5, 1)),
+                           np.zeros((ms.MAX_SEGMENTS // 4 + 1, 1)),
+                           np.zeros((ms.MAX_SEGMENTS // 4 + 1, 1)))
+    with pytest.raises(ValueError, match=r"n_segments: the dense eq\. 23 system"):
+        ms.system_structure(ms.DENSE_HELPER_MAX_SEGMENTS + 1)
+
+
+# ---------------------------------------------------------------------------------------------
 # Conditioning and residual check
 # ---------------------------------------------------------------------------------------------
 

@@ -25,6 +25,14 @@ degrades once durations differ by orders of magnitude far beyond TRACE's (a stra
 
 The assembly (:func:`system_structure`, :func:`system_matrix`, :func:`equilibrate`) is the same
 algebra that :func:`minimum_snap_casadi` evaluates on CasADi expressions for the NLP graphs.
+
+Long waypoint lists. The system is banded: ordered knot by knot (the conditions at knot m touch
+only segments m − 1 and m), it has 4 sub- and 4 super-diagonals. Up to
+:data:`DENSE_MAX_SEGMENTS` segments (TRACE's maneuvers have 4) the batch goes through one stacked
+dense LU, as before; longer lists are solved banded (LAPACK ``gbsv`` through
+``scipy.linalg.solve_banded``, partial pivoting) in O(n) time and memory, with the same Ruiz
+factors and the same residual check; the two agree to ~1e-13 of the coefficients' size where
+both apply. A call holds at most :data:`MAX_SEGMENTS` segments in all (batch × segments).
 """
 
 from __future__ import annotations
@@ -38,11 +46,13 @@ import numba
 import numpy as np
 
 __all__ = [
+    "BandedStructure",
     "MinSnapBatch",
     "MinSnapCasadi",
     "MinSnapConditioningError",
     "MinSnapTrajectory",
     "SystemStructure",
+    "banded_structure",
     "condition_numbers",
     "equilibrate",
     "minimum_snap",
@@ -68,6 +78,17 @@ TIME_TOL_S = 1e-9
 # Ruiz sweeps. Condition number at t2 = 0.1 s: 6e15 unscaled, 4e8 / 8e6 / 6e6 after 1 / 2 / 3
 # sweeps; more sweeps change little.
 EQUILIBRATION_SWEEPS = 3
+# Segment counts up to this go through the stacked dense LU (fastest for many short systems);
+# longer ones are solved banded. The dense helpers (system_structure, system_matrix,
+# condition_numbers) build (8n)² matrices and are refused beyond DENSE_HELPER_MAX_SEGMENTS.
+DENSE_MAX_SEGMENTS = 16
+DENSE_HELPER_MAX_SEGMENTS = 512
+# Segments per call in all (batch × segments). The banded solve peaks at ~6 KB per segment
+# (measured: 5000 segments 0.16 s and 0.14 GB in all, 1e5 segments 2.8 s and 0.65 GB), so the
+# maximum stays near 1.5 GB.
+MAX_SEGMENTS = 250_000
+# Trajectories per stacked dense LU: bounds the (chunk, 8n, 8n) work arrays of a large batch.
+DENSE_CHUNK = 1024
 
 # FALLING[k, j] = j! / (j − k)!: d^k/dτ^k τ^j = FALLING[k, j] τ^(j−k).
 FALLING = np.array([[math.perm(j, k) for j in range(N_COEF)] for k in range(N_COEF)],
@@ -132,6 +153,10 @@ def system_structure(n_segments: int) -> SystemStructure:
     n = int(n_segments)
     if n < 1:
         raise ValueError(f"n_segments: must be >= 1, got {n_segments!r}")
+    if n > DENSE_HELPER_MAX_SEGMENTS:
+        raise ValueError(f"n_segments: the dense eq. 23 system is built for at most "
+                         f"{DENSE_HELPER_MAX_SEGMENTS} segments, got {n} (minimum_snap solves "
+                         "longer lists banded)")
     size = N_COEF * n
     coeff = np.zeros((size, size))
     row_order = np.zeros(size, dtype=np.int64)
@@ -175,6 +200,114 @@ def system_structure(n_segments: int) -> SystemStructure:
     return SystemStructure(n, coeff, row_order, col_segment, rhs_map, *extra[1:])
 
 
+@dataclass(frozen=True)
+class BandedStructure:
+    """The eq. 23 system of ``n`` segments in banded row order, as structural nonzeros only.
+
+    Rows go knot by knot: knot 0 (position, velocity, acceleration, jerk at the start of segment
+    0), then per interior knot m the end position of segment m − 1, the continuity of
+    derivatives 1…6 and the start position of segment m, then the last knot (end position,
+    velocity, acceleration, jerk). Unknowns keep the order ``8 i + j`` of
+    :class:`SystemStructure`, so the matrix has :data:`BANDED_LOWER` sub- and
+    :data:`BANDED_UPPER` super-diagonals. Entry ``k`` is ``coeff[k] · h_{segment(cols[k])}^(−
+    row_order[rows[k]])``; row ``r``'s right-hand side is ``data[source[r]]`` (zero where
+    ``source[r] < 0``) with ``data = [w_0 … w_n, v_start, v_end]``. Everything is O(n).
+    """
+
+    n_segments: int
+    rows: np.ndarray  # (nnz,) sorted, each row at least once
+    cols: np.ndarray  # (nnz,)
+    coeff: np.ndarray  # (nnz,)
+    row_order: np.ndarray  # (8n,)
+    source: np.ndarray  # (8n,)
+    row_starts: np.ndarray  # (8n,) first nonzero of each row
+    col_perm: np.ndarray  # nonzeros in column-major order
+    col_starts: np.ndarray  # (8n,) first nonzero of each column in that order
+
+    @property
+    def size(self) -> int:
+        return N_COEF * self.n_segments
+
+    def nonzero_values(self, durations_s: np.ndarray) -> np.ndarray:
+        """Values ``(…, nnz)`` of the nonzeros for durations ``(…, n)``."""
+        h = np.asarray(durations_s, dtype=float)
+        with np.errstate(over="ignore", divide="ignore"):
+            inv_pow = (1.0 / h)[..., None] ** np.arange(N_COEF)
+        return self.coeff * inv_pow[..., self.cols // N_COEF, self.row_order[self.rows]]
+
+
+BANDED_LOWER = 4
+BANDED_UPPER = 4
+
+
+def _banded_block(conditions: list[tuple[int, list[tuple[int, np.ndarray]], int]],
+                  ) -> tuple[np.ndarray, ...]:
+    """(rows, cols, coeff) relative to the block, per-row order and source, of a list of
+    conditions ``(order, [(segment offset, coefficients of that segment)], source)``."""
+    rows, cols, coeff, order, source = [], [], [], [], []
+    for r, (k, entries, src) in enumerate(conditions):
+        for seg, values in entries:
+            for j in np.flatnonzero(values):
+                rows.append(r)
+                cols.append(N_COEF * seg + int(j))
+                coeff.append(float(values[j]))
+        order.append(k)
+        source.append(src)
+    return tuple(np.array(x) for x in (rows, cols, coeff, order, source))
+
+
+@lru_cache(maxsize=8)
+def banded_structure(n_segments: int) -> BandedStructure:
+    """:class:`BandedStructure` of ``n_segments`` segments (cached), built in O(n)."""
+    n = int(n_segments)
+    if n < 1:
+        raise ValueError(f"n_segments: must be >= 1, got {n_segments!r}")
+    at_start = np.diag(np.diag(FALLING))
+    at_end = FALLING
+    first = [(0, [(0, at_start[0])], 0), (1, [(0, at_start[1])], n + 1),
+             *[(k, [(0, at_start[k])], -1) for k in ZERO_END_DERIVATIVES]]
+    # Interior knot m (1 … n − 1), segments m − 1 (offset 0) and m (offset 1); sources are
+    # relative to m (the waypoint index), fixed up below.
+    interior = [(0, [(0, at_end[0])], 0),
+                *[(k, [(0, at_end[k]), (1, -at_start[k])], -1)
+                  for k in CONTINUOUS_DERIVATIVES],
+                (0, [(1, at_start[0])], 0)]
+    last = [(0, [(0, at_end[0])], n), (1, [(0, at_end[1])], n + 2),
+            *[(k, [(0, at_end[k])], -1) for k in ZERO_END_DERIVATIVES]]
+    blocks = []
+    row0 = 0
+    for conditions, knots in ((first, [0]), (interior, range(1, n)), (last, [n - 1])):
+        r, c, v, order, src = _banded_block(conditions)
+        m = np.asarray(knots, dtype=np.int64)
+        if m.size == 0:
+            continue
+        base_seg = m - 1 if conditions is interior else m
+        n_rows = order.size
+        row_off = row0 + n_rows * np.arange(m.size)
+        blocks.append((
+            (row_off[:, None] + r[None, :]).ravel(),
+            (N_COEF * base_seg[:, None] + c[None, :]).ravel(),
+            np.tile(v, m.size),
+            np.tile(order, m.size),
+            np.where(src[None, :] < 0, -1,
+                     src[None, :] + (m[:, None] if conditions is interior else 0)).ravel()))
+        row0 += n_rows * m.size
+    rows, cols, coeff, order, source = (np.concatenate([b[i] for b in blocks])
+                                        for i in range(5))
+    size = N_COEF * n
+    assert row0 == size, "eq. 23 must give exactly 8n conditions"
+    assert (rows - cols).max() <= BANDED_LOWER and (cols - rows).max() <= BANDED_UPPER
+    perm = np.lexsort((cols, rows))
+    rows, cols, coeff = rows[perm], cols[perm], coeff[perm]
+    col_perm = np.lexsort((rows, cols))
+    arrays = (rows, cols, coeff, order.astype(np.int64), source.astype(np.int64),
+              np.searchsorted(rows, np.arange(size)), col_perm,
+              np.searchsorted(cols[col_perm], np.arange(size)))
+    for arr in arrays:
+        arr.setflags(write=False)
+    return BandedStructure(n, *arrays)
+
+
 def system_matrix(durations_s: np.ndarray) -> np.ndarray:
     """Unscaled eq. 23 matrix, rows in physical units: durations ``(…, n)`` → ``(…, 8n, 8n)``."""
     h = np.asarray(durations_s, dtype=float)
@@ -212,18 +345,27 @@ def equilibrate(matrix: np.ndarray, sweeps: int = EQUILIBRATION_SWEEPS
     return r, c
 
 
-def _equilibrate_nonzeros(st: SystemStructure, values: np.ndarray,
-                          sweeps: int = EQUILIBRATION_SWEEPS) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`equilibrate` on the nonzero values ``(B, nnz)``; same factors, less work."""
+def _equilibrate_nonzeros(st: SystemStructure | BandedStructure, values: np.ndarray,
+                          sweeps: int = EQUILIBRATION_SWEEPS, *, rows: np.ndarray | None = None,
+                          cols: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`equilibrate` on the nonzero values ``(B, nnz)``; same factors, less work.
+
+    ``rows`` / ``cols`` are the nonzeros' indices when ``st`` is a :class:`BandedStructure`
+    (its row starts and column permutation are then ``row_starts`` / ``col_perm``)."""
+    if isinstance(st, BandedStructure):
+        row_starts, col_perm, col_starts = st.row_starts, st.col_perm, st.col_starts
+    else:
+        rows, cols = st.nz_rows, st.nz_cols
+        row_starts, col_perm, col_starts = st.nz_row_starts, st.nz_col_perm, st.nz_col_starts
     s = np.abs(values)
     r = np.ones((values.shape[0], st.size))
     c = np.ones((values.shape[0], st.size))
     for _ in range(sweeps):
-        fr = _pow2_inv_sqrt(np.maximum.reduceat(s, st.nz_row_starts, axis=1))
-        s *= fr[:, st.nz_rows]
+        fr = _pow2_inv_sqrt(np.maximum.reduceat(s, row_starts, axis=1))
+        s *= fr[:, rows]
         r *= fr
-        fc = _pow2_inv_sqrt(np.maximum.reduceat(s[:, st.nz_col_perm], st.nz_col_starts, axis=1))
-        s *= fc[:, st.nz_cols]
+        fc = _pow2_inv_sqrt(np.maximum.reduceat(s[:, col_perm], col_starts, axis=1))
+        s *= fc[:, cols]
         c *= fc
     return r, c
 
@@ -268,6 +410,10 @@ def _check_times(value: Any, name: str, *, batched: bool) -> np.ndarray:
 def _check_inputs(times: Any, waypoints: Any, v_start: Any, v_end: Any, *, batched: bool
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     t = _check_times(times, "times", batched=batched)
+    total = (t.shape[-1] - 1) * (t.shape[0] if batched else 1)
+    if total > MAX_SEGMENTS:
+        raise ValueError(f"times: {total} segments in one call; at most {MAX_SEGMENTS} "
+                         "(batch x segments) are served")
     w = _as_float_array(waypoints, "waypoints")
     lead = t.shape[:-1]
     if w.ndim != t.ndim + 1 or w.shape[:-1] != t.shape or w.shape[-1] < 1:
@@ -311,7 +457,71 @@ def _check_sample_times(t: Any, knots: np.ndarray) -> np.ndarray:
 
 def _solve(t: np.ndarray, w: np.ndarray, vs: np.ndarray, ve: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray]:
-    """Coefficients (B, n, 8, dim) and relative residuals (B,) for checked batched inputs."""
+    """Coefficients (B, n, 8, dim) and relative residuals (B,) for checked batched inputs:
+    stacked dense LU up to :data:`DENSE_MAX_SEGMENTS` segments (in chunks of
+    :data:`DENSE_CHUNK` trajectories), banded beyond."""
+    n_batch, n_knots, _ = w.shape
+    n = n_knots - 1
+    if n > DENSE_MAX_SEGMENTS:
+        parts = [_solve_banded(t[b], w[b], vs[b], ve[b], b) for b in range(n_batch)]
+    else:
+        parts = [_solve_dense(t[lo:lo + DENSE_CHUNK], w[lo:lo + DENSE_CHUNK],
+                              vs[lo:lo + DENSE_CHUNK], ve[lo:lo + DENSE_CHUNK], lo)
+                 for lo in range(0, n_batch, DENSE_CHUNK)]
+    if len(parts) == 1:
+        return parts[0]
+    return (np.concatenate([a for a, _ in parts]), np.concatenate([r for _, r in parts]))
+
+
+def _residual_error(rel: float, index: int, t: np.ndarray) -> MinSnapConditioningError:
+    durations = np.diff(t)
+    shown = durations.tolist() if durations.size <= 8 else (
+        f"{durations.size} durations in [{durations.min():.6g}, {durations.max():.6g}] s")
+    return MinSnapConditioningError(
+        f"times: relative residual {rel:.3e} of trajectory {index} exceeds {RESIDUAL_TOL:g} "
+        f"(durations {shown})")
+
+
+def _solve_banded(t: np.ndarray, w: np.ndarray, vs: np.ndarray, ve: np.ndarray, index: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """One long trajectory: (1, n, 8, dim) coefficients and (1,) residual, banded solve."""
+    from scipy.linalg import LinAlgError, solve_banded
+
+    n = t.size - 1
+    dim = w.shape[-1]
+    bs = banded_structure(n)
+    values = bs.nonzero_values(np.diff(t))[None]  # (1, nnz)
+    if not np.all(np.isfinite(values)):
+        raise MinSnapConditioningError("times: segment durations too short for float64 "
+                                       "(1/h^6 overflows)")
+    r, c = _equilibrate_nonzeros(bs, values, rows=bs.rows, cols=bs.cols)
+    r, c, values = r[0], c[0], values[0]
+    scaled = values * r[bs.rows] * c[bs.cols]
+    data = np.concatenate([w, vs[None], ve[None]], axis=0)  # (n + 3, dim)
+    rb = np.where(bs.source[:, None] >= 0, data[np.maximum(bs.source, 0)], 0.0) * r[:, None]
+    ab = np.zeros((BANDED_LOWER + BANDED_UPPER + 1, bs.size))
+    ab[BANDED_UPPER + bs.rows - bs.cols, bs.cols] = scaled
+    try:
+        with np.errstate(all="ignore"):
+            z = solve_banded((BANDED_LOWER, BANDED_UPPER), ab, rb, check_finite=False)
+    except (LinAlgError, ValueError) as exc:
+        raise MinSnapConditioningError(f"times: eq. 23 system is singular ({exc})") from None
+    with np.errstate(all="ignore"):
+        mz = np.add.reduceat(scaled[:, None] * z[bs.cols], bs.row_starts, axis=0)
+        resid = np.abs(mz - rb).max()
+        m_norm = np.add.reduceat(np.abs(scaled), bs.row_starts).max()
+        scale = m_norm * np.abs(z).max() + np.abs(rb).max()
+        rel = resid / scale if scale > 0 else resid
+    if not rel <= RESIDUAL_TOL:
+        raise _residual_error(float(rel), index, t)
+    alpha = (c[:, None] * z).reshape(1, n, N_COEF, dim)
+    return alpha, np.array([rel])
+
+
+def _solve_dense(t: np.ndarray, w: np.ndarray, vs: np.ndarray, ve: np.ndarray, offset: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """A chunk of short trajectories through one stacked dense LU (``offset``: the chunk's
+    first trajectory, for the error message)."""
     n_batch, n_knots, dim = w.shape
     n = n_knots - 1
     st = system_structure(n)
@@ -336,9 +546,7 @@ def _solve(t: np.ndarray, w: np.ndarray, vs: np.ndarray, ve: np.ndarray
     bad = ~(rel <= RESIDUAL_TOL)
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
-        raise MinSnapConditioningError(
-            f"times: relative residual {rel[i]:.3e} of trajectory {i} exceeds {RESIDUAL_TOL:g} "
-            f"(durations {np.diff(t[i]).tolist()})")
+        raise _residual_error(float(rel[i]), offset + i, t[i])
     alpha = (c[:, :, None] * z).reshape(n_batch, n, N_COEF, dim)
     return alpha, rel
 
@@ -351,10 +559,16 @@ def _evaluate_kernel(knots: np.ndarray, coefficients: np.ndarray, ts: np.ndarray
     for b in range(n_batch):
         for q in range(ts.size):
             t = ts[q]
-            # A sample on an interior knot belongs to the segment that starts there.
+            # A sample on an interior knot belongs to the segment that starts there: the last
+            # segment i with knots[i] <= t (binary search, O(log n) for long lists).
             i = 0
-            while i < n - 1 and t >= knots[b, i + 1]:
-                i += 1
+            hi = n - 1
+            while i < hi:
+                mid = (i + hi + 1) // 2
+                if t >= knots[b, mid]:
+                    i = mid
+                else:
+                    hi = mid - 1
             inv_h = 1.0 / (knots[b, i + 1] - knots[b, i])
             tau = (t - knots[b, i]) * inv_h
             for slot in range(derivatives.size):
