@@ -375,7 +375,8 @@ def test_second_driver_is_refused(reference_db, tmp_path):
 
 
 def test_bad_arguments(tmp_path, capsys):
-    for argv, what in ((["--n", "0"], "--n"), (["--seed", "-1"], "--seed"),
+    for argv, what in ((["--n", "0"], "--n"), (["--n", "100000"], "--n: at most 50000"),
+                       (["--seed", "-1"], "--seed"),
                        (["--workers", "0"], "--workers"),
                        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--workers")):
         assert cli.main(["campaign", "--db", str(tmp_path / "a.sqlite"), "--no-progress",

@@ -257,6 +257,40 @@ def test_inputs_reject_out_of_range(inputs, name):
         encounters_from_inputs(*inputs)
 
 
+@pytest.mark.parametrize(("n", "seed"), [(2, 0), (3, 7), (40, 1), (400, 2)])
+def test_compiled_random_cd_is_scipys_bit_for_bit(n, seed):
+    """doe._random_cd runs scipy's random-cd swaps compiled: the same points, bit for bit."""
+    from scipy.stats import qmc
+
+    from trace_ocp import doe
+
+    ref = qmc.LatinHypercube(5, scramble=True, optimization=doe.LHS_OPTIMIZATION,
+                             rng=np.random.default_rng(seed)).random(n)
+    np.testing.assert_array_equal(doe.optimized_lhs(n, seed), ref)
+
+
+def test_table_3_doe_reproduces_the_committed_data_set():
+    """The 4271 encounters of seed 0 are the committed data set's, bit for bit (~1 s now; scipy's
+    interpreted swaps took 6 s)."""
+    from pathlib import Path
+
+    from trace_ocp.dataset import FEATURE_COLUMNS
+
+    n = DEFAULT_CONFIG.doe_n_train + DEFAULT_CONFIG.doe_n_test
+    path = Path(__file__).resolve().parents[1] / "data" / "trace-doe-4271-seed0.npz"
+    with np.load(path) as data:
+        committed = np.stack([data[c] for c in FEATURE_COLUMNS], axis=1)
+    np.testing.assert_array_equal(sample_encounters(n, seed=0).model_inputs(), committed)
+
+
+def test_sizes_beyond_the_maximum_are_refused_by_name():
+    from trace_ocp.doe import MAX_ENCOUNTERS
+
+    for n in (MAX_ENCOUNTERS + 1, 2**63):
+        with pytest.raises(ValueError, match=f"n: at most {MAX_ENCOUNTERS} encounters"):
+            sample_encounters(n, seed=0)
+
+
 @pytest.mark.slow
 def test_full_doe_of_table_3():
     n = DEFAULT_CONFIG.doe_n_train + DEFAULT_CONFIG.doe_n_test

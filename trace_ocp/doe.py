@@ -12,6 +12,15 @@ swapping coordinates between points, so every marginal keeps exactly one point p
 gives the same set with the same scipy version (scipy does not promise identical streams across
 versions). scipy's scrambled LHS values lie in (0, 1]; θ_col is wrapped into [0°, 360°).
 
+Scale. scipy's "random-cd" tries up to 10 000 coordinate swaps (stopping after 100 without
+improvement), each an O(n) update of the discrepancy written as interpreted numpy code, after an
+O(n²) discrepancy of the start design: 6 s at n = 4271, 15 s at 10⁴, ~150 s at 10⁵.
+:func:`_random_cd` runs the same swaps with the same arithmetic compiled (the same random draws
+and the same floating-point operations in the same order, so the same points bit for bit: a test
+compares it with scipy's), which leaves mostly the O(n²) start: 1.3 s in all at 4271, 6 s at
+2·10⁴, 24 s at :data:`MAX_ENCOUNTERS` = 5·10⁴, the largest DoE served (a larger ``n`` is refused
+by name).
+
 Inverse construction (eqs. 5–10)
 --------------------------------
 With ê = (cos θ_col, sin θ_col), the positions at t_col (= ``config.t_col_doe_s``) are
@@ -61,6 +70,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
@@ -72,6 +82,12 @@ LHS_OPTIMIZATION = "random-cd"
 # measure ~1e-12 s; this only has to reject a wrong reading, never a near-grazing valid pair.
 T_COL_CHECK_TOL_S = 1e-6
 N_INPUTS = 5  # (θ_col, θ_A, θ_B, |V_A|, |V_B|), Table 1
+# scipy's random-cd settings (scipy.stats.qmc: n_iters, n_nochange); _random_cd reproduces it.
+LHS_CD_MAX_SWAPS = 10_000
+LHS_CD_STALL = 100
+# The largest DoE sample_encounters serves (module docstring, "Scale"): its O(n²) start
+# discrepancy takes most of the ~25 s there.
+MAX_ENCOUNTERS = 50_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,25 +258,114 @@ def encounters_from_inputs(theta_col_deg: object, theta_a_deg: object, theta_b_d
     return _construct(th_col, th_a, th_b, s_a, s_b, unit, None, config)
 
 
+@numba.njit(cache=True)
+def _swap_sum(z: np.ndarray, a: np.ndarray, i1: int, i2: int, k: int
+              ) -> float:  # pragma: no cover - compiled
+    """Σ_{j ∉ {i1, i2}} of the cross terms of scipy's ``_perturb_discrepancy`` (Jin et al.
+    2005, eqs. 19, 22–24), summed left to right as scipy's builtin ``sum`` does."""
+    n, d = z.shape
+    inv_n2 = 1.0 / n ** 2.0
+    a1k, a2k = abs(z[i1, k]), abs(z[i2, k])
+    total = 0.0
+    first = True
+    for j in range(n):
+        p1 = 1.0
+        p2 = 1.0
+        for m in range(d):
+            p1 *= 0.5 * (2.0 + a[i1, m] + a[j, m] - abs(z[i1, m] - z[j, m]))
+            p2 *= 0.5 * (2.0 + a[i2, m] + a[j, m] - abs(z[i2, m] - z[j, m]))
+        c1 = inv_n2 * p1
+        c2 = inv_n2 * p2
+        gamma = ((2 + a2k + a[j, k] - abs(z[i2, k] - z[j, k]))
+                 / (2 + a1k + a[j, k] - abs(z[i1, k] - z[j, k])))
+        term = gamma * c1 - c1 + c2 / gamma - c2
+        if j != i1 and j != i2:
+            if first:
+                total = term
+                first = False
+            else:
+                total += term
+    return total
+
+
+def _perturbed_discrepancy(z: np.ndarray, a: np.ndarray, i1: int, i2: int, k: int,
+                           disc: float) -> float:
+    """Centered discrepancy after swapping ``sample[i1, k]`` and ``sample[i2, k]``
+    (``z = sample − 0.5``, ``a = |z|``): scipy's ``_perturb_discrepancy``, same operations."""
+    n = z.shape[0]
+    z1, z2, a1, a2 = z[i1, :], z[i2, :], a[i1, :], a[i2, :]
+    c_i1i1 = (1. / n ** 2 * np.prod(1 + a1) - 2. / n * np.prod(1. + 0.5 * a1 - 0.5 * z1 ** 2))
+    c_i2i2 = (1. / n ** 2 * np.prod(1 + a2) - 2. / n * np.prod(1. + 0.5 * a2 - 0.5 * z2 ** 2))
+    alpha = (1 + abs(z[i2, k])) / (1 + abs(z[i1, k]))
+    beta = (2 - abs(z[i2, k])) / (2 - abs(z[i1, k]))
+    g_i1, g_i2 = np.prod(1. + a1), np.prod(1. + a2)
+    h_i1 = np.prod(1. + 0.5 * a1 - 0.5 * (z1 ** 2))
+    h_i2 = np.prod(1. + 0.5 * a2 - 0.5 * (z2 ** 2))
+    c_p_i1i1 = ((g_i1 * alpha) / (n ** 2) - 2. * alpha * beta * h_i1 / n)
+    c_p_i2i2 = ((g_i2 / ((n ** 2) * alpha)) - (2. * h_i2 / (n * alpha * beta)))
+    cross = _swap_sum(z, a, i1, i2, k) if n > 2 else 0
+    return disc + c_p_i1i1 - c_i1i1 + c_p_i2i2 - c_i2i2 + 2 * cross
+
+
+def _random_cd(sample: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """scipy's "random-cd" LHS optimization (``scipy.stats.qmc._random_cd``): random coordinate
+    swaps kept when they lower the centered discrepancy, at most :data:`LHS_CD_MAX_SWAPS`,
+    stopping after :data:`LHS_CD_STALL` in a row without improvement; Latin-preserving. Same
+    draws from ``rng``, same arithmetic, compiled inner sum (module docstring, "Scale")."""
+    from scipy.stats import qmc
+
+    n, d = sample.shape
+    if d <= 1 or n <= 1:
+        return sample
+    best = qmc.discrepancy(sample)
+    z = sample - 0.5
+    a = np.abs(z)
+    stall = swaps = 0
+    while stall < LHS_CD_STALL and swaps < LHS_CD_MAX_SWAPS:
+        swaps += 1
+        k = int(rng.integers(0, d - 1, dtype=np.int64, endpoint=True))
+        i1 = int(rng.integers(0, n - 1, dtype=np.int64, endpoint=True))
+        i2 = int(rng.integers(0, n - 1, dtype=np.int64, endpoint=True))
+        disc = _perturbed_discrepancy(z, a, i1, i2, k, best)
+        if disc < best:
+            for arr in (sample, z, a):
+                arr[i1, k], arr[i2, k] = arr[i2, k], arr[i1, k]
+            best = disc
+            stall = 0
+        else:
+            stall += 1
+    return sample
+
+
+def optimized_lhs(n: int, seed: int) -> np.ndarray:
+    """The (n, 5) optimized Latin hypercube of :func:`sample_encounters` in the unit cube:
+    ``scipy.stats.qmc.LatinHypercube(5, scramble=True, optimization="random-cd",
+    rng=default_rng(seed)).random(n)``, bit for bit, with the swaps of :func:`_random_cd`."""
+    from scipy.stats import qmc
+
+    engine = qmc.LatinHypercube(N_INPUTS, scramble=True, optimization=None,
+                                rng=np.random.default_rng(seed))
+    # The engine draws from its own child of the generator (scipy spawns one); the optimizer
+    # continues on that child, as scipy's does.
+    return _random_cd(engine.random(n), engine.rng)
+
+
 def sample_encounters(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG) -> EncounterSet:
     """n collision scenarios from an optimized Latin hypercube over Table 1 (§3.2, eqs. 5–10).
 
     Reproducible per ``seed`` (a non-negative integer). The result is in designation order
     (module docstring); each pair reaches d_col exactly at ``config.t_col_doe_s`` and is farther
     apart before. Table 3's DoE is ``config.doe_n_train + config.doe_n_test`` = 4271 scenarios
-    (about 6 s of LHS optimization).
+    (about 1 s of LHS optimization); ``n`` is at most :data:`MAX_ENCOUNTERS`.
     """
     n = _int_arg("n", n, 1)
+    if n > MAX_ENCOUNTERS:
+        raise ValueError(f"n: at most {MAX_ENCOUNTERS} encounters are served (the optimized "
+                         f"Latin hypercube's start costs O(n^2), ~25 s there), got {n}")
     seed = _int_arg("seed", seed, 0)
     if not isinstance(config, TraceConfig):
         raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
-    # Imported here: scipy.stats takes ~0.8 s to import, and `import trace_ocp` (every CLI
-    # command, every worker) should not pay it unless it samples a DoE.
-    from scipy.stats import qmc
-
-    engine = qmc.LatinHypercube(N_INPUTS, scramble=True, optimization=LHS_OPTIMIZATION,
-                                rng=np.random.default_rng(seed))
-    u = engine.random(n)
+    u = optimized_lhs(n, seed)
     v_lo, v_hi = config.doe_speed_min_mps, config.v_max_mps
     theta_col = np.mod(360.0 * u[:, 0], 360.0)
     theta_a = theta_col + (-90.0 + 180.0 * u[:, 1])

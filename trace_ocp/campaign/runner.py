@@ -88,9 +88,14 @@ def campaign_params(n: int, seed: int, solver: str, config: TraceConfig) -> dict
 
 
 def _check_args(n: object, seed: object, solver: object, workers: object) -> None:
+    from trace_ocp.doe import MAX_ENCOUNTERS
+
     for name, value, lo in (("--n", n, 1), ("--seed", seed, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
             raise ValueError(f"{name}: must be an integer >= {lo}, got {value!r}")
+    if n > MAX_ENCOUNTERS:
+        raise ValueError(f"--n: at most {MAX_ENCOUNTERS} encounters (the largest DoE "
+                         f"trace_ocp.doe.sample_encounters serves), got {n}")
     if solver not in SOLVER_CHOICES:
         raise ValueError(f"--solver: must be one of {SOLVER_CHOICES}, got {solver!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
