@@ -226,3 +226,17 @@ def test_a_flag_after_a_negative_number_is_still_a_flag(capsys):
     assert main(["fly", "--strategy", "dc", "--t2", "-2e0", "--phi-deg", "5"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--t2: must lie in [0.1, " in err, err
+
+
+def test_fly_reports_whether_the_vehicle_followed_its_reference(tmp_path, capsys):
+    scenario = tmp_path / "ac15.json"
+    scenario.write_text(json.dumps({"uavs": [
+        {"position": [-75, 0, 10], "velocity": [15, 0, 0]},
+        {"position": [75, 0.5, 10], "velocity": [-15, 0, 0]}]}))
+    result = _fly(tmp_path, "--scenario", str(scenario), "--strategy", "ac", "--psi-deg", "30")
+    assert result["followed_reference"] is False and result["tracking_error_m"] > 10.0
+    assert max(u["tracking_error_m"] for u in result["uavs"]) == result["tracking_error_m"]
+    assert "did NOT follow its reference" in capsys.readouterr().out
+    result = _fly(tmp_path, "--strategy", "dc", "--phi-deg", "10")
+    assert result["followed_reference"] is True and result["tracking_error_m"] < 0.1
+    assert "tracking: within" in capsys.readouterr().out

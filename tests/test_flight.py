@@ -17,8 +17,11 @@ from trace_ocp.flight import (
     energy_increase_pct,
     fly_plan,
     fly_straight,
+    followed_reference,
     inner_times_s,
     maneuver_reference,
+    straight_reference,
+    tracking_error_m,
 )
 from trace_ocp.maneuvers import attribute_bounds, plan
 
@@ -77,3 +80,30 @@ def test_dc_separates_head_on_and_costs_energy():
     increase = energy_increase_pct(flight.energy_J.sum(axis=1), base)
     assert np.all(increase > 0) and increase[1] > increase[0]
     assert flight.min_separation_m[1] > flight.min_separation_m[0] > 1.5
+
+
+def test_tracking_error_says_whether_the_vehicle_followed_its_reference():
+    # A DoE-sized DC maneuver is followed within centimetres.
+    p, v = _pair(0)
+    dc = plan("dc", p, v, T_COL, 1.0, np.deg2rad(10.0))
+    flight = fly_plan(dc)
+    err = tracking_error_m(flight, maneuver_reference(dc, times_s=inner_times_s()).pos_m)
+    assert err.shape == (1, 2) and err.max() < TRACK_TOL_M
+    assert followed_reference(err).all()
+    # The AC at 15 m/s and psi = 30 deg: the tilt limit acts on the set-point only,
+    # so the vehicle flies far from its reference, and the result says so.
+    p3 = np.array([[-75.0, 0.0, 10.0], [75.0, 0.5, 10.0]])
+    v3 = np.array([[15.0, 0.0, 0.0], [-15.0, 0.0, 0.0]])
+    ac = plan("ac", p3, v3, (150.0 - np.sqrt(1.5**2 - 0.25)) / 30.0, 0.1, np.deg2rad(30.0))
+    flight = fly_plan(ac)
+    err = tracking_error_m(flight, maneuver_reference(ac, times_s=inner_times_s()).pos_m)
+    assert err.max() > 10.0 and not followed_reference(err).all()
+    assert flight.max_speed_mps.max() > 25.0
+    # Straight flight is its own reference; an unrecorded flight cannot be measured.
+    straight = fly_straight(p, v)
+    ref = straight_reference(p, v, times_s=inner_times_s()).pos_m
+    assert tracking_error_m(straight, ref).max() < 1e-9
+    with pytest.raises(ValueError, match="record=True"):
+        tracking_error_m(fly_straight(p, v, record=False), ref)
+    with pytest.raises(ValueError, match="reference_pos_m"):
+        tracking_error_m(straight, ref[..., :10, :])

@@ -410,3 +410,43 @@ def test_simulator_loop_applies_the_shared_control_law():
             f = ctl.inner_control(tuple(x[n + j]), (*setpoint, 0.0), P)
             np.testing.assert_allclose(res.rotor_thrusts_N[0, 0, n + j], f, rtol=1e-12,
                                        atol=1e-12)
+
+
+def _mixer_from_the_docs(thrust, tau, P):
+    """docs/simulator.md's four saturation steps, written from the text alone."""
+    lo, hi = P.rotor_thrust_min_N, P.rotor_thrust_max_N
+    d13 = float(np.clip(tau[1] / (2 * P.arm_length_m), -(hi - lo) / 2, (hi - lo) / 2))  # 1.
+    d24 = float(np.clip(tau[0] / (2 * P.arm_length_m), -(hi - lo) / 2, (hi - lo) / 2))
+    base = float(np.clip(thrust / 4, lo, hi - max(abs(d13), abs(d24))))  # 2.
+    d13 = float(np.clip(d13, -(base - lo), base - lo))  # 3.
+    d24 = float(np.clip(d24, -(base - lo), base - lo))
+    yaw = tau[2] / (4 * P.yaw_torque_per_thrust_m)  # 4.: what keeps every rotor in range
+    yaw = float(np.clip(yaw, max(lo - base + abs(d13), base - hi + abs(d24)),
+                        min(hi - base - abs(d13), base - lo - abs(d24))))
+    return base + yaw - d13, base - yaw - d24, base + yaw + d13, base - yaw + d24
+
+
+def test_mixer_saturation_follows_the_documented_priority():
+    P = params_from_config(C)
+    rng = np.random.default_rng(13)
+    cases = [(thrust, tuple(rng.normal(0.0, scale, 3)))
+             for thrust in (0.5, 4.0, 9.81, 30.0, 39.24, 50.0, 78.0)
+             for scale in (0.01, 0.5, 5.0, 50.0) for _ in range(10)]
+    low_regime_total_kept = 0
+    for thrust, tau in cases:
+        f = ctl.mix_and_clip(thrust, tau, P)
+        np.testing.assert_allclose(f, _mixer_from_the_docs(thrust, tau, P), rtol=0, atol=1e-12)
+        assert min(f) >= P.rotor_thrust_min_N and max(f) <= P.rotor_thrust_max_N
+        if thrust / 4 <= (P.rotor_thrust_max_N - P.rotor_thrust_min_N) / 2:
+            # Total thrust first; roll and pitch each within ±min(T/4 − T_min, T_max − T/4).
+            total, moments = dyn.thrust_and_moments(f, P)
+            assert total == pytest.approx(thrust, rel=1e-12)
+            bound = 2 * P.arm_length_m * min(thrust / 4 - P.rotor_thrust_min_N,
+                                             P.rotor_thrust_max_N - thrust / 4)
+            assert abs(moments[0]) <= bound + 1e-12 and abs(moments[1]) <= bound + 1e-12
+            low_regime_total_kept += 1
+    # Above 4 × weight the collective gives way to roll and pitch (up to half the range).
+    f = ctl.mix_and_clip(70.0, (2.0, 0.0, 0.0), P)
+    total, moments = dyn.thrust_and_moments(f, P)
+    assert total < 70.0 and moments[0] == pytest.approx(2.0)
+    assert low_regime_total_kept > 100

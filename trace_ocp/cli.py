@@ -24,6 +24,7 @@ from trace_ocp.solve import (
     ATTRIBUTE_OUTPUT,
     TRANSCRIPTIONS,
     baseline,
+    baseline_reference,
     check_maneuver,
     flight_summary,
     fly_attributes,
@@ -200,7 +201,8 @@ def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> d
         flight, planned = fly_attributes(enc, strategy, t2_s, value, config)
         name, scale = ATTRIBUTE_OUTPUT[strategy]
         result.update({"strategy": strategy.value, "t2_s": float(t2_s), name: value * scale})
-    result |= flight_summary(enc, flight, 0, base_energy, config)
+    reference = planned if planned is not None else baseline_reference(enc, config)
+    result |= flight_summary(enc, flight, 0, base_energy, config, reference_m=reference)
     result["trajectory"] = trajectory_record(enc, flight, 0, planned)
     if args.plot_out is not None:
         from trace_ocp.plotting import plot_flight
@@ -506,7 +508,19 @@ def fly_summary(result: dict) -> str:
                  f"{result['baseline']['min_separation_m']:12.3f}")
     lines.append(f"energy increase {_fmt(result['energy_increase_pct'], '+.3f')} %, "
                  f"feasible (sep >= d_safe, speed <= V_max): {result['feasible']}")
+    lines.append(_tracking_line(result))
     return "\n".join(lines)
+
+
+def _tracking_line(entry: dict, config: TraceConfig = DEFAULT_CONFIG) -> str:
+    """Whether the vehicles followed their references (flight_summary's tracking fields)."""
+    error = entry["tracking_error_m"]
+    if entry["followed_reference"]:
+        return (f"tracking: within {error:.3f} m of the reference (followed it, <= "
+                f"{config.tracking_tol_m:g} m)")
+    strayed = "lost control" if error is None else f"strayed {error:.3f} m from the reference"
+    return (f"tracking: the vehicle {strayed} (> {config.tracking_tol_m:g} m): it did NOT "
+            "follow its reference; the numbers above are that flight's")
 
 
 def solve_summary(result: dict) -> str:
@@ -527,6 +541,9 @@ def solve_summary(result: dict) -> str:
                      f"{_fmt(m['energy_J'], '11.2f')}{_fmt(m['energy_increase_pct'], '8.3f')}"
                      f"{m['min_separation_m']:8.3f}{_fmt(m['max_speed_mps'], '7.2f')}"
                      f"{m['feasible']!s:>9}{m['wall_s']:8.3f}  {m['status']}")
+    for m in result["maneuvers"]:
+        if not m["followed_reference"]:
+            lines.append(f"{m['strategy']} {m['solver']}: {_tracking_line(m)}")
     lines.append(f"chosen: {result['chosen']}")
     return "\n".join(lines)
 

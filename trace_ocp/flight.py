@@ -109,6 +109,32 @@ def fly_straight(positions_m: np.ndarray, velocities_mps: np.ndarray,
                          record=record)
 
 
+def tracking_error_m(flight: FlightResult, reference_pos_m: np.ndarray) -> np.ndarray:
+    """How far each vehicle strayed from its reference: the largest distance (m) between its
+    flown and its reference position over the recorded grid, (B, U); +inf for a UAV that lost
+    control. ``reference_pos_m`` is (B, U, T, 3) or (U, T, 3) on the flight's time grid
+    (``maneuver_reference(plan, config, inner_times_s(config)).pos_m``); the flight must have
+    been recorded. The tilt limit acts on the attitude set-point only, so a reference asking
+    for more than the vehicle can give is flown far from it (docs/simulator.md, "Known limit").
+    """
+    if flight.positions is None:
+        raise ValueError("flight: the tracking error needs a recorded flight (record=True)")
+    ref = np.asarray(reference_pos_m, dtype=float)
+    if ref.ndim == 3:
+        ref = ref[None]
+    if ref.shape[-1] != SPACE_DIM or ref.shape[-2] != flight.positions.shape[-2]:
+        raise ValueError(f"reference_pos_m: shape {ref.shape} does not match the flight's "
+                         f"{flight.positions.shape}")
+    error = np.sqrt(np.sum((flight.positions - ref) ** 2, axis=-1)).max(axis=-1)
+    return np.where(flight.lost_control, np.inf, error)
+
+
+def followed_reference(tracking_error: np.ndarray,
+                       config: TraceConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """True where a vehicle stayed within ``config.tracking_tol_m`` of its reference."""
+    return np.asarray(tracking_error) <= config.tracking_tol_m
+
+
 def energy_increase_pct(energy_J: np.ndarray, baseline_energy_J: float) -> np.ndarray:
     """Energy change against both UAVs flying the original paths (SPEC.md §2, Figs. 11–12)."""
     return 100.0 * (np.asarray(energy_J) - baseline_energy_J) / baseline_energy_J

@@ -9,6 +9,7 @@ the results of the only solver run.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,8 +22,11 @@ from trace_ocp.flight import (
     energy_increase_pct,
     fly_plan,
     fly_straight,
+    followed_reference,
     inner_times_s,
     maneuver_reference,
+    straight_reference,
+    tracking_error_m,
 )
 from trace_ocp.labels import Outcome, label
 from trace_ocp.maneuvers import Strategy, plan, t2_bounds
@@ -106,23 +110,45 @@ def check_maneuver(enc: PreparedEncounter, strategy: Strategy,
 
 
 def flight_summary(enc: PreparedEncounter, flight: FlightResult, k: int,
-                   baseline_energy_J: float, config: TraceConfig = DEFAULT_CONFIG) -> dict:
-    """The JSON-ready scalars of row ``k`` of a flight, UAVs in file order."""
+                   baseline_energy_J: float, config: TraceConfig = DEFAULT_CONFIG,
+                   reference_m: np.ndarray | None = None) -> dict:
+    """The JSON-ready scalars of row ``k`` of a flight, UAVs in file order.
+
+    With ``reference_m`` (the planned positions (U, T, 3) on the flight's grid, designation
+    order) it also says whether the vehicles followed their references: ``tracking_error_m``
+    (the larger UAV's largest distance from its reference; null if one lost control, per UAV
+    in ``uavs``) and ``followed_reference`` (within ``config.tracking_tol_m``).
+    """
     energy = float(flight.energy_J[k].sum())
     separation = float(flight.min_separation_m[k])
     speed = float(flight.max_speed_mps[k].max())
-    return {
+    uavs = [{"role": enc.roles[i], "energy_J": finite_or_none(flight.energy_J[k, j]),
+             "max_speed_mps": finite_or_none(flight.max_speed_mps[k, j])}
+            for i, j in enumerate(enc.file_order)]
+    summary = {
         "energy_J": finite_or_none(energy),
         "energy_increase_pct": finite_or_none(energy_increase_pct(energy, baseline_energy_J)),
-        "uavs": [{"role": enc.roles[i], "energy_J": finite_or_none(flight.energy_J[k, j]),
-                  "max_speed_mps": finite_or_none(flight.max_speed_mps[k, j])}
-                 for i, j in enumerate(enc.file_order)],
+        "uavs": uavs,
         "min_separation_m": separation,
         "max_speed_mps": finite_or_none(speed),
         "feasible": Outcome(energy, separation, speed).feasible(config),
         "collision_free": bool(separation >= config.d_col_m),
         "lost_control": bool(flight.lost_control[k].any()),
     }
+    if reference_m is not None:
+        error = tracking_error_m(_row(flight, k), reference_m)[0]
+        for uav, j in zip(uavs, enc.file_order, strict=True):
+            uav["tracking_error_m"] = finite_or_none(error[j])
+        summary["tracking_error_m"] = finite_or_none(error.max())
+        summary["followed_reference"] = bool(followed_reference(error, config).all())
+    return summary
+
+
+def _row(flight: FlightResult, k: int) -> FlightResult:
+    """Row ``k`` of a batch of flights as a batch of one."""
+    fields = {f.name: getattr(flight, f.name) for f in dataclasses.fields(flight)}
+    return FlightResult(**{name: (value if name == "t_s" or value is None else value[k:k + 1])
+                           for name, value in fields.items()})
 
 
 def trajectory_record(enc: PreparedEncounter, flight: FlightResult, k: int,
@@ -143,6 +169,13 @@ def fly_attributes(enc: PreparedEncounter, strategy: Strategy, t2_s: float, attr
                     attribute, config)
     planned = maneuver_reference(maneuver, config, inner_times_s(config)).pos_m[0]
     return fly_plan(maneuver, config), planned
+
+
+def baseline_reference(enc: PreparedEncounter, config: TraceConfig = DEFAULT_CONFIG
+                       ) -> np.ndarray:
+    """The straight paths' positions (U, T, 3) at the 100 Hz grid, designation order."""
+    return straight_reference(enc.positions_m, enc.velocities_mps, config,
+                              inner_times_s(config)).pos_m[0]
 
 
 def baseline(enc: PreparedEncounter, config: TraceConfig = DEFAULT_CONFIG) -> FlightResult:
@@ -218,7 +251,7 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
             entry = {"strategy": fields.pop("strategy"), "solver": fields.pop("solver"),
                      "t2_s": float(fields.pop("t2_s")),
                      name: float(fields.pop("attribute")) * scale}
-            entry |= flight_summary(enc, flight, 0, base_energy, config)
+            entry |= flight_summary(enc, flight, 0, base_energy, config, reference_m=planned)
             entry |= fields
             if with_trajectories:
                 entry["trajectory"] = trajectory_record(enc, flight, 0, planned)
