@@ -8,7 +8,12 @@ simulator (:mod:`trace_ocp.quadrotor`) → energy and separation (:mod:`trace_oc
 from trace_ocp.config import DEFAULT_CONFIG, ControllerGains, TraceConfig
 from trace_ocp.doe import EncounterSet, sample_encounters
 from trace_ocp.encounter import Detection, DetectionBatch, designate, detect, detect_batch
+from trace_ocp.jitcache import tolerate_cache_write_errors
 from trace_ocp.minsnap import MinSnapBatch, MinSnapTrajectory, minimum_snap, minimum_snap_batch
+
+# The kernels compile (and write numba's cache) at their first call, after this: a full disk
+# must not turn that cache write into a traceback (trace_ocp.jitcache).
+tolerate_cache_write_errors()
 
 __all__ = [
     "DEFAULT_CONFIG",

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.files import write_text
 from trace_ocp.maneuvers import Strategy, attribute_bounds
 from trace_ocp.result import finite_or_none
 from trace_ocp.scenario import BUILTIN, Scenario, load_scenario
@@ -478,10 +479,8 @@ def evaluate_summary(result: dict) -> str:
 
 
 def _write_plot(fn, result: dict, config: TraceConfig, path: Path) -> None:
-    try:
-        fn(result, config, path)
-    except OSError as exc:
-        raise ValueError(f"--plot: cannot write {path}: {exc.strerror}") from None
+    """The plot as PNG at exactly ``path``, whole or not at all (trace_ocp.files)."""
+    fn(result, config, path)
 
 
 def _fmt(x: float | None, spec: str) -> str:
@@ -576,11 +575,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "evaluate": (run_evaluate, evaluate_summary)}[args.command]
         result = run(args)
         if args.json_out is not None:
-            try:
-                args.json_out.write_text(json.dumps(json_safe(result), allow_nan=False))
-            except OSError as exc:
-                raise ValueError(f"--json: cannot write {args.json_out}: {exc.strerror}"
-                                 ) from None
+            write_text(args.json_out, json.dumps(json_safe(result), allow_nan=False),
+                       flag="--json")
         print(summary(result), flush=True)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -1,7 +1,8 @@
 """The labelled data set of the training step (§3.5): columns, feature order, label codes, hash.
 
-numpy, json and hashlib only: the campaign store (:mod:`trace_ocp.campaign.store`) writes this
-format, the learning code reads it, and neither reader needs SQLite.
+numpy, json and hashlib only (and :mod:`trace_ocp.files` for whole-file writes): the campaign
+store (:mod:`trace_ocp.campaign.store`) writes this format, the learning code reads it, and
+neither reader needs SQLite.
 
 Format (version :data:`DATASET_FORMAT_VERSION`)
 -----------------------------------------------
@@ -28,11 +29,14 @@ import hashlib
 import json
 import os
 import zipfile
+import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from trace_ocp.files import write_files
 
 DATASET_KIND = "trace-ocp dataset"
 DATASET_FORMAT_VERSION = 1
@@ -112,21 +116,20 @@ def write_dataset(arrays: Mapping[str, np.ndarray], provenance: Mapping[str, Any
     if suffix not in (".npz", ".csv"):
         raise ValueError(f"--out: the suffix must be .npz or .csv, got {out.name!r}")
     text = json.dumps(dict(provenance), sort_keys=True)
-    try:
-        if suffix == ".npz":
-            features = np.stack([arrays[c] for c in FEATURE_COLUMNS], axis=1)
-            with open(out, "wb") as fh:
-                np.savez_compressed(fh, **{c: arrays[c] for c in DATASET_COLUMNS},
-                                    features=features, provenance=np.array([text]))
-        else:
-            lines = [",".join(DATASET_COLUMNS)]
-            for i in range(len(arrays["id"])):
-                lines.append(",".join(format_csv_cell(c, arrays[c][i])
-                                      for c in DATASET_COLUMNS))
-            out.write_text("\n".join(lines) + "\n")
-            Path(f"{out}.json").write_text(text + "\n")
-    except OSError as exc:
-        raise ValueError(f"--out: cannot write {out}: {exc.strerror}") from None
+    # Whole files or none (trace_ocp.files): a full disk leaves no truncated .npz or empty .csv.
+    if suffix == ".npz":
+        features = np.stack([arrays[c] for c in FEATURE_COLUMNS], axis=1)
+        write_files([(out, lambda fh: np.savez_compressed(
+            fh, **{c: arrays[c] for c in DATASET_COLUMNS}, features=features,
+            provenance=np.array([text])))], flag="--out")
+    else:
+        lines = [",".join(DATASET_COLUMNS)]
+        for i in range(len(arrays["id"])):
+            lines.append(",".join(format_csv_cell(c, arrays[c][i]) for c in DATASET_COLUMNS))
+        body = ("\n".join(lines) + "\n").encode()
+        write_files([(out, lambda fh: fh.write(body)),
+                     (Path(f"{out}.json"), lambda fh: fh.write((text + "\n").encode()))],
+                    flag="--out")
 
 
 def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -186,8 +189,9 @@ def load_dataset(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[s
             raise ValueError("provenance is not a JSON object")
         _check_columns(arrays)
     except (OSError, KeyError, IndexError, ValueError, EOFError, UnicodeDecodeError,
-            zipfile.BadZipFile) as exc:
-        # json.JSONDecodeError is a ValueError; a truncated npz raises BadZipFile or EOFError.
+            zipfile.BadZipFile, zlib.error) as exc:
+        # json.JSONDecodeError is a ValueError; a truncated npz raises BadZipFile or EOFError,
+        # a damaged compressed member zlib.error.
         text = getattr(exc, "strerror", None) or str(exc)
         reason = text.splitlines()[0] if text else type(exc).__name__
         raise ValueError(f"path: {path} is not a trace-ocp data set ({reason})") from None

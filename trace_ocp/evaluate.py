@@ -39,6 +39,7 @@ from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.dataset import LABEL_CODES
 from trace_ocp.decide import CODE_STRATEGY, NO_MANEUVER, DecisionBatch, DecisionModel, decide_batch
 from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin
+from trace_ocp.files import save_figure
 
 # The paper's numbers (Tables 5 and 6, §5.4); Table 7's entries are not in the converted text.
 PAPER_CV_ACCURACY_PCT = {"classifier": 87.6, "sc_t2": 91.6, "sc_delta_v": 96.4, "dc_t2": 94.9,
@@ -591,10 +592,10 @@ def plot_closed_loop(loop: ClosedLoop, reference: ClosedLoop | None, path: str |
                  f"≥ {config.d_safe_m} m {s['safe_pct']:.1f} %, median energy increase "
                  f"{s['median_energy_increase_pct']:.3f} %")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    try:
+        return save_figure(fig, path, flag="--plots", dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def plot_margin_tradeoff(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
@@ -619,10 +620,10 @@ def plot_margin_tradeoff(rows: Sequence[dict[str, Any]], path: str | Path) -> Pa
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    try:
+        return save_figure(fig, path, flag="--plots", dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def plot_noise(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
@@ -650,10 +651,10 @@ def plot_noise(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8)
     fig.tight_layout(rect=(0, 0.1, 1, 1))
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    try:
+        return save_figure(fig, path, flag="--plots", dpi=110)
+    finally:
+        plt.close(fig)
 
 
 # ----------------------------------------------------------------------------------------------

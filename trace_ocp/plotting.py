@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.files import save_figure
 
 UAV_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
 
@@ -77,10 +78,10 @@ def plot_flight(result: dict, config: TraceConfig = DEFAULT_CONFIG,
                  f"({result['energy_increase_pct']:+.2f} %), min separation "
                  f"{result['min_separation_m']:.2f} m")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    try:
+        return save_figure(fig, path, flag="--plot", dpi=110)
+    finally:
+        plt.close(fig)
 
 
 SOLVER_STYLES = {"ipopt": "-", "pso": "--"}
@@ -138,7 +139,7 @@ def plot_solve(result: dict, config: TraceConfig = DEFAULT_CONFIG,
     ax.legend(fontsize=7)
     fig.suptitle(f"chosen: {result['chosen']} (IPOPT solid, PSO dashed; executed trajectories)")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    try:
+        return save_figure(fig, path, flag="--plot", dpi=110)
+    finally:
+        plt.close(fig)

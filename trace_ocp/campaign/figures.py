@@ -23,6 +23,7 @@ import numpy as np
 from trace_ocp.campaign.store import CampaignError, CampaignStore, dataset_columns
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin
+from trace_ocp.files import save_figure, write_text
 
 OUTCOME_NAMES = ("SC only", "DC only", "both", "neither")
 FIGURE_DPI = 120
@@ -106,9 +107,7 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
     def save(fig: Any, name: str) -> None:
         path = out / name
         try:
-            fig.savefig(path, dpi=FIGURE_DPI, bbox_inches="tight")
-        except OSError as exc:
-            raise ValueError(f"--out: cannot write {path}: {exc.strerror}") from None
+            save_figure(fig, path, flag="--out", dpi=FIGURE_DPI, bbox_inches="tight")
         finally:
             plt.close(fig)
         written.append(str(path))
@@ -184,10 +183,7 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
 
     summary_path = out / "summary.json"
     summary["files"] = [*written, str(summary_path)]
-    try:
-        summary_path.write_text(json.dumps(summary, indent=2) + "\n")
-    except OSError as exc:
-        raise ValueError(f"--out: cannot write {summary_path}: {exc.strerror}") from None
+    write_text(summary_path, json.dumps(summary, indent=2) + "\n", flag="--out")
     return summary
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from trace_ocp.dataset import load_dataset
+from trace_ocp.files import save_figure
 from trace_ocp.learn.features import dataset_pairs
 from trace_ocp.learn.models import DecisionModels
 from trace_ocp.learn.train import targets
@@ -48,9 +49,10 @@ def plot_cv(models: DecisionModels, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("CV score % (red: selected; gray: paper features)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    try:
+        return save_figure(fig, path, flag="--out", dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def plot_attributes(models: DecisionModels, cols: dict, path: Path) -> Path:
@@ -79,9 +81,10 @@ def plot_attributes(models: DecisionModels, cols: dict, path: Path) -> Path:
         ax.set_ylabel(f"model ({unit}, no margin)")
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    try:
+        return save_figure(fig, path, flag="--out", dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def plot_residuals(models: DecisionModels, path: Path) -> Path:
@@ -102,9 +105,10 @@ def plot_residuals(models: DecisionModels, path: Path) -> Path:
         ax.set_xlabel(f"optimum - prediction ({unit}), central 99 %")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    try:
+        return save_figure(fig, path, flag="--out", dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def make_figures(models_dir: str | os.PathLike | None, data: str | os.PathLike,
