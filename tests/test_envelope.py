@@ -48,6 +48,9 @@ def _one_line(capsys) -> str:
      "uavs[1].position: coincides with uavs[0].position"),
     ([{"position": [-20, 0], "velocity": [0, 0]}, {"position": [20, 0.5], "velocity": [-4, 0]}],
      "uavs[0].velocity: speed 0 m/s; every UAV needs a non-zero speed"),
+    ([{"position": [-20, 0], "velocity": [4, 0]},
+      {"position": [20, 0.5], "velocity": [-1e-200, 0]}],
+     "uavs[1].velocity: speed 1e-200 m/s, zero to machine precision; every UAV needs"),
 ])
 @pytest.mark.parametrize("command", ["fly", "solve", "decide"])
 def test_scenario_outside_the_envelope_is_refused_naming_file_field_unit(

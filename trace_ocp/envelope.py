@@ -15,7 +15,8 @@ Every entry that takes UAV states applies these checks — scenario files and th
   The one explicit override is a *sensed* state of another UAV (the decision's views), which may
   exceed V_max by ``sensed_speed_margin_mps`` of estimation error
   (:attr:`~trace_ocp.config.TraceConfig.sensed_speed_limit_mps`);
-* where a UAV must follow a path (maneuvers, flights, scenarios) its speed must be non-zero.
+* where a UAV must follow a path (maneuvers, flights, scenarios) its speed must be non-zero
+  (and not so small that its square underflows).
 
 Each refusal is a ``ValueError`` naming the field (``uavs[1].velocity``, ``v_a`` …) and the
 unit; the callers prefix the file or flag.
@@ -84,10 +85,14 @@ def check_velocities(name: str, velocities_mps: np.ndarray,
         raise ValueError(f"{_label(name, i, v.ndim > 1)}: speed {flat[i]:.6g} m/s exceeds "
                          f"{what}")
     if moving:
-        still = np.flatnonzero(flat == 0.0)
+        # A speed whose square underflows (|V| < ~1e-154 m/s) is zero for every later step.
+        squares = np.sum(v.reshape(-1, v.shape[-1]) ** 2, axis=-1)
+        still = np.flatnonzero((flat == 0.0) | (squares == 0.0))
         if still.size:
-            raise ValueError(f"{_label(name, int(still[0]), v.ndim > 1)}: speed 0 m/s; every "
-                             "UAV needs a non-zero speed to define its path")
+            i = int(still[0])
+            zero = "0 m/s" if flat[i] == 0.0 else f"{flat[i]:.3g} m/s, zero to machine precision"
+            raise ValueError(f"{_label(name, i, v.ndim > 1)}: speed {zero}; every UAV needs a "
+                             "non-zero speed to define its path")
     return speed
 
 
