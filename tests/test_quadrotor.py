@@ -450,3 +450,11 @@ def test_mixer_saturation_follows_the_documented_priority():
     total, moments = dyn.thrust_and_moments(f, P)
     assert total < 70.0 and moments[0] == pytest.approx(2.0)
     assert low_regime_total_kept > 100
+
+
+def test_recorded_batches_beyond_the_maximum_are_refused_by_name(monkeypatch):
+    pos, vel, acc = _stack(_straight([0, 0, 0], [5, 0, 0]), _straight([0, 50, 0], [5, 0, 0]))
+    monkeypatch.setattr(sim, "MAX_RECORDED_FLIGHTS", 1)
+    with pytest.raises(ValueError, match="ref_pos: 2 UAV flights recorded at once; at most 1"):
+        simulate(pos, vel, acc, C)
+    assert np.isfinite(simulate(pos, vel, acc, C, record=False).energy_J).all()

@@ -44,6 +44,9 @@ _SMALL_ANGLE_RAD = 0.05
 _NEWTON_ITERS = 6
 # Encounters per compiled call when not recording (thrust buffer ~0.6 MB).
 _CHUNK = 8
+# Recorded flights per call (B·U): each keeps ~150 kB of samples (positions, velocities,
+# attitudes, rates at 1201 ticks, thrusts at 1200), so the maximum stays near 1.5 GB.
+MAX_RECORDED_FLIGHTS = 10_000
 
 
 @dataclass(frozen=True)
@@ -364,6 +367,10 @@ def simulate(ref_pos: np.ndarray, ref_vel: np.ndarray, ref_acc: np.ndarray,
                          f"shape {rp.shape}")
     n_b, n_u = rp.shape[:2]
     n = config.n_inner_steps
+    if record and n_b * n_u > MAX_RECORDED_FLIGHTS:
+        raise ValueError(f"ref_pos: {n_b * n_u} UAV flights recorded at once; at most "
+                         f"{MAX_RECORDED_FLIGHTS} (~150 kB each): fly with record=False or in "
+                         "smaller batches")
     P = params_from_config(config)
     # Without recording, fly in chunks so the thrust buffer (needed for the vectorized eq. 24
     # pass) stays cache-sized; state samples go to a one-encounter scratch buffer.
