@@ -9,7 +9,9 @@ import argparse
 import json
 import os
 import re
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -547,8 +549,20 @@ def solve_summary(result: dict) -> str:
     return "\n".join(lines)
 
 
-# Exit status after Ctrl-C (128 + SIGINT, the shell's convention).
-EXIT_INTERRUPTED = 130
+# Exit status after Ctrl-C and after SIGTERM (128 + the signal, the shell's convention).
+EXIT_INTERRUPTED = 128 + signal.SIGINT
+EXIT_TERMINATED = 128 + signal.SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that it unwinds like Ctrl-C: a campaign keeps
+    every stored encounter, shuts its local cluster down, and resumes on the next run."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    # One termination is enough: a second SIGTERM must not break the shutdown half-way.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated
 
 
 def json_safe(value: object) -> object:
@@ -564,6 +578,16 @@ def json_safe(value: object) -> object:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main_thread else None
+    try:
+        return _main(argv)
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
         run, summary = {"fly": (run_fly, fly_summary),
@@ -581,11 +605,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         # One line, no traceback; a campaign keeps every encounter it stored and resumes.
-        print("interrupted (a campaign resumes when the same command is run again)",
+        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        print(f"{what} (a campaign resumes when the same command is run again)",
               file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
     except BrokenPipeError:
         # The reader of stdout went away (`fly | head -3`): end quietly. Python would print
         # a second error when it flushes stdout at exit, so stdout goes to /dev/null first.

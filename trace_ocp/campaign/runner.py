@@ -27,8 +27,12 @@ then each row keeps the version that computed it and ``campaign.code_versions`` 
 
 from __future__ import annotations
 
+import logging
 import os
+import signal
 import socket
+import sqlite3
+import threading
 import time
 import traceback
 import uuid
@@ -53,6 +57,7 @@ from trace_ocp.campaign.store import (
     design_table,
     pso_seed,
     split_labels,
+    storage_message,
     utc_now,
 )
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
@@ -68,6 +73,8 @@ IDENTITY_KEYS = ("kind", "schema_version", "n", "seed", "solver", "strategies", 
 # that a driver kill loses little queued work (queued tasks are simply resubmitted, though).
 IN_FLIGHT_PER_THREAD = 2
 MIN_IN_FLIGHT = 4
+# Log level of the local cluster's processes (module logging): warnings are silenced.
+CLUSTER_LOG_LEVEL = logging.ERROR
 
 
 def campaign_params(n: int, seed: int, solver: str, config: TraceConfig) -> dict[str, Any]:
@@ -172,9 +179,30 @@ def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
         except (OSError, TimeoutError) as exc:
             raise CampaignError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
-    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+    # The cluster's own warnings (tasks cancelled by a shutdown, a busy worker killed after its
+    # grace period) would break the one-line contract of an interrupted run; errors still show.
+    # Its worker processes are started with SIGINT ignored (they inherit that): Ctrl-C in a
+    # terminal reaches the whole process group, and only the driver must act on it, shutting
+    # the cluster down. A Ctrl-C in the seconds the cluster takes to start is therefore not
+    # seen; the next one is.
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main_thread else None
+    try:
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=CLUSTER_LOG_LEVEL)
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGINT, previous)
     return Client(cluster), cluster
+
+
+def _shutdown(client: Any, cluster: Any) -> None:
+    """Close the client and, for a local cluster, its worker processes (also after an
+    interrupt or a failed write)."""
+    if client is not None:
+        client.close()
+    if cluster is not None:
+        cluster.close()
 
 
 def run_campaign(n: int, seed: int, db: str | os.PathLike, *, solver: str = DEFAULT_SOLVER,
@@ -201,6 +229,17 @@ def run_campaign(n: int, seed: int, db: str | os.PathLike, *, solver: str = DEFA
         return table, split_labels(int(n), int(seed), config), [pso_seed(seed, i)
                                                                  for i in range(int(n))]
 
+    try:
+        return _run(path, n, seed, solver, scheduler, workers, config, allow_code_change,
+                    progress, max_in_flight, on_result, wanted, make_design)
+    except sqlite3.Error as exc:  # a write that failed (disk full, I/O error) or damage
+        raise CampaignError(storage_message(path, exc)) from None
+
+
+def _run(path: Path, n: int, seed: int, solver: str, scheduler: str | None,
+         workers: int | None, config: TraceConfig, allow_code_change: bool, progress: bool,
+         max_in_flight: int | None, on_result: Callable[[dict], None] | None,
+         wanted: dict[str, Any], make_design: Callable[[], tuple]) -> dict[str, Any]:
     store, created = CampaignStore.open_or_create(path, wanted, make_design)
     started = time.perf_counter()
     try:
@@ -217,8 +256,10 @@ def run_campaign(n: int, seed: int, db: str | os.PathLike, *, solver: str = DEFA
             versions = meta.get("code_versions", [])
             if code_version() not in versions:
                 store.set_meta("code_versions", [*versions, code_version()])
-        return _drive(store, solver, config, scheduler, workers, progress, max_in_flight,
-                      on_result, started)
+        summary = _drive(store, solver, config, scheduler, workers, progress, max_in_flight,
+                         on_result, started)
+        store.finish()
+        return summary
     finally:
         store.close()
 
@@ -237,13 +278,15 @@ def _drive(store: CampaignStore, solver: str, config: TraceConfig, scheduler: st
         summary |= {"done": counts["done"], "wall_s": time.perf_counter() - started,
                     "encounters_per_min": None, "failed_pending": counts["failed_pending"]}
         return summary
-    client, cluster = _client(scheduler, workers)
     run_id = store.start_run(scheduler, workers if scheduler is None else None)
     solved = failed = 0
     bar = tqdm(total=counts["total"], initial=counts["done"], unit="enc", disable=not progress,
                dynamic_ncols=True, desc="campaign")
     t0 = time.perf_counter()
+    client = cluster = None
     try:
+        # Inside the try: an interrupt while the cluster starts still shuts it down.
+        client, cluster = _client(scheduler, workers)
         threads = sum(client.nthreads().values())
         window = max_in_flight or max(MIN_IN_FLIGHT, IN_FLIGHT_PER_THREAD * max(threads, 1))
         queue = deque(pending_rows)
@@ -280,18 +323,21 @@ def _drive(store: CampaignStore, solver: str, config: TraceConfig, scheduler: st
                 store.record_result(res)
                 solved += 1
                 bar.update(1)
-                if on_result is not None:
-                    on_result(res)
             store.update_run(run_id, solved, failed, time.perf_counter() - t0)
+            store.checkpoint()
+            if on_result is not None and "error" not in res:
+                on_result(res)
             if queue:
                 submit_next()
     finally:
         bar.close()
         elapsed = time.perf_counter() - t0
-        store.end_run(run_id, solved, failed, elapsed)
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        try:
+            store.end_run(run_id, solved, failed, elapsed)
+        except sqlite3.Error:
+            pass  # the disk that failed a result fails this too; the run row stays open
+        finally:
+            _shutdown(client, cluster)
     counts = store.counts()
     summary |= {"solved": solved, "failed": failed, "done": counts["done"],
                 "failed_pending": counts["failed_pending"], "wall_s": elapsed,

@@ -37,7 +37,19 @@ Schema (all quantities SI, names carry the unit)
 
 Writing: only the campaign driver writes (WAL journal, one transaction per finished encounter).
 A second driver on the same file is refused through an advisory ``flock`` held for the whole run
-(released by the kernel even on SIGKILL).
+(released by the kernel even on SIGKILL). The driver checkpoints the WAL into the database file
+at least every :data:`CHECKPOINT_INTERVAL_S` (so a copy of the ``.sqlite`` file alone holds the
+progress up to then) and, when the campaign is complete, switches the file out of WAL mode: a
+finished campaign is one self-contained file.
+
+Damage and faults. Opening a database, to resume or to read, runs ``PRAGMA quick_check`` and
+compares the file's size with its page count: garbage in the middle or after the last page is
+refused in one line (:class:`CampaignError`). A missing or read-only directory, a file that
+cannot be opened for writing and a full disk give one line too; a write that fails (disk full,
+I/O error) rolls its transaction back, so the database keeps every encounter stored before and
+the next run resumes. Readers open the file read-only; in a directory they cannot write (a
+read-only mount, where WAL mode could not create its ``-shm`` file) a database without an
+unfinished ``-wal`` is opened immutable.
 """
 
 from __future__ import annotations
@@ -49,6 +61,8 @@ import json
 import math
 import os
 import sqlite3
+import time
+import urllib.parse
 from collections.abc import Iterable, Mapping
 from datetime import UTC, datetime
 from functools import lru_cache
@@ -71,12 +85,19 @@ from trace_ocp.dataset import (
 from trace_ocp.dataset import load_dataset as load_dataset  # re-export for existing readers
 
 APPLICATION_ID = 0x54524345  # "TRCE"
+# The driver copies the write-ahead log into the database file at least this often (s).
+CHECKPOINT_INTERVAL_S = 5.0
+# Seconds a connection waits for a lock held by another (a reader, a checkpoint).
+BUSY_TIMEOUT_S = 30.0
 SCHEMA_VERSION = 1
 KIND = "trace-ocp campaign"
 STRATEGIES = ("SC", "DC")
 # Columns that differ between two otherwise identical runs; excluded from content comparisons
 # and from :func:`content_hash`.
 VOLATILE_COLUMNS = frozenset({"wall_s", "worker", "finished_utc"})
+# Solver fields kept in ``extra_json`` that are timings too: the one-off build of an IPOPT
+# solver (the boundary method's fallback) depends on what the worker had built before.
+VOLATILE_EXTRA_KEYS = frozenset({"build_s"})
 # Tag mixed into the seed sequences so the PSO seeds and the split never share a stream.
 _PSO_SEED_TAG = 0x5053_4F00  # "PSO"
 _SPLIT_TAG = 0x5350_4C54     # "SPLT"
@@ -230,10 +251,75 @@ def _finite_or_null(x: object) -> float | None:
 # Opening
 # ----------------------------------------------------------------------------------------------
 
-def _connect(path: Path) -> sqlite3.Connection:
-    con = sqlite3.connect(path, isolation_level=None, timeout=30.0)
+def storage_message(path: Path, exc: BaseException) -> str:
+    """One line for an SQLite or OS failure on the campaign database at ``path``."""
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    text = getattr(exc, "strerror", None) or text
+    low = text.lower()
+    if "malformed" in low or "not a database" in low or "corrupt" in low:
+        return (f"--db: {path} is damaged ({text}); restore it from a copy or use another --db")
+    if "full" in low or "i/o" in low or "too large" in low or "no space" in low:
+        return (f"--db: cannot write {path} ({text}); every encounter stored before is kept: "
+                "free space and rerun the same command to resume")
+    return f"--db: cannot use {path} ({text})"
+
+
+def _dir_writable(path: Path) -> bool:
+    """Whether this process can create files next to ``path`` (its -wal, -shm, a new file)."""
+    return os.access(path.parent if str(path.parent) else Path("."), os.W_OK)
+
+
+def _uri(path: Path, **params: str) -> str:
+    return (f"file:{urllib.parse.quote(str(path.resolve()))}?"
+            f"{urllib.parse.urlencode(params)}")
+
+
+def _connect(path: Path, *, readonly: bool = False) -> sqlite3.Connection:
+    """A connection (autocommit, rows by name). ``readonly``: ``mode=ro``; where the directory
+    cannot be written and no unfinished ``-wal`` exists, ``immutable=1`` (WAL mode would need
+    to create a ``-shm`` file there)."""
+    if not readonly:
+        con = sqlite3.connect(path, isolation_level=None, timeout=BUSY_TIMEOUT_S)
+    else:
+        wal = Path(f"{path}-wal")
+        unfinished = wal.exists() and wal.stat().st_size > 0
+        params = {"mode": "ro"}
+        if not _dir_writable(path) and not unfinished:
+            params["immutable"] = "1"
+        con = sqlite3.connect(_uri(path, **params), uri=True, isolation_level=None,
+                              timeout=BUSY_TIMEOUT_S)
+        try:
+            con.execute("SELECT count(*) FROM sqlite_master").fetchone()
+        except sqlite3.OperationalError as exc:
+            con.close()
+            if unfinished and not _dir_writable(path):
+                raise CampaignError(f"--db: {path} has an unfinished write-ahead log ({wal.name})"
+                                    " in a directory that cannot be written; copy the database"
+                                    " with its -wal and -shm files somewhere writable") from None
+            raise CampaignError(storage_message(path, exc)) from None
     con.row_factory = sqlite3.Row
     return con
+
+
+def check_integrity(con: sqlite3.Connection, path: Path) -> None:
+    """``PRAGMA quick_check`` and the file size against the page count: damage in the middle
+    (a page that does not parse) or at the tail (bytes after the last page) raise
+    :class:`CampaignError`."""
+    try:
+        result = [r[0] for r in con.execute("PRAGMA quick_check").fetchall()]
+        page_size = con.execute("PRAGMA page_size").fetchone()[0]
+        page_count = con.execute("PRAGMA page_count").fetchone()[0]
+    except sqlite3.DatabaseError as exc:
+        raise CampaignError(storage_message(path, exc)) from None
+    if result != ["ok"]:
+        first = " ".join(str(result[0]).replace("*** in database main ***", "").split())
+        raise CampaignError(f"--db: {path} is damaged (quick_check: {first}); restore it "
+                            "from a copy or use another --db")
+    size = path.stat().st_size
+    if size > page_size * page_count:
+        raise CampaignError(f"--db: {path} is damaged: {size - page_size * page_count} bytes "
+                            f"after its last page ({page_count} pages of {page_size} bytes); "
+                            "restore it from a copy or use another --db")
 
 
 def _is_blank_sqlite(con: sqlite3.Connection) -> bool:
@@ -242,26 +328,42 @@ def _is_blank_sqlite(con: sqlite3.Connection) -> bool:
     return tables == 0 and app == 0
 
 
+def _check_directory(path: Path, *, create: bool) -> None:
+    """One line for a --db whose directory is missing or (to write) read-only."""
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.exists():
+        raise CampaignError(f"--db: the directory {parent} does not exist")
+    if not parent.is_dir():
+        raise CampaignError(f"--db: {parent} is not a directory")
+    if create and not _dir_writable(path):
+        raise CampaignError(f"--db: cannot write in {parent} (read-only or no permission); a "
+                            "campaign needs to create its database and journal files there")
+
+
 def _probe(path: Path) -> str:
     """'new' (absent, empty, blank SQLite) or 'campaign'; raises CampaignError otherwise."""
+    _check_directory(path, create=False)
     if not path.exists():
         return "new"
     if not path.is_file():
         raise CampaignError(f"--db: {path} is not a file")
     if path.stat().st_size == 0:
         return "new"
-    with open(path, "rb") as fh:
-        header = fh.read(16)
+    try:
+        with open(path, "rb") as fh:
+            header = fh.read(16)
+    except OSError as exc:
+        raise CampaignError(f"--db: cannot read {path}: {exc.strerror}") from None
     if header != b"SQLite format 3\x00":
         raise CampaignError(f"--db: {path} is not a campaign database (not an SQLite file)")
-    con = _connect(path)
+    con = _connect(path, readonly=True)
     try:
         if _is_blank_sqlite(con):
             return "new"
         app = con.execute("PRAGMA application_id").fetchone()[0]
         version = con.execute("PRAGMA user_version").fetchone()[0]
     except sqlite3.DatabaseError as exc:
-        raise CampaignError(f"--db: {path} is not a readable SQLite database ({exc})") from None
+        raise CampaignError(storage_message(path, exc)) from None
     finally:
         con.close()
     if app != APPLICATION_ID:
@@ -281,25 +383,40 @@ class CampaignStore:
         self.path = path
         self.con = con
         self._lock_fd = lock_fd
+        self._checkpointed = time.monotonic()
 
     # -- lifecycle -------------------------------------------------------------------------
     @classmethod
     def open(cls, path: str | os.PathLike, *, writer: bool = False) -> CampaignStore:
-        """Open an existing campaign database (refusing anything else)."""
+        """Open an existing campaign database (refusing anything else, and damage:
+        :func:`check_integrity`). Readers open it read-only."""
         path = Path(path)
         if not path.exists():
+            _check_directory(path, create=False)
             raise CampaignError(f"--db: {path} does not exist")
         if _probe(path) != "campaign":
             raise CampaignError(f"--db: {path} is not a campaign database (it is empty)")
-        lock_fd = _lock(path) if writer else None
-        con = _connect(path)
         if writer:
-            con.execute("PRAGMA journal_mode=WAL")
-            con.execute("PRAGMA synchronous=NORMAL")
-        store = cls(path, con, lock_fd)
-        if store.meta().get("kind") != KIND:
-            store.close()
-            raise CampaignError(f"--db: {path} has no campaign parameters")
+            _check_directory(path, create=True)
+        lock_fd = _lock(path) if writer else None
+        con = None
+        try:
+            con = _connect(path, readonly=not writer)
+            check_integrity(con, path)  # before anything is written to a damaged file
+            if writer:
+                con.execute("PRAGMA journal_mode=WAL")
+                con.execute("PRAGMA synchronous=NORMAL")
+            store = cls(path, con, lock_fd)
+            if store.meta().get("kind") != KIND:
+                raise CampaignError(f"--db: {path} has no campaign parameters")
+        except BaseException as exc:
+            if con is not None:
+                con.close()
+            if lock_fd is not None:
+                os.close(lock_fd)
+            if isinstance(exc, sqlite3.Error):
+                raise CampaignError(storage_message(path, exc)) from None
+            raise
         return store
 
     @classmethod
@@ -311,7 +428,9 @@ class CampaignStore:
         path = Path(path)
         if _probe(path) == "campaign":
             return cls.open(path, writer=True), False
+        _check_directory(path, create=True)
         lock_fd = _lock(path)
+        con = None
         try:
             con = _connect(path)
             if not _is_blank_sqlite(con):  # another driver created it meanwhile
@@ -338,10 +457,35 @@ class CampaignStore:
                 [(i, str(split[i]), int(seeds[i]), *map(float, table[i]))
                  for i in range(table.shape[0])])
             con.execute("COMMIT")
-        except BaseException:
+            con.execute("PRAGMA wal_checkpoint(PASSIVE)")
+        except BaseException as exc:
+            if con is not None:
+                con.close()  # an open transaction is rolled back: the file stays blank
             os.close(lock_fd)
+            if isinstance(exc, sqlite3.Error):
+                raise CampaignError(storage_message(path, exc)) from None
             raise
         return cls(path, con, lock_fd), True
+
+    def checkpoint(self, *, force: bool = False) -> None:
+        """Copy the write-ahead log into the database file when :data:`CHECKPOINT_INTERVAL_S`
+        has passed since the last time (or ``force``); never waits for readers (PASSIVE)."""
+        now = time.monotonic()
+        if force or now - self._checkpointed >= CHECKPOINT_INTERVAL_S:
+            self.con.execute("PRAGMA wal_checkpoint(PASSIVE)")
+            self._checkpointed = now
+
+    def finish(self) -> None:
+        """End of a driver run: checkpoint the whole log; a complete campaign leaves WAL mode
+        (one self-contained file, readable on a read-only mount). Best effort: a reader that
+        holds the file open keeps it in WAL mode, which is fine."""
+        try:
+            self.con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            counts = self.counts()
+            if counts["done"] == counts["total"]:
+                self.con.execute("PRAGMA journal_mode=DELETE")
+        except sqlite3.OperationalError:
+            pass
 
     def close(self) -> None:
         self.con.close()
@@ -390,8 +534,9 @@ class CampaignStore:
 
     def content_hash(self) -> str:
         """sha256 of every stored result except :data:`VOLATILE_COLUMNS` (wall times, worker
-        names, timestamps): equal for two runs of the same campaign however they were
-        scheduled or interrupted. The ``runs`` and ``failures`` logs are not part of it."""
+        names, timestamps) and :data:`VOLATILE_EXTRA_KEYS` (build times): equal for two runs of
+        the same campaign however they were scheduled or interrupted. The ``runs`` and
+        ``failures`` logs are not part of it."""
         digest = hashlib.sha256()
         for table, order in (("campaign", "key"), ("encounters", "id"),
                              ("maneuvers", "encounter_id, strategy, solver")):
@@ -405,8 +550,14 @@ class CampaignStore:
                 rows = self.con.execute(f"SELECT {', '.join(cols)} FROM {table} "
                                         f"ORDER BY {order}")
             digest.update(table.encode())
+            extra = cols.index("extra_json") if "extra_json" in cols else None
             for row in rows:
-                digest.update(json.dumps(list(row), allow_nan=True).encode())
+                values = list(row)
+                if extra is not None and values[extra] is not None:
+                    fields = {k: v for k, v in json.loads(values[extra]).items()
+                              if k not in VOLATILE_EXTRA_KEYS}
+                    values[extra] = json.dumps(fields, sort_keys=True)
+                digest.update(json.dumps(values, allow_nan=True).encode())
         return digest.hexdigest()
 
     # -- writing (driver only) -------------------------------------------------------------
@@ -464,7 +615,13 @@ class CampaignStore:
                  result.get("worker"), utc_now(), eid))
             self.con.execute("COMMIT")
         except BaseException:
-            self.con.execute("ROLLBACK")
+            # A failed write (disk full, I/O error) may have rolled back already; the database
+            # keeps every encounter committed before either way.
+            if self.con.in_transaction:
+                try:
+                    self.con.execute("ROLLBACK")
+                except sqlite3.Error:
+                    pass
             raise
 
 
@@ -504,7 +661,10 @@ def _maneuver_values(m: Mapping[str, Any], result: Mapping[str, Any]) -> tuple:
 def _lock(path: Path) -> int:
     """Exclusive advisory lock on the database file itself (flock is independent of SQLite's
     POSIX locks on Linux); the kernel drops it when the driver dies, even by SIGKILL."""
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise CampaignError(f"--db: cannot open {path} for writing: {exc.strerror}") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
