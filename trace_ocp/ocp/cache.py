@@ -55,6 +55,7 @@ META_FILE = "meta.json"
 NLP_SOURCES = (
     "config.py",
     "encounter.py",
+    "envelope.py",
     "maneuvers.py",
     "minsnap.py",
     "ocp/cache.py",
