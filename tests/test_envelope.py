@@ -85,7 +85,7 @@ def test_collision_that_has_begun_is_refused_for_maneuvers(tmp_path, capsys):
         assert main(argv) == 2
         err = _one_line(capsys)
         assert "1 m apart at t = 0, already within d_col = 1.5 m" in err, err
-        assert "t_col_s" not in err
+        assert "t_col_s" not in err and "s.json" in err
     # Without a maneuver the flight itself is reported (they collide).
     out = tmp_path / "out.json"
     assert main(["fly", "--scenario", path, "--json", str(out)]) == 0

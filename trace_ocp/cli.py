@@ -6,13 +6,14 @@ Bad input of any kind ends with one line on stderr naming the problem and exit s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -165,6 +166,17 @@ def _fly_attribute(args: argparse.Namespace, strategy: Strategy) -> float:
     return value / scale
 
 
+@contextlib.contextmanager
+def _in_scenario(args: argparse.Namespace) -> Iterator[None]:
+    """A refusal of the encounter itself (``uavs: …``) names the scenario file it came from."""
+    try:
+        yield
+    except ValueError as exc:
+        if args.scenario is not None and str(exc).startswith("uavs"):
+            raise ValueError(f"--scenario {args.scenario}: {exc}") from None
+        raise
+
+
 def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
     """Fly the scenario with the requested maneuver; returns the JSON-ready result."""
     scenario: Scenario = (load_scenario(args.scenario, config) if args.scenario is not None
@@ -187,7 +199,8 @@ def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> d
         if not enc.detection.collision:
             raise ValueError("--strategy: no collision is predicted within the horizon, so "
                              "there is nothing to avoid; use --strategy none")
-        t2_lim = check_maneuver(enc, strategy, config)
+        with _in_scenario(args):
+            t2_lim = check_maneuver(enc, strategy, config)
         t2_s = args.t2_s if args.t2_s is not None else t2_lim[0]
         if not t2_lim[0] <= t2_s <= t2_lim[1]:
             raise ValueError(f"--t2: must lie in [{t2_lim[0]:.6g}, {t2_lim[1]:.6g}] s for this "
@@ -217,9 +230,10 @@ def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> d
 def run_solve(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
     scenario = (load_scenario(args.scenario, config) if args.scenario is not None
                 else BUILTIN[args.demo or "head-on"])
-    result = solve_encounter(scenario, STRATEGY_CHOICES[args.strategy],
-                             SOLVER_CHOICES[args.solver], config, seed=args.seed,
-                             transcription=args.transcription)
+    with _in_scenario(args):
+        result = solve_encounter(scenario, STRATEGY_CHOICES[args.strategy],
+                                 SOLVER_CHOICES[args.solver], config, seed=args.seed,
+                                 transcription=args.transcription)
     if args.plot_out is not None and result["maneuvers"]:
         from trace_ocp.plotting import plot_solve
 
