@@ -6,22 +6,30 @@ Bad input of any kind ends with one line on stderr naming the problem and exit s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import re
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
+from trace_ocp.files import write_text
+from trace_ocp.maneuvers import Strategy, attribute_bounds
 from trace_ocp.result import finite_or_none
 from trace_ocp.scenario import BUILTIN, Scenario, load_scenario
 from trace_ocp.solve import (
     ATTRIBUTE_OUTPUT,
     TRANSCRIPTIONS,
     baseline,
+    baseline_reference,
+    check_maneuver,
     flight_summary,
     fly_attributes,
     prepare,
@@ -39,8 +47,20 @@ SOLVER_CHOICES = {"ipopt": ["ipopt"], "pso": ["pso"], "boundary": ["boundary"],
                   "both": ["ipopt", "pso"], "all": ["ipopt", "boundary", "pso"]}
 
 
+# A command-line word that is a number, not a flag: "-1e9", "-.5", "-inf", "-nan" (argparse's
+# own test knows only "-1" and "-1.5", and reads "-1e9" as an unknown flag that leaves
+# "--phi-deg" without its value). No option of ours looks like a number.
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$",
+                             re.IGNORECASE)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage problem in one line (not usage + message)."""
+    """argparse that reports a usage problem in one line (not usage + message) and reads
+    negative numbers in any float notation as values (then refused by the bounds checks)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise ValueError(message)
@@ -146,9 +166,20 @@ def _fly_attribute(args: argparse.Namespace, strategy: Strategy) -> float:
     return value / scale
 
 
+@contextlib.contextmanager
+def _in_scenario(args: argparse.Namespace) -> Iterator[None]:
+    """A refusal of the encounter itself (``uavs: …``) names the scenario file it came from."""
+    try:
+        yield
+    except ValueError as exc:
+        if args.scenario is not None and str(exc).startswith("uavs"):
+            raise ValueError(f"--scenario {args.scenario}: {exc}") from None
+        raise
+
+
 def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
     """Fly the scenario with the requested maneuver; returns the JSON-ready result."""
-    scenario: Scenario = (load_scenario(args.scenario) if args.scenario is not None
+    scenario: Scenario = (load_scenario(args.scenario, config) if args.scenario is not None
                           else BUILTIN["head-on"])
     enc = prepare(scenario, config)
     base = baseline(enc, config)
@@ -168,7 +199,8 @@ def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> d
         if not enc.detection.collision:
             raise ValueError("--strategy: no collision is predicted within the horizon, so "
                              "there is nothing to avoid; use --strategy none")
-        t2_lim = t2_bounds(enc.detection.t_col, config)
+        with _in_scenario(args):
+            t2_lim = check_maneuver(enc, strategy, config)
         t2_s = args.t2_s if args.t2_s is not None else t2_lim[0]
         if not t2_lim[0] <= t2_s <= t2_lim[1]:
             raise ValueError(f"--t2: must lie in [{t2_lim[0]:.6g}, {t2_lim[1]:.6g}] s for this "
@@ -185,7 +217,8 @@ def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> d
         flight, planned = fly_attributes(enc, strategy, t2_s, value, config)
         name, scale = ATTRIBUTE_OUTPUT[strategy]
         result.update({"strategy": strategy.value, "t2_s": float(t2_s), name: value * scale})
-    result |= flight_summary(enc, flight, 0, base_energy, config)
+    reference = planned if planned is not None else baseline_reference(enc, config)
+    result |= flight_summary(enc, flight, 0, base_energy, config, reference_m=reference)
     result["trajectory"] = trajectory_record(enc, flight, 0, planned)
     if args.plot_out is not None:
         from trace_ocp.plotting import plot_flight
@@ -195,11 +228,12 @@ def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> d
 
 
 def run_solve(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
-    scenario = (load_scenario(args.scenario) if args.scenario is not None
+    scenario = (load_scenario(args.scenario, config) if args.scenario is not None
                 else BUILTIN[args.demo or "head-on"])
-    result = solve_encounter(scenario, STRATEGY_CHOICES[args.strategy],
-                             SOLVER_CHOICES[args.solver], config, seed=args.seed,
-                             transcription=args.transcription)
+    with _in_scenario(args):
+        result = solve_encounter(scenario, STRATEGY_CHOICES[args.strategy],
+                                 SOLVER_CHOICES[args.solver], config, seed=args.seed,
+                                 transcription=args.transcription)
     if args.plot_out is not None and result["maneuvers"]:
         from trace_ocp.plotting import plot_solve
 
@@ -339,7 +373,7 @@ def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -
     from trace_ocp.flight import energy_increase_pct, inner_times_s
     from trace_ocp.labels import Outcome
 
-    scenario = (load_scenario(args.scenario) if args.scenario is not None
+    scenario = (load_scenario(args.scenario, config) if args.scenario is not None
                 else BUILTIN["head-on"])
     if scenario.n_uavs != 2:
         raise ValueError(f"uavs: the reciprocal decision takes 2 UAVs, got {scenario.n_uavs}")
@@ -464,10 +498,8 @@ def evaluate_summary(result: dict) -> str:
 
 
 def _write_plot(fn, result: dict, config: TraceConfig, path: Path) -> None:
-    try:
-        fn(result, config, path)
-    except OSError as exc:
-        raise ValueError(f"--plot: cannot write {path}: {exc.strerror}") from None
+    """The plot as PNG at exactly ``path``, whole or not at all (trace_ocp.files)."""
+    fn(result, config, path)
 
 
 def _fmt(x: float | None, spec: str) -> str:
@@ -494,7 +526,19 @@ def fly_summary(result: dict) -> str:
                  f"{result['baseline']['min_separation_m']:12.3f}")
     lines.append(f"energy increase {_fmt(result['energy_increase_pct'], '+.3f')} %, "
                  f"feasible (sep >= d_safe, speed <= V_max): {result['feasible']}")
+    lines.append(_tracking_line(result))
     return "\n".join(lines)
+
+
+def _tracking_line(entry: dict, config: TraceConfig = DEFAULT_CONFIG) -> str:
+    """Whether the vehicles followed their references (flight_summary's tracking fields)."""
+    error = entry["tracking_error_m"]
+    if entry["followed_reference"]:
+        return (f"tracking: within {error:.3f} m of the reference (followed it, <= "
+                f"{config.tracking_tol_m:g} m)")
+    strayed = "lost control" if error is None else f"strayed {error:.3f} m from the reference"
+    return (f"tracking: the vehicle {strayed} (> {config.tracking_tol_m:g} m): it did NOT "
+            "follow its reference; the numbers above are that flight's")
 
 
 def solve_summary(result: dict) -> str:
@@ -515,12 +559,27 @@ def solve_summary(result: dict) -> str:
                      f"{_fmt(m['energy_J'], '11.2f')}{_fmt(m['energy_increase_pct'], '8.3f')}"
                      f"{m['min_separation_m']:8.3f}{_fmt(m['max_speed_mps'], '7.2f')}"
                      f"{m['feasible']!s:>9}{m['wall_s']:8.3f}  {m['status']}")
+    for m in result["maneuvers"]:
+        if not m["followed_reference"]:
+            lines.append(f"{m['strategy']} {m['solver']}: {_tracking_line(m)}")
     lines.append(f"chosen: {result['chosen']}")
     return "\n".join(lines)
 
 
-# Exit status after Ctrl-C (128 + SIGINT, the shell's convention).
-EXIT_INTERRUPTED = 130
+# Exit status after Ctrl-C and after SIGTERM (128 + the signal, the shell's convention).
+EXIT_INTERRUPTED = 128 + signal.SIGINT
+EXIT_TERMINATED = 128 + signal.SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that it unwinds like Ctrl-C: a campaign keeps
+    every stored encounter, shuts its local cluster down, and resumes on the next run."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    # One termination is enough: a second SIGTERM must not break the shutdown half-way.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated
 
 
 def json_safe(value: object) -> object:
@@ -536,6 +595,16 @@ def json_safe(value: object) -> object:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main_thread else None
+    try:
+        return _main(argv)
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
         run, summary = {"fly": (run_fly, fly_summary),
@@ -547,20 +616,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "evaluate": (run_evaluate, evaluate_summary)}[args.command]
         result = run(args)
         if args.json_out is not None:
-            try:
-                args.json_out.write_text(json.dumps(json_safe(result), allow_nan=False))
-            except OSError as exc:
-                raise ValueError(f"--json: cannot write {args.json_out}: {exc.strerror}"
-                                 ) from None
+            write_text(args.json_out, json.dumps(json_safe(result), allow_nan=False),
+                       flag="--json")
         print(summary(result), flush=True)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         # One line, no traceback; a campaign keeps every encounter it stored and resumes.
-        print("interrupted (a campaign resumes when the same command is run again)",
+        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        print(f"{what} (a campaign resumes when the same command is run again)",
               file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
     except BrokenPipeError:
         # The reader of stdout went away (`fly | head -3`): end quietly. Python would print
         # a second error when it flushes stdout at exit, so stdout goes to /dev/null first.

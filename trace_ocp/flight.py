@@ -72,7 +72,7 @@ def straight_reference(positions_m: np.ndarray, velocities_mps: np.ndarray,
                        config: TraceConfig = DEFAULT_CONFIG,
                        times_s: np.ndarray | None = None) -> Reference:
     """The no-maneuver reference: every UAV on its original straight path (eq. 2), B = 1."""
-    p, v = check_state(positions_m, velocities_mps)
+    p, v = check_state(positions_m, velocities_mps, config)
     t = outer_times_s(config) if times_s is None else times_s
     p3, v3 = _lift(p), _lift(v)
     pos = p3[:, None, :] + v3[:, None, :] * t[None, :, None]
@@ -107,6 +107,32 @@ def fly_straight(positions_m: np.ndarray, velocities_mps: np.ndarray,
     """Fly the no-maneuver baseline: both UAVs on their original paths."""
     return fly_reference(straight_reference(positions_m, velocities_mps, config), config,
                          record=record)
+
+
+def tracking_error_m(flight: FlightResult, reference_pos_m: np.ndarray) -> np.ndarray:
+    """How far each vehicle strayed from its reference: the largest distance (m) between its
+    flown and its reference position over the recorded grid, (B, U); +inf for a UAV that lost
+    control. ``reference_pos_m`` is (B, U, T, 3) or (U, T, 3) on the flight's time grid
+    (``maneuver_reference(plan, config, inner_times_s(config)).pos_m``); the flight must have
+    been recorded. The tilt limit acts on the attitude set-point only, so a reference asking
+    for more than the vehicle can give is flown far from it (docs/simulator.md, "Known limit").
+    """
+    if flight.positions is None:
+        raise ValueError("flight: the tracking error needs a recorded flight (record=True)")
+    ref = np.asarray(reference_pos_m, dtype=float)
+    if ref.ndim == 3:
+        ref = ref[None]
+    if ref.shape[-1] != SPACE_DIM or ref.shape[-2] != flight.positions.shape[-2]:
+        raise ValueError(f"reference_pos_m: shape {ref.shape} does not match the flight's "
+                         f"{flight.positions.shape}")
+    error = np.sqrt(np.sum((flight.positions - ref) ** 2, axis=-1)).max(axis=-1)
+    return np.where(flight.lost_control, np.inf, error)
+
+
+def followed_reference(tracking_error: np.ndarray,
+                       config: TraceConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """True where a vehicle stayed within ``config.tracking_tol_m`` of its reference."""
+    return np.asarray(tracking_error) <= config.tracking_tol_m
 
 
 def energy_increase_pct(energy_J: np.ndarray, baseline_energy_J: float) -> np.ndarray:

@@ -9,6 +9,7 @@ the results of the only solver run.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,14 +22,17 @@ from trace_ocp.flight import (
     energy_increase_pct,
     fly_plan,
     fly_straight,
+    followed_reference,
     inner_times_s,
     maneuver_reference,
+    straight_reference,
+    tracking_error_m,
 )
 from trace_ocp.labels import Outcome, label
-from trace_ocp.maneuvers import Strategy, plan
+from trace_ocp.maneuvers import Strategy, plan, t2_bounds
 from trace_ocp.quadrotor import FlightResult
 from trace_ocp.result import ManeuverResult, finite_or_none
-from trace_ocp.scenario import Scenario
+from trace_ocp.scenario import Scenario, check_scenario
 
 # IPOPT on the maneuver NLP, the paper's PSO, and the structure-exploiting boundary method.
 SOLVERS = ("ipopt", "pso", "boundary")
@@ -72,32 +76,79 @@ class PreparedEncounter:
 
 
 def prepare(scenario: Scenario, config: TraceConfig = DEFAULT_CONFIG) -> PreparedEncounter:
-    """Detect (eqs. 2–4) and designate A/B for a 2-UAV scenario."""
+    """Detect (eqs. 2–4) and designate A/B for a 2-UAV scenario inside the physical envelope
+    (:func:`trace_ocp.scenario.check_scenario`)."""
     if scenario.n_uavs != 2:
         raise ValueError(f"uavs: a reciprocal maneuver takes 2 UAVs, got {scenario.n_uavs}")
+    check_scenario(scenario, config)
     p, v = scenario.positions_m, scenario.velocities_mps
-    detection = detect(p[0], v[0], p[1], v[1], d_col=config.d_col_m, horizon_s=config.horizon_s)
+    detection = detect(p[0], v[0], p[1], v[1], d_col=config.d_col_m, horizon_s=config.horizon_s,
+                       config=config)
     return PreparedEncounter(scenario, detection, designate(p[0], v[0], p[1], v[1]).a_index)
 
 
+def check_maneuver(enc: PreparedEncounter, strategy: Strategy,
+                   config: TraceConfig = DEFAULT_CONFIG) -> tuple[float, float]:
+    """Refuse, in one line, an encounter that ``strategy`` cannot serve: no collision ahead, a
+    collision that has begun (inside d_col at t = 0), one too soon or too late for the horizon,
+    AC on a 2-D scenario. Returns the bounds of t2 (s)."""
+    if strategy is Strategy.AC and enc.scenario.dim != 3:
+        raise ValueError("--strategy: AC needs a 3-D scenario (positions and velocities with z)")
+    det = enc.detection
+    if not det.collision:
+        raise ValueError("--strategy: no collision is predicted within the horizon, so there is "
+                         "nothing to avoid")
+    if det.t_col == 0.0:
+        gap = float(np.linalg.norm(enc.positions_m[0] - enc.positions_m[1]))
+        raise ValueError(f"uavs: the UAVs are {gap:.6g} m apart at t = 0, already within d_col "
+                         f"= {config.d_col_m:g} m: the collision has begun and no maneuver can "
+                         "avoid it")
+    try:
+        return t2_bounds(det.t_col, config)
+    except ValueError as exc:
+        raise ValueError("uavs: " + str(exc).removeprefix("t_col_s: ")) from None
+
+
 def flight_summary(enc: PreparedEncounter, flight: FlightResult, k: int,
-                   baseline_energy_J: float, config: TraceConfig = DEFAULT_CONFIG) -> dict:
-    """The JSON-ready scalars of row ``k`` of a flight, UAVs in file order."""
+                   baseline_energy_J: float, config: TraceConfig = DEFAULT_CONFIG,
+                   reference_m: np.ndarray | None = None) -> dict:
+    """The JSON-ready scalars of row ``k`` of a flight, UAVs in file order.
+
+    With ``reference_m`` (the planned positions (U, T, 3) on the flight's grid, designation
+    order) it also says whether the vehicles followed their references: ``tracking_error_m``
+    (the larger UAV's largest distance from its reference; null if one lost control, per UAV
+    in ``uavs``) and ``followed_reference`` (within ``config.tracking_tol_m``).
+    """
     energy = float(flight.energy_J[k].sum())
     separation = float(flight.min_separation_m[k])
     speed = float(flight.max_speed_mps[k].max())
-    return {
+    uavs = [{"role": enc.roles[i], "energy_J": finite_or_none(flight.energy_J[k, j]),
+             "max_speed_mps": finite_or_none(flight.max_speed_mps[k, j])}
+            for i, j in enumerate(enc.file_order)]
+    summary = {
         "energy_J": finite_or_none(energy),
         "energy_increase_pct": finite_or_none(energy_increase_pct(energy, baseline_energy_J)),
-        "uavs": [{"role": enc.roles[i], "energy_J": finite_or_none(flight.energy_J[k, j]),
-                  "max_speed_mps": finite_or_none(flight.max_speed_mps[k, j])}
-                 for i, j in enumerate(enc.file_order)],
+        "uavs": uavs,
         "min_separation_m": separation,
         "max_speed_mps": finite_or_none(speed),
         "feasible": Outcome(energy, separation, speed).feasible(config),
         "collision_free": bool(separation >= config.d_col_m),
         "lost_control": bool(flight.lost_control[k].any()),
     }
+    if reference_m is not None:
+        error = tracking_error_m(_row(flight, k), reference_m)[0]
+        for uav, j in zip(uavs, enc.file_order, strict=True):
+            uav["tracking_error_m"] = finite_or_none(error[j])
+        summary["tracking_error_m"] = finite_or_none(error.max())
+        summary["followed_reference"] = bool(followed_reference(error, config).all())
+    return summary
+
+
+def _row(flight: FlightResult, k: int) -> FlightResult:
+    """Row ``k`` of a batch of flights as a batch of one."""
+    fields = {f.name: getattr(flight, f.name) for f in dataclasses.fields(flight)}
+    return FlightResult(**{name: (value if name == "t_s" or value is None else value[k:k + 1])
+                           for name, value in fields.items()})
 
 
 def trajectory_record(enc: PreparedEncounter, flight: FlightResult, k: int,
@@ -113,13 +164,18 @@ def trajectory_record(enc: PreparedEncounter, flight: FlightResult, k: int,
 def fly_attributes(enc: PreparedEncounter, strategy: Strategy, t2_s: float, attribute: float,
                    config: TraceConfig = DEFAULT_CONFIG) -> tuple[FlightResult, np.ndarray]:
     """Fly one maneuver (recorded) and return it with its planned positions at the 100 Hz grid."""
-    if not enc.detection.collision:
-        raise ValueError("--strategy: no collision is predicted within the horizon, so there is "
-                         "nothing to avoid")
+    check_maneuver(enc, strategy, config)
     maneuver = plan(strategy, enc.positions_m, enc.velocities_mps, enc.detection.t_col, t2_s,
                     attribute, config)
     planned = maneuver_reference(maneuver, config, inner_times_s(config)).pos_m[0]
     return fly_plan(maneuver, config), planned
+
+
+def baseline_reference(enc: PreparedEncounter, config: TraceConfig = DEFAULT_CONFIG
+                       ) -> np.ndarray:
+    """The straight paths' positions (U, T, 3) at the 100 Hz grid, designation order."""
+    return straight_reference(enc.positions_m, enc.velocities_mps, config,
+                              inner_times_s(config)).pos_m[0]
 
 
 def baseline(enc: PreparedEncounter, config: TraceConfig = DEFAULT_CONFIG) -> FlightResult:
@@ -185,6 +241,8 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     if not enc.detection.collision:
         return result
     for strategy in strategies:
+        check_maneuver(enc, strategy, config)
+    for strategy in strategies:
         for solver in solvers:
             res = run_solver(enc, strategy, solver, config, seed, transcription, base_energy)
             flight, planned = fly_attributes(enc, strategy, res.t2_s, res.attribute, config)
@@ -193,7 +251,7 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
             entry = {"strategy": fields.pop("strategy"), "solver": fields.pop("solver"),
                      "t2_s": float(fields.pop("t2_s")),
                      name: float(fields.pop("attribute")) * scale}
-            entry |= flight_summary(enc, flight, 0, base_energy, config)
+            entry |= flight_summary(enc, flight, 0, base_energy, config, reference_m=planned)
             entry |= fields
             if with_trajectories:
                 entry["trajectory"] = trajectory_record(enc, flight, 0, planned)
