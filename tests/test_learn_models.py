@@ -159,6 +159,31 @@ def test_round_trip_is_bit_identical(trained: Path, pairs, tmp_path: Path) -> No
         assert np.array_equal(getattr(pa, field), getattr(pb, field))
 
 
+def test_a_failed_save_leaves_the_directory_as_it_was(trained: Path, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """A disk that fills up while the models are written leaves the previous model directory
+    intact (every file whole or none), with one ValueError naming --out."""
+    import trace_ocp.files
+
+    out = tmp_path / "models"
+    DecisionModels.load(trained).save(out)
+    before = {f.name: f.read_bytes() for f in out.iterdir()}
+    calls = {"n": 0}
+    real_fsync = trace_ocp.files.os.fsync
+
+    def fsync(fd: int) -> None:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise OSError(28, "No space left on device")
+        real_fsync(fd)
+
+    monkeypatch.setattr(trace_ocp.files.os, "fsync", fsync)
+    with pytest.raises(ValueError, match=r"--out: cannot write .*No space left on device"):
+        DecisionModels.load(trained).save(out)
+    assert calls["n"] == 3
+    assert {f.name: f.read_bytes() for f in out.iterdir()} == before
+
+
 def _edited(trained: Path, tmp_path: Path, edit) -> Path:
     out = tmp_path / "edited"
     shutil.copytree(trained, out)

@@ -20,18 +20,20 @@ execute code when loaded: load only model directories you trust (the committed o
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import pickle
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import sklearn
 from sklearn.base import BaseEstimator
 
+from trace_ocp.files import write_files
 from trace_ocp.learn.features import FEATURE_NAMES, FEATURES_VERSION
 from trace_ocp.learn.zoo import OUTPUTS
 
@@ -54,22 +56,29 @@ def save_models(directory: str | os.PathLike, estimators: Mapping[str, BaseEstim
     """Write a model directory (layout in the module docstring); the bytes depend only on the
     models and the manifest (no timestamps), so a reproducible training run reproduces them."""
     directory = Path(directory)
+    # Every file is built in memory, then all are written whole or not at all (files.py): a
+    # failure (full disk, Ctrl-C) leaves the directory as it was, never a half-written model.
+    blobs: dict[str, bytes] = {f"{name}.pkl": pickle.dumps(estimators[name], protocol=5)
+                               for name in OUTPUTS}
+    buffer = io.BytesIO()
+    np.savez(buffer, **{k: np.asarray(v, dtype=np.float64) for k, v in residuals.items()})
+    blobs[_RESIDUALS] = buffer.getvalue()
+    files = {name: hashlib.sha256(data).hexdigest() for name, data in blobs.items()}
+    full = {**manifest, "kind": MODEL_KIND, "format_version": MODEL_FORMAT_VERSION,
+            "sklearn_version": sklearn.__version__, "files": files}
+    blobs["manifest.json"] = (json.dumps(full, indent=1, sort_keys=True) + "\n").encode()
     try:
         directory.mkdir(parents=True, exist_ok=True)
-        files: dict[str, str] = {}
-        for name in OUTPUTS:
-            path = directory / f"{name}.pkl"
-            path.write_bytes(pickle.dumps(estimators[name], protocol=5))
-            files[path.name] = _sha256(path)
-        with open(directory / _RESIDUALS, "wb") as fh:
-            np.savez(fh, **{k: np.asarray(v, dtype=np.float64) for k, v in residuals.items()})
-        files[_RESIDUALS] = _sha256(directory / _RESIDUALS)
-        full = {**manifest, "kind": MODEL_KIND, "format_version": MODEL_FORMAT_VERSION,
-                "sklearn_version": sklearn.__version__, "files": files}
-        (directory / "manifest.json").write_text(json.dumps(full, indent=1, sort_keys=True)
-                                                 + "\n")
     except OSError as exc:
         raise ValueError(f"--out: cannot write {directory}: {exc.strerror}") from None
+    write_files([(directory / name, _writer(data)) for name, data in blobs.items()],
+                flag="--out")
+
+
+def _writer(data: bytes) -> Callable[[BinaryIO], None]:
+    def write(fh: BinaryIO) -> None:
+        fh.write(data)
+    return write
 
 
 def read_manifest(directory: str | os.PathLike) -> dict[str, Any]:
