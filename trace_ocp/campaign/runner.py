@@ -75,6 +75,9 @@ IN_FLIGHT_PER_THREAD = 2
 MIN_IN_FLIGHT = 4
 # Log level of the local cluster's processes (module logging): warnings are silenced.
 CLUSTER_LOG_LEVEL = logging.ERROR
+# The loggers of the driver process's Dask parts (the local cluster's scheduler runs here).
+DASK_LOGGERS = ("distributed", "distributed.scheduler", "distributed.client",
+                "distributed.core", "distributed.nanny")
 
 
 def campaign_params(n: int, seed: int, solver: str, config: TraceConfig) -> dict[str, Any]:
@@ -198,11 +201,21 @@ def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
 
 def _shutdown(client: Any, cluster: Any) -> None:
     """Close the client and, for a local cluster, its worker processes (also after an
-    interrupt or a failed write)."""
-    if client is not None:
-        client.close()
-    if cluster is not None:
-        cluster.close()
+    interrupt or a failed write). What the cluster logs while it is being closed is about the
+    closing itself (after Ctrl-C its scheduler logged "Couldn't gather keys … forgotten" for
+    the tasks the shutdown cancelled), so its loggers stay quiet until it is closed."""
+    loggers = [logging.getLogger(name) for name in DASK_LOGGERS]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    finally:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
 
 
 def run_campaign(n: int, seed: int, db: str | os.PathLike, *, solver: str = DEFAULT_SOLVER,
