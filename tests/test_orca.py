@@ -191,3 +191,12 @@ def test_evaluate_side_by_side(table, tmp_path):
 def test_cli_refuses_an_unknown_baseline(capsys):
     assert main(["evaluate", "--baselines", "rvo3"]) == 2
     assert "--baselines" in capsys.readouterr().err
+
+
+def test_states_outside_the_envelope_are_refused():
+    """ORCA applies the same physical envelope as every other entry (envelope.py)."""
+    p = np.array([[-20.0, 0.0], [20.0, 0.5]])
+    with pytest.raises(ValueError, match="velocities_mps.*V_max"):
+        orca.orca_plan(p, np.array([[20.0, 0.0], [-4.0, 0.0]]))
+    with pytest.raises(ValueError, match="coincides"):
+        orca.orca_plan(np.zeros((2, 2)), np.array([[4.0, 0.0], [-4.0, 0.0]]))

@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.envelope import check_states
 from trace_ocp.flight import (
     SPACE_DIM,
     Reference,
@@ -223,6 +224,7 @@ def orca_plan(positions_m: Any, velocities_mps: Any, config: TraceConfig = DEFAU
 
     RVO2 computes in single precision; the plan is returned in double."""
     p0, v0 = _check_states(positions_m, velocities_mps, batched=False)
+    check_states(p0, v0, config)  # the physical envelope every entry applies (envelope.py)
     settings.check(config)
     rvo = _rvo()
     n_uav = p0.shape[0]
