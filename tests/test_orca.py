@@ -196,7 +196,7 @@ def test_cli_refuses_an_unknown_baseline(capsys):
 def test_states_outside_the_envelope_are_refused():
     """ORCA applies the same physical envelope as every other entry (envelope.py)."""
     p = np.array([[-20.0, 0.0], [20.0, 0.5]])
-    with pytest.raises(ValueError, match="velocities_mps.*V_max"):
+    with pytest.raises(ValueError, match=r"velocities_mps.*V_max"):
         orca.orca_plan(p, np.array([[20.0, 0.0], [-4.0, 0.0]]))
     with pytest.raises(ValueError, match="coincides"):
         orca.orca_plan(np.zeros((2, 2)), np.array([[4.0, 0.0], [-4.0, 0.0]]))
