@@ -80,7 +80,7 @@ SEPARATION_MARGIN_M = 0.01
 # the attribute: the re-solves that raise the target by the shortfall never caught up, and the
 # problem was called infeasible where a 3.000 m maneuver exists (issue #11). With 12 the model
 # is within 2 cm of the flight there and all 600 verdicts of the 300-encounter comparison are
-# the oracle's; each iteration costs ~40 % more.
+# the oracle's; an iteration costs ~6 % more (18.7 against 17.7 ms, median of 20 DC problems).
 CHECKS_PER_INTERVAL = 12
 # The feasibility phase's iteration limit (ipopt.MaxSeparation). On the 103 problems of the
 # 300-encounter comparison whose seeding flew no feasible point, 96 of the 101 phase solves
