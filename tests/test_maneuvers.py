@@ -155,3 +155,23 @@ def test_bad_states_rejected():
         plan("dc", p, v * 100.0 / np.linalg.norm(v[0]), T_COL, 1.0, 0.1)
     with pytest.raises(ValueError, match=r"positions_m\[1\]: coordinates must lie within"):
         plan("dc", p * [[1.0], [1e300]], v, T_COL, 1.0, 0.1)
+
+
+def test_reciprocal_problem_validates_once_for_every_optimizer():
+    """The shared entry check of IPOPT's driver, the boundary method, PSO and the oracle: its
+    bounds are the module's own, and bad input is refused naming the argument."""
+    from trace_ocp.maneuvers import reciprocal_problem
+
+    p = np.array([[-20.0, 0.0], [20.0, 0.5]])
+    v = np.array([[4.0, 0.0], [-4.0, 0.0]])
+    prob = reciprocal_problem(p, v, 4.8, "dc")
+    assert prob.strategy is Strategy.DC and prob.t_col_s == 4.8
+    assert prob.t2_bounds == t2_bounds(4.8)
+    assert prob.attribute_bounds == attribute_bounds("dc", v)
+    for bad_t_col in ("soon", True, None):
+        with pytest.raises(ValueError, match="t_col_s"):
+            reciprocal_problem(p, v, bad_t_col, "dc")
+    with pytest.raises(ValueError, match="2 UAVs"):
+        reciprocal_problem(np.vstack([p, [[0.0, 9.0]]]), np.vstack([v, [[1.0, 0.0]]]), 4.8, "dc")
+    with pytest.raises(ValueError, match="config"):
+        reciprocal_problem(p, v, 4.8, "dc", config=None)

@@ -40,7 +40,7 @@ import numpy as np
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.flight import fly_outcomes
-from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, t2_bounds
+from trace_ocp.maneuvers import Strategy, reciprocal_problem
 from trace_ocp.result import ManeuverResult
 
 SOLVER_NAME = "boundary"
@@ -225,18 +225,10 @@ def solve_boundary(positions_m: object, velocities_mps: object, t_col_s: float,
     raises :class:`StructureError` instead of calling IPOPT.
     """
     start = time.perf_counter()
-    if not isinstance(config, TraceConfig):
-        raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
-    strategy = Strategy.parse(strategy)
-    p, v = check_state(positions_m, velocities_mps)
-    if p.shape[0] != 2:
-        raise ValueError(f"positions_m: a reciprocal maneuver needs 2 UAVs, got {p.shape[0]}")
-    try:
-        t_col = float(t_col_s)
-    except (TypeError, ValueError):
-        raise ValueError(f"t_col_s: must be a number, got {t_col_s!r}") from None
-    t2_lim = t2_bounds(t_col, config)
-    a_lim = attribute_bounds(strategy, v, config)
+    problem = reciprocal_problem(positions_m, velocities_mps, t_col_s, strategy, config)
+    strategy, p, v, t_col = (problem.strategy, problem.positions_m, problem.velocities_mps,
+                             problem.t_col_s)
+    t2_lim, a_lim = problem.t2_bounds, problem.attribute_bounds
     fly = _Flights(strategy, p, v, t_col, config)
     if baseline_energy_J is None:
         baseline_energy_J = float(fly(np.array([t2_lim[0]]), np.array([a_lim[0]]))[0][0])

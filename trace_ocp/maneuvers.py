@@ -261,3 +261,39 @@ def plan(strategy: Strategy | str, positions_m: object, velocities_mps: object, 
     return ManeuverPlan(strategy=strategy, t2_s=t2, attribute=value, times_s=times,
                         waypoints_m=waypoints(p, v, times, v23),
                         v_start_mps=v.copy(), v_end_mps=v.copy())
+
+
+@dataclass(frozen=True)
+class ReciprocalProblem:
+    """One two-UAV reciprocal maneuver problem, validated: what every optimizer starts from
+    (IPOPT's driver, the boundary method, PSO, the oracle). States in designation order."""
+
+    strategy: Strategy
+    positions_m: np.ndarray
+    velocities_mps: np.ndarray
+    t_col_s: float
+    t2_bounds: tuple[float, float]
+    attribute_bounds: tuple[float, float]
+
+
+def reciprocal_problem(positions_m: object, velocities_mps: object, t_col_s: object,
+                       strategy: Strategy | str, config: TraceConfig = DEFAULT_CONFIG
+                       ) -> ReciprocalProblem:
+    """Validate a reciprocal two-UAV problem (states in the envelope, 2 UAVs, a numeric t_col,
+    AC not on a vertical path) and give its bounds (eqs. 15, 19, 28 and t2 ∈ [0.1, μ·t_col]);
+    ``ValueError`` naming the argument otherwise."""
+    if not isinstance(config, TraceConfig):
+        raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
+    strategy = Strategy.parse(strategy)
+    p, v = check_state(positions_m, velocities_mps, config)
+    if p.shape[0] != 2:
+        raise ValueError(f"positions_m: a reciprocal maneuver needs 2 UAVs, got {p.shape[0]}")
+    if isinstance(t_col_s, bool) or not isinstance(t_col_s, (int, float, np.integer,
+                                                              np.floating)):
+        raise ValueError(f"t_col_s: must be a number, got {t_col_s!r}")
+    t_col = float(t_col_s)
+    t2_lim = t2_bounds(t_col, config)
+    attr_lim = attribute_bounds(strategy, v, config)
+    if strategy is Strategy.AC:
+        plan(strategy, p, v, t_col, t2_lim[0], attr_lim[0], config)  # refuses vertical flight
+    return ReciprocalProblem(strategy, p, v, t_col, t2_lim, attr_lim)

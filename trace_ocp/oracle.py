@@ -30,7 +30,7 @@ import numpy as np
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.flight import fly_outcomes
-from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, t2_bounds
+from trace_ocp.maneuvers import Strategy, reciprocal_problem
 from trace_ocp.result import ManeuverResult
 
 SOLVER_NAME = "oracle"
@@ -113,11 +113,11 @@ def solve_oracle(positions_m: object, velocities_mps: object, t_col_s: float,
     settings = OracleSettings() if settings is None else settings
     if not isinstance(settings, OracleSettings):
         raise ValueError(f"settings: must be an OracleSettings, got {type(settings).__name__}")
-    strategy = Strategy.parse(strategy)
-    p, v = check_state(positions_m, velocities_mps)
-    t_col = float(t_col_s)
-    lo = np.array([t2_bounds(t_col, config)[0], attribute_bounds(strategy, v, config)[0]])
-    hi = np.array([t2_bounds(t_col, config)[1], attribute_bounds(strategy, v, config)[1]])
+    problem = reciprocal_problem(positions_m, velocities_mps, t_col_s, strategy, config)
+    strategy, p, v, t_col = (problem.strategy, problem.positions_m, problem.velocities_mps,
+                             problem.t_col_s)
+    lo = np.array([problem.t2_bounds[0], problem.attribute_bounds[0]])
+    hi = np.array([problem.t2_bounds[1], problem.attribute_bounds[1]])
     rows = _Rows(strategy, p, v, t_col, lo, hi, config)
     m = settings.refine_points
     grid_t = np.linspace(lo[0], hi[0], settings.t2_points)

@@ -69,7 +69,7 @@ import numpy as np
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, MdpsoSettings, TraceConfig
 from trace_ocp.flight import fly_plan
-from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, plan, t2_bounds
+from trace_ocp.maneuvers import Strategy, plan, reciprocal_problem
 from trace_ocp.result import ManeuverResult
 
 STATUS_CONVERGED = "converged: relative tolerance"
@@ -181,19 +181,12 @@ def solve_pso(positions_m: object, velocities_mps: object, t_col_s: float,
         settings = config.pso
     if not isinstance(settings, MdpsoSettings):
         raise ValueError(f"settings: must be an MdpsoSettings, got {type(settings).__name__}")
-    strategy = Strategy.parse(strategy)
     seed = _seed(seed)
-    p, v = check_state(positions_m, velocities_mps)
-    if p.shape[0] != 2:
-        raise ValueError(f"positions_m: a reciprocal maneuver needs 2 UAVs, got {p.shape[0]}")
-    if isinstance(t_col_s, bool) or not isinstance(t_col_s, (int, float, np.integer,
-                                                              np.floating)):
-        raise ValueError(f"t_col_s: must be a number, got {t_col_s!r}")
-    t_col_s = float(t_col_s)
-    lower = np.array([t2_bounds(t_col_s, config)[0], attribute_bounds(strategy, v, config)[0]])
-    upper = np.array([t2_bounds(t_col_s, config)[1], attribute_bounds(strategy, v, config)[1]])
-    if strategy is Strategy.AC:
-        plan(strategy, p, v, t_col_s, lower[:1], lower[1:], config)  # refuses vertical flight
+    problem = reciprocal_problem(positions_m, velocities_mps, t_col_s, strategy, config)
+    strategy, p, v, t_col_s = (problem.strategy, problem.positions_m, problem.velocities_mps,
+                               problem.t_col_s)
+    lower = np.array([problem.t2_bounds[0], problem.attribute_bounds[0]])
+    upper = np.array([problem.t2_bounds[1], problem.attribute_bounds[1]])
 
     n_particles, n_iterations = config.pso_particles, config.pso_iterations
     rng = np.random.default_rng(seed)

@@ -54,7 +54,7 @@ import numpy as np
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.flight import fly_outcomes
-from trace_ocp.maneuvers import Strategy, attribute_bounds, check_state, plan, t2_bounds
+from trace_ocp.maneuvers import Strategy, plan, reciprocal_problem
 from trace_ocp.ocp import collocation, shooting
 from trace_ocp.ocp.collocation import CollocationSettings
 from trace_ocp.ocp.ipopt import separation_price_J_per_m
@@ -172,17 +172,6 @@ class OcpSolution:
              "model_separation_m": float(self.model_separation_m)})
 
 
-def _rank(energy: np.ndarray, violation: np.ndarray) -> np.ndarray:
-    """Indices best-first by constrained dominance (§3.5.1): feasible by energy, then the
-    infeasible by violation; ties keep grid order (stable sort, deterministic)."""
-    feasible = violation <= 0.0
-    key = np.where(feasible, energy, np.inf)
-    order_f = np.flatnonzero(feasible)[np.argsort(key[feasible], kind="stable")]
-    order_i = np.flatnonzero(~feasible)[np.argsort(violation[~feasible], kind="stable")]
-    return np.concatenate([order_f, order_i])
-
-
-
 def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
            t2_lim: tuple[float, float], attr_lim: tuple[float, float],
            config: TraceConfig, n_starts: int) -> list[tuple[float, float, float]]:
@@ -195,8 +184,9 @@ def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
         a_grid = np.array([attr_lim[0]])
     tt, aa = (x.ravel() for x in np.meshgrid(t2_grid, a_grid, indexing="ij"))
     energy, sep, speed = fly_outcomes(strategy, p, v, t_col_s, tt, aa, config)
-    violation = labels.violation(energy, sep, speed, config)
-    order = _rank(energy, violation)
+    # Best-first by constrained dominance, labels.py's rule and tie-breaks (stable).
+    violation, energy_key = labels.sort_key(energy, sep, speed, config)
+    order = np.lexsort((energy_key, violation))
     best = int(order[0])
     chosen = [best]
     half = 0.5 * (t2_lim[1] - t2_lim[0])
@@ -340,9 +330,9 @@ def _line_seed(pb: _Problem) -> tuple[float, float, float]:
     energy, sep, speed = fly_outcomes(pb.strategy, pb.p, pb.v, pb.t_col_s, t2_line, a_line,
                                       pb.config)
     pb.flights += a_line.size
-    violation = labels.violation(energy, sep, speed, pb.config)
-    best = int(_rank(energy, violation)[0])
-    return float(t2_line[best]), float(a_line[best]), float(violation[best])
+    best = labels.best_index(energy, sep, speed, pb.config)
+    violation = labels.violation(energy[best], sep[best], speed[best], pb.config)
+    return float(t2_line[best]), float(a_line[best]), float(violation)
 
 
 def _reach(pb: _Problem, w0: np.ndarray, t2_0: float, a_0: float
@@ -448,23 +438,13 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     process and cached.
     """
     wall0 = time.perf_counter()
-    strategy = Strategy.parse(strategy)
-    if not isinstance(config, TraceConfig):
-        raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
     if transcription not in TRANSCRIPTIONS:
         raise ValueError(f"transcription: must be one of {TRANSCRIPTIONS}, got {transcription!r}")
     _check_int("feasibility_rounds", feasibility_rounds, 0)
-    p, v = check_state(positions_m, velocities_mps)
-    if p.shape[0] != 2:
-        raise ValueError(f"positions_m: a reciprocal maneuver needs 2 UAVs, got {p.shape[0]}")
-    try:
-        t_col = float(t_col_s)
-    except (TypeError, ValueError):
-        raise ValueError(f"t_col_s: must be a number, got {t_col_s!r}") from None
-    t2_lim = t2_bounds(t_col, config)
-    attr_lim = attribute_bounds(strategy, v, config)
-    if strategy is Strategy.AC:
-        plan(strategy, p, v, t_col, t2_lim[0], attr_lim[0], config)  # refuses vertical flight
+    problem = reciprocal_problem(positions_m, velocities_mps, t_col_s, strategy, config)
+    strategy, p, v, t_col = (problem.strategy, problem.positions_m, problem.velocities_mps,
+                             problem.t_col_s)
+    t2_lim, attr_lim = problem.t2_bounds, problem.attribute_bounds
     solver, build_s = _get_solver(transcription, settings, strategy, p.shape[1], t_col, config)
     wall0 += build_s  # the one-off build is reported separately
     _check_int("n_starts", n_starts, 1)
