@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -216,6 +217,45 @@ def test_deferred_file_is_checked_when_read(cache_dir: Path) -> None:
     with pytest.raises(cache.CacheEntryError):
         functions["fn"]()
     assert _entries(cache_dir) == []
+
+
+def test_least_recently_used_entries_are_evicted_beyond_the_cap(
+        cache_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    builds: list[int] = []
+    keys = [cache.solver_key("tiny", n=10 + i) for i in range(3)]
+    for key in keys:
+        _cached_tiny(key, builds)
+    names = {cache.entry_name(k) for k in keys}
+    assert {p.name for p in _entries(cache_dir)} == names
+    entry_mb = max(sum(f.stat().st_size for f in p.iterdir()) for p in _entries(cache_dir)) / 1e6
+    # Oldest use first: key 0 was used last (a load touches its meta), so key 1 is the oldest.
+    for age_s, key in ((300, keys[1]), (200, keys[2]), (100, keys[0])):
+        meta = cache_dir / "solvers" / cache.entry_name(key) / cache.META_FILE
+        past = meta.stat().st_mtime - age_s
+        os.utime(meta, (past, past))
+    _, restored = _cached_tiny(keys[0], builds)  # a hit: the newest use now
+    assert restored
+    # A dead writer's temporary directory, two hours old, goes too; a fresh one stays.
+    stale = cache_dir / "solvers" / ".tmp-dead"
+    fresh = cache_dir / "solvers" / ".tmp-live"
+    stale.mkdir()
+    fresh.mkdir()
+    old = stale.stat().st_mtime - 2 * cache.STALE_TMP_S
+    os.utime(stale, (old, old))
+    # Room for about two entries: the next store keeps itself and evicts the oldest uses.
+    monkeypatch.setenv(cache.CACHE_MAX_ENV, str(2.5 * entry_mb))
+    new_key = cache.solver_key("tiny", n=20)
+    _cached_tiny(new_key, builds)
+    left = {p.name for p in _entries(cache_dir)}
+    assert left == {cache.entry_name(new_key), cache.entry_name(keys[0]), fresh.name}
+
+
+@pytest.mark.parametrize("value", ["0", "-5", "lots", "inf", "nan"])
+def test_bad_cache_size_cap_is_refused_by_name(monkeypatch: pytest.MonkeyPatch,
+                                               value: str) -> None:
+    monkeypatch.setenv(cache.CACHE_MAX_ENV, value)
+    with pytest.raises(ValueError, match=cache.CACHE_MAX_ENV):
+        cache.max_bytes()
 
 
 def test_second_writer_keeps_the_first_entry(cache_dir: Path) -> None:

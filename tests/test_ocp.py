@@ -326,6 +326,39 @@ def test_costly_separation_surplus_is_trimmed(monkeypatch: pytest.MonkeyPatch) -
     assert crossing.flown_energy_J <= crossing_first.flown_energy_J
 
 
+@pytest.mark.parametrize("transcription", ["collocation", "shooting"])
+def test_warm_re_solve_reaches_the_cold_optimum_in_fewer_iterations(transcription: str) -> None:
+    """The driver's refine rounds re-solve from the previous optimum with its multipliers
+    (ipopt.WARM_START_OPTIONS). Against a cold re-solve from the same point, with the
+    separation target moved 2 cm, and with it unchanged: the same optimum, in fewer
+    iterations."""
+    from trace_ocp.ocp import driver
+
+    p, v, t_col = NEAR_HEAD_ON_SC
+    solver, _ = driver._get_solver(transcription, None, Strategy.SC, 2, t_col, DEFAULT_CONFIG)
+    params = solver.parameters(p, v, t_col)
+    t2_lim, a_lim = t2_bounds(t_col), attribute_bounds("SC", v)
+    w0 = solver.initial_guess(p, v, t_col, t2_lim[0], 0.5 * a_lim[1], params)
+    first = solver.solve(params, w0, t2_lim, a_lim, D_SAFE + 0.01, DEFAULT_CONFIG.v_max_mps)
+    assert first.status in CONVERGED
+    same = solver.solve(params, first.w, t2_lim, a_lim, D_SAFE + 0.01,
+                        DEFAULT_CONFIG.v_max_mps, warm=first)
+    same_cold = solver.solve(params, first.w, t2_lim, a_lim, D_SAFE + 0.01,
+                             DEFAULT_CONFIG.v_max_mps)
+    assert same.status in CONVERGED and same.iterations < same_cold.iterations
+    assert same.objective_J == pytest.approx(first.objective_J, rel=1e-7)
+    target = D_SAFE + 0.03
+    cold = solver.solve(params, first.w, t2_lim, a_lim, target, DEFAULT_CONFIG.v_max_mps)
+    warm = solver.solve(params, first.w, t2_lim, a_lim, target, DEFAULT_CONFIG.v_max_mps,
+                        warm=first)
+    assert cold.status in CONVERGED and warm.status in CONVERGED
+    assert warm.objective_J == pytest.approx(cold.objective_J, rel=1e-7)
+    assert warm.objective_J > first.objective_J  # more separation costs energy
+    assert warm.iterations < cold.iterations
+    assert solver.attributes(warm.w, t2_lim, a_lim) == pytest.approx(
+        solver.attributes(cold.w, t2_lim, a_lim), rel=1e-5, abs=1e-7)
+
+
 def test_results_are_deterministic() -> None:
     enc = _builtin("crossing")
     a = solve_maneuver(*enc, "DC")

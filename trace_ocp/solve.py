@@ -229,6 +229,15 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     enc = prepare(scenario, config)
     if Strategy.AC in strategies and scenario.dim != 3:
         raise ValueError("--strategy: AC needs a 3-D scenario (positions and velocities with z)")
+    if enc.detection.collision:
+        for strategy in strategies:
+            check_maneuver(enc, strategy, config)
+        if "ipopt" in solvers and transcription == "collocation" and len(strategies) > 1:
+            # The later strategies' NLPs are read from the disk cache while the baseline
+            # flies and the first strategy is solved (a second demo run: 4.2 -> x s).
+            from trace_ocp.ocp.collocation import preload
+
+            preload(strategies[1:], scenario.dim, config)
     base = baseline(enc, config)
     base_energy = float(base.energy_J[0].sum())
     result: dict = {
@@ -240,8 +249,6 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     }
     if not enc.detection.collision:
         return result
-    for strategy in strategies:
-        check_maneuver(enc, strategy, config)
     for strategy in strategies:
         for solver in solvers:
             res = run_solver(enc, strategy, solver, config, seed, transcription, base_energy)

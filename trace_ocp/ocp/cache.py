@@ -23,10 +23,15 @@ copy is discarded). Every file's size and CRC-32 are in the entry's ``meta.json`
 before CasADi reads a byte (a damaged file could crash CasADi's reader); an entry that is
 incomplete, damaged, from another key or that CasADi refuses is removed and rebuilt, never
 used. A directory that cannot be written leaves the solver built in memory, as without cache.
+
+Size. After each store, least recently used entries (a load touches its ``meta.json``) are
+evicted until the cache fits ``$TRACE_OCP_CACHE_MAX_MB`` (default :data:`DEFAULT_MAX_MB`), and a
+dead writer's temporary directories are removed (:func:`prune`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -45,6 +50,13 @@ import casadi as ca
 
 CACHE_ENV = "TRACE_OCP_CACHE_DIR"
 DISABLED = "off"
+# The solver cache's size cap in MB, and its default: a campaign with SC and DC by
+# collocation fills ~500 MB, and every edit of an NLP source adds a new set (the old one stays
+# until evicted), so 2 GB keeps about four sets. Least recently used entries go first.
+CACHE_MAX_ENV = "TRACE_OCP_CACHE_MAX_MB"
+DEFAULT_MAX_MB = 2048.0
+# A temporary or trash directory this old is a dead writer's (a store takes seconds).
+STALE_TMP_S = 3600.0
 # Bumped when the entry layout (meta.json fields, file naming) changes.
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
@@ -97,6 +109,68 @@ def code_version() -> str:
         digest.update((root / rel).read_bytes())
         digest.update(b"\0")
     return f"{trace_ocp.__version__}+nlp.{digest.hexdigest()[:12]}"
+
+
+def max_bytes() -> float:
+    """The cache's size cap in bytes (``$TRACE_OCP_CACHE_MAX_MB``, default
+    :data:`DEFAULT_MAX_MB`)."""
+    raw = os.environ.get(CACHE_MAX_ENV, "").strip()
+    if not raw:
+        return DEFAULT_MAX_MB * 1e6
+    try:
+        mb = float(raw)
+    except ValueError:
+        mb = float("nan")
+    if not (mb > 0.0 and mb < float("inf")):
+        raise ValueError(f"{CACHE_MAX_ENV}: must be a positive number of MB, got {raw!r}")
+    return mb * 1e6
+
+
+def _entry_bytes(path: Path) -> int:
+    try:
+        return sum(f.stat().st_size for f in path.iterdir() if f.is_file())
+    except OSError:
+        return 0
+
+
+def prune(solvers: Path, keep: Path | None = None) -> int:
+    """Evict least recently used entries (by their ``meta.json``'s mtime, which a load
+    touches) until the cache is within :func:`max_bytes`, never ``keep``; also remove a dead
+    writer's leftovers. Returns how many entries were removed."""
+    cap = max_bytes()
+    now = time.time()
+    entries = []
+    try:
+        children = list(solvers.iterdir())
+    except OSError:
+        return 0
+    for path in children:
+        if not path.is_dir():
+            continue
+        if path.name.startswith("."):
+            try:
+                stale = now - path.stat().st_mtime > STALE_TMP_S
+            except OSError:
+                continue
+            if stale:
+                shutil.rmtree(path, ignore_errors=True)
+            continue
+        try:
+            used = (path / META_FILE).stat().st_mtime
+        except OSError:
+            used = 0.0  # no meta: not a usable entry, evicted first
+        entries.append((used, path, _entry_bytes(path)))
+    total = sum(size for _, _, size in entries)
+    removed = 0
+    for _, path, size in sorted(entries, key=lambda e: e[0]):
+        if total <= cap:
+            break
+        if keep is not None and path == keep:
+            continue
+        _discard(path)
+        total -= size
+        removed += 1
+    return removed
 
 
 def _canonical(value: Any) -> str:
@@ -251,11 +325,13 @@ def cached(key: dict[str, Any], build: Callable[[], T],
             except (KeyError, ValueError, TypeError, RuntimeError):
                 _discard(directory)  # readable files, unusable content: rebuild
             else:
+                with contextlib.suppress(OSError):  # the LRU stamp; a read-only cache has none
+                    os.utime(directory / META_FILE)
                 return obj, time.perf_counter() - t0, True
     t0 = time.perf_counter()
     obj = build()
-    if directory is not None:
-        store_entry(directory, key, *dump(obj))
+    if directory is not None and store_entry(directory, key, *dump(obj)):
+        prune(directory.parent, keep=directory)
     return obj, time.perf_counter() - t0, False
 
 

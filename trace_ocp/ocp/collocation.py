@@ -23,7 +23,9 @@ solve.
 
 from __future__ import annotations
 
+import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,6 +44,8 @@ from trace_ocp.ocp.ipopt import (
     clip_attributes,
     constraint_bounds,
     run_ipopt,
+    warm_start_args,
+    warm_start_solver,
 )
 from trace_ocp.ocp.problem import (
     N_BASE_STATES,
@@ -218,6 +222,8 @@ class CollocationSolver:
         self.rdim = reference_dim(strategy, dim)
         self.nx = n_states(config)
         self.basis = _basis(settings.degree, settings.checks_per_interval)
+        # Held while the energy NLP is read from the disk cache (prepare_solve, preload).
+        self._load_lock = threading.Lock()
 
     # -- construction ---------------------------------------------------------------------------
 
@@ -343,6 +349,7 @@ class CollocationSolver:
         loaded = isinstance(solver, ca.Function)
         self._solver = solver if loaded else None
         self._solver_loader = None if loaded else solver
+        self._warm_solver: Any = None  # its warm-start twin, made at the first re-solve
         self.diagnostics = diagnostics
         if not isinstance(separation_parts, ca.Function):
             separation_parts = self._parts_loader(separation_parts)
@@ -374,20 +381,32 @@ class CollocationSolver:
         self.prepare_solve()
         return self._solver
 
-    def prepare_solve(self) -> float:
-        """Read the energy NLP from the disk cache if that is still to do: the seconds it took
-        (0 when it is in memory). A solver restored from the cache defers this ~100 MB read
-        to its first solve, which many problems never make (the feasibility phase finds the
-        separation out of reach). Should the file fail its check by then, the NLP is built."""
+    def prepare_solve(self, warm: bool = False) -> float:
+        """Read the energy NLP from the disk cache if that is still to do (and, with ``warm``,
+        make its warm-start twin, :func:`~trace_ocp.ocp.ipopt.warm_start_solver`): the seconds
+        it took (0 when it is in memory). A solver restored from the cache defers this ~130 MB
+        read to its first solve, which many problems never make (the feasibility phase finds
+        the separation out of reach). Should the file fail its check by then, it is built."""
+        seconds = self._load_solver()
+        if warm and self._warm_solver is None:
+            t0 = time.perf_counter()
+            self._warm_solver = warm_start_solver(self._solver, self.settings.ipopt_options())
+            seconds += time.perf_counter() - t0
+            self.build_s += time.perf_counter() - t0
+        return seconds
+
+    def _load_solver(self) -> float:
         if self._solver is not None:
             return 0.0
         t0 = time.perf_counter()
-        try:
-            self._solver = self._solver_loader()
-        except cache.CacheEntryError:
-            self._solver = CollocationSolver(self.strategy, self.dim, self.config,
-                                             self.settings)._solver
-        self._solver_loader = None
+        with self._load_lock:  # a preload (:func:`preload`) may be reading it: wait for it
+            if self._solver is None:
+                try:
+                    self._solver = self._solver_loader()
+                except cache.CacheEntryError:
+                    self._solver = CollocationSolver(self.strategy, self.dim, self.config,
+                                                     self.settings)._solver
+                self._solver_loader = None
         seconds = time.perf_counter() - t0
         self.build_s += seconds
         return seconds
@@ -532,12 +551,16 @@ class CollocationSolver:
 
     def solve(self, params: np.ndarray, w0: np.ndarray, t2_bounds: tuple[float, float],
               attribute_bounds: tuple[float, float], separation_target_m: float,
-              speed_target_mps: float) -> RawSolve:
+              speed_target_mps: float, warm: RawSolve | None = None) -> RawSolve:
+        """One energy solve from ``w0``; ``warm``, an earlier solve of this NLP, makes it a
+        warm start from that solve's multipliers too (``w0`` is then its point)."""
         lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
         lbg, ubg = constraint_bounds(self.n_eq, self.n_speed, self.n_sep, separation_target_m,
                                      speed_target_mps)
-        return run_ipopt(self.solver, OBJECTIVE_SCALE_J, x0=np.clip(w0, lbx, ubx), p=params,
-                         lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        self.prepare_solve(warm is not None)
+        solver = self._solver if warm is None else self._warm_solver
+        return run_ipopt(solver, OBJECTIVE_SCALE_J, x0=np.clip(w0, lbx, ubx), p=params,
+                         lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **warm_start_args(warm))
 
     def solve_separation(self, params: np.ndarray, w0: np.ndarray,
                          t2_bounds: tuple[float, float], attribute_bounds: tuple[float, float],
@@ -569,6 +592,14 @@ class CollocationSolver:
 
 
 _CACHE: dict[tuple[Any, ...], CollocationSolver] = {}
+# One lock per solver key (preload() reads solvers in a thread), and one guarding that dict.
+_KEY_LOCKS: dict[tuple[Any, ...], threading.Lock] = {}
+_KEY_LOCKS_GUARD = threading.Lock()
+
+
+def _key_lock(key: tuple[Any, ...]) -> threading.Lock:
+    with _KEY_LOCKS_GUARD:
+        return _KEY_LOCKS.setdefault(key, threading.Lock())
 
 
 def get_solver(strategy: Strategy, dim: int, config: TraceConfig = DEFAULT_CONFIG,
@@ -577,17 +608,40 @@ def get_solver(strategy: Strategy, dim: int, config: TraceConfig = DEFAULT_CONFI
     """The solver for this key and the seconds it took: 0 when this process already has it,
     the load time when it came from the disk cache (:mod:`trace_ocp.ocp.cache`; the energy
     NLP itself is read at its first solve, :meth:`CollocationSolver.prepare_solve`), the build
-    (and store) time otherwise."""
+    (and store) time otherwise, or the wait for a :func:`preload` reading the same key."""
     key = (strategy, dim, config, settings)
-    if key in _CACHE:
-        return _CACHE[key], 0.0
-    solver, seconds, _ = cache.cached(
-        cache.transcription_key("collocation", strategy, dim, config, settings),
-        lambda: CollocationSolver(strategy, dim, config, settings),
-        CollocationSolver._dump,
-        lambda data, functions: CollocationSolver._restore(strategy, dim, config, settings,
-                                                           data, functions),
-        deferred=("solver", "separation_parts"))
-    solver.build_s = seconds
-    _CACHE[key] = solver
-    return solver, seconds
+    lock = _key_lock(key)
+    t0 = time.perf_counter()
+    waited = not lock.acquire(blocking=False)
+    if waited:
+        lock.acquire()
+    try:
+        if key in _CACHE:
+            return _CACHE[key], (time.perf_counter() - t0 if waited else 0.0)
+        solver, seconds, _ = cache.cached(
+            cache.transcription_key("collocation", strategy, dim, config, settings),
+            lambda: CollocationSolver(strategy, dim, config, settings),
+            CollocationSolver._dump,
+            lambda data, functions: CollocationSolver._restore(strategy, dim, config,
+                                                               settings, data, functions),
+            deferred=("solver", "separation_parts"))
+        solver.build_s = seconds
+        _CACHE[key] = solver
+        return solver, seconds
+    finally:
+        lock.release()
+
+
+def preload(strategies: Sequence[Strategy], dim: int, config: TraceConfig = DEFAULT_CONFIG,
+            settings: CollocationSettings = CollocationSettings()) -> threading.Thread:
+    """Read (or build) the energy NLPs of ``strategies`` in a background thread, started and
+    returned: a caller that solves several strategies in turn has the next one's ~130 MB
+    NLP read while it solves the current one (CasADi's reader releases the GIL). A solve that
+    needs a solver still being read waits for it, and counts the wait in its ``build_s``."""
+    def run() -> None:
+        for strategy in strategies:
+            get_solver(strategy, dim, config, settings)[0].prepare_solve()
+
+    thread = threading.Thread(target=run, name="trace-ocp-preload", daemon=True)
+    thread.start()
+    return thread

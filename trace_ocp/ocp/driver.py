@@ -21,7 +21,8 @@
   transcription's ``initial_separation_margin_m`` (1 cm for both). The winner is flown; while its
   executed separation is below d_safe (or its speed above V_max), the model's target is moved
   by the shortfall plus :data:`TARGET_MARGIN_M` (:data:`TARGET_MARGIN_MPS`) and the NLP is
-  re-solved warm from the previous optimum, at most :data:`FEASIBILITY_ROUNDS` times. A
+  re-solved warm from the previous optimum (its point and multipliers,
+  :data:`~trace_ocp.ocp.ipopt.WARM_START_OPTIONS`), at most :data:`FEASIBILITY_ROUNDS` times. A
   feasible optimum whose surplus separation IPOPT's multipliers price above
   :data:`TRIM_MIN_SAVING` of the energy is re-solved with the target lowered by the surplus
   (the earlier optimum stands, and trimming ends, if that flies short).
@@ -264,13 +265,16 @@ class _Problem:
                                         self.sep_target, self.speed_target))
         return raw
 
-    def energy(self, kind: str, t2_0: float, a_0: float, w0: np.ndarray) -> Any:
-        """One energy solve (eqs. 13–19) at the current targets."""
+    def energy(self, kind: str, t2_0: float, a_0: float, w0: np.ndarray,
+               warm: Any = None) -> Any:
+        """One energy solve (eqs. 13–19) at the current targets; a warm start from the solve
+        ``warm`` (its point and multipliers) when given."""
         # A solver restored from the disk cache reads its energy NLP at the first solve
-        # (trace_ocp.ocp.cache): a one-off cost, reported in build_s.
-        self.build_s += self.solver.prepare_solve()
+        # (trace_ocp.ocp.cache), and makes its warm-start twin at the first re-solve: one-off
+        # costs, reported in build_s.
+        self.build_s += self.solver.prepare_solve(warm is not None)
         raw = self.solver.solve(self.params, w0, self.t2_lim, self.attr_lim, self.sep_target,
-                                self.speed_target)
+                                self.speed_target, warm=warm)
         return self.record(kind, t2_0, a_0, raw)
 
     def separation(self, w0: np.ndarray, cap_m: float, t2_0: float, a_0: float) -> Any:
@@ -393,7 +397,7 @@ def _refine(pb: _Problem, raw: Any, rounds: int) -> tuple[Any, tuple[float, floa
                 pb.sep_target += sep_short + TARGET_MARGIN_M
             if speed_over > 0.0:
                 pb.speed_target -= speed_over + TARGET_MARGIN_MPS
-        new = pb.energy("refine", *pb.attributes(raw.w), raw.w)
+        new = pb.energy("refine", *pb.attributes(raw.w), raw.w, warm=raw)
         if not new.success:
             break
         raw, flown = new, pb.fly(new.w)

@@ -28,10 +28,26 @@ BASE_IPOPT_OPTIONS: dict[str, Any] = {
     "mu_init": 1e-4,
     "bound_push": 1e-6,
     "bound_frac": 1e-6,
+    # Stop after 3 consecutive iterations within acceptable_tol instead of IPOPT's 15: at the
+    # optimum of an energy of ~2000 J the last digits of tol = 1e-8 are round-off, and IPOPT
+    # spent 10-20 iterations in line-search noise there (the energy fixed to 8 digits). On the
+    # 98 slowest and random problems of the comparison: 13 % fewer iterations, the same
+    # verdicts and energies within 0.002 % (one shooting DC problem that ended in
+    # Restoration_Failed at +0.23 % now converges to the optimum).
+    "acceptable_iter": 3,
 }
-
-
-
+# A re-solve from an earlier optimum (the driver's refine rounds move a target by millimetres)
+# starts from its primal *and* dual point, kept as close to the boundary as it was: IPOPT's
+# default warm start pushes it 1e-3 into the interior, which undoes it. On the comparison's
+# slowest problems a refine took 38-140 iterations cold and 8-21 warm (the same optima).
+WARM_START_OPTIONS: dict[str, Any] = {
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-9,
+    "warm_start_bound_frac": 1e-9,
+    "warm_start_slack_bound_push": 1e-9,
+    "warm_start_slack_bound_frac": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
+}
 
 # nlpsol options every solver is built with (IPOPT's own go under "ipopt").
 NLPSOL_OPTIONS: dict[str, Any] = {"print_time": False, "error_on_fail": False}
@@ -62,6 +78,22 @@ def run_ipopt(solver: Any, objective_scale_J: float = 1.0, **args: Any) -> RawSo
                     objective_J=float(res["f"]) * objective_scale_J,
                     status=str(stats["return_status"]), success=bool(stats["success"]),
                     iterations=int(stats["iter_count"]), wall_s=wall)
+
+
+def warm_start_solver(solver: Any, options: dict[str, Any]) -> Any:
+    """The warm-start twin of an IPOPT ``nlpsol``: the same NLP with ``options`` plus
+    :data:`WARM_START_OPTIONS`, sharing ``solver``'s derivative functions (so it takes ~0.2 s,
+    not a new derivation, and keeps their compiled code). Call it with ``lam_x0``/``lam_g0``."""
+    derivatives = {option: solver.get_function(name) for option, name in
+                   (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l"))
+                   if solver.has_function(name)}
+    return ca.nlpsol(f"{solver.name()}_warm", "ipopt", solver.oracle(),
+                     NLPSOL_OPTIONS | derivatives | {"ipopt": options | WARM_START_OPTIONS})
+
+
+def warm_start_args(warm: RawSolve | None) -> dict[str, np.ndarray]:
+    """The multipliers a warm-start solve starts from (none for a cold solve)."""
+    return {} if warm is None else {"lam_x0": warm.lam_w, "lam_g0": warm.lam_g}
 
 
 def clip_attributes(t2_s: float, attribute: float, t2_bounds: tuple[float, float],

@@ -54,6 +54,8 @@ from trace_ocp.ocp.ipopt import (
     clip_attributes,
     constraint_bounds,
     run_ipopt,
+    warm_start_args,
+    warm_start_solver,
 )
 from trace_ocp.ocp.problem import (
     N_PHASES,
@@ -300,6 +302,7 @@ class ShootingSolver:
     def _finish(self, solver: Any, diagnostics: Any, separation_parts: Any) -> None:
         """The built (or restored) Functions."""
         self.solver = solver
+        self._warm_solver: Any = None  # its warm-start twin, made at the first re-solve
         self.diagnostics = diagnostics
         self._separation = MaxSeparation(
             "maneuver_shooting_separation", separation_parts, self.settings.ipopt_options(),
@@ -308,11 +311,15 @@ class ShootingSolver:
                                                self._separation.n_sep)
         self.n_variables = diagnostics.numel_in(0)
 
-    def prepare_solve(self) -> float:
+    def prepare_solve(self, warm: bool = False) -> float:
         """As :meth:`CollocationSolver.prepare_solve
-        <trace_ocp.ocp.collocation.CollocationSolver.prepare_solve>`: 0, this solver is read
-        whole (its compiled code is ~10 MB)."""
-        return 0.0
+        <trace_ocp.ocp.collocation.CollocationSolver.prepare_solve>`: this solver is read
+        whole (its compiled code is ~10 MB), so only the warm-start twin may be to make."""
+        if not warm or self._warm_solver is not None:
+            return 0.0
+        t0 = time.perf_counter()
+        self._warm_solver = warm_start_solver(self.solver, self.settings.ipopt_options())
+        return time.perf_counter() - t0
 
     # -- disk cache (trace_ocp.ocp.cache) ---------------------------------------------------------
 
@@ -370,12 +377,16 @@ class ShootingSolver:
 
     def solve(self, params: np.ndarray, w0: np.ndarray, t2_bounds: tuple[float, float],
               attribute_bounds: tuple[float, float], separation_target_m: float,
-              speed_target_mps: float) -> RawSolve:
+              speed_target_mps: float, warm: RawSolve | None = None) -> RawSolve:
+        """As :meth:`CollocationSolver.solve
+        <trace_ocp.ocp.collocation.CollocationSolver.solve>`, on this transcription."""
         lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
         lbg, ubg = constraint_bounds(self.n_eq, self.n_speed, self.n_sep, separation_target_m,
                                      speed_target_mps)
-        return run_ipopt(self.solver, x0=np.clip(w0, lbx, ubx), p=params, lbx=lbx, ubx=ubx,
-                         lbg=lbg, ubg=ubg)
+        self.prepare_solve(warm is not None)
+        solver = self.solver if warm is None else self._warm_solver
+        return run_ipopt(solver, x0=np.clip(w0, lbx, ubx), p=params, lbx=lbx, ubx=ubx,
+                         lbg=lbg, ubg=ubg, **warm_start_args(warm))
 
     def solve_separation(self, params: np.ndarray, w0: np.ndarray,
                          t2_bounds: tuple[float, float], attribute_bounds: tuple[float, float],
