@@ -495,3 +495,94 @@ def test_figures_and_summary(reference_db, tmp_path):
 def test_angle_bins():
     np.testing.assert_array_equal(angle_bin(np.array([0.0, 44.9, 45.0, 90.0, 134.9, 135.0,
                                                       180.0])), [0, 0, 1, 2, 2, 3, 3])
+
+
+# ----------------------------------------------------------------------------------------------
+# AC as a third strategy (schema 2, data-set format 2)
+# ----------------------------------------------------------------------------------------------
+
+N_AC = 4
+
+
+@pytest.fixture(scope="module")
+def planar_and_ac_dbs(tmp_path_factory) -> tuple[Path, Path]:
+    """The same small DoE labelled with SC/DC and with SC/DC/AC (boundary method, 1 worker)."""
+    root = tmp_path_factory.mktemp("ac")
+    planar, ac = root / "planar.sqlite", root / "ac.sqlite"
+    for db, strategies in ((planar, ["SC", "DC"]), (ac, ["SC", "DC", "AC"])):
+        result = runner.run_campaign(N_AC, SEED, db, solver="boundary", workers=1,
+                                     progress=False, strategies=strategies)
+        assert result["done"] == N_AC and result["failed_pending"] == 0
+    return planar, ac
+
+
+def test_ac_campaign_labels_the_best_of_three(planar_and_ac_dbs, tmp_path):
+    from trace_ocp.dataset import LABEL_CODES, strategies_of
+    from trace_ocp.flight import fly_plan
+    from trace_ocp.maneuvers import attribute_bounds, plan
+    from trace_ocp.scenario import LEVEL_ALTITUDE_M
+
+    planar, ac = planar_and_ac_dbs
+    out = tmp_path / "ac.npz"
+    assert cli.main(["dataset", "--db", str(ac), "--out", str(out)]) == 0
+    cols, prov = load_dataset(out)
+    assert strategies_of(prov) == ("SC", "DC", "AC") and prov["format_version"] == 2
+    man = {(m["encounter_id"], m["strategy"]): m for m in rows(ac, "maneuvers")}
+    flat = {(m["encounter_id"], m["strategy"]): m for m in rows(planar, "maneuvers")}
+    enc = sample_encounters(N_AC, SEED)
+    for i in range(N_AC):
+        outcomes = {s: Outcome(man[(i, s)]["energy_J"], man[(i, s)]["min_separation_m"],
+                               man[(i, s)]["max_speed_mps"]) for s in ("SC", "DC", "AC")}
+        assert cols["label"][i] == label(outcomes) == rows(ac, "encounters")[i]["chosen"]
+        assert cols["label_code"][i] == LABEL_CODES[cols["label"][i]]
+        assert cols["ac_psi_deg"][i] == man[(i, "AC")]["psi_deg"]
+        assert man[(i, "AC")]["delta_v_mps"] is None and man[(i, "AC")]["phi_deg"] is None
+        # Lifting the encounter to 10 m changes nothing for SC and DC (no ground effect).
+        for s in ("SC", "DC"):
+            for key in ("t2_s", "energy_J", "min_separation_m"):
+                assert man[(i, s)][key] == pytest.approx(flat[(i, s)][key], rel=1e-9), (s, key)
+        # The stored AC row is what its (t2, ψ) flies: A climbs, B descends, at 10 m.
+        p = np.stack([enc.p_a[i], enc.p_b[i]])
+        v = np.stack([enc.v_a[i], enc.v_b[i]])
+        p3 = np.column_stack([p, np.full(2, LEVEL_ALTITUDE_M)])
+        v3 = np.column_stack([v, np.zeros(2)])
+        psi = math.radians(man[(i, "AC")]["psi_deg"])
+        assert 0.0 <= psi <= attribute_bounds("AC", v3)[1]
+        flight = fly_plan(plan("AC", p3, v3, rows(ac, "encounters")[i]["t_col_s"],
+                               man[(i, "AC")]["t2_s"], psi), record=False)
+        assert flight.energy_J[0].sum() == pytest.approx(man[(i, "AC")]["energy_J"], rel=1e-12)
+        assert flight.min_separation_m[0] == pytest.approx(man[(i, "AC")]["min_separation_m"],
+                                                          abs=1e-9)
+
+
+def test_schema_1_database_is_read_and_migrated_on_resume(planar_and_ac_dbs, tmp_path):
+    planar, _ = planar_and_ac_dbs
+    old = copy_db(planar, tmp_path / "old.sqlite")
+    con = sqlite3.connect(old)
+    con.execute("ALTER TABLE maneuvers DROP COLUMN psi_deg")  # what schema 1 wrote
+    con.execute("UPDATE campaign SET value = '1' WHERE key = 'schema_version'")
+    con.execute("PRAGMA user_version = 1")
+    con.commit()
+    con.close()
+    new_out, old_out = tmp_path / "new.npz", tmp_path / "old.npz"
+    assert cli.main(["dataset", "--db", str(planar), "--out", str(new_out)]) == 0
+    assert cli.main(["dataset", "--db", str(old), "--out", str(old_out)]) == 0  # read as is
+    assert load_dataset(old_out)[1]["data_sha256"] == load_dataset(new_out)[1]["data_sha256"]
+    con = sqlite3.connect(old)
+    assert con.execute("PRAGMA user_version").fetchone()[0] == 1  # a reader changes nothing
+    con.close()
+    result = runner.run_campaign(N_AC, SEED, old, solver="boundary", workers=1, progress=False)
+    assert result["solved"] == 0 and result["done"] == N_AC
+    con = sqlite3.connect(old)
+    assert con.execute("PRAGMA user_version").fetchone()[0] == store.SCHEMA_VERSION
+    assert "psi_deg" in [r[1] for r in con.execute("PRAGMA table_info(maneuvers)")]
+    con.close()
+    assert_same_campaign(old, planar)
+
+
+def test_bad_strategies_are_refused_by_name(tmp_path):
+    for bad in (["SC", "XX"], [], ["DC", "DC"], "SC"):
+        with pytest.raises(ValueError, match="--strategies"):
+            runner.run_campaign(N_AC, SEED, tmp_path / "x.sqlite", progress=False,
+                                strategies=bad)
+    assert not (tmp_path / "x.sqlite").exists()

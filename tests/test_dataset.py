@@ -125,3 +125,69 @@ def test_write_refuses_bad_suffix(committed, tmp_path: Path) -> None:
     arrays, prov = _small(committed)
     with pytest.raises(ValueError, match="--out"):
         write_dataset(arrays, prov, tmp_path / "d.parquet")
+
+
+# -- format 2: the strategies a campaign labelled (AC as a third) ---------------------------------
+
+def test_sc_dc_columns_are_format_1s() -> None:
+    """An SC/DC data set of format 2 has exactly the columns (and hash) of format 1, so the
+    committed format-1 file stays readable and its hash unchanged."""
+    assert dataset.dataset_columns(("SC", "DC")) == DATASET_COLUMNS
+    assert dataset.dataset_columns(("DC", "SC")) == DATASET_COLUMNS
+    three = dataset.dataset_columns(("SC", "DC", "AC"))
+    assert three[:len(FEATURE_COLUMNS) + 4] == DATASET_COLUMNS[:len(FEATURE_COLUMNS) + 4]
+    for name in ("ac_t2_s", "ac_psi_deg", "ac_feasible", "ac_energy_increase_pct",
+                 "ac_min_separation_m"):
+        assert name in three and name not in DATASET_COLUMNS
+    assert dataset.LABEL_CODES == {"SC": 0, "DC": 1, "AC": 2}
+
+
+def _with_ac(committed: tuple[dict, dict], n: int = 12) -> tuple[dict, dict]:
+    """A three-strategy data set from the committed rows: AC's columns made up (a format test)."""
+    cols, prov = committed
+    rng = np.random.default_rng(3)
+    arrays = {c: cols[c][:n] for c in DATASET_COLUMNS}
+    arrays |= {"ac_t2_s": np.full(n, 0.1), "ac_psi_deg": rng.uniform(1, 10, n),
+               "ac_feasible": rng.uniform(size=n) < 0.9,
+               "ac_energy_increase_pct": rng.uniform(0.01, 0.05, n),
+               "ac_min_separation_m": rng.uniform(3.0, 3.1, n)}
+    arrays["label"] = np.where(arrays["ac_feasible"], "AC", arrays["label"])
+    arrays["label_code"] = np.array([dataset.LABEL_CODES[s] for s in arrays["label"]])
+    strategies = ["SC", "DC", "AC"]
+    prov = {**prov, "format_version": 2, "strategies": strategies, "n_rows": n,
+            "data_sha256": data_hash(arrays, strategies)}
+    return arrays, prov
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_three_strategy_round_trip_is_exact(committed, tmp_path: Path, suffix: str) -> None:
+    arrays, prov = _with_ac(committed)
+    out = tmp_path / f"ac{suffix}"
+    write_dataset(arrays, prov, out)
+    cols, prov2 = load_dataset(out)
+    assert dataset.strategies_of(prov2) == ("SC", "DC", "AC")
+    for c in dataset.dataset_columns(("SC", "DC", "AC")):
+        assert np.array_equal(cols[c], arrays[c]), c
+        assert cols[c].dtype.kind == arrays[c].dtype.kind, c
+    # Its hash covers the AC columns: one changed value is caught.
+    tampered = {**arrays, "ac_psi_deg": arrays["ac_psi_deg"] + np.eye(1, 12)[0]}
+    write_dataset(tampered, prov, tmp_path / f"t{suffix}")
+    with pytest.raises(ValueError, match="does not match its provenance"):
+        load_dataset(tmp_path / f"t{suffix}")
+
+
+def test_bad_strategies_in_provenance_are_refused(committed, tmp_path: Path) -> None:
+    arrays, prov = _with_ac(committed)
+    out = tmp_path / "ac.npz"
+    write_dataset(arrays, prov, out)
+    # Format 1 never held AC; a format-1 provenance that claims it is refused.
+    with np.load(out) as data:
+        members = {k: data[k] for k in data.files}
+    for bad in ({**prov, "format_version": 1}, {**prov, "strategies": ["SC", "XX"]},
+                {**prov, "strategies": "SC"}):
+        members["provenance"] = np.array([json.dumps(bad)])
+        np.savez(tmp_path / "bad.npz", **members)
+        text = _one_line_error(tmp_path / "bad.npz")
+        assert "strateg" in text or "format 1" in text
+    with pytest.raises(ValueError, match="strategies"):
+        dataset.dataset_columns(("SC", "SC"))

@@ -121,9 +121,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_campaign_parsers(sub: argparse._SubParsersAction) -> None:
     from trace_ocp.campaign.runner import DEFAULT_SOLVER, SOLVER_CHOICES
+    from trace_ocp.campaign.store import STRATEGIES, STRATEGY_CHOICES
 
-    campaign = sub.add_parser("campaign", help="label the DoE: optimize SC and DC for every "
-                                               "encounter on Dask, store in SQLite (resumable)")
+    campaign = sub.add_parser("campaign", help="label the DoE: optimize SC and DC (and AC) for "
+                                               "every encounter on Dask, store in SQLite "
+                                               "(resumable)")
     campaign.add_argument("--n", type=int, default=DEFAULT_CONFIG.doe_n_train
                           + DEFAULT_CONFIG.doe_n_test, help="number of DoE encounters "
                           "(default: Table 3's 4271)")
@@ -134,6 +136,10 @@ def _add_campaign_parsers(sub: argparse._SubParsersAction) -> None:
                           "tcp://host:8786 (default: a local cluster)")
     campaign.add_argument("--workers", type=int, help="local worker processes (default: the "
                           "core count); not with --scheduler")
+    campaign.add_argument("--strategies", nargs="+", default=list(STRATEGIES),
+                          type=str.upper, choices=list(STRATEGY_CHOICES),
+                          help="strategies to label (default SC DC; with AC the planar DoE "
+                          "encounters fly lifted to a level 3-D one, docs/altitude.md)")
     campaign.add_argument("--solver", default=DEFAULT_SOLVER, choices=SOLVER_CHOICES,
                           type=str.lower)
     campaign.add_argument("--allow-code-change", action="store_true",
@@ -249,7 +255,8 @@ def run_campaign(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
         raise ValueError("--workers: applies to the local cluster only, not with --scheduler")
     result = campaign(args.n, args.seed, args.db, solver=args.solver, scheduler=args.scheduler,
                       workers=args.workers, config=config,
-                      allow_code_change=args.allow_code_change, progress=not args.no_progress)
+                      allow_code_change=args.allow_code_change, progress=not args.no_progress,
+                      strategies=args.strategies)
     if result["failed_pending"]:
         raise ValueError(f"campaign: {result['failed_pending']} encounters failed (see the "
                          f"failures table of {args.db}); rerun to retry them")

@@ -6,15 +6,21 @@ neither reader needs SQLite.
 
 Format (version :data:`DATASET_FORMAT_VERSION`)
 -----------------------------------------------
-One row per encounter, columns in :data:`DATASET_COLUMNS` order, SI units in the names:
+One row per encounter, columns in :func:`dataset_columns` order for the campaign's strategies
+(the provenance's ``strategies``; :data:`DATASET_COLUMNS` for SC and DC), SI units in the names:
 
-* ``id`` (int), ``split`` ('train' / 'test'), ``label`` ('SC' / 'DC') and ``label_code``
-  (:data:`LABEL_CODES`);
+* ``id`` (int), ``split`` ('train' / 'test'), ``label`` ('SC', 'DC' or 'AC': the chosen
+  strategy among the labelled ones) and ``label_code`` (:data:`LABEL_CODES`);
 * the paper's 8 model inputs (:data:`FEATURE_COLUMNS`, §3.5.1–3.5.2): the states at t1 in
-  designation order (UAV-A first, :func:`trace_ocp.encounter.designate`);
-* per strategy s ∈ {sc, dc}: its optimal attributes (``sc_t2_s``, ``sc_delta_v_mps``,
-  ``dc_t2_s``, ``dc_phi_deg``), feasibility, energy increase in % (+inf for a flight that lost
-  control) and minimum separation, all from the reference simulator; the approach angle.
+  designation order (UAV-A first, :func:`trace_ocp.encounter.designate`), planar (an AC
+  campaign flies them lifted to a level 3-D encounter, :func:`trace_ocp.scenario.lifted`);
+* per strategy s ∈ {sc, dc, ac}: its optimal attributes (``sc_t2_s``, ``sc_delta_v_mps``,
+  ``dc_t2_s``, ``dc_phi_deg``, ``ac_t2_s``, ``ac_psi_deg``), feasibility, energy increase in %
+  (+inf for a flight that lost control) and minimum separation, all from the reference
+  simulator; the approach angle.
+
+Version 1 (SC and DC only, no ``strategies`` in the provenance) is read as version 2 with
+strategies SC and DC: its columns are exactly :data:`DATASET_COLUMNS`.
 
 ``.npz``: one array per column, ``features`` (n, 8) in :data:`FEATURE_COLUMNS` order, and
 ``provenance`` (a 1-element str array holding JSON). ``.csv``: a header line and one line per
@@ -39,21 +45,52 @@ import numpy as np
 from trace_ocp.files import write_files
 
 DATASET_KIND = "trace-ocp dataset"
-DATASET_FORMAT_VERSION = 1
-LABEL_CODES = {"SC": 0, "DC": 1}
+DATASET_FORMAT_VERSION = 2
+READABLE_FORMATS = (1, 2)
+LABEL_CODES = {"SC": 0, "DC": 1, "AC": 2}
+# The strategies of a data set without a ``strategies`` provenance entry (format 1).
+DEFAULT_STRATEGIES = ("SC", "DC")
+# Each strategy's attribute column (degrees for the angles, as in the campaign store).
+ATTRIBUTE_COLUMN = {"SC": "delta_v_mps", "DC": "phi_deg", "AC": "psi_deg"}
 # The paper's 8 model inputs (§3.5.1–3.5.2): P_A, V_A, P_B, V_B.
 FEATURE_COLUMNS = ("p_a_x_m", "p_a_y_m", "v_a_x_mps", "v_a_y_mps", "p_b_x_m", "p_b_y_m",
                    "v_b_x_mps", "v_b_y_mps")
-# Export columns in file order (the CSV header; npz keys besides ``features``/``provenance``).
-DATASET_COLUMNS = (
-    "id", "split", "label", "label_code", *FEATURE_COLUMNS,
-    "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_deg",
-    "sc_feasible", "dc_feasible", "sc_energy_increase_pct", "dc_energy_increase_pct",
-    "sc_min_separation_m", "dc_min_separation_m", "approach_angle_deg",
-)
+
+
+def dataset_columns(strategies: Sequence[str] = DEFAULT_STRATEGIES) -> tuple[str, ...]:
+    """Export columns in file order (the CSV header; npz keys besides ``features`` and
+    ``provenance``) of a data set labelling ``strategies`` (in :data:`LABEL_CODES` order)."""
+    unknown = [s for s in strategies if s not in LABEL_CODES]
+    if unknown or not strategies or len(set(strategies)) != len(strategies):
+        raise ValueError(f"strategies: must be distinct names of {tuple(LABEL_CODES)}, "
+                         f"got {list(strategies)}")
+    tags = [s.lower() for s in sorted(strategies, key=LABEL_CODES.__getitem__)]
+    attrs = [ATTRIBUTE_COLUMN[t.upper()] for t in tags]
+    return ("id", "split", "label", "label_code", *FEATURE_COLUMNS,
+            *(c for t, a in zip(tags, attrs, strict=True) for c in (f"{t}_t2_s", f"{t}_{a}")),
+            *(f"{t}_feasible" for t in tags), *(f"{t}_energy_increase_pct" for t in tags),
+            *(f"{t}_min_separation_m" for t in tags), "approach_angle_deg")
+
+
+# The columns of an SC/DC data set (format 1's, unchanged).
+DATASET_COLUMNS = dataset_columns()
 INT_COLUMNS = frozenset({"id", "label_code"})
-BOOL_COLUMNS = frozenset({"sc_feasible", "dc_feasible"})
 STR_COLUMNS = frozenset({"split", "label"})
+BOOL_SUFFIX = "_feasible"
+BOOL_COLUMNS = frozenset(c for c in dataset_columns(tuple(LABEL_CODES))
+                         if c.endswith(BOOL_SUFFIX))
+
+
+def strategies_of(provenance: Mapping[str, Any]) -> tuple[str, ...]:
+    """The labelled strategies of a data set, from its provenance (format 1: SC and DC)."""
+    value = provenance.get("strategies", list(DEFAULT_STRATEGIES))
+    if not isinstance(value, list) or not all(isinstance(s, str) for s in value):
+        raise ValueError(f"provenance strategies: must be a list of names, got {value!r}")
+    return tuple(value)
+
+
+def _is_bool(name: str) -> bool:
+    return name.endswith(BOOL_SUFFIX)
 
 
 def column_array(name: str, values: Sequence[Any] | np.ndarray) -> np.ndarray:
@@ -62,7 +99,7 @@ def column_array(name: str, values: Sequence[Any] | np.ndarray) -> np.ndarray:
         return np.array(values, dtype=str)
     if name in INT_COLUMNS:
         return np.array(values, dtype=np.int64)
-    if name in BOOL_COLUMNS:
+    if _is_bool(name):
         return np.array(values, dtype=bool)
     return np.array(values, dtype=float)
 
@@ -70,23 +107,25 @@ def column_array(name: str, values: Sequence[Any] | np.ndarray) -> np.ndarray:
 def _column_bytes(name: str, values: np.ndarray) -> bytes:
     if name in STR_COLUMNS:
         return "\0".join(str(v) for v in values).encode()
-    if name in INT_COLUMNS or name in BOOL_COLUMNS:
+    if name in INT_COLUMNS or _is_bool(name):
         return np.asarray(values, dtype="<i8").tobytes()
     return np.asarray(values, dtype="<f8").tobytes()
 
 
-def data_hash(columns: Mapping[str, np.ndarray]) -> str:
-    """sha256 of the exported columns (in :data:`DATASET_COLUMNS` order), format-independent:
-    the npz and the csv export of one database have the same hash."""
+def data_hash(columns: Mapping[str, np.ndarray],
+              strategies: Sequence[str] = DEFAULT_STRATEGIES) -> str:
+    """sha256 of the exported columns (in :func:`dataset_columns` order), format-independent:
+    the npz and the csv export of one database have the same hash (and an SC/DC data set the
+    same as in format 1)."""
     digest = hashlib.sha256()
-    for name in DATASET_COLUMNS:
+    for name in dataset_columns(strategies):
         digest.update(name.encode() + b"\0" + _column_bytes(name, columns[name]) + b"\0")
     return digest.hexdigest()
 
 
 def format_csv_cell(name: str, value: object) -> str:
     """One csv cell of column ``name``; floats in shortest round-trip repr (exact reload)."""
-    if name in BOOL_COLUMNS:
+    if _is_bool(name):
         return "1" if value else "0"
     if name in STR_COLUMNS or name in INT_COLUMNS:
         return str(value)
@@ -100,7 +139,7 @@ def parse_csv_column(name: str, cells: Sequence[str]) -> np.ndarray:
         return np.array(cells, dtype=str)
     if name in INT_COLUMNS:
         return np.array([int(x) for x in cells], dtype=np.int64)
-    if name in BOOL_COLUMNS:
+    if _is_bool(name):
         if any(x not in ("0", "1") for x in cells):
             raise ValueError(f"column {name}: booleans must be 0 or 1")
         return np.array([x == "1" for x in cells], dtype=bool)
@@ -115,58 +154,70 @@ def write_dataset(arrays: Mapping[str, np.ndarray], provenance: Mapping[str, Any
     suffix = out.suffix.lower()
     if suffix not in (".npz", ".csv"):
         raise ValueError(f"--out: the suffix must be .npz or .csv, got {out.name!r}")
+    columns = dataset_columns(strategies_of(provenance))
     text = json.dumps(dict(provenance), sort_keys=True)
     # Whole files or none (trace_ocp.files): a full disk leaves no truncated .npz or empty .csv.
     if suffix == ".npz":
         features = np.stack([arrays[c] for c in FEATURE_COLUMNS], axis=1)
         write_files([(out, lambda fh: np.savez_compressed(
-            fh, **{c: arrays[c] for c in DATASET_COLUMNS}, features=features,
+            fh, **{c: arrays[c] for c in columns}, features=features,
             provenance=np.array([text])))], flag="--out")
     else:
-        lines = [",".join(DATASET_COLUMNS)]
+        lines = [",".join(columns)]
         for i in range(len(arrays["id"])):
-            lines.append(",".join(format_csv_cell(c, arrays[c][i]) for c in DATASET_COLUMNS))
+            lines.append(",".join(format_csv_cell(c, arrays[c][i]) for c in columns))
         body = ("\n".join(lines) + "\n").encode()
         write_files([(out, lambda fh: fh.write(body)),
                      (Path(f"{out}.json"), lambda fh: fh.write((text + "\n").encode()))],
                     flag="--out")
 
 
+def _provenance(text: str) -> dict[str, Any]:
+    provenance = json.loads(text)
+    if not isinstance(provenance, dict):
+        raise ValueError("provenance is not a JSON object")
+    return provenance
+
+
 def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     with np.load(path, allow_pickle=False) as data:
         if not hasattr(data, "files"):
             raise ValueError("not an npz archive")
-        missing = [c for c in ("provenance", *DATASET_COLUMNS) if c not in data.files]
+        if "provenance" not in data.files:
+            raise ValueError("missing arrays ['provenance']")
+        provenance = _provenance(str(data["provenance"][0]))
+        columns = dataset_columns(strategies_of(provenance))
+        missing = [c for c in columns if c not in data.files]
         if missing:
             raise ValueError(f"missing arrays {missing[:3]}")
-        provenance = json.loads(str(data["provenance"][0]))
-        arrays = {c: data[c] for c in DATASET_COLUMNS}
+        arrays = {c: data[c] for c in columns}
     return arrays, provenance
 
 
 def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    provenance = json.loads(Path(f"{path}.json").read_text())
+    provenance = _provenance(Path(f"{path}.json").read_text())
+    columns = dataset_columns(strategies_of(provenance))
     lines = path.read_text().splitlines()
-    if not lines or tuple(lines[0].split(",")) != DATASET_COLUMNS:
+    if not lines or tuple(lines[0].split(",")) != columns:
         raise ValueError("unexpected csv header")
     cells = [line.split(",") for line in lines[1:]]
     for k, row in enumerate(cells, start=2):
-        if len(row) != len(DATASET_COLUMNS):
-            raise ValueError(f"line {k} has {len(row)} cells, expected {len(DATASET_COLUMNS)}")
+        if len(row) != len(columns):
+            raise ValueError(f"line {k} has {len(row)} cells, expected {len(columns)}")
     arrays = {name: parse_csv_column(name, [row[j] for row in cells])
-              for j, name in enumerate(DATASET_COLUMNS)}
+              for j, name in enumerate(columns)}
     return arrays, provenance
 
 
-def _check_columns(arrays: Mapping[str, np.ndarray]) -> None:
+def _check_columns(arrays: Mapping[str, np.ndarray], columns: Sequence[str]) -> None:
     n = arrays["id"].shape[0] if arrays["id"].ndim == 1 else -1
-    for name in DATASET_COLUMNS:
+    for name in columns:
         a = arrays[name]
         if a.ndim != 1 or a.shape[0] != n:
             raise ValueError(f"column {name} has shape {a.shape}, expected ({n},)")
         kind = a.dtype.kind
         want = ("U" if name in STR_COLUMNS else "iu" if name in INT_COLUMNS
-                else "b" if name in BOOL_COLUMNS else "f")
+                else "b" if _is_bool(name) else "f")
         if kind not in want:
             raise ValueError(f"column {name} has dtype {a.dtype}")
 
@@ -185,9 +236,8 @@ def load_dataset(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[s
         raise ValueError(f"path: the suffix must be .npz or .csv, got {path.name!r}")
     try:
         arrays, provenance = _read_npz(path) if suffix == ".npz" else _read_csv(path)
-        if not isinstance(provenance, dict):
-            raise ValueError("provenance is not a JSON object")
-        _check_columns(arrays)
+        strategies = strategies_of(provenance)
+        _check_columns(arrays, dataset_columns(strategies))
     except (OSError, KeyError, IndexError, ValueError, EOFError, UnicodeDecodeError,
             zipfile.BadZipFile, zlib.error) as exc:
         # json.JSONDecodeError is a ValueError; a truncated npz raises BadZipFile or EOFError,
@@ -198,10 +248,12 @@ def load_dataset(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[s
     if provenance.get("kind") != DATASET_KIND:
         raise ValueError(f"path: {path} is not a trace-ocp data set (kind "
                          f"{provenance.get('kind')!r})")
-    if provenance.get("format_version") != DATASET_FORMAT_VERSION:
+    if provenance.get("format_version") not in READABLE_FORMATS:
         raise ValueError(f"path: {path} has data-set format {provenance.get('format_version')!r}"
-                         f", this code reads {DATASET_FORMAT_VERSION}")
-    if data_hash(arrays) != provenance.get("data_sha256"):
+                         f", this code reads {', '.join(map(str, READABLE_FORMATS))}")
+    if provenance.get("format_version") == 1 and strategies != DEFAULT_STRATEGIES:
+        raise ValueError(f"path: {path} is format 1 but names strategies {list(strategies)}")
+    if data_hash(arrays, strategies) != provenance.get("data_sha256"):
         raise ValueError(f"path: {path} does not match its provenance (data_sha256)")
     arrays = dict(arrays)
     arrays["features"] = np.stack([arrays[c] for c in FEATURE_COLUMNS], axis=1)

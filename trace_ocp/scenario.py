@@ -139,6 +139,24 @@ def load_scenario(path: str | Path, config: TraceConfig = DEFAULT_CONFIG) -> Sce
         raise ValueError(f"--scenario {path}: {exc}") from None
 
 
+# The altitude of a planar encounter lifted to 3-D (the paper's altitude-change case flies at
+# 10 m). The flight does not depend on it (no ground effect is modelled); it only keeps the
+# descending UAV of AC above the ground in plots.
+LEVEL_ALTITUDE_M = 10.0
+
+
+def lifted(scenario: Scenario, altitude_m: float = LEVEL_ALTITUDE_M) -> Scenario:
+    """A planar scenario as a level 3-D one: every UAV at ``altitude_m``, no vertical speed
+    (a 3-D scenario is returned unchanged). AC (eqs. 26–28) needs the third axis."""
+    if scenario.dim == 3:
+        return scenario
+    if not np.isfinite(altitude_m):
+        raise ValueError(f"altitude_m: must be finite, got {altitude_m!r}")
+    n = scenario.n_uavs
+    return Scenario(np.column_stack([scenario.positions_m, np.full(n, float(altitude_m))]),
+                    np.column_stack([scenario.velocities_mps, np.zeros(n)]), name=scenario.name)
+
+
 def _meeting(speed_a_mps: float, heading_a_deg: float, speed_b_mps: float,
              heading_b_deg: float, name: str, meet_s: float = 5.0,
              offset_m: tuple[float, float] = (0.0, 0.0)) -> Scenario:
@@ -152,7 +170,7 @@ def _meeting(speed_a_mps: float, heading_a_deg: float, speed_b_mps: float,
 
 
 def _passing(speed_a_mps: float, speed_b_mps: float, approach_angle_deg: float,
-             miss_m: float, name: str, t_col_s: float = 5.0, altitude_m: float = 10.0,
+             miss_m: float, name: str, t_col_s: float = 5.0, altitude_m: float = LEVEL_ALTITUDE_M,
              config: TraceConfig = DEFAULT_CONFIG) -> Scenario:
     """A 3-D pair at one altitude: A flies along +x, B at ``approach_angle_deg`` to A's
     heading (eq. 1), their straight paths pass ``miss_m`` apart (d_min, eq. 3) and close to

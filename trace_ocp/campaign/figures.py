@@ -5,7 +5,10 @@
 ``fig11_sc_energy.png``, ``fig12_dc_energy.png`` (energy increase vs approach angle),
 ``fig13_sc_separation.png``, ``fig14_dc_separation.png`` (minimum separation vs approach angle,
 with d_col and d_safe), ``fig15_attributes.png`` (histograms of the optimal attributes) and
-``summary.json`` (:func:`campaign_summary`), and prints the summary. Bad input: one line on
+``summary.json`` (:func:`campaign_summary`), and prints the summary. A campaign that also
+labelled AC adds ``ac_energy.png``, ``ac_separation.png``, AC's attributes to Fig. 15 and
+``ac_benefit.png`` (:func:`third_option`: feasibility and the cheapest feasible maneuver's
+energy increase per angle range, with SC/DC only and with AC as well). Bad input: one line on
 stderr, exit status 2.
 """
 
@@ -82,6 +85,37 @@ def campaign_summary(columns: dict[str, np.ndarray], store: CampaignStore) -> di
     }
 
 
+def _cheapest_feasible(columns: dict[str, np.ndarray], tags: Sequence[str]) -> np.ndarray:
+    """Per encounter, the smallest energy increase (%) among the feasible strategies ``tags``
+    (+inf where none is feasible)."""
+    inc = np.stack([np.where(columns[f"{t}_feasible"], columns[f"{t}_energy_increase_pct"],
+                             np.inf) for t in tags])
+    return inc.min(axis=0)
+
+
+def third_option(columns: dict[str, np.ndarray]) -> dict[str, Any]:
+    """What AC as a third strategy buys, overall and per approach-angle range: the share of
+    encounters with a feasible maneuver and the median energy increase of the cheapest
+    feasible one (over the encounters feasible both ways), with SC/DC only and with AC."""
+    two = _cheapest_feasible(columns, ("sc", "dc"))
+    three = _cheapest_feasible(columns, ("sc", "dc", "ac"))
+    bins = angle_bin(columns["approach_angle_deg"])
+
+    def figures(mask: np.ndarray) -> dict[str, Any]:
+        if not mask.any():
+            return {"n": 0}
+        both = mask & np.isfinite(two)
+        return {"n": int(mask.sum()),
+                "feasible_two_pct": 100.0 * float(np.mean(np.isfinite(two[mask]))),
+                "feasible_three_pct": 100.0 * float(np.mean(np.isfinite(three[mask]))),
+                "median_increase_two_pct": _median(two[both]),
+                "median_increase_three_pct": _median(three[both]),
+                "ac_chosen_pct": 100.0 * float(np.mean(columns["label"][mask] == "AC"))}
+
+    return {"all": figures(np.ones(two.size, dtype=bool)),
+            "by_angle": {name: figures(bins == k) for k, name in enumerate(_ranges())}}
+
+
 def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = False,
                  config: TraceConfig = DEFAULT_CONFIG) -> dict[str, Any]:
     """Write Figs. 10–15 and ``summary.json`` into ``out_dir``; returns the summary with the
@@ -97,6 +131,17 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
         summary = campaign_summary(cols, store)
     summary["complete"] = provenance["complete"]
     summary["solver"] = provenance["campaign"]["solver"]
+    has_ac = "ac_feasible" in cols
+    tags = (("sc", "Speed change (SC)"), ("dc", "Direction change (DC)"))
+    if has_ac:
+        tags += (("ac", "Altitude change (AC)"),)
+        summary |= {"ac_feasible_pct": 100.0 * float(np.mean(cols["ac_feasible"])),
+                    "feasible_with_ac_pct": 100.0 * float(np.mean(
+                        cols["sc_feasible"] | cols["dc_feasible"] | cols["ac_feasible"])),
+                    "ac_median_energy_increase_pct": _median(cols["ac_energy_increase_pct"]),
+                    "ac_lost_control": int(np.sum(~np.isfinite(
+                        cols["ac_energy_increase_pct"]))),
+                    "third_option": third_option(cols)}
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -134,8 +179,7 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
                  "by approach angle")
     save(fig, "fig10_feasibility.png")
 
-    for number, tag, name in ((11, "sc", "Speed change (SC)"), (12, "dc", "Direction change "
-                                                                         "(DC)")):
+    for number, (tag, name) in zip((11, 12, None), tags, strict=False):
         inc = cols[f"{tag}_energy_increase_pct"]
         ok = np.isfinite(inc)
         feas = cols[f"{tag}_feasible"]
@@ -148,13 +192,12 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
         ax.set_ylabel("energy increase (%)")
         ax.set_xlim(0, 180)
         lost = int(np.sum(~ok))
-        ax.set_title(f"Fig. {number} — {name}: energy increase"
-                     + (f" ({lost} lost control, not shown)" if lost else ""))
+        ax.set_title(("" if number is None else f"Fig. {number} — ") + f"{name}: energy "
+                     "increase" + (f" ({lost} lost control, not shown)" if lost else ""))
         ax.legend(loc="best", fontsize=8)
-        save(fig, f"fig{number}_{tag}_energy.png")
+        save(fig, f"fig{number}_{tag}_energy.png" if number else f"{tag}_energy.png")
 
-    for number, tag, name in ((13, "sc", "Speed change (SC)"), (14, "dc", "Direction change "
-                                                                         "(DC)")):
+    for number, (tag, name) in zip((13, 14, None), tags, strict=False):
         fig, ax = plt.subplots(figsize=(6.5, 4))
         ax.scatter(angle, cols[f"{tag}_min_separation_m"], s=6)
         ax.axhline(config.d_col_m, color="red", lw=2.5, label=f"d_col = {config.d_col_m:g} m")
@@ -163,15 +206,19 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
         ax.set_xlabel("approach angle (deg)")
         ax.set_ylabel("minimum separation (m)")
         ax.set_xlim(0, 180)
-        ax.set_title(f"Fig. {number} — {name}: minimum separation")
+        ax.set_title(("" if number is None else f"Fig. {number} — ") + f"{name}: minimum "
+                     "separation")
         ax.legend(loc="best", fontsize=8)
-        save(fig, f"fig{number}_{tag}_separation.png")
+        save(fig, f"fig{number}_{tag}_separation.png" if number else f"{tag}_separation.png")
 
-    fig, axes = plt.subplots(2, 2, figsize=(9, 6.5))
     panels = (("sc_t2_s", "SC: t2 (s)", (0.0, config.t2_max_s)),
               ("sc_delta_v_mps", "SC: δV (m/s)", None),
               ("dc_t2_s", "DC: t2 (s)", (0.0, config.t2_max_s)),
               ("dc_phi_deg", "DC: φ (deg)", (0.0, config.phi_max_deg)))
+    if has_ac:
+        panels += (("ac_t2_s", "AC: t2 (s)", (0.0, config.t2_max_s)),
+                   ("ac_psi_deg", "AC: ψ (deg)", (0.0, config.psi_max_deg)))
+    fig, axes = plt.subplots(len(panels) // 2, 2, figsize=(9, 3.25 * len(panels) // 2))
     for ax, (key, title, rng) in zip(axes.ravel(), panels, strict=True):
         x = cols[key]
         ax.hist(x[np.isfinite(x)], bins=30, range=rng)
@@ -180,6 +227,32 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
     fig.suptitle("Fig. 15 — optimal action attributes")
     fig.tight_layout()
     save(fig, "fig15_attributes.png")
+
+    if has_ac:
+        third = summary["third_option"]["by_angle"]
+        names = list(third)
+        x = np.arange(len(names))
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for ax, (key, ylabel) in zip(axes, (("feasible", "encounters with a feasible "
+                                                          "maneuver (%)"),
+                                            ("median_increase", "median energy increase of "
+                                                                "the cheapest (%)")),
+                                     strict=True):
+            two = [third[n][f"{key}_two_pct"] or np.nan for n in names]
+            three = [third[n][f"{key}_three_pct"] or np.nan for n in names]
+            ax.bar(x - 0.2, two, 0.4, label="SC / DC")
+            ax.bar(x + 0.2, three, 0.4, label="SC / DC / AC")
+            for xi, (a, b) in enumerate(zip(two, three, strict=True)):
+                ax.annotate(f"{a:.3g}\n{b:.3g}", (xi, max(a, b)), ha="center", va="bottom",
+                            fontsize=8)
+            ax.set_xticks(x, names)
+            ax.set_xlabel("approach angle")
+            ax.set_ylabel(ylabel)
+            ax.legend(loc="lower right", fontsize=8)
+        axes[0].set_ylim(min(95.0, *(third[n]["feasible_two_pct"] for n in names)) - 1, 101)
+        fig.suptitle("What AC buys as a third strategy (optimized maneuvers of the campaign)")
+        fig.tight_layout()
+        save(fig, "ac_benefit.png")
 
     summary_path = out / "summary.json"
     summary["files"] = [*written, str(summary_path)]

@@ -37,7 +37,7 @@ import time
 import traceback
 import uuid
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +48,7 @@ from trace_ocp.campaign.store import (
     SCHEMA_VERSION,
     SPLIT_RULE,
     STRATEGIES,
+    STRATEGY_CHOICES,
     CampaignError,
     CampaignStore,
     code_version,
@@ -80,14 +81,15 @@ DASK_LOGGERS = ("distributed", "distributed.scheduler", "distributed.client",
                 "distributed.core", "distributed.nanny")
 
 
-def campaign_params(n: int, seed: int, solver: str, config: TraceConfig) -> dict[str, Any]:
+def campaign_params(n: int, seed: int, solver: str, config: TraceConfig,
+                    strategies: tuple[str, ...] = STRATEGIES) -> dict[str, Any]:
     """The ``campaign`` table of a new database (identity keys and provenance)."""
     import distributed
     import scipy
 
     return {
         "kind": KIND, "schema_version": SCHEMA_VERSION, "n": n, "seed": seed, "solver": solver,
-        "strategies": list(STRATEGIES), "config_hash": config_hash(config),
+        "strategies": list(strategies), "config_hash": config_hash(config),
         "config": config_dict(config), "code_version": code_version(),
         "code_versions": [code_version()], "split": SPLIT_RULE,
         "n_test": int(np.sum(split_labels(n, seed, config) == "test")),
@@ -95,6 +97,18 @@ def campaign_params(n: int, seed: int, solver: str, config: TraceConfig) -> dict
                      "distributed": distributed.__version__},
         "created_utc": utc_now(),
     }
+
+
+def check_strategies(strategies: object) -> tuple[str, ...]:
+    """The campaign's strategies in label order (SC, DC, AC), validated."""
+    if isinstance(strategies, str) or not isinstance(strategies, (list, tuple)):
+        raise ValueError(f"--strategies: must be a list of {STRATEGY_CHOICES}, got {strategies!r}")
+    names = [str(s).upper() for s in strategies]
+    bad = [s for s in names if s not in STRATEGY_CHOICES]
+    if bad or not names or len(set(names)) != len(names):
+        raise ValueError(f"--strategies: must be distinct names of {STRATEGY_CHOICES}, "
+                         f"got {list(strategies)}")
+    return tuple(s for s in STRATEGY_CHOICES if s in names)
 
 
 def _check_args(n: object, seed: object, solver: object, workers: object) -> None:
@@ -132,15 +146,17 @@ def check_identity(meta: dict[str, Any], wanted: dict[str, Any], path: Path,
 
 
 def solve_one(task: dict[str, Any]) -> dict[str, Any]:
-    """One encounter's work on a worker: SC and DC optimized with the task's solver, flown in
-    the reference simulator and labelled (:func:`trace_ocp.solve.solve_encounter`).
+    """One encounter's work on a worker: its strategies (SC and DC by default) optimized with
+    the task's solver, flown in the reference simulator and labelled
+    (:func:`trace_ocp.solve.solve_encounter`). With AC among them the planar DoE encounter is
+    flown lifted to a level 3-D one (:func:`trace_ocp.scenario.lifted`), every strategy alike.
 
     ``task``: ``id``, ``p`` and ``v`` ((2, 2) nested lists, A first), ``pso_seed``, ``solver``,
-    ``config``. Returns the JSON-ready result plus ``id``, ``code_version``, ``wall_s`` and
-    ``worker``; an exception becomes ``{"id", "error", ...}`` so that one bad encounter is
-    recorded instead of ending the campaign.
+    ``config`` and optionally ``strategies``. Returns the JSON-ready result plus ``id``,
+    ``code_version``, ``wall_s`` and ``worker``; an exception becomes ``{"id", "error", ...}``
+    so that one bad encounter is recorded instead of ending the campaign.
     """
-    from trace_ocp.scenario import Scenario
+    from trace_ocp.scenario import Scenario, lifted
     from trace_ocp.solve import solve_encounter
 
     start = time.perf_counter()
@@ -149,7 +165,10 @@ def solve_one(task: dict[str, Any]) -> dict[str, Any]:
     try:
         scenario = Scenario(np.asarray(task["p"], dtype=float),
                             np.asarray(task["v"], dtype=float), name=f"encounter-{task['id']}")
-        result = solve_encounter(scenario, STRATEGIES, (task["solver"],), task["config"],
+        strategies = tuple(task.get("strategies", STRATEGIES))
+        if "AC" in strategies:
+            scenario = lifted(scenario)
+        result = solve_encounter(scenario, strategies, (task["solver"],), task["config"],
                                  seed=int(task["pso_seed"]), with_trajectories=False)
         if result["roles"] != ["A", "B"]:
             raise RuntimeError(f"designation of encounter {task['id']} disagrees with the DoE "
@@ -165,9 +184,10 @@ def solve_one(task: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _task(row: Any, solver: str, config: TraceConfig) -> dict[str, Any]:
+def _task(row: Any, solver: str, config: TraceConfig,
+          strategies: tuple[str, ...] = STRATEGIES) -> dict[str, Any]:
     return {"id": int(row["id"]), "pso_seed": int(row["pso_seed"]), "solver": solver,
-            "config": config,
+            "config": config, "strategies": list(strategies),
             "p": [[row["p_a_x_m"], row["p_a_y_m"]], [row["p_b_x_m"], row["p_b_y_m"]]],
             "v": [[row["v_a_x_mps"], row["v_a_y_mps"]], [row["v_b_x_mps"], row["v_b_y_mps"]]]}
 
@@ -222,18 +242,21 @@ def run_campaign(n: int, seed: int, db: str | os.PathLike, *, solver: str = DEFA
                  scheduler: str | None = None, workers: int | None = None,
                  config: TraceConfig = DEFAULT_CONFIG, allow_code_change: bool = False,
                  progress: bool = True, max_in_flight: int | None = None,
-                 on_result: Callable[[dict], None] | None = None) -> dict[str, Any]:
+                 on_result: Callable[[dict], None] | None = None,
+                 strategies: Sequence[str] = STRATEGIES) -> dict[str, Any]:
     """Run (or resume) the campaign (module docstring); returns the run's summary.
 
     ``scheduler``: address of an existing Dask scheduler; otherwise a LocalCluster with
-    ``workers`` processes (default: the core count), one thread each. Raises ``ValueError``
+    ``workers`` processes (default: the core count), one thread each. ``strategies``: the
+    ones labelled (SC and DC; with AC the encounters fly lifted to 3-D). Raises ``ValueError``
     (:class:`CampaignError`) for bad arguments and for a database that is not this campaign.
     """
     _check_args(n, seed, solver, workers)
+    strategies = check_strategies(strategies)
     if not isinstance(config, TraceConfig):
         raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
     path = Path(db)
-    wanted = campaign_params(int(n), int(seed), solver, config)
+    wanted = campaign_params(int(n), int(seed), solver, config, strategies)
 
     def make_design() -> tuple[np.ndarray, np.ndarray, list[int]]:
         from trace_ocp.doe import sample_encounters
@@ -284,6 +307,7 @@ def _drive(store: CampaignStore, solver: str, config: TraceConfig, scheduler: st
     from tqdm import tqdm
 
     counts = store.counts()
+    strategies = tuple(store.meta().get("strategies", STRATEGIES))
     pending_rows = store.design_rows(store.pending_ids())
     summary: dict[str, Any] = {"db": str(store.path), "n": counts["total"],
                                "already_done": counts["done"], "solved": 0, "failed": 0}
@@ -309,7 +333,7 @@ def _drive(store: CampaignStore, solver: str, config: TraceConfig, scheduler: st
 
         def submit_next() -> None:
             row = queue.popleft()
-            fut = client.submit(solve_one, _task(row, solver, config), pure=False,
+            fut = client.submit(solve_one, _task(row, solver, config, strategies), pure=False,
                                 key=f"trace-encounter-{row['id']}-{token}")
             ids[fut] = int(row["id"])
             results.add(fut)

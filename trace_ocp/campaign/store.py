@@ -3,10 +3,11 @@
 Identity
 --------
 A campaign database is an SQLite file with ``PRAGMA application_id`` = :data:`APPLICATION_ID`
-("TRCE") and ``PRAGMA user_version`` = :data:`SCHEMA_VERSION`. Anything else at the path (a text
-file, another application's SQLite database, a newer schema) is refused; an absent file, an
-empty file or an SQLite file without any table (what a crash before the first commit leaves) is
-created afresh.
+("TRCE") and ``PRAGMA user_version`` one of :data:`READABLE_SCHEMAS`. Anything else at the path
+(a text file, another application's SQLite database, a newer schema) is refused; an absent
+file, an empty file or an SQLite file without any table (what a crash before the first commit
+leaves) is created afresh. Schema 2 added ``maneuvers.psi_deg`` (AC); a schema-1 file is read
+as it is and migrated in place when a driver resumes it (:func:`_migrate`).
 
 Schema (all quantities SI, names carry the unit)
 ------------------------------------------------
@@ -23,10 +24,10 @@ Schema (all quantities SI, names carry the unit)
     filled in the same transaction as the encounter's maneuver rows, so ``done = 1`` means the
     encounter is complete and ``done = 0`` means nothing of it was stored.
 ``maneuvers``
-    One row per encounter, strategy and solver: optimal attributes (``t2_s``, ``delta_v_mps``
-    or ``phi_deg``), reference-simulator energy (total and per UAV), energy increase, minimum
-    separation, peak speed, feasibility, solver status/iterations/wall time, code version;
-    solver fields the schema does not know are kept in ``extra_json``.
+    One row per encounter, strategy and solver: optimal attributes (``t2_s``, ``delta_v_mps``,
+    ``phi_deg`` or ``psi_deg``), reference-simulator energy (total and per UAV), energy
+    increase, minimum separation, peak speed, feasibility, solver status/iterations/wall time,
+    code version; solver fields the schema does not know are kept in ``extra_json``.
 ``failures``
     Encounters whose task raised (or whose worker died too often): error text; they stay
     ``done = 0`` and are retried by the next run.
@@ -72,7 +73,7 @@ from typing import Any
 import numpy as np
 
 from trace_ocp.config import TraceConfig
-from trace_ocp.dataset import (
+from trace_ocp.dataset import (  # noqa: F401 (DATASET_COLUMNS: re-exported for readers)
     DATASET_COLUMNS,
     DATASET_FORMAT_VERSION,
     DATASET_KIND,
@@ -82,6 +83,7 @@ from trace_ocp.dataset import (
     data_hash,
     write_dataset,
 )
+from trace_ocp.dataset import dataset_columns as dataset_export_columns
 from trace_ocp.dataset import load_dataset as load_dataset  # re-export for existing readers
 
 APPLICATION_ID = 0x54524345  # "TRCE"
@@ -89,9 +91,17 @@ APPLICATION_ID = 0x54524345  # "TRCE"
 CHECKPOINT_INTERVAL_S = 5.0
 # Seconds a connection waits for a lock held by another (a reader, a checkpoint).
 BUSY_TIMEOUT_S = 30.0
-SCHEMA_VERSION = 1
+# Schema 2 added ``maneuvers.psi_deg`` (AC's climb angle). A schema-1 database is read as it
+# is, and migrated in place (the column added, nothing else changed) when a driver resumes it.
+SCHEMA_VERSION = 2
+READABLE_SCHEMAS = (1, 2)
 KIND = "trace-ocp campaign"
+# The strategies a campaign labels by default, and the ones it can: AC (eqs. 26–28) flies the
+# planar DoE encounter lifted to a level 3-D one (trace_ocp.scenario.lifted).
 STRATEGIES = ("SC", "DC")
+STRATEGY_CHOICES = ("SC", "DC", "AC")
+# Each strategy's attribute column in ``maneuvers`` (and in the data set, trace_ocp.dataset).
+ATTRIBUTE_COLUMNS = {"SC": "delta_v_mps", "DC": "phi_deg", "AC": "psi_deg"}
 # Columns that differ between two otherwise identical runs; excluded from content comparisons
 # and from :func:`content_hash`.
 VOLATILE_COLUMNS = frozenset({"wall_s", "worker", "finished_utc"})
@@ -115,7 +125,7 @@ MANEUVER_COLUMNS = (
     "t2_s", "delta_v_mps", "phi_deg", "energy_J", "energy_a_J", "energy_b_J",
     "energy_increase_pct", "min_separation_m", "max_speed_mps", "feasible", "collision_free",
     "lost_control", "status", "solver_success", "iterations", "evaluations", "model_energy_J",
-    "wall_s", "code_version", "extra_json",
+    "wall_s", "code_version", "extra_json", "psi_deg",
 )
 
 _SCHEMA = f"""
@@ -139,6 +149,7 @@ CREATE TABLE maneuvers (
     feasible INTEGER NOT NULL, collision_free INTEGER NOT NULL, lost_control INTEGER NOT NULL,
     status TEXT NOT NULL, solver_success INTEGER, iterations INTEGER, evaluations INTEGER,
     model_energy_J REAL, wall_s REAL, code_version TEXT NOT NULL, extra_json TEXT,
+    psi_deg REAL,
     PRIMARY KEY (encounter_id, strategy, solver)
 );
 CREATE TABLE failures (
@@ -369,10 +380,29 @@ def _probe(path: Path) -> str:
     if app != APPLICATION_ID:
         raise CampaignError(f"--db: {path} is an SQLite database but not a trace-ocp campaign "
                             f"(application_id {app:#x})")
-    if version != SCHEMA_VERSION:
+    if version not in READABLE_SCHEMAS:
         raise CampaignError(f"--db: {path} has campaign schema {version}, this code reads "
-                            f"schema {SCHEMA_VERSION}")
+                            f"schemas {', '.join(map(str, READABLE_SCHEMAS))}")
     return "campaign"
+
+
+def _migrate(con: sqlite3.Connection) -> None:
+    """Bring a writer's database to :data:`SCHEMA_VERSION` in one transaction: schema 1 gets
+    ``maneuvers.psi_deg`` (NULL in its SC/DC rows) and ``schema_version`` 2."""
+    version = con.execute("PRAGMA user_version").fetchone()[0]
+    if version == SCHEMA_VERSION:
+        return
+    con.execute("BEGIN IMMEDIATE")
+    try:
+        con.execute("ALTER TABLE maneuvers ADD COLUMN psi_deg REAL")
+        con.execute("INSERT OR REPLACE INTO campaign (key, value) VALUES (?, ?)",
+                    ("schema_version", json.dumps(SCHEMA_VERSION)))
+        con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        con.execute("COMMIT")
+    except BaseException:
+        if con.in_transaction:
+            con.execute("ROLLBACK")
+        raise
 
 
 class CampaignStore:
@@ -406,6 +436,7 @@ class CampaignStore:
             if writer:
                 con.execute("PRAGMA journal_mode=WAL")
                 con.execute("PRAGMA synchronous=NORMAL")
+                _migrate(con)
             store = cls(path, con, lock_fd)
             if store.meta().get("kind") != KIND:
                 raise CampaignError(f"--db: {path} has no campaign parameters")
@@ -636,6 +667,7 @@ def _maneuver_values(m: Mapping[str, Any], result: Mapping[str, Any]) -> tuple:
         "t2_s": float(m["t2_s"]),
         "delta_v_mps": _finite_or_null(m.get("delta_v_mps")),
         "phi_deg": _finite_or_null(m.get("phi_deg")),
+        "psi_deg": _finite_or_null(m.get("psi_deg")),
         "energy_J": _finite_or_null(m["energy_J"]),
         "energy_a_J": _finite_or_null(by_role.get("A", {}).get("energy_J")),
         "energy_b_J": _finite_or_null(by_role.get("B", {}).get("energy_J")),
@@ -693,15 +725,17 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
     if counts["done"] == 0:
         raise CampaignError(f"--db: {store.path} has no finished encounter")
     solver = meta["solver"]
+    strategies = tuple(meta.get("strategies", STRATEGIES))
+    columns = dataset_export_columns(strategies)
     enc = store.con.execute("SELECT * FROM encounters WHERE done = 1 ORDER BY id").fetchall()
     man = {(r["encounter_id"], r["strategy"]): r for r in store.con.execute(
         "SELECT * FROM maneuvers WHERE solver = ?", (solver,))}
-    cols: dict[str, list] = {name: [] for name in DATASET_COLUMNS}
+    cols: dict[str, list] = {name: [] for name in columns}
     for e in enc:
-        sc, dc = man.get((e["id"], "SC")), man.get((e["id"], "DC"))
-        if sc is None or dc is None:
+        rows = {s: man.get((e["id"], s)) for s in strategies}
+        if any(row is None for row in rows.values()):
             raise CampaignError(f"--db: encounter {e['id']} is marked done but lacks its "
-                                f"{solver} SC/DC rows")
+                                f"{solver} {'/'.join(strategies)} rows")
         cols["id"].append(e["id"])
         cols["split"].append(e["split"])
         cols["label"].append(e["chosen"])
@@ -709,7 +743,8 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
         for c in FEATURE_COLUMNS:
             cols[c].append(e[c])
         cols["approach_angle_deg"].append(e["approach_angle_deg"])
-        for tag, row, attr in (("sc", sc, "delta_v_mps"), ("dc", dc, "phi_deg")):
+        for strategy, row in rows.items():
+            tag, attr = strategy.lower(), ATTRIBUTE_COLUMNS[strategy]
             cols[f"{tag}_t2_s"].append(row["t2_s"])
             cols[f"{tag}_{attr}"].append(row[attr])
             cols[f"{tag}_feasible"].append(bool(row["feasible"]))
@@ -730,9 +765,10 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
         "db_content_sha256": store.content_hash(),
         "complete": counts["done"] == counts["total"],
         "n_rows": len(enc), "n_total": counts["total"],
-        "columns": list(DATASET_COLUMNS), "feature_columns": list(FEATURE_COLUMNS),
-        "label_codes": LABEL_CODES,
-        "data_sha256": data_hash(arrays),
+        "strategies": list(strategies),
+        "columns": list(columns), "feature_columns": list(FEATURE_COLUMNS),
+        "label_codes": {k: v for k, v in LABEL_CODES.items() if k in strategies},
+        "data_sha256": data_hash(arrays, strategies),
         "exported_utc": utc_now(),
     }
     return arrays, provenance

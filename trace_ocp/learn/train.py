@@ -31,7 +31,7 @@ from sklearn.exceptions import ConvergenceWarning
 from tqdm import tqdm
 
 from trace_ocp.config import DEFAULT_CONFIG
-from trace_ocp.dataset import load_dataset
+from trace_ocp.dataset import DEFAULT_STRATEGIES, load_dataset, strategies_of
 from trace_ocp.learn.features import (
     FEATURE_NAMES,
     FEATURE_SETS,
@@ -112,6 +112,11 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
                   ) -> tuple[DecisionModels, dict[str, Any]]:
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
+    strategies = strategies_of(provenance)
+    if set(strategies) != set(DEFAULT_STRATEGIES):
+        raise ValueError(f"--data: the data set labels {'/'.join(strategies)}, but the learned "
+                         "decision chooses between SC and DC (a three-strategy decision with "
+                         "AC is not built yet, issue #12); train on an SC/DC data set")
     if not isinstance(folds, int) or folds < 2:
         raise ValueError(f"folds: must be an integer >= 2, got {folds!r}")
     train = cols["split"] == "train"
