@@ -371,6 +371,35 @@ def test_restored_feasibility_phase_solves_as_fresh(cache_dir: Path,
     assert kinds == ["collocation", "collocation-separation"]
 
 
+def test_preload_reads_the_energy_nlps_in_a_thread(cache_dir: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """solve_encounter's preload: the later strategies' energy NLPs are read from the disk
+    cache in a background thread; a solve that asks for one meanwhile waits for that read (one
+    load, not two) and then solves as a freshly built solver does."""
+    p, v, t_col = _encounter("head-on")
+    built = solve_maneuver(p, v, t_col, "DC", settings=SMALL)
+    collocation.get_solver(Strategy.SC, 2, DEFAULT_CONFIG, SMALL)
+    monkeypatch.setattr(collocation, "_CACHE", {})
+    loads: list[str] = []
+    real_load = cache._load_file
+
+    def counted(directory: Path, name: str, info: dict) -> ca.Function:
+        loads.append(name)
+        return real_load(directory, name, info)
+
+    monkeypatch.setattr(cache, "_load_file", counted)
+    thread = collocation.preload([Strategy.SC, Strategy.DC], 2, DEFAULT_CONFIG, SMALL)
+    restored = solve_maneuver(p, v, t_col, "DC", settings=SMALL)  # races the thread
+    thread.join(timeout=60)
+    assert not thread.is_alive()
+    _same_solution(built, restored)
+    # Each solver's diagnostics and energy NLP read once, whoever got there first.
+    assert sorted(loads) == ["diagnostics", "diagnostics", "solver", "solver"]
+    for strategy in (Strategy.SC, Strategy.DC):
+        solver = collocation._CACHE[(strategy, 2, DEFAULT_CONFIG, SMALL)]
+        assert solver._solver is not None and solver.prepare_solve() == 0.0
+
+
 def test_restored_solver_with_damaged_files_builds_them(cache_dir: Path) -> None:
     """The deferred files (energy NLP, feasibility-phase rows) go bad after the restore: the
     solver builds what it needs and gives the fresh build's iterates."""
