@@ -94,6 +94,50 @@ class MdpsoSettings:
 
 
 @dataclass(frozen=True)
+class MixedSettings:
+    """Settings of the N-UAV mixed maneuver's optimizers (trace_ocp.mixed, trace_ocp.ocp.mixed,
+    trace_ocp.mdpso_mixed; docs/multi-uav.md). Not a TraceConfig field on purpose: adding one
+    would change TraceConfig.digest(), the identity of every campaign store and solver cache,
+    for settings that no two-UAV result depends on."""
+
+    # Central finite-difference step of the NLP's derivatives, in the unit-scaled variables
+    # (t2 and the attribute each mapped to [0, 1]): 1e-4 of 2.9 s and of 60°.
+    fd_step_unit: float = 1e-4
+    # The NLP asks for this much more than d_safe (m) and less than V_max (m/s), so that
+    # IPOPT's constraint tolerance cannot leave the flown point a hair infeasible.
+    separation_margin_m: float = 1e-4
+    speed_margin_mps: float = 1e-4
+    # Warm start: this many Latin-hypercube points of the unit box are flown for every
+    # strategy combination; IPOPT starts from each combination's best by constrained dominance.
+    seed_points: int = 16
+    seed: int = 0
+    ipopt_max_iter: int = 60
+    ipopt_tol: float = 1e-6
+    ipopt_acceptable_tol: float = 1e-4
+    ipopt_acceptable_iter: int = 3
+    # MDPSO's discrete diversity preservation (trace_ocp.mdpso_mixed): the largest
+    # probability per iteration of re-drawing a particle's strategy bit at zero diversity.
+    discrete_diversity_gain: float = 0.1
+
+    def __post_init__(self) -> None:
+        _finite_positive(self, ("fd_step_unit", "ipopt_tol", "ipopt_acceptable_tol"))
+        _finite_nonnegative(self, ("separation_margin_m", "speed_margin_mps",
+                                   "discrete_diversity_gain"))
+        _require(self.fd_step_unit < 0.1, "fd_step_unit", "must be < 0.1 of the unit box")
+        _require(self.discrete_diversity_gain <= 1.0, "discrete_diversity_gain",
+                 "is a probability: must be <= 1")
+        for name in ("seed_points", "ipopt_max_iter", "ipopt_acceptable_iter"):
+            value = getattr(self, name)
+            _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
+                     f"must be a positive integer, got {value!r}")
+        _require(isinstance(self.seed, int) and not isinstance(self.seed, bool)
+                 and self.seed >= 0, "seed", f"must be a non-negative integer, got {self.seed!r}")
+
+
+DEFAULT_MIXED_SETTINGS = MixedSettings()
+
+
+@dataclass(frozen=True)
 class TraceConfig:
     """All fixed parameters of SPEC.md §1.
 

@@ -385,3 +385,61 @@ def faster_uav(p_1: object, v_1: object, p_2: object, v_2: object) -> FasterChoi
     """The faster UAV of one pair, for SC (eqs. 11–12); see :func:`faster_uav_batch`."""
     p_1, v_1, p_2, v_2 = _four(p_1, v_1, p_2, v_2, False, _PAIR_NAMES)
     return faster_uav_batch(p_1[None], v_1[None], p_2[None], v_2[None])[0]
+
+
+# ----------------------------------------------------------------------------------------------
+# Detection over all pairs of N UAVs (§5.2.2)
+# ----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class PairDetections:
+    """:func:`detect_all`'s outcome: ``pairs`` (P, 2) the index pairs (i < j, row-major order)
+    and ``detections`` the :class:`DetectionBatch` of those pairs (r = P_i − P_j)."""
+
+    n_uavs: int
+    pairs: np.ndarray
+    detections: DetectionBatch
+
+    def t_col_per_uav(self) -> np.ndarray:
+        """(N,) earliest predicted collision time involving each UAV (eq. 4); NaN for a UAV in
+        no predicted conflict."""
+        t = np.full(self.n_uavs, np.inf)
+        hit = self.detections.collision
+        for column in (0, 1):
+            np.minimum.at(t, self.pairs[hit, column], self.detections.t_col[hit])
+        return np.where(np.isfinite(t), t, np.nan)
+
+    def in_conflict(self) -> np.ndarray:
+        """(N,) bool: the UAV is in at least one predicted collision."""
+        return ~np.isnan(self.t_col_per_uav())
+
+    def pair_index(self, i: int, j: int) -> int:
+        """Row of the unordered pair {i, j} in ``pairs``."""
+        lo, hi = (i, j) if i < j else (j, i)
+        if not 0 <= lo < hi < self.n_uavs:
+            raise ValueError(f"j: pair ({i}, {j}) is not a pair of {self.n_uavs} UAVs")
+        return lo * self.n_uavs - lo * (lo + 1) // 2 + (hi - lo - 1)
+
+
+def detect_all(positions_m: object, velocities_mps: object, *, d_col: float | None = None,
+               horizon_s: float | None = None, config: TraceConfig = DEFAULT_CONFIG,
+               speed_limit_mps: float | None = None) -> PairDetections:
+    """:func:`detect` on every pair of N ≥ 2 constant-velocity UAVs (eqs. 2–4), in one call of
+    :func:`detect_batch` over the N(N−1)/2 pairs. States (N, 2) or (N, 3); a refusal names
+    the UAV (``velocities_mps[2]: …``). Each pair's result is symmetric in (i, j) bit for bit,
+    so it equals :func:`detect` of the two UAVs in either order."""
+    p = _vectors("positions_m", positions_m, True)
+    v = _vectors("velocities_mps", velocities_mps, True)
+    if v.shape != p.shape:
+        raise ValueError(f"velocities_mps: shape {v.shape} does not match positions_m {p.shape}")
+    n = p.shape[0]
+    if n < 2:
+        raise ValueError(f"positions_m: detection needs at least 2 UAVs, got {n}")
+    d, h = _resolve(d_col, horizon_s, config)
+    if speed_limit_mps is not None:
+        speed_limit_mps = _positive("speed_limit_mps", speed_limit_mps)
+    check_positions("positions_m", p, config)
+    check_velocities("velocities_mps", v, config, speed_limit_mps=speed_limit_mps)
+    i, j = np.triu_indices(n, k=1)
+    batch = DetectionBatch(*_detect_arrays(p[i] - p[j], v[i] - v[j], d, h))
+    return PairDetections(n, np.stack([i, j], axis=1), batch)

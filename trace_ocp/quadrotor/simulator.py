@@ -31,7 +31,7 @@ from trace_ocp.quadrotor.dynamics import (
     rigid_body_rhs_trig,
 )
 
-__all__ = ["FlightResult", "simulate", "trim"]
+__all__ = ["FlightResult", "pair_min_separation", "simulate", "trim"]
 
 # RK4 steps per inner (ZOH) interval. At inner_dt_s = 0.01 s one step is enough: against 16
 # substeps it is off by 3e-8 (relative) in energy and 2e-7 m in position on aggressive
@@ -327,6 +327,42 @@ def _fly_batch(ref_pos, ref_vel, ref_acc, P, outer_dt, n_sub, n_rk, record, pos,
                 if d < sep_min[b]:
                     sep_min[b] = d
                     t_sep[b] = t
+
+
+@numba.njit(**JIT_OPTIONS)
+def _pair_min_many(pos, vel, ia, ib, h, dist, t_min):
+    for n in range(ia.shape[0]):
+        dist[n], t_min[n] = _pair_min(pos[ia[n]], vel[ia[n]], pos[ib[n]], vel[ib[n]], h)
+
+
+def pair_min_separation(positions_m: np.ndarray, velocities_mps: np.ndarray,
+                        index_a: np.ndarray, index_b: np.ndarray,
+                        config: TraceConfig = DEFAULT_CONFIG) -> tuple[np.ndarray, np.ndarray]:
+    """Between-sample minimum distance (m) and its time (s) of n pairs of recorded flights.
+
+    ``positions_m``, ``velocities_mps`` (F, T, 3) are F recorded flights on the inner-tick grid
+    (``FlightResult.positions[b, u]``, ``velocities[b, u]``); pair k is flights
+    ``index_a[k]`` and ``index_b[k]``. The same routine as :func:`simulate`'s
+    ``pair_min_separation_m``, so two UAVs flown in separate calls give bit for bit the
+    separation of one call (UAVs do not interact in the simulator); the N-UAV mixed maneuver
+    (:mod:`trace_ocp.mixed`) flies each UAV alone and pairs the recordings.
+    """
+    pos = np.ascontiguousarray(positions_m, dtype=np.float64)
+    vel = np.ascontiguousarray(velocities_mps, dtype=np.float64)
+    if pos.ndim != 3 or pos.shape[-1] != 3 or vel.shape != pos.shape:
+        raise ValueError(f"positions_m: expected two arrays of one shape (F, T, 3), got "
+                         f"{pos.shape}, {vel.shape}")
+    ia = np.ascontiguousarray(index_a, dtype=np.int64)
+    ib = np.ascontiguousarray(index_b, dtype=np.int64)
+    if ia.shape != ib.shape or ia.ndim != 1 or (ia.size and (
+            min(ia.min(), ib.min()) < 0 or max(ia.max(), ib.max()) >= pos.shape[0])):
+        raise ValueError(f"index_a: expected two (n,) arrays of flight indices in "
+                         f"[0, {pos.shape[0]}), got shapes {ia.shape}, {ib.shape}")
+    dist, t_min = np.empty(ia.size), np.empty(ia.size)
+    # The step exactly as _fly_batch forms it, so that the results agree bit for bit.
+    _pair_min_many(pos, vel, ia, ib, float(config.outer_dt_s) / config.inner_per_outer, dist,
+                   t_min)
+    return dist, t_min
 
 
 def _as_reference(name: str, value: object, config: TraceConfig) -> np.ndarray:

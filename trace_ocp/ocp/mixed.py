@@ -1,0 +1,321 @@
+"""The N-UAV mixed-maneuver NLP (paper §5.2.2, eqs. 29–31) solved by IPOPT, and the exact
+enumeration of the strategy combinations.
+
+NLP for one strategy combination (every maneuvering UAV's s_i fixed)
+--------------------------------------------------------------------
+Variables: z ∈ [0, 1]^{2M}, each maneuvering UAV's (t2_i, signed attribute_i) mapped affinely
+onto the unit box of eq. 31 (Table 4). Objective (eq. 29): the total flown energy as a
+percentage increase over the straight flights, 100·(Σ E_i − E_straight)/E_straight. Constraints
+(eq. 30): for every pair with at least one maneuvering UAV, (d_ij − d_safe − margin)/d_safe ≥ 0
+with d_ij the flown between-sample minimum over [0, t_H] (the pair minimum of the reference
+simulator), and for every maneuvering UAV (V_max − margin − max_t |v_i|)/V_max ≥ 0. One
+constraint per pair and per UAV, not the minimum over them, so every row is smooth wherever
+its own closest approach is.
+
+Transcription: IPOPT over the reference simulator itself, derivatives by central finite
+differences of the flights (step ``fd_step_unit`` of the unit box, one-sided at a bound),
+limited-memory Hessian. CasADi carries it: a :class:`casadi.Callback` returns [f; g] and its
+Jacobian callback returns the finite-difference Jacobian of the same batch; both memoise on z.
+Why this and not a collocation or shooting NLP generalised to N UAVs (measured, this machine,
+docs/multi-uav.md):
+
+* the simulator's outcome decomposes per UAV (:mod:`trace_ocp.mixed`), so the whole Jacobian
+  costs 4·M + 1 single-UAV flights, ~0.4 ms each: 6 ms for M = 4. The two-UAV collocation NLP
+  alone builds in seconds and solves in ~2–5 s for 2 variables (docs/optimal-control.md); with
+  per-UAV t2 each UAV has its own phase knots, so a shared grid would need 4·N phases or
+  per-UAV grids, and its model energy still has to be re-flown and re-secured;
+* the optimum is the flown optimum: no model-to-simulator gap to repair afterwards, and every
+  point IPOPT evaluates is a real flight whose outcome can be kept (the best flown point seen,
+  by constrained dominance, is what the NLP returns).
+
+Exact enumeration (:func:`solve_enumeration`): all 2^M strategy combinations of the M
+maneuvering UAVs; for each, a seed batch of ``seed_points`` Latin-hypercube points is flown
+(one batch for all combinations: the per-UAV flights are shared), IPOPT starts from the
+combination's best seed, and the best flown point of every combination is ranked by
+constrained dominance (:func:`trace_ocp.labels.best_index`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from tqdm import tqdm
+
+from trace_ocp import labels
+from trace_ocp.config import DEFAULT_MIXED_SETTINGS, MixedSettings
+from trace_ocp.mixed import (
+    MIXED_STRATEGIES,
+    MixedAssignment,
+    MixedProblem,
+    MixedResult,
+    evaluate,
+    result_from_assignment,
+    straight_codes_like,
+)
+
+SOLVER_NAME = "ipopt-enum"
+
+
+def _check_settings(settings: object) -> MixedSettings:
+    if not isinstance(settings, MixedSettings):
+        raise ValueError(f"settings: must be a MixedSettings, got {type(settings).__name__}")
+    return settings
+
+
+class CombinationNlp:
+    """The flown NLP of one strategy combination: f, g and their finite-difference Jacobian on
+    the unit box, memoised, and the best flown point seen (module docstring)."""
+
+    def __init__(self, problem: MixedProblem, codes: np.ndarray,
+                 settings: MixedSettings = DEFAULT_MIXED_SETTINGS) -> None:
+        self.problem = problem
+        self.settings = settings
+        self.codes = np.asarray(codes, dtype=np.int64)
+        self.moving = problem.moving_index
+        lower, upper = problem.lower_upper(self.codes)
+        self.lower = lower[self.moving].ravel()  # (2M,) t2_0, a_0, t2_1, a_1, ...
+        self.upper = upper[self.moving].ravel()
+        self.n_x = self.lower.size
+        pairs = problem.pairs
+        self.pair_rows = np.flatnonzero(problem.moving[pairs[:, 0]] | problem.moving[pairs[:, 1]])
+        self.n_g = self.pair_rows.size + self.moving.size
+        self._cache: dict[bytes, np.ndarray] = {}
+        self._jac_cache: dict[bytes, np.ndarray] = {}
+        self.flights = 0
+        self.best: tuple[float, float, np.ndarray] | None = None  # (violation, energy, z)
+
+    # -- the physical point of unit z -----------------------------------------------------
+    def physical(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(t2 (B, N), attribute (B, N)) of unit points z (B, 2M); straight UAVs get 0."""
+        z = np.clip(np.atleast_2d(z), 0.0, 1.0)
+        x = self.lower + z * (self.upper - self.lower)
+        n_b = x.shape[0]
+        t2 = np.zeros((n_b, self.problem.n_uavs))
+        attr = np.zeros((n_b, self.problem.n_uavs))
+        t2[:, self.moving] = x[:, 0::2]
+        attr[:, self.moving] = x[:, 1::2]
+        return t2, attr
+
+    def assignment(self, z: np.ndarray) -> MixedAssignment:
+        t2, attr = self.physical(z)
+        return MixedAssignment.from_arrays(self.codes, t2[0], attr[0])
+
+    # -- flights ----------------------------------------------------------------------------
+    def fly(self, z: np.ndarray) -> np.ndarray:
+        """[f; g] rows (B, 1 + n_g) of unit points z (B, 2M); NaN where control was lost."""
+        t2, attr = self.physical(z)
+        out = evaluate(self.problem, np.broadcast_to(self.codes, t2.shape), t2, attr)
+        self.flights += out.flights
+        cfg, s = self.problem.config, self.settings
+        base = self.problem.baseline_energy_J
+        energy, sep, speed = out.totals()
+        f = 100.0 * (energy - base) / base
+        g_sep = (out.pair_separation_m[:, self.pair_rows] - cfg.d_safe_m
+                 - s.separation_margin_m) / cfg.d_safe_m
+        g_speed = (cfg.v_max_mps - s.speed_margin_mps
+                   - out.max_speed_mps[:, self.moving]) / cfg.v_max_mps
+        rows = np.column_stack([f, g_sep, g_speed])
+        lost = out.lost_control.any(axis=1)
+        rows[lost] = np.nan
+        viol, e = labels.sort_key(energy, sep, speed, cfg)
+        k = int(np.lexsort((e, viol))[0])
+        zc = np.clip(np.atleast_2d(z), 0.0, 1.0)
+        if self.best is None or (viol[k], e[k]) < self.best[:2]:
+            self.best = (float(viol[k]), float(e[k]), zc[k].copy())
+        return rows
+
+    def values(self, z: np.ndarray) -> np.ndarray:
+        key = np.asarray(z, dtype=float).tobytes()
+        if key not in self._cache:
+            self._cache[key] = self.fly(z[None])[0]
+        return self._cache[key]
+
+    def jacobian(self, z: np.ndarray) -> np.ndarray:
+        """Central differences (one-sided at a bound) of [f; g], (1 + n_g, 2M), one batch."""
+        key = np.asarray(z, dtype=float).tobytes()
+        if key in self._jac_cache:
+            return self._jac_cache[key]
+        h = self.settings.fd_step_unit
+        zc = np.clip(z, 0.0, 1.0)
+        eye = np.eye(self.n_x)
+        up = np.minimum(zc + h * eye, 1.0)
+        down = np.maximum(zc - h * eye, 0.0)
+        rows = self.fly(np.vstack([zc[None], up, down]))
+        centre, f_up, f_down = rows[0], rows[1:1 + self.n_x], rows[1 + self.n_x:]
+        self._cache.setdefault(key, centre)
+        step_up = np.diag(up) - zc
+        step_down = zc - np.diag(down)
+        # Where one side lost control, fall back on the other side's one-sided difference.
+        ok_up, ok_down = np.isfinite(f_up).all(axis=1), np.isfinite(f_down).all(axis=1)
+        hi = np.where(ok_up[:, None], f_up, centre)
+        lo = np.where(ok_down[:, None], f_down, centre)
+        span = np.where(ok_up, step_up, 0.0) + np.where(ok_down, step_down, 0.0)
+        jac = ((hi - lo) / np.where(span > 0, span, 1.0)[:, None]).T
+        jac = np.where(np.isfinite(jac), jac, 0.0)
+        self._jac_cache[key] = jac
+        return jac
+
+
+class _Values(ca.Callback):
+    def __init__(self, nlp: CombinationNlp) -> None:
+        ca.Callback.__init__(self)
+        self.nlp = nlp
+        self.construct("mixed_values", {"enable_fd": False})
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.nlp.n_x, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(1 + self.nlp.n_g, 1)
+
+    def eval(self, arg: list) -> list:
+        return [ca.DM(self.nlp.values(np.asarray(arg[0]).ravel()))]
+
+    def has_jacobian(self) -> bool:
+        return True
+
+    def get_jacobian(self, name: str, inames: list, onames: list, opts: dict) -> ca.Callback:
+        self._jac = _Jacobian(self.nlp, name, opts)  # kept alive by self
+        return self._jac
+
+
+class _Jacobian(ca.Callback):
+    def __init__(self, nlp: CombinationNlp, name: str, opts: dict) -> None:
+        ca.Callback.__init__(self)
+        self.nlp = nlp
+        self.construct(name, opts)
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.nlp.n_x if i == 0 else 1 + self.nlp.n_g, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(1 + self.nlp.n_g, self.nlp.n_x)
+
+    def eval(self, arg: list) -> list:
+        return [ca.DM(self.nlp.jacobian(np.asarray(arg[0]).ravel()))]
+
+
+@dataclass(frozen=True)
+class CombinationResult:
+    """IPOPT's run on one strategy combination: the best flown point seen and how it ended."""
+
+    codes: tuple[int, ...]
+    z: np.ndarray
+    violation: float
+    energy_J: float
+    status: str
+    iterations: int
+    flights: int
+    wall_s: float
+
+
+def solve_combination(problem: MixedProblem, codes: np.ndarray, z0: np.ndarray,
+                      settings: MixedSettings = DEFAULT_MIXED_SETTINGS) -> CombinationResult:
+    """IPOPT on one combination's flown NLP from the unit point ``z0`` (module docstring)."""
+    settings = _check_settings(settings)
+    start = time.perf_counter()
+    nlp = CombinationNlp(problem, codes, settings)
+    values = _Values(nlp)
+    x = ca.MX.sym("z", nlp.n_x)
+    out = values(x)
+    solver = ca.nlpsol("mixed", "ipopt", {"x": x, "f": out[0], "g": out[1:]}, {
+        "print_time": False, "error_on_fail": False,
+        "ipopt": {"print_level": 0, "sb": "yes", "hessian_approximation": "limited-memory",
+                  "max_iter": settings.ipopt_max_iter, "tol": settings.ipopt_tol,
+                  "acceptable_tol": settings.ipopt_acceptable_tol,
+                  "acceptable_iter": settings.ipopt_acceptable_iter,
+                  "bound_relax_factor": 0.0, "honor_original_bounds": "yes"}})
+    sol = solver(x0=np.clip(z0, 0.0, 1.0), lbx=0.0, ubx=1.0, lbg=0.0, ubg=np.inf)
+    del sol
+    stats = solver.stats()
+    assert nlp.best is not None
+    viol, energy, z = nlp.best
+    return CombinationResult(tuple(int(c) for c in codes), z, viol, energy,
+                             str(stats.get("return_status", "unknown")),
+                             int(stats.get("iter_count", 0)), nlp.flights,
+                             time.perf_counter() - start)
+
+
+def latin_hypercube(n_points: int, n_dims: int, seed: int) -> np.ndarray:
+    """``n_points`` Latin-hypercube points of [0, 1]^n_dims (cell centres jittered), seeded."""
+    rng = np.random.default_rng(seed)
+    cells = np.stack([rng.permutation(n_points) for _ in range(n_dims)], axis=1)
+    return (cells + rng.random((n_points, n_dims))) / n_points
+
+
+def combinations(problem: MixedProblem) -> list[np.ndarray]:
+    """The 2^M strategy-code vectors (N,) of the M maneuvering UAVs, SC-first order."""
+    m = problem.moving_index.size
+    return [straight_codes_like(problem, combo)
+            for combo in itertools.product(range(len(MIXED_STRATEGIES)), repeat=m)]
+
+
+def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
+                      *, progress: bool = False) -> MixedResult:
+    """Exact enumeration (module docstring): every strategy combination seeded from one flown
+    batch, solved by IPOPT, the best flown point of the best combination returned (flown again
+    with all N UAVs in one simulator call, the reported flight)."""
+    settings = _check_settings(settings)
+    start = time.perf_counter()
+    combos = combinations(problem)
+    m = problem.moving_index.size
+    if m == 0:
+        raise ValueError("uavs: no collision is predicted within the horizon, so there is "
+                         "nothing to avoid")
+    seeds = latin_hypercube(settings.seed_points, 2 * m, settings.seed)
+    # One flown batch: every combination at every seed (per-UAV flights shared).
+    nlps = [CombinationNlp(problem, c, settings) for c in combos]
+    t2_all, attr_all, codes_all = [], [], []
+    for c, nlp in zip(combos, nlps, strict=True):
+        t2, attr = nlp.physical(seeds)
+        t2_all.append(t2)
+        attr_all.append(attr)
+        codes_all.append(np.broadcast_to(c, t2.shape))
+    batch = evaluate(problem, np.concatenate(codes_all), np.concatenate(t2_all),
+                     np.concatenate(attr_all))
+    flights = batch.flights
+    viol, energy = labels.sort_key(*batch.totals(), problem.config)
+    n_s = len(seeds)
+    results: list[CombinationResult] = []
+    for k, c in enumerate(tqdm(combos, desc="combinations", disable=not progress,
+                               leave=False)):
+        rows = slice(k * n_s, (k + 1) * n_s)
+        best_seed = int(np.lexsort((energy[rows], viol[rows]))[0])
+        res = solve_combination(problem, c, seeds[best_seed], settings)
+        # The seed itself is a flown point of this combination: keep it if IPOPT did worse.
+        if (viol[rows][best_seed], energy[rows][best_seed]) < (res.violation, res.energy_J):
+            res = CombinationResult(res.codes, seeds[best_seed], float(viol[rows][best_seed]),
+                                    float(energy[rows][best_seed]), res.status, res.iterations,
+                                    res.flights, res.wall_s)
+        results.append(res)
+        flights += res.flights
+    v = np.array([r.violation for r in results])
+    e = np.array([r.energy_J for r in results])
+    best = int(np.lexsort((e, v))[0])
+    chosen = results[best]
+    assignment = CombinationNlp(problem, np.array(chosen.codes), settings).assignment(chosen.z)
+    combos_table = [{"strategies": "".join("-" if c < 0 else MIXED_STRATEGIES[c].value[0]
+                                           for c in r.codes),
+                     "energy_J": r.energy_J, "violation": r.violation, "status": r.status,
+                     "iterations": r.iterations, "flights": r.flights, "wall_s": r.wall_s}
+                    for r in results]
+    return result_from_assignment(
+        problem, SOLVER_NAME, assignment, chosen.status, flights, time.perf_counter() - start,
+        {"combinations": len(combos), "iterations": int(sum(r.iterations for r in results)),
+         "per_combination": combos_table})
