@@ -117,7 +117,12 @@ def test_bad_input_one_line_exit_2(args, needle, capsys):
 
 
 def test_builtin_demos_collide():
+    from trace_ocp.encounter import detect_all
     from trace_ocp.solve import prepare
 
     for name, scenario in BUILTIN.items():
-        assert prepare(scenario).detection.collision, name
+        if scenario.n_uavs > 2:
+            det = detect_all(scenario.positions_m, scenario.velocities_mps)
+            assert det.detections.collision.all(), name
+        else:
+            assert prepare(scenario).detection.collision, name

@@ -98,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--psi-deg", type=_number, help="AC climb angle, degrees")
     _add_io(fly)
     solve = sub.add_parser("solve", help="optimize the reciprocal maneuvers of an encounter and "
-                                         "pick one")
+                                         "pick one (more than 2 UAVs: the mixed maneuver, "
+                                         "ipopt = exact enumeration, pso = MDPSO)")
     source = solve.add_mutually_exclusive_group()
     source.add_argument("--scenario", type=Path, help="scenario JSON")
     source.add_argument("--demo", choices=sorted(BUILTIN), help="a built-in encounter "
@@ -235,9 +236,10 @@ def run_solve(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) ->
                                  SOLVER_CHOICES[args.solver], config, seed=args.seed,
                                  transcription=args.transcription)
     if args.plot_out is not None and result["maneuvers"]:
-        from trace_ocp.plotting import plot_solve
+        from trace_ocp.plotting import plot_mixed, plot_solve
 
-        _write_plot(plot_solve, result, config, args.plot_out)
+        _write_plot(plot_mixed if result.get("mixed") else plot_solve, result, config,
+                    args.plot_out)
     return result
 
 
@@ -542,6 +544,10 @@ def _tracking_line(entry: dict, config: TraceConfig = DEFAULT_CONFIG) -> str:
 
 
 def solve_summary(result: dict) -> str:
+    if result.get("mixed"):
+        from trace_ocp.solve_mixed import mixed_summary
+
+        return mixed_summary(result)
     lines = [_detection_line(result)]
     base = result["baseline"]
     lines.append(f"no maneuver: energy {base['energy_J']:.2f} J, min separation "

@@ -103,6 +103,9 @@ class MixedSettings:
     # Central finite-difference step of the NLP's derivatives, in the unit-scaled variables
     # (t2 and the attribute each mapped to [0, 1]): 1e-4 of 2.9 s and of 60°.
     fd_step_unit: float = 1e-4
+    # Central differences (4·M + 1 single-UAV flights a Jacobian) or forward (2·M + 1):
+    # forward gave the same optimum on the 4-UAV case in 0.8 of the time (docs/multi-uav.md).
+    fd_central: bool = False
     # The NLP asks for this much more than d_safe (m) and less than V_max (m/s), so that
     # IPOPT's constraint tolerance cannot leave the flown point a hair infeasible.
     separation_margin_m: float = 1e-4
@@ -111,7 +114,7 @@ class MixedSettings:
     # strategy combination; IPOPT starts from each combination's best by constrained dominance.
     seed_points: int = 16
     seed: int = 0
-    ipopt_max_iter: int = 60
+    ipopt_max_iter: int = 40
     ipopt_tol: float = 1e-6
     ipopt_acceptable_tol: float = 1e-4
     ipopt_acceptable_iter: int = 3
@@ -126,6 +129,7 @@ class MixedSettings:
         _require(self.fd_step_unit < 0.1, "fd_step_unit", "must be < 0.1 of the unit box")
         _require(self.discrete_diversity_gain <= 1.0, "discrete_diversity_gain",
                  "is a probability: must be <= 1")
+        _require(isinstance(self.fd_central, bool), "fd_central", "must be True or False")
         for name in ("seed_points", "ipopt_max_iter", "ipopt_acceptable_iter"):
             value = getattr(self, name)
             _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,

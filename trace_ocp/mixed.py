@@ -337,7 +337,8 @@ def _as_batch(problem: MixedProblem, codes: object, t2_s: object, attribute: obj
         raise ValueError(f"strategies[{i}]: candidate {b}: a UAV keeps straight exactly when "
                          "it is in no predicted conflict")
     if np.any((c != STRAIGHT_CODE) & ~np.isin(c, np.arange(len(MIXED_STRATEGIES)))):
-        raise ValueError(f"strategies: codes must be {STRAIGHT_CODE} or 0..{len(MIXED_STRATEGIES) - 1}")
+        raise ValueError(f"strategies: codes must be {STRAIGHT_CODE} or "
+                         f"0..{len(MIXED_STRATEGIES) - 1}")
     return c, t2, a
 
 
@@ -387,8 +388,12 @@ def plan_assignment(problem: MixedProblem, assignment: MixedAssignment) -> Mixed
 
 
 def _lift(x: np.ndarray) -> np.ndarray:
-    pad = [(0, 0)] * (x.ndim - 1) + [(0, SPACE_DIM - x.shape[-1])]
-    return np.pad(x, pad) if x.shape[-1] != SPACE_DIM else x
+    """2-D vectors into 3-D at z = 0 (last axis), as trace_ocp.flight does."""
+    if x.shape[-1] == SPACE_DIM:
+        return x
+    out = np.zeros((*x.shape[:-1], SPACE_DIM))
+    out[..., :x.shape[-1]] = x
+    return out
 
 
 def uav_references(problem: MixedProblem, uav: np.ndarray, times_s: np.ndarray,
@@ -515,7 +520,7 @@ def fly_assignment(problem: MixedProblem, assignment: MixedAssignment, *,
 def fly_plans(problem: MixedProblem, plan: MixedPlan, *, record: bool = False) -> FlightResult:
     """Fly B candidate plans with all N UAVs per call (MDPSO's flights, and the reported one)."""
     c = plan.codes
-    n_b, n = c.shape
+    n_b = c.shape[0]
     straight = straight_reference(problem.positions_m, problem.velocities_mps, problem.config)
     ref = [np.broadcast_to(x, (n_b, *x.shape[1:])).copy() for x in _reference_arrays(straight)]
     b_idx, u_idx = np.nonzero(c != STRAIGHT_CODE)

@@ -143,3 +143,62 @@ def plot_solve(result: dict, config: TraceConfig = DEFAULT_CONFIG,
         return save_figure(fig, path, flag="--plot", dpi=110)
     finally:
         plt.close(fig)
+
+
+def plot_mixed(result: dict, config: TraceConfig = DEFAULT_CONFIG,
+               path: str | Path = "mixed.png") -> Path:
+    """An N-UAV mixed maneuver in the style of the paper's Fig. 17: original paths (grey
+    dashed), planned (dotted) and executed (solid) trajectories, and every pair's executed
+    separation against time. ``result`` is ``solve``'s JSON-ready dict for more than 2 UAVs;
+    the first solver's maneuver is drawn (the one that is ``chosen``)."""
+    m = result["maneuvers"][0]
+    traj = m["trajectory"]
+    t = np.asarray(traj["t"])
+    executed = [np.asarray(x) for x in traj["positions"]]
+    planned = [np.asarray(x) for x in traj["planned_positions"]]
+    uavs = result["scenario"]["uavs"]
+    roles = result["roles"]
+    colours = plt.get_cmap("tab10").colors
+    fig, (ax, ax_sep) = plt.subplots(1, 2, figsize=(12, 5.2))
+    for k, uav in enumerate(uavs):
+        colour = colours[k % len(colours)]
+        straight = _original_path(uav, t)
+        ax.plot(straight[:, 0], straight[:, 1], "--", color="0.6",
+                label="original paths" if k == 0 else None)
+        ax.plot(planned[k][:, 0], planned[k][:, 1], ":", color=colour, lw=2)
+        u = m["uavs"][k]
+        how = u["strategy"] if u["strategy"] != "DC" else f"DC {u['phi_deg']:+.1f}°"
+        if u["strategy"] == "SC":
+            how = f"SC {u['delta_v_mps']:+.2f} m/s"
+        ax.plot(executed[k][:, 0], executed[k][:, 1], "-", color=colour, lw=1.2,
+                label=f"UAV-{roles[k]} ({how})")
+        ax.plot(*executed[k][0, :2], "o", color=colour)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title("paths: planned dotted, executed solid")
+    lowest = np.inf
+    for p in m["pair_separation_m"]:
+        i, j = p["uavs"]
+        sep = np.linalg.norm(executed[i] - executed[j], axis=1)
+        lowest = min(lowest, sep.min())
+        ax_sep.plot(t, sep, lw=1.1, label=f"{roles[i]}-{roles[j]} (min {p['separation_m']:.2f} m)")
+    ax_sep.axhline(config.d_col_m, color="tab:purple", label=f"d_col = {config.d_col_m} m")
+    ax_sep.axhline(config.d_safe_m, color="tab:orange", ls="--",
+                   label=f"enforced {config.d_safe_m} m")
+    ax_sep.set_ylim(0.0, max(5 * config.d_safe_m, 3 * lowest))
+    ax_sep.set_xlabel("t (s)")
+    ax_sep.set_ylabel("executed separation (m)")
+    ax_sep.grid(True, alpha=0.3)
+    ax_sep.legend(fontsize=7, ncol=2)
+    fig.suptitle(f"{len(uavs)} UAVs, {m['solver']}: energy {m['energy_J']:.1f} J "
+                 f"({m['energy_increase_pct']:+.2f} %), min separation over all pairs "
+                 f"{m['min_separation_m']:.2f} m (no maneuver: "
+                 f"{result['baseline']['min_separation_m']:.2f} m)")
+    fig.tight_layout()
+    try:
+        return save_figure(fig, path, flag="--plot", dpi=110)
+    finally:
+        plt.close(fig)

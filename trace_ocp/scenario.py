@@ -170,6 +170,26 @@ def _passing(speed_a_mps: float, speed_b_mps: float, approach_angle_deg: float,
     return Scenario(np.stack([p_a, p_b]), v, name=name)
 
 
+def _converging(specs: tuple[tuple[float, float, tuple[float, float], float], ...],
+                name: str) -> Scenario:
+    """2-D UAVs on straight paths: each (speed m/s, heading deg, point m, time s) passes its
+    point at its time."""
+    p, v = [], []
+    for speed, heading_deg, point, at_s in specs:
+        h = np.deg2rad(heading_deg)
+        vel = np.round(speed * np.array([np.cos(h), np.sin(h)]), 12) + 0.0
+        v.append(vel)
+        p.append(np.asarray(point, dtype=float) - vel * at_s)
+    return Scenario(np.array(p) + 0.0, np.array(v), name=name)
+
+
+# The paper's 4-UAV case (§5.2.2, Fig. 17) gives no states, only that the original paths pass
+# within 0.31 m. Ours: four UAVs converging on the origin around t = 5 s from the four
+# compass quarters at 2.5-4 m/s; A and C exactly head-on 0.31 m apart (the closest pair), the
+# other five pairs 0.38-1.23 m apart, all six pairs predicted to collide (t_col 4.1-4.7 s).
+PAPER_4UAV_SPECS = ((3.0, 0.0, (0.0, 0.0), 5.0), (3.5, 90.0, (0.8, 0.0), 5.1),
+                    (2.5, 180.0, (0.0, 0.31), 5.0), (4.0, 225.0, (-0.5, -0.6), 4.9))
+
 # Built-in encounters; each closes inside d_col shortly before t = 5 s (the DoE's t_col).
 BUILTIN = {
     # Head-on at 4 m/s each, B offset 0.5 m sideways: they would pass 0.5 m apart.
@@ -181,4 +201,6 @@ BUILTIN = {
     # The paper's altitude-change case (§5.2.1, Fig. 16), in 3-D: 146.3° at 1.07 and 1.29 m/s,
     # straight paths 0.56 m apart (the paper gives no initial states; t_col = 5 s as in the DoE).
     "paper-ac": _passing(1.07, 1.29, 146.3, 0.56, "paper-ac"),
+    # The paper's 4-UAV mixed maneuver (§5.2.2), as designed above.
+    "paper-4uav": _converging(PAPER_4UAV_SPECS, "paper-4uav"),
 }

@@ -218,7 +218,16 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     Returns the JSON-ready result of ``python -m trace_ocp solve``: ``detection``,
     ``baseline``, ``maneuvers`` (one entry per strategy and solver) and ``chosen`` (None when
     no collision is predicted or nothing was solved). ``transcription`` is IPOPT's NLP.
+
+    A scenario of more than 2 UAVs goes to the mixed maneuver (§5.2.2,
+    :func:`trace_ocp.solve_mixed.solve_mixed_encounter`): "ipopt" is the exact enumeration of
+    the strategy combinations, "pso" MDPSO; ``transcription`` does not apply there.
     """
+    if isinstance(scenario, Scenario) and scenario.n_uavs > 2:
+        from trace_ocp.solve_mixed import solve_mixed_encounter
+
+        return solve_mixed_encounter(scenario, strategies, solvers, config, seed=seed,
+                                     with_trajectories=with_trajectories)
     strategies = [Strategy.parse(s) for s in strategies]
     for s in solvers:
         if s not in SOLVERS:

@@ -142,9 +142,16 @@ class CombinationNlp:
         h = self.settings.fd_step_unit
         zc = np.clip(z, 0.0, 1.0)
         eye = np.eye(self.n_x)
-        up = np.minimum(zc + h * eye, 1.0)
-        down = np.maximum(zc - h * eye, 0.0)
-        rows = self.fly(np.vstack([zc[None], up, down]))
+        if self.settings.fd_central:
+            up = np.minimum(zc + h * eye, 1.0)
+            down = np.maximum(zc - h * eye, 0.0)
+        else:  # forward differences, backward at the upper bound
+            at_top = zc + h > 1.0
+            up = np.where(at_top[:, None], zc, zc + h * eye)
+            down = np.where(at_top[:, None], zc - h * eye, zc)
+        points = np.vstack([zc[None], up, down])
+        # Points equal to the centre are flown once (np.unique inside evaluate).
+        rows = self.fly(points)
         centre, f_up, f_down = rows[0], rows[1:1 + self.n_x], rows[1 + self.n_x:]
         self._cache.setdefault(key, centre)
         step_up = np.diag(up) - zc
@@ -259,25 +266,30 @@ def latin_hypercube(n_points: int, n_dims: int, seed: int) -> np.ndarray:
     return (cells + rng.random((n_points, n_dims))) / n_points
 
 
-def combinations(problem: MixedProblem) -> list[np.ndarray]:
-    """The 2^M strategy-code vectors (N,) of the M maneuvering UAVs, SC-first order."""
+def combinations(problem: MixedProblem, allowed: tuple[int, ...] = (0, 1)) -> list[np.ndarray]:
+    """The strategy-code vectors (N,) of the M maneuvering UAVs: all 2^M with both
+    strategies ``allowed`` (codes of :data:`~trace_ocp.mixed.MIXED_STRATEGIES`), SC first."""
+    if not allowed or any(a not in range(len(MIXED_STRATEGIES)) for a in allowed):
+        raise ValueError(f"allowed: must be a non-empty subset of "
+                         f"{tuple(range(len(MIXED_STRATEGIES)))}, got {allowed!r}")
     m = problem.moving_index.size
     return [straight_codes_like(problem, combo)
-            for combo in itertools.product(range(len(MIXED_STRATEGIES)), repeat=m)]
+            for combo in itertools.product(sorted(set(allowed)), repeat=m)]
 
 
 def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
-                      *, progress: bool = False) -> MixedResult:
+                      *, allowed: tuple[int, ...] = (0, 1), progress: bool = False
+                      ) -> MixedResult:
     """Exact enumeration (module docstring): every strategy combination seeded from one flown
     batch, solved by IPOPT, the best flown point of the best combination returned (flown again
     with all N UAVs in one simulator call, the reported flight)."""
     settings = _check_settings(settings)
     start = time.perf_counter()
-    combos = combinations(problem)
     m = problem.moving_index.size
     if m == 0:
         raise ValueError("uavs: no collision is predicted within the horizon, so there is "
                          "nothing to avoid")
+    combos = combinations(problem, allowed)
     seeds = latin_hypercube(settings.seed_points, 2 * m, settings.seed)
     # One flown batch: every combination at every seed (per-UAV flights shared).
     nlps = [CombinationNlp(problem, c, settings) for c in combos]
