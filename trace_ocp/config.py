@@ -112,12 +112,16 @@ class MixedSettings:
     speed_margin_mps: float = 1e-4
     # Warm start: this many Latin-hypercube points of the unit box are flown for every
     # strategy combination; IPOPT starts from each combination's best by constrained dominance.
-    seed_points: int = 16
+    seed_points: int = 64
     seed: int = 0
-    ipopt_max_iter: int = 40
-    ipopt_tol: float = 1e-6
-    ipopt_acceptable_tol: float = 1e-4
+    # IPOPT's tolerances act on the objective in percent of the straight flights' energy.
+    ipopt_max_iter: int = 30
+    ipopt_tol: float = 1e-4
+    ipopt_acceptable_tol: float = 1e-3
     ipopt_acceptable_iter: int = 3
+    # When no combination ends flown-feasible, the best few are re-solved from their next
+    # best seeds, this many starts in all.
+    infeasible_restarts: int = 4
     # MDPSO's discrete diversity preservation (trace_ocp.mdpso_mixed): the largest
     # probability per iteration of re-drawing a particle's strategy bit at zero diversity.
     discrete_diversity_gain: float = 0.1
@@ -130,6 +134,10 @@ class MixedSettings:
         _require(self.discrete_diversity_gain <= 1.0, "discrete_diversity_gain",
                  "is a probability: must be <= 1")
         _require(isinstance(self.fd_central, bool), "fd_central", "must be True or False")
+        _require(isinstance(self.infeasible_restarts, int)
+                 and not isinstance(self.infeasible_restarts, bool)
+                 and self.infeasible_restarts >= 0, "infeasible_restarts",
+                 f"must be a non-negative integer, got {self.infeasible_restarts!r}")
         for name in ("seed_points", "ipopt_max_iter", "ipopt_acceptable_iter"):
             value = getattr(self, name)
             _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,

@@ -456,12 +456,31 @@ def fly_uavs(problem: MixedProblem, uav: np.ndarray, times_s: np.ndarray,
     return energy, speed, lost, pos, vel
 
 
+class FlightCache:
+    """The last ``max_flights`` single-UAV flights of one problem, keyed by (UAV, strategy
+    code, t2, attribute): an NLP's Jacobian reuses its centre's flights, a line search its
+    last trial's. ~60 kB a flight."""
+
+    def __init__(self, max_flights: int = 512) -> None:
+        self.max_flights = max_flights
+        self._store: dict[tuple[float, ...], tuple[Any, ...]] = {}
+
+    def get(self, key: tuple[float, ...]) -> tuple[Any, ...] | None:
+        return self._store.get(key)
+
+    def put(self, key: tuple[float, ...], value: tuple[Any, ...]) -> None:
+        if len(self._store) >= self.max_flights:
+            self._store.pop(next(iter(self._store)))
+        self._store[key] = value
+
+
 def evaluate(problem: MixedProblem, codes: object, t2_s: object, attribute: object, *,
-             check_bounds: bool = True) -> MixedOutcomes:
+             check_bounds: bool = True, cache: FlightCache | None = None) -> MixedOutcomes:
     """Fly B candidates (codes, t2, attribute) of shape (B, N) in the reference simulator.
 
-    Every distinct (UAV, strategy, t2, attribute) is flown once, alone; straight UAVs reuse
-    the baseline flight; pair separations come from the recordings (module docstring).
+    Every distinct (UAV, strategy, t2, attribute) is flown once, alone (or taken from
+    ``cache``); straight UAVs reuse the baseline flight; pair separations come from the
+    recordings (module docstring). ``flights`` counts the simulations actually run.
     """
     plan = plan_batch(problem, codes, t2_s, attribute, check_bounds=check_bounds)
     c = plan.codes
@@ -476,18 +495,34 @@ def evaluate(problem: MixedProblem, codes: object, t2_s: object, attribute: obje
     energy = np.broadcast_to(problem.straight.energy_J[0], (n_b, n)).copy()
     speed = np.broadcast_to(problem.straight.max_speed_mps[0], (n_b, n)).copy()
     lost = np.broadcast_to(problem.straight.lost_control[0], (n_b, n)).copy()
-    # Flight index per (b, u): 0..F-1 flown maneuvers, F + u the straight flight of UAV u.
+    # Flight index per (b, u): 0..F-1 the distinct maneuvers, F + u the straight flight of u.
     n_f = len(unique)
     flight_of = np.broadcast_to(n_f + np.arange(n), (n_b, n)).copy()
+    flown = 0
     if n_f:
-        rows = first
-        e, s, lc, pos, vel = fly_uavs(problem, u_idx[rows], plan.times_s[b_idx[rows], u_idx[rows]],
-                                      plan.waypoints_m[b_idx[rows], u_idx[rows]])
+        cached = [None if cache is None else cache.get(tuple(k)) for k in unique.tolist()]
+        todo_rows = np.array([r for r, hit in zip(first, cached, strict=True) if hit is None],
+                             dtype=np.int64)
+        n_t = problem.config.n_inner_steps + 1
+        e, s, lc = np.empty(n_f), np.empty(n_f), np.empty(n_f, dtype=bool)
+        pos, vel = np.empty((n_f + n, n_t, 3)), np.empty((n_f + n, n_t, 3))
+        if todo_rows.size:
+            new = fly_uavs(problem, u_idx[todo_rows],
+                           plan.times_s[b_idx[todo_rows], u_idx[todo_rows]],
+                           plan.waypoints_m[b_idx[todo_rows], u_idx[todo_rows]])
+            flown = todo_rows.size
+        k_new = 0
+        for f, hit in enumerate(cached):
+            if hit is None:
+                hit = tuple(x[k_new] for x in new)
+                k_new += 1
+                if cache is not None:
+                    cache.put(tuple(unique[f].tolist()), hit)
+            e[f], s[f], lc[f], pos[f], vel[f] = hit
         energy[b_idx, u_idx], speed[b_idx, u_idx] = e[inverse], s[inverse]
         lost[b_idx, u_idx] = lc[inverse]
         flight_of[b_idx, u_idx] = inverse
-        pos = np.concatenate([pos, problem.straight.positions[0]])
-        vel = np.concatenate([vel, problem.straight.velocities[0]])
+        pos[n_f:], vel[n_f:] = problem.straight.positions[0], problem.straight.velocities[0]
     else:
         pos, vel = problem.straight.positions[0], problem.straight.velocities[0]
     pairs = problem.pairs
@@ -507,7 +542,7 @@ def evaluate(problem: MixedProblem, codes: object, t2_s: object, attribute: obje
     sep = sep_unique[inv_pairs.ravel()].reshape(fa.shape)
     # A UAV that lost control has +inf energy and speed (the simulator's marker), so labels
     # rank the candidate below every controlled flight whatever its separation.
-    return MixedOutcomes(energy, speed, sep, lost, n_f)
+    return MixedOutcomes(energy, speed, sep, lost, flown)
 
 
 def fly_assignment(problem: MixedProblem, assignment: MixedAssignment, *,

@@ -49,6 +49,7 @@ from trace_ocp import labels
 from trace_ocp.config import DEFAULT_MIXED_SETTINGS, MixedSettings
 from trace_ocp.mixed import (
     MIXED_STRATEGIES,
+    FlightCache,
     MixedAssignment,
     MixedProblem,
     MixedResult,
@@ -86,6 +87,7 @@ class CombinationNlp:
         self._cache: dict[bytes, np.ndarray] = {}
         self._jac_cache: dict[bytes, np.ndarray] = {}
         self.flights = 0
+        self.flight_cache = FlightCache()
         self.best: tuple[float, float, np.ndarray] | None = None  # (violation, energy, z)
 
     # -- the physical point of unit z -----------------------------------------------------
@@ -108,7 +110,8 @@ class CombinationNlp:
     def fly(self, z: np.ndarray) -> np.ndarray:
         """[f; g] rows (B, 1 + n_g) of unit points z (B, 2M); NaN where control was lost."""
         t2, attr = self.physical(z)
-        out = evaluate(self.problem, np.broadcast_to(self.codes, t2.shape), t2, attr)
+        out = evaluate(self.problem, np.broadcast_to(self.codes, t2.shape), t2, attr,
+                       cache=self.flight_cache)
         self.flights += out.flights
         cfg, s = self.problem.config, self.settings
         base = self.problem.baseline_energy_J
@@ -304,19 +307,37 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
     flights = batch.flights
     viol, energy = labels.sort_key(*batch.totals(), problem.config)
     n_s = len(seeds)
-    results: list[CombinationResult] = []
-    for k, c in enumerate(tqdm(combos, desc="combinations", disable=not progress,
-                               leave=False)):
+    seed_order = [np.lexsort((energy[k * n_s:(k + 1) * n_s], viol[k * n_s:(k + 1) * n_s]))
+                  for k in range(len(combos))]
+
+    def run(k: int, start_rank: int) -> CombinationResult:
         rows = slice(k * n_s, (k + 1) * n_s)
-        best_seed = int(np.lexsort((energy[rows], viol[rows]))[0])
-        res = solve_combination(problem, c, seeds[best_seed], settings)
+        s = int(seed_order[k][start_rank])
+        res = solve_combination(problem, combos[k], seeds[s], settings)
         # The seed itself is a flown point of this combination: keep it if IPOPT did worse.
-        if (viol[rows][best_seed], energy[rows][best_seed]) < (res.violation, res.energy_J):
-            res = CombinationResult(res.codes, seeds[best_seed], float(viol[rows][best_seed]),
-                                    float(energy[rows][best_seed]), res.status, res.iterations,
+        if (viol[rows][s], energy[rows][s]) < (res.violation, res.energy_J):
+            res = CombinationResult(res.codes, seeds[s], float(viol[rows][s]),
+                                    float(energy[rows][s]), res.status, res.iterations,
                                     res.flights, res.wall_s)
-        results.append(res)
-        flights += res.flights
+        return res
+
+    results: list[CombinationResult] = []
+    for k in tqdm(range(len(combos)), desc="combinations", disable=not progress, leave=False):
+        results.append(run(k, 0))
+        flights += results[-1].flights
+    # Nothing flown-feasible: re-solve the least-violating combinations from their next seeds.
+    restarts = 0
+    if not any(r.violation == 0.0 for r in results) and settings.infeasible_restarts:
+        ranked = np.lexsort(([r.energy_J for r in results], [r.violation for r in results]))
+        for rank in range(1, n_s):
+            for k in ranked[:2]:
+                if restarts >= settings.infeasible_restarts or results[k].violation == 0.0:
+                    continue
+                res = run(int(k), rank)
+                restarts += 1
+                flights += res.flights
+                if (res.violation, res.energy_J) < (results[k].violation, results[k].energy_J):
+                    results[k] = res
     v = np.array([r.violation for r in results])
     e = np.array([r.energy_J for r in results])
     best = int(np.lexsort((e, v))[0])
@@ -330,4 +351,5 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
     return result_from_assignment(
         problem, SOLVER_NAME, assignment, chosen.status, flights, time.perf_counter() - start,
         {"combinations": len(combos), "iterations": int(sum(r.iterations for r in results)),
+         "restarts": restarts,
          "per_combination": combos_table})
