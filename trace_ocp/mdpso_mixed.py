@@ -111,6 +111,9 @@ def solve_mdpso(problem: MixedProblem, *, seed: int = 0,
         raise ValueError(f"settings: must be a MixedSettings, got {type(settings).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
+    original = problem
+    order = problem.canonical_order()  # the UAV order does not change the swarm
+    problem = problem.permuted(order)
     cfg = problem.config
     pso = cfg.pso
     n_particles = _positive_int("particles", cfg.pso_particles if particles is None
@@ -191,7 +194,8 @@ def solve_mdpso(problem: MixedProblem, *, seed: int = 0,
             break
     codes, t2, attr = swarm.decode(best_x[g][None])
     assignment = MixedAssignment.from_arrays(codes[0], t2[0], attr[0])
-    return result_from_assignment(problem, SOLVER_NAME, assignment, status, flights,
+    assignment = assignment.permuted(np.argsort(order))
+    return result_from_assignment(original, SOLVER_NAME, assignment, status, flights,
                                   time.perf_counter() - start,
                                   {"seed": int(seed), "iterations": done,
                                    "particles": n_particles})

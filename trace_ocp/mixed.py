@@ -261,6 +261,33 @@ class MixedProblem:
                                      f"{hi:.6g}] for UAV {i}, got {value!r}")
         return assignment
 
+    def permuted(self, order: Sequence[int]) -> MixedProblem:
+        """The same encounter with its UAVs re-ordered (new UAV k = old UAV order[k]); the
+        straight flights are re-indexed, not re-flown (each UAV flies alone, so they are the
+        same bit for bit)."""
+        order = np.asarray(order, dtype=np.int64)
+        if sorted(order.tolist()) != list(range(self.n_uavs)):
+            raise ValueError(f"order: must be a permutation of 0..{self.n_uavs - 1}, "
+                             f"got {order.tolist()}")
+        f = self.straight
+        straight = FlightResult(
+            f.t_s, f.energy_J[:, order], f.max_speed_mps[:, order], f.min_separation_m,
+            f.t_min_separation_s, f.pair_min_separation_m[:, order][:, :, order],
+            f.lost_control[:, order], *(None if x is None else x[:, order] for x in (
+                f.positions, f.velocities, f.euler_rad, f.body_rates_radps,
+                f.rotor_thrusts_N)))
+        p, v = self.positions_m[order], self.velocities_mps[order]
+        return MixedProblem(p, v, detect_all(p, v, config=self.config), self.t_col_s[order],
+                            self.moving[order], self.t2_bounds_s[order],
+                            self.attribute_bounds[:, order], straight, self.config)
+
+    def canonical_order(self) -> np.ndarray:
+        """The UAVs sorted by their state tuple (x, y[, z], v_x, v_y[, v_z]) at t1: the order
+        the optimizers work in, so that their results do not depend on how the UAVs were
+        listed (two UAVs never share a position, so the order is strict)."""
+        keys = np.concatenate([self.positions_m, self.velocities_mps], axis=1)
+        return np.lexsort(keys.T[::-1])
+
     def straight_assignment_codes(self) -> np.ndarray:
         """(N,) codes with the straight UAVs marked and SC (code 0) elsewhere."""
         return np.where(self.moving, 0, STRAIGHT_CODE)

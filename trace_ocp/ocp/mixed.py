@@ -285,9 +285,14 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
                       ) -> MixedResult:
     """Exact enumeration (module docstring): every strategy combination seeded from one flown
     batch, solved by IPOPT, the best flown point of the best combination returned (flown again
-    with all N UAVs in one simulator call, the reported flight)."""
+    with all N UAVs in one simulator call, the reported flight). The UAVs are solved in
+    :meth:`~trace_ocp.mixed.MixedProblem.canonical_order`, so listing them in another order
+    gives the same maneuvers."""
     settings = _check_settings(settings)
     start = time.perf_counter()
+    original = problem
+    order = problem.canonical_order()
+    problem = problem.permuted(order)
     m = problem.moving_index.size
     if m == 0:
         raise ValueError("uavs: no collision is predicted within the horizon, so there is "
@@ -343,6 +348,9 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
     best = int(np.lexsort((e, v))[0])
     chosen = results[best]
     assignment = CombinationNlp(problem, np.array(chosen.codes), settings).assignment(chosen.z)
+    # Back to the caller's UAV order.
+    assignment = assignment.permuted(np.argsort(order))
+    problem = original
     combos_table = [{"strategies": "".join("-" if c < 0 else MIXED_STRATEGIES[c].value[0]
                                            for c in r.codes),
                      "energy_J": r.energy_J, "violation": r.violation, "status": r.status,
