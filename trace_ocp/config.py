@@ -119,6 +119,11 @@ class MixedSettings:
     ipopt_tol: float = 1e-4
     ipopt_acceptable_tol: float = 1e-3
     ipopt_acceptable_iter: int = 3
+    # IPOPT stops "acceptable" after ipopt_acceptable_iter iterations whose relative objective
+    # change is below this (IPOPT's default 1e20 switches it off) and whose constraint
+    # violation (scaled by d_safe and V_max) is below the next.
+    ipopt_acceptable_obj_change_tol: float = 1e20
+    ipopt_acceptable_constr_viol_tol: float = 1e-6
     # When no combination ends flown-feasible, the best few are re-solved from their next
     # best seeds, this many starts in all.
     infeasible_restarts: int = 4
@@ -127,7 +132,9 @@ class MixedSettings:
     discrete_diversity_gain: float = 0.1
 
     def __post_init__(self) -> None:
-        _finite_positive(self, ("fd_step_unit", "ipopt_tol", "ipopt_acceptable_tol"))
+        _finite_positive(self, ("fd_step_unit", "ipopt_tol", "ipopt_acceptable_tol",
+                                "ipopt_acceptable_obj_change_tol",
+                                "ipopt_acceptable_constr_viol_tol"))
         _finite_nonnegative(self, ("separation_margin_m", "speed_margin_mps",
                                    "discrete_diversity_gain"))
         _require(self.fd_step_unit < 0.1, "fd_step_unit", "must be < 0.1 of the unit box")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import time
@@ -56,6 +57,7 @@ class BenchmarkDesign:
 
 
 DEFAULT_DESIGN = BenchmarkDesign()
+MATCHED = "mdpso-matched"
 
 
 def random_encounter(n_uavs: int, rng: np.random.Generator,
@@ -101,9 +103,11 @@ def _row(problem: MixedProblem, res: MixedResult, n_uavs: int, index: int,
 def run_benchmark(sizes: tuple[int, ...] = (3, 4, 6), encounters: int = 20, seed: int = 0,
                   config: TraceConfig = DEFAULT_CONFIG,
                   settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
-                  design: BenchmarkDesign = DEFAULT_DESIGN, progress: bool = True) -> list[dict]:
+                  design: BenchmarkDesign = DEFAULT_DESIGN, progress: bool = True,
+                  matched: bool = True) -> list[dict]:
     """Both optimizers on every encounter (module docstring); one row per encounter and
-    solver. MDPSO's seed is the encounter's index."""
+    solver. MDPSO's seed is the encounter's index. With ``matched``, MDPSO runs a second time
+    with as many iterations as make the enumeration's flight count (solver "mdpso-matched")."""
     from trace_ocp.mdpso_mixed import solve_mdpso
     from trace_ocp.ocp.mixed import solve_enumeration
 
@@ -113,9 +117,17 @@ def run_benchmark(sizes: tuple[int, ...] = (3, 4, 6), encounters: int = 20, seed
     problems = {(n, k): random_encounter(n, rngs[n], design, config) for n, k in jobs}
     for n, k in tqdm(jobs, desc="encounters", disable=not progress):
         problem = problems[(n, k)]
-        rows.append(_row(problem, solve_enumeration(problem, settings), n, k, config))
+        enum = solve_enumeration(problem, settings)
+        rows.append(_row(problem, enum, n, k, config))
         rows.append(_row(problem, solve_mdpso(problem, seed=k, settings=settings), n, k,
                          config))
+        if matched:
+            # MDPSO given the enumeration's flight count (its stall rule may stop it sooner).
+            per_iteration = config.pso_particles * int(problem.moving.sum())
+            iterations = max(config.pso_iterations, math.ceil(enum.flights / per_iteration))
+            row = _row(problem, solve_mdpso(problem, seed=k, settings=settings,
+                                            iterations=iterations), n, k, config)
+            rows.append(row | {"solver": MATCHED})
     return rows
 
 
@@ -139,7 +151,9 @@ def summary_table(rows: list[dict], config: TraceConfig = DEFAULT_CONFIG) -> str
     sizes = sorted({n for n, _ in pairs})
     head = ("| UAVs | encounters | feasible enum / MDPSO | energy increase enum: median (max) "
             "% | MDPSO: median (max) % | enum no worse than MDPSO | wall enum: median (max) s "
-            "| MDPSO: median (max) s | enum faster |\n|---|---|---|---|---|---|---|---|---|")
+            "| MDPSO: median (max) s | enum faster | flights enum / MDPSO (median) "
+            "| MDPSO at enum's flights: feasible, median (max) %, enum no worse |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for n in [*sizes, None]:
         group = [v for (m, _), v in pairs.items() if n is None or m == n]
@@ -160,8 +174,19 @@ def summary_table(rows: list[dict], config: TraceConfig = DEFAULT_CONFIG) -> str
             f"{med_max([r['wall_s'] for r in e], '.2f')} | "
             f"{med_max([r['wall_s'] for r in p], '.2f')} | "
             f"{sum(a['wall_s'] < b['wall_s'] for a, b in zip(e, p, strict=True))} / "
-            f"{len(group)} |")
+            f"{len(group)} | {statistics.median(r['flights'] for r in e):.0f} / "
+            f"{statistics.median(r['flights'] for r in p):.0f} | " + _matched(group, config))
     return "\n".join(lines)
+
+
+def _matched(group: list[dict[str, dict]], config: TraceConfig) -> str:
+    rows = [(g["ipopt-enum"], g[MATCHED]) for g in group if MATCHED in g]
+    if not rows:
+        return "- |"
+    feasible = [m["energy_increase_pct"] for _, m in rows if m["feasible"]] or [float("nan")]
+    return (f"{sum(m['feasible'] for _, m in rows)}, {statistics.median(feasible):.3f} "
+            f"({max(feasible):.3f}), {sum(no_worse(e, m, config) for e, m in rows)} / "
+            f"{len(rows)} |")
 
 
 def plot_benchmark(rows: list[dict], path: Path) -> Path:
@@ -215,14 +240,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("docs/multi-uav"))
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-matched", action="store_true",
+                        help="skip MDPSO at the enumeration's flight count")
     args = parser.parse_args(argv)
     start = time.perf_counter()
     rows = run_benchmark(tuple(args.sizes), args.encounters, args.seed,
-                         progress=not args.no_progress)
+                         progress=not args.no_progress, matched=not args.no_matched)
     wall = time.perf_counter() - start
     args.out.mkdir(parents=True, exist_ok=True)
     command = ("python -m trace_ocp.mixed_bench --sizes " + " ".join(map(str, args.sizes))
-               + f" --encounters {args.encounters} --seed {args.seed}")
+               + f" --encounters {args.encounters} --seed {args.seed}"
+               + (" --no-matched" if args.no_matched else ""))
     write_text(args.out / "benchmark.json",
                json.dumps({"command": command, "wall_s": wall, "rows": rows}, indent=1),
                flag="--out")
@@ -231,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
                f"Made by `{command}` in {wall:.0f} s.\n\n{table}\n", flag="--out")
     plot_benchmark(rows, args.out / "benchmark.png")
     print(table)
-    print(f"{len(rows) // 2} encounters in {wall:.0f} s; written to {args.out}")
+    print(f"{len(_pairs(rows))} encounters in {wall:.0f} s; written to {args.out}")
     return 0
 
 

@@ -250,6 +250,8 @@ def solve_combination(problem: MixedProblem, codes: np.ndarray, z0: np.ndarray,
                   "max_iter": settings.ipopt_max_iter, "tol": settings.ipopt_tol,
                   "acceptable_tol": settings.ipopt_acceptable_tol,
                   "acceptable_iter": settings.ipopt_acceptable_iter,
+                  "acceptable_obj_change_tol": settings.ipopt_acceptable_obj_change_tol,
+                  "acceptable_constr_viol_tol": settings.ipopt_acceptable_constr_viol_tol,
                   "bound_relax_factor": 0.0, "honor_original_bounds": "yes"}})
     sol = solver(x0=np.clip(z0, 0.0, 1.0), lbx=0.0, ubx=1.0, lbg=0.0, ubg=np.inf)
     del sol
