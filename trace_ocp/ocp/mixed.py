@@ -245,7 +245,8 @@ def solve_combination(problem: MixedProblem, codes: np.ndarray, z0: np.ndarray,
     x = ca.MX.sym("z", nlp.n_x)
     out = values(x)
     solver = ca.nlpsol("mixed", "ipopt", {"x": x, "f": out[0], "g": out[1:]}, {
-        "print_time": False, "error_on_fail": False,
+        # A lost-control flight is NaN on purpose (IPOPT backs off); no warning per trial.
+        "print_time": False, "error_on_fail": False, "show_eval_warnings": False,
         "ipopt": {"print_level": 0, "sb": "yes", "hessian_approximation": "limited-memory",
                   "max_iter": settings.ipopt_max_iter, "tol": settings.ipopt_tol,
                   "acceptable_tol": settings.ipopt_acceptable_tol,
