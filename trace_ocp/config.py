@@ -124,8 +124,11 @@ class MixedSettings:
     # violation (scaled by d_safe and V_max) is below the next.
     ipopt_acceptable_obj_change_tol: float = 1e20
     ipopt_acceptable_constr_viol_tol: float = 1e-6
-    # When no combination ends flown-feasible, the best few are re-solved from their next
-    # best seeds, this many starts in all.
+    # After every combination is solved once, the best polish_combinations are solved again
+    # from their next polish_starts seeds; when still no combination is flown-feasible, the
+    # two least-violating ones get up to infeasible_restarts more starts.
+    polish_combinations: int = 3
+    polish_starts: int = 2
     infeasible_restarts: int = 4
     # MDPSO's discrete diversity preservation (trace_ocp.mdpso_mixed): the largest
     # probability per iteration of re-drawing a particle's strategy bit at zero diversity.
@@ -141,10 +144,10 @@ class MixedSettings:
         _require(self.discrete_diversity_gain <= 1.0, "discrete_diversity_gain",
                  "is a probability: must be <= 1")
         _require(isinstance(self.fd_central, bool), "fd_central", "must be True or False")
-        _require(isinstance(self.infeasible_restarts, int)
-                 and not isinstance(self.infeasible_restarts, bool)
-                 and self.infeasible_restarts >= 0, "infeasible_restarts",
-                 f"must be a non-negative integer, got {self.infeasible_restarts!r}")
+        for name in ("polish_combinations", "polish_starts", "infeasible_restarts"):
+            value = getattr(self, name)
+            _require(isinstance(value, int) and not isinstance(value, bool) and value >= 0,
+                     name, f"must be a non-negative integer, got {value!r}")
         for name in ("seed_points", "ipopt_max_iter", "ipopt_acceptable_iter"):
             value = getattr(self, name)
             _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,

@@ -333,11 +333,21 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
     for k in tqdm(range(len(combos)), desc="combinations", disable=not progress, leave=False):
         results.append(run(k, 0))
         flights += results[-1].flights
-    # Nothing flown-feasible: re-solve the least-violating combinations from their next seeds.
+    # Polish: the best few combinations again from their next-best seeds (local optima of
+    # one combination differ by which side each pair passes).
     restarts = 0
+    ranked = np.lexsort(([r.energy_J for r in results], [r.violation for r in results]))
+    for k in ranked[:settings.polish_combinations]:
+        for rank in range(1, min(n_s, 1 + settings.polish_starts)):
+            res = run(int(k), rank)
+            restarts += 1
+            flights += res.flights
+            if (res.violation, res.energy_J) < (results[k].violation, results[k].energy_J):
+                results[k] = res
+    # Nothing flown-feasible: re-solve the least-violating combinations from their next seeds.
     if not any(r.violation == 0.0 for r in results) and settings.infeasible_restarts:
         ranked = np.lexsort(([r.energy_J for r in results], [r.violation for r in results]))
-        for rank in range(1, n_s):
+        for rank in range(1 + settings.polish_starts, n_s):
             for k in ranked[:2]:
                 if restarts >= settings.infeasible_restarts or results[k].violation == 0.0:
                     continue
