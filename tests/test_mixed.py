@@ -26,7 +26,6 @@ from trace_ocp.mixed import (
 )
 from trace_ocp.mixed_bench import no_worse, random_encounter
 from trace_ocp.ocp.mixed import latin_hypercube, solve_enumeration
-from trace_ocp.quadrotor import simulate
 from trace_ocp.quadrotor.simulator import pair_min_separation
 from trace_ocp.scenario import BUILTIN, Scenario
 from trace_ocp.solve import solve_encounter
