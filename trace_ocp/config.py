@@ -103,7 +103,7 @@ class MixedSettings:
     # Central finite-difference step of the NLP's derivatives, in the unit-scaled variables
     # (t2 and the attribute each mapped to [0, 1]): 1e-4 of 2.9 s and of 60°.
     fd_step_unit: float = 1e-4
-    # Central differences (4·M + 1 single-UAV flights a Jacobian) or forward (2·M + 1):
+    # Central differences (4·M new single-UAV flights a Jacobian) or forward (2·M):
     # forward gave the same optimum on the 4-UAV case in 0.8 of the time (docs/multi-uav.md).
     fd_central: bool = False
     # The NLP asks for this much more than d_safe (m) and less than V_max (m/s), so that

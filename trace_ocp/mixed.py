@@ -28,9 +28,10 @@ on the two UAVs' recorded flights. :func:`evaluate` flies every distinct per-UAV
 batch once (alone, recorded) and pairs the recordings with
 :func:`trace_ocp.quadrotor.simulator.pair_min_separation`, the simulator's own between-sample
 minimum. The result equals one N-UAV call of :func:`trace_ocp.quadrotor.simulate` bit for bit
-(tested), at a fraction of the cost when candidates share per-UAV maneuvers: a finite-difference
-gradient perturbs one UAV at a time, so it needs 4·M + 1 single-UAV flights for M maneuvering
-UAVs instead of (4·M + 1)·N.
+(tested), at a fraction of the cost when candidates share per-UAV maneuvers: a forward
+finite-difference Jacobian perturbs one UAV at a time, so it needs 2·M new single-UAV flights
+for M maneuvering UAVs (the centre's are cached, :class:`FlightCache`) instead of
+(2·M + 1)·N.
 
 Feasibility and ranking are :mod:`trace_ocp.labels`' with the minimum over all pairs.
 """

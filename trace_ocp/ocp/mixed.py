@@ -12,27 +12,32 @@ simulator), and for every maneuvering UAV (V_max − margin − max_t |v_i|)/V_m
 constraint per pair and per UAV, not the minimum over them, so every row is smooth wherever
 its own closest approach is.
 
-Transcription: IPOPT over the reference simulator itself, derivatives by central finite
-differences of the flights (step ``fd_step_unit`` of the unit box, one-sided at a bound),
-limited-memory Hessian. CasADi carries it: a :class:`casadi.Callback` returns [f; g] and its
-Jacobian callback returns the finite-difference Jacobian of the same batch; both memoise on z.
-Why this and not a collocation or shooting NLP generalised to N UAVs (measured, this machine,
-docs/multi-uav.md):
+Transcription: IPOPT over the reference simulator itself, derivatives by finite differences of
+the flights (forward by default, central with ``MixedSettings.fd_central``; step
+``fd_step_unit`` of the unit box, one-sided at a bound), limited-memory Hessian. CasADi carries
+it: a :class:`casadi.Callback` returns [f; g] and its Jacobian callback returns the
+finite-difference Jacobian of the same batch; both memoise on z. Why this and not a collocation
+or shooting NLP generalised to N UAVs (measured on this machine, docs/multi-uav.md):
 
-* the simulator's outcome decomposes per UAV (:mod:`trace_ocp.mixed`), so the whole Jacobian
-  costs 4·M + 1 single-UAV flights, ~0.4 ms each: 6 ms for M = 4. The two-UAV collocation NLP
-  alone builds in seconds and solves in ~2–5 s for 2 variables (docs/optimal-control.md); with
-  per-UAV t2 each UAV has its own phase knots, so a shared grid would need 4·N phases or
-  per-UAV grids, and its model energy still has to be re-flown and re-secured;
+* the simulator's outcome decomposes per UAV (:mod:`trace_ocp.mixed`), so a forward Jacobian
+  costs 2·M new single-UAV flights (its centre is cached): 3.5 ms for M = 4, 5.6 ms central.
+  The two-UAV collocation NLP alone takes seconds to build or load and 0.4–1 s per solve for 2
+  variables (docs/optimal-control.md); with per-UAV t2 each UAV has its own phase knots, so a
+  shared grid would need up to 3·N + 1 moving phases or one grid per UAV, 2^N such NLPs per
+  encounter, and its model optimum would still have to be re-flown and re-secured;
 * the optimum is the flown optimum: no model-to-simulator gap to repair afterwards, and every
   point IPOPT evaluates is a real flight whose outcome can be kept (the best flown point seen,
-  by constrained dominance, is what the NLP returns).
+  by constrained dominance, is what the NLP returns);
+* forward against central differences on the 4-UAV case: the same optimum (+0.1103 %) in 4071
+  against 6273 flights.
 
 Exact enumeration (:func:`solve_enumeration`): all 2^M strategy combinations of the M
 maneuvering UAVs; for each, a seed batch of ``seed_points`` Latin-hypercube points is flown
 (one batch for all combinations: the per-UAV flights are shared), IPOPT starts from the
 combination's best seed, and the best flown point of every combination is ranked by
-constrained dominance (:func:`trace_ocp.labels.best_index`).
+constrained dominance (:func:`trace_ocp.labels.best_index`). Against local optima: the best
+``polish_combinations`` are solved again from their next ``polish_starts`` seeds, and when
+nothing is flown-feasible the least-violating ones get ``infeasible_restarts`` more starts.
 """
 
 from __future__ import annotations
