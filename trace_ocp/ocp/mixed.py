@@ -1,0 +1,381 @@
+"""The N-UAV mixed-maneuver NLP (paper §5.2.2, eqs. 29–31) solved by IPOPT, and the exact
+enumeration of the strategy combinations.
+
+NLP for one strategy combination (every maneuvering UAV's s_i fixed)
+--------------------------------------------------------------------
+Variables: z ∈ [0, 1]^{2M}, each maneuvering UAV's (t2_i, signed attribute_i) mapped affinely
+onto the unit box of eq. 31 (Table 4). Objective (eq. 29): the total flown energy as a
+percentage increase over the straight flights, 100·(Σ E_i − E_straight)/E_straight. Constraints
+(eq. 30): for every pair with at least one maneuvering UAV, (d_ij − d_safe − margin)/d_safe ≥ 0
+with d_ij the flown between-sample minimum over [0, t_H] (the pair minimum of the reference
+simulator), and for every maneuvering UAV (V_max − margin − max_t |v_i|)/V_max ≥ 0. One
+constraint per pair and per UAV, not the minimum over them, so every row is smooth wherever
+its own closest approach is.
+
+Transcription: IPOPT over the reference simulator itself, derivatives by finite differences of
+the flights (forward by default, central with ``MixedSettings.fd_central``; step
+``fd_step_unit`` of the unit box, one-sided at a bound), limited-memory Hessian. CasADi carries
+it: a :class:`casadi.Callback` returns [f; g] and its Jacobian callback returns the
+finite-difference Jacobian of the same batch; both memoise on z. Why this and not a collocation
+or shooting NLP generalised to N UAVs (measured on this machine, docs/multi-uav.md):
+
+* the simulator's outcome decomposes per UAV (:mod:`trace_ocp.mixed`), so a forward Jacobian
+  costs 2·M new single-UAV flights (its centre is cached): 3.5 ms for M = 4, 5.6 ms central.
+  The two-UAV collocation NLP alone takes seconds to build or load and 0.4–1 s per solve for 2
+  variables (docs/optimal-control.md); with per-UAV t2 each UAV has its own phase knots, so a
+  shared grid would need up to 3·N + 1 moving phases or one grid per UAV, 2^N such NLPs per
+  encounter, and its model optimum would still have to be re-flown and re-secured;
+* the optimum is the flown optimum: no model-to-simulator gap to repair afterwards, and every
+  point IPOPT evaluates is a real flight whose outcome can be kept (the best flown point seen,
+  by constrained dominance, is what the NLP returns);
+* forward against central differences on the 4-UAV case: the same optimum (+0.1103 %) in 4071
+  against 6273 flights.
+
+Exact enumeration (:func:`solve_enumeration`): all 2^M strategy combinations of the M
+maneuvering UAVs; for each, a seed batch of ``seed_points`` Latin-hypercube points is flown
+(one batch for all combinations: the per-UAV flights are shared), IPOPT starts from the
+combination's best seed, and the best flown point of every combination is ranked by
+constrained dominance (:func:`trace_ocp.labels.best_index`). Against local optima: the best
+``polish_combinations`` are solved again from their next ``polish_starts`` seeds, and when
+nothing is flown-feasible the least-violating ones get ``infeasible_restarts`` more starts.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from tqdm import tqdm
+
+from trace_ocp import labels
+from trace_ocp.config import DEFAULT_MIXED_SETTINGS, MixedSettings
+from trace_ocp.mixed import (
+    MIXED_STRATEGIES,
+    FlightCache,
+    MixedAssignment,
+    MixedProblem,
+    MixedResult,
+    evaluate,
+    result_from_assignment,
+    straight_codes_like,
+)
+
+SOLVER_NAME = "ipopt-enum"
+
+
+def _check_settings(settings: object) -> MixedSettings:
+    if not isinstance(settings, MixedSettings):
+        raise ValueError(f"settings: must be a MixedSettings, got {type(settings).__name__}")
+    return settings
+
+
+class CombinationNlp:
+    """The flown NLP of one strategy combination: f, g and their finite-difference Jacobian on
+    the unit box, memoised, and the best flown point seen (module docstring)."""
+
+    def __init__(self, problem: MixedProblem, codes: np.ndarray,
+                 settings: MixedSettings = DEFAULT_MIXED_SETTINGS) -> None:
+        self.problem = problem
+        self.settings = settings
+        self.codes = np.asarray(codes, dtype=np.int64)
+        self.moving = problem.moving_index
+        lower, upper = problem.lower_upper(self.codes)
+        self.lower = lower[self.moving].ravel()  # (2M,) t2_0, a_0, t2_1, a_1, ...
+        self.upper = upper[self.moving].ravel()
+        self.n_x = self.lower.size
+        pairs = problem.pairs
+        self.pair_rows = np.flatnonzero(problem.moving[pairs[:, 0]] | problem.moving[pairs[:, 1]])
+        self.n_g = self.pair_rows.size + self.moving.size
+        self._cache: dict[bytes, np.ndarray] = {}
+        self._jac_cache: dict[bytes, np.ndarray] = {}
+        self.flights = 0
+        self.flight_cache = FlightCache()
+        self.best: tuple[float, float, np.ndarray] | None = None  # (violation, energy, z)
+
+    # -- the physical point of unit z -----------------------------------------------------
+    def physical(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(t2 (B, N), attribute (B, N)) of unit points z (B, 2M); straight UAVs get 0."""
+        z = np.clip(np.atleast_2d(z), 0.0, 1.0)
+        x = self.lower + z * (self.upper - self.lower)
+        n_b = x.shape[0]
+        t2 = np.zeros((n_b, self.problem.n_uavs))
+        attr = np.zeros((n_b, self.problem.n_uavs))
+        t2[:, self.moving] = x[:, 0::2]
+        attr[:, self.moving] = x[:, 1::2]
+        return t2, attr
+
+    def assignment(self, z: np.ndarray) -> MixedAssignment:
+        t2, attr = self.physical(z)
+        return MixedAssignment.from_arrays(self.codes, t2[0], attr[0])
+
+    # -- flights ----------------------------------------------------------------------------
+    def fly(self, z: np.ndarray) -> np.ndarray:
+        """[f; g] rows (B, 1 + n_g) of unit points z (B, 2M); NaN where control was lost."""
+        t2, attr = self.physical(z)
+        out = evaluate(self.problem, np.broadcast_to(self.codes, t2.shape), t2, attr,
+                       cache=self.flight_cache)
+        self.flights += out.flights
+        cfg, s = self.problem.config, self.settings
+        base = self.problem.baseline_energy_J
+        energy, sep, speed = out.totals()
+        f = 100.0 * (energy - base) / base
+        g_sep = (out.pair_separation_m[:, self.pair_rows] - cfg.d_safe_m
+                 - s.separation_margin_m) / cfg.d_safe_m
+        g_speed = (cfg.v_max_mps - s.speed_margin_mps
+                   - out.max_speed_mps[:, self.moving]) / cfg.v_max_mps
+        rows = np.column_stack([f, g_sep, g_speed])
+        lost = out.lost_control.any(axis=1)
+        rows[lost] = np.nan
+        viol, e = labels.sort_key(energy, sep, speed, cfg)
+        k = int(np.lexsort((e, viol))[0])
+        zc = np.clip(np.atleast_2d(z), 0.0, 1.0)
+        if self.best is None or (viol[k], e[k]) < self.best[:2]:
+            self.best = (float(viol[k]), float(e[k]), zc[k].copy())
+        return rows
+
+    def values(self, z: np.ndarray) -> np.ndarray:
+        key = np.asarray(z, dtype=float).tobytes()
+        if key not in self._cache:
+            self._cache[key] = self.fly(z[None])[0]
+        return self._cache[key]
+
+    def jacobian(self, z: np.ndarray) -> np.ndarray:
+        """Central differences (one-sided at a bound) of [f; g], (1 + n_g, 2M), one batch."""
+        key = np.asarray(z, dtype=float).tobytes()
+        if key in self._jac_cache:
+            return self._jac_cache[key]
+        h = self.settings.fd_step_unit
+        zc = np.clip(z, 0.0, 1.0)
+        eye = np.eye(self.n_x)
+        if self.settings.fd_central:
+            up = np.minimum(zc + h * eye, 1.0)
+            down = np.maximum(zc - h * eye, 0.0)
+        else:  # forward differences, backward at the upper bound
+            at_top = zc + h > 1.0
+            up = np.where(at_top[:, None], zc, zc + h * eye)
+            down = np.where(at_top[:, None], zc - h * eye, zc)
+        points = np.vstack([zc[None], up, down])
+        # Points equal to the centre are flown once (np.unique inside evaluate).
+        rows = self.fly(points)
+        centre, f_up, f_down = rows[0], rows[1:1 + self.n_x], rows[1 + self.n_x:]
+        self._cache.setdefault(key, centre)
+        step_up = np.diag(up) - zc
+        step_down = zc - np.diag(down)
+        # Where one side lost control, fall back on the other side's one-sided difference.
+        ok_up, ok_down = np.isfinite(f_up).all(axis=1), np.isfinite(f_down).all(axis=1)
+        hi = np.where(ok_up[:, None], f_up, centre)
+        lo = np.where(ok_down[:, None], f_down, centre)
+        span = np.where(ok_up, step_up, 0.0) + np.where(ok_down, step_down, 0.0)
+        jac = ((hi - lo) / np.where(span > 0, span, 1.0)[:, None]).T
+        jac = np.where(np.isfinite(jac), jac, 0.0)
+        self._jac_cache[key] = jac
+        return jac
+
+
+class _Values(ca.Callback):
+    def __init__(self, nlp: CombinationNlp) -> None:
+        ca.Callback.__init__(self)
+        self.nlp = nlp
+        self.construct("mixed_values", {"enable_fd": False})
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.nlp.n_x, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(1 + self.nlp.n_g, 1)
+
+    def eval(self, arg: list) -> list:
+        return [ca.DM(self.nlp.values(np.asarray(arg[0]).ravel()))]
+
+    def has_jacobian(self) -> bool:
+        return True
+
+    def get_jacobian(self, name: str, inames: list, onames: list, opts: dict) -> ca.Callback:
+        self._jac = _Jacobian(self.nlp, name, opts)  # kept alive by self
+        return self._jac
+
+
+class _Jacobian(ca.Callback):
+    def __init__(self, nlp: CombinationNlp, name: str, opts: dict) -> None:
+        ca.Callback.__init__(self)
+        self.nlp = nlp
+        self.construct(name, opts)
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.nlp.n_x if i == 0 else 1 + self.nlp.n_g, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(1 + self.nlp.n_g, self.nlp.n_x)
+
+    def eval(self, arg: list) -> list:
+        return [ca.DM(self.nlp.jacobian(np.asarray(arg[0]).ravel()))]
+
+
+@dataclass(frozen=True)
+class CombinationResult:
+    """IPOPT's run on one strategy combination: the best flown point seen and how it ended."""
+
+    codes: tuple[int, ...]
+    z: np.ndarray
+    violation: float
+    energy_J: float
+    status: str
+    iterations: int
+    flights: int
+    wall_s: float
+
+
+def solve_combination(problem: MixedProblem, codes: np.ndarray, z0: np.ndarray,
+                      settings: MixedSettings = DEFAULT_MIXED_SETTINGS) -> CombinationResult:
+    """IPOPT on one combination's flown NLP from the unit point ``z0`` (module docstring)."""
+    settings = _check_settings(settings)
+    start = time.perf_counter()
+    nlp = CombinationNlp(problem, codes, settings)
+    values = _Values(nlp)
+    x = ca.MX.sym("z", nlp.n_x)
+    out = values(x)
+    solver = ca.nlpsol("mixed", "ipopt", {"x": x, "f": out[0], "g": out[1:]}, {
+        # A lost-control flight is NaN on purpose (IPOPT backs off); no warning per trial.
+        "print_time": False, "error_on_fail": False, "show_eval_warnings": False,
+        "ipopt": {"print_level": 0, "sb": "yes", "hessian_approximation": "limited-memory",
+                  "max_iter": settings.ipopt_max_iter, "tol": settings.ipopt_tol,
+                  "acceptable_tol": settings.ipopt_acceptable_tol,
+                  "acceptable_iter": settings.ipopt_acceptable_iter,
+                  "acceptable_obj_change_tol": settings.ipopt_acceptable_obj_change_tol,
+                  "acceptable_constr_viol_tol": settings.ipopt_acceptable_constr_viol_tol,
+                  "bound_relax_factor": 0.0, "honor_original_bounds": "yes"}})
+    sol = solver(x0=np.clip(z0, 0.0, 1.0), lbx=0.0, ubx=1.0, lbg=0.0, ubg=np.inf)
+    del sol
+    stats = solver.stats()
+    assert nlp.best is not None
+    viol, energy, z = nlp.best
+    return CombinationResult(tuple(int(c) for c in codes), z, viol, energy,
+                             str(stats.get("return_status", "unknown")),
+                             int(stats.get("iter_count", 0)), nlp.flights,
+                             time.perf_counter() - start)
+
+
+def latin_hypercube(n_points: int, n_dims: int, seed: int) -> np.ndarray:
+    """``n_points`` Latin-hypercube points of [0, 1]^n_dims (cell centres jittered), seeded."""
+    rng = np.random.default_rng(seed)
+    cells = np.stack([rng.permutation(n_points) for _ in range(n_dims)], axis=1)
+    return (cells + rng.random((n_points, n_dims))) / n_points
+
+
+def combinations(problem: MixedProblem, allowed: tuple[int, ...] = (0, 1)) -> list[np.ndarray]:
+    """The strategy-code vectors (N,) of the M maneuvering UAVs: all 2^M with both
+    strategies ``allowed`` (codes of :data:`~trace_ocp.mixed.MIXED_STRATEGIES`), SC first."""
+    if not allowed or any(a not in range(len(MIXED_STRATEGIES)) for a in allowed):
+        raise ValueError(f"allowed: must be a non-empty subset of "
+                         f"{tuple(range(len(MIXED_STRATEGIES)))}, got {allowed!r}")
+    m = problem.moving_index.size
+    return [straight_codes_like(problem, combo)
+            for combo in itertools.product(sorted(set(allowed)), repeat=m)]
+
+
+def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
+                      *, allowed: tuple[int, ...] = (0, 1), progress: bool = False
+                      ) -> MixedResult:
+    """Exact enumeration (module docstring): every strategy combination seeded from one flown
+    batch, solved by IPOPT, the best flown point of the best combination returned (flown again
+    with all N UAVs in one simulator call, the reported flight). The UAVs are solved in
+    :meth:`~trace_ocp.mixed.MixedProblem.canonical_order`, so listing them in another order
+    gives the same maneuvers."""
+    settings = _check_settings(settings)
+    start = time.perf_counter()
+    original = problem
+    order = problem.canonical_order()
+    problem = problem.permuted(order)
+    m = problem.moving_index.size
+    if m == 0:
+        raise ValueError("uavs: no collision is predicted within the horizon, so there is "
+                         "nothing to avoid")
+    combos = combinations(problem, allowed)
+    seeds = latin_hypercube(settings.seed_points, 2 * m, settings.seed)
+    # One flown batch: every combination at every seed (per-UAV flights shared).
+    nlps = [CombinationNlp(problem, c, settings) for c in combos]
+    t2_all, attr_all, codes_all = [], [], []
+    for c, nlp in zip(combos, nlps, strict=True):
+        t2, attr = nlp.physical(seeds)
+        t2_all.append(t2)
+        attr_all.append(attr)
+        codes_all.append(np.broadcast_to(c, t2.shape))
+    batch = evaluate(problem, np.concatenate(codes_all), np.concatenate(t2_all),
+                     np.concatenate(attr_all))
+    flights = batch.flights
+    viol, energy = labels.sort_key(*batch.totals(), problem.config)
+    n_s = len(seeds)
+    seed_order = [np.lexsort((energy[k * n_s:(k + 1) * n_s], viol[k * n_s:(k + 1) * n_s]))
+                  for k in range(len(combos))]
+
+    def run(k: int, start_rank: int) -> CombinationResult:
+        rows = slice(k * n_s, (k + 1) * n_s)
+        s = int(seed_order[k][start_rank])
+        res = solve_combination(problem, combos[k], seeds[s], settings)
+        # The seed itself is a flown point of this combination: keep it if IPOPT did worse.
+        if (viol[rows][s], energy[rows][s]) < (res.violation, res.energy_J):
+            res = CombinationResult(res.codes, seeds[s], float(viol[rows][s]),
+                                    float(energy[rows][s]), res.status, res.iterations,
+                                    res.flights, res.wall_s)
+        return res
+
+    results: list[CombinationResult] = []
+    for k in tqdm(range(len(combos)), desc="combinations", disable=not progress, leave=False):
+        results.append(run(k, 0))
+        flights += results[-1].flights
+    # Polish: the best few combinations again from their next-best seeds (local optima of
+    # one combination differ by which side each pair passes).
+    restarts = 0
+    ranked = np.lexsort(([r.energy_J for r in results], [r.violation for r in results]))
+    for k in ranked[:settings.polish_combinations]:
+        for rank in range(1, min(n_s, 1 + settings.polish_starts)):
+            res = run(int(k), rank)
+            restarts += 1
+            flights += res.flights
+            if (res.violation, res.energy_J) < (results[k].violation, results[k].energy_J):
+                results[k] = res
+    # Nothing flown-feasible: re-solve the least-violating combinations from their next seeds.
+    if not any(r.violation == 0.0 for r in results) and settings.infeasible_restarts:
+        ranked = np.lexsort(([r.energy_J for r in results], [r.violation for r in results]))
+        for rank in range(1 + settings.polish_starts, n_s):
+            for k in ranked[:2]:
+                if restarts >= settings.infeasible_restarts or results[k].violation == 0.0:
+                    continue
+                res = run(int(k), rank)
+                restarts += 1
+                flights += res.flights
+                if (res.violation, res.energy_J) < (results[k].violation, results[k].energy_J):
+                    results[k] = res
+    v = np.array([r.violation for r in results])
+    e = np.array([r.energy_J for r in results])
+    best = int(np.lexsort((e, v))[0])
+    chosen = results[best]
+    assignment = CombinationNlp(problem, np.array(chosen.codes), settings).assignment(chosen.z)
+    # Back to the caller's UAV order.
+    assignment = assignment.permuted(np.argsort(order))
+    problem = original
+    combos_table = [{"strategies": "".join("-" if c < 0 else MIXED_STRATEGIES[c].value[0]
+                                           for c in r.codes),
+                     "energy_J": r.energy_J, "violation": r.violation, "status": r.status,
+                     "iterations": r.iterations, "flights": r.flights, "wall_s": r.wall_s}
+                    for r in results]
+    return result_from_assignment(
+        problem, SOLVER_NAME, assignment, chosen.status, flights, time.perf_counter() - start,
+        {"combinations": len(combos), "iterations": int(sum(r.iterations for r in results)),
+         "restarts": restarts,
+         "per_combination": combos_table})
