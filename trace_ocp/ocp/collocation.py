@@ -640,7 +640,12 @@ def preload(strategies: Sequence[Strategy], dim: int, config: TraceConfig = DEFA
     needs a solver still being read waits for it, and counts the wait in its ``build_s``."""
     def run() -> None:
         for strategy in strategies:
-            get_solver(strategy, dim, config, settings)[0].prepare_solve()
+            try:
+                get_solver(strategy, dim, config, settings)[0].prepare_solve()
+            except Exception:
+                # Nothing is lost: the solve that needs this solver gets it (or the same
+                # error, in one line) on the main thread, instead of a thread's traceback.
+                return
 
     thread = threading.Thread(target=run, name="trace-ocp-preload", daemon=True)
     thread.start()
