@@ -175,3 +175,29 @@ def test_reciprocal_problem_validates_once_for_every_optimizer():
         reciprocal_problem(np.vstack([p, [[0.0, 9.0]]]), np.vstack([v, [[1.0, 0.0]]]), 4.8, "dc")
     with pytest.raises(ValueError, match="config"):
         reciprocal_problem(p, v, 4.8, "dc", config=None)
+
+
+def test_reciprocal_signs_are_a_rule_of_the_unordered_pair() -> None:
+    """One definition for plan() and the NLPs: the faster UAV speeds up in SC (whichever way
+    the pair is listed, exact ties included), both veer alike in DC, A climbs and B descends
+    in AC; and plan's waypoints follow it."""
+    from trace_ocp.maneuvers import reciprocal_signs
+    from trace_ocp.ocp.problem import ReciprocalRule
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        p = rng.normal(scale=30.0, size=(2, 2))
+        v = rng.uniform(-8.0, 8.0, (2, 2))
+        if rng.uniform() < 0.2:  # an exact speed tie
+            v[1] = v[0][::-1].copy()
+        sc = reciprocal_signs("SC", p, v)
+        assert sorted(sc) == [-1.0, 1.0]
+        np.testing.assert_array_equal(reciprocal_signs("SC", p[::-1], v[::-1]), sc[::-1])
+        speeds = np.linalg.norm(v, axis=1)
+        if speeds[0] != speeds[1]:
+            assert sc[int(np.argmax(speeds))] == 1.0
+        for s in ("SC", "DC", "AC"):
+            np.testing.assert_array_equal(ReciprocalRule(Strategy(s)).signs(p, v),
+                                          reciprocal_signs(s, p, v))
+    np.testing.assert_array_equal(reciprocal_signs("DC", p, v), [1.0, 1.0])
+    np.testing.assert_array_equal(reciprocal_signs("AC", p, v), [1.0, -1.0])

@@ -9,9 +9,10 @@ the UAV is back on its original straight path, on schedule, at t4 = 2·t3 − t2
 The per-UAV building blocks (:func:`waypoints`, :func:`sc_velocity`, :func:`dc_velocity`,
 :func:`ac_velocity`) take a signed attribute per UAV so that the N-UAV mixed maneuver (§5.2.2,
 Table 4: each UAV its own strategy, t2 and signed δV or φ) is composed from them unchanged. The
-pairwise reciprocal rules (:func:`plan`) assign the signs: SC speeds up the faster UAV and slows
-the other (exact speed ties broken by :func:`trace_ocp.encounter.faster_uav`), DC veers both left
-by φ, AC climbs UAV-A and descends UAV-B by ψ.
+pairwise reciprocal rule (:func:`reciprocal_signs`, used by :func:`plan` and the NLPs) assigns
+the signs: SC speeds up the faster UAV and slows the other (exact speed ties broken by
+:func:`trace_ocp.encounter.faster_uav`), DC veers both left by φ, AC climbs UAV-A and descends
+UAV-B by ψ.
 
 All functions are pure and broadcast over a leading batch axis of candidate attributes, which is
 how PSO flies a whole swarm at once. UAV order is the designation order: index 0 is UAV-A.
@@ -220,6 +221,24 @@ class ManeuverPlan:
         return self.times_s.shape[0]
 
 
+def reciprocal_signs(strategy: Strategy | str, positions_m: np.ndarray,
+                     velocities_mps: np.ndarray) -> np.ndarray:
+    """The reciprocal rule (§3.3): UAV u of a designated pair (A first) flies sign_u · a for
+    the pair's one |attribute| a. SC: the faster UAV +δV, the slower −δV (eqs. 11–12,
+    :func:`~trace_ocp.encounter.faster_uav`'s tie rule); DC: both veer by +φ (eq. 16); AC: A
+    climbs (+ψ), B descends (−ψ) (eq. 28). Both UAVs compute it alike from the unordered
+    pair; :func:`plan` and the NLPs (:class:`trace_ocp.ocp.problem.ReciprocalRule`) use it."""
+    strategy = Strategy.parse(strategy)
+    if strategy is Strategy.SC:
+        sign = np.full(2, -1.0)
+        sign[faster_uav(positions_m[0], velocities_mps[0], positions_m[1],
+                        velocities_mps[1]).faster_index] = 1.0
+        return sign
+    if strategy is Strategy.DC:
+        return np.ones(2)
+    return np.array([1.0, -1.0])
+
+
 def plan(strategy: Strategy | str, positions_m: object, velocities_mps: object, t_col_s: float,
          t2_s: object, attribute: object, config: TraceConfig = DEFAULT_CONFIG,
          *, check_bounds: bool = True, speed_limit_mps: float | None = None) -> ManeuverPlan:
@@ -249,14 +268,13 @@ def plan(strategy: Strategy | str, positions_m: object, velocities_mps: object, 
     if strategy is Strategy.AC and p.shape[1] == 2:
         p = np.pad(p, ((0, 0), (0, 1)))
         v = np.pad(v, ((0, 0), (0, 1)))
+    signed = value[:, None] * reciprocal_signs(strategy, p, v)
     if strategy is Strategy.SC:
-        sign = np.full(2, -1.0)
-        sign[faster_uav(p[0], v[0], p[1], v[1]).faster_index] = 1.0
-        v23 = sc_velocity(v, value[:, None] * sign)
+        v23 = sc_velocity(v, signed)
     elif strategy is Strategy.DC:
-        v23 = dc_velocity(v, np.repeat(value[:, None], 2, axis=1))
+        v23 = dc_velocity(v, signed)
     else:
-        v23 = ac_velocity(v, value[:, None] * np.array([1.0, -1.0]))
+        v23 = ac_velocity(v, signed)
     times = np.repeat(times[:, None, :], 2, axis=1)
     return ManeuverPlan(strategy=strategy, t2_s=t2, attribute=value, times_s=times,
                         waypoints_m=waypoints(p, v, times, v23),

@@ -39,8 +39,7 @@ import casadi as ca
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.encounter import faster_uav
-from trace_ocp.maneuvers import T1_S, Strategy
+from trace_ocp.maneuvers import T1_S, Strategy, reciprocal_signs
 from trace_ocp.minsnap import FALLING, N_COEF
 from trace_ocp.quadrotor import casadi_closed_loop_rhs, params_from_config, trim
 from trace_ocp.quadrotor.dynamics import symbolic
@@ -207,14 +206,8 @@ class ReciprocalRule:
     strategy: Strategy
 
     def signs(self, positions_m: np.ndarray, velocities_mps: np.ndarray) -> np.ndarray:
-        if self.strategy is Strategy.SC:
-            sign = np.full(2, -1.0)
-            sign[faster_uav(positions_m[0], velocities_mps[0], positions_m[1],
-                            velocities_mps[1]).faster_index] = 1.0
-            return sign
-        if self.strategy is Strategy.DC:
-            return np.ones(2)
-        return np.array([1.0, -1.0])
+        """:func:`trace_ocp.maneuvers.reciprocal_signs`, the one definition of the rule."""
+        return reciprocal_signs(self.strategy, positions_m, velocities_mps)
 
 
 # ---------------------------------------------------------------------------------------------
