@@ -3,9 +3,10 @@
 Each UAV runs this on its own, with no message exchanged: it knows its own state exactly and
 sees the other's state (as sensed, possibly noisy), and computes
 
-    detection (eqs. 2–4) → designation A/B (§3.3.2, §3.5.2) → features → strategy (SC or DC)
-    and attributes t2, δV or φ (the learned models, §3.5) → waypoints of both UAVs (eq. 20, the
-    reciprocal rules of eqs. 11–12 and 16) → the minimum-snap trajectory of its own UAV
+    detection (eqs. 2–4) → designation A/B (§3.3.2, §3.5.2) → features → strategy (SC or DC,
+    or AC with three-strategy models) and attributes t2, δV, φ or ψ (the learned models,
+    §3.5) → waypoints of both UAVs (eq. 20, the reciprocal rules of eqs. 11–12 and 16) → the
+    minimum-snap trajectory of its own UAV
     (eqs. 22–23), which its position controller then tracks.
 
 Reciprocity. Everything after the designation is computed from the *designation-ordered* pair
@@ -14,6 +15,12 @@ is evaluated as A against B (not own against other), the models see (A, B), and 
 sign rules of :func:`trace_ocp.maneuvers.plan` (which UAV speeds up in SC) are functions of
 that ordered pair. With equal views, both UAVs therefore compute bit-identical strategy,
 attributes and waypoints and take complementary roles; each keeps its own row.
+
+Altitude change. Models that can choose AC (``models.strategies`` holds "AC") decide on 3-D
+states: planar views are lifted to a level 3-D encounter (:func:`trace_ocp.scenario.lift_states`,
+the campaign's lift of the DoE) before anything else, so AC climbs UAV-A and descends UAV-B
+(eqs. 26–28) and every row of the batch, whatever its strategy, is 3-D. The lift appends an
+exact z and a zero vertical speed, so the two views stay bit-identical.
 
 No maneuver. A UAV that predicts no collision within the horizon keeps its straight path. One
 that predicts a collision too early or too late for a maneuver window (t2_bounds: μ·t_col <
@@ -37,6 +44,7 @@ from trace_ocp.encounter import Detection, DetectionBatch, designate_batch, dete
 from trace_ocp.envelope import check_positions, check_velocities
 from trace_ocp.maneuvers import ATTRIBUTE_NAME, Strategy, plan, t2_bounds
 from trace_ocp.minsnap import MinSnapBatch, MinSnapTrajectory, minimum_snap_batch
+from trace_ocp.scenario import lift_states
 
 # Strategy code of a UAV that keeps its straight path (no collision, or no maneuver window).
 NO_MANEUVER = -1
@@ -50,7 +58,9 @@ class DecisionModel(Protocol):
 
     ``predict`` takes designation-ordered states (N, 2, dim) and t_col (N,) and returns an
     object with (N,) arrays ``strategy`` (codes of :data:`trace_ocp.dataset.LABEL_CODES`),
-    ``t2_s`` and ``attribute`` (SI: δV in m/s for SC, φ in rad for DC), within their bounds.
+    ``t2_s`` and ``attribute`` (SI: δV in m/s for SC, φ in rad for DC, ψ in rad for AC),
+    within their bounds. ``strategies`` (optional, default SC/DC) names the strategies it can
+    choose; with AC the decision is made on lifted 3-D states.
     The :class:`DecisionPolicy` rules that replace SC by DC also read ``p_dc`` (the
     classifier's probability of DC) and the DC maneuver ``dc_t2_s`` and ``dc_phi_rad``.
     """
@@ -265,6 +275,11 @@ class DecisionBatch:
         return np.pad(pos, pad), np.pad(vel, pad), np.pad(acc, pad)
 
 
+def decides_in_3d(models: object) -> bool:
+    """True when ``models`` can choose AC, which needs 3-D states (the module docstring)."""
+    return Strategy.AC.value in tuple(getattr(models, "strategies", ()))
+
+
 def _window(t3_s: float, config: TraceConfig) -> str:
     """'' when a maneuver pivoting on t3 fits in the horizon, else the reason it does not."""
     if not t3_s > 0.0:
@@ -319,6 +334,9 @@ def decide_batch(own_positions_m: object, own_velocities_mps: object,
             raise ValueError(f"{name}: every UAV needs a non-zero speed to define its path")
     if not isinstance(policy, DecisionPolicy):
         raise ValueError(f"policy: must be a DecisionPolicy, got {type(policy).__name__}")
+    if decides_in_3d(models) and p_own.shape[1] == 2:
+        p_own, v_own = lift_states(p_own, v_own)
+        p_oth, v_oth = lift_states(p_oth, v_oth)
     n, dim = p_own.shape
     own_is_a, tie_broken, positions, velocities = _pairs(p_own, v_own, p_oth, v_oth)
     pa, va, pb, vb = positions[:, 0], velocities[:, 0], positions[:, 1], velocities[:, 1]

@@ -145,16 +145,27 @@ def load_scenario(path: str | Path, config: TraceConfig = DEFAULT_CONFIG) -> Sce
 LEVEL_ALTITUDE_M = 10.0
 
 
+def lift_states(positions_m: np.ndarray, velocities_mps: np.ndarray,
+                altitude_m: float = LEVEL_ALTITUDE_M) -> tuple[np.ndarray, np.ndarray]:
+    """Planar states (..., 2) as level 3-D ones (..., 3): z = ``altitude_m``, no vertical speed
+    (3-D states are returned unchanged). The array form of :func:`lifted`."""
+    p = np.asarray(positions_m, dtype=float)
+    v = np.asarray(velocities_mps, dtype=float)
+    if p.shape[-1] == 3:
+        return p, v
+    if not np.isfinite(altitude_m):
+        raise ValueError(f"altitude_m: must be finite, got {altitude_m!r}")
+    return (np.concatenate([p, np.full((*p.shape[:-1], 1), float(altitude_m))], axis=-1),
+            np.concatenate([v, np.zeros((*v.shape[:-1], 1))], axis=-1))
+
+
 def lifted(scenario: Scenario, altitude_m: float = LEVEL_ALTITUDE_M) -> Scenario:
     """A planar scenario as a level 3-D one: every UAV at ``altitude_m``, no vertical speed
     (a 3-D scenario is returned unchanged). AC (eqs. 26–28) needs the third axis."""
     if scenario.dim == 3:
         return scenario
-    if not np.isfinite(altitude_m):
-        raise ValueError(f"altitude_m: must be finite, got {altitude_m!r}")
-    n = scenario.n_uavs
-    return Scenario(np.column_stack([scenario.positions_m, np.full(n, float(altitude_m))]),
-                    np.column_stack([scenario.velocities_mps, np.zeros(n)]), name=scenario.name)
+    p, v = lift_states(scenario.positions_m, scenario.velocities_mps, altitude_m)
+    return Scenario(p, v, name=scenario.name)
 
 
 def _meeting(speed_a_mps: float, heading_a_deg: float, speed_b_mps: float,

@@ -1,8 +1,11 @@
-"""The learned decision of Fig. 3: strategy (SC/DC), t2 and the attribute, with a safety margin.
+"""The learned decision of Fig. 3: strategy (SC/DC, or SC/DC/AC), t2 and the attribute, with a
+safety margin.
 
-:class:`DecisionModels` holds the selected classifier and the four attribute regressors
-(SC t2, SC δV, DC t2, DC φ), the feature set each reads, and the out-of-fold CV residuals of
-the attribute models. :meth:`DecisionModels.predict` is batched over designated pairs.
+:class:`DecisionModels` holds the selected classifier and the attribute regressors (SC t2,
+SC δV, DC t2, DC φ; with AC also AC t2 and AC ψ), the feature set each reads, and the
+out-of-fold CV residuals of the attribute models. The strategies are the manifest's
+``strategies`` entry; a manifest without it (the committed two-strategy models) is SC/DC.
+:meth:`DecisionModels.predict` is batched over designated pairs.
 
 Safety margin
 -------------
@@ -11,7 +14,8 @@ The data set's optimal attribute is (nearly always) the smallest one whose fligh
 the attribute is raised by the q-quantile of the CV residuals (target − prediction, over the
 training rows where that strategy is feasible), never lowered:
 
-    δV = clip(δV̂ + max(Q_q(r_δV), 0), bounds),   φ = clip(φ̂ + max(Q_q(r_φ), 0), bounds).
+    δV = clip(δV̂ + max(Q_q(r_δV), 0), bounds),   φ = clip(φ̂ + max(Q_q(r_φ), 0), bounds),
+    ψ = clip(ψ̂ + max(Q_q(r_ψ), 0), bounds)   (AC).
 
 So q is (on the cross-validation rows) the fraction of encounters whose raised attribute
 reaches the optimum; q = None means no margin. t2 gets no margin (an earlier start is not
@@ -32,8 +36,13 @@ from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.dataset import LABEL_CODES
 from trace_ocp.encounter import designate_batch
 from trace_ocp.learn.features import pair_features
-from trace_ocp.learn.persist import DEFAULT_MODEL_DIR, load_models, save_models
-from trace_ocp.learn.zoo import OUTPUTS
+from trace_ocp.learn.persist import (
+    DEFAULT_MODEL_DIR,
+    load_models,
+    manifest_strategies,
+    save_models,
+)
+from trace_ocp.learn.zoo import ATTRIBUTE_OUTPUT, STRATEGY_OUTPUTS, outputs_for
 from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
 
 MARGIN_OUTPUTS = ("sc_delta_v_mps", "dc_phi_rad")
@@ -42,9 +51,10 @@ MARGIN_OUTPUTS = ("sc_delta_v_mps", "dc_phi_rad")
 @dataclass(frozen=True, eq=False)
 class Prediction:
     """Decisions of N designated pairs, arrays (N,). ``strategy`` holds LABEL_CODES (SC 0,
-    DC 1); ``t2_s`` and ``attribute`` (SC: δV in m/s, DC: φ in rad) are those of the chosen
-    strategy, clipped to their bounds with the margin applied; the per-strategy values and
-    the classifier's probability of DC come along for inspection."""
+    DC 1, AC 2); ``t2_s`` and ``attribute`` (SC: δV in m/s, DC: φ in rad, AC: ψ in rad) are
+    those of the chosen strategy, clipped to their bounds with the margin applied; the
+    per-strategy values and the classifier's probability of DC (and of AC) come along for
+    inspection. The AC fields are None for an SC/DC model set."""
 
     strategy: np.ndarray
     t2_s: np.ndarray
@@ -54,6 +64,9 @@ class Prediction:
     sc_delta_v_mps: np.ndarray
     dc_t2_s: np.ndarray
     dc_phi_rad: np.ndarray
+    ac_t2_s: np.ndarray | None = None
+    ac_psi_rad: np.ndarray | None = None
+    p_ac: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.strategy.shape[0])
@@ -61,6 +74,20 @@ class Prediction:
     def strategy_names(self) -> list[str]:
         names = {code: name for name, code in LABEL_CODES.items()}
         return [names[int(c)] for c in self.strategy]
+
+
+def class_probabilities(proba: np.ndarray, classes: np.ndarray, strategies: tuple[str, ...]
+                        ) -> dict[str, np.ndarray]:
+    """``p_dc`` (and ``p_ac`` when AC is a strategy) from a classifier's ``predict_proba``
+    columns, ordered as its ``classes_``; a class the classifier never saw has probability 0."""
+    out = {}
+    for name in ("DC", "AC"):
+        if name == "AC" and name not in strategies:
+            continue
+        col = np.flatnonzero(classes == LABEL_CODES[name])
+        out[f"p_{name.lower()}"] = (proba[:, int(col[0])] if col.size
+                                    else np.zeros(proba.shape[0]))
+    return out
 
 
 def _states(positions_m: object, velocities_mps: object) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +114,8 @@ class DecisionModels:
     margins: dict[str, float] = field(init=False)
 
     def __post_init__(self) -> None:
-        missing = [o for o in OUTPUTS if o not in self.estimators or o not in self.feature_sets]
+        missing = [o for o in self.outputs
+                   if o not in self.estimators or o not in self.feature_sets]
         if missing:
             raise ValueError(f"estimators: missing outputs {missing}")
         q = self.margin_quantile
@@ -95,11 +123,26 @@ class DecisionModels:
                               or not 0.0 <= q <= 1.0):
             raise ValueError(f"margin_quantile: must be None or in [0, 1], got {q!r}")
         self.margins = {}
-        for name in MARGIN_OUTPUTS:
+        for name in self.margin_outputs:
             r = np.asarray(self.residuals.get(name, np.zeros(0)), dtype=float)
             self.margins[name] = (0.0 if q is None or r.size == 0
                                   else max(float(np.quantile(r, q)), 0.0))
         self.manifest = {**self.manifest, "margin": {"quantile": q, **self.margins}}
+
+    @property
+    def strategies(self) -> tuple[str, ...]:
+        """The strategies the classifier chooses among (manifest; SC/DC without the entry)."""
+        return manifest_strategies(self.manifest)
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The classifier and every strategy's t2 and attribute regressor."""
+        return outputs_for(self.strategies)
+
+    @property
+    def margin_outputs(self) -> tuple[str, ...]:
+        """The attribute outputs a margin raises (δV, φ; ψ with AC)."""
+        return tuple(ATTRIBUTE_OUTPUT[s] for s in STRATEGY_OUTPUTS if s in self.strategies)
 
     # -- persistence -----------------------------------------------------------------------
     @classmethod
@@ -117,7 +160,8 @@ class DecisionModels:
                              f"the config has {config.v_max_mps} m/s")
         q = manifest.get("margin", {}).get("quantile") if margin_quantile == "saved" \
             else margin_quantile
-        feature_sets = {o: manifest["outputs"][o]["feature_set"] for o in OUTPUTS}
+        outputs = outputs_for(manifest_strategies(manifest))
+        feature_sets = {o: manifest["outputs"][o]["feature_set"] for o in outputs}
         return cls(estimators, feature_sets, residuals, manifest, q, config)
 
     def save(self, directory: str | os.PathLike) -> None:
@@ -136,14 +180,14 @@ class DecisionModels:
                 for kind in sorted(set(self.feature_sets.values()))}
 
     def raw_outputs(self, feats: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Unclipped model outputs: ``strategy`` codes, ``p_dc`` and the four regressions."""
+        """Unclipped model outputs: ``strategy`` codes, ``p_dc`` (and ``p_ac`` with AC) and
+        the regressions."""
         clf = self.estimators["strategy"]
         x = feats[self.feature_sets["strategy"]]
         proba = clf.predict_proba(x)
-        dc_col = int(np.flatnonzero(clf.classes_ == LABEL_CODES["DC"])[0])
-        out = {"strategy": np.asarray(clf.predict(x), dtype=np.int64),
-               "p_dc": proba[:, dc_col]}
-        for name in OUTPUTS[1:]:
+        out = {"strategy": np.asarray(clf.predict(x), dtype=np.int64)}
+        out.update(class_probabilities(proba, clf.classes_, self.strategies))
+        for name in self.outputs[1:]:
             out[name] = np.asarray(self.estimators[name].predict(feats[self.feature_sets[name]]),
                                    dtype=np.float64).reshape(-1)
         return out
@@ -186,6 +230,16 @@ class DecisionModels:
         phi = np.clip(raw["dc_phi_rad"] + self.margins["dc_phi_rad"], 0.0, hi_phi)
         code = np.asarray(raw["strategy"], dtype=np.int64)
         is_sc = code == LABEL_CODES["SC"]
-        return Prediction(strategy=code, t2_s=np.where(is_sc, sc_t2, dc_t2),
-                          attribute=np.where(is_sc, dv, phi), p_dc=np.asarray(raw["p_dc"]),
-                          sc_t2_s=sc_t2, sc_delta_v_mps=dv, dc_t2_s=dc_t2, dc_phi_rad=phi)
+        t2, attribute = np.where(is_sc, sc_t2, dc_t2), np.where(is_sc, dv, phi)
+        ac_t2 = psi = None
+        if "AC" in self.strategies:
+            ac_t2 = np.clip(raw["ac_t2_s"], lo_t2, hi_t2)
+            hi_psi = attribute_bounds(Strategy.AC, velocities[0], self.config)[1]
+            psi = np.clip(raw["ac_psi_rad"] + self.margins["ac_psi_rad"], 0.0, hi_psi)
+            is_ac = code == LABEL_CODES["AC"]
+            t2, attribute = np.where(is_ac, ac_t2, t2), np.where(is_ac, psi, attribute)
+        p_ac = raw.get("p_ac")
+        return Prediction(strategy=code, t2_s=t2, attribute=attribute,
+                          p_dc=np.asarray(raw["p_dc"]), sc_t2_s=sc_t2, sc_delta_v_mps=dv,
+                          dc_t2_s=dc_t2, dc_phi_rad=phi, ac_t2_s=ac_t2, ac_psi_rad=psi,
+                          p_ac=None if p_ac is None else np.asarray(p_ac))

@@ -34,10 +34,9 @@ from sklearn.ensemble import (
 )
 from sklearn.pipeline import Pipeline
 
-from trace_ocp.dataset import LABEL_CODES
 from trace_ocp.learn.features import FEATURE_NAMES
-from trace_ocp.learn.models import DecisionModels, Prediction, _states
-from trace_ocp.learn.zoo import OUTPUTS, ConstantRegressor, SubsetRegressor
+from trace_ocp.learn.models import DecisionModels, Prediction, _states, class_probabilities
+from trace_ocp.learn.zoo import ConstantRegressor, SubsetRegressor
 
 ONNX_OPSET = 17
 ONNX_ML_OPSET = 3
@@ -99,7 +98,7 @@ def export_onnx(models: DecisionModels, directory: str | os.PathLike) -> dict[st
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     paths = {}
-    for name in OUTPUTS:
+    for name in models.outputs:
         n_features = len(FEATURE_NAMES[models.feature_sets[name]])
         path = directory / f"{name}.onnx"
         try:
@@ -124,7 +123,7 @@ class OnnxDecision:
         opts.inter_op_num_threads = 1
         self.sessions: dict[str, ort.InferenceSession] = {}
         self.float32: dict[str, bool] = {}
-        for name in OUTPUTS:
+        for name in models.outputs:
             est = models.estimators[name]
             n_features = len(FEATURE_NAMES[models.feature_sets[name]])
             blob = (to_onnx_bytes(est, n_features, name) if directory is None
@@ -142,10 +141,10 @@ class OnnxDecision:
         fs = self.models.feature_sets
         label, proba = self._run("strategy", feats[fs["strategy"]])[:2]
         classes = self.models.estimators["strategy"].classes_
-        dc_col = int(np.flatnonzero(classes == LABEL_CODES["DC"])[0])
-        out = {"strategy": np.asarray(label, dtype=np.int64).reshape(-1),
-               "p_dc": np.asarray(proba, dtype=np.float64)[:, dc_col]}
-        for name in OUTPUTS[1:]:
+        out = {"strategy": np.asarray(label, dtype=np.int64).reshape(-1)}
+        out.update(class_probabilities(np.asarray(proba, dtype=np.float64), classes,
+                                       self.models.strategies))
+        for name in self.models.outputs[1:]:
             out[name] = np.asarray(self._run(name, feats[fs[name]])[0],
                                    dtype=np.float64).reshape(-1)
         return out

@@ -2,10 +2,11 @@
 
 Layout of a model directory (format :data:`MODEL_FORMAT_VERSION`)::
 
-    manifest.json     kind, format_version, feature definition (set, version, names), the
-                      data set's data_sha256, per output: candidate, family, feature set,
-                      summary, size/cost, CV and test figures; scikit-learn version; margin;
-                      sha256 of every other file
+    manifest.json     kind, format_version, the strategies the classifier chooses among
+                      (absent: SC and DC, as in the committed two-strategy models), feature
+                      definition (set, version, names), the data set's data_sha256, per
+                      output: candidate, family, feature set, summary, size/cost, CV and
+                      test figures; scikit-learn version; margin; sha256 of every other file
     <output>.pkl      the fitted scikit-learn estimator (pickle; scikit-learn-version bound)
     residuals.npz     out-of-fold CV residuals (target − prediction) of the attribute models,
                       from which the safety margin is taken
@@ -33,9 +34,10 @@ import numpy as np
 import sklearn
 from sklearn.base import BaseEstimator
 
+from trace_ocp.dataset import DEFAULT_STRATEGIES, LABEL_CODES
 from trace_ocp.files import write_files
 from trace_ocp.learn.features import FEATURE_NAMES, FEATURES_VERSION
-from trace_ocp.learn.zoo import OUTPUTS
+from trace_ocp.learn.zoo import outputs_for
 
 MODEL_KIND = "trace-ocp decision models"
 MODEL_FORMAT_VERSION = 1
@@ -51,6 +53,22 @@ def _minor(version: str) -> tuple[str, ...]:
     return tuple(version.split(".")[:2])
 
 
+def manifest_strategies(manifest: Mapping[str, Any]) -> tuple[str, ...]:
+    """The strategies a model set decides among: the manifest's ``strategies`` (in
+    LABEL_CODES order), SC/DC for a manifest without that entry (the committed models)."""
+    value = manifest.get("strategies", list(DEFAULT_STRATEGIES))
+    if (not isinstance(value, list | tuple) or any(s not in LABEL_CODES for s in value)
+            or len(set(value)) != len(value) or len(value) < 2):
+        raise ValueError(f"models: manifest strategies must be two or more distinct names of "
+                         f"{tuple(LABEL_CODES)}, got {value!r}")
+    return tuple(sorted(value, key=LABEL_CODES.__getitem__))
+
+
+def model_outputs(manifest: Mapping[str, Any]) -> tuple[str, ...]:
+    """The outputs of a model set: those of its manifest's strategies."""
+    return outputs_for(manifest_strategies(manifest))
+
+
 def save_models(directory: str | os.PathLike, estimators: Mapping[str, BaseEstimator],
                 residuals: Mapping[str, np.ndarray], manifest: Mapping[str, Any]) -> None:
     """Write a model directory (layout in the module docstring); the bytes depend only on the
@@ -59,7 +77,7 @@ def save_models(directory: str | os.PathLike, estimators: Mapping[str, BaseEstim
     # Every file is built in memory, then all are written whole or not at all (files.py): a
     # failure (full disk, Ctrl-C) leaves the directory as it was, never a half-written model.
     blobs: dict[str, bytes] = {f"{name}.pkl": pickle.dumps(estimators[name], protocol=5)
-                               for name in OUTPUTS}
+                               for name in model_outputs(manifest)}
     buffer = io.BytesIO()
     np.savez(buffer, **{k: np.asarray(v, dtype=np.float64) for k, v in residuals.items()})
     blobs[_RESIDUALS] = buffer.getvalue()
@@ -119,14 +137,15 @@ def load_models(directory: str | os.PathLike, *, data_sha256: str | None = None
         raise ValueError(f"models: {directory} was trained on data set "
                          f"{str(manifest.get('data_sha256'))[:12]}…, not {data_sha256[:12]}…")
     files = manifest.get("files", {})
-    for name in [f"{o}.pkl" for o in OUTPUTS] + [_RESIDUALS]:
+    outputs = model_outputs(manifest)
+    for name in [f"{o}.pkl" for o in outputs] + [_RESIDUALS]:
         path = directory / name
         if name not in files or not path.is_file() or _sha256(path) != files[name]:
             raise ValueError(f"models: {path} is missing or does not match its manifest hash")
     estimators: dict[str, BaseEstimator] = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", sklearn.exceptions.InconsistentVersionWarning)
-        for name in OUTPUTS:
+        for name in outputs:
             est = pickle.loads((directory / f"{name}.pkl").read_bytes())
             if not isinstance(est, BaseEstimator):
                 raise ValueError(f"models: {directory / name}.pkl is not an estimator")

@@ -4,7 +4,8 @@
 
 1. load the data set (:func:`trace_ocp.dataset.load_dataset`, hash-checked); its ``split``
    column gives the training rows (CV and refit) and the test rows (reported, never used to
-   choose);
+   choose); its strategies (SC/DC, or SC/DC/AC) give the outputs
+   (:func:`trace_ocp.learn.zoo.outputs_for`) and the classes;
 2. per output, K-fold CV of every candidate (:mod:`trace_ocp.learn.zoo`) on the training rows
    (the attribute models on the rows where their strategy is feasible), selection by
    :func:`trace_ocp.learn.selection.select`;
@@ -31,7 +32,7 @@ from sklearn.exceptions import ConvergenceWarning
 from tqdm import tqdm
 
 from trace_ocp.config import DEFAULT_CONFIG
-from trace_ocp.dataset import DEFAULT_STRATEGIES, load_dataset, strategies_of
+from trace_ocp.dataset import ATTRIBUTE_COLUMN, LABEL_CODES, load_dataset, strategies_of
 from trace_ocp.learn.features import (
     FEATURE_NAMES,
     FEATURE_SETS,
@@ -40,6 +41,7 @@ from trace_ocp.learn.features import (
     pair_features,
 )
 from trace_ocp.learn.models import DecisionModels
+from trace_ocp.learn.persist import model_outputs
 from trace_ocp.learn.selection import (
     CvResult,
     confusion,
@@ -48,16 +50,18 @@ from trace_ocp.learn.selection import (
     select,
     spec_accuracy,
     strategy_costs,
-    unsafe_rows,
+    strategy_matrix,
+    unsafe_label_rows,
 )
 from trace_ocp.learn.zoo import (
-    BUDGET,
+    ATTRIBUTE_OUTPUT,
     OUTPUT_STRATEGY,
-    OUTPUTS,
     UNSAFE_COST,
     Candidate,
+    budget_for,
     classifier_candidates,
     describe,
+    outputs_for,
     regressor_candidates,
 )
 
@@ -71,13 +75,22 @@ DEFAULT_MARGIN_QUANTILE = 0.98
 DEFAULT_FOLDS = 5
 
 
-def targets(cols: Mapping[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per output: (target values, rows that train it). The classifier learns the label on
-    every row; an attribute model learns its strategy's optimum where that is feasible (and
-    finite)."""
+def attribute_target(cols: Mapping[str, np.ndarray], output: str) -> np.ndarray:
+    """The data-set column of a regression output in SI (the angles from degrees to rad)."""
+    tag = OUTPUT_STRATEGY[output].lower()
+    if output.endswith("t2_s"):
+        return cols[f"{tag}_t2_s"]
+    column = f"{tag}_{ATTRIBUTE_COLUMN[OUTPUT_STRATEGY[output]]}"
+    return np.deg2rad(cols[column]) if column.endswith("_deg") else cols[column]
+
+
+def targets(cols: Mapping[str, np.ndarray], strategies: tuple[str, ...] = ("SC", "DC")
+            ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per output of ``strategies``: (target values, rows that train it). The classifier
+    learns the label on every row; an attribute model learns its strategy's optimum where
+    that is feasible (and finite)."""
     out = {"strategy": (cols["label_code"], np.ones(cols["label_code"].size, dtype=bool))}
-    values = {"sc_t2_s": cols["sc_t2_s"], "sc_delta_v_mps": cols["sc_delta_v_mps"],
-              "dc_t2_s": cols["dc_t2_s"], "dc_phi_rad": np.deg2rad(cols["dc_phi_deg"])}
+    values = {name: attribute_target(cols, name) for name in outputs_for(strategies)[1:]}
     for name, y in values.items():
         # A feasible row always has a finite optimum; the guard keeps a malformed export
         # from reaching the estimators as NaN.
@@ -112,11 +125,12 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
                   ) -> tuple[DecisionModels, dict[str, Any]]:
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
-    strategies = strategies_of(provenance)
-    if set(strategies) != set(DEFAULT_STRATEGIES):
-        raise ValueError(f"--data: the data set labels {'/'.join(strategies)}, but the learned "
-                         "decision chooses between SC and DC (a three-strategy decision with "
-                         "AC is not built yet, issue #12); train on an SC/DC data set")
+    strategies = tuple(sorted(strategies_of(provenance), key=LABEL_CODES.__getitem__))
+    try:
+        outputs = outputs_for(strategies)
+    except ValueError as exc:
+        raise ValueError(f"--data: {exc}") from None
+    budget = budget_for(strategies)
     if not isinstance(folds, int) or folds < 2:
         raise ValueError(f"folds: must be an integer >= 2, got {folds!r}")
     train = cols["split"] == "train"
@@ -125,13 +139,14 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
         raise ValueError(f"data: {int(train.sum())} training rows, need at least {2 * folds}")
     p, v = dataset_pairs(cols)
     feats = {k: pair_features(p, v, k) for k in feature_sets}
-    tg = targets(cols)
+    tg = targets(cols, strategies)
     plan: list[Candidate] = classifier_candidates(feature_sets, quick)
-    for name in OUTPUTS[1:]:
+    for name in outputs[1:]:
         plan += regressor_candidates(name, feature_sets, quick)
-    results: dict[str, list[CvResult]] = {o: [] for o in OUTPUTS}
-    weight_all = np.where(unsafe_rows(cols["label_code"], cols["sc_feasible"],
-                                      cols["dc_feasible"]), UNSAFE_COST, 1.0)
+    results: dict[str, list[CvResult]] = {o: [] for o in outputs}
+    feasible = strategy_matrix(cols, strategies, "feasible")
+    weight_all = np.where(unsafe_label_rows(cols["label_code"], feasible, strategies),
+                          UNSAFE_COST, 1.0)
     bar = tqdm(plan, desc="train", unit="model", disable=not progress)
     for cand in bar:
         bar.set_postfix_str(f"{cand.output}: {cand.key}")
@@ -142,11 +157,12 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
                              f"at least {2 * folds}")
         results[cand.output].append(cross_validate(
             cand, feats[cand.feature_set][rows], y[rows], folds=folds, seed=seed,
-            weight=weight_all[rows], cols=_subset(cols, rows)))
+            weight=weight_all[rows], cols=_subset(cols, rows), strategies=strategies,
+            budget=budget[cand.output]))
     bar.close()
 
-    estimators, chosen_fs, residuals, outputs = {}, {}, {}, {}
-    for name in OUTPUTS:
+    estimators, chosen_fs, residuals, summaries = {}, {}, {}, {}
+    for name in outputs:
         best = select(results[name])
         y, rows = tg[name]
         rows_tr = rows & train
@@ -158,7 +174,7 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
                    "feature_set": best.candidate.feature_set,
                    "cost_sensitive": best.candidate.weighted,
                    "cv_score_pct": best.score, "cv_se_pct": best.se,
-                   "budget": {"n_params": BUDGET[name][0], "n_ops": BUDGET[name][1]},
+                   "budget": {"n_params": budget[name][0], "n_ops": budget[name][1]},
                    "model": describe(est), "n_train": int(rows_tr.sum())}
         if name != "strategy":
             residuals[name] = y[rows_tr] - best.oof
@@ -172,13 +188,15 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
             if test.any():
                 pred = est.predict(feats[best.candidate.feature_set][test])
                 summary["test"] = strategy_costs(np.asarray(pred, dtype=np.int64),
-                                                 _subset(cols, test))
-                summary["test"]["confusion"] = confusion(pred, cols["label_code"][test])
-        outputs[name] = summary
+                                                 _subset(cols, test), strategies)
+                summary["test"]["confusion"] = confusion(pred, cols["label_code"][test],
+                                                         strategies)
+        summaries[name] = summary
     cv_table = [{k: v for k, v in r.row().items() if k != "fit_s"}
-                for name in OUTPUTS for r in results[name]]
+                for name in outputs for r in results[name]]
     used = sorted(set(chosen_fs.values()))
     manifest = {
+        "strategies": list(strategies),
         "features": {"version": FEATURES_VERSION, "v_max_mps": DEFAULT_CONFIG.v_max_mps,
                      "names": {k: list(FEATURE_NAMES[k]) for k in used}},
         "data_sha256": provenance.get("data_sha256"),
@@ -189,15 +207,15 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
         "training": {"seed": int(seed), "folds": folds, "quick": quick,
                      "feature_sets": list(feature_sets), "unsafe_cost": UNSAFE_COST,
                      "selection": "one-standard-error rule among admissible candidates"},
-        "outputs": outputs,
+        "outputs": summaries,
         "cv_table": cv_table,
-        "total": {"n_params": sum(o["model"]["n_params"] for o in outputs.values()),
-                  "n_ops": sum(o["model"]["n_ops"] for o in outputs.values())},
+        "total": {"n_params": sum(o["model"]["n_params"] for o in summaries.values()),
+                  "n_ops": sum(o["model"]["n_ops"] for o in summaries.values())},
     }
     models = DecisionModels(estimators, chosen_fs, residuals, manifest, margin_quantile)
     report = {"manifest": models.manifest,
               "fit_s": {r.candidate.output + ":" + r.candidate.key: r.fit_s
-                        for name in OUTPUTS for r in results[name]}}
+                        for name in outputs for r in results[name]}}
     return models, report
 
 
@@ -228,16 +246,20 @@ def format_summary(manifest: Mapping[str, Any]) -> str:
              f"{t.get('accuracy_pct', float('nan')):.2f} %, unsafe {t.get('unsafe', '-')}, "
              f"regret p90 {t.get('regret_p90_pp', float('nan')):.4f} pp, confusion "
              f"{t.get('confusion')}"]
-    for name in OUTPUTS[1:]:
+    for name in model_outputs(manifest)[1:]:
         o = out[name]
         lines.append(f"  {name:<14} {o['candidate']}@{o['feature_set']}: accuracy "
                      f"{o.get('test_accuracy_pct', float('nan')):.2f} % "
                      f"(CV {o['cv_score_pct']:.2f})")
     m = manifest["margin"]
+    text = {"sc_delta_v_mps": lambda x: f"δV +{x:.4f} m/s",
+            "dc_phi_rad": lambda x: f"φ +{np.rad2deg(x):.3f}°",
+            "ac_psi_rad": lambda x: f"ψ +{np.rad2deg(x):.3f}°"}
+    margins = ", ".join(text[o](m[o]) for o in ATTRIBUTE_OUTPUT.values() if o in m)
     lines.append(f"  total {manifest['total']['n_params']} float parameters "
                  f"({4 * manifest['total']['n_params'] / 1024:.1f} KB as float32), "
                  f"{manifest['total']['n_ops']} operations; margin q={m['quantile']}: "
-                 f"δV +{m['sc_delta_v_mps']:.4f} m/s, φ +{np.rad2deg(m['dc_phi_rad']):.3f}°")
+                 f"{margins}")
     return "\n".join(lines)
 
 

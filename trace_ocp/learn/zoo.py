@@ -1,9 +1,11 @@
 """The candidate models of each output (the role of COSMOS's model pool, §3.5, Table 3).
 
 Outputs (:data:`OUTPUTS`): the strategy classifier and four regressors, SC t2, SC δV, DC t2 and
-DC φ (radians). Every candidate is a scikit-learn estimator (``__init__`` stores parameters,
-``fit`` returns ``self``) from a family the C generator evaluates exactly and cheaply: dense
-MLPs, tree ensembles, Gaussian processes on a small support set, linear models, constants.
+DC φ (radians); a data set that also labels AC adds AC t2 and AC ψ (radians)
+(:func:`outputs_for`, :func:`budget_for`). Every candidate is a scikit-learn estimator
+(``__init__`` stores parameters, ``fit`` returns ``self``) from a family the C generator
+evaluates exactly and cheaply: dense MLPs, tree ensembles, Gaussian processes on a small
+support set, linear models, constants.
 
 :func:`model_size` and :func:`model_cost` measure a fitted candidate: float parameters (what
 goes onboard as float32) and arithmetic operations of one evaluation. :data:`BUDGET` caps them
@@ -35,16 +37,55 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 OUTPUTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
 REGRESSION_OUTPUTS = OUTPUTS[1:]
-# SPEC.md §2 accuracy: 100 − MAE as % of these ranges (3 s t2, 5 m/s δV, 30° φ).
+# The regression outputs of each strategy: its maneuver start t2 and its attribute (SI).
+STRATEGY_OUTPUTS = {"SC": ("sc_t2_s", "sc_delta_v_mps"), "DC": ("dc_t2_s", "dc_phi_rad"),
+                    "AC": ("ac_t2_s", "ac_psi_rad")}
+# The attribute output of each strategy (the one a safety margin raises).
+ATTRIBUTE_OUTPUT = {s: outs[1] for s, outs in STRATEGY_OUTPUTS.items()}
+# SPEC.md §2 accuracy: 100 − MAE as % of these ranges (3 s t2, 5 m/s δV, 30° φ; ψ is scored
+# on its own 30° range, config.psi_max_deg).
 ACCURACY_RANGE = {"sc_t2_s": 3.0, "sc_delta_v_mps": 5.0, "dc_t2_s": 3.0,
-                  "dc_phi_rad": float(np.deg2rad(30.0))}
+                  "dc_phi_rad": float(np.deg2rad(30.0)), "ac_t2_s": 3.0,
+                  "ac_psi_rad": float(np.deg2rad(30.0))}
 # Strategy each regression output belongs to (its training rows: where that strategy is
 # feasible, so the target is a true optimum).
-OUTPUT_STRATEGY = {"sc_t2_s": "SC", "sc_delta_v_mps": "SC", "dc_t2_s": "DC", "dc_phi_rad": "DC"}
+OUTPUT_STRATEGY = {o: s for s, outs in STRATEGY_OUTPUTS.items() for o in outs}
 FAMILIES = ("mlp", "trees", "gp", "linear", "constant")
-# (float parameters, operations) per output; the totals are 32 768 and 20 000 (module doc).
+# The onboard totals of the whole decision: 128 KB of float32 parameters and ≈ 5 µs.
+TOTAL_PARAMS = 32768
+TOTAL_OPS = 20000
+# (float parameters, operations) per output of the SC/DC decision (totals 30 720 and 19 000).
 BUDGET = {"strategy": (16384, 8000), "sc_t2_s": (1024, 1000), "sc_delta_v_mps": (6144, 4500),
           "dc_t2_s": (1024, 1000), "dc_phi_rad": (6144, 4500)}
+# A third strategy's regressors get the shares of the other strategies' (t2 as t2, ψ as φ).
+STRATEGY_BUDGET = {"t2_s": BUDGET["dc_t2_s"], "attribute": BUDGET["dc_phi_rad"]}
+
+
+def outputs_for(strategies: tuple[str, ...]) -> tuple[str, ...]:
+    """The outputs of a decision among ``strategies`` (in LABEL_CODES order): the classifier,
+    then t2 and the attribute of each strategy. SC/DC gives :data:`OUTPUTS`."""
+    unknown = [s for s in strategies if s not in STRATEGY_OUTPUTS]
+    if unknown or len(strategies) < 2 or len(set(strategies)) != len(strategies):
+        raise ValueError(f"strategies: must be at least two distinct names of "
+                         f"{tuple(STRATEGY_OUTPUTS)}, got {list(strategies)}")
+    order = [s for s in STRATEGY_OUTPUTS if s in strategies]
+    return ("strategy", *(o for s in order for o in STRATEGY_OUTPUTS[s]))
+
+
+def budget_for(strategies: tuple[str, ...]) -> dict[str, tuple[int, int]]:
+    """Per-output (parameters, operations) budget of a decision among ``strategies``. SC/DC:
+    :data:`BUDGET`. With more strategies every regressor keeps its share and the classifier
+    gets what is left of :data:`TOTAL_PARAMS` / :data:`TOTAL_OPS` (SC/DC/AC: 11 264 / 3 500)."""
+    outputs = outputs_for(strategies)
+    if outputs == OUTPUTS:
+        return dict(BUDGET)
+    out = {o: (BUDGET.get(o) or STRATEGY_BUDGET["t2_s" if o.endswith("t2_s") else "attribute"])
+           for o in outputs[1:]}
+    out["strategy"] = (TOTAL_PARAMS - sum(b[0] for b in out.values()),
+                       TOTAL_OPS - sum(b[1] for b in out.values()))
+    return {"strategy": out["strategy"], **{o: out[o] for o in outputs[1:]}}
+
+
 # Misclassification cost of an unsafe pick (a strategy infeasible for that encounter while the
 # other one is feasible) relative to a cheap one (both feasible: median energy cost 0.11 %).
 UNSAFE_COST = 5.0
@@ -298,7 +339,23 @@ def describe(est: BaseEstimator) -> dict:
     return info
 
 
-__all__ = ["ACCURACY_RANGE", "BUDGET", "FAMILIES", "OUTPUTS", "REGRESSION_OUTPUTS",
-           "UNSAFE_COST", "Candidate", "ConstantRegressor",
-           "SubsetRegressor", "classifier_candidates", "describe", "model_cost", "model_size",
-           "regressor_candidates"]
+__all__ = [
+    "ACCURACY_RANGE",
+    "ATTRIBUTE_OUTPUT",
+    "BUDGET",
+    "FAMILIES",
+    "OUTPUTS",
+    "REGRESSION_OUTPUTS",
+    "STRATEGY_OUTPUTS",
+    "UNSAFE_COST",
+    "Candidate",
+    "ConstantRegressor",
+    "SubsetRegressor",
+    "budget_for",
+    "classifier_candidates",
+    "describe",
+    "model_cost",
+    "model_size",
+    "outputs_for",
+    "regressor_candidates",
+]
