@@ -248,10 +248,13 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
             ax.set_xticks(x, names)
             ax.set_xlabel("approach angle")
             ax.set_ylabel(ylabel)
-            ax.legend(loc="lower right", fontsize=8)
         axes[0].set_ylim(min(95.0, *(third[n]["feasible_two_pct"] for n in names)) - 1, 101)
-        fig.suptitle("What AC buys as a third strategy (optimized maneuvers of the campaign)")
-        fig.tight_layout()
+        # Below the panels: inside, the legend would cover bars (annotated two over three).
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=2,
+                   fontsize=9, frameon=False)
+        fig.suptitle("What AC buys as a third strategy (optimized maneuvers of the campaign; "
+                     "numbers: SC/DC over SC/DC/AC)")
+        fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
         save(fig, "ac_benefit.png")
 
     summary_path = out / "summary.json"
