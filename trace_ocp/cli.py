@@ -342,6 +342,9 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--seed", type=int, default=0, help="first seed of the noise draws "
                           "(three seeds from it)")
     evaluate.add_argument("--plots", type=Path, help="directory for the PNG figures")
+    evaluate.add_argument("--against", type=Path, help="models to compare with in closed loop "
+                          "on the same test encounters (default for three-strategy models: the "
+                          "committed SC/DC models, trace_ocp/learn/models)")
     evaluate.add_argument("--baselines", nargs="+", default=[], choices=["orca"],
                           help="also fly these methods on the same test encounters, side by "
                           "side with TRACE (orca: needs the extra '.[orca]'; docs/orca.md)")
@@ -492,10 +495,43 @@ def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
         raise ValueError(f"--data: {data} is not the data set the models were trained on "
                          f"(data_sha256 {str(provenance.get('data_sha256'))[:12]} vs "
                          f"{str(models.manifest.get('data_sha256'))[:12]})")
+    against = _against_models(args, models, columns)
     result = run_evaluation(models, columns, provenance | {"file": str(data)}, config,
                             plots=args.plots, seeds=tuple(args.seed + k for k in range(3)),
-                            progress=not args.no_progress, baselines=tuple(args.baselines))
+                            progress=not args.no_progress, baselines=tuple(args.baselines),
+                            against=against)
     return result
+
+
+def _against_models(args: argparse.Namespace, models, columns: dict):
+    """The models of ``--against`` (default: the committed ones when ``models`` choose among
+    more than SC/DC), checked to have the same test encounters in their own data set, so the
+    comparison flies encounters that neither model set trained on; None without."""
+    from trace_ocp.dataset import load_dataset
+    from trace_ocp.evaluate import encounters, same_encounters
+    from trace_ocp.learn import DecisionModels
+
+    path = getattr(args, "against", None)
+    if path is None and "AC" not in models.strategies:
+        return None
+    try:
+        against = DecisionModels.load(path)
+    except ValueError as exc:
+        raise ValueError(f"--against: {exc}") from None
+    name = against.manifest.get("data", {}).get("file")
+    data = Path(__file__).resolve().parent.parent / "data" / str(name)
+    if name is None or not data.exists():
+        raise ValueError(f"--against: its models name no data set in data/ ({name!r})")
+    try:
+        other, provenance = load_dataset(data)
+    except ValueError as exc:
+        raise ValueError(f"--against: {exc}") from None
+    if provenance.get("data_sha256") != against.manifest.get("data_sha256"):
+        raise ValueError(f"--against: {data} is not the data set those models were trained on")
+    if not same_encounters(encounters(columns, "test"), encounters(other, "test")):
+        raise ValueError(f"--against: the test split of {data} holds other encounters (the "
+                         "comparison needs encounters neither model set trained on)")
+    return against
 
 
 def evaluate_summary(result: dict) -> str:

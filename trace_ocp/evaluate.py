@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.dataset import LABEL_CODES
+from trace_ocp.dataset import DEFAULT_STRATEGIES, LABEL_CODES
 from trace_ocp.decide import CODE_STRATEGY, NO_MANEUVER, DecisionBatch, DecisionModel, decide_batch
 from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin
 from trace_ocp.files import save_figure
@@ -65,7 +65,8 @@ NOISE_LEVELS = ((0.1, 0.1), (0.3, 0.3))
 @dataclass(frozen=True, eq=False)
 class Encounters:
     """Encounters of a data-set split in designation order: positions, velocities (N, 2, 2);
-    the label and the optimum of each strategy (attributes in SI) with its energy increase."""
+    the label and the optimum of each labelled strategy (``strategies``: SC/DC, or SC/DC/AC;
+    attributes in SI) with its energy increase."""
 
     ids: np.ndarray
     positions_m: np.ndarray
@@ -76,15 +77,23 @@ class Encounters:
     feasible: dict[str, np.ndarray]
     energy_increase_pct: dict[str, np.ndarray]
     approach_angle_deg: np.ndarray
+    strategies: tuple[str, ...] = DEFAULT_STRATEGIES
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
 
+    def of_label(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        """Per row, the entry of ``values`` (per strategy) of the labelled strategy."""
+        out = np.full(len(self), np.nan)
+        for s in self.strategies:
+            rows = self.label == LABEL_CODES[s]
+            out[rows] = values[s][rows]
+        return out
+
     @property
     def optimum_energy_increase_pct(self) -> np.ndarray:
         """The label strategy's energy increase: the data set's optimum."""
-        return np.where(self.label == LABEL_CODES["SC"], self.energy_increase_pct["SC"],
-                        self.energy_increase_pct["DC"])
+        return self.of_label(self.energy_increase_pct)
 
     def subset(self, rows: np.ndarray) -> Encounters:
         return Encounters(self.ids[rows], self.positions_m[rows], self.velocities_mps[rows],
@@ -92,27 +101,31 @@ class Encounters:
                           {k: v[rows] for k, v in self.attribute.items()},
                           {k: v[rows] for k, v in self.feasible.items()},
                           {k: v[rows] for k, v in self.energy_increase_pct.items()},
-                          self.approach_angle_deg[rows])
+                          self.approach_angle_deg[rows], self.strategies)
 
 
 def encounters(columns: dict[str, np.ndarray], split: str = "test") -> Encounters:
-    """The rows of ``split`` ('train' / 'test') of a loaded data set."""
+    """The rows of ``split`` ('train' / 'test') of a loaded data set (its strategies: those
+    whose columns it holds, SC/DC or SC/DC/AC)."""
     from trace_ocp.learn.features import dataset_pairs
+    from trace_ocp.learn.train import attribute_target
+    from trace_ocp.learn.zoo import STRATEGY_OUTPUTS
 
     rows = np.flatnonzero(columns["split"] == split)
     if rows.size == 0:
         raise ValueError(f"split: the data set has no {split!r} rows")
+    strategies = tuple(s for s in LABEL_CODES if f"{s.lower()}_feasible" in columns)
     p, v = dataset_pairs(columns)
     return Encounters(
         ids=columns["id"][rows], positions_m=p[rows], velocities_mps=v[rows],
         label=columns["label_code"][rows],
-        t2_s={"SC": columns["sc_t2_s"][rows], "DC": columns["dc_t2_s"][rows]},
-        attribute={"SC": columns["sc_delta_v_mps"][rows],
-                   "DC": np.deg2rad(columns["dc_phi_deg"][rows])},
-        feasible={"SC": columns["sc_feasible"][rows], "DC": columns["dc_feasible"][rows]},
-        energy_increase_pct={"SC": columns["sc_energy_increase_pct"][rows],
-                             "DC": columns["dc_energy_increase_pct"][rows]},
-        approach_angle_deg=columns["approach_angle_deg"][rows])
+        t2_s={s: columns[f"{s.lower()}_t2_s"][rows] for s in strategies},
+        attribute={s: attribute_target(columns, STRATEGY_OUTPUTS[s][1])[rows]
+                   for s in strategies},
+        feasible={s: columns[f"{s.lower()}_feasible"][rows] for s in strategies},
+        energy_increase_pct={s: columns[f"{s.lower()}_energy_increase_pct"][rows]
+                             for s in strategies},
+        approach_angle_deg=columns["approach_angle_deg"][rows], strategies=strategies)
 
 
 @dataclass(frozen=True)
@@ -127,15 +140,15 @@ class TablePrediction:
 class DatasetOptimum:
     """The data set's label and optimum as a decision model: looks an encounter up by its exact
     designation-ordered states (so it only answers for the encounters it holds, seen without
-    noise). The reference of the closed loop: what a perfect learner would fly."""
+    noise). The reference of the closed loop: what a perfect learner would fly. With AC among
+    the table's strategies it decides on lifted 3-D states, as the learned decision does."""
 
     def __init__(self, table: Encounters) -> None:
         self._rows = {self._key(p, v): i for i, (p, v) in
                       enumerate(zip(table.positions_m, table.velocities_mps, strict=True))}
-        code = table.label
-        sc = code == LABEL_CODES["SC"]
-        self._pred = TablePrediction(code, np.where(sc, table.t2_s["SC"], table.t2_s["DC"]),
-                                     np.where(sc, table.attribute["SC"], table.attribute["DC"]))
+        self.strategies = table.strategies
+        self._pred = TablePrediction(table.label, table.of_label(table.t2_s),
+                                     table.of_label(table.attribute))
 
     @staticmethod
     def _key(p: np.ndarray, v: np.ndarray) -> bytes:
@@ -161,6 +174,8 @@ class DatasetOptimum:
 ACCURACY_ROWS = (("strategy", "classifier", None), ("sc_t2_s", "sc_t2", "SC"),
                  ("sc_delta_v_mps", "sc_delta_v", "SC"), ("dc_t2_s", "dc_t2", "DC"),
                  ("dc_phi_rad", "dc_phi", "DC"))
+# The AC rows of a three-strategy model set (the paper has no AC models).
+AC_ACCURACY_ROWS = (("ac_t2_s", "ac_t2", "AC"), ("ac_psi_rad", "ac_psi", "AC"))
 
 
 def accuracy_tables(table: Encounters, models: Any,
@@ -171,16 +186,23 @@ def accuracy_tables(table: Encounters, models: Any,
     cost."""
     from trace_ocp.encounter import detect_batch
     from trace_ocp.learn.selection import confusion, spec_accuracy, strategy_costs
+    from trace_ocp.learn.zoo import ATTRIBUTE_OUTPUT
 
     p, v = table.positions_m, table.velocities_mps
     det = detect_batch(p[:, 0], v[:, 0], p[:, 1], v[:, 1], d_col=config.d_col_m,
                        horizon_s=config.horizon_s)
+    strategies = tuple(getattr(models, "strategies", DEFAULT_STRATEGIES))
+    if "AC" in strategies:
+        from trace_ocp.scenario import lift_states
+
+        p, v = lift_states(p, v)
     pred = models.with_margin(None).predict(p, v, det.t_col)
-    target = {"sc_t2_s": table.t2_s["SC"], "sc_delta_v_mps": table.attribute["SC"],
-              "dc_t2_s": table.t2_s["DC"], "dc_phi_rad": table.attribute["DC"]}
+    target = {f"{s.lower()}_t2_s": table.t2_s[s] for s in strategies}
+    target |= {ATTRIBUTE_OUTPUT[s]: table.attribute[s] for s in strategies}
     outputs = models.manifest.get("outputs", {})
     rows = []
-    for name, paper_key, strategy in ACCURACY_ROWS:
+    for name, paper_key, strategy in ACCURACY_ROWS + (AC_ACCURACY_ROWS if "AC" in strategies
+                                                      else ()):
         sel = outputs.get(name, {})
         if strategy is None:
             test = 100.0 * float(np.mean(pred.strategy == table.label))
@@ -194,16 +216,19 @@ def accuracy_tables(table: Encounters, models: Any,
         rows.append({"output": name, "model": sel.get("candidate"), "family": sel.get("family"),
                      "feature_set": sel.get("feature_set"), "cv_accuracy_pct": cv,
                      "test_accuracy_pct": test, "n_test": n,
-                     "paper_model": PAPER_MODELS[paper_key],
-                     "paper_cv_accuracy_pct": PAPER_CV_ACCURACY_PCT[paper_key],
-                     "paper_test_accuracy_pct": PAPER_TEST_ACCURACY_PCT[paper_key]})
-    cols = {"label_code": table.label, "sc_feasible": table.feasible["SC"],
-            "dc_feasible": table.feasible["DC"],
-            "sc_energy_increase_pct": table.energy_increase_pct["SC"],
-            "dc_energy_increase_pct": table.energy_increase_pct["DC"]}
-    return {"rows": rows, "confusion": confusion(pred.strategy, table.label),
-            "confusion_layout": "rows: data-set label (SC, DC); columns: prediction (SC, DC)",
-            "strategy_costs": strategy_costs(np.asarray(pred.strategy, dtype=np.int64), cols)}
+                     "paper_model": PAPER_MODELS.get(paper_key),
+                     "paper_cv_accuracy_pct": PAPER_CV_ACCURACY_PCT.get(paper_key),
+                     "paper_test_accuracy_pct": PAPER_TEST_ACCURACY_PCT.get(paper_key)})
+    cols = {"label_code": table.label}
+    for s in strategies:
+        cols[f"{s.lower()}_feasible"] = table.feasible[s]
+        cols[f"{s.lower()}_energy_increase_pct"] = table.energy_increase_pct[s]
+    names = ", ".join(strategies)
+    return {"rows": rows, "confusion": confusion(pred.strategy, table.label, strategies),
+            "confusion_layout": f"rows: data-set label ({names}); columns: prediction ({names})",
+            "strategies": list(strategies),
+            "strategy_costs": strategy_costs(np.asarray(pred.strategy, dtype=np.int64), cols,
+                                             strategies)}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -472,7 +497,7 @@ def failures(loop: ClosedLoop, config: TraceConfig = DEFAULT_CONFIG) -> list[dic
             "id": int(t.ids[i]), "approach_angle_deg": float(t.approach_angle_deg[i]),
             "speed_a_mps": float(speeds[0]), "speed_b_mps": float(speeds[1]),
             "label": CODE_STRATEGY[int(t.label[i])].value,
-            "sc_feasible": bool(t.feasible["SC"][i]), "dc_feasible": bool(t.feasible["DC"][i]),
+            **{f"{s.lower()}_feasible": bool(t.feasible[s][i]) for s in t.strategies},
             "decided": _decided_name(loop.first, loop.second, i),
             "t2_s": [float(loop.first.t2_s[i]), float(loop.second.t2_s[i])],
             "attribute": [float(loop.first.attribute[i]), float(loop.second.attribute[i])],
@@ -737,14 +762,15 @@ def margin_sweep(table: Encounters, models: Any, config: TraceConfig = DEFAULT_C
 def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict[str, Any],
                    config: TraceConfig = DEFAULT_CONFIG, *, plots: str | Path | None = None,
                    seeds: Sequence[int] = NOISE_SEEDS, progress: bool = True,
-                   baselines: Sequence[str] = ()) -> dict[str, Any]:
+                   baselines: Sequence[str] = (), against: Any = None) -> dict[str, Any]:
     """Everything of ``python -m trace_ocp evaluate`` on the test split; JSON-ready.
-    ``baselines`` (e.g. ``("orca",)``) adds :func:`baseline_comparison` on the same split."""
+    ``baselines`` (e.g. ``("orca",)``) adds :func:`baseline_comparison` on the same split;
+    ``against`` (other models, e.g. the SC/DC ones) adds :func:`strategy_comparison`."""
     from tqdm import tqdm
 
     table = encounters(columns, "test")
     check_baselines(baselines)
-    n_steps = (5 if baselines else 4) + len(MARGIN_SWEEP) \
+    n_steps = (5 if baselines else 4) + (1 if against is not None else 0) + len(MARGIN_SWEEP) \
         + len(_policies()) * (1 + len(NOISE_LEVELS) * len(seeds))
     bar = tqdm(total=n_steps, desc="evaluate", unit="step", disable=not progress)
     tables = accuracy_tables(table, models, config)
@@ -776,6 +802,9 @@ def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict
     if baselines:
         result["baselines"] = baseline_comparison(table, models, config, baselines)
         bar.update(1)
+    if against is not None:
+        result["comparison"] = strategy_comparison(table, models, against, config)
+        bar.update(1)
     if plots is not None:
         out = Path(plots)
         try:
@@ -787,11 +816,146 @@ def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict
             if baselines:
                 result["plots"].append(str(plot_baselines(result["baselines"],
                                                           out / "baselines.png")))
+            if against is not None:
+                result["plots"].append(str(plot_comparison(result["comparison"],
+                                                           out / "three_vs_two.png")))
         except OSError as exc:
             raise ValueError(f"--plots: cannot write {out}: {exc.strerror}") from None
     bar.update(1)
     bar.close()
     return result
+
+
+# ----------------------------------------------------------------------------------------------
+# Three strategies against two (issue #12): what the third option buys
+# ----------------------------------------------------------------------------------------------
+
+def same_encounters(table: Encounters, other: Encounters) -> bool:
+    """True when two tables hold the same encounters (ids and states, bit for bit), so that
+    models trained on either data set see ``table`` as unseen test rows."""
+    return (len(table) == len(other) and np.array_equal(table.ids, other.ids)
+            and np.array_equal(table.positions_m, other.positions_m)
+            and np.array_equal(table.velocities_mps, other.velocities_mps))
+
+
+def comparison_row(loop: ClosedLoop, config: TraceConfig = DEFAULT_CONFIG,
+                   rows: np.ndarray | None = None) -> dict[str, Any]:
+    """One decision's figures in the comparison on ``rows`` (None: all): success = flown
+    feasible (≥ d_safe and ≤ V_max, labels.py's rule, in control), the ≥ 3.0 m and
+    collision-free rates, the energy increase and the regret against the table's optimum, and
+    the strategies flown (both UAVs)."""
+    from trace_ocp.labels import feasible
+
+    rows = np.arange(len(loop.table)) if rows is None else rows
+    n = int(rows.size)
+    lost = loop.lost_control[rows]
+    sep = loop.min_separation_m[rows]
+    inc = loop.energy_increase_pct[rows]
+    ok = feasible(inc, sep, loop.max_speed_mps[rows], config) & ~lost
+    safe = (sep >= config.separation_limit_m) & ~lost
+    regret = loop.regret_pp[rows]
+    finite = np.isfinite(regret)
+    first, second = loop.first.strategy[rows], loop.second.strategy[rows]
+    flown = {s.value: int(np.sum((first == c) & (second == c)))
+             for c, s in CODE_STRATEGY.items()}
+    return {"n": n, "success_pct": 100.0 * float(ok.mean()), "n_success": int(ok.sum()),
+            "safe_pct": 100.0 * float(safe.mean()),
+            "collision_free_pct": 100.0 * float(loop.success[rows].mean()),
+            "median_energy_increase_pct": _median(inc[np.isfinite(inc)]),
+            "p90_energy_increase_pct": float(np.percentile(inc[np.isfinite(inc)], 90)),
+            "median_regret_pp": _median(regret[finite]),
+            "p90_regret_pp": float(np.percentile(regret[finite], 90)),
+            "flown": flown}
+
+
+def strategy_comparison(table: Encounters, models: DecisionModel, against: DecisionModel,
+                        config: TraceConfig = DEFAULT_CONFIG) -> dict[str, Any]:
+    """The decision of ``models`` (e.g. SC/DC/AC) against that of ``against`` (e.g. the committed
+    SC/DC models) and the data set's optimum, in closed loop on the same encounters (each UAV
+    from its own exact view), overall and by approach angle (Fig. 10's ranges). Regret is
+    against the optimum of ``table`` (all its strategies)."""
+    loops = {"learned": closed_loop(table, models, config),
+             "against": closed_loop(table, against, config),
+             "dataset_optimum": closed_loop(table, DatasetOptimum(table), config)}
+    bins = angle_bin(table.approach_angle_deg)
+    by_angle = []
+    for b in range(len(ANGLE_EDGES_DEG) - 1):
+        rows = np.flatnonzero(bins == b)
+        entry: dict[str, Any] = {"angle_deg": [ANGLE_EDGES_DEG[b], ANGLE_EDGES_DEG[b + 1]],
+                                 "n": int(rows.size)}
+        for name, loop in loops.items():
+            entry[name] = comparison_row(loop, config, rows) if rows.size else None
+        by_angle.append(entry)
+    return {"strategies": {"learned": list(getattr(models, "strategies", DEFAULT_STRATEGIES)),
+                           "against": list(getattr(against, "strategies", DEFAULT_STRATEGIES)),
+                           "dataset_optimum": list(table.strategies)},
+            "overall": {name: comparison_row(loop, config) for name, loop in loops.items()},
+            "by_angle": by_angle}
+
+
+def comparison_text(comparison: dict[str, Any]) -> list[str]:
+    """Console lines of :func:`strategy_comparison`."""
+    names = {k: "/".join(v) for k, v in comparison["strategies"].items()}
+    label = {"learned": f"learned {names['learned']}", "against": f"learned {names['against']}",
+             "dataset_optimum": f"optimum {names['dataset_optimum']}"}
+    lines = ["three strategies against two (closed loop, exact views; success = flown >= "
+             "d_safe and <= V_max):",
+             f"{'':22}{'success %':>10}{'>=3.0 m %':>10}{'median dE %':>12}{'p90 dE %':>10}"
+             f"{'p90 regret pp':>14}  flown"]
+    for key, row in comparison["overall"].items():
+        flown = " ".join(f"{s} {n}" for s, n in row["flown"].items() if n)
+        lines.append(f"{label[key]:22}{row['success_pct']:10.2f}{row['safe_pct']:10.2f}"
+                     f"{_f(row['median_energy_increase_pct'], '12.4f')}"
+                     f"{row['p90_energy_increase_pct']:10.4f}{row['p90_regret_pp']:14.4f}  "
+                     f"{flown}")
+    lines.append("by approach angle (success % / median dE %):")
+    for entry in comparison["by_angle"]:
+        lo, hi = entry["angle_deg"]
+        cells = []
+        for key in comparison["overall"]:
+            r = entry[key]
+            cells.append("—" if r is None else
+                         f"{label[key]} {r['success_pct']:.1f} / "
+                         f"{_f(r['median_energy_increase_pct'], '.4f')}")
+        lines.append(f"  {lo:.0f}-{hi:.0f} deg (n={entry['n']}): " + "; ".join(cells))
+    return lines
+
+
+def plot_comparison(comparison: dict[str, Any], path: str | Path) -> Path:
+    """Success and median energy increase by approach angle for the compared decisions."""
+    plt = _plt()
+    keys = list(comparison["overall"])
+    names = {k: "/".join(v) for k, v in comparison["strategies"].items()}
+    label = {"learned": f"learned {names['learned']}", "against": f"learned {names['against']}",
+             "dataset_optimum": f"data-set optimum {names['dataset_optimum']}"}
+    bins = comparison["by_angle"]
+    x = np.arange(len(bins))
+    width = 0.8 / len(keys)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for j, key in enumerate(keys):
+        succ = [np.nan if b[key] is None else b[key]["success_pct"] for b in bins]
+        med = [np.nan if b[key] is None or b[key]["median_energy_increase_pct"] is None
+               else b[key]["median_energy_increase_pct"] for b in bins]
+        axes[0].bar(x + (j - (len(keys) - 1) / 2) * width, succ, width, label=label[key])
+        axes[1].bar(x + (j - (len(keys) - 1) / 2) * width, med, width, label=label[key])
+    ticks = [f"{b['angle_deg'][0]:.0f}-{b['angle_deg'][1]:.0f}°\n(n={b['n']})" for b in bins]
+    for ax in axes:
+        ax.set_xticks(x, ticks)
+        ax.set_xlabel("approach angle")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("success: flown ≥ 3.0 m and ≤ V_max (%)")
+    lo = min(min(np.nan_to_num(b[k]["success_pct"], nan=100.0) for k in keys if b[k])
+             for b in bins)
+    axes[0].set_ylim(max(0.0, lo - 5.0), 100.5)
+    axes[1].set_ylabel("median energy increase (%)")
+    axes[0].legend(fontsize=8, loc="lower right")
+    fig.suptitle(f"What the third strategy buys: {len(comparison['by_angle'])} angle ranges, "
+                 f"{comparison['overall']['learned']['n']} test encounters")
+    fig.tight_layout()
+    try:
+        return save_figure(fig, path, flag="--plots", dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def _by_angle(loop: ClosedLoop) -> list[dict[str, Any]]:
@@ -813,18 +977,21 @@ def _f(x: float | None, spec: str) -> str:
 def evaluation_text(result: dict[str, Any]) -> str:
     """The console report of ``evaluate``: Tables 5–7, the closed loop and the studies."""
     lines = ["Tables 5-6: accuracy (SPEC.md: classifier % correct; attributes 100 - MAE as % "
-             "of 3 s / 5 m/s / 30 deg)",
+             "of 3 s / 5 m/s / 30 deg (phi, psi))",
              f"{'output':16}{'model':24}{'CV %':>8}{'test %':>8}   {'paper model':24}"
              f"{'CV %':>7}{'test %':>8}"]
     for r in result["accuracy"]["rows"]:
         lines.append(f"{r['output']:16}{(r['model'] or '?')[:23]:24}"
                      f"{_f(r['cv_accuracy_pct'], '8.2f')}{r['test_accuracy_pct']:8.2f}   "
-                     f"{r['paper_model']:24}{r['paper_cv_accuracy_pct']:7.1f}"
-                     f"{r['paper_test_accuracy_pct']:8.1f}")
+                     f"{r['paper_model'] or '—':24}{_f(r['paper_cv_accuracy_pct'], '7.1f')}"
+                     f"{_f(r['paper_test_accuracy_pct'], '8.1f')}")
     c = result["accuracy"]["confusion"]
     cost = result["accuracy"]["strategy_costs"]
-    lines.append(f"Table 7: confusion (rows label SC/DC, columns predicted SC/DC): "
-                 f"SC [{c[0][0]} {c[0][1]}]  DC [{c[1][0]} {c[1][1]}]; unsafe picks "
+    names = result["accuracy"].get("strategies", list(DEFAULT_STRATEGIES))
+    matrix = "  ".join(f"{s} [{' '.join(str(x) for x in row)}]"
+                       for s, row in zip(names, c, strict=True))
+    lines.append(f"Table 7: confusion (rows label {'/'.join(names)}, columns predicted "
+                 f"{'/'.join(names)}): {matrix}; unsafe picks "
                  f"{cost['unsafe']}, picks of an infeasible strategy {cost['infeasible_picks']}")
     s = result["closed_loop"]
     ref = result["dataset_optimum"]
@@ -865,6 +1032,8 @@ def evaluation_text(result: dict[str, Any]) -> str:
                      f"{r['failures_same_strategy']:5.1f}")
     if "baselines" in result:
         lines.extend(baselines_text(result["baselines"]))
+    if "comparison" in result:
+        lines.extend(comparison_text(result["comparison"]))
     for p in result.get("plots", []):
         lines.append(f"plot: {p}")
     return "\n".join(lines)
