@@ -18,10 +18,18 @@ from trace_ocp.files import save_figure
 from trace_ocp.learn.features import dataset_pairs
 from trace_ocp.learn.models import DecisionModels
 from trace_ocp.learn.train import targets
-from trace_ocp.learn.zoo import BUDGET, OUTPUTS
+from trace_ocp.learn.zoo import budget_for
 
 _TITLES = {"strategy": "strategy (cost-weighted accuracy)", "sc_t2_s": "SC t2",
-           "sc_delta_v_mps": "SC δV", "dc_t2_s": "DC t2", "dc_phi_rad": "DC φ"}
+           "sc_delta_v_mps": "SC δV", "dc_t2_s": "DC t2", "dc_phi_rad": "DC φ",
+           "ac_t2_s": "AC t2", "ac_psi_rad": "AC ψ"}
+# (output, scale to the plotted unit, unit) of the attribute panels.
+_ATTRIBUTE_PANELS = (("sc_delta_v_mps", 1.0, "m/s"), ("dc_phi_rad", float(np.rad2deg(1.0)), "deg"),
+                     ("ac_psi_rad", float(np.rad2deg(1.0)), "deg"))
+
+
+def _panels(models: DecisionModels) -> tuple[tuple[str, float, str], ...]:
+    return tuple(x for x in _ATTRIBUTE_PANELS if x[0] in models.outputs)
 
 
 def plot_cv(models: DecisionModels, path: Path) -> Path:
@@ -31,8 +39,9 @@ def plot_cv(models: DecisionModels, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     rows = models.manifest["cv_table"]
-    fig, axes = plt.subplots(1, len(OUTPUTS), figsize=(18, 3.8))
-    for ax, name in zip(axes, OUTPUTS, strict=True):
+    outputs, budget = models.outputs, budget_for(models.strategies)
+    fig, axes = plt.subplots(1, len(outputs), figsize=(3.6 * len(outputs), 3.8))
+    for ax, name in zip(axes, outputs, strict=True):
         sel = models.manifest["outputs"][name]
         for r in (r for r in rows if r["output"] == name):
             chosen = (r["candidate"], r["feature_set"]) == (sel["candidate"], sel["feature_set"])
@@ -42,7 +51,7 @@ def plot_cv(models: DecisionModels, path: Path) -> Path:
             ax.annotate(f"{r['candidate']}@{r['feature_set'][:3]}",
                         (r["n_params"], r["cv_score_pct"]), fontsize=6,
                         xytext=(3, 2), textcoords="offset points")
-        ax.axvline(BUDGET[name][0], color="k", ls="--", lw=0.8)
+        ax.axvline(budget[name][0], color="k", ls="--", lw=0.8)
         ax.set_xscale("log")
         ax.set_xlabel("float parameters (dashed: budget)")
         ax.set_title(_TITLES[name], fontsize=9)
@@ -64,10 +73,10 @@ def plot_attributes(models: DecisionModels, cols: dict, path: Path) -> Path:
     te = cols["split"] == "test"
     p, v = dataset_pairs(cols)
     raw = models.raw_outputs(models.features(p[te], v[te]))
-    tg = targets(cols)
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4.2))
-    for ax, name, scale, unit in ((axes[0], "sc_delta_v_mps", 1.0, "m/s"),
-                                  (axes[1], "dc_phi_rad", np.rad2deg(1.0), "deg")):
+    tg = targets(cols, models.strategies)
+    panels = _panels(models)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 4.2))
+    for ax, (name, scale, unit) in zip(axes, panels, strict=True):
         y, rows = tg[name]
         rows = rows[te]
         truth, pred = y[te][rows] * scale, raw[name][rows] * scale
@@ -93,9 +102,9 @@ def plot_residuals(models: DecisionModels, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-    for ax, name, scale, unit in ((axes[0], "sc_delta_v_mps", 1.0, "m/s"),
-                                  (axes[1], "dc_phi_rad", np.rad2deg(1.0), "deg")):
+    panels = _panels(models)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.6))
+    for ax, (name, scale, unit) in zip(axes, panels, strict=True):
         r = np.asarray(models.residuals[name]) * scale
         lo, hi = np.quantile(r, [0.005, 0.995])
         ax.hist(np.clip(r, lo, hi), bins=80, color="tab:blue", alpha=0.8)
