@@ -260,26 +260,24 @@ def test_train_cli_refuses_bad_input(small_data: Path, tmp_path: Path, capsys) -
     assert err.count("error:") == 3 and "--margin-quantile" in err and "--folds" in err
 
 
-def test_train_refuses_a_three_strategy_data_set(small_data: Path, tmp_path: Path,
-                                                 capsys) -> None:
-    """The learned decision is SC/DC: a data set that also labels AC is refused in one line
-    (its labels include AC, which the classifier and the C decision cannot output yet)."""
+def test_train_refuses_a_one_strategy_data_set(small_data: Path, tmp_path: Path,
+                                               capsys) -> None:
+    """A decision needs two strategies or more: a data set that labels SC only is refused in
+    one line, nothing written. (A three-strategy data set trains: tests/test_learn_three.py;
+    this test refused SC/DC/AC before issue #12's learning part.)"""
     from trace_ocp.dataset import dataset_columns
 
     cols, prov = load_dataset(small_data)
-    n = cols["id"].size
-    arrays = {c: cols[c] for c in DATASET_COLUMNS}
-    arrays |= {"ac_t2_s": np.full(n, 0.1), "ac_psi_deg": np.full(n, 3.0),
-               "ac_feasible": np.ones(n, bool), "ac_energy_increase_pct": np.full(n, 0.02),
-               "ac_min_separation_m": np.full(n, 3.0)}
-    strategies = ["SC", "DC", "AC"]
-    assert set(arrays) == set(dataset_columns(strategies))
-    path = tmp_path / "ac.npz"
+    strategies = ["SC"]
+    arrays = {c: cols[c] for c in dataset_columns(strategies)}
+    arrays["label"] = np.full(cols["id"].size, "SC")
+    arrays["label_code"] = np.zeros(cols["id"].size, dtype=np.int64)
+    path = tmp_path / "sc.npz"
     write_dataset(arrays, {**prov, "format_version": 2, "strategies": strategies,
                            "data_sha256": data_hash(arrays, strategies)}, path)
     assert main(["train", "--data", str(path), "--out", str(tmp_path / "m")]) == 2
     err = capsys.readouterr().err
-    assert "SC/DC/AC" in err and err.count("\n") == 1
+    assert "--data" in err and "strategies" in err and err.count("\n") == 1
     assert not (tmp_path / "m").exists()
 
 
