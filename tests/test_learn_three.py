@@ -289,9 +289,8 @@ def test_train_three_strategies_quick(data3, tmp_path: Path) -> None:
     assert "ac_psi_rad" in models.manifest["margin"]
 
 
-# -- closed loop (slow) -------------------------------------------------------------------------
+# -- closed loop ----------------------------------------------------------------------------------
 
-@pytest.mark.slow
 def test_comparison_closed_loop(models3: DecisionModels, data3) -> None:
     """The data set's optimum flown through the lifted closed loop reproduces the AC data
     set's energy increases; the comparison has the three decisions overall and by angle."""
@@ -307,3 +306,12 @@ def test_comparison_closed_loop(models3: DecisionModels, data3) -> None:
     det = detect_batch(table.positions_m[:, 0], table.velocities_mps[:, 0],
                        table.positions_m[:, 1], table.velocities_mps[:, 1])
     assert np.all(det.collision)
+
+
+def test_decide_cli_with_three_strategies(capsys) -> None:
+    """`decide --models models-ac` on the built-in head-on encounter: both UAVs fly AC (A
+    climbs, B descends), reciprocal bit for bit, feasible in the reference simulator."""
+    assert main(["decide", "--models", str(MODELS_3)]) == 0
+    out = capsys.readouterr().out
+    assert out.count(" AC t2=") == 2 and "psi=" in out
+    assert "bit for bit): True" in out and "feasible (>= d_safe, <= V_max): True" in out

@@ -457,6 +457,7 @@ def decide_summary(result: dict) -> str:
             lines.append(f"{head}, no maneuver ({uav['note']})")
             continue
         attr = (f"delta_v={uav['delta_v_mps']:.4f} m/s" if uav["strategy"] == "SC"
+                else f"psi={uav['psi_deg']:.4f} deg" if uav["strategy"] == "AC"
                 else f"phi={uav['phi_deg']:.4f} deg")
         lines.append(f"{head}, {uav['strategy']} t2={uav['t2_s']:.3f} s {attr} "
                      f"(t3={uav['t3_s']:.3f} s)")
