@@ -921,6 +921,10 @@ def comparison_text(comparison: dict[str, Any]) -> list[str]:
     return lines
 
 
+# Room below the lowest success bar of the comparison plot (percentage points).
+SUCCESS_AXIS_PAD_PCT = 5.0
+
+
 def plot_comparison(comparison: dict[str, Any], path: str | Path) -> Path:
     """Success and median energy increase by approach angle for the compared decisions."""
     plt = _plt()
@@ -946,7 +950,7 @@ def plot_comparison(comparison: dict[str, Any], path: str | Path) -> Path:
     axes[0].set_ylabel("success: flown ≥ 3.0 m and ≤ V_max (%)")
     lo = min(min(np.nan_to_num(b[k]["success_pct"], nan=100.0) for k in keys if b[k])
              for b in bins)
-    axes[0].set_ylim(max(0.0, lo - 5.0), 100.5)
+    axes[0].set_ylim(max(0.0, lo - SUCCESS_AXIS_PAD_PCT), 100.0 + SUCCESS_AXIS_PAD_PCT / 10)
     axes[1].set_ylabel("median energy increase (%)")
     axes[0].legend(fontsize=8, loc="lower right")
     fig.suptitle(f"What the third strategy buys: {len(comparison['by_angle'])} angle ranges, "
@@ -983,8 +987,8 @@ def evaluation_text(result: dict[str, Any]) -> str:
     for r in result["accuracy"]["rows"]:
         lines.append(f"{r['output']:16}{(r['model'] or '?')[:23]:24}"
                      f"{_f(r['cv_accuracy_pct'], '8.2f')}{r['test_accuracy_pct']:8.2f}   "
-                     f"{r['paper_model'] or '—':24}{_f(r['paper_cv_accuracy_pct'], '7.1f')}"
-                     f"{_f(r['paper_test_accuracy_pct'], '8.1f')}")
+                     f"{r['paper_model'] or '—':24}{_f(r['paper_cv_accuracy_pct'], '7.1f'):>7}"
+                     f"{_f(r['paper_test_accuracy_pct'], '8.1f'):>8}")
     c = result["accuracy"]["confusion"]
     cost = result["accuracy"]["strategy_costs"]
     names = result["accuracy"].get("strategies", list(DEFAULT_STRATEGIES))
