@@ -180,34 +180,37 @@ def test_committed_models_decide_as_before() -> None:
     assert pred.ac_t2_s is None and pred.ac_psi_rad is None and pred.p_ac is None
 
 
-# sha256 of the committed models' predictions and decisions on the 425 test encounters, as the
-# code before issue #12's learning part computed them (main at 78b594a, this machine's BLAS):
-# the bytes of Prediction's eight arrays, and of decide_both's strategy, t2, attribute, knot
-# times and both waypoint arrays.
-OLD_PREDICT_SHA256 = "07e98d9a741b64154f6a67d31408063602fc847ce9429e26989516c42d8853d8"
-OLD_DECIDE_SHA256 = "f34a4830a6fee7eeb1a2d563197f8a3f9d0080efcaa05668369c41fcb80eee7c"
+# The committed models' predictions and decisions on the 425 test encounters as the code before
+# issue #12's learning part computed them (main at 78b594a; regenerate only with that code:
+# the file is the reference, not this branch's output). Strategies must agree exactly; the
+# floats to 1e-12 relative, which a change of BLAS or CPU (1e-16-level rounding) keeps and any
+# change of the decision breaks (the margins alone are 1e-2 of the attributes). On the machine
+# that made the file they agreed bit for bit.
+OLD_DECISIONS = Path(__file__).resolve().parent / "fixtures" / "committed_decisions.npz"
 
 
-def test_committed_models_bit_for_bit_as_the_old_code() -> None:
-    import hashlib
-
+def test_committed_models_as_the_old_code() -> None:
+    old = np.load(OLD_DECISIONS)
     models = DecisionModels.load()
     cols, _ = load_dataset(DATA_2)
     p, v = dataset_pairs(cols)
     test = cols["split"] == "test"
     pred = models.predict(p[test], v[test], 5.0)
-    h = hashlib.sha256()
-    for k in ("strategy", "t2_s", "attribute", "p_dc", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s",
-              "dc_phi_rad"):
-        h.update(np.ascontiguousarray(getattr(pred, k)).tobytes())
-    assert h.hexdigest() == OLD_PREDICT_SHA256
     table = encounters(cols, "test")
     both = decide_both(table.positions_m, table.velocities_mps, models)
-    h = hashlib.sha256()
-    for a in (both.strategy, both.t2_s, both.attribute, both.times_s, both.waypoints_m,
-              both.other_waypoints_m):
-        h.update(np.ascontiguousarray(a).tobytes())
-    assert h.hexdigest() == OLD_DECIDE_SHA256
+    new = {f"predict_{k}": getattr(pred, k) for k in (
+        "strategy", "t2_s", "attribute", "p_dc", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s",
+        "dc_phi_rad")}
+    new |= {f"decide_{k}": getattr(both, k) for k in (
+        "strategy", "t2_s", "attribute", "times_s", "waypoints_m", "other_waypoints_m")}
+    assert set(new) == set(old.files)
+    for key, value in new.items():
+        value = np.asarray(value)
+        assert value.shape == old[key].shape, key
+        if key.endswith("strategy"):
+            np.testing.assert_array_equal(value, old[key], err_msg=key)
+        else:
+            np.testing.assert_allclose(value, old[key], rtol=1e-12, atol=1e-12, err_msg=key)
 
 
 # -- the three-strategy models ---------------------------------------------------------------
