@@ -586,3 +586,35 @@ def test_bad_strategies_are_refused_by_name(tmp_path):
             runner.run_campaign(N_AC, SEED, tmp_path / "x.sqlite", progress=False,
                                 strategies=bad)
     assert not (tmp_path / "x.sqlite").exists()
+
+
+def test_third_option_by_hand():
+    """campaign.figures.third_option on four encounters whose figures are worked out by hand."""
+    from trace_ocp.campaign.figures import third_option
+
+    inf = math.inf
+    cols = {  # 10° and 100° (bins 0 and 2), 170° twice (bin 3)
+        "approach_angle_deg": np.array([10.0, 100.0, 170.0, 170.0]),
+        "sc_feasible": np.array([True, False, False, False]),
+        "dc_feasible": np.array([True, True, False, False]),
+        "ac_feasible": np.array([True, True, True, False]),
+        "sc_energy_increase_pct": np.array([0.30, 0.50, 0.90, inf]),
+        "dc_energy_increase_pct": np.array([0.10, 0.20, 0.40, 0.70]),
+        "ac_energy_increase_pct": np.array([0.05, 0.30, 0.02, 0.01]),
+        "label": np.array(["AC", "DC", "AC", "DC"]),
+    }
+    out = third_option(cols)
+    a = out["all"]
+    # Two strategies: encounters 0 and 1 feasible (cheapest 0.10 and 0.20); three: 0, 1, 2.
+    assert a["n"] == 4 and a["feasible_two_pct"] == 50.0 and a["feasible_three_pct"] == 75.0
+    # Medians over the encounters feasible with two: [0.10, 0.20] and [0.05, 0.20].
+    assert a["median_increase_two_pct"] == pytest.approx(0.15)
+    assert a["median_increase_three_pct"] == pytest.approx(0.125)
+    assert a["ac_chosen_pct"] == 50.0
+    by = out["by_angle"]
+    names = list(by)
+    assert [by[k]["n"] for k in names] == [1, 0, 1, 2]
+    assert by[names[1]] == {"n": 0}
+    last = by[names[3]]
+    assert last["feasible_two_pct"] == 0.0 and last["feasible_three_pct"] == 50.0
+    assert last["median_increase_two_pct"] is None and last["ac_chosen_pct"] == 50.0

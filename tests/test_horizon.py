@@ -14,7 +14,13 @@ from trace_ocp.boundary import solve_boundary
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.doe import sample_encounters
 from trace_ocp.encounter import detect
-from trace_ocp.flight import fly_straight
+from trace_ocp.flight import fly_plan, fly_straight
+from trace_ocp.maneuvers import plan
+
+
+def lift(p: np.ndarray) -> np.ndarray:
+    """Planar positions as the simulator's 3-D ones (z = 0)."""
+    return np.pad(p, ((0, 0), (0, 3 - p.shape[1])))
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +45,10 @@ def test_rows_are_each_horizons_own_optimum(rows: list[dict]) -> None:
                                                              direct.energy_J)
         # Back on the original path and schedule well before t5.
         assert r["feasible"] and r["off_path_m"] < 0.01
+        # Against the closed form of the original schedule, p + v·t5, and a flight of its own.
+        flight = fly_plan(plan(r["strategy"], p, v, t_col, r["t2_s"], r["attribute"], cfg), cfg)
+        at_t5 = np.linalg.norm(flight.positions[0][:, -1] - lift(p + v * cfg.horizon_s), axis=1)
+        assert r["off_path_m"] == pytest.approx(float(at_t5.max()), abs=1e-9)
         assert r["planned_off_path_after_t4_m"] >= 0.0
     # A longer horizon flies longer: a larger baseline, so a smaller percentage for a
     # maneuver that costs about as many joules.

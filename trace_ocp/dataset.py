@@ -76,9 +76,8 @@ def dataset_columns(strategies: Sequence[str] = DEFAULT_STRATEGIES) -> tuple[str
 DATASET_COLUMNS = dataset_columns()
 INT_COLUMNS = frozenset({"id", "label_code"})
 STR_COLUMNS = frozenset({"split", "label"})
+# Boolean columns: each strategy's feasibility flag.
 BOOL_SUFFIX = "_feasible"
-BOOL_COLUMNS = frozenset(c for c in dataset_columns(tuple(LABEL_CODES))
-                         if c.endswith(BOOL_SUFFIX))
 
 
 def strategies_of(provenance: Mapping[str, Any]) -> tuple[str, ...]:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -87,16 +88,27 @@ def check_state(positions_m: object, velocities_mps: object,
     return p, v
 
 
+def knot_list(t2: Any, t3: Any, horizon_s: Any) -> list[Any]:
+    """The one definition of the knots t1…t5 of eq. 20: t1 = 0, t2, t3 (the apex, t_col),
+    t4 = 2·t3 − t2, t5 = the horizon. Any arithmetic type (floats, numpy arrays, CasADi
+    symbols: the NLPs use it too); :func:`knot_times` stacks it."""
+    return [T1_S, t2, t3, 2 * t3 - t2, horizon_s]
+
+
+def knot_times(t2_s: Any, t3_s: Any, horizon_s: float) -> np.ndarray:
+    """:func:`knot_list` as an array (..., 5), broadcast over t2 and t3 (unvalidated)."""
+    return np.stack(np.broadcast_arrays(*(np.asarray(k, dtype=float)
+                                          for k in knot_list(t2_s, t3_s, horizon_s))), axis=-1)
+
+
 def maneuver_times(t2_s: object, t_col_s: float, config: TraceConfig = DEFAULT_CONFIG
                    ) -> np.ndarray:
-    """Knot times t1…t5 (eq. 20): t3 = t_col, t4 = 2·t3 − t2, t5 = horizon. Shape (..., 5)."""
+    """Knot times t1…t5 (eq. 20, :func:`knot_list`) for t2 within its bounds. Shape (..., 5)."""
     t2 = _finite_array("t2_s", t2_s)
     lo, hi = t2_bounds(t_col_s, config)
     if np.any(t2 < lo - 1e-12) or np.any(t2 > hi + 1e-12):
         raise ValueError(f"t2_s: must lie in [{lo:.6g}, {hi:.6g}] s, got {t2}")
-    t3 = np.full_like(t2, float(t_col_s))
-    return np.stack([np.full_like(t2, T1_S), t2, t3, 2.0 * t3 - t2,
-                     np.full_like(t2, config.horizon_s)], axis=-1)
+    return knot_times(t2, float(t_col_s), config.horizon_s)
 
 
 def t2_bounds(t_col_s: float, config: TraceConfig = DEFAULT_CONFIG) -> tuple[float, float]:

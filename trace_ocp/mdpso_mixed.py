@@ -50,6 +50,7 @@ from trace_ocp.pso import (
     _stalled,
     diversity_coefficient,
     diversity_metric,
+    swarm_step,
 )
 
 SOLVER_NAME = "mdpso"
@@ -167,14 +168,7 @@ def solve_mdpso(problem: MixedProblem, *, seed: int = 0,
     done, status = 1, STATUS_MAX_ITERATIONS
     while done < n_iterations:
         gamma = diversity_coefficient(diversity_metric(x), pso.diversity_gain)
-        r1, r2, r3 = rng.random((3, n_particles, n_var))
-        g_x = best_x[g]
-        vel = (pso.inertia * vel + pso.cognitive * r1 * (best_x - x)
-               + pso.social * r2 * (g_x - x) + gamma * r3 * (x - g_x))
-        x = x + vel
-        outside = (x < 0.0) | (x > 1.0)
-        x = np.clip(x, 0.0, 1.0)
-        vel[outside] = 0.0
+        x, vel = swarm_step(x, vel, best_x, g, gamma, pso, rng)
         # Discrete diversity preservation: mirror a strategy coordinate (flip SC <-> DC).
         p_flip = settings.discrete_diversity_gain * math.exp(
             -discrete_diversity(swarm.bits(x)) ** 2 / (2.0 * DIVERSITY_SIGMA ** 2))

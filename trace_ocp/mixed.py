@@ -55,6 +55,7 @@ from trace_ocp.maneuvers import (
     Strategy,
     check_state,
     dc_velocity,
+    knot_times,
     sc_velocity,
     t2_bounds,
     waypoints,
@@ -393,9 +394,7 @@ def plan_batch(problem: MixedProblem, codes: object, t2_s: object, attribute: ob
                                  f"{upper[b, i, k]:.6g}] for UAV {i}, got {x[b, i]!r}")
     t_col = np.where(np.isnan(problem.t_col_s), 0.0, problem.t_col_s)
     t3 = np.broadcast_to(t_col, c.shape)
-    # The knot times of eq. 20 per UAV, in the arithmetic of maneuvers.maneuver_times.
-    times = np.stack([np.full_like(t2, T1_S), t2, t3, 2.0 * t3 - t2,
-                      np.full_like(t2, cfg.horizon_s)], axis=-1)
+    times = knot_times(t2, t3, cfg.horizon_s)  # eq. 20 per UAV
     v = problem.velocities_mps
     is_sc = c == code_of(Strategy.SC)
     is_dc = c == code_of(Strategy.DC)

@@ -12,6 +12,7 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.files import save_figure
+from trace_ocp.maneuvers import knot_list
 
 UAV_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
 
@@ -64,9 +65,8 @@ def plot_flight(result: dict, config: TraceConfig = DEFAULT_CONFIG,
     ax.axhline(config.d_safe_m, color="tab:orange", ls="--",
                label=f"enforced {config.d_safe_m} m")
     if "t2_s" in result:
-        t_col = result["detection"]["t_col_s"]
-        for name, value in (("t2", result["t2_s"]), ("t3", t_col),
-                            ("t4", 2 * t_col - result["t2_s"])):
+        knots = knot_list(result["t2_s"], result["detection"]["t_col_s"], config.horizon_s)
+        for name, value in zip(("t2", "t3", "t4"), knots[1:4], strict=True):
             ax.axvline(value, color="0.7", lw=0.8)
             ax.text(value, ax.get_ylim()[1], name, ha="center", va="bottom", fontsize=8)
     ax.set_xlabel("t (s)")

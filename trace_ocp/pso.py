@@ -137,6 +137,22 @@ def diversity_coefficient(d_c: float, gain: float) -> float:
     return gain * math.exp(-d_c * d_c / (2.0 * DIVERSITY_SIGMA**2))
 
 
+def swarm_step(x: np.ndarray, vel: np.ndarray, best_x: np.ndarray, g: int, gamma: float,
+               settings: MdpsoSettings, rng: np.random.Generator
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """One update of the continuous variables (module docstring): the velocity with the
+    personal-best, global-best and diversity-repulsion terms (r1, r2, r3 drawn per particle
+    and component), the move, and the absorbing walls of the unit box. Returns (x, vel)."""
+    r1, r2, r3 = rng.random((3, *x.shape))
+    g_x = best_x[g]
+    vel = (settings.inertia * vel + settings.cognitive * r1 * (best_x - x)
+           + settings.social * r2 * (g_x - x) + gamma * r3 * (x - g_x))
+    x = x + vel
+    outside = (x < 0.0) | (x > 1.0)
+    vel[outside] = 0.0
+    return np.clip(x, 0.0, 1.0), vel
+
+
 def _seed(seed: object) -> int:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
@@ -224,14 +240,7 @@ def solve_pso(positions_m: object, velocities_mps: object, t_col_s: float,
     iterations, status = 1, STATUS_MAX_ITERATIONS
     while iterations < n_iterations:
         gamma = diversity_coefficient(div_hist[-1], settings.diversity_gain)
-        r1, r2, r3 = rng.random((3, n_particles, N_VARIABLES))
-        g_x = best_x[g]
-        vel = (settings.inertia * vel + settings.cognitive * r1 * (best_x - x)
-               + settings.social * r2 * (g_x - x) + gamma * r3 * (x - g_x))
-        x = x + vel
-        outside = (x < 0.0) | (x > 1.0)
-        x = np.clip(x, 0.0, 1.0)
-        vel[outside] = 0.0
+        x, vel = swarm_step(x, vel, best_x, g, gamma, settings, rng)
         energy, sep, speed, phys = evaluate(x)
         if record_swarm:
             swarm.append(phys)

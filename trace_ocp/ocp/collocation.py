@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.maneuvers import Strategy, plan
+from trace_ocp.maneuvers import Strategy, knot_times, plan
 from trace_ocp.minsnap import N_COEF
 from trace_ocp.ocp import cache
 from trace_ocp.ocp.ipopt import (
@@ -68,9 +68,6 @@ N_UAV = 2
 # Euler-angle bounds on the collocated states (rad): keep iterates away from the W(η) pole at
 # θ = ±90°; the simulator calls a UAV at 90° tilt lost anyway.
 EULER_BOUND_RAD = 1.4
-# The objective is scaled to O(1) for IPOPT (energies are ~10³ J).
-OBJECTIVE_SCALE_J = 1.0
-
 # The first solve asks for d_safe plus this margin, so that most optima fly feasible without a
 # re-solve: 1 cm of separation costs ~0.01 J (1e-5 of the energy), far less than a second IPOPT
 # solve costs in time. The margin can stay this small because the separation is checked densely
@@ -333,7 +330,7 @@ class CollocationSolver:
         self.path_times = path_times
         self.interval_info = interval_info
 
-        nlp = {"x": w, "p": params, "f": energy / OBJECTIVE_SCALE_J, "g": g}
+        nlp = {"x": w, "p": params, "f": energy, "g": g}
         solver = ca.nlpsol("maneuver_collocation", "ipopt", nlp,
                            NLPSOL_OPTIONS | {"ipopt": self.settings.ipopt_options()})
         diagnostics = ca.Function(
@@ -472,7 +469,7 @@ class CollocationSolver:
 
     def node_times(self, t2_s: float, t_col_s: float) -> dict[tuple[int, int], float]:
         """Absolute time of every state node (interval, r) for a numeric t2."""
-        knots = np.array([0.0, t2_s, t_col_s, 2 * t_col_s - t2_s, self.config.horizon_s])
+        knots = knot_times(t2_s, t_col_s, self.config.horizon_s)
         out = {}
         for i, (k, j) in enumerate(self.interval_info):
             n_k = self.settings.intervals_per_phase[k]
@@ -482,7 +479,7 @@ class CollocationSolver:
         return out
 
     def path_time_values(self, t2_s: float, t_col_s: float) -> np.ndarray:
-        knots = np.array([0.0, t2_s, t_col_s, 2 * t_col_s - t2_s, self.config.horizon_s])
+        knots = knot_times(t2_s, t_col_s, self.config.horizon_s)
         out = []
         for k, j, tau in self.path_times:
             n_k = self.settings.intervals_per_phase[k]
@@ -505,7 +502,7 @@ class CollocationSolver:
         return p
 
     def _durations(self, t2_s: float, t_col_s: float) -> np.ndarray:
-        return np.diff([0.0, t2_s, t_col_s, 2 * t_col_s - t2_s, self.config.horizon_s])
+        return np.diff(knot_times(t2_s, t_col_s, self.config.horizon_s))
 
     def initial_guess(self, positions_m: np.ndarray, velocities_mps: np.ndarray,
                       t_col_s: float, t2_s: float, attribute: float, params: np.ndarray,
@@ -559,7 +556,7 @@ class CollocationSolver:
                                      speed_target_mps)
         self.prepare_solve(warm is not None)
         solver = self._solver if warm is None else self._warm_solver
-        return run_ipopt(solver, OBJECTIVE_SCALE_J, x0=np.clip(w0, lbx, ubx), p=params,
+        return run_ipopt(solver, x0=np.clip(w0, lbx, ubx), p=params,
                          lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **warm_start_args(warm))
 
     def solve_separation(self, params: np.ndarray, w0: np.ndarray,

@@ -28,18 +28,15 @@ BASE_IPOPT_OPTIONS: dict[str, Any] = {
     "mu_init": 1e-4,
     "bound_push": 1e-6,
     "bound_frac": 1e-6,
-    # Stop after 3 consecutive iterations within acceptable_tol instead of IPOPT's 15: at the
-    # optimum of an energy of ~2000 J the last digits of tol = 1e-8 are round-off, and IPOPT
-    # spent 10-20 iterations in line-search noise there (the energy fixed to 8 digits). On the
-    # 98 slowest and random problems of the comparison: 13 % fewer iterations, the same
-    # verdicts and energies within 0.002 % (one shooting DC problem that ended in
-    # Restoration_Failed at +0.23 % now converges to the optimum).
+    # Stop after 3 consecutive iterations within acceptable_tol instead of IPOPT's 15: at an
+    # energy of ~2000 J the last digits of tol = 1e-8 are round-off, and solves spent 10-20
+    # iterations in line-search noise there (measured: docs/optimal-control.md, "Stopping").
     "acceptable_iter": 3,
 }
 # A re-solve from an earlier optimum (the driver's refine rounds move a target by millimetres)
 # starts from its primal *and* dual point, kept as close to the boundary as it was: IPOPT's
-# default warm start pushes it 1e-3 into the interior, which undoes it. On the comparison's
-# slowest problems a refine took 38-140 iterations cold and 8-21 warm (the same optima).
+# default warm start pushes it 1e-3 into the interior, which undoes it (measured:
+# docs/optimal-control.md, "Feasibility once flown").
 WARM_START_OPTIONS: dict[str, Any] = {
     "warm_start_init_point": "yes",
     "warm_start_bound_push": 1e-9,
@@ -67,7 +64,7 @@ class RawSolve:
     wall_s: float
 
 
-def run_ipopt(solver: Any, objective_scale_J: float = 1.0, **args: Any) -> RawSolve:
+def run_ipopt(solver: Any, **args: Any) -> RawSolve:
     """Call a CasADi IPOPT ``nlpsol`` with ``args`` (x0, p, lbx, …) and collect its result."""
     t0 = time.perf_counter()
     res = solver(**args)
@@ -75,7 +72,7 @@ def run_ipopt(solver: Any, objective_scale_J: float = 1.0, **args: Any) -> RawSo
     stats = solver.stats()
     return RawSolve(w=np.array(res["x"]).ravel(), lam_w=np.array(res["lam_x"]).ravel(),
                     lam_g=np.array(res["lam_g"]).ravel(),
-                    objective_J=float(res["f"]) * objective_scale_J,
+                    objective_J=float(res["f"]),
                     status=str(stats["return_status"]), success=bool(stats["success"]),
                     iterations=int(stats["iter_count"]), wall_s=wall)
 

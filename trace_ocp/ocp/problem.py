@@ -39,7 +39,7 @@ import casadi as ca
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.maneuvers import T1_S, Strategy, reciprocal_signs
+from trace_ocp.maneuvers import Strategy, knot_list, reciprocal_signs
 from trace_ocp.minsnap import FALLING, N_COEF
 from trace_ocp.quadrotor import casadi_closed_loop_rhs, params_from_config, trim
 from trace_ocp.quadrotor.dynamics import symbolic
@@ -63,8 +63,8 @@ def reference_dim(strategy: Strategy, dim: int) -> int:
 
 
 def knot_times_sym(t2: Any, t_col: Any, config: TraceConfig = DEFAULT_CONFIG) -> list[Any]:
-    """t1…t5 of eq. 20: t3 = t_col, t4 = 2 t3 − t2, t5 = horizon."""
-    return [T1_S, t2, t_col, 2 * t_col - t2, config.horizon_s]
+    """t1…t5 of eq. 20 for symbolic t2 and t_col (:func:`trace_ocp.maneuvers.knot_list`)."""
+    return knot_list(t2, t_col, config.horizon_s)
 
 
 def phase_durations_sym(t2: Any, t_col: Any, config: TraceConfig = DEFAULT_CONFIG) -> list[Any]:
