@@ -201,3 +201,76 @@ def test_reciprocal_signs_are_a_rule_of_the_unordered_pair() -> None:
                                           reciprocal_signs(s, p, v))
     np.testing.assert_array_equal(reciprocal_signs("DC", p, v), [1.0, 1.0])
     np.testing.assert_array_equal(reciprocal_signs("AC", p, v), [1.0, -1.0])
+
+
+# ----------------------------------------------------------------------------------------------
+# The per-UAV assignment and planner (the reciprocal maneuver is their special case)
+# ----------------------------------------------------------------------------------------------
+
+def test_reciprocal_assignment_signs_and_json():
+    from trace_ocp.maneuvers import reciprocal_assignment
+
+    p = np.array([[-20.0, 0.0, 10.0], [20.0, 0.5, 10.0]])
+    v = np.array([[5.0, 0.0, 0.0], [-4.0, 0.0, 0.0]])  # A is the faster one
+    sc = reciprocal_assignment("SC", p, v, 0.4, 1.5)
+    assert sc.strategies == (Strategy.SC, Strategy.SC) and sc.t2_s == (0.4, 0.4)
+    assert sc.attribute == (1.5, -1.5)
+    assert reciprocal_assignment("DC", p, v, 0.4, 0.2).attribute == (0.2, 0.2)
+    ac = reciprocal_assignment("AC", p, v, 0.4, 0.1)
+    assert ac.attribute == (0.1, -0.1)
+    assert ac.to_list()[1] == {"strategy": "AC", "t2_s": 0.4,
+                               "psi_deg": pytest.approx(-np.degrees(0.1))}
+
+
+def test_plan_uavs_composes_per_uav_strategies_by_hand():
+    """A climbs (AC), B veers (DC), each on its own apex: P3 = P2 + V̄23·(t3 − t2) with V̄23
+    written out from §5.2.1 and eq. 16, P4 on the path at 2·t3 − t2 (eq. 20)."""
+    from trace_ocp.maneuvers import code_of, plan_uavs
+
+    p = np.array([[-20.0, 0.0, 10.0], [20.0, 0.5, 10.0]])
+    v = np.array([[4.0, 0.0, 0.0], [-4.0, 0.0, 0.0]])
+    psi, phi = 0.2, -0.3
+    times, wp = plan_uavs(p, v, np.array([[code_of(Strategy.AC), code_of(Strategy.DC)]]),
+                          np.array([[0.5, 1.0]]), np.array([4.0, 4.5]),
+                          np.array([[psi, phi]]), DEFAULT_CONFIG.horizon_s)
+    np.testing.assert_allclose(times[0], [[0, 0.5, 4.0, 7.5, 12.0], [0, 1.0, 4.5, 8.0, 12.0]])
+    v_a = 4.0 * np.array([np.cos(psi), 0.0, np.sin(psi)]) / np.cos(psi)  # climbs, same compass
+    v_b = -4.0 * np.array([np.cos(phi), np.sin(phi), 0.0]) / np.cos(phi)  # veers by φ
+    np.testing.assert_allclose(wp[0, 0, 2], p[0] + v[0] * 0.5 + v_a * 3.5, atol=1e-12)
+    np.testing.assert_allclose(wp[0, 1, 2], p[1] + v[1] * 1.0 + v_b * 3.5, atol=1e-12)
+    np.testing.assert_allclose(wp[0, :, 3], p + v * np.array([[7.5], [8.0]]), atol=1e-12)
+
+
+@pytest.mark.parametrize("strategy", ["SC", "DC", "AC"])
+def test_plan_is_the_planner_of_the_reciprocal_assignment(strategy):
+    from trace_ocp.maneuvers import plan_uavs, reciprocal_assignment
+
+    p, v = _state(3, dim=3)
+    t2, value = 0.7, 0.2
+    pl = plan(strategy, p, v, T_COL, t2, value)
+    assignment = reciprocal_assignment(strategy, p, v, t2, value)
+    times, wp = plan_uavs(p, v, assignment.codes()[None], np.array(assignment.t2_s)[None],
+                          T_COL, np.array(assignment.attribute)[None],
+                          DEFAULT_CONFIG.horizon_s)
+    np.testing.assert_array_equal(pl.times_s, times)
+    np.testing.assert_array_equal(pl.waypoints_m, wp)
+
+
+def test_assignment_refusals_name_the_field():
+    from trace_ocp.maneuvers import STRAIGHT_CODE, Assignment, code_of
+    from trace_ocp.mixed import MIXED_STRATEGIES, MixedAssignment
+
+    assert Assignment(("AC", None), (0.5, 0.0), (0.1, 0.0)).codes().tolist() == [
+        code_of(Strategy.AC), STRAIGHT_CODE]
+    # The mixed maneuver's codes are its strategies' positions (batched arrays index by them).
+    assert [code_of(s) for s in MIXED_STRATEGIES] == list(range(len(MIXED_STRATEGIES)))
+    with pytest.raises(ValueError, match=r"strategies\[0\]: must be SC, DC or None"):
+        MixedAssignment(("AC", None), (0.5, 0.0), (0.1, 0.0))
+    with pytest.raises(ValueError, match=r"strategies\[1\]: must be SC, DC, AC or None"):
+        Assignment(("SC", "XX"), (0.5, 0.5), (0.1, 0.1))
+    with pytest.raises(ValueError, match=r"attribute\[1\]: must be finite"):
+        Assignment(("SC", "DC"), (0.5, 0.5), (0.1, float("nan")))
+    with pytest.raises(ValueError, match="attribute: must be finite"):
+        from trace_ocp.maneuvers import reciprocal_assignment
+
+        reciprocal_assignment("DC", *_state(3), 0.5, float("inf"))

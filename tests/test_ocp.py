@@ -332,10 +332,12 @@ def test_warm_re_solve_reaches_the_cold_optimum_in_fewer_iterations(transcriptio
     (ipopt.WARM_START_OPTIONS). Against a cold re-solve from the same point, with the
     separation target moved 2 cm, and with it unchanged: the same optimum, in fewer
     iterations."""
-    from trace_ocp.ocp import driver
+    from trace_ocp.maneuvers import reciprocal_problem
+    from trace_ocp.ocp.transcription import transcribe
 
     p, v, t_col = NEAR_HEAD_ON_SC
-    solver, _ = driver._get_solver(transcription, None, Strategy.SC, 2, t_col, DEFAULT_CONFIG)
+    solver, _ = transcribe(transcription, reciprocal_problem(p, v, t_col, "SC"),
+                           DEFAULT_CONFIG)
     params = solver.parameters(p, v, t_col)
     t2_lim, a_lim = t2_bounds(t_col), attribute_bounds("SC", v)
     w0 = solver.initial_guess(p, v, t_col, t2_lim[0], 0.5 * a_lim[1], params)

@@ -126,3 +126,23 @@ def test_builtin_demos_collide():
             assert det.detections.collision.all(), name
         else:
             assert prepare(scenario).detection.collision, name
+
+
+def test_each_uav_reports_its_own_assignment():
+    """The two-UAV result lists every UAV's strategy, t2 and signed attribute, as the mixed
+    maneuver does; by the reciprocal rule (checked from the file's states, not the code's
+    roles): SC the faster UAV +δV and the other −δV, DC both +φ."""
+    import numpy as np
+
+    from trace_ocp.solve import solve_encounter
+
+    scenario = BUILTIN["overtaking"]
+    speeds = np.linalg.norm(scenario.velocities_mps, axis=1)
+    result = solve_encounter(scenario, ("SC", "DC"), ("boundary",), with_trajectories=False)
+    for m in result["maneuvers"]:
+        name = "delta_v_mps" if m["strategy"] == "SC" else "phi_deg"
+        for i, uav in enumerate(m["uavs"]):
+            assert uav["strategy"] == m["strategy"] and uav["t2_s"] == m["t2_s"]
+            assert uav["role"] == result["roles"][i]
+            sign = (1.0 if m["strategy"] == "DC" or speeds[i] == speeds.max() else -1.0)
+            assert uav[name] == pytest.approx(sign * m[name], rel=1e-15)

@@ -21,7 +21,7 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.files import write_text
-from trace_ocp.maneuvers import Strategy, attribute_bounds
+from trace_ocp.maneuvers import TIMINGS, Strategy, attribute_bounds
 from trace_ocp.result import finite_or_none
 from trace_ocp.scenario import BUILTIN, Scenario, load_scenario
 from trace_ocp.solve import (
@@ -81,6 +81,13 @@ def _add_io(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot", type=Path, dest="plot_out", help="write a PNG plot")
 
 
+def _add_timing(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--timing", default="paper", choices=TIMINGS, type=str.lower,
+                        help="where the maneuver's apex t3 sits: paper = at t_col (default), "
+                             "closest = at the closest approach t_min when later "
+                             "(docs/campaign.md)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="python -m trace_ocp",
                      description="Reciprocal collision avoidance between quadrotors (TRACE).")
@@ -96,6 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--delta-v", type=_number, dest="delta_v_mps", help="SC speed change, m/s")
     fly.add_argument("--phi-deg", type=_number, help="DC heading change, degrees")
     fly.add_argument("--psi-deg", type=_number, help="AC climb angle, degrees")
+    _add_timing(fly)
     _add_io(fly)
     solve = sub.add_parser("solve", help="optimize the reciprocal maneuvers of an encounter and "
                                          "pick one (more than 2 UAVs: the mixed maneuver, "
@@ -113,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
                        choices=TRANSCRIPTIONS, type=str.lower,
                        help="IPOPT's NLP: direct collocation (default) or single shooting")
     solve.add_argument("--seed", type=int, default=0, help="PSO seed")
+    _add_timing(solve)
     _add_io(solve)
     _add_campaign_parsers(sub)
     _add_train(sub)
@@ -143,6 +152,7 @@ def _add_campaign_parsers(sub: argparse._SubParsersAction) -> None:
                           "encounters fly lifted to a level 3-D one, docs/altitude.md)")
     campaign.add_argument("--solver", default=DEFAULT_SOLVER, choices=SOLVER_CHOICES,
                           type=str.lower)
+    _add_timing(campaign)
     campaign.add_argument("--allow-code-change", action="store_true",
                           help="resume a database written by another trace_ocp code version")
     campaign.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -188,11 +198,11 @@ def run_fly(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> d
     """Fly the scenario with the requested maneuver; returns the JSON-ready result."""
     scenario: Scenario = (load_scenario(args.scenario, config) if args.scenario is not None
                           else BUILTIN["head-on"])
-    enc = prepare(scenario, config)
+    enc = prepare(scenario, config, timing=args.timing)
     base = baseline(enc, config)
     base_energy = float(base.energy_J[0].sum())
     result: dict = {"scenario": scenario.to_dict(), "detection": enc.detection.to_dict(),
-                    "roles": enc.roles,
+                    "timing": enc.timing, "apex_s": enc.t3_s, "roles": enc.roles,
                     "baseline": {"energy_J": base_energy,
                                  "min_separation_m": float(base.min_separation_m[0])}}
     if args.strategy == "none":
@@ -240,7 +250,7 @@ def run_solve(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) ->
     with _in_scenario(args):
         result = solve_encounter(scenario, STRATEGY_CHOICES[args.strategy],
                                  SOLVER_CHOICES[args.solver], config, seed=args.seed,
-                                 transcription=args.transcription)
+                                 transcription=args.transcription, timing=args.timing)
     if args.plot_out is not None and result["maneuvers"]:
         from trace_ocp.plotting import plot_mixed, plot_solve
 
@@ -258,7 +268,7 @@ def run_campaign(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
     result = campaign(args.n, args.seed, args.db, solver=args.solver, scheduler=args.scheduler,
                       workers=args.workers, config=config,
                       allow_code_change=args.allow_code_change, progress=not args.no_progress,
-                      strategies=args.strategies)
+                      strategies=args.strategies, timing=args.timing)
     if result["failed_pending"]:
         raise ValueError(f"campaign: {result['failed_pending']} encounters failed (see the "
                          f"failures table of {args.db}); rerun to retry them")
@@ -555,8 +565,11 @@ def _fmt(x: float | None, spec: str) -> str:
 def _detection_line(result: dict) -> str:
     det = result["detection"]
     t_col = "none" if det["t_col_s"] is None else f"{det['t_col_s']:.3f} s"
-    return (f"detection: collision={det['collision']} t_col={t_col} "
+    line = (f"detection: collision={det['collision']} t_col={t_col} "
             f"d_min={det['d_min_m']:.3f} m")
+    if result.get("timing", "paper") != "paper" and result.get("apex_s") is not None:
+        line += f"; apex t3={result['apex_s']:.3f} s ({result['timing']} timing)"
+    return line
 
 
 def fly_summary(result: dict) -> str:

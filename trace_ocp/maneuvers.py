@@ -14,15 +14,24 @@ the signs: SC speeds up the faster UAV and slows the other (exact speed ties bro
 :func:`trace_ocp.encounter.faster_uav`), DC veers both left by φ, AC climbs UAV-A and descends
 UAV-B by ψ.
 
+The one currency between the maneuver layer, the NLPs, PSO and MDPSO is the per-UAV
+:class:`Assignment` (strategy, t2 and signed attribute of every UAV), planned by
+:func:`plan_uavs`. The two-UAV reciprocal maneuver is its special case in which both UAVs share
+t2 and |attribute| and the signs follow :func:`reciprocal_signs`
+(:func:`reciprocal_assignment`; :func:`plan` is :func:`plan_uavs` of it, batched over
+candidates); the N-UAV mixed maneuver (:mod:`trace_ocp.mixed`) gives every UAV its own.
+
 All functions are pure and broadcast over a leading batch axis of candidate attributes, which is
 how PSO flies a whole swarm at once. UAV order is the designation order: index 0 is UAV-A.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -52,6 +61,15 @@ class Strategy(StrEnum):
 
 
 ATTRIBUTE_NAME = {Strategy.SC: "delta_v_mps", Strategy.DC: "phi_rad", Strategy.AC: "psi_rad"}
+# Integer codes of the strategies in batched per-UAV arrays (their order in Strategy), and the
+# code of a UAV that keeps its straight path.
+STRATEGY_ORDER = tuple(Strategy)
+STRAIGHT_CODE = -1
+
+
+def code_of(strategy: Strategy | None) -> int:
+    """Integer code of a strategy in batched arrays (None: straight, :data:`STRAIGHT_CODE`)."""
+    return STRAIGHT_CODE if strategy is None else STRATEGY_ORDER.index(strategy)
 
 
 def _finite_array(name: str, value: object, ndim: int | None = None) -> np.ndarray:
@@ -99,6 +117,37 @@ def knot_times(t2_s: Any, t3_s: Any, horizon_s: float) -> np.ndarray:
     """:func:`knot_list` as an array (..., 5), broadcast over t2 and t3 (unvalidated)."""
     return np.stack(np.broadcast_arrays(*(np.asarray(k, dtype=float)
                                           for k in knot_list(t2_s, t3_s, horizon_s))), axis=-1)
+
+
+# How the maneuver is timed (docs/campaign.md, "Timing on the closest approach"): "paper" puts
+# the apex t3 at t_col, the first time the pair comes within d_col (§3.3, eq. 20); "closest"
+# puts it at the unmaneuvered closest approach t_min (eq. 3) when that comes later.
+TIMINGS = ("paper", "closest")
+
+
+def apex_time(t_col_s: float, t_min_s: float, timing: str = "paper",
+              config: TraceConfig = DEFAULT_CONFIG) -> float:
+    """The apex t3 of eq. 20 under ``timing`` (:data:`TIMINGS`).
+
+    "paper": t3 = t_col. "closest": t3 = clip(t_min, t_col, t3_max) with
+    t3_max = (t5 − t2_min + μ·t_col)/2, the latest apex whose earliest start
+    (t4 = 2·t3 − t2 ≤ t5 − t2_min, :func:`t2_bounds`) is still inside the paper's decision
+    window t2 ≤ μ·t_col: a later apex would start the maneuver after the pair was due to
+    come within d_col. A slow pair reaches d_col well before it
+    passes closest (a 0.5 m/s head-on: t_col = 5 s, t_min = 6.5 s), so the paper's apex comes
+    before the separation is needed most; for fast pairs t_min − t_col is small and the two
+    rules nearly agree. Every optimizer takes t3 where it takes t_col (its decision window is
+    then μ·t3)."""
+    if timing not in TIMINGS:
+        raise ValueError(f"timing: must be one of {TIMINGS}, got {timing!r}")
+    for name, value in (("t_col_s", t_col_s), ("t_min_s", t_min_s)):
+        if isinstance(value, bool) or not np.isfinite(value) or value < T1_S:
+            raise ValueError(f"{name}: must be a finite time >= 0 s, got {value!r}")
+    t_col = float(t_col_s)
+    if timing == "paper":
+        return t_col
+    t3_max = 0.5 * (config.horizon_s - config.t2_min_s + config.mu * (t_col - T1_S))
+    return float(min(max(float(t_min_s), t_col), max(t3_max, t_col)))
 
 
 def maneuver_times(t2_s: object, t_col_s: float, config: TraceConfig = DEFAULT_CONFIG
@@ -212,6 +261,141 @@ def attribute_bounds(strategy: Strategy | str, velocities_mps: object,
     return 0.0, float(np.deg2rad(config.psi_max_deg))
 
 
+def uav_velocity_23(codes: np.ndarray, velocities_mps: np.ndarray,
+                    attribute: np.ndarray) -> np.ndarray:
+    """Average velocity on [t2, t3] of every UAV (..., U, dim) for per-UAV strategy codes and
+    signed attributes (..., U): :func:`sc_velocity` (eq. 11), :func:`dc_velocity` (eq. 16) or
+    :func:`ac_velocity` (§5.2.1) by code; a straight UAV (:data:`STRAIGHT_CODE`) keeps V1."""
+    codes = np.asarray(codes)
+    v = np.asarray(velocities_mps, dtype=float)
+    a = np.asarray(attribute, dtype=float)
+    is_sc, is_dc, is_ac = (codes == code_of(s) for s in STRATEGY_ORDER)
+    out = np.where(is_sc[..., None], sc_velocity(v, np.where(is_sc, a, 0.0)),
+                   dc_velocity(v, np.where(is_dc, a, 0.0)))
+    if np.any(is_ac):  # AC needs the third axis (ac_velocity refuses 2-D states)
+        out = np.where(is_ac[..., None], ac_velocity(v, np.where(is_ac, a, 0.0)), out)
+    return out
+
+
+def plan_uavs(positions_m: np.ndarray, velocities_mps: np.ndarray, codes: np.ndarray,
+              t2_s: np.ndarray, t3_s: np.ndarray, attribute: np.ndarray,
+              horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Knots (B, U, 5) and waypoints P1…P5 (B, U, 5, dim) of B candidate per-UAV assignments
+    (eq. 20): UAV u of candidate b flies strategy ``codes[b, u]`` from ``t2_s[b, u]`` with the
+    signed ``attribute[b, u]``, its apex at ``t3_s[b, u]`` (its t_col). Inputs broadcast to
+    (B, U); unvalidated (:func:`plan` and :func:`trace_ocp.mixed.plan_batch` check bounds).
+    The one planner of the reciprocal and the mixed maneuvers."""
+    codes, t2, t3, a = np.broadcast_arrays(np.asarray(codes), np.asarray(t2_s, dtype=float),
+                                           np.asarray(t3_s, dtype=float),
+                                           np.asarray(attribute, dtype=float))
+    times = knot_times(t2, t3, horizon_s)
+    v23 = uav_velocity_23(codes, velocities_mps, a)
+    return times, waypoints(positions_m, velocities_mps, times, v23)
+
+
+def _finite_real(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: must be a real number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name}: must be finite, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """Strategy, t2 (s) and signed attribute of every UAV, in the encounter's order: the one
+    currency between the maneuver layer, the NLPs, PSO and MDPSO (module docstring).
+
+    ``strategies[i]`` is one of :attr:`ALLOWED` or ``None`` (UAV i keeps its straight path;
+    its ``t2_s`` and ``attribute`` must then be 0). ``attribute[i]`` is δV_i (m/s, SC), φ_i
+    (rad, DC) or ψ_i (rad, AC), signed. Construction checks what needs no encounter (lengths,
+    strategy names, finite numbers, t2 > t1); the encounter checks its bounds. Every refusal is
+    a ``ValueError`` naming the field and the UAV (``t2_s[2]: …``).
+    """
+
+    strategies: tuple[Strategy | None, ...]
+    t2_s: tuple[float, ...]
+    attribute: tuple[float, ...]
+    ALLOWED: ClassVar[tuple[Strategy, ...]] = STRATEGY_ORDER
+
+    def __post_init__(self) -> None:
+        for name in ("strategies", "t2_s", "attribute"):
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not isinstance(value, Sequence | np.ndarray):
+                raise ValueError(f"{name}: must be a sequence (one entry per UAV), "
+                                 f"got {value!r}")
+        n = len(self.strategies)
+        if n < 1:
+            raise ValueError("strategies: needs at least one UAV")
+        for name in ("t2_s", "attribute"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{name}: has {len(getattr(self, name))} entries for {n} UAVs")
+        names = ", ".join(s.value for s in self.ALLOWED)
+        strategies = []
+        for i, s in enumerate(self.strategies):
+            if s is None:
+                strategies.append(None)
+                continue
+            try:
+                parsed = Strategy.parse(s)
+            except ValueError:
+                parsed = None
+            if parsed not in self.ALLOWED:
+                raise ValueError(f"strategies[{i}]: must be {names} or None (straight), "
+                                 f"got {s!r}")
+            strategies.append(parsed)
+        t2 = tuple(_finite_real(f"t2_s[{i}]", x) for i, x in enumerate(self.t2_s))
+        attr = tuple(_finite_real(f"attribute[{i}]", x) for i, x in enumerate(self.attribute))
+        for i, s in enumerate(strategies):
+            if s is None and (t2[i] != 0.0 or attr[i] != 0.0):
+                raise ValueError(f"t2_s[{i}]: UAV {i} keeps straight (strategy None), so its "
+                                 f"t2_s and attribute must be 0, got {t2[i]!r}, {attr[i]!r}")
+            if s is not None and not t2[i] > T1_S:
+                raise ValueError(f"t2_s[{i}]: must be after t1 = {T1_S} s, got {t2[i]!r}")
+        object.__setattr__(self, "strategies", tuple(strategies))
+        object.__setattr__(self, "t2_s", t2)
+        object.__setattr__(self, "attribute", attr)
+
+    @property
+    def n_uavs(self) -> int:
+        return len(self.strategies)
+
+    def codes(self) -> np.ndarray:
+        """(N,) integer strategy codes (:func:`code_of`)."""
+        return np.array([code_of(s) for s in self.strategies], dtype=np.int64)
+
+    def permuted(self, order: Sequence[int]) -> Assignment:
+        """The assignment of the UAVs re-ordered as ``order`` (new UAV k = old UAV order[k])."""
+        return type(self)(tuple(self.strategies[k] for k in order),
+                          tuple(self.t2_s[k] for k in order),
+                          tuple(self.attribute[k] for k in order))
+
+    @classmethod
+    def from_arrays(cls, codes: np.ndarray, t2_s: np.ndarray,
+                    attribute: np.ndarray) -> Assignment:
+        """From the batched arrays' row (codes, t2, attribute); straight UAVs get zeros."""
+        strategies = tuple(None if c == STRAIGHT_CODE else STRATEGY_ORDER[int(c)]
+                           for c in codes)
+        straight = np.asarray(codes) == STRAIGHT_CODE
+        return cls(strategies, tuple(np.where(straight, 0.0, t2_s).tolist()),
+                   tuple(np.where(straight, 0.0, attribute).tolist()))
+
+    def to_list(self) -> list[dict[str, Any]]:
+        """JSON-ready per-UAV entries: strategy (or "straight"), t2_s, and delta_v_mps,
+        phi_deg or psi_deg."""
+        out: list[dict[str, Any]] = []
+        for s, t2, a in zip(self.strategies, self.t2_s, self.attribute, strict=True):
+            if s is None:
+                out.append({"strategy": "straight"})
+            elif s is Strategy.SC:
+                out.append({"strategy": "SC", "t2_s": t2, "delta_v_mps": a})
+            else:
+                out.append({"strategy": s.value, "t2_s": t2,
+                            ("phi_deg" if s is Strategy.DC else "psi_deg"): math.degrees(a)})
+        return out
+
+
 @dataclass(frozen=True)
 class ManeuverPlan:
     """Waypoint plans for a batch of candidate attributes of one encounter.
@@ -271,7 +455,7 @@ def plan(strategy: Strategy | str, positions_m: object, velocities_mps: object, 
     value = np.atleast_1d(_finite_array("attribute", attribute))
     if t2.ndim != 1 or value.shape != t2.shape:
         raise ValueError(f"attribute: shape {value.shape} must match t2_s {t2.shape} (1-D)")
-    times = maneuver_times(t2, t_col_s, config)
+    maneuver_times(t2, t_col_s, config)  # refuses a t2 outside its bounds
     if check_bounds:
         lo, hi = attribute_bounds(strategy, v, config)
         if np.any(value < lo - 1e-12) or np.any(value > hi + 1e-12):
@@ -280,17 +464,26 @@ def plan(strategy: Strategy | str, positions_m: object, velocities_mps: object, 
     if strategy is Strategy.AC and p.shape[1] == 2:
         p = np.pad(p, ((0, 0), (0, 1)))
         v = np.pad(v, ((0, 0), (0, 1)))
+    # The reciprocal special case of the per-UAV planner: both UAVs share the strategy, t2 and
+    # |attribute|; the signs are the pair's rule.
     signed = value[:, None] * reciprocal_signs(strategy, p, v)
-    if strategy is Strategy.SC:
-        v23 = sc_velocity(v, signed)
-    elif strategy is Strategy.DC:
-        v23 = dc_velocity(v, signed)
-    else:
-        v23 = ac_velocity(v, signed)
-    times = np.repeat(times[:, None, :], 2, axis=1)
+    times, wp = plan_uavs(p, v, np.full(signed.shape, code_of(strategy)), t2[:, None],
+                          float(t_col_s), signed, config.horizon_s)
     return ManeuverPlan(strategy=strategy, t2_s=t2, attribute=value, times_s=times,
-                        waypoints_m=waypoints(p, v, times, v23),
-                        v_start_mps=v.copy(), v_end_mps=v.copy())
+                        waypoints_m=wp, v_start_mps=v.copy(), v_end_mps=v.copy())
+
+
+def reciprocal_assignment(strategy: Strategy | str, positions_m: np.ndarray,
+                          velocities_mps: np.ndarray, t2_s: float, attribute: float
+                          ) -> Assignment:
+    """The per-UAV :class:`Assignment` of a reciprocal two-UAV maneuver (designation order):
+    both UAVs fly ``strategy`` from ``t2_s`` with sign_u · ``attribute``
+    (:func:`reciprocal_signs`)."""
+    strategy = Strategy.parse(strategy)
+    signs = reciprocal_signs(strategy, np.asarray(positions_m, dtype=float),
+                             np.asarray(velocities_mps, dtype=float))
+    a = _finite_real("attribute", attribute)
+    return Assignment((strategy, strategy), (t2_s, t2_s), tuple(float(x) for x in signs * a))
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -51,132 +51,36 @@ from trace_ocp.encounter import PairDetections, detect_all
 from trace_ocp.envelope import check_distinct
 from trace_ocp.flight import SPACE_DIM, outer_times_s, straight_reference
 from trace_ocp.maneuvers import (
-    T1_S,
+    STRAIGHT_CODE,
+    Assignment,
     Strategy,
     check_state,
-    dc_velocity,
-    knot_times,
-    sc_velocity,
+    code_of,
+    plan_uavs,
     t2_bounds,
-    waypoints,
 )
 from trace_ocp.minsnap import minimum_snap_batch
 from trace_ocp.quadrotor import FlightResult, simulate
 from trace_ocp.quadrotor.simulator import pair_min_separation
 
-# The strategies a UAV may pick in the mixed maneuver (Table 4), indexed by their integer code
-# in batched arrays; STRAIGHT_CODE marks a UAV in no predicted conflict (no maneuver).
+# The strategies a UAV may pick in the mixed maneuver (Table 4); their integer codes in batched
+# arrays are maneuvers.code_of's (SC 0, DC 1), STRAIGHT_CODE marks a UAV in no predicted
+# conflict (no maneuver).
 MIXED_STRATEGIES = (Strategy.SC, Strategy.DC)
-STRAIGHT_CODE = -1
 # Single-UAV flights recorded per simulator call (~60 kB kept each, ~150 kB while flying).
 FLIGHT_CHUNK = 256
-
-
-def code_of(strategy: Strategy | None) -> int:
-    """Integer code of a strategy in batched arrays (None: straight)."""
-    return STRAIGHT_CODE if strategy is None else MIXED_STRATEGIES.index(strategy)
 
 
 # ----------------------------------------------------------------------------------------------
 # The per-UAV assignment: the one currency between planner, NLP, MDPSO and solve
 # ----------------------------------------------------------------------------------------------
 
-def _real(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}: must be a real number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name}: must be finite, got {value!r}")
-    return value
+class MixedAssignment(Assignment):
+    """:class:`trace_ocp.maneuvers.Assignment` restricted to the mixed maneuver's strategies
+    (Table 4: SC or DC per UAV, or None to keep straight); :meth:`MixedProblem.check` checks
+    it against the encounter's bounds (eq. 31)."""
 
-
-@dataclass(frozen=True)
-class MixedAssignment:
-    """Strategy, t2 (s) and signed attribute of every UAV (Table 4), in the encounter's order.
-
-    ``strategies[i]`` is SC, DC or ``None`` (UAV i keeps its straight path; its ``t2_s`` and
-    ``attribute`` must then be 0). ``attribute[i]`` is δV_i (m/s) for SC and φ_i (rad) for DC,
-    signed. Construction checks what needs no encounter (lengths, strategy names, finite
-    numbers, t2 > t1); :meth:`MixedProblem.check` checks the encounter's bounds. Every refusal
-    is a ``ValueError`` naming the field and the UAV (``t2_s[2]: …``).
-    """
-
-    strategies: tuple[Strategy | None, ...]
-    t2_s: tuple[float, ...]
-    attribute: tuple[float, ...]
-
-    def __post_init__(self) -> None:
-        for name in ("strategies", "t2_s", "attribute"):
-            value = getattr(self, name)
-            if isinstance(value, (str, bytes)) or not isinstance(value, Sequence | np.ndarray):
-                raise ValueError(f"{name}: must be a sequence (one entry per UAV), "
-                                 f"got {value!r}")
-        n = len(self.strategies)
-        if n < 1:
-            raise ValueError("strategies: needs at least one UAV")
-        for name in ("t2_s", "attribute"):
-            if len(getattr(self, name)) != n:
-                raise ValueError(f"{name}: has {len(getattr(self, name))} entries for {n} UAVs")
-        strategies = []
-        for i, s in enumerate(self.strategies):
-            if s is None:
-                strategies.append(None)
-                continue
-            try:
-                parsed = Strategy.parse(s)
-            except ValueError:
-                parsed = None
-            if parsed not in MIXED_STRATEGIES:
-                raise ValueError(f"strategies[{i}]: must be SC, DC or None (straight), "
-                                 f"got {s!r}")
-            strategies.append(parsed)
-        t2 = tuple(_real(f"t2_s[{i}]", x) for i, x in enumerate(self.t2_s))
-        attr = tuple(_real(f"attribute[{i}]", x) for i, x in enumerate(self.attribute))
-        for i, s in enumerate(strategies):
-            if s is None and (t2[i] != 0.0 or attr[i] != 0.0):
-                raise ValueError(f"t2_s[{i}]: UAV {i} keeps straight (strategy None), so its "
-                                 f"t2_s and attribute must be 0, got {t2[i]!r}, {attr[i]!r}")
-            if s is not None and not t2[i] > T1_S:
-                raise ValueError(f"t2_s[{i}]: must be after t1 = {T1_S} s, got {t2[i]!r}")
-        object.__setattr__(self, "strategies", tuple(strategies))
-        object.__setattr__(self, "t2_s", t2)
-        object.__setattr__(self, "attribute", attr)
-
-    @property
-    def n_uavs(self) -> int:
-        return len(self.strategies)
-
-    def codes(self) -> np.ndarray:
-        """(N,) integer strategy codes (:data:`MIXED_STRATEGIES`, :data:`STRAIGHT_CODE`)."""
-        return np.array([code_of(s) for s in self.strategies], dtype=np.int64)
-
-    def permuted(self, order: Sequence[int]) -> MixedAssignment:
-        """The assignment of the UAVs re-ordered as ``order`` (new UAV k = old UAV order[k])."""
-        return MixedAssignment(tuple(self.strategies[k] for k in order),
-                               tuple(self.t2_s[k] for k in order),
-                               tuple(self.attribute[k] for k in order))
-
-    @classmethod
-    def from_arrays(cls, codes: np.ndarray, t2_s: np.ndarray,
-                    attribute: np.ndarray) -> MixedAssignment:
-        """From the batched arrays' row (codes, t2, attribute); straight UAVs get zeros."""
-        strategies = tuple(None if c == STRAIGHT_CODE else MIXED_STRATEGIES[int(c)]
-                           for c in codes)
-        straight = np.asarray(codes) == STRAIGHT_CODE
-        return cls(strategies, tuple(np.where(straight, 0.0, t2_s).tolist()),
-                   tuple(np.where(straight, 0.0, attribute).tolist()))
-
-    def to_list(self) -> list[dict[str, Any]]:
-        """JSON-ready per-UAV entries: strategy (or "straight"), t2_s, delta_v_mps or phi_deg."""
-        out: list[dict[str, Any]] = []
-        for s, t2, a in zip(self.strategies, self.t2_s, self.attribute, strict=True):
-            if s is None:
-                out.append({"strategy": "straight"})
-            elif s is Strategy.SC:
-                out.append({"strategy": "SC", "t2_s": t2, "delta_v_mps": a})
-            else:
-                out.append({"strategy": "DC", "t2_s": t2, "phi_deg": math.degrees(a)})
-        return out
+    ALLOWED: ClassVar[tuple[Strategy, ...]] = MIXED_STRATEGIES
 
 
 # ----------------------------------------------------------------------------------------------
@@ -336,7 +240,7 @@ def _reference_arrays(ref: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------------------------
-# Planning: per-UAV waypoints through the existing per-UAV functions
+# Planning: per-UAV waypoints by the one per-UAV planner (maneuvers.plan_uavs)
 # ----------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True, eq=False)
@@ -375,11 +279,9 @@ def plan_batch(problem: MixedProblem, codes: object, t2_s: object, attribute: ob
                check_bounds: bool = True) -> MixedPlan:
     """Waypoints P1…P5 (eq. 20) of B candidates (codes, t2, attribute) of shape (B, N).
 
-    UAV i is timed on its own t_col,i (module docstring); its average velocity on [t2, t3] is
-    :func:`~trace_ocp.maneuvers.sc_velocity` (signed δV) or
-    :func:`~trace_ocp.maneuvers.dc_velocity` (signed φ), its waypoints
-    :func:`~trace_ocp.maneuvers.waypoints`'. Bounds (eq. 31) are checked unless
-    ``check_bounds`` is False.
+    UAV i is timed on its own t_col,i (module docstring) and planned by
+    :func:`~trace_ocp.maneuvers.plan_uavs`, the planner of the reciprocal maneuver too.
+    Bounds (eq. 31) are checked unless ``check_bounds`` is False.
     """
     c, t2, a = _as_batch(problem, codes, t2_s, attribute)
     cfg = problem.config
@@ -393,15 +295,9 @@ def plan_batch(problem: MixedProblem, codes: object, t2_s: object, attribute: ob
                 raise ValueError(f"{name}[{i}]: must lie in [{lower[b, i, k]:.6g}, "
                                  f"{upper[b, i, k]:.6g}] for UAV {i}, got {x[b, i]!r}")
     t_col = np.where(np.isnan(problem.t_col_s), 0.0, problem.t_col_s)
-    t3 = np.broadcast_to(t_col, c.shape)
-    times = knot_times(t2, t3, cfg.horizon_s)  # eq. 20 per UAV
-    v = problem.velocities_mps
-    is_sc = c == code_of(Strategy.SC)
-    is_dc = c == code_of(Strategy.DC)
-    v_sc = sc_velocity(v, np.where(is_sc, a, 0.0))
-    v_dc = dc_velocity(v, np.where(is_dc, a, 0.0))
-    v23 = np.where(is_sc[..., None], v_sc, v_dc)
-    wp = waypoints(problem.positions_m, v, times, v23)
+    # Each UAV on its own t_col (eq. 20 per UAV); straight rows are blanked below.
+    times, wp = plan_uavs(problem.positions_m, problem.velocities_mps, c, t2, t_col, a,
+                          cfg.horizon_s)
     times = np.where(moving[..., None], times, np.nan)
     wp = np.where(moving[..., None, None], wp, np.nan)
     return MixedPlan(c.copy(), times, wp)

@@ -65,7 +65,9 @@ def plot_flight(result: dict, config: TraceConfig = DEFAULT_CONFIG,
     ax.axhline(config.d_safe_m, color="tab:orange", ls="--",
                label=f"enforced {config.d_safe_m} m")
     if "t2_s" in result:
-        knots = knot_list(result["t2_s"], result["detection"]["t_col_s"], config.horizon_s)
+        # The apex t3 is t_col under the paper's timing; results of older versions lack it.
+        t3 = result.get("apex_s") or result["detection"]["t_col_s"]
+        knots = knot_list(result["t2_s"], t3, config.horizon_s)
         for name, value in zip(("t2", "t3", "t4"), knots[1:4], strict=True):
             ax.axvline(value, color="0.7", lw=0.8)
             ax.text(value, ax.get_ylim()[1], name, ha="center", va="bottom", fontsize=8)

@@ -29,7 +29,14 @@ from trace_ocp.flight import (
     tracking_error_m,
 )
 from trace_ocp.labels import Outcome, label
-from trace_ocp.maneuvers import Strategy, plan, t2_bounds
+from trace_ocp.maneuvers import (
+    TIMINGS,
+    Strategy,
+    apex_time,
+    plan,
+    reciprocal_assignment,
+    t2_bounds,
+)
 from trace_ocp.quadrotor import FlightResult
 from trace_ocp.result import ManeuverResult, finite_or_none
 from trace_ocp.scenario import Scenario, check_scenario
@@ -46,11 +53,23 @@ ATTRIBUTE_OUTPUT = {Strategy.SC: ("delta_v_mps", 1.0), Strategy.DC: ("phi_deg", 
 
 @dataclass(frozen=True)
 class PreparedEncounter:
-    """A 2-UAV scenario with its detection and the A/B designation (SPEC.md §2)."""
+    """A 2-UAV scenario with its detection, the A/B designation (SPEC.md §2) and the rule
+    that times the maneuver (:data:`~trace_ocp.maneuvers.TIMINGS`)."""
 
     scenario: Scenario
     detection: Detection
     a_index: int
+    timing: str = "paper"
+    # The maneuver's apex t3 (eq. 20) under ``timing`` (trace_ocp.maneuvers.apex_time); None
+    # when no collision is predicted.
+    t3_s: float | None = None
+
+    @property
+    def apex_s(self) -> float:
+        """:attr:`t3_s`, refused when no collision is predicted (nothing to time)."""
+        if self.t3_s is None:
+            raise ValueError("detection: no collision is predicted, so no maneuver is timed")
+        return self.t3_s
 
     @property
     def order(self) -> np.ndarray:
@@ -75,16 +94,22 @@ class PreparedEncounter:
         return ["A" if i == self.a_index else "B" for i in range(2)]
 
 
-def prepare(scenario: Scenario, config: TraceConfig = DEFAULT_CONFIG) -> PreparedEncounter:
+def prepare(scenario: Scenario, config: TraceConfig = DEFAULT_CONFIG, *,
+            timing: str = "paper") -> PreparedEncounter:
     """Detect (eqs. 2–4) and designate A/B for a 2-UAV scenario inside the physical envelope
-    (:func:`trace_ocp.scenario.check_scenario`)."""
+    (:func:`trace_ocp.scenario.check_scenario`); ``timing`` times the maneuvers."""
+    if timing not in TIMINGS:
+        raise ValueError(f"--timing: must be one of {TIMINGS}, got {timing!r}")
     if scenario.n_uavs != 2:
         raise ValueError(f"uavs: a reciprocal maneuver takes 2 UAVs, got {scenario.n_uavs}")
     check_scenario(scenario, config)
     p, v = scenario.positions_m, scenario.velocities_mps
     detection = detect(p[0], v[0], p[1], v[1], d_col=config.d_col_m, horizon_s=config.horizon_s,
                        config=config)
-    return PreparedEncounter(scenario, detection, designate(p[0], v[0], p[1], v[1]).a_index)
+    t3 = (apex_time(detection.t_col, detection.t_min, timing, config) if detection.collision
+          else None)
+    return PreparedEncounter(scenario, detection, designate(p[0], v[0], p[1], v[1]).a_index,
+                             timing, t3)
 
 
 def check_maneuver(enc: PreparedEncounter, strategy: Strategy,
@@ -104,7 +129,7 @@ def check_maneuver(enc: PreparedEncounter, strategy: Strategy,
                          f"= {config.d_col_m:g} m: the collision has begun and no maneuver can "
                          "avoid it")
     try:
-        return t2_bounds(det.t_col, config)
+        return t2_bounds(enc.apex_s, config)
     except ValueError as exc:
         raise ValueError("uavs: " + str(exc).removeprefix("t_col_s: ")) from None
 
@@ -165,8 +190,8 @@ def fly_attributes(enc: PreparedEncounter, strategy: Strategy, t2_s: float, attr
                    config: TraceConfig = DEFAULT_CONFIG) -> tuple[FlightResult, np.ndarray]:
     """Fly one maneuver (recorded) and return it with its planned positions at the 100 Hz grid."""
     check_maneuver(enc, strategy, config)
-    maneuver = plan(strategy, enc.positions_m, enc.velocities_mps, enc.detection.t_col, t2_s,
-                    attribute, config)
+    maneuver = plan(strategy, enc.positions_m, enc.velocities_mps, enc.apex_s, t2_s, attribute,
+                    config)
     planned = maneuver_reference(maneuver, config, inner_times_s(config)).pos_m[0]
     return fly_plan(maneuver, config), planned
 
@@ -191,7 +216,8 @@ def run_solver(enc: PreparedEncounter, strategy: Strategy, solver: str,
     ``seed`` is PSO's; ``transcription`` selects IPOPT's NLP (the others ignore it);
     ``baseline_energy_J`` (the straight flights) spares the boundary method one flight.
     """
-    p, v, t_col = enc.positions_m, enc.velocities_mps, enc.detection.t_col
+    # Every optimizer times the maneuver on the apex t3 where the paper puts t_col.
+    p, v, t_col = enc.positions_m, enc.velocities_mps, enc.apex_s
     if solver == "ipopt":
         from trace_ocp.ocp import solve_maneuver
 
@@ -212,18 +238,23 @@ def run_solver(enc: PreparedEncounter, strategy: Strategy, solver: str,
 def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = ("SC", "DC"),
                     solvers: Sequence[str] = ("ipopt",), config: TraceConfig = DEFAULT_CONFIG,
                     *, seed: int = 0, with_trajectories: bool = True,
-                    transcription: str = "collocation") -> dict:
+                    transcription: str = "collocation", timing: str = "paper") -> dict:
     """Optimize every (strategy, solver), fly each optimum, and label the encounter.
 
     Returns the JSON-ready result of ``python -m trace_ocp solve``: ``detection``,
     ``baseline``, ``maneuvers`` (one entry per strategy and solver) and ``chosen`` (None when
-    no collision is predicted or nothing was solved). ``transcription`` is IPOPT's NLP.
+    no collision is predicted or nothing was solved). ``transcription`` is IPOPT's NLP;
+    ``timing`` the rule that places the apex t3 (:func:`trace_ocp.maneuvers.apex_time`),
+    reported with t3 as ``timing`` and ``apex_s``.
 
     A scenario of more than 2 UAVs goes to the mixed maneuver (§5.2.2,
     :func:`trace_ocp.solve_mixed.solve_mixed_encounter`): "ipopt" is the exact enumeration of
     the strategy combinations, "pso" MDPSO; ``transcription`` does not apply there.
     """
     if isinstance(scenario, Scenario) and scenario.n_uavs > 2:
+        if timing != "paper":
+            raise ValueError("--timing: the mixed maneuver of more than 2 UAVs times every UAV "
+                             "on its own t_col (docs/multi-uav.md); only 'paper' applies")
         from trace_ocp.solve_mixed import solve_mixed_encounter
 
         return solve_mixed_encounter(scenario, strategies, solvers, config, seed=seed,
@@ -235,7 +266,7 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     if transcription not in TRANSCRIPTIONS:
         raise ValueError(f"--transcription: must be one of {TRANSCRIPTIONS}, "
                          f"got {transcription!r}")
-    enc = prepare(scenario, config)
+    enc = prepare(scenario, config, timing=timing)
     if Strategy.AC in strategies and scenario.dim != 3:
         raise ValueError("--strategy: AC needs a 3-D scenario (positions and velocities with z)")
     if enc.detection.collision:
@@ -251,7 +282,8 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     base_energy = float(base.energy_J[0].sum())
     result: dict = {
         "scenario": scenario.to_dict(), "roles": enc.roles,
-        "detection": enc.detection.to_dict(),
+        "detection": enc.detection.to_dict(), "timing": timing,
+        "apex_s": enc.t3_s,
         "baseline": {"energy_J": base_energy,
                      "min_separation_m": float(base.min_separation_m[0])},
         "maneuvers": [], "chosen": None,
@@ -268,6 +300,12 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
                      "t2_s": float(fields.pop("t2_s")),
                      name: float(fields.pop("attribute")) * scale}
             entry |= flight_summary(enc, flight, 0, base_energy, config, reference_m=planned)
+            # Each UAV's own strategy, t2 and signed attribute, as the mixed maneuver reports
+            # them: the reciprocal maneuver is the case of a shared t2 and |attribute|.
+            own = reciprocal_assignment(strategy, enc.positions_m, enc.velocities_mps,
+                                        res.t2_s, res.attribute).permuted(enc.file_order)
+            for uav, assigned in zip(entry["uavs"], own.to_list(), strict=True):
+                uav |= assigned
             entry |= fields
             if with_trajectories:
                 entry["trajectory"] = trajectory_record(enc, flight, 0, planned)

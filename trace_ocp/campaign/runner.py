@@ -62,6 +62,7 @@ from trace_ocp.campaign.store import (
     utc_now,
 )
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.maneuvers import TIMINGS
 
 SOLVER_CHOICES = ("boundary", "pso", "ipopt")
 # The campaign's solver when --solver is not given; everything else follows from this one name.
@@ -69,7 +70,10 @@ SOLVER_CHOICES = ("boundary", "pso", "ipopt")
 # same verdicts as the oracle, within 0.001 % of its energy, about 10x faster than PSO or IPOPT).
 DEFAULT_SOLVER = "boundary"
 # Parameters that make a campaign: a database holding other values is refused.
-IDENTITY_KEYS = ("kind", "schema_version", "n", "seed", "solver", "strategies", "config_hash")
+IDENTITY_KEYS = ("kind", "schema_version", "n", "seed", "solver", "strategies", "timing",
+                 "config_hash")
+# What an identity key means in a database written before the key existed.
+IDENTITY_DEFAULTS = {"timing": "paper"}
 # Tasks kept in flight per worker thread: enough to hide the scheduling round trip, few enough
 # that a driver kill loses little queued work (queued tasks are simply resubmitted, though).
 IN_FLIGHT_PER_THREAD = 2
@@ -82,14 +86,15 @@ DASK_LOGGERS = ("distributed", "distributed.scheduler", "distributed.client",
 
 
 def campaign_params(n: int, seed: int, solver: str, config: TraceConfig,
-                    strategies: tuple[str, ...] = STRATEGIES) -> dict[str, Any]:
+                    strategies: tuple[str, ...] = STRATEGIES, timing: str = "paper"
+                    ) -> dict[str, Any]:
     """The ``campaign`` table of a new database (identity keys and provenance)."""
     import distributed
     import scipy
 
     return {
         "kind": KIND, "schema_version": SCHEMA_VERSION, "n": n, "seed": seed, "solver": solver,
-        "strategies": list(strategies), "config_hash": config_hash(config),
+        "strategies": list(strategies), "timing": timing, "config_hash": config_hash(config),
         "config": config_dict(config), "code_version": code_version(),
         "code_versions": [code_version()], "split": SPLIT_RULE,
         "n_test": int(np.sum(split_labels(n, seed, config) == "test")),
@@ -131,8 +136,8 @@ def check_identity(meta: dict[str, Any], wanted: dict[str, Any], path: Path,
                    allow_code_change: bool) -> None:
     """Refuse a database made with other parameters (one line naming the first difference)."""
     for key in IDENTITY_KEYS:
-        if meta.get(key) != wanted[key]:
-            have = meta.get(key)
+        have = meta.get(key, IDENTITY_DEFAULTS.get(key))
+        if have != wanted[key]:
             hint = " (another TraceConfig)" if key == "config_hash" else ""
             raise CampaignError(f"--db: {path} holds a campaign with {key}={have!r}, not "
                                 f"{wanted[key]!r}{hint}; use another --db or the same "
@@ -169,7 +174,8 @@ def solve_one(task: dict[str, Any]) -> dict[str, Any]:
         if "AC" in strategies:
             scenario = lifted(scenario)
         result = solve_encounter(scenario, strategies, (task["solver"],), task["config"],
-                                 seed=int(task["pso_seed"]), with_trajectories=False)
+                                 seed=int(task["pso_seed"]), with_trajectories=False,
+                                 timing=task.get("timing", "paper"))
         if result["roles"] != ["A", "B"]:
             raise RuntimeError(f"designation of encounter {task['id']} disagrees with the DoE "
                                f"order: roles {result['roles']}")
@@ -185,9 +191,9 @@ def solve_one(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def _task(row: Any, solver: str, config: TraceConfig,
-          strategies: tuple[str, ...] = STRATEGIES) -> dict[str, Any]:
+          strategies: tuple[str, ...] = STRATEGIES, timing: str = "paper") -> dict[str, Any]:
     return {"id": int(row["id"]), "pso_seed": int(row["pso_seed"]), "solver": solver,
-            "config": config, "strategies": list(strategies),
+            "config": config, "strategies": list(strategies), "timing": timing,
             "p": [[row["p_a_x_m"], row["p_a_y_m"]], [row["p_b_x_m"], row["p_b_y_m"]]],
             "v": [[row["v_a_x_mps"], row["v_a_y_mps"]], [row["v_b_x_mps"], row["v_b_y_mps"]]]}
 
@@ -243,20 +249,25 @@ def run_campaign(n: int, seed: int, db: str | os.PathLike, *, solver: str = DEFA
                  config: TraceConfig = DEFAULT_CONFIG, allow_code_change: bool = False,
                  progress: bool = True, max_in_flight: int | None = None,
                  on_result: Callable[[dict], None] | None = None,
-                 strategies: Sequence[str] = STRATEGIES) -> dict[str, Any]:
+                 strategies: Sequence[str] = STRATEGIES, timing: str = "paper"
+                 ) -> dict[str, Any]:
     """Run (or resume) the campaign (module docstring); returns the run's summary.
 
     ``scheduler``: address of an existing Dask scheduler; otherwise a LocalCluster with
     ``workers`` processes (default: the core count), one thread each. ``strategies``: the
-    ones labelled (SC and DC; with AC the encounters fly lifted to 3-D). Raises ``ValueError``
+    ones labelled (SC and DC; with AC the encounters fly lifted to 3-D). ``timing``: where
+    the maneuvers' apex sits (:data:`trace_ocp.maneuvers.TIMINGS`; part of the campaign's
+    identity, "paper" for a database that predates it). Raises ``ValueError``
     (:class:`CampaignError`) for bad arguments and for a database that is not this campaign.
     """
     _check_args(n, seed, solver, workers)
     strategies = check_strategies(strategies)
+    if timing not in TIMINGS:
+        raise ValueError(f"--timing: must be one of {TIMINGS}, got {timing!r}")
     if not isinstance(config, TraceConfig):
         raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
     path = Path(db)
-    wanted = campaign_params(int(n), int(seed), solver, config, strategies)
+    wanted = campaign_params(int(n), int(seed), solver, config, strategies, timing)
 
     def make_design() -> tuple[np.ndarray, np.ndarray, list[int]]:
         from trace_ocp.doe import sample_encounters
@@ -307,7 +318,9 @@ def _drive(store: CampaignStore, solver: str, config: TraceConfig, scheduler: st
     from tqdm import tqdm
 
     counts = store.counts()
-    strategies = tuple(store.meta().get("strategies", STRATEGIES))
+    meta = store.meta()
+    strategies = tuple(meta.get("strategies", STRATEGIES))
+    timing = meta.get("timing", IDENTITY_DEFAULTS["timing"])
     pending_rows = store.design_rows(store.pending_ids())
     summary: dict[str, Any] = {"db": str(store.path), "n": counts["total"],
                                "already_done": counts["done"], "solved": 0, "failed": 0}
@@ -333,7 +346,8 @@ def _drive(store: CampaignStore, solver: str, config: TraceConfig, scheduler: st
 
         def submit_next() -> None:
             row = queue.popleft()
-            fut = client.submit(solve_one, _task(row, solver, config, strategies), pure=False,
+            task = _task(row, solver, config, strategies, timing)
+            fut = client.submit(solve_one, task, pure=False,
                                 key=f"trace-encounter-{row['id']}-{token}")
             ids[fut] = int(row["id"])
             results.add(fut)

@@ -758,7 +758,8 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
         "kind": DATASET_KIND, "format_version": DATASET_FORMAT_VERSION,
         "campaign": {k: meta.get(k) for k in ("n", "seed", "solver", "strategies",
                                                "config_hash", "schema_version", "split",
-                                               "n_test", "doe_sha256", "created_utc")},
+                                               "n_test", "doe_sha256", "created_utc")}
+        | {"timing": meta.get("timing", "paper")},
         "config": meta.get("config"),
         "code_versions": versions,
         "db_path": str(store.path.resolve()),

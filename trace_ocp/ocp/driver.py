@@ -55,11 +55,11 @@ import numpy as np
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.flight import fly_outcomes
-from trace_ocp.maneuvers import Strategy, plan, reciprocal_problem
-from trace_ocp.ocp import collocation, shooting
+from trace_ocp.maneuvers import ReciprocalProblem, Strategy, plan, reciprocal_problem
 from trace_ocp.ocp.collocation import CollocationSettings
 from trace_ocp.ocp.ipopt import separation_price_J_per_m
 from trace_ocp.ocp.shooting import ShootingSettings
+from trace_ocp.ocp.transcription import METHODS, Transcription, transcribe
 from trace_ocp.result import ManeuverResult
 
 __all__ = ["SEPARATION_OUT_OF_REACH", "OcpSolution", "SolveRecord", "solve_maneuver"]
@@ -92,9 +92,8 @@ TRIM_MIN_SAVING = 2e-5
 TRIM_KEEP_M = 0.002
 # At most this many trims; a trim that flies short ends them (the best feasible flight stands).
 MAX_TRIMS = 3
-# Each transcription and the settings type it takes.
-SETTINGS: dict[str, type] = {"collocation": CollocationSettings, "shooting": ShootingSettings}
-TRANSCRIPTIONS = tuple(SETTINGS)
+# The transcription methods (trace_ocp.ocp.transcription), collocation first (the default).
+TRANSCRIPTIONS = tuple(METHODS)
 # The status when the feasibility phase converged below d_safe from every start: no maneuver of
 # this strategy reaches the separation in the model (locally), so the energy NLP is not solved.
 SEPARATION_OUT_OF_REACH = "Separation_Out_Of_Reach"
@@ -209,7 +208,7 @@ def _feasible(flown: tuple[float, float, float], config: TraceConfig) -> bool:
     return bool(labels.feasible(*flown, config=config))
 
 
-def _minsnap_error(solver: Any, w: np.ndarray, params: np.ndarray,
+def _minsnap_error(solver: Transcription, w: np.ndarray, params: np.ndarray,
                    p: np.ndarray, v: np.ndarray, t_col_s: float, t2_s: float,
                    attribute: float) -> float:
     """Model minimum-snap coefficients against numpy's at the solution (relative max-norm)."""
@@ -230,13 +229,8 @@ class _Problem:
     """One maneuver NLP being solved: its solver and parameters, the current targets, and the
     record of every solve and flight (the state the steps of :func:`solve_maneuver` share)."""
 
-    solver: Any
-    strategy: Strategy
-    p: np.ndarray
-    v: np.ndarray
-    t_col_s: float
-    t2_lim: tuple[float, float]
-    attr_lim: tuple[float, float]
+    solver: Transcription
+    problem: ReciprocalProblem
     config: TraceConfig
     params: np.ndarray
     sep_target: float
@@ -245,6 +239,31 @@ class _Problem:
     build_s: float = 0.0
     flights: int = 0
     records: list[SolveRecord] = field(default_factory=list)
+
+    # The problem's fields under the short names the steps below use.
+    @property
+    def strategy(self) -> Strategy:
+        return self.problem.strategy
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.problem.positions_m
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.problem.velocities_mps
+
+    @property
+    def t_col_s(self) -> float:
+        return self.problem.t_col_s
+
+    @property
+    def t2_lim(self) -> tuple[float, float]:
+        return self.problem.t2_bounds
+
+    @property
+    def attr_lim(self) -> tuple[float, float]:
+        return self.problem.attribute_bounds
 
     def attributes(self, w: np.ndarray) -> tuple[float, float]:
         return self.solver.attributes(w, self.t2_lim, self.attr_lim)
@@ -407,18 +426,6 @@ def _refine(pb: _Problem, raw: Any, rounds: int) -> tuple[Any, tuple[float, floa
     return raw, flown
 
 
-def _get_solver(transcription: str, settings: Any, strategy: Strategy, dim: int,
-                t_col_s: float, config: TraceConfig) -> tuple[Any, float]:
-    settings_type = SETTINGS[transcription]
-    settings = settings_type() if settings is None else settings
-    if not isinstance(settings, settings_type):
-        raise ValueError(f"settings: {transcription} takes {settings_type.__name__}, got "
-                         f"{type(settings).__name__}")
-    if transcription == "collocation":
-        return collocation.get_solver(strategy, dim, config, settings)
-    return shooting.get_solver(strategy, dim, t_col_s, config, settings)  # grid depends on t_col
-
-
 def _check_int(name: str, value: Any, lo: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < lo:
         raise ValueError(f"{name}: must be an integer >= {lo}, got {value!r}")
@@ -448,13 +455,11 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
     problem = reciprocal_problem(positions_m, velocities_mps, t_col_s, strategy, config)
     strategy, p, v, t_col = (problem.strategy, problem.positions_m, problem.velocities_mps,
                              problem.t_col_s)
-    t2_lim, attr_lim = problem.t2_bounds, problem.attribute_bounds
-    solver, build_s = _get_solver(transcription, settings, strategy, p.shape[1], t_col, config)
+    solver, build_s = transcribe(transcription, problem, config, settings)
     wall0 += build_s  # the one-off build is reported separately
     _check_int("n_starts", n_starts, 1)
     closing_mps = float(np.linalg.norm(v[0] - v[1]))
-    pb = _Problem(solver, strategy, p, v, t_col, t2_lim, attr_lim, config,
-                  solver.parameters(p, v, t_col),
+    pb = _Problem(solver, problem, config, solver.parameters(p, v, t_col),
                   config.d_safe_m + solver.initial_separation_margin_m(closing_mps),
                   config.v_max_mps)
     start_points = _start_points(pb, starts, n_starts)
