@@ -159,6 +159,82 @@ class MixedSettings:
 DEFAULT_MIXED_SETTINGS = MixedSettings()
 
 
+# Offset directions of the bump family (trace_ocp.bump): "miss" pushes the pair apart along
+# the horizontal normal of the relative velocity that widens the predicted miss (A by +σ, B by
+# −(1−σ) of it); "left" moves each UAV to its own left, as DC's "both veer left".
+BUMP_DIRECTIONS = ("miss", "left")
+
+
+@dataclass(frozen=True)
+class BumpSettings:
+    """The minimum-snap bump family (trace_ocp.bump, docs/maneuvers.md): its parameter box and
+    the settings of its optimizers (IPOPT: trace_ocp.ocp.bump; PSO: trace_ocp.bump_pso; the
+    grid oracle: trace_ocp.bump_oracle). Not a TraceConfig field, for the reason given at
+    :class:`MixedSettings` (TraceConfig.digest() is the identity of stores and caches)."""
+
+    direction: str = "miss"
+    # The box (t_peak_s, t_end_s, lateral_m, split). The offset starts at t2 = config.t2_min_s
+    # (the data set's optimal t2 sits there, docs/horizon.md); the rise lasts at least
+    # rise_min_s and the fall at least fall_min_s; the end lies in the last end_window_s of the
+    # horizon (the issue's optimum has it at the horizon in 30/30), which keeps the box a box:
+    # t_peak ≤ t_H − end_window_s − fall_min_s < t_end.
+    rise_min_s: float = 0.5
+    fall_min_s: float = 1.0
+    end_window_s: float = 3.0
+    lateral_max_m: float = 8.0
+    split_min: float = 0.0
+    split_max: float = 1.0
+    # NLP (IPOPT over the flown simulator, finite-difference Jacobian in the unit box).
+    fd_step_unit: float = 1e-4
+    fd_central: bool = False
+    separation_margin_m: float = 1e-4
+    speed_margin_mps: float = 1e-4
+    seed_points: int = 24
+    seed: int = 0
+    ipopt_starts: int = 2
+    ipopt_max_iter: int = 40
+    ipopt_tol: float = 1e-6
+    ipopt_acceptable_tol: float = 1e-4
+    ipopt_acceptable_iter: int = 3
+    # Grid oracle (trace_ocp.bump_oracle): points per parameter (t_peak, t_end, lateral,
+    # split), then Nelder–Mead over (t_peak, t_end, split) on the separation boundary from the
+    # best oracle_starts grid cells, at most oracle_max_evals reduced evaluations each, with an
+    # exact penalty (% of energy per unit of violation).
+    oracle_grid: tuple[int, int, int, int] = (6, 4, 13, 9)
+    oracle_starts: int = 2
+    oracle_max_evals: int = 300
+    oracle_penalty_pct: float = 100.0
+
+    def __post_init__(self) -> None:
+        _require(self.direction in BUMP_DIRECTIONS, "direction",
+                 f"must be one of {BUMP_DIRECTIONS}, got {self.direction!r}")
+        _finite_positive(self, ("rise_min_s", "fall_min_s", "end_window_s", "lateral_max_m",
+                                "fd_step_unit", "ipopt_tol", "ipopt_acceptable_tol",
+                                "oracle_penalty_pct"))
+        _finite_nonnegative(self, ("split_min", "split_max", "separation_margin_m",
+                                   "speed_margin_mps"))
+        _require(self.split_min < self.split_max <= 1.0, "split_max",
+                 f"must satisfy split_min < split_max <= 1, got {self.split_min!r}, "
+                 f"{self.split_max!r}")
+        _require(self.fd_step_unit < 0.1, "fd_step_unit", "must be < 0.1 of the unit box")
+        _require(isinstance(self.fd_central, bool), "fd_central", "must be True or False")
+        for name in ("seed_points", "ipopt_starts", "ipopt_max_iter", "ipopt_acceptable_iter",
+                     "oracle_starts", "oracle_max_evals"):
+            value = getattr(self, name)
+            _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
+                     f"must be a positive integer, got {value!r}")
+        _require(isinstance(self.seed, int) and not isinstance(self.seed, bool)
+                 and self.seed >= 0, "seed", f"must be a non-negative integer, got {self.seed!r}")
+        grid = self.oracle_grid
+        _require(isinstance(grid, tuple) and len(grid) == 4
+                 and all(isinstance(g, int) and not isinstance(g, bool) and g >= 2
+                         for g in grid), "oracle_grid",
+                 f"must be 4 integers >= 2 (t_peak, t_end, lateral, split), got {grid!r}")
+
+
+DEFAULT_BUMP_SETTINGS = BumpSettings()
+
+
 @dataclass(frozen=True)
 class TraceConfig:
     """All fixed parameters of SPEC.md §1.

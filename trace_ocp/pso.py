@@ -180,6 +180,10 @@ def _stalled(energy: list[float], viol: list[float], window: int, tol: float) ->
     return viol[-1] == 0.0 or rel_change(viol) < tol
 
 
+# The stall rule of the module docstring, public for the other swarms (trace_ocp.bump_pso).
+stalled = _stalled
+
+
 def solve_pso(positions_m: object, velocities_mps: object, t_col_s: float,
               strategy: Strategy | str, config: TraceConfig = DEFAULT_CONFIG, *,
               seed: int = 0, settings: MdpsoSettings | None = None,
