@@ -67,6 +67,8 @@ METHODS: dict[str, Callable[[bump.BumpProblem, int], bump.BumpResult]] = {
 # The targets of issue #14: IPOPT within 0.01 % of the oracle (compare.py's gap) on ≥ 99 %.
 GAP_TOL_PCT = 0.01
 ANGLE_BIN_DEG = 30.0
+# The path plot shows the flights within this time of the predicted collision (s).
+PATH_WINDOW_S = 3.0
 FIGURE_DPI = 110
 FIELDS = ("encounter", "id", "approach_angle_deg", "method", *bump.PARAM_NAMES, "energy_J",
           "energy_increase_pct", "min_separation_m", "max_speed_mps", "violation", "feasible",
@@ -333,33 +335,48 @@ def plot(rows: Sequence[dict[str, Any]], summary: dict[str, Any], out: Path,
     encounters = test_encounters(n, seed, dataset)
     picks = _examples(rows, method)
     t = inner_times_s(config)
-    # Paths and separation of the examples: straight, the bump (planned and flown), SC/DC.
-    fig_p, axes_p = plt.subplots(1, len(picks), figsize=(6.5 * len(picks), 5.5), squeeze=False)
+    # Paths (zoomed on the encounter), distance off the original path and schedule, and
+    # separation of the examples: straight, the bump (planned and flown), the SC/DC optimum.
+    fig_p, axes_p = plt.subplots(2, len(picks), figsize=(6.5 * len(picks), 9), squeeze=False)
     fig_s, axes_s = plt.subplots(1, len(picks), figsize=(6.5 * len(picks), 4), squeeze=False)
-    for ax_p, ax_s, r in zip(axes_p[0], axes_s[0], picks, strict=True):
+    for ax_p, ax_d, ax_s, r in zip(axes_p[0], axes_p[1], axes_s[0], picks, strict=True):
         e = encounters[r["encounter"]]
         problem = bump.bump_problem(e.positions_m, e.velocities_mps, config, settings)
         x = np.array([r[k] for k in bump.PARAM_NAMES])
         flown = bump.fly_bump(problem, x, record=True)
         planned = bump.bump_reference(problem, x, t).pos_m[0]
         straight = fly_straight(e.positions_m, e.velocities_mps, config)
-        sc_dc = fly_plan(plan(e.label, e.positions_m, e.velocities_mps, _t_col(e, config),
-                              e.t2_s, e.attribute, config), config)
+        t_col = _t_col(e, config)
+        sc_dc = fly_plan(plan(e.label, e.positions_m, e.velocities_mps, t_col, e.t2_s,
+                              e.attribute, config), config)
+        on_path = (problem.positions_m[:, None, :]
+                   + problem.velocities_mps[:, None, :] * t[None, :, None])
+        near = np.abs(t - t_col) <= PATH_WINDOW_S
         for u, name in ((problem.a_index, "A"), (1 - problem.a_index, "B")):
             c = "C0" if name == "A" else "C3"
-            ax_p.plot(*straight.positions[0, u, :, :2].T, color=c, lw=0.8, ls=":",
-                      label=f"{name} straight")
-            ax_p.plot(*sc_dc.positions[0, u, :, :2].T, color=c, lw=0.8, ls="--",
+            ax_p.plot(*on_path[u, near, :2].T, color=c, lw=0.8, ls=":",
+                      label=f"{name} original path")
+            ax_p.plot(*sc_dc.positions[0, u, near, :2].T, color=c, lw=0.8, ls="--",
                       label=f"{name} {e.label} optimum (flown)")
-            ax_p.plot(*planned[u, :, :2].T, color="k", lw=0.6, alpha=0.6)
-            ax_p.plot(*flown.positions[0, u, :, :2].T, color=c, lw=1.6,
+            ax_p.plot(*planned[u, near, :2].T, color="k", lw=0.6, alpha=0.6)
+            ax_p.plot(*flown.positions[0, u, near, :2].T, color=c, lw=1.6,
                       label=f"{name} bump (flown; planned in black)")
+            ax_d.plot(t, np.linalg.norm(sc_dc.positions[0, u] - on_path[u], axis=-1), color=c,
+                      ls="--", lw=0.8, label=f"{name} {e.label} optimum")
+            ax_d.plot(t, np.linalg.norm(flown.positions[0, u] - on_path[u], axis=-1), color=c,
+                      lw=1.6, label=f"{name} bump")
         ax_p.set_aspect("equal", adjustable="datalim")
-        ax_p.set_title(f"encounter {e.id}: {e.approach_angle_deg:.0f}°, split {r['split']:.2f}, "
-                       f"a = {r['lateral_m']:.2f} m")
+        ax_p.set_title(f"encounter {e.id}: {e.approach_angle_deg:.0f}°, split "
+                       f"{r['split']:.2f}, lateral {r['lateral_m']:.2f} m "
+                       f"(t_col ± {PATH_WINDOW_S:g} s)")
         ax_p.set_xlabel("x (m)")
         ax_p.set_ylabel("y (m)")
         ax_p.legend(fontsize=7)
+        ax_d.set_yscale("log")
+        ax_d.set_ylim(1e-4, None)
+        ax_d.set_xlabel("t (s)")
+        ax_d.set_ylabel("flown distance off the original path and schedule (m)")
+        ax_d.legend(fontsize=7)
 
         def sep(f: Any) -> np.ndarray:
             return np.linalg.norm(f.positions[0, 0] - f.positions[0, 1], axis=-1)
@@ -432,6 +449,28 @@ def plot(rows: Sequence[dict[str, Any]], summary: dict[str, Any], out: Path,
             plt.close(fig)
 
 
+def read_rows(path: Path) -> list[dict[str, Any]]:
+    """The rows of a results.csv written by :func:`main`, with their types back."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ValueError(f"--out: cannot read {path} ({exc.strerror})") from None
+    rows = []
+    for raw in csv.DictReader(io.StringIO(text)):
+        row: dict[str, Any] = {}
+        for k, value in raw.items():
+            if k in ("method", "status", "dataset_label"):
+                row[k] = value
+            elif k in ("feasible", "dataset_feasible"):
+                row[k] = value == "True"
+            elif k in ("encounter", "id", "iterations", "flights"):
+                row[k] = int(value)
+            else:
+                row[k] = float(value)
+        rows.append(row)
+    return rows
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # type: ignore[override]
         raise ValueError(message)
@@ -448,14 +487,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     parser.add_argument("--direction", default=DEFAULT_BUMP_SETTINGS.direction,
                         choices=list(BUMP_DIRECTIONS))
+    parser.add_argument("--plot-only", action="store_true",
+                        help="redraw the plots and tables from --out/results.csv")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     try:
         args = parser.parse_args(argv)
         if args.seed < 0:
             raise ValueError(f"--seed: must be >= 0, got {args.seed}")
         settings = dataclasses.replace(DEFAULT_BUMP_SETTINGS, direction=args.direction)
-        rows = run(args.n, args.seed, DEFAULT_CONFIG, settings, args.methods, args.dataset,
-                   args.progress)
+        if args.plot_only:
+            rows = read_rows(args.out / "results.csv")
+        else:
+            rows = run(args.n, args.seed, DEFAULT_CONFIG, settings, args.methods, args.dataset,
+                       args.progress)
         args.out.mkdir(parents=True, exist_ok=True)
         buf = io.StringIO()
         writer = csv.DictWriter(buf, fieldnames=FIELDS, lineterminator="\n")
