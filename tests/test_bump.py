@@ -18,7 +18,7 @@ from trace_ocp.ocp.bump import solve_bump_ipopt
 
 T2, T_PEAK, T_END = 0.1, 4.3, 11.2
 # Flown distance off the original path and schedule at t_H (m) that the family guarantees:
-# measured ≤ 1.1 mm on the 100 compared optima (docs/maneuvers.md); 5 mm leaves room.
+# measured ≤ 1.0 mm on the 100 compared optima (docs/maneuvers.md); 5 mm leaves room.
 OFF_PATH_TOL_M = 5e-3
 
 
