@@ -78,7 +78,7 @@ FIELDS = ("encounter", "id", "approach_angle_deg", "method", *bump.PARAM_NAMES, 
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class TestEncounter:
+class SplitEncounter:
     """One encounter of the data set's test split with its SC/DC optimum."""
 
     id: int
@@ -92,7 +92,7 @@ class TestEncounter:
     feasible: bool
 
 
-def test_encounters(n: int, seed: int, path: Path = DEFAULT_DATASET) -> list[TestEncounter]:
+def draw_test_encounters(n: int, seed: int, path: Path = DEFAULT_DATASET) -> list[SplitEncounter]:
     """``n`` encounters of the data set's test split, drawn without replacement, seeded."""
     with np.load(path, allow_pickle=False) as d:
         data = {k: d[k] for k in d.files if k != "provenance"}
@@ -105,7 +105,7 @@ def test_encounters(n: int, seed: int, path: Path = DEFAULT_DATASET) -> list[Tes
         label = str(data["label"][r])
         key = label.lower()
         attr = data["sc_delta_v_mps"][r] if label == "SC" else np.deg2rad(data["dc_phi_deg"][r])
-        out.append(TestEncounter(
+        out.append(SplitEncounter(
             int(data["id"][r]),
             np.array([[data["p_a_x_m"][r], data["p_a_y_m"][r]],
                       [data["p_b_x_m"][r], data["p_b_y_m"][r]]]),
@@ -117,7 +117,7 @@ def test_encounters(n: int, seed: int, path: Path = DEFAULT_DATASET) -> list[Tes
     return out
 
 
-def _t_col(e: TestEncounter, config: TraceConfig) -> float:
+def _t_col(e: SplitEncounter, config: TraceConfig) -> float:
     p, v = e.positions_m, e.velocities_mps
     return float(detect(p[0], v[0], p[1], v[1], config=config).t_col)
 
@@ -129,7 +129,7 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"--methods: {m!r} is not one of {tuple(METHODS)}")
-    encounters = test_encounters(n, seed, dataset)
+    encounters = draw_test_encounters(n, seed, dataset)
     # Warm the compiled simulator and build IPOPT once, before the timed problems.
     warm = bump.bump_problem(encounters[0].positions_m, encounters[0].velocities_mps, config,
                              settings)
@@ -332,7 +332,7 @@ def plot(rows: Sequence[dict[str, Any]], summary: dict[str, Any], out: Path,
     import matplotlib.pyplot as plt
 
     method = summary["family"]["method"]
-    encounters = test_encounters(n, seed, dataset)
+    encounters = draw_test_encounters(n, seed, dataset)
     picks = _examples(rows, method)
     t = inner_times_s(config)
     # Paths (zoomed on the encounter), distance off the original path and schedule, and
