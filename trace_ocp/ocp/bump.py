@@ -18,11 +18,10 @@ starts from the best by constrained dominance (:mod:`trace_ocp.labels`), then fr
 ``ipopt_starts − 1``. The answer is the best flown point of all (every IPOPT trial and every
 seed is a flown candidate), so IPOPT can only improve on its seed.
 
-Why not exact gradients through a CasADi expression of the reference: the reference is
-analytic, but the objective is the *flown* energy through the PID and 6-DoF model at 100 Hz
-(1200 RK4 steps); a CasADi graph of that closed loop costs far more per evaluation than the
-compiled simulator's 0.6 ms per flight, and a model of the reference alone (e.g. ∫|a_ref|²)
-has a different optimum from the flown one.
+Exact gradients through a CasADi expression were not tried for this family (docs/maneuvers.md):
+the reference is analytic, but the objective is the flown energy through the PID and 6-DoF
+loop, and the CasADi model of that loop (the collocation NLP) costs about as much per problem
+on two parameters as this NLP on four, with an optimum that must be re-flown.
 """
 
 from __future__ import annotations
