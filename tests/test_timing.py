@@ -144,3 +144,59 @@ def test_campaign_timing_is_part_of_its_identity(closest_db, tmp_path):
                             timing="closest")
     with pytest.raises(ValueError, match="--timing"):
         runner.run_campaign(N, SEED, tmp_path / "x.sqlite", progress=False, timing="late")
+
+
+# ----------------------------------------------------------------------------------------------
+# The comparison of the two timings (trace_ocp.campaign.timing)
+# ----------------------------------------------------------------------------------------------
+
+def test_compare_timings_by_hand():
+    from trace_ocp.campaign.timing import compare_timings
+
+    inf = math.inf
+    # Four encounters, one per angle range: SC/DC feasibility and energy increases (%).
+    paper = {"approach_angle_deg": np.array([10.0, 60.0, 100.0, 170.0]),
+             "sc_feasible": np.array([True, False, False, False]),
+             "sc_energy_increase_pct": np.array([0.05, inf, inf, inf]),
+             "dc_feasible": np.array([True, True, False, False]),
+             "dc_energy_increase_pct": np.array([0.04, 0.06, 0.9, inf])}
+    closest = {"approach_angle_deg": paper["approach_angle_deg"],
+               "sc_feasible": np.array([True, False, False, False]),
+               "sc_energy_increase_pct": np.array([0.03, inf, inf, inf]),
+               "dc_feasible": np.array([True, False, True, False]),
+               "dc_energy_increase_pct": np.array([0.035, 0.07, 0.02, inf])}
+    out = compare_timings(paper, closest, ("SC", "DC"))
+    f = out["all"]
+    assert f["feasible_pct"] == {"paper": 50.0, "closest": 50.0, "better of both": 75.0}
+    assert f["infeasible"] == {"paper": 2, "closest": 2, "better of both": 1}
+    assert f["gained_by_closest"] == 1 and f["lost_by_closest"] == 1
+    # Feasible under both: encounter 0 only; cheapest 0.04 (paper DC) and 0.03 (closest SC).
+    assert f["median_increase_pct"] == {"paper": 0.04, "closest": 0.03,
+                                        "better of both": 0.03}
+    assert f["closest_cheaper_pct"] == 100.0
+    assert out["by_angle"]["90-135°"]["feasible_pct"]["closest"] == 100.0
+    assert out["by_angle"]["135-180°"]["median_increase_pct"]["paper"] is None
+
+
+def test_timing_cli_on_two_campaigns(closest_db, tmp_path, capsys):
+    from trace_ocp.campaign import timing
+
+    paper_db = tmp_path / "paper.sqlite"
+    runner.run_campaign(N, SEED, paper_db, solver="boundary", workers=1, progress=False)
+    paper, closest = tmp_path / "paper.npz", tmp_path / "closest.npz"
+    for db, out in ((paper_db, paper), (closest_db, closest)):
+        assert cli.main(["dataset", "--db", str(db), "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert timing.main(["--paper", str(paper), "--closest", str(closest),
+                        "--out", str(tmp_path / "t")]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("| approach angle") and "| all | 3 |" in printed
+    assert {p.name for p in (tmp_path / "t").iterdir()} == {"timing.json", "timing.md",
+                                                           "timing.png"}
+    # Swapped, the data sets are refused by what they are, in one line.
+    assert timing.main(["--paper", str(closest), "--closest", str(paper),
+                        "--out", str(tmp_path / "u")]) == 2
+    assert "--paper: is a campaign with timing 'closest'" in capsys.readouterr().err
+    assert timing.main(["--paper", str(paper), "--closest", str(closest), "--out",
+                        str(tmp_path / "v"), "--strategies", "AC"]) == 2
+    assert "--strategies" in capsys.readouterr().err
