@@ -61,7 +61,7 @@ from trace_ocp.flight import (
     outer_times_s,
     straight_reference,
 )
-from trace_ocp.maneuvers import T1_S, check_state
+from trace_ocp.maneuvers import T1_S, check_state, finite_real
 from trace_ocp.quadrotor import FlightResult
 
 FAMILY = "bump"
@@ -115,15 +115,6 @@ def profile(t_s: np.ndarray, t_start_s: np.ndarray, t_peak_s: np.ndarray, t_end_
 # Parameters
 # ----------------------------------------------------------------------------------------------
 
-def _real(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}: must be a real number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name}: must be finite, got {value!r}")
-    return value
-
-
 @dataclass(frozen=True)
 class BumpParams:
     """One bump maneuver (module docstring): peak and end times (s), the pair's relative
@@ -138,7 +129,7 @@ class BumpParams:
 
     def __post_init__(self) -> None:
         for name in PARAM_NAMES:
-            object.__setattr__(self, name, _real(name, getattr(self, name)))
+            object.__setattr__(self, name, finite_real(name, getattr(self, name)))
         if self.lateral_m < 0.0:
             raise ValueError(f"lateral_m: must be >= 0, got {self.lateral_m!r}")
         if not 0.0 <= self.split <= 1.0:

@@ -293,7 +293,8 @@ def plan_uavs(positions_m: np.ndarray, velocities_mps: np.ndarray, codes: np.nda
     return times, waypoints(positions_m, velocities_mps, times, v23)
 
 
-def _finite_real(name: str, value: object) -> float:
+def finite_real(name: str, value: object) -> float:
+    """``value`` as a finite float; ``ValueError`` naming ``name`` otherwise (bools refused)."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name}: must be a real number, got {value!r}")
     value = float(value)
@@ -345,8 +346,8 @@ class Assignment:
                 raise ValueError(f"strategies[{i}]: must be {names} or None (straight), "
                                  f"got {s!r}")
             strategies.append(parsed)
-        t2 = tuple(_finite_real(f"t2_s[{i}]", x) for i, x in enumerate(self.t2_s))
-        attr = tuple(_finite_real(f"attribute[{i}]", x) for i, x in enumerate(self.attribute))
+        t2 = tuple(finite_real(f"t2_s[{i}]", x) for i, x in enumerate(self.t2_s))
+        attr = tuple(finite_real(f"attribute[{i}]", x) for i, x in enumerate(self.attribute))
         for i, s in enumerate(strategies):
             if s is None and (t2[i] != 0.0 or attr[i] != 0.0):
                 raise ValueError(f"t2_s[{i}]: UAV {i} keeps straight (strategy None), so its "
@@ -482,7 +483,7 @@ def reciprocal_assignment(strategy: Strategy | str, positions_m: np.ndarray,
     strategy = Strategy.parse(strategy)
     signs = reciprocal_signs(strategy, np.asarray(positions_m, dtype=float),
                              np.asarray(velocities_mps, dtype=float))
-    a = _finite_real("attribute", attribute)
+    a = finite_real("attribute", attribute)
     return Assignment((strategy, strategy), (t2_s, t2_s), tuple(float(x) for x in signs * a))
 
 
