@@ -3,32 +3,46 @@
 The pipeline flows one way: scenario → detection (:func:`detect`) → maneuver waypoints
 (:mod:`trace_ocp.maneuvers`) → minimum-snap trajectory (:func:`minimum_snap`) → reference
 simulator (:mod:`trace_ocp.quadrotor`) → energy and separation (:mod:`trace_ocp.flight`).
+
+The names below are imported on first use (PEP 562), so that a module that needs only the
+config, the labels or the data set (learning, codegen) does not pull in the compiled
+simulator and its numba kernels.
 """
 
-from trace_ocp.config import DEFAULT_CONFIG, ControllerGains, TraceConfig
-from trace_ocp.doe import EncounterSet, sample_encounters
-from trace_ocp.encounter import Detection, DetectionBatch, designate, detect, detect_batch
-from trace_ocp.jitcache import tolerate_cache_write_errors
-from trace_ocp.minsnap import MinSnapBatch, MinSnapTrajectory, minimum_snap, minimum_snap_batch
+from __future__ import annotations
 
-# The kernels compile (and write numba's cache) at their first call, after this: a full disk
-# must not turn that cache write into a traceback (trace_ocp.jitcache).
-tolerate_cache_write_errors()
+import importlib
+from typing import Any
 
-__all__ = [
-    "DEFAULT_CONFIG",
-    "ControllerGains",
-    "Detection",
-    "DetectionBatch",
-    "EncounterSet",
-    "MinSnapBatch",
-    "MinSnapTrajectory",
-    "TraceConfig",
-    "designate",
-    "detect",
-    "detect_batch",
-    "minimum_snap",
-    "minimum_snap_batch",
-    "sample_encounters",
-]
+# Where each public name lives.
+_EXPORTS = {
+    "DEFAULT_CONFIG": "trace_ocp.config",
+    "ControllerGains": "trace_ocp.config",
+    "TraceConfig": "trace_ocp.config",
+    "EncounterSet": "trace_ocp.doe",
+    "sample_encounters": "trace_ocp.doe",
+    "Detection": "trace_ocp.encounter",
+    "DetectionBatch": "trace_ocp.encounter",
+    "designate": "trace_ocp.encounter",
+    "detect": "trace_ocp.encounter",
+    "detect_batch": "trace_ocp.encounter",
+    "MinSnapBatch": "trace_ocp.minsnap",
+    "MinSnapTrajectory": "trace_ocp.minsnap",
+    "minimum_snap": "trace_ocp.minsnap",
+    "minimum_snap_batch": "trace_ocp.minsnap",
+}
+
+__all__ = sorted(_EXPORTS)
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'trace_ocp' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])

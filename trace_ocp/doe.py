@@ -75,6 +75,11 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.encounter import approach_angle_deg, designate_batch, detect_batch
+from trace_ocp.jitcache import tolerate_cache_write_errors
+
+# The kernels compile (and write numba's cache) at their first call: a full disk must not
+# turn that cache write into a traceback (trace_ocp.jitcache).
+tolerate_cache_write_errors()
 
 # LHS optimizer (module docstring): the Latin-preserving one of scipy's two choices.
 LHS_OPTIMIZATION = "random-cd"

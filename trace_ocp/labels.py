@@ -36,11 +36,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.quadrotor import FlightResult
+
+if TYPE_CHECKING:  # a type only: importing it would pull the compiled simulator in
+    from trace_ocp.quadrotor import FlightResult
 
 # Tie-break order of strategies in :func:`label` (complete ties only): the paper's two main
 # strategies first, in the order of §3.3, then AC (§5.2.1).

@@ -35,6 +35,11 @@ import numba
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.jitcache import tolerate_cache_write_errors
+
+# The kernels compile (and write numba's cache) at their first call: a full disk must not
+# turn that cache write into a traceback (trace_ocp.jitcache).
+tolerate_cache_write_errors()
 
 __all__ = [
     "QuadParams",

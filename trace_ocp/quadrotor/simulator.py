@@ -23,6 +23,7 @@ import numba
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.jitcache import tolerate_cache_write_errors
 from trace_ocp.quadrotor.controller import inner_control_trig, position_control
 from trace_ocp.quadrotor.dynamics import (
     JIT_OPTIONS,
@@ -30,6 +31,10 @@ from trace_ocp.quadrotor.dynamics import (
     params_from_config,
     rigid_body_rhs_trig,
 )
+
+# The kernels compile (and write numba's cache) at their first call: a full disk must not
+# turn that cache write into a traceback (trace_ocp.jitcache).
+tolerate_cache_write_errors()
 
 __all__ = ["FlightResult", "pair_min_separation", "simulate", "trim"]
 
