@@ -110,8 +110,8 @@ class MixedSettings:
     # IPOPT's constraint tolerance cannot leave the flown point a hair infeasible.
     separation_margin_m: float = 1e-4
     speed_margin_mps: float = 1e-4
-    # Warm start: this many Latin-hypercube points of the unit box are flown for every
-    # strategy combination; IPOPT starts from each combination's best by constrained dominance.
+    # Starts: this many Latin-hypercube points of the unit box, the same for every strategy
+    # combination, ranked on the surrogate by constrained dominance.
     seed_points: int = 64
     seed: int = 0
     # IPOPT's tolerances act on the objective in percent of the straight flights' energy.
@@ -124,12 +124,36 @@ class MixedSettings:
     # violation (scaled by d_safe and V_max) is below the next.
     ipopt_acceptable_obj_change_tol: float = 1e20
     ipopt_acceptable_constr_viol_tol: float = 1e-6
-    # After every combination is solved once, the best polish_combinations are solved again
-    # from their next polish_starts seeds; when still no combination is flown-feasible, the
-    # two least-violating ones get up to infeasible_restarts more starts.
+    # The per-UAV surrogate (trace_ocp.ocp.mixed_surrogate): every maneuvering UAV is flown
+    # under both strategies on a grid of surrogate_grid_t2 × surrogate_grid_attribute points
+    # of the unit box; positions and velocities are kept every surrogate_stride inner ticks
+    # over the window where some pair can come within d_safe + surrogate_window_slack_m (m).
+    surrogate_grid_t2: int = 9
+    surrogate_grid_attribute: int = 9
+    surrogate_stride: int = 10
+    surrogate_window_slack_m: float = 2.0
+    # Newton iterations of the Hermite refinement of a pair's closest approach (as the
+    # simulator's; converges in 2–3).
+    surrogate_newton_iterations: int = 6
+    # Every combination's NLP on the surrogate: SLSQP from the best of the seed points
+    # (ranked on the surrogate), at most surrogate_max_iter iterations, stopping at a change
+    # of the percent objective below surrogate_ftol.
+    surrogate_starts: int = 5
+    surrogate_max_iter: int = 30
+    surrogate_ftol: float = 1e-6
+    # The surrogate_restart_combinations best combinations on the surrogate get
+    # surrogate_starts starts in all (the others one).
+    surrogate_restart_combinations: int = 6
+    # Polish on flights: the polish_combinations best combinations by the surrogate and by
+    # their flown optimum are re-solved on the surrogate corrected by the flown-minus-surrogate
+    # discrepancy and flown again, for at most polish_rounds rounds (a combination stops when
+    # its step is below polish_step_tol in the unit box). When still no combination is
+    # flown-feasible, IPOPT on the flown NLP (ipopt_* settings) from the best flown points of
+    # the infeasible_restarts least-violating combinations.
     polish_combinations: int = 3
-    polish_starts: int = 2
-    infeasible_restarts: int = 4
+    polish_rounds: int = 3
+    polish_step_tol: float = 1e-6
+    infeasible_restarts: int = 2
     # MDPSO's discrete diversity preservation (trace_ocp.mdpso_mixed): the largest
     # probability per iteration of re-drawing a particle's strategy bit at zero diversity.
     discrete_diversity_gain: float = 0.1
@@ -144,11 +168,21 @@ class MixedSettings:
         _require(self.discrete_diversity_gain <= 1.0, "discrete_diversity_gain",
                  "is a probability: must be <= 1")
         _require(isinstance(self.fd_central, bool), "fd_central", "must be True or False")
-        for name in ("polish_combinations", "polish_starts", "infeasible_restarts"):
+        _finite_nonnegative(self, ("polish_step_tol",))
+        for name in ("polish_combinations", "polish_rounds", "infeasible_restarts",
+                     "surrogate_restart_combinations"):
             value = getattr(self, name)
             _require(isinstance(value, int) and not isinstance(value, bool) and value >= 0,
                      name, f"must be a non-negative integer, got {value!r}")
-        for name in ("seed_points", "ipopt_max_iter", "ipopt_acceptable_iter"):
+        _finite_nonnegative(self, ("surrogate_window_slack_m",))
+        _finite_positive(self, ("surrogate_ftol",))
+        for name in ("surrogate_grid_t2", "surrogate_grid_attribute"):
+            value = getattr(self, name)
+            _require(isinstance(value, int) and not isinstance(value, bool) and value >= 4,
+                     name, f"must be an integer >= 4 (a cubic spline's nodes), got {value!r}")
+        for name in ("seed_points", "ipopt_max_iter", "ipopt_acceptable_iter",
+                     "surrogate_stride", "surrogate_newton_iterations", "surrogate_starts",
+                     "surrogate_max_iter"):
             value = getattr(self, name)
             _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
                      f"must be a positive integer, got {value!r}")

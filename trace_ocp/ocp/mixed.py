@@ -48,7 +48,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from tqdm import tqdm
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_MIXED_SETTINGS, MixedSettings
@@ -56,12 +55,14 @@ from trace_ocp.mixed import (
     MIXED_STRATEGIES,
     FlightCache,
     MixedAssignment,
+    MixedOutcomes,
     MixedProblem,
     MixedResult,
     evaluate,
     result_from_assignment,
     straight_codes_like,
 )
+from trace_ocp.ocp.mixed_surrogate import SurrogateNlp, build_surrogate, solve_lockstep
 
 SOLVER_NAME = "ipopt-enum"
 
@@ -288,14 +289,32 @@ def combinations(problem: MixedProblem, allowed: tuple[int, ...] = (0, 1)) -> li
             for combo in itertools.product(sorted(set(allowed)), repeat=m)]
 
 
+def _fly_points(problem: MixedProblem, nlps: list[CombinationNlp], index: np.ndarray,
+                z: np.ndarray) -> MixedOutcomes:
+    """Fly unit points z (B, 2M) of combinations ``index`` (B,) in one batch."""
+    phys = [nlps[k].physical(x) for k, x in zip(index, z, strict=True)]
+    t2 = np.concatenate([p[0] for p in phys])
+    attr = np.concatenate([p[1] for p in phys])
+    codes = np.stack([nlps[k].codes for k in index])
+    return evaluate(problem, codes, t2, attr)
+
+
+def _flown_values(out: MixedOutcomes, problem: MixedProblem) -> np.ndarray:
+    """(B, 2M + P) flown energies and peak speeds of the maneuvering UAVs, then every pair's
+    separation: the layout of :meth:`MixedSurrogate.evaluate`'s values."""
+    moving = problem.moving_index
+    return np.column_stack([out.energy_J[:, moving], out.max_speed_mps[:, moving],
+                            out.pair_separation_m])
+
+
 def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
                       *, allowed: tuple[int, ...] = (0, 1), progress: bool = False
                       ) -> MixedResult:
-    """Exact enumeration (module docstring): every strategy combination seeded from one flown
-    batch, solved by IPOPT, the best flown point of the best combination returned (flown again
-    with all N UAVs in one simulator call, the reported flight). The UAVs are solved in
-    :meth:`~trace_ocp.mixed.MixedProblem.canonical_order`, so listing them in another order
-    gives the same maneuvers."""
+    """Exact enumeration (module docstring): every strategy combination's NLP solved on the
+    per-UAV surrogate, every combination's optimum flown, the best polished on flights, the
+    best flown point returned (flown again with all N UAVs in one simulator call, the reported
+    flight). The UAVs are solved in :meth:`~trace_ocp.mixed.MixedProblem.canonical_order`, so
+    listing them in another order gives the same maneuvers."""
     settings = _check_settings(settings)
     start = time.perf_counter()
     original = problem
@@ -306,76 +325,100 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
         raise ValueError("uavs: no collision is predicted within the horizon, so there is "
                          "nothing to avoid")
     combos = combinations(problem, allowed)
+    n_c = len(combos)
+    moving = problem.moving_index
+    cfg = problem.config
+    surrogate = build_surrogate(problem, settings)
+    flights = surrogate.flights
     seeds = latin_hypercube(settings.seed_points, 2 * m, settings.seed)
-    # One flown batch: every combination at every seed (per-UAV flights shared).
     nlps = [CombinationNlp(problem, c, settings) for c in combos]
-    t2_all, attr_all, codes_all = [], [], []
-    for c, nlp in zip(combos, nlps, strict=True):
-        t2, attr = nlp.physical(seeds)
-        t2_all.append(t2)
-        attr_all.append(attr)
-        codes_all.append(np.broadcast_to(c, t2.shape))
-    batch = evaluate(problem, np.concatenate(codes_all), np.concatenate(t2_all),
-                     np.concatenate(attr_all))
-    flights = batch.flights
-    viol, energy = labels.sort_key(*batch.totals(), problem.config)
-    n_s = len(seeds)
-    seed_order = [np.lexsort((energy[k * n_s:(k + 1) * n_s], viol[k * n_s:(k + 1) * n_s]))
-                  for k in range(len(combos))]
-
-    def run(k: int, start_rank: int) -> CombinationResult:
-        rows = slice(k * n_s, (k + 1) * n_s)
-        s = int(seed_order[k][start_rank])
-        res = solve_combination(problem, combos[k], seeds[s], settings)
-        # The seed itself is a flown point of this combination: keep it if IPOPT did worse.
-        if (viol[rows][s], energy[rows][s]) < (res.violation, res.energy_J):
-            res = CombinationResult(res.codes, seeds[s], float(viol[rows][s]),
-                                    float(energy[rows][s]), res.status, res.iterations,
-                                    res.flights, res.wall_s)
-        return res
-
-    results: list[CombinationResult] = []
-    for k in tqdm(range(len(combos)), desc="combinations", disable=not progress, leave=False):
-        results.append(run(k, 0))
-        flights += results[-1].flights
-    # Polish: the best few combinations again from their next-best seeds (local optima of
-    # one combination differ by which side each pair passes).
+    models = [SurrogateNlp(surrogate, c[moving]) for c in combos]
+    # 1. Every combination on the surrogate from its best seed, then the
+    # surrogate_restart_combinations best again from their next surrogate_starts − 1 seeds
+    # (local optima of one combination differ by which side each pair passes); the runs of
+    # each stage in lockstep.
+    codes = np.stack([c[moving] for c in combos])
+    seed_rank = [model.rank_seeds(seeds) for model in models]
+    z_opt, its = solve_lockstep(surrogate, codes, seeds[[r[0] for r in seed_rank]])
+    iterations = int(its.sum())
+    sur_key = [models[k].key(z_opt[k]) for k in range(n_c)]
+    by_surrogate = sorted(range(n_c), key=lambda k: sur_key[k])
+    again = [(k, rank) for k in by_surrogate[:settings.surrogate_restart_combinations]
+             for rank in range(1, min(len(seeds), settings.surrogate_starts))]
+    n_starts = n_c + len(again)
+    if again:
+        owner = np.array([k for k, _ in again])
+        z_again, its = solve_lockstep(surrogate, codes[owner],
+                                      seeds[[seed_rank[k][rank] for k, rank in again]])
+        iterations += int(its.sum())
+        for k, z in zip(owner, z_again, strict=True):
+            key = models[k].key(z)
+            if key < sur_key[k]:
+                z_opt[k], sur_key[k] = z, key
+        by_surrogate = sorted(range(n_c), key=lambda k: sur_key[k])
+    # 2. Every combination's surrogate optimum flown, in one batch.
+    out = _fly_points(problem, nlps, np.arange(n_c), z_opt)
+    flights += out.flights
+    viol, energy = labels.sort_key(*out.totals(), cfg)
+    best_z = z_opt.copy()
+    best_key = list(zip(viol.tolist(), energy.tolist(), strict=True))
+    # 3. Polish on flights: the best combinations by the surrogate and by the flights are
+    # re-solved on the surrogate corrected by the flown-minus-surrogate discrepancy at their
+    # last flown point (zeroth-order correction) and flown again, for polish_rounds rounds.
+    by_flight = sorted(range(n_c), key=lambda k: best_key[k])
+    polish = list(dict.fromkeys(by_surrogate[:settings.polish_combinations]
+                                + by_flight[:settings.polish_combinations]))
+    current_z = {k: z_opt[k] for k in polish}
+    current_values = dict(zip(polish, _flown_values(out, problem)[polish], strict=True))
+    rounds = 0
+    for _ in range(settings.polish_rounds):
+        todo = [k for k in polish if np.all(np.isfinite(current_values[k]))]
+        if not todo:
+            break
+        z_cur = np.array([current_z[k] for k in todo])
+        sur_values, _ = surrogate.evaluate_many(z_cur, codes[todo], with_jac=False)
+        offsets = np.array([current_values[k] for k in todo]) - sur_values
+        z_new, its = solve_lockstep(surrogate, codes[todo], z_cur, offsets)
+        iterations += int(its.sum())
+        moved = np.max(np.abs(z_new - z_cur), axis=1) > settings.polish_step_tol
+        todo = [k for k, mv in zip(todo, moved, strict=True) if mv]
+        z_new = z_new[moved]
+        if not todo:
+            break
+        rounds += 1
+        out = _fly_points(problem, nlps, np.array(todo), z_new)
+        flights += out.flights
+        viol, energy = labels.sort_key(*out.totals(), cfg)
+        values = _flown_values(out, problem)
+        for j, k in enumerate(todo):
+            current_z[k], current_values[k] = z_new[j], values[j]
+            if (viol[j], energy[j]) < best_key[k]:
+                best_key[k], best_z[k] = (float(viol[j]), float(energy[j])), z_new[j]
+        polish = todo
+    # 5. Nothing flown-feasible: IPOPT on the flown NLP from the best flown points of the
+    # least-violating combinations.
     restarts = 0
-    ranked = np.lexsort(([r.energy_J for r in results], [r.violation for r in results]))
-    for k in ranked[:settings.polish_combinations]:
-        for rank in range(1, min(n_s, 1 + settings.polish_starts)):
-            res = run(int(k), rank)
+    if not any(key[0] == 0.0 for key in best_key):
+        for k in sorted(range(n_c), key=lambda k: best_key[k])[:settings.infeasible_restarts]:
+            res = solve_combination(problem, combos[k], best_z[k], settings)
             restarts += 1
             flights += res.flights
-            if (res.violation, res.energy_J) < (results[k].violation, results[k].energy_J):
-                results[k] = res
-    # Nothing flown-feasible: re-solve the least-violating combinations from their next seeds.
-    if not any(r.violation == 0.0 for r in results) and settings.infeasible_restarts:
-        ranked = np.lexsort(([r.energy_J for r in results], [r.violation for r in results]))
-        for rank in range(1 + settings.polish_starts, n_s):
-            for k in ranked[:2]:
-                if restarts >= settings.infeasible_restarts or results[k].violation == 0.0:
-                    continue
-                res = run(int(k), rank)
-                restarts += 1
-                flights += res.flights
-                if (res.violation, res.energy_J) < (results[k].violation, results[k].energy_J):
-                    results[k] = res
-    v = np.array([r.violation for r in results])
-    e = np.array([r.energy_J for r in results])
-    best = int(np.lexsort((e, v))[0])
-    chosen = results[best]
-    assignment = CombinationNlp(problem, np.array(chosen.codes), settings).assignment(chosen.z)
+            iterations += res.iterations
+            if (res.violation, res.energy_J) < best_key[k]:
+                best_key[k], best_z[k] = (res.violation, res.energy_J), res.z
+    best = min(range(n_c), key=lambda k: best_key[k])
+    assignment = nlps[best].assignment(best_z[best])
     # Back to the caller's UAV order.
     assignment = assignment.permuted(np.argsort(order))
-    problem = original
-    combos_table = [{"strategies": "".join("-" if c < 0 else MIXED_STRATEGIES[c].value[0]
-                                           for c in r.codes),
-                     "energy_J": r.energy_J, "violation": r.violation, "status": r.status,
-                     "iterations": r.iterations, "flights": r.flights, "wall_s": r.wall_s}
-                    for r in results]
+    table = [{"strategies": "".join(MIXED_STRATEGIES[c].value[0] for c in combos[k][moving]),
+              "surrogate_energy_J": sur_key[k][1], "surrogate_violation": sur_key[k][0],
+              "energy_J": best_key[k][1], "violation": best_key[k][0],
+              "polished": k in polish} for k in range(n_c)]
     return result_from_assignment(
-        problem, SOLVER_NAME, assignment, chosen.status, flights, time.perf_counter() - start,
-        {"combinations": len(combos), "iterations": int(sum(r.iterations for r in results)),
-         "restarts": restarts,
-         "per_combination": combos_table})
+        original, SOLVER_NAME, assignment,
+        "feasible" if best_key[best][0] == 0.0 else "infeasible", flights,
+        time.perf_counter() - start,
+        {"combinations": n_c, "surrogate_flights": surrogate.flights,
+         "surrogate_lost_flights": surrogate.lost_flights, "starts": n_starts,
+         "iterations": iterations, "polish_rounds": rounds, "restarts": restarts,
+         "per_combination": table})
