@@ -128,8 +128,8 @@ class MixedSettings:
     # under both strategies on a grid of surrogate_grid_t2 × surrogate_grid_attribute points
     # of the unit box; positions and velocities are kept every surrogate_stride inner ticks
     # over the window where some pair can come within d_safe + surrogate_window_slack_m (m).
-    surrogate_grid_t2: int = 9
-    surrogate_grid_attribute: int = 9
+    surrogate_grid_t2: int = 7
+    surrogate_grid_attribute: int = 7
     surrogate_stride: int = 10
     surrogate_window_slack_m: float = 2.0
     # Newton iterations of the Hermite refinement of a pair's closest approach (as the
@@ -139,7 +139,7 @@ class MixedSettings:
     # (ranked on the surrogate), at most surrogate_max_iter iterations, stopping at a change
     # of the percent objective below surrogate_ftol.
     surrogate_starts: int = 5
-    surrogate_max_iter: int = 30
+    surrogate_max_iter: int = 20
     surrogate_ftol: float = 1e-6
     # The surrogate_restart_combinations best combinations on the surrogate get
     # surrogate_starts starts in all (the others one).

@@ -333,14 +333,20 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
     seeds = latin_hypercube(settings.seed_points, 2 * m, settings.seed)
     nlps = [CombinationNlp(problem, c, settings) for c in combos]
     models = [SurrogateNlp(surrogate, c[moving]) for c in combos]
-    # 1. Every combination on the surrogate from its best seed, then the
+    # 1. Every combination on the surrogate in two phases, all combinations in lockstep:
+    # the feasibility phase (maximize the smallest pair separation) from the combination's
+    # best seed, then the energy phase (the NLP) from there; then the
     # surrogate_restart_combinations best again from their next surrogate_starts − 1 seeds
-    # (local optima of one combination differ by which side each pair passes); the runs of
-    # each stage in lockstep.
+    # (local optima of one combination differ by which side each pair passes).
     codes = np.stack([c[moving] for c in combos])
     seed_rank = [model.rank_seeds(seeds) for model in models]
-    z_opt, its = solve_lockstep(surrogate, codes, seeds[[r[0] for r in seed_rank]])
-    iterations = int(its.sum())
+
+    def two_phase(rows: np.ndarray, z0: np.ndarray) -> tuple[np.ndarray, int]:
+        z_sep, its_sep = solve_lockstep(surrogate, codes[rows], z0, separation=True)
+        z, its = solve_lockstep(surrogate, codes[rows], z_sep)
+        return z, int(its_sep.sum() + its.sum())
+
+    z_opt, iterations = two_phase(np.arange(n_c), seeds[[r[0] for r in seed_rank]])
     sur_key = [models[k].key(z_opt[k]) for k in range(n_c)]
     by_surrogate = sorted(range(n_c), key=lambda k: sur_key[k])
     again = [(k, rank) for k in by_surrogate[:settings.surrogate_restart_combinations]
@@ -348,9 +354,8 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
     n_starts = n_c + len(again)
     if again:
         owner = np.array([k for k, _ in again])
-        z_again, its = solve_lockstep(surrogate, codes[owner],
-                                      seeds[[seed_rank[k][rank] for k, rank in again]])
-        iterations += int(its.sum())
+        z_again, its = two_phase(owner, seeds[[seed_rank[k][rank] for k, rank in again]])
+        iterations += its
         for k, z in zip(owner, z_again, strict=True):
             key = models[k].key(z)
             if key < sur_key[k]:
@@ -395,17 +400,62 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
             if (viol[j], energy[j]) < best_key[k]:
                 best_key[k], best_z[k] = (float(viol[j]), float(energy[j])), z_new[j]
         polish = todo
-    # 5. Nothing flown-feasible: IPOPT on the flown NLP from the best flown points of the
-    # least-violating combinations.
+    # 4. Nothing flown-feasible: the feasibility phase (maximize the smallest pair separation,
+    # labels' violation) for the infeasible_restarts least-violating combinations, from their
+    # best flown point and their next seeds, on the surrogate corrected at their last flown
+    # point; flown; polish_rounds rounds of correction; then the energy phase from there.
     restarts = 0
     if not any(key[0] == 0.0 for key in best_key):
-        for k in sorted(range(n_c), key=lambda k: best_key[k])[:settings.infeasible_restarts]:
-            res = solve_combination(problem, combos[k], best_z[k], settings)
-            restarts += 1
-            flights += res.flights
-            iterations += res.iterations
-            if (res.violation, res.energy_J) < best_key[k]:
-                best_key[k], best_z[k] = (res.violation, res.energy_J), res.z
+        hard = sorted(range(n_c), key=lambda k: best_key[k])[:settings.infeasible_restarts]
+        z_hard = np.array([best_z[k] for k in hard])
+        flown = _flown_values(_fly_points(problem, nlps, np.array(hard), z_hard), problem)
+        flights += len(hard) * m
+        offsets = flown - surrogate.evaluate_many(z_hard, codes[hard], with_jac=False)[0]
+        owner = [j for j in range(len(hard))
+                 for _ in range(min(len(seeds), settings.surrogate_starts))]
+        starts = np.concatenate([
+            [z_hard[j], *seeds[seed_rank[k][:min(len(seeds), settings.surrogate_starts) - 1]]]
+            for j, k in enumerate(hard)])
+        for phase in range(1 + settings.polish_rounds):
+            z_new, its = solve_lockstep(surrogate, codes[[hard[j] for j in owner]], starts,
+                                        offsets[owner], separation=True)
+            iterations += int(its.sum())
+            restarts += len(owner)
+            out = _fly_points(problem, nlps, np.array([hard[j] for j in owner]), z_new)
+            flights += out.flights
+            viol, energy = labels.sort_key(*out.totals(), cfg)
+            values = _flown_values(out, problem)
+            latest = {}
+            for i, j in enumerate(owner):
+                k = hard[j]
+                if (viol[i], energy[i]) < best_key[k]:
+                    best_key[k], best_z[k] = (float(viol[i]), float(energy[i])), z_new[i]
+                if j not in latest or (viol[i], energy[i]) < latest[j][0]:
+                    latest[j] = ((viol[i], energy[i]), z_new[i], values[i])
+            if phase == settings.polish_rounds or any(best_key[k][0] == 0.0 for k in hard):
+                break
+            # Next round: from each combination's best new point, corrected there.
+            owner = sorted(latest)
+            starts = np.array([latest[j][1] for j in owner])
+            offsets = np.zeros_like(offsets)
+            sur = surrogate.evaluate_many(starts, codes[[hard[j] for j in owner]],
+                                          with_jac=False)[0]
+            for i, j in enumerate(owner):
+                offsets[j] = latest[j][2] - sur[i]
+        feasible = [k for k in hard if best_key[k][0] == 0.0]
+        if feasible:
+            z_f = np.array([best_z[k] for k in feasible])
+            flown = _flown_values(_fly_points(problem, nlps, np.array(feasible), z_f), problem)
+            flights += len(feasible) * m
+            offsets = flown - surrogate.evaluate_many(z_f, codes[feasible], with_jac=False)[0]
+            z_new, its = solve_lockstep(surrogate, codes[feasible], z_f, offsets)
+            iterations += int(its.sum())
+            out = _fly_points(problem, nlps, np.array(feasible), z_new)
+            flights += out.flights
+            viol, energy = labels.sort_key(*out.totals(), cfg)
+            for i, k in enumerate(feasible):
+                if (viol[i], energy[i]) < best_key[k]:
+                    best_key[k], best_z[k] = (float(viol[i]), float(energy[i])), z_new[i]
     best = min(range(n_c), key=lambda k: best_key[k])
     assignment = nlps[best].assignment(best_z[best])
     # Back to the caller's UAV order.

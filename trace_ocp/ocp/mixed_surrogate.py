@@ -554,15 +554,20 @@ except ImportError:  # pragma: no cover - older scipy: one minimize() per proble
 
 
 def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray,
-                   offsets: np.ndarray | None = None,
-                   max_iter: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   offsets: np.ndarray | None = None, max_iter: int | None = None, *,
+                   separation: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """SLSQP on B surrogate NLPs at once (:class:`SurrogateNlp` rows; strategy codes
     ``combos`` (B, M), starts z0 (B, 2M), ``offsets`` (B, 2M + P) or None), advanced in
     lockstep: every step, each unfinished run takes one step of scipy's SLSQP core (the same
     reverse-communication loop as :func:`scipy.optimize.minimize`'s ``method="SLSQP"``), and
     all the points they ask for are evaluated in one compiled call. Returns (z (B, 2M): per run
     the better of its start and SLSQP's point by constrained dominance on the surrogate,
-    iterations (B,)). With a scipy older than 1.16, each run is one ``minimize`` call."""
+    iterations (B,)). With a scipy older than 1.16, each run is one ``minimize`` call.
+
+    ``separation``: the feasibility phase instead, for encounters where no combination meets
+    the constraints: maximize τ ∈ [0, 1] subject to every pair row d ≥ τ·(d_safe + margin)
+    and the speed rows, i.e. the smallest pair separation (labels' violation), from τ at the
+    start's smallest separation."""
     s = surrogate.settings
     max_iter = s.surrogate_max_iter if max_iter is None else max_iter
     combos = np.atleast_2d(np.asarray(combos, dtype=np.int64))
@@ -570,7 +575,7 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
     n_b, n = z0.shape
     models = [SurrogateNlp(surrogate, combos[k], None if offsets is None else offsets[k])
               for k in range(n_b)]
-    if _slsqp_step is None:  # pragma: no cover
+    if _slsqp_step is None and not separation:  # pragma: no cover
         out = [models[k].solve(z0[k], max_iter) for k in range(n_b)]
         return np.array([o[0] for o in out]), np.array([o[1] for o in out])
     n_con = models[0].pair_rows.size + surrogate.n_moving
@@ -578,7 +583,7 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
 
     def evaluate(rows: list[int], points: np.ndarray, with_jac: bool = True
                  ) -> tuple[np.ndarray, ...]:
-        values, jac = surrogate.evaluate_many(points, combos[rows], with_jac=with_jac)
+        values, jac = surrogate.evaluate_many(points[:, :n_z], combos[rows], with_jac=with_jac)
         if offsets is not None:
             values = values + offsets[rows]
         m = surrogate.n_moving
@@ -592,9 +597,28 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
                             / cfg.v_max_mps], axis=1)
         dg = np.concatenate([jac[:, pr] / cfg.d_safe_m, -jac[:, m:2 * m] / cfg.v_max_mps],
                             axis=1)
+        if separation:
+            reach = cfg.d_safe_m + s.separation_margin_m
+            tau = points[:, n_z]
+            f = -tau
+            df = np.zeros((len(rows), n_z + 1))
+            df[:, n_z] = -1.0
+            g[:, :pr.size] = (values[:, pr] - tau[:, None] * reach) / cfg.d_safe_m
+            column = np.zeros((len(rows), g.shape[1], 1))
+            column[:, :pr.size, 0] = -reach / cfg.d_safe_m
+            dg = np.concatenate([dg, column], axis=2)
         return f, df, g, dg
 
+    n_z = z0.shape[1]
     x = z0.copy()
+    if separation:
+        values, _ = surrogate.evaluate_many(z0, combos, with_jac=False)
+        if offsets is not None:
+            values = values + offsets
+        closest = values[:, 2 * surrogate.n_moving + models[0].pair_rows].min(axis=1)
+        tau0 = np.clip(closest / (cfg.d_safe_m + s.separation_margin_m), 0.0, 1.0)
+        x = np.column_stack([z0, tau0])
+        n = n_z + 1
     f, df, g, dg = evaluate(list(range(n_b)), x)
     fx = f.tolist()
     grad = [df[k].copy() for k in range(n_b)]
@@ -635,7 +659,7 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
                     grad[k] = df[j].copy()
                     normals[k][:] = dg[j]
         active = asking
-    z = np.clip(np.array(rows), 0.0, 1.0)
+    z = np.clip(np.array(rows)[:, :n_z], 0.0, 1.0)
     for k in range(n_b):
         if not np.all(np.isfinite(z[k])) or models[k].key(z0[k]) < models[k].key(z[k]):
             z[k] = z0[k]
