@@ -1,5 +1,5 @@
-"""The N-UAV mixed-maneuver NLP (paper §5.2.2, eqs. 29–31) solved by IPOPT, and the exact
-enumeration of the strategy combinations.
+"""The N-UAV mixed-maneuver NLP (paper §5.2.2, eqs. 29–31) and the exact enumeration of the
+strategy combinations.
 
 NLP for one strategy combination (every maneuvering UAV's s_i fixed)
 --------------------------------------------------------------------
@@ -12,32 +12,32 @@ simulator), and for every maneuvering UAV (V_max − margin − max_t |v_i|)/V_m
 constraint per pair and per UAV, not the minimum over them, so every row is smooth wherever
 its own closest approach is.
 
-Transcription: IPOPT over the reference simulator itself, derivatives by finite differences of
-the flights (forward by default, central with ``MixedSettings.fd_central``; step
-``fd_step_unit`` of the unit box, one-sided at a bound), limited-memory Hessian. CasADi carries
-it: a :class:`casadi.Callback` returns [f; g] and its Jacobian callback returns the
-finite-difference Jacobian of the same batch; both memoise on z. Why this and not a collocation
-or shooting NLP generalised to N UAVs (measured on this machine, docs/multi-uav.md):
+Two transcriptions of the same rows:
 
-* the simulator's outcome decomposes per UAV (:mod:`trace_ocp.mixed`), so a forward Jacobian
-  costs 2·M new single-UAV flights (its centre is cached): 3.5 ms for M = 4, 5.6 ms central.
-  The two-UAV collocation NLP alone takes seconds to build or load and 0.4–1 s per solve for 2
-  variables (docs/optimal-control.md); with per-UAV t2 each UAV has its own phase knots, so a
-  shared grid would need up to 3·N + 1 moving phases or one grid per UAV, 2^N such NLPs per
-  encounter, and its model optimum would still have to be re-flown and re-secured;
-* the optimum is the flown optimum: no model-to-simulator gap to repair afterwards, and every
-  point IPOPT evaluates is a real flight whose outcome can be kept (the best flown point seen,
-  by constrained dominance, is what the NLP returns);
-* forward against central differences on the 4-UAV case: the same optimum (+0.1103 %) in 4071
-  against 6273 flights.
+* :class:`CombinationNlp` / :func:`solve_combination`: IPOPT over the reference simulator
+  itself, derivatives by forward finite differences of flights (``fd_step_unit``,
+  ``fd_central``), limited-memory Hessian, carried by a :class:`casadi.Callback`. Every point
+  is a real flight; 2–4 ms of IPOPT, CasADi and flight overhead per evaluation batch. Kept
+  as the flown reference (tests) and for the unit-box mapping; the enumeration no longer
+  runs it.
+* :class:`trace_ocp.ocp.mixed_surrogate.SurrogateNlp`: the same rows on the per-UAV surrogate
+  (each UAV's flight tabulated once over a grid of its own (t2, attribute) and interpolated;
+  UAVs do not interact in the simulator, so the surrogate of every combination is built from
+  2·M grid batches), exact derivatives, SLSQP, all runs of a stage in lockstep.
 
-Exact enumeration (:func:`solve_enumeration`): all 2^M strategy combinations of the M
-maneuvering UAVs; for each, a seed batch of ``seed_points`` Latin-hypercube points is flown
-(one batch for all combinations: the per-UAV flights are shared), IPOPT starts from the
-combination's best seed, and the best flown point of every combination is ranked by
-constrained dominance (:func:`trace_ocp.labels.best_index`). Against local optima: the best
-``polish_combinations`` are solved again from their next ``polish_starts`` seeds, and when
-nothing is flown-feasible the least-violating ones get ``infeasible_restarts`` more starts.
+Exact enumeration (:func:`solve_enumeration`)
+--------------------------------------------
+All 2^M strategy combinations of the M maneuvering UAVs are solved on the surrogate, each in
+two phases (maximize the smallest pair separation from its best of ``seed_points``
+Latin-hypercube seeds, then minimize the energy from there), the
+``surrogate_restart_combinations`` best again from their next seeds. Every combination's
+surrogate optimum is flown (one batch); the ``polish_combinations`` best by the surrogate and
+by the flights are polished on flights: re-solved on the surrogate plus the flown-minus-
+surrogate discrepancy at their last flown point (a zeroth-order correction, so the corrected
+model is exact there), flown again, ``polish_rounds`` times. When nothing is flown-feasible,
+the least-violating combinations go through the feasibility phase again, corrected. Every
+ranking is :mod:`trace_ocp.labels`' constrained dominance on flown outcomes; the returned
+maneuver is the best flown point, flown again with all N UAVs in one simulator call.
 """
 
 from __future__ import annotations
