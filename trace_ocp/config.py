@@ -147,13 +147,16 @@ class MixedSettings:
     # Polish on flights: the polish_combinations best combinations by the surrogate and by
     # their flown optimum are re-solved on the surrogate corrected by the flown-minus-surrogate
     # discrepancy and flown again, for at most polish_rounds rounds (a combination stops when
-    # its step is below polish_step_tol in the unit box). When still no combination is
-    # flown-feasible, IPOPT on the flown NLP (ipopt_* settings) from the best flown points of
-    # the infeasible_restarts least-violating combinations.
+    # its step is below polish_step_tol in the unit box). When no combination is
+    # flown-feasible, the infeasible_restarts least-violating ones go through the feasibility
+    # phase again, corrected on flights for feasibility_rounds rounds (6-UAV encounter 9 of
+    # the benchmark: 2.6053 m after 3 rounds, 2.6054 m = MDPSO's after 6); if still none is,
+    # IPOPT on the flown NLP (ipopt_* settings) from their best flown points.
     polish_combinations: int = 3
     polish_rounds: int = 3
     polish_step_tol: float = 1e-6
     infeasible_restarts: int = 2
+    feasibility_rounds: int = 6
     # MDPSO's discrete diversity preservation (trace_ocp.mdpso_mixed): the largest
     # probability per iteration of re-drawing a particle's strategy bit at zero diversity.
     discrete_diversity_gain: float = 0.1
@@ -170,7 +173,7 @@ class MixedSettings:
         _require(isinstance(self.fd_central, bool), "fd_central", "must be True or False")
         _finite_nonnegative(self, ("polish_step_tol",))
         for name in ("polish_combinations", "polish_rounds", "infeasible_restarts",
-                     "surrogate_restart_combinations"):
+                     "feasibility_rounds", "surrogate_restart_combinations"):
             value = getattr(self, name)
             _require(isinstance(value, int) and not isinstance(value, bool) and value >= 0,
                      name, f"must be a non-negative integer, got {value!r}")

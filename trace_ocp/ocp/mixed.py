@@ -403,7 +403,7 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
     # 4. Nothing flown-feasible: the feasibility phase (maximize the smallest pair separation,
     # labels' violation) for the infeasible_restarts least-violating combinations, from their
     # best flown point and their next seeds, on the surrogate corrected at their last flown
-    # point; flown; polish_rounds rounds of correction; then the energy phase from there.
+    # point; flown; feasibility_rounds rounds of correction; then the energy phase from there.
     restarts = 0
     if not any(key[0] == 0.0 for key in best_key):
         hard = sorted(range(n_c), key=lambda k: best_key[k])[:settings.infeasible_restarts]
@@ -416,7 +416,7 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
         starts = np.concatenate([
             [z_hard[j], *seeds[seed_rank[k][:min(len(seeds), settings.surrogate_starts) - 1]]]
             for j, k in enumerate(hard)])
-        for phase in range(1 + settings.polish_rounds):
+        for phase in range(1 + settings.feasibility_rounds):
             z_new, its = solve_lockstep(surrogate, codes[[hard[j] for j in owner]], starts,
                                         offsets[owner], separation=True)
             iterations += int(its.sum())
@@ -432,7 +432,8 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
                     best_key[k], best_z[k] = (float(viol[i]), float(energy[i])), z_new[i]
                 if j not in latest or (viol[i], energy[i]) < latest[j][0]:
                     latest[j] = ((viol[i], energy[i]), z_new[i], values[i])
-            if phase == settings.polish_rounds or any(best_key[k][0] == 0.0 for k in hard):
+            if phase == settings.feasibility_rounds or any(best_key[k][0] == 0.0
+                                                           for k in hard):
                 break
             # Next round: from each combination's best new point, corrected there.
             owner = sorted(latest)
@@ -456,6 +457,17 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
             for i, k in enumerate(feasible):
                 if (viol[i], energy[i]) < best_key[k]:
                     best_key[k], best_z[k] = (float(viol[i]), float(energy[i])), z_new[i]
+    # 5. Still nothing flown-feasible (the surrogate can be far off when a UAV has almost no
+    # time to maneuver): IPOPT on the flown NLP from the best flown points of the
+    # infeasible_restarts least-violating combinations.
+    if not any(key[0] == 0.0 for key in best_key):
+        for k in sorted(range(n_c), key=lambda k: best_key[k])[:settings.infeasible_restarts]:
+            res = solve_combination(problem, combos[k], best_z[k], settings)
+            restarts += 1
+            flights += res.flights
+            iterations += res.iterations
+            if (res.violation, res.energy_J) < best_key[k]:
+                best_key[k], best_z[k] = (res.violation, res.energy_J), res.z
     best = min(range(n_c), key=lambda k: best_key[k])
     assignment = nlps[best].assignment(best_z[best])
     # Back to the caller's UAV order.
