@@ -130,7 +130,7 @@ class MixedSettings:
     # over the window where some pair can come within d_safe + surrogate_window_slack_m (m).
     surrogate_grid_t2: int = 7
     surrogate_grid_attribute: int = 7
-    surrogate_stride: int = 10
+    surrogate_stride: int = 20
     surrogate_window_slack_m: float = 2.0
     # Newton iterations of the Hermite refinement of a pair's closest approach (as the
     # simulator's; converges in 2–3).
