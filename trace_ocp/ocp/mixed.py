@@ -17,9 +17,9 @@ Two transcriptions of the same rows:
 * :class:`CombinationNlp` / :func:`solve_combination`: IPOPT over the reference simulator
   itself, derivatives by forward finite differences of flights (``fd_step_unit``,
   ``fd_central``), limited-memory Hessian, carried by a :class:`casadi.Callback`. Every point
-  is a real flight; 2–4 ms of IPOPT, CasADi and flight overhead per evaluation batch. Kept
-  as the flown reference (tests) and for the unit-box mapping; the enumeration no longer
-  runs it.
+  is a real flight; 2–4 ms of IPOPT, CasADi and flight overhead per evaluation batch. The
+  enumeration runs it only when nothing else found a flown-feasible maneuver; it also gives
+  the unit-box mapping.
 * :class:`trace_ocp.ocp.mixed_surrogate.SurrogateNlp`: the same rows on the per-UAV surrogate
   (each UAV's flight tabulated once over a grid of its own (t2, attribute) and interpolated;
   UAVs do not interact in the simulator, so the surrogate of every combination is built from
@@ -35,7 +35,9 @@ surrogate optimum is flown (one batch); the ``polish_combinations`` best by the 
 by the flights are polished on flights: re-solved on the surrogate plus the flown-minus-
 surrogate discrepancy at their last flown point (a zeroth-order correction, so the corrected
 model is exact there), flown again, ``polish_rounds`` times. When nothing is flown-feasible,
-the least-violating combinations go through the feasibility phase again, corrected. Every
+the least-violating combinations go through the feasibility phase again, corrected
+(``feasibility_rounds``), and if still nothing is, IPOPT on the flown NLP
+(:func:`solve_combination`) starts from their best flown points. Every
 ranking is :mod:`trace_ocp.labels`' constrained dominance on flown outcomes; the returned
 maneuver is the best flown point, flown again with all N UAVs in one simulator call.
 """

@@ -9,8 +9,7 @@ the unit box (t2 and the attribute mapped onto [0, 1], eq. 31) tabulates everyth
 any strategy combination needs; only the pair separations couple the UAVs, and they are
 computed from the tabulated trajectories.
 
-Interpolation: tensor-product cubic B-splines (not-a-knot, :func:`scipy.interpolate.
-make_interp_spline` along each axis) of the energy, the peak speed and the positions and
+Interpolation: tensor-product cubic B-splines of the energy, the peak speed and the positions and
 velocities at every ``surrogate_stride``-th inner tick of the time window where some pair can
 come within ``d_safe + surrogate_window_slack_m`` (outside it, the largest deviation any grid
 flight makes from the straight path cannot close the pair's straight-path distance, so no
@@ -20,11 +19,18 @@ refined on the cubic Hermite interpolant of the neighbouring intervals (the simu
 :func:`trace_ocp.quadrotor.simulator.pair_min_separation`, on the coarser grid). Its gradient
 is the envelope theorem's: (r/|r|)·∂r/∂z at the minimizing time.
 
-The NLP of one combination on the surrogate (:func:`solve_surrogate`) is the flown NLP of
-:class:`trace_ocp.ocp.mixed.CombinationNlp` (same objective and constraint rows, same margins)
-with exact derivatives of the surrogate, solved by SLSQP. Its accuracy against real flights at
-off-grid points is measured in the tests and docs/multi-uav.md; what is returned to a caller
-is always flown (:func:`trace_ocp.ocp.mixed.solve_enumeration`).
+Interpolation coefficients come from the inverted collocation matrices of
+:func:`scipy.interpolate.make_interp_spline` (not-a-knot), applied along both grid axes.
+
+The NLP of one combination on the surrogate (:class:`SurrogateNlp`) has the rows of the flown
+NLP, :class:`trace_ocp.ocp.mixed.CombinationNlp` (same objective and constraint rows, same
+margins), with exact derivatives of the surrogate; an optional offset per row is the
+zeroth-order correction of the flown polish. :func:`solve_lockstep` solves many of them by
+SLSQP at once (scipy's reverse-communication core, one compiled evaluation of all the points
+asked for per step), in the energy phase (the NLP) or the feasibility phase (maximize the
+smallest pair separation). The surrogate's accuracy against real flights at off-grid points
+is measured in the tests and docs/multi-uav.md; what is returned to a caller is always flown
+(:func:`trace_ocp.ocp.mixed.solve_enumeration`).
 """
 
 from __future__ import annotations
