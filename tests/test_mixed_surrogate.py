@@ -133,3 +133,20 @@ def test_surrogate_settings_refusals_name_the_field():
                         ("polish_step_tol", -1.0)):
         with pytest.raises(ValueError, match=name):
             MixedSettings(**{name: value})
+
+
+def test_lockstep_without_scipys_core_runs_minimize_per_run(four, surrogate, monkeypatch):
+    """The fallback for a scipy without the private SLSQP core gives the same points."""
+    from trace_ocp.ocp import mixed_surrogate
+
+    m = four.moving_index.size
+    seeds = latin_hypercube(8, 2 * m, 1)
+    combos = np.array([c[four.moving_index] for c in combinations(four)])[:3]
+    starts = seeds[:3]
+    for separation in (False, True):
+        z, iterations = solve_lockstep(surrogate, combos, starts, separation=separation)
+        monkeypatch.setattr(mixed_surrogate, "_slsqp_step", None)
+        z_seq, it_seq = solve_lockstep(surrogate, combos, starts, separation=separation)
+        monkeypatch.undo()
+        np.testing.assert_allclose(z_seq, z, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(it_seq, iterations)

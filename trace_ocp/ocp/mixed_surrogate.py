@@ -36,6 +36,7 @@ is measured in the tests and docs/multi-uav.md; what is returned to a caller is 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -568,7 +569,8 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
     reverse-communication loop as :func:`scipy.optimize.minimize`'s ``method="SLSQP"``), and
     all the points they ask for are evaluated in one compiled call. Returns (z (B, 2M): per run
     the better of its start and SLSQP's point by constrained dominance on the surrogate,
-    iterations (B,)). With a scipy older than 1.16, each run is one ``minimize`` call.
+    iterations (B,)). Without that core (scipy older than 1.16; it is private API), each run
+    is one ``minimize`` call, the same algorithm.
 
     ``separation``: the feasibility phase instead, for encounters where no combination meets
     the constraints: maximize τ ∈ [0, 1] subject to every pair row d ≥ τ·(d_safe + margin)
@@ -581,9 +583,6 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
     n_b, n = z0.shape
     models = [SurrogateNlp(surrogate, combos[k], None if offsets is None else offsets[k])
               for k in range(n_b)]
-    if _slsqp_step is None and not separation:  # pragma: no cover
-        out = [models[k].solve(z0[k], max_iter) for k in range(n_b)]
-        return np.array([o[0] for o in out]), np.array([o[1] for o in out])
     n_con = models[0].pair_rows.size + surrogate.n_moving
     cfg = surrogate.problem.config
 
@@ -625,6 +624,8 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
         tau0 = np.clip(closest / (cfg.d_safe_m + s.separation_margin_m), 0.0, 1.0)
         x = np.column_stack([z0, tau0])
         n = n_z + 1
+    if _slsqp_step is None:  # older scipy: the same algorithm, one minimize() per run
+        return _finish(models, z0, *_sequential(evaluate, x, max_iter, s.surrogate_ftol))
     f, df, g, dg = evaluate(list(range(n_b)), x)
     fx = f.tolist()
     grad = [df[k].copy() for k in range(n_b)]
@@ -665,8 +666,34 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
                     grad[k] = df[j].copy()
                     normals[k][:] = dg[j]
         active = asking
-    z = np.clip(np.array(rows)[:, :n_z], 0.0, 1.0)
-    for k in range(n_b):
+    return _finish(models, z0, np.array(rows), np.array([st["iter"] for st in states]))
+
+
+def _sequential(evaluate: Any, x: np.ndarray, max_iter: int, ftol: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`solve_lockstep`'s runs one after the other through ``minimize`` (points (B, n),
+    iterations (B,))."""
+    out, iterations = x.copy(), np.zeros(len(x), dtype=np.int64)
+    for k in range(len(x)):
+        def fun(p: np.ndarray, k: int = k) -> tuple[float, np.ndarray]:
+            f, df, _, _ = evaluate([k], p[None])
+            return float(f[0]), df[0]
+
+        res = minimize(fun, x[k], jac=True, method="SLSQP", bounds=[(0.0, 1.0)] * x.shape[1],
+                       constraints=[{"type": "ineq",
+                                     "fun": lambda p, k=k: evaluate([k], p[None], False)[2][0],
+                                     "jac": lambda p, k=k: evaluate([k], p[None])[3][0]}],
+                       options={"maxiter": max_iter, "ftol": ftol})
+        out[k], iterations[k] = res.x, res.nit
+    return out, iterations
+
+
+def _finish(models: list[SurrogateNlp], z0: np.ndarray, x: np.ndarray,
+            iterations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per run the better of its start and SLSQP's point (constrained dominance on the
+    surrogate), and the iterations."""
+    z = np.clip(np.asarray(x)[:, :z0.shape[1]], 0.0, 1.0)
+    for k in range(len(z)):
         if not np.all(np.isfinite(z[k])) or models[k].key(z0[k]) < models[k].key(z[k]):
             z[k] = z0[k]
-    return z, np.array([st["iter"] for st in states])
+    return z, np.asarray(iterations)
