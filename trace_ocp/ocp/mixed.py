@@ -1,5 +1,5 @@
-"""The N-UAV mixed-maneuver NLP (paper §5.2.2, eqs. 29–31) solved by IPOPT, and the exact
-enumeration of the strategy combinations.
+"""The N-UAV mixed-maneuver NLP (paper §5.2.2, eqs. 29–31) and the exact enumeration of the
+strategy combinations.
 
 NLP for one strategy combination (every maneuvering UAV's s_i fixed)
 --------------------------------------------------------------------
@@ -12,32 +12,34 @@ simulator), and for every maneuvering UAV (V_max − margin − max_t |v_i|)/V_m
 constraint per pair and per UAV, not the minimum over them, so every row is smooth wherever
 its own closest approach is.
 
-Transcription: IPOPT over the reference simulator itself, derivatives by finite differences of
-the flights (forward by default, central with ``MixedSettings.fd_central``; step
-``fd_step_unit`` of the unit box, one-sided at a bound), limited-memory Hessian. CasADi carries
-it: a :class:`casadi.Callback` returns [f; g] and its Jacobian callback returns the
-finite-difference Jacobian of the same batch; both memoise on z. Why this and not a collocation
-or shooting NLP generalised to N UAVs (measured on this machine, docs/multi-uav.md):
+Two transcriptions of the same rows:
 
-* the simulator's outcome decomposes per UAV (:mod:`trace_ocp.mixed`), so a forward Jacobian
-  costs 2·M new single-UAV flights (its centre is cached): 3.5 ms for M = 4, 5.6 ms central.
-  The two-UAV collocation NLP alone takes seconds to build or load and 0.4–1 s per solve for 2
-  variables (docs/optimal-control.md); with per-UAV t2 each UAV has its own phase knots, so a
-  shared grid would need up to 3·N + 1 moving phases or one grid per UAV, 2^N such NLPs per
-  encounter, and its model optimum would still have to be re-flown and re-secured;
-* the optimum is the flown optimum: no model-to-simulator gap to repair afterwards, and every
-  point IPOPT evaluates is a real flight whose outcome can be kept (the best flown point seen,
-  by constrained dominance, is what the NLP returns);
-* forward against central differences on the 4-UAV case: the same optimum (+0.1103 %) in 4071
-  against 6273 flights.
+* :class:`CombinationNlp` / :func:`solve_combination`: IPOPT over the reference simulator
+  itself, derivatives by forward finite differences of flights (``fd_step_unit``,
+  ``fd_central``), limited-memory Hessian, carried by a :class:`casadi.Callback`. Every point
+  is a real flight; 2–4 ms of IPOPT, CasADi and flight overhead per evaluation batch. The
+  enumeration runs it only when nothing else found a flown-feasible maneuver; it also gives
+  the unit-box mapping.
+* :class:`trace_ocp.ocp.mixed_surrogate.SurrogateNlp`: the same rows on the per-UAV surrogate
+  (each UAV's flight tabulated once over a grid of its own (t2, attribute) and interpolated;
+  UAVs do not interact in the simulator, so the surrogate of every combination is built from
+  2·M grid batches), exact derivatives, SLSQP, all runs of a stage in lockstep.
 
-Exact enumeration (:func:`solve_enumeration`): all 2^M strategy combinations of the M
-maneuvering UAVs; for each, a seed batch of ``seed_points`` Latin-hypercube points is flown
-(one batch for all combinations: the per-UAV flights are shared), IPOPT starts from the
-combination's best seed, and the best flown point of every combination is ranked by
-constrained dominance (:func:`trace_ocp.labels.best_index`). Against local optima: the best
-``polish_combinations`` are solved again from their next ``polish_starts`` seeds, and when
-nothing is flown-feasible the least-violating ones get ``infeasible_restarts`` more starts.
+Exact enumeration (:func:`solve_enumeration`)
+--------------------------------------------
+All 2^M strategy combinations of the M maneuvering UAVs are solved on the surrogate, each in
+two phases (maximize the smallest pair separation from its best of ``seed_points``
+Latin-hypercube seeds, then minimize the energy from there), the
+``surrogate_restart_combinations`` best again from their next seeds. Every combination's
+surrogate optimum is flown (one batch); the ``polish_combinations`` best by the surrogate and
+by the flights are polished on flights: re-solved on the surrogate plus the flown-minus-
+surrogate discrepancy at their last flown point (a zeroth-order correction, so the corrected
+model is exact there), flown again, ``polish_rounds`` times. When nothing is flown-feasible,
+the least-violating combinations go through the feasibility phase again, corrected
+(``feasibility_rounds``), and if still nothing is, IPOPT on the flown NLP
+(:func:`solve_combination`) starts from their best flown points. Every
+ranking is :mod:`trace_ocp.labels`' constrained dominance on flown outcomes; the returned
+maneuver is the best flown point, flown again with all N UAVs in one simulator call.
 """
 
 from __future__ import annotations
@@ -48,7 +50,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from tqdm import tqdm
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_MIXED_SETTINGS, MixedSettings
@@ -56,12 +57,14 @@ from trace_ocp.mixed import (
     MIXED_STRATEGIES,
     FlightCache,
     MixedAssignment,
+    MixedOutcomes,
     MixedProblem,
     MixedResult,
     evaluate,
     result_from_assignment,
     straight_codes_like,
 )
+from trace_ocp.ocp.mixed_surrogate import SurrogateNlp, build_surrogate, solve_lockstep
 
 SOLVER_NAME = "ipopt-enum"
 
@@ -288,14 +291,32 @@ def combinations(problem: MixedProblem, allowed: tuple[int, ...] = (0, 1)) -> li
             for combo in itertools.product(sorted(set(allowed)), repeat=m)]
 
 
+def _fly_points(problem: MixedProblem, nlps: list[CombinationNlp], index: np.ndarray,
+                z: np.ndarray) -> MixedOutcomes:
+    """Fly unit points z (B, 2M) of combinations ``index`` (B,) in one batch."""
+    phys = [nlps[k].physical(x) for k, x in zip(index, z, strict=True)]
+    t2 = np.concatenate([p[0] for p in phys])
+    attr = np.concatenate([p[1] for p in phys])
+    codes = np.stack([nlps[k].codes for k in index])
+    return evaluate(problem, codes, t2, attr)
+
+
+def _flown_values(out: MixedOutcomes, problem: MixedProblem) -> np.ndarray:
+    """(B, 2M + P) flown energies and peak speeds of the maneuvering UAVs, then every pair's
+    separation: the layout of :meth:`MixedSurrogate.evaluate`'s values."""
+    moving = problem.moving_index
+    return np.column_stack([out.energy_J[:, moving], out.max_speed_mps[:, moving],
+                            out.pair_separation_m])
+
+
 def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
                       *, allowed: tuple[int, ...] = (0, 1), progress: bool = False
                       ) -> MixedResult:
-    """Exact enumeration (module docstring): every strategy combination seeded from one flown
-    batch, solved by IPOPT, the best flown point of the best combination returned (flown again
-    with all N UAVs in one simulator call, the reported flight). The UAVs are solved in
-    :meth:`~trace_ocp.mixed.MixedProblem.canonical_order`, so listing them in another order
-    gives the same maneuvers."""
+    """Exact enumeration (module docstring): every strategy combination's NLP solved on the
+    per-UAV surrogate, every combination's optimum flown, the best polished on flights, the
+    best flown point returned (flown again with all N UAVs in one simulator call, the reported
+    flight). The UAVs are solved in :meth:`~trace_ocp.mixed.MixedProblem.canonical_order`, so
+    listing them in another order gives the same maneuvers."""
     settings = _check_settings(settings)
     start = time.perf_counter()
     original = problem
@@ -306,76 +327,162 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
         raise ValueError("uavs: no collision is predicted within the horizon, so there is "
                          "nothing to avoid")
     combos = combinations(problem, allowed)
+    n_c = len(combos)
+    moving = problem.moving_index
+    cfg = problem.config
+    surrogate = build_surrogate(problem, settings)
+    flights = surrogate.flights
     seeds = latin_hypercube(settings.seed_points, 2 * m, settings.seed)
-    # One flown batch: every combination at every seed (per-UAV flights shared).
     nlps = [CombinationNlp(problem, c, settings) for c in combos]
-    t2_all, attr_all, codes_all = [], [], []
-    for c, nlp in zip(combos, nlps, strict=True):
-        t2, attr = nlp.physical(seeds)
-        t2_all.append(t2)
-        attr_all.append(attr)
-        codes_all.append(np.broadcast_to(c, t2.shape))
-    batch = evaluate(problem, np.concatenate(codes_all), np.concatenate(t2_all),
-                     np.concatenate(attr_all))
-    flights = batch.flights
-    viol, energy = labels.sort_key(*batch.totals(), problem.config)
-    n_s = len(seeds)
-    seed_order = [np.lexsort((energy[k * n_s:(k + 1) * n_s], viol[k * n_s:(k + 1) * n_s]))
-                  for k in range(len(combos))]
+    models = [SurrogateNlp(surrogate, c[moving]) for c in combos]
+    # 1. Every combination on the surrogate in two phases, all combinations in lockstep:
+    # the feasibility phase (maximize the smallest pair separation) from the combination's
+    # best seed, then the energy phase (the NLP) from there; then the
+    # surrogate_restart_combinations best again from their next surrogate_starts − 1 seeds
+    # (local optima of one combination differ by which side each pair passes).
+    codes = np.stack([c[moving] for c in combos])
+    seed_rank = [model.rank_seeds(seeds) for model in models]
 
-    def run(k: int, start_rank: int) -> CombinationResult:
-        rows = slice(k * n_s, (k + 1) * n_s)
-        s = int(seed_order[k][start_rank])
-        res = solve_combination(problem, combos[k], seeds[s], settings)
-        # The seed itself is a flown point of this combination: keep it if IPOPT did worse.
-        if (viol[rows][s], energy[rows][s]) < (res.violation, res.energy_J):
-            res = CombinationResult(res.codes, seeds[s], float(viol[rows][s]),
-                                    float(energy[rows][s]), res.status, res.iterations,
-                                    res.flights, res.wall_s)
-        return res
+    def two_phase(rows: np.ndarray, z0: np.ndarray) -> tuple[np.ndarray, int]:
+        z_sep, its_sep = solve_lockstep(surrogate, codes[rows], z0, separation=True)
+        z, its = solve_lockstep(surrogate, codes[rows], z_sep)
+        return z, int(its_sep.sum() + its.sum())
 
-    results: list[CombinationResult] = []
-    for k in tqdm(range(len(combos)), desc="combinations", disable=not progress, leave=False):
-        results.append(run(k, 0))
-        flights += results[-1].flights
-    # Polish: the best few combinations again from their next-best seeds (local optima of
-    # one combination differ by which side each pair passes).
+    z_opt, iterations = two_phase(np.arange(n_c), seeds[[r[0] for r in seed_rank]])
+    sur_key = [models[k].key(z_opt[k]) for k in range(n_c)]
+    by_surrogate = sorted(range(n_c), key=lambda k: sur_key[k])
+    again = [(k, rank) for k in by_surrogate[:settings.surrogate_restart_combinations]
+             for rank in range(1, min(len(seeds), settings.surrogate_starts))]
+    n_starts = n_c + len(again)
+    if again:
+        owner = np.array([k for k, _ in again])
+        z_again, its = two_phase(owner, seeds[[seed_rank[k][rank] for k, rank in again]])
+        iterations += its
+        for k, z in zip(owner, z_again, strict=True):
+            key = models[k].key(z)
+            if key < sur_key[k]:
+                z_opt[k], sur_key[k] = z, key
+        by_surrogate = sorted(range(n_c), key=lambda k: sur_key[k])
+    # 2. Every combination's surrogate optimum flown, in one batch.
+    out = _fly_points(problem, nlps, np.arange(n_c), z_opt)
+    flights += out.flights
+    viol, energy = labels.sort_key(*out.totals(), cfg)
+    best_z = z_opt.copy()
+    best_key = list(zip(viol.tolist(), energy.tolist(), strict=True))
+    # 3. Polish on flights: the best combinations by the surrogate and by the flights are
+    # re-solved on the surrogate corrected by the flown-minus-surrogate discrepancy at their
+    # last flown point (zeroth-order correction) and flown again, for polish_rounds rounds.
+    by_flight = sorted(range(n_c), key=lambda k: best_key[k])
+    polish = list(dict.fromkeys(by_surrogate[:settings.polish_combinations]
+                                + by_flight[:settings.polish_combinations]))
+    current_z = {k: z_opt[k] for k in polish}
+    current_values = dict(zip(polish, _flown_values(out, problem)[polish], strict=True))
+    rounds = 0
+    for _ in range(settings.polish_rounds):
+        todo = [k for k in polish if np.all(np.isfinite(current_values[k]))]
+        if not todo:
+            break
+        z_cur = np.array([current_z[k] for k in todo])
+        sur_values, _ = surrogate.evaluate_many(z_cur, codes[todo], with_jac=False)
+        offsets = np.array([current_values[k] for k in todo]) - sur_values
+        z_new, its = solve_lockstep(surrogate, codes[todo], z_cur, offsets)
+        iterations += int(its.sum())
+        moved = np.max(np.abs(z_new - z_cur), axis=1) > settings.polish_step_tol
+        todo = [k for k, mv in zip(todo, moved, strict=True) if mv]
+        z_new = z_new[moved]
+        if not todo:
+            break
+        rounds += 1
+        out = _fly_points(problem, nlps, np.array(todo), z_new)
+        flights += out.flights
+        viol, energy = labels.sort_key(*out.totals(), cfg)
+        values = _flown_values(out, problem)
+        for j, k in enumerate(todo):
+            current_z[k], current_values[k] = z_new[j], values[j]
+            if (viol[j], energy[j]) < best_key[k]:
+                best_key[k], best_z[k] = (float(viol[j]), float(energy[j])), z_new[j]
+        polish = todo
+    # 4. Nothing flown-feasible: the feasibility phase (maximize the smallest pair separation,
+    # labels' violation) for the infeasible_restarts least-violating combinations, from their
+    # best flown point and their next seeds, on the surrogate corrected at their last flown
+    # point; flown; feasibility_rounds rounds of correction; then the energy phase from there.
     restarts = 0
-    ranked = np.lexsort(([r.energy_J for r in results], [r.violation for r in results]))
-    for k in ranked[:settings.polish_combinations]:
-        for rank in range(1, min(n_s, 1 + settings.polish_starts)):
-            res = run(int(k), rank)
+    if not any(key[0] == 0.0 for key in best_key):
+        hard = sorted(range(n_c), key=lambda k: best_key[k])[:settings.infeasible_restarts]
+        z_hard = np.array([best_z[k] for k in hard])
+        flown = _flown_values(_fly_points(problem, nlps, np.array(hard), z_hard), problem)
+        flights += len(hard) * m
+        offsets = flown - surrogate.evaluate_many(z_hard, codes[hard], with_jac=False)[0]
+        owner = [j for j in range(len(hard))
+                 for _ in range(min(len(seeds), settings.surrogate_starts))]
+        starts = np.concatenate([
+            [z_hard[j], *seeds[seed_rank[k][:min(len(seeds), settings.surrogate_starts) - 1]]]
+            for j, k in enumerate(hard)])
+        for phase in range(1 + settings.feasibility_rounds):
+            z_new, its = solve_lockstep(surrogate, codes[[hard[j] for j in owner]], starts,
+                                        offsets[owner], separation=True)
+            iterations += int(its.sum())
+            restarts += len(owner)
+            out = _fly_points(problem, nlps, np.array([hard[j] for j in owner]), z_new)
+            flights += out.flights
+            viol, energy = labels.sort_key(*out.totals(), cfg)
+            values = _flown_values(out, problem)
+            latest = {}
+            for i, j in enumerate(owner):
+                k = hard[j]
+                if (viol[i], energy[i]) < best_key[k]:
+                    best_key[k], best_z[k] = (float(viol[i]), float(energy[i])), z_new[i]
+                if j not in latest or (viol[i], energy[i]) < latest[j][0]:
+                    latest[j] = ((viol[i], energy[i]), z_new[i], values[i])
+            if phase == settings.feasibility_rounds or any(best_key[k][0] == 0.0
+                                                           for k in hard):
+                break
+            # Next round: from each combination's best new point, corrected there.
+            owner = sorted(latest)
+            starts = np.array([latest[j][1] for j in owner])
+            offsets = np.zeros_like(offsets)
+            sur = surrogate.evaluate_many(starts, codes[[hard[j] for j in owner]],
+                                          with_jac=False)[0]
+            for i, j in enumerate(owner):
+                offsets[j] = latest[j][2] - sur[i]
+        feasible = [k for k in hard if best_key[k][0] == 0.0]
+        if feasible:
+            z_f = np.array([best_z[k] for k in feasible])
+            flown = _flown_values(_fly_points(problem, nlps, np.array(feasible), z_f), problem)
+            flights += len(feasible) * m
+            offsets = flown - surrogate.evaluate_many(z_f, codes[feasible], with_jac=False)[0]
+            z_new, its = solve_lockstep(surrogate, codes[feasible], z_f, offsets)
+            iterations += int(its.sum())
+            out = _fly_points(problem, nlps, np.array(feasible), z_new)
+            flights += out.flights
+            viol, energy = labels.sort_key(*out.totals(), cfg)
+            for i, k in enumerate(feasible):
+                if (viol[i], energy[i]) < best_key[k]:
+                    best_key[k], best_z[k] = (float(viol[i]), float(energy[i])), z_new[i]
+    # 5. Still nothing flown-feasible (the surrogate can be far off when a UAV has almost no
+    # time to maneuver): IPOPT on the flown NLP from the best flown points of the
+    # infeasible_restarts least-violating combinations.
+    if not any(key[0] == 0.0 for key in best_key):
+        for k in sorted(range(n_c), key=lambda k: best_key[k])[:settings.infeasible_restarts]:
+            res = solve_combination(problem, combos[k], best_z[k], settings)
             restarts += 1
             flights += res.flights
-            if (res.violation, res.energy_J) < (results[k].violation, results[k].energy_J):
-                results[k] = res
-    # Nothing flown-feasible: re-solve the least-violating combinations from their next seeds.
-    if not any(r.violation == 0.0 for r in results) and settings.infeasible_restarts:
-        ranked = np.lexsort(([r.energy_J for r in results], [r.violation for r in results]))
-        for rank in range(1 + settings.polish_starts, n_s):
-            for k in ranked[:2]:
-                if restarts >= settings.infeasible_restarts or results[k].violation == 0.0:
-                    continue
-                res = run(int(k), rank)
-                restarts += 1
-                flights += res.flights
-                if (res.violation, res.energy_J) < (results[k].violation, results[k].energy_J):
-                    results[k] = res
-    v = np.array([r.violation for r in results])
-    e = np.array([r.energy_J for r in results])
-    best = int(np.lexsort((e, v))[0])
-    chosen = results[best]
-    assignment = CombinationNlp(problem, np.array(chosen.codes), settings).assignment(chosen.z)
+            iterations += res.iterations
+            if (res.violation, res.energy_J) < best_key[k]:
+                best_key[k], best_z[k] = (res.violation, res.energy_J), res.z
+    best = min(range(n_c), key=lambda k: best_key[k])
+    assignment = nlps[best].assignment(best_z[best])
     # Back to the caller's UAV order.
     assignment = assignment.permuted(np.argsort(order))
-    problem = original
-    combos_table = [{"strategies": "".join("-" if c < 0 else MIXED_STRATEGIES[c].value[0]
-                                           for c in r.codes),
-                     "energy_J": r.energy_J, "violation": r.violation, "status": r.status,
-                     "iterations": r.iterations, "flights": r.flights, "wall_s": r.wall_s}
-                    for r in results]
+    table = [{"strategies": "".join(MIXED_STRATEGIES[c].value[0] for c in combos[k][moving]),
+              "surrogate_energy_J": sur_key[k][1], "surrogate_violation": sur_key[k][0],
+              "energy_J": best_key[k][1], "violation": best_key[k][0],
+              "polished": k in polish} for k in range(n_c)]
     return result_from_assignment(
-        problem, SOLVER_NAME, assignment, chosen.status, flights, time.perf_counter() - start,
-        {"combinations": len(combos), "iterations": int(sum(r.iterations for r in results)),
-         "restarts": restarts,
-         "per_combination": combos_table})
+        original, SOLVER_NAME, assignment,
+        "feasible" if best_key[best][0] == 0.0 else "infeasible", flights,
+        time.perf_counter() - start,
+        {"combinations": n_c, "surrogate_flights": surrogate.flights,
+         "surrogate_lost_flights": surrogate.lost_flights, "starts": n_starts,
+         "iterations": iterations, "polish_rounds": rounds, "restarts": restarts,
+         "per_combination": table})
