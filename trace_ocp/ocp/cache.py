@@ -68,6 +68,7 @@ NLP_SOURCES = (
     "config.py",
     "encounter.py",
     "envelope.py",
+    "jitcache.py",
     "maneuvers.py",
     "minsnap.py",
     "ocp/cache.py",
