@@ -150,3 +150,23 @@ def test_lockstep_without_scipys_core_runs_minimize_per_run(four, surrogate, mon
         monkeypatch.undo()
         np.testing.assert_allclose(z_seq, z, rtol=0, atol=1e-9)
         np.testing.assert_array_equal(it_seq, iterations)
+
+
+def test_a_changed_private_core_falls_back_on_minimize(monkeypatch):
+    """scipy's SLSQP core is private API: one that raises or computes something else is not
+    used (checked once per core), and the enumeration runs one minimize() per NLP instead."""
+    from trace_ocp.ocp import mixed_surrogate
+
+    assert mixed_surrogate.lockstep_available() == (mixed_surrogate._slsqp_step is not None)
+
+    def raises(*args):
+        raise TypeError("slsqp() takes 12 positional arguments")
+
+    def does_nothing(state, *args):
+        state["mode"] = 0  # "converged" at the start
+
+    for broken in (raises, does_nothing):
+        monkeypatch.setattr(mixed_surrogate, "_slsqp_step", broken)
+        assert not mixed_surrogate.lockstep_available()
+    monkeypatch.setattr(mixed_surrogate, "_slsqp_step", None)
+    assert not mixed_surrogate.lockstep_available()

@@ -36,6 +36,7 @@ is measured in the tests and docs/multi-uav.md; what is returned to a caller is 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numba
@@ -580,7 +581,7 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
     max_iter = s.surrogate_max_iter if max_iter is None else max_iter
     combos = np.atleast_2d(np.asarray(combos, dtype=np.int64))
     z0 = np.clip(np.atleast_2d(np.asarray(z0, dtype=float)), 0.0, 1.0)
-    n_b, n = z0.shape
+    n_b = z0.shape[0]
     models = [SurrogateNlp(surrogate, combos[k], None if offsets is None else offsets[k])
               for k in range(n_b)]
     n_con = models[0].pair_rows.size + surrogate.n_moving
@@ -623,23 +624,33 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
         closest = values[:, 2 * surrogate.n_moving + models[0].pair_rows].min(axis=1)
         tau0 = np.clip(closest / (cfg.d_safe_m + s.separation_margin_m), 0.0, 1.0)
         x = np.column_stack([z0, tau0])
-        n = n_z + 1
-    if _slsqp_step is None:  # older scipy: the same algorithm, one minimize() per run
+    if not lockstep_available():  # the same algorithm, one minimize() per run
         return _finish(models, z0, *_sequential(evaluate, x, max_iter, s.surrogate_ftol))
+    return _finish(models, z0, *_lockstep(evaluate, x, n_con, max_iter, s.surrogate_ftol))
+
+
+def _lockstep(evaluate: Any, x: np.ndarray, n_con: int, max_iter: int, ftol: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """B SLSQP runs on [0, 1]^n from the rows of ``x`` (B, n), advanced together through
+    scipy's reverse-communication core (:func:`solve_lockstep`); ``evaluate(rows, points,
+    with_jac)`` returns (f, df, g, dg) of those runs at those points, g ≥ 0 the ``n_con``
+    inequality rows. Returns (points (B, n), iterations (B,))."""
+    assert _slsqp_step is not None
+    n_b, n = x.shape
     f, df, g, dg = evaluate(list(range(n_b)), x)
     fx = f.tolist()
     grad = [df[k].copy() for k in range(n_b)]
     cons = [np.array(g[k]) for k in range(n_b)]
     normals = [np.asfortranarray(dg[k]) for k in range(n_b)]
-    buffer_size = (n * (n + 1) // 2 + 3 * n_con * n - (n_con + 5 * n + 7) * 0 + 9 * n_con
-                   + 8 * n * n + 35 * n + 28)
+    # The work array size of scipy's _minimize_slsqp (scipy 1.16-1.17).
+    buffer_size = n * (n + 1) // 2 + 3 * n_con * n + 9 * n_con + 8 * n * n + 35 * n + 28
     buffers = [np.zeros(max(buffer_size, 1)) for _ in range(n_b)]
     indices = [np.zeros(max(n_con + 2 * n + 2, 1), dtype=np.int32) for _ in range(n_b)]
     mult = [np.zeros(max(1, n_con + 2 * n + 2)) for _ in range(n_b)]
     lower, upper = np.zeros(n), np.ones(n)
-    states = [{"acc": s.surrogate_ftol, "alpha": 0.0, "f0": 0.0, "gs": 0.0, "h1": 0.0,
+    states = [{"acc": ftol, "alpha": 0.0, "f0": 0.0, "gs": 0.0, "h1": 0.0,
                "h2": 0.0, "h3": 0.0, "h4": 0.0, "t": 0.0, "t0": 0.0,
-               "tol": 10.0 * s.surrogate_ftol, "exact": 0, "inconsistent": 0, "reset": 0,
+               "tol": 10.0 * ftol, "exact": 0, "inconsistent": 0, "reset": 0,
                "iter": 0, "itermax": int(max_iter), "line": 0, "m": n_con, "meq": 0,
                "mode": 0, "n": n} for _ in range(n_b)]
     rows = [np.ascontiguousarray(x[k]) for k in range(n_b)]
@@ -666,7 +677,40 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
                     grad[k] = df[j].copy()
                     normals[k][:] = dg[j]
         active = asking
-    return _finish(models, z0, np.array(rows), np.array([st["iter"] for st in states]))
+    return np.array(rows), np.array([st["iter"] for st in states])
+
+
+def lockstep_available() -> bool:
+    """Whether scipy's private SLSQP core is there and still the algorithm of
+    ``minimize(method="SLSQP")``: checked once per process (:func:`_core_matches_minimize`).
+    A scipy whose private core moved or changed makes the enumeration fall back on one
+    ``minimize`` per run (slower, the same results), never fail."""
+    return _slsqp_step is not None and _core_matches_minimize(_slsqp_step)
+
+
+@lru_cache(maxsize=4)
+def _core_matches_minimize(step: Any) -> bool:
+    """``step`` (the private core) drives two runs of a small constrained problem to the
+    points that two ``minimize(method="SLSQP")`` calls reach, bit for bit."""
+    assert step is _slsqp_step
+    centre = np.array([[0.9, 0.2], [0.3, 0.8]])
+
+    def evaluate(rows: list[int], points: np.ndarray, with_jac: bool = True
+                 ) -> tuple[np.ndarray, ...]:
+        d = points - centre[rows]
+        f = np.sum(d * d, axis=1)
+        df = 2.0 * d
+        g = (1.0 - points[:, 0] - points[:, 1])[:, None]  # stay below x + y = 1
+        dg = np.broadcast_to(np.array([[[-1.0, -1.0]]]), (len(rows), 1, 2)).copy()
+        return f, df, g, dg
+
+    x0 = np.array([[0.1, 0.1], [0.5, 0.0]])
+    try:
+        lock, _ = _lockstep(evaluate, x0, 1, 50, 1e-10)
+        seq, _ = _sequential(evaluate, x0, 50, 1e-10)
+    except Exception:  # any change of the private API means: do not use it
+        return False
+    return bool(np.array_equal(lock, seq))
 
 
 def _sequential(evaluate: Any, x: np.ndarray, max_iter: int, ftol: float
