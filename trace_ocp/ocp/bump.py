@@ -1,9 +1,10 @@
 """IPOPT on the bump family (trace_ocp.bump) over the flown simulator.
 
-Transcription: the one of :mod:`trace_ocp.ocp.mixed`. The NLP's variables are the four bump
-parameters scaled to the unit box z ∈ [0, 1]⁴ (t_peak, t_end, lateral, split); f(z) is the
-flown energy increase in percent of the straight flights (eq. 25), g(z) the flown separation
-and speed margins scaled by d_safe and V_max,
+Transcription: IPOPT over the flights (:mod:`trace_ocp.ocp.flown`, as the mixed maneuver's
+fallback). The NLP's variables are the four bump parameters scaled to the unit box
+z ∈ [0, 1]⁴ (t_peak, t_end, lateral, split); f(z) is the flown energy increase in percent of
+the straight flights (eq. 25), g(z) the flown separation and speed margins scaled by d_safe
+and V_max,
 
     g_sep = (d_min − d_safe − margin)/d_safe ≥ 0,
     g_speed,u = (V_max − margin − |v|_max,u)/V_max ≥ 0,
@@ -27,6 +28,7 @@ on two parameters as this NLP on four, with an optimum that must be re-flown.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -39,23 +41,24 @@ from trace_ocp.bump import (
     outcomes,
     result_at,
 )
+from trace_ocp.ocp.flown import FlownNlp, flown_solver
 from trace_ocp.ocp.mixed import latin_hypercube
 
 SOLVER_NAME = "ipopt-bump"
 
 
-class BumpNlp:
-    """f, g and their finite-difference Jacobian on the unit box, memoised, and the best flown
-    point seen (module docstring)."""
+class BumpNlp(FlownNlp):
+    """The flown bump NLP (module docstring) on the unit box, and the best flown point seen."""
 
     n_x = N_PARAMS
     n_g = 3  # separation, speed of each UAV
 
     def __init__(self, problem: BumpProblem) -> None:
+        super().__init__()
         self.problem = problem
         self.settings = problem.settings
-        self._cache: dict[bytes, np.ndarray] = {}
-        self._jac_cache: dict[bytes, np.ndarray] = {}
+        self.fd_step_unit = self.settings.fd_step_unit
+        self.fd_central = self.settings.fd_central
         self.flights = 0
         self.best: tuple[float, float, np.ndarray] | None = None  # (violation, energy, z)
 
@@ -80,109 +83,12 @@ class BumpNlp:
         self.offer(zc, *out.sort_key(cfg))
         return rows
 
-    def values(self, z: np.ndarray) -> np.ndarray:
-        key = np.asarray(z, dtype=float).tobytes()
-        if key not in self._cache:
-            self._cache[key] = self.fly(z[None])[0]
-        return self._cache[key]
 
-    def jacobian(self, z: np.ndarray) -> np.ndarray:
-        """Forward (or central) differences of [f; g], (1 + n_g, 4), in one flown batch;
-        backward at an upper bound, and the other side where one side lost control."""
-        key = np.asarray(z, dtype=float).tobytes()
-        if key in self._jac_cache:
-            return self._jac_cache[key]
-        h = self.settings.fd_step_unit
-        zc = np.clip(z, 0.0, 1.0)
-        eye = np.eye(self.n_x)
-        if self.settings.fd_central:
-            up, down = np.minimum(zc + h * eye, 1.0), np.maximum(zc - h * eye, 0.0)
-        else:
-            at_top = zc + h > 1.0
-            up = np.where(at_top[:, None], zc, zc + h * eye)
-            down = np.where(at_top[:, None], zc - h * eye, zc)
-        # Forward differences repeat the centre in ``down``: fly each distinct point once.
-        points = np.vstack([zc[None], up, down])
-        unique, inverse = np.unique(points, axis=0, return_inverse=True)
-        rows = self.fly(unique)[inverse.ravel()]
-        centre, f_up, f_down = rows[0], rows[1:1 + self.n_x], rows[1 + self.n_x:]
-        self._cache.setdefault(key, centre)
-        step_up, step_down = np.diag(up) - zc, zc - np.diag(down)
-        ok_up, ok_down = np.isfinite(f_up).all(axis=1), np.isfinite(f_down).all(axis=1)
-        hi = np.where(ok_up[:, None], f_up, centre)
-        lo = np.where(ok_down[:, None], f_down, centre)
-        span = np.where(ok_up, step_up, 0.0) + np.where(ok_down, step_down, 0.0)
-        jac = ((hi - lo) / np.where(span > 0, span, 1.0)[:, None]).T
-        jac = np.where(np.isfinite(jac), jac, 0.0)
-        self._jac_cache[key] = jac
-        return jac
-
-
-class _Values(ca.Callback):
-    def __init__(self, nlp: BumpNlp) -> None:
-        ca.Callback.__init__(self)
-        self.nlp = nlp
-        self.construct("bump_values", {"enable_fd": False})
-
-    def get_n_in(self) -> int:
-        return 1
-
-    def get_n_out(self) -> int:
-        return 1
-
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(self.nlp.n_x, 1)
-
-    def get_sparsity_out(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(1 + self.nlp.n_g, 1)
-
-    def eval(self, arg: list) -> list:
-        return [ca.DM(self.nlp.values(np.asarray(arg[0]).ravel()))]
-
-    def has_jacobian(self) -> bool:
-        return True
-
-    def get_jacobian(self, name: str, inames: list, onames: list, opts: dict) -> ca.Callback:
-        self._jac = _Jacobian(self.nlp, name, opts)  # kept alive by self
-        return self._jac
-
-
-class _Jacobian(ca.Callback):
-    def __init__(self, nlp: BumpNlp, name: str, opts: dict) -> None:
-        ca.Callback.__init__(self)
-        self.nlp = nlp
-        self.construct(name, opts)
-
-    def get_n_in(self) -> int:
-        return 2
-
-    def get_n_out(self) -> int:
-        return 1
-
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(self.nlp.n_x if i == 0 else 1 + self.nlp.n_g, 1)
-
-    def get_sparsity_out(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(1 + self.nlp.n_g, self.nlp.n_x)
-
-    def eval(self, arg: list) -> list:
-        return [ca.DM(self.nlp.jacobian(np.asarray(arg[0]).ravel()))]
-
-
-def _solver(nlp: BumpNlp) -> tuple[ca.Function, _Values]:
+def _solver(nlp: BumpNlp) -> tuple[ca.Function, Any]:
     s = nlp.settings
-    values = _Values(nlp)
-    x = ca.MX.sym("z", nlp.n_x)
-    out = values(x)
-    solver = ca.nlpsol("bump", "ipopt", {"x": x, "f": out[0], "g": out[1:]}, {
-        # A lost-control flight is NaN on purpose (IPOPT backs off); no warning per trial.
-        "print_time": False, "error_on_fail": False, "show_eval_warnings": False,
-        "ipopt": {"print_level": 0, "sb": "yes", "hessian_approximation": "limited-memory",
-                  "max_iter": s.ipopt_max_iter, "tol": s.ipopt_tol,
-                  "acceptable_tol": s.ipopt_acceptable_tol,
-                  "acceptable_iter": s.ipopt_acceptable_iter,
-                  "bound_relax_factor": 0.0, "honor_original_bounds": "yes"}})
-    return solver, values  # the callback must outlive the solver's calls
+    return flown_solver("bump", nlp, {
+        "max_iter": s.ipopt_max_iter, "tol": s.ipopt_tol,
+        "acceptable_tol": s.ipopt_acceptable_tol, "acceptable_iter": s.ipopt_acceptable_iter})
 
 
 def solve_bump_ipopt(problem: BumpProblem) -> BumpResult:

@@ -48,7 +48,6 @@ import itertools
 import time
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 from trace_ocp import labels
@@ -64,6 +63,7 @@ from trace_ocp.mixed import (
     result_from_assignment,
     straight_codes_like,
 )
+from trace_ocp.ocp.flown import FlownNlp, flown_solver
 from trace_ocp.ocp.mixed_surrogate import SurrogateNlp, build_surrogate, solve_lockstep
 
 SOLVER_NAME = "ipopt-enum"
@@ -75,14 +75,17 @@ def _check_settings(settings: object) -> MixedSettings:
     return settings
 
 
-class CombinationNlp:
-    """The flown NLP of one strategy combination: f, g and their finite-difference Jacobian on
-    the unit box, memoised, and the best flown point seen (module docstring)."""
+class CombinationNlp(FlownNlp):
+    """The flown NLP of one strategy combination on the unit box (:mod:`trace_ocp.ocp.flown`:
+    f, g, their finite-difference Jacobian), and the best flown point seen."""
 
     def __init__(self, problem: MixedProblem, codes: np.ndarray,
                  settings: MixedSettings = DEFAULT_MIXED_SETTINGS) -> None:
+        super().__init__()
         self.problem = problem
         self.settings = settings
+        self.fd_step_unit = settings.fd_step_unit
+        self.fd_central = settings.fd_central
         self.codes = np.asarray(codes, dtype=np.int64)
         self.moving = problem.moving_index
         lower, upper = problem.lower_upper(self.codes)
@@ -92,8 +95,6 @@ class CombinationNlp:
         pairs = problem.pairs
         self.pair_rows = np.flatnonzero(problem.moving[pairs[:, 0]] | problem.moving[pairs[:, 1]])
         self.n_g = self.pair_rows.size + self.moving.size
-        self._cache: dict[bytes, np.ndarray] = {}
-        self._jac_cache: dict[bytes, np.ndarray] = {}
         self.flights = 0
         self.flight_cache = FlightCache()
         self.best: tuple[float, float, np.ndarray] | None = None  # (violation, energy, z)
@@ -139,95 +140,6 @@ class CombinationNlp:
             self.best = (float(viol[k]), float(e[k]), zc[k].copy())
         return rows
 
-    def values(self, z: np.ndarray) -> np.ndarray:
-        key = np.asarray(z, dtype=float).tobytes()
-        if key not in self._cache:
-            self._cache[key] = self.fly(z[None])[0]
-        return self._cache[key]
-
-    def jacobian(self, z: np.ndarray) -> np.ndarray:
-        """Central differences (one-sided at a bound) of [f; g], (1 + n_g, 2M), one batch."""
-        key = np.asarray(z, dtype=float).tobytes()
-        if key in self._jac_cache:
-            return self._jac_cache[key]
-        h = self.settings.fd_step_unit
-        zc = np.clip(z, 0.0, 1.0)
-        eye = np.eye(self.n_x)
-        if self.settings.fd_central:
-            up = np.minimum(zc + h * eye, 1.0)
-            down = np.maximum(zc - h * eye, 0.0)
-        else:  # forward differences, backward at the upper bound
-            at_top = zc + h > 1.0
-            up = np.where(at_top[:, None], zc, zc + h * eye)
-            down = np.where(at_top[:, None], zc - h * eye, zc)
-        points = np.vstack([zc[None], up, down])
-        # Points equal to the centre are flown once (np.unique inside evaluate).
-        rows = self.fly(points)
-        centre, f_up, f_down = rows[0], rows[1:1 + self.n_x], rows[1 + self.n_x:]
-        self._cache.setdefault(key, centre)
-        step_up = np.diag(up) - zc
-        step_down = zc - np.diag(down)
-        # Where one side lost control, fall back on the other side's one-sided difference.
-        ok_up, ok_down = np.isfinite(f_up).all(axis=1), np.isfinite(f_down).all(axis=1)
-        hi = np.where(ok_up[:, None], f_up, centre)
-        lo = np.where(ok_down[:, None], f_down, centre)
-        span = np.where(ok_up, step_up, 0.0) + np.where(ok_down, step_down, 0.0)
-        jac = ((hi - lo) / np.where(span > 0, span, 1.0)[:, None]).T
-        jac = np.where(np.isfinite(jac), jac, 0.0)
-        self._jac_cache[key] = jac
-        return jac
-
-
-class _Values(ca.Callback):
-    def __init__(self, nlp: CombinationNlp) -> None:
-        ca.Callback.__init__(self)
-        self.nlp = nlp
-        self.construct("mixed_values", {"enable_fd": False})
-
-    def get_n_in(self) -> int:
-        return 1
-
-    def get_n_out(self) -> int:
-        return 1
-
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(self.nlp.n_x, 1)
-
-    def get_sparsity_out(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(1 + self.nlp.n_g, 1)
-
-    def eval(self, arg: list) -> list:
-        return [ca.DM(self.nlp.values(np.asarray(arg[0]).ravel()))]
-
-    def has_jacobian(self) -> bool:
-        return True
-
-    def get_jacobian(self, name: str, inames: list, onames: list, opts: dict) -> ca.Callback:
-        self._jac = _Jacobian(self.nlp, name, opts)  # kept alive by self
-        return self._jac
-
-
-class _Jacobian(ca.Callback):
-    def __init__(self, nlp: CombinationNlp, name: str, opts: dict) -> None:
-        ca.Callback.__init__(self)
-        self.nlp = nlp
-        self.construct(name, opts)
-
-    def get_n_in(self) -> int:
-        return 2
-
-    def get_n_out(self) -> int:
-        return 1
-
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(self.nlp.n_x if i == 0 else 1 + self.nlp.n_g, 1)
-
-    def get_sparsity_out(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(1 + self.nlp.n_g, self.nlp.n_x)
-
-    def eval(self, arg: list) -> list:
-        return [ca.DM(self.nlp.jacobian(np.asarray(arg[0]).ravel()))]
-
 
 @dataclass(frozen=True)
 class CombinationResult:
@@ -249,19 +161,12 @@ def solve_combination(problem: MixedProblem, codes: np.ndarray, z0: np.ndarray,
     settings = _check_settings(settings)
     start = time.perf_counter()
     nlp = CombinationNlp(problem, codes, settings)
-    values = _Values(nlp)
-    x = ca.MX.sym("z", nlp.n_x)
-    out = values(x)
-    solver = ca.nlpsol("mixed", "ipopt", {"x": x, "f": out[0], "g": out[1:]}, {
-        # A lost-control flight is NaN on purpose (IPOPT backs off); no warning per trial.
-        "print_time": False, "error_on_fail": False, "show_eval_warnings": False,
-        "ipopt": {"print_level": 0, "sb": "yes", "hessian_approximation": "limited-memory",
-                  "max_iter": settings.ipopt_max_iter, "tol": settings.ipopt_tol,
-                  "acceptable_tol": settings.ipopt_acceptable_tol,
-                  "acceptable_iter": settings.ipopt_acceptable_iter,
-                  "acceptable_obj_change_tol": settings.ipopt_acceptable_obj_change_tol,
-                  "acceptable_constr_viol_tol": settings.ipopt_acceptable_constr_viol_tol,
-                  "bound_relax_factor": 0.0, "honor_original_bounds": "yes"}})
+    solver, _keep = flown_solver("mixed", nlp, {
+        "max_iter": settings.ipopt_max_iter, "tol": settings.ipopt_tol,
+        "acceptable_tol": settings.ipopt_acceptable_tol,
+        "acceptable_iter": settings.ipopt_acceptable_iter,
+        "acceptable_obj_change_tol": settings.ipopt_acceptable_obj_change_tol,
+        "acceptable_constr_viol_tol": settings.ipopt_acceptable_constr_viol_tol})
     sol = solver(x0=np.clip(z0, 0.0, 1.0), lbx=0.0, ubx=1.0, lbg=0.0, ubg=np.inf)
     del sol
     stats = solver.stats()
