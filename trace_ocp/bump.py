@@ -261,7 +261,10 @@ class BumpProblem:
 def bump_bounds(config: TraceConfig = DEFAULT_CONFIG,
                 settings: BumpSettings = DEFAULT_BUMP_SETTINGS
                 ) -> tuple[float, np.ndarray, np.ndarray]:
-    """(t2, lower (4,), upper (4,)) of the box (:class:`~trace_ocp.config.BumpSettings`)."""
+    """(t2, lower (4,), upper (4,)) of the box (:class:`~trace_ocp.config.BumpSettings`). The
+    times follow the horizon t_H = ``config.horizon_s``: t_end ∈ [t_H − end_window_s, t_H],
+    t_peak ∈ [t2 + rise_min_s, t_H − end_window_s − fall_min_s] (12 s: [9, 12] and
+    [0.6, 8] s; the horizon study, docs/horizon.md, solves the bump at 16 and 20 s with it)."""
     t2 = T1_S + config.t2_min_s
     t_end_lo = config.horizon_s - settings.end_window_s
     t_peak_hi = t_end_lo - settings.fall_min_s

@@ -177,7 +177,8 @@ class BumpSettings:
     # (the data set's optimal t2 sits there, docs/horizon.md); the rise lasts at least
     # rise_min_s and the fall at least fall_min_s; the end lies in the last end_window_s of the
     # horizon (the optimum has it at the horizon in 30/30), which keeps the box a box:
-    # t_peak ≤ t_H − end_window_s − fall_min_s < t_end.
+    # t_peak ≤ t_H − end_window_s − fall_min_s < t_end. Both times follow TraceConfig.horizon_s
+    # (bump.bump_bounds; the optimum at t_H = 16 and 20 s: docs/horizon.md).
     rise_min_s: float = 0.5
     fall_min_s: float = 1.0
     end_window_s: float = 3.0
