@@ -53,7 +53,7 @@ from trace_ocp.config import (  # noqa: E402
 from trace_ocp.encounter import detect  # noqa: E402
 from trace_ocp.files import save_figure, write_text  # noqa: E402
 from trace_ocp.flight import fly_plan, fly_straight, inner_times_s  # noqa: E402
-from trace_ocp.horizon import off_path_m as sc_dc_off_path_m  # noqa: E402
+from trace_ocp.flight import maneuver_off_path_m as sc_dc_off_path_m  # noqa: E402
 from trace_ocp.maneuvers import plan  # noqa: E402
 from trace_ocp.ocp.bump import solve_bump_ipopt  # noqa: E402
 

@@ -138,3 +138,21 @@ def followed_reference(tracking_error: np.ndarray,
 def energy_increase_pct(energy_J: np.ndarray, baseline_energy_J: float) -> np.ndarray:
     """Energy change against both UAVs flying the original paths (SPEC.md §2, Figs. 11–12)."""
     return 100.0 * (np.asarray(energy_J) - baseline_energy_J) / baseline_energy_J
+
+
+def maneuver_off_path_m(strategy: Strategy | str, p: np.ndarray, v: np.ndarray, t_col_s: float,
+                        t2_s: float, attribute: float, config: TraceConfig
+                        ) -> tuple[float, float]:
+    """(the largest distance of a UAV at t5 from where its straight flight would be then —
+    path and schedule — for the maneuver (t2, attribute) flown in the reference simulator;
+    the largest distance of the *planned* path from the straight one after t4, where the
+    maneuver is back on its path at the knot but free in between)."""
+    maneuver = plan(strategy, p, v, t_col_s, t2_s, attribute, config)
+    flight = fly_plan(maneuver, config)
+    t = inner_times_s(config)
+    straight = straight_reference(p, v, config, t).pos_m[0]
+    at_t5 = float(np.linalg.norm(flight.positions[0][:, -1] - straight[:, -1], axis=1).max())
+    planned = maneuver_reference(maneuver, config, t).pos_m[0]
+    after_t4 = t[None, :] > maneuver.times_s[0, :, 3][:, None]
+    gap = np.linalg.norm(planned - straight, axis=-1)
+    return at_t5, float(np.where(after_t4, gap, 0.0).max())

@@ -59,13 +59,9 @@ from trace_ocp.doe import sample_encounters
 from trace_ocp.encounter import detect
 from trace_ocp.files import save_figure, write_text
 from trace_ocp.flight import (
-    fly_plan,
     fly_straight,
-    inner_times_s,
-    maneuver_reference,
-    straight_reference,
+    maneuver_off_path_m,
 )
-from trace_ocp.maneuvers import plan
 from trace_ocp.ocp.bump import solve_bump_ipopt
 from trace_ocp.scenario import Scenario, lifted
 
@@ -96,23 +92,6 @@ def _states(enc: Any, i: int, strategy: str) -> tuple[np.ndarray, np.ndarray]:
 def _family(name: str) -> str:
     """A --strategies entry: SC/DC/AC in capitals, the bump as ``bump`` (any case)."""
     return BUMP if name.lower() == BUMP else name.upper()
-
-
-def off_path_m(strategy: str, p: np.ndarray, v: np.ndarray, t_col_s: float, t2_s: float,
-               attribute: float, config: TraceConfig) -> tuple[float, float]:
-    """(the largest distance of a UAV at t5 from where its straight flight would be then —
-    path and schedule — for the maneuver (t2, attribute) flown in the reference simulator;
-    the largest distance of the *planned* path from the straight one after t4, where the
-    maneuver is back on its path at the knot but free in between)."""
-    maneuver = plan(strategy, p, v, t_col_s, t2_s, attribute, config)
-    flight = fly_plan(maneuver, config)
-    t = inner_times_s(config)
-    straight = straight_reference(p, v, config, t).pos_m[0]
-    at_t5 = float(np.linalg.norm(flight.positions[0][:, -1] - straight[:, -1], axis=1).max())
-    planned = maneuver_reference(maneuver, config, t).pos_m[0]
-    after_t4 = t[None, :] > maneuver.times_s[0, :, 3][:, None]
-    gap = np.linalg.norm(planned - straight, axis=-1)
-    return at_t5, float(np.where(after_t4, gap, 0.0).max())
 
 
 def bump_row(problem: bump.BumpProblem, baseline_energy_J: float) -> dict[str, Any]:
@@ -191,7 +170,7 @@ def run(n: int, seed: int, horizons: Sequence[float] = HORIZONS_S,
             "energy_increase_pct": 100.0 * (res.energy_J - base) / base,
             "min_separation_m": res.min_separation_m,
             **dict(zip(("off_path_m", "planned_off_path_after_t4_m"),
-                       off_path_m(s, p, v, det.t_col, res.t2_s, res.attribute, cfg),
+                       maneuver_off_path_m(s, p, v, det.t_col, res.t2_s, res.attribute, cfg),
                        strict=True)),
             "status": res.status, **nan_bump})
     return rows
