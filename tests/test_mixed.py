@@ -351,3 +351,34 @@ def test_cli_solve_three_uav_refusals(tmp_path, capsys, args, needle):
     assert main(["solve", "--scenario", str(path), *args]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and needle in err
+
+
+def test_flown_feasibility_phase_rows_and_result(three):
+    """The flown feasibility phase of a combination (ocp.mixed.SeparationNlp): its rows are
+    −τ and the pair and speed margins of one N-UAV simulator call at the same maneuvers, and
+    IPOPT on it, started from a flight far inside d_safe, ends on a point that flies with a
+    larger smallest separation (here: feasible), never a worse one."""
+    from trace_ocp.mixed import fly_assignment
+    from trace_ocp.ocp.mixed import CombinationNlp, SeparationNlp, solve_combination_separation
+
+    codes = np.array([DC, DC, STRAIGHT_CODE])
+    z0 = np.array([0.0, 0.5, 0.0, 0.5])  # t2 at its lower bound, φ = 0: the head-on itself
+    nlp = CombinationNlp(three, codes)
+    phase = SeparationNlp(nlp)
+    tau = 0.25
+    rows = phase.fly(np.append(z0, tau)[None])[0]
+    flight = fly_assignment(three, nlp.assignment(z0))
+    pair = flight.pair_min_separation_m[0][three.pairs[nlp.pair_rows, 0],
+                                           three.pairs[nlp.pair_rows, 1]]
+    reach = C.d_safe_m + MixedSettings().separation_margin_m
+    assert rows[0] == -tau
+    np.testing.assert_allclose(rows[1:1 + pair.size], (pair - tau * reach) / C.d_safe_m,
+                               rtol=0, atol=1e-12)
+    start = labels.violation(flight.energy_J[0].sum(), flight.min_separation_m[0],
+                             flight.max_speed_mps[0].max())
+    res = solve_combination_separation(three, codes, z0)
+    assert start > 0.0 and res.violation <= start
+    again = fly_assignment(three, CombinationNlp(three, codes).assignment(res.z))
+    assert labels.violation(again.energy_J[0].sum(), again.min_separation_m[0],
+                            again.max_speed_mps[0].max()) == res.violation
+    assert res.violation == 0.0

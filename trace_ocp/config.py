@@ -151,12 +151,18 @@ class MixedSettings:
     # flown-feasible, the infeasible_restarts least-violating ones go through the feasibility
     # phase again, corrected on flights for feasibility_rounds rounds (6-UAV encounter 9 of
     # the benchmark: 2.6053 m after 3 rounds, 2.6054 m = MDPSO's after 6); if still none is,
-    # IPOPT on the flown NLP (ipopt_* settings) from their best flown points.
+    # the flown feasibility phase and then IPOPT on the flown NLP (ipopt_* settings) from
+    # their best flown points. 6-UAV encounter 12 (two UAVs 0.26 s from colliding at t = 0,
+    # infeasible for every method): 1.201 m with 2 combinations and no flown feasibility
+    # phase, 1.258 m with it, 1.383 m with 4 combinations (MDPSO 1.346 m; 8: 1.383 m).
     polish_combinations: int = 3
     polish_rounds: int = 3
     polish_step_tol: float = 1e-6
-    infeasible_restarts: int = 2
+    infeasible_restarts: int = 4
     feasibility_rounds: int = 6
+    # The flown feasibility phase (ocp.mixed.SeparationNlp) of those combinations, before the
+    # flown energy NLP: at most this many IPOPT iterations.
+    separation_max_iter: int = 60
     # MDPSO's discrete diversity preservation (trace_ocp.mdpso_mixed): the largest
     # probability per iteration of re-drawing a particle's strategy bit at zero diversity.
     discrete_diversity_gain: float = 0.1
@@ -173,6 +179,7 @@ class MixedSettings:
         _require(isinstance(self.fd_central, bool), "fd_central", "must be True or False")
         _finite_nonnegative(self, ("polish_step_tol",))
         for name in ("polish_combinations", "polish_rounds", "infeasible_restarts",
+                     "separation_max_iter",
                      "feasibility_rounds", "surrogate_restart_combinations"):
             value = getattr(self, name)
             _require(isinstance(value, int) and not isinstance(value, bool) and value >= 0,

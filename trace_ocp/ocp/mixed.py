@@ -133,11 +133,50 @@ class CombinationNlp(FlownNlp):
         rows = np.column_stack([f, g_sep, g_speed])
         lost = out.lost_control.any(axis=1)
         rows[lost] = np.nan
-        viol, e = labels.sort_key(energy, sep, speed, cfg)
+        self.offer(np.clip(np.atleast_2d(z), 0.0, 1.0), energy, sep, speed)
+        return rows
+
+    def offer(self, z: np.ndarray, energy_J: np.ndarray, separation_m: np.ndarray,
+              speed_mps: np.ndarray) -> None:
+        """Keep the best of flown unit points z (B, 2M) by constrained dominance."""
+        viol, e = labels.sort_key(energy_J, separation_m, speed_mps, self.problem.config)
         k = int(np.lexsort((e, viol))[0])
-        zc = np.clip(np.atleast_2d(z), 0.0, 1.0)
         if self.best is None or (viol[k], e[k]) < self.best[:2]:
-            self.best = (float(viol[k]), float(e[k]), zc[k].copy())
+            self.best = (float(viol[k]), float(e[k]), np.array(z[k], dtype=float))
+
+
+class SeparationNlp(FlownNlp):
+    """The flown feasibility phase of one combination: over (z, τ) ∈ [0, 1]^(2M + 1), maximize
+    τ subject to every pair row d_ij ≥ τ·(d_safe + margin) and the speed rows — the smallest
+    pair separation, labels' violation, smooth — on flights (:mod:`trace_ocp.ocp.flown`). The
+    wrapped :class:`CombinationNlp` keeps the best flown point by constrained dominance."""
+
+    def __init__(self, combination: CombinationNlp) -> None:
+        super().__init__()
+        self.combination = combination
+        self.n_x = combination.n_x + 1
+        self.n_g = combination.n_g
+        self.fd_step_unit = combination.fd_step_unit
+        self.fd_central = combination.fd_central
+        cfg = combination.problem.config
+        self.reach_m = cfg.d_safe_m + combination.settings.separation_margin_m
+
+    def fly(self, points: np.ndarray) -> np.ndarray:
+        points = np.clip(np.atleast_2d(points), 0.0, 1.0)
+        z, tau = points[:, :-1], points[:, -1]
+        nlp = self.combination
+        cfg, s = nlp.problem.config, nlp.settings
+        t2, attr = nlp.physical(z)
+        out = evaluate(nlp.problem, np.broadcast_to(nlp.codes, t2.shape), t2, attr,
+                       cache=nlp.flight_cache)
+        nlp.flights += out.flights
+        g_sep = (out.pair_separation_m[:, nlp.pair_rows] - tau[:, None] * self.reach_m
+                 ) / cfg.d_safe_m
+        g_speed = (cfg.v_max_mps - s.speed_margin_mps
+                   - out.max_speed_mps[:, nlp.moving]) / cfg.v_max_mps
+        rows = np.column_stack([-tau, g_sep, g_speed])
+        rows[out.lost_control.any(axis=1)] = np.nan
+        nlp.offer(z, *out.totals())
         return rows
 
 
@@ -169,6 +208,36 @@ def solve_combination(problem: MixedProblem, codes: np.ndarray, z0: np.ndarray,
         "acceptable_constr_viol_tol": settings.ipopt_acceptable_constr_viol_tol})
     sol = solver(x0=np.clip(z0, 0.0, 1.0), lbx=0.0, ubx=1.0, lbg=0.0, ubg=np.inf)
     del sol
+    stats = solver.stats()
+    assert nlp.best is not None
+    viol, energy, z = nlp.best
+    return CombinationResult(tuple(int(c) for c in codes), z, viol, energy,
+                             str(stats.get("return_status", "unknown")),
+                             int(stats.get("iter_count", 0)), nlp.flights,
+                             time.perf_counter() - start)
+
+
+def solve_combination_separation(problem: MixedProblem, codes: np.ndarray, z0: np.ndarray,
+                                 settings: MixedSettings = DEFAULT_MIXED_SETTINGS
+                                 ) -> CombinationResult:
+    """IPOPT on one combination's flown feasibility phase (:class:`SeparationNlp`) from the
+    unit point ``z0``, τ starting at z0's smallest pair separation; the best flown point."""
+    settings = _check_settings(settings)
+    start = time.perf_counter()
+    nlp = CombinationNlp(problem, codes, settings)
+    phase = SeparationNlp(nlp)
+    z0 = np.clip(np.asarray(z0, dtype=float), 0.0, 1.0)
+    centre = phase.fly(np.append(z0, 0.0)[None])[0]
+    if np.all(np.isfinite(centre)):
+        closest_m = float(np.min(centre[1:1 + nlp.pair_rows.size])) * problem.config.d_safe_m
+        tau0 = float(np.clip(closest_m / phase.reach_m, 0.0, 1.0))
+    else:
+        tau0 = 0.0
+    solver, _keep = flown_solver("mixed_separation", phase, {
+        "max_iter": settings.separation_max_iter, "tol": settings.ipopt_tol,
+        "acceptable_tol": settings.ipopt_acceptable_tol,
+        "acceptable_iter": settings.ipopt_acceptable_iter})
+    solver(x0=np.append(z0, tau0), lbx=0.0, ubx=1.0, lbg=0.0, ubg=np.inf)
     stats = solver.stats()
     assert nlp.best is not None
     viol, energy, z = nlp.best
@@ -365,16 +434,17 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
                 if (viol[i], energy[i]) < best_key[k]:
                     best_key[k], best_z[k] = (float(viol[i]), float(energy[i])), z_new[i]
     # 5. Still nothing flown-feasible (the surrogate can be far off when a UAV has almost no
-    # time to maneuver): IPOPT on the flown NLP from the best flown points of the
-    # infeasible_restarts least-violating combinations.
+    # time to maneuver): the flown feasibility phase, then IPOPT on the flown NLP, from the
+    # best flown points of the infeasible_restarts least-violating combinations.
     if not any(key[0] == 0.0 for key in best_key):
         for k in sorted(range(n_c), key=lambda k: best_key[k])[:settings.infeasible_restarts]:
-            res = solve_combination(problem, combos[k], best_z[k], settings)
-            restarts += 1
-            flights += res.flights
-            iterations += res.iterations
-            if (res.violation, res.energy_J) < best_key[k]:
-                best_key[k], best_z[k] = (res.violation, res.energy_J), res.z
+            for solve in (solve_combination_separation, solve_combination):
+                res = solve(problem, combos[k], best_z[k], settings)
+                restarts += 1
+                flights += res.flights
+                iterations += res.iterations
+                if (res.violation, res.energy_J) < best_key[k]:
+                    best_key[k], best_z[k] = (res.violation, res.energy_J), res.z
     best = min(range(n_c), key=lambda k: best_key[k])
     assignment = nlps[best].assignment(best_z[best])
     # Back to the caller's UAV order.
