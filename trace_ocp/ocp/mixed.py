@@ -47,6 +47,7 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -194,6 +195,17 @@ class CombinationResult:
     wall_s: float
 
 
+def _result(nlp: CombinationNlp, solver: Any, start: float) -> CombinationResult:
+    """The best flown point of a solved combination NLP, with how IPOPT ended."""
+    stats = solver.stats()
+    assert nlp.best is not None
+    viol, energy, z = nlp.best
+    return CombinationResult(tuple(int(c) for c in nlp.codes), z, viol, energy,
+                             str(stats.get("return_status", "unknown")),
+                             int(stats.get("iter_count", 0)), nlp.flights,
+                             time.perf_counter() - start)
+
+
 def solve_combination(problem: MixedProblem, codes: np.ndarray, z0: np.ndarray,
                       settings: MixedSettings = DEFAULT_MIXED_SETTINGS) -> CombinationResult:
     """IPOPT on one combination's flown NLP from the unit point ``z0`` (module docstring)."""
@@ -206,15 +218,8 @@ def solve_combination(problem: MixedProblem, codes: np.ndarray, z0: np.ndarray,
         "acceptable_iter": settings.ipopt_acceptable_iter,
         "acceptable_obj_change_tol": settings.ipopt_acceptable_obj_change_tol,
         "acceptable_constr_viol_tol": settings.ipopt_acceptable_constr_viol_tol})
-    sol = solver(x0=np.clip(z0, 0.0, 1.0), lbx=0.0, ubx=1.0, lbg=0.0, ubg=np.inf)
-    del sol
-    stats = solver.stats()
-    assert nlp.best is not None
-    viol, energy, z = nlp.best
-    return CombinationResult(tuple(int(c) for c in codes), z, viol, energy,
-                             str(stats.get("return_status", "unknown")),
-                             int(stats.get("iter_count", 0)), nlp.flights,
-                             time.perf_counter() - start)
+    solver(x0=np.clip(z0, 0.0, 1.0), lbx=0.0, ubx=1.0, lbg=0.0, ubg=np.inf)
+    return _result(nlp, solver, start)
 
 
 def solve_combination_separation(problem: MixedProblem, codes: np.ndarray, z0: np.ndarray,
@@ -238,13 +243,7 @@ def solve_combination_separation(problem: MixedProblem, codes: np.ndarray, z0: n
         "acceptable_tol": settings.ipopt_acceptable_tol,
         "acceptable_iter": settings.ipopt_acceptable_iter})
     solver(x0=np.append(z0, tau0), lbx=0.0, ubx=1.0, lbg=0.0, ubg=np.inf)
-    stats = solver.stats()
-    assert nlp.best is not None
-    viol, energy, z = nlp.best
-    return CombinationResult(tuple(int(c) for c in codes), z, viol, energy,
-                             str(stats.get("return_status", "unknown")),
-                             int(stats.get("iter_count", 0)), nlp.flights,
-                             time.perf_counter() - start)
+    return _result(nlp, solver, start)
 
 
 def latin_hypercube(n_points: int, n_dims: int, seed: int) -> np.ndarray:
