@@ -269,11 +269,14 @@ def uav_velocity_23(codes: np.ndarray, velocities_mps: np.ndarray,
     codes = np.asarray(codes)
     v = np.asarray(velocities_mps, dtype=float)
     a = np.asarray(attribute, dtype=float)
-    is_sc, is_dc, is_ac = (codes == code_of(s) for s in STRATEGY_ORDER)
-    out = np.where(is_sc[..., None], sc_velocity(v, np.where(is_sc, a, 0.0)),
-                   dc_velocity(v, np.where(is_dc, a, 0.0)))
-    if np.any(is_ac):  # AC needs the third axis (ac_velocity refuses 2-D states)
-        out = np.where(is_ac[..., None], ac_velocity(v, np.where(is_ac, a, 0.0)), out)
+    out = np.broadcast_to(v, (*codes.shape, v.shape[-1])).copy()
+    # Only the strategies present are computed (a reciprocal batch has one; PSO plans a
+    # swarm per call); AC needs the third axis, so it is never evaluated on 2-D states.
+    for strategy, velocity in ((Strategy.SC, sc_velocity), (Strategy.DC, dc_velocity),
+                               (Strategy.AC, ac_velocity)):
+        rows = codes == code_of(strategy)
+        if np.any(rows):
+            out = np.where(rows[..., None], velocity(v, np.where(rows, a, 0.0)), out)
     return out
 
 

@@ -32,7 +32,7 @@ OUTCOME_NAMES = ("SC only", "DC only", "both", "neither")
 FIGURE_DPI = 120
 
 
-def _ranges() -> list[str]:
+def angle_ranges() -> list[str]:
     e = ANGLE_EDGES_DEG
     return [f"{e[i]:g}-{e[i + 1]:g}°" for i in range(len(e) - 1)]
 
@@ -41,7 +41,7 @@ def _outcome_counts(sc: np.ndarray, dc: np.ndarray) -> np.ndarray:
     return np.array([np.sum(sc & ~dc), np.sum(~sc & dc), np.sum(sc & dc), np.sum(~sc & ~dc)])
 
 
-def _median(x: np.ndarray) -> float | None:
+def finite_median(x: np.ndarray) -> float | None:
     x = x[np.isfinite(x)]
     return float(np.median(x)) if x.size else None
 
@@ -58,7 +58,7 @@ def campaign_summary(columns: dict[str, np.ndarray], store: CampaignStore) -> di
     n = int(sc.size)
     bins = angle_bin(columns["approach_angle_deg"])
     per_range = {}
-    for k, name in enumerate(_ranges()):
+    for k, name in enumerate(angle_ranges()):
         counts = _outcome_counts(sc[bins == k], dc[bins == k])
         total = int(counts.sum())
         per_range[name] = {"n": total, **{o: (100.0 * c / total if total else None)
@@ -73,8 +73,8 @@ def campaign_summary(columns: dict[str, np.ndarray], store: CampaignStore) -> di
         "sc_feasible_pct": 100.0 * float(np.mean(sc)),
         "dc_feasible_pct": 100.0 * float(np.mean(dc)),
         "feasibility_by_angle_pct": per_range,
-        "sc_median_energy_increase_pct": _median(columns["sc_energy_increase_pct"]),
-        "dc_median_energy_increase_pct": _median(columns["dc_energy_increase_pct"]),
+        "sc_median_energy_increase_pct": finite_median(columns["sc_energy_increase_pct"]),
+        "dc_median_energy_increase_pct": finite_median(columns["dc_energy_increase_pct"]),
         "sc_max_energy_increase_pct": _max(columns["sc_energy_increase_pct"]),
         "dc_max_energy_increase_pct": _max(columns["dc_energy_increase_pct"]),
         "sc_lost_control": int(np.sum(~np.isfinite(columns["sc_energy_increase_pct"]))),
@@ -85,7 +85,7 @@ def campaign_summary(columns: dict[str, np.ndarray], store: CampaignStore) -> di
     }
 
 
-def _cheapest_feasible(columns: dict[str, np.ndarray], tags: Sequence[str]) -> np.ndarray:
+def cheapest_feasible(columns: dict[str, np.ndarray], tags: Sequence[str]) -> np.ndarray:
     """Per encounter, the smallest energy increase (%) among the feasible strategies ``tags``
     (+inf where none is feasible)."""
     inc = np.stack([np.where(columns[f"{t}_feasible"], columns[f"{t}_energy_increase_pct"],
@@ -97,8 +97,8 @@ def third_option(columns: dict[str, np.ndarray]) -> dict[str, Any]:
     """What AC as a third strategy buys, overall and per approach-angle range: the share of
     encounters with a feasible maneuver and the median energy increase of the cheapest
     feasible one (over the encounters feasible both ways), with SC/DC only and with AC."""
-    two = _cheapest_feasible(columns, ("sc", "dc"))
-    three = _cheapest_feasible(columns, ("sc", "dc", "ac"))
+    two = cheapest_feasible(columns, ("sc", "dc"))
+    three = cheapest_feasible(columns, ("sc", "dc", "ac"))
     bins = angle_bin(columns["approach_angle_deg"])
 
     def figures(mask: np.ndarray) -> dict[str, Any]:
@@ -108,12 +108,12 @@ def third_option(columns: dict[str, np.ndarray]) -> dict[str, Any]:
         return {"n": int(mask.sum()),
                 "feasible_two_pct": 100.0 * float(np.mean(np.isfinite(two[mask]))),
                 "feasible_three_pct": 100.0 * float(np.mean(np.isfinite(three[mask]))),
-                "median_increase_two_pct": _median(two[both]),
-                "median_increase_three_pct": _median(three[both]),
+                "median_increase_two_pct": finite_median(two[both]),
+                "median_increase_three_pct": finite_median(three[both]),
                 "ac_chosen_pct": 100.0 * float(np.mean(columns["label"][mask] == "AC"))}
 
     return {"all": figures(np.ones(two.size, dtype=bool)),
-            "by_angle": {name: figures(bins == k) for k, name in enumerate(_ranges())}}
+            "by_angle": {name: figures(bins == k) for k, name in enumerate(angle_ranges())}}
 
 
 def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = False,
@@ -138,7 +138,7 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
         summary |= {"ac_feasible_pct": 100.0 * float(np.mean(cols["ac_feasible"])),
                     "feasible_with_ac_pct": 100.0 * float(np.mean(
                         cols["sc_feasible"] | cols["dc_feasible"] | cols["ac_feasible"])),
-                    "ac_median_energy_increase_pct": _median(cols["ac_energy_increase_pct"]),
+                    "ac_median_energy_increase_pct": finite_median(cols["ac_energy_increase_pct"]),
                     "ac_lost_control": int(np.sum(~np.isfinite(
                         cols["ac_energy_increase_pct"]))),
                     "third_option": third_option(cols)}
@@ -161,7 +161,7 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
     bins = angle_bin(angle)
     fig, axes = plt.subplots(1, 4, figsize=(14, 4.6))
     colors = ("tab:blue", "tab:orange", "tab:green", "tab:gray")
-    for k, (ax, name) in enumerate(zip(axes, _ranges(), strict=True)):
+    for k, (ax, name) in enumerate(zip(axes, angle_ranges(), strict=True)):
         counts = _outcome_counts(cols["sc_feasible"][bins == k], cols["dc_feasible"][bins == k])
         total = int(counts.sum())
         ax.set_title(f"({'abcd'[k]}) {name}  n={total}")

@@ -23,7 +23,12 @@ from typing import Any
 
 import numpy as np
 
-from trace_ocp.campaign.figures import FIGURE_DPI, _cheapest_feasible, _median, _ranges
+from trace_ocp.campaign.figures import (
+    FIGURE_DPI,
+    angle_ranges,
+    cheapest_feasible,
+    finite_median,
+)
 from trace_ocp.dataset import load_dataset, strategies_of
 from trace_ocp.encounter import angle_bin
 from trace_ocp.files import save_figure, write_text
@@ -39,7 +44,8 @@ def _check_pair(paper: tuple[dict, dict], closest: tuple[dict, dict]) -> tuple[s
             raise ValueError(f"{name}: is a campaign with timing {have!r}, not {want!r}")
     if a["id"].shape != b["id"].shape or not np.array_equal(a["id"], b["id"]):
         raise ValueError("--closest: its encounters are not those of --paper (another DoE)")
-    for key in ("p_a_x_m", "p_a_y_m", "p_b_x_m", "p_b_y_m", "v_a_x_mps", "v_b_x_mps"):
+    for key in ("p_a_x_m", "p_a_y_m", "p_b_x_m", "p_b_y_m", "v_a_x_mps", "v_a_y_mps",
+                "v_b_x_mps", "v_b_y_mps"):
         if not np.array_equal(a[key], b[key]):
             raise ValueError(f"--closest: column {key} differs from --paper's (another DoE)")
     strategies = tuple(s for s in strategies_of(pa) if s in strategies_of(pb))
@@ -53,8 +59,8 @@ def compare_timings(paper: dict[str, np.ndarray], closest: dict[str, np.ndarray]
     """The comparison of the module docstring for the strategy names ``strategies`` (SC, DC,
     AC), from two data sets' columns of the same encounters."""
     tags = tuple(s.lower() for s in strategies)
-    e_paper = _cheapest_feasible(paper, tags)
-    e_closest = _cheapest_feasible(closest, tags)
+    e_paper = cheapest_feasible(paper, tags)
+    e_closest = cheapest_feasible(closest, tags)
     e_best = np.minimum(e_paper, e_closest)
     bins = angle_bin(paper["approach_angle_deg"])
 
@@ -72,7 +78,7 @@ def compare_timings(paper: dict[str, np.ndarray], closest: dict[str, np.ndarray]
                                                   strict=True)},
                 "gained_by_closest": int(np.sum(f_c & ~f_p)),
                 "lost_by_closest": int(np.sum(f_p & ~f_c)),
-                "median_increase_pct": {name: _median(e[both]) for name, e in
+                "median_increase_pct": {name: finite_median(e[both]) for name, e in
                                         zip(TIMING_NAMES, (e_paper, e_closest, e_best),
                                             strict=True)},
                 "closest_cheaper_pct": (100.0 * float(np.mean(e_closest[both] < e_paper[both]))
@@ -80,7 +86,7 @@ def compare_timings(paper: dict[str, np.ndarray], closest: dict[str, np.ndarray]
 
     return {"strategies": list(strategies),
             "all": figures(np.ones(bins.size, dtype=bool)),
-            "by_angle": {name: figures(bins == k) for k, name in enumerate(_ranges())}}
+            "by_angle": {name: figures(bins == k) for k, name in enumerate(angle_ranges())}}
 
 
 def table(summary: dict[str, Any]) -> str:
