@@ -517,7 +517,7 @@ def planar_and_ac_dbs(tmp_path_factory) -> tuple[Path, Path]:
 
 
 def test_ac_campaign_labels_the_best_of_three(planar_and_ac_dbs, tmp_path):
-    from trace_ocp.dataset import LABEL_CODES, strategies_of
+    from trace_ocp.dataset import DATASET_FORMAT_VERSION, LABEL_CODES, strategies_of
     from trace_ocp.flight import fly_plan
     from trace_ocp.maneuvers import attribute_bounds, plan
     from trace_ocp.scenario import LEVEL_ALTITUDE_M
@@ -526,7 +526,8 @@ def test_ac_campaign_labels_the_best_of_three(planar_and_ac_dbs, tmp_path):
     out = tmp_path / "ac.npz"
     assert cli.main(["dataset", "--db", str(ac), "--out", str(out)]) == 0
     cols, prov = load_dataset(out)
-    assert strategies_of(prov) == ("SC", "DC", "AC") and prov["format_version"] == 2
+    assert strategies_of(prov) == ("SC", "DC", "AC")
+    assert prov["format_version"] == DATASET_FORMAT_VERSION
     man = {(m["encounter_id"], m["strategy"]): m for m in rows(ac, "maneuvers")}
     flat = {(m["encounter_id"], m["strategy"]): m for m in rows(planar, "maneuvers")}
     enc = sample_encounters(N_AC, SEED)

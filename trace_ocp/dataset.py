@@ -9,18 +9,21 @@ Format (version :data:`DATASET_FORMAT_VERSION`)
 One row per encounter, columns in :func:`dataset_columns` order for the campaign's strategies
 (the provenance's ``strategies``; :data:`DATASET_COLUMNS` for SC and DC), SI units in the names:
 
-* ``id`` (int), ``split`` ('train' / 'test'), ``label`` ('SC', 'DC' or 'AC': the chosen
-  strategy among the labelled ones) and ``label_code`` (:data:`LABEL_CODES`);
+* ``id`` (int), ``split`` ('train' / 'test'), ``label`` ('SC', 'DC', 'AC' or 'BP': the
+  chosen strategy among the labelled ones) and ``label_code`` (:data:`LABEL_CODES`);
 * the paper's 8 model inputs (:data:`FEATURE_COLUMNS`, §3.5.1–3.5.2): the states at t1 in
   designation order (UAV-A first, :func:`trace_ocp.encounter.designate`), planar (an AC
   campaign flies them lifted to a level 3-D encounter, :func:`trace_ocp.scenario.lifted`);
-* per strategy s ∈ {sc, dc, ac}: its optimal attributes (``sc_t2_s``, ``sc_delta_v_mps``,
-  ``dc_t2_s``, ``dc_phi_deg``, ``ac_t2_s``, ``ac_psi_deg``), feasibility, energy increase in %
-  (+inf for a flight that lost control) and minimum separation, all from the reference
-  simulator; the approach angle.
+* per strategy s ∈ {sc, dc, ac, bp}: its optimal parameters (:data:`STRATEGY_PARAMS`:
+  ``sc_t2_s``, ``sc_delta_v_mps``, ``dc_t2_s``, ``dc_phi_deg``, ``ac_t2_s``, ``ac_psi_deg``;
+  the bump's ``bp_t_peak_s``, ``bp_t_end_s``, ``bp_lateral_m``, ``bp_split``), feasibility,
+  energy increase in % (+inf for a flight that lost control) and minimum separation, all from
+  the reference simulator; the approach angle.
 
 Version 1 (SC and DC only, no ``strategies`` in the provenance) is read as version 2 with
-strategies SC and DC: its columns are exactly :data:`DATASET_COLUMNS`.
+strategies SC and DC: its columns are exactly :data:`DATASET_COLUMNS`. Version 3 added the
+bump (BP, :mod:`trace_ocp.bump`); a version-2 data set has the same columns as version 3 with
+the same strategies.
 
 ``.npz``: one array per column, ``features`` (n, 8) in :data:`FEATURE_COLUMNS` order, and
 ``provenance`` (a 1-element str array holding JSON). ``.csv``: a header line and one line per
@@ -45,13 +48,18 @@ import numpy as np
 from trace_ocp.files import write_files
 
 DATASET_KIND = "trace-ocp dataset"
-DATASET_FORMAT_VERSION = 2
-READABLE_FORMATS = (1, 2)
-LABEL_CODES = {"SC": 0, "DC": 1, "AC": 2}
+DATASET_FORMAT_VERSION = 3
+READABLE_FORMATS = (1, 2, 3)
+LABEL_CODES = {"SC": 0, "DC": 1, "AC": 2, "BP": 3}
 # The strategies of a data set without a ``strategies`` provenance entry (format 1).
 DEFAULT_STRATEGIES = ("SC", "DC")
-# Each strategy's attribute column (degrees for the angles, as in the campaign store).
+# Each waypoint strategy's attribute column (degrees for the angles, as in the campaign store).
 ATTRIBUTE_COLUMN = {"SC": "delta_v_mps", "DC": "phi_deg", "AC": "psi_deg"}
+# Each strategy's parameter columns (``<tag>_<name>``): t2 and the attribute of the waypoint
+# strategies, the four parameters of the bump (trace_ocp.bump.PARAM_NAMES; its start t2 is
+# fixed at t2_min).
+STRATEGY_PARAMS = {**{s: ("t2_s", a) for s, a in ATTRIBUTE_COLUMN.items()},
+                   "BP": ("t_peak_s", "t_end_s", "lateral_m", "split")}
 # The paper's 8 model inputs (§3.5.1–3.5.2): P_A, V_A, P_B, V_B.
 FEATURE_COLUMNS = ("p_a_x_m", "p_a_y_m", "v_a_x_mps", "v_a_y_mps", "p_b_x_m", "p_b_y_m",
                    "v_b_x_mps", "v_b_y_mps")
@@ -65,9 +73,8 @@ def dataset_columns(strategies: Sequence[str] = DEFAULT_STRATEGIES) -> tuple[str
         raise ValueError(f"strategies: must be distinct names of {tuple(LABEL_CODES)}, "
                          f"got {list(strategies)}")
     tags = [s.lower() for s in sorted(strategies, key=LABEL_CODES.__getitem__)]
-    attrs = [ATTRIBUTE_COLUMN[t.upper()] for t in tags]
     return ("id", "split", "label", "label_code", *FEATURE_COLUMNS,
-            *(c for t, a in zip(tags, attrs, strict=True) for c in (f"{t}_t2_s", f"{t}_{a}")),
+            *(f"{t}_{c}" for t in tags for c in STRATEGY_PARAMS[t.upper()]),
             *(f"{t}_feasible" for t in tags), *(f"{t}_energy_increase_pct" for t in tags),
             *(f"{t}_min_separation_m" for t in tags), "approach_angle_deg")
 

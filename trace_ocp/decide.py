@@ -48,7 +48,9 @@ from trace_ocp.scenario import lift_states
 
 # Strategy code of a UAV that keeps its straight path (no collision, or no maneuver window).
 NO_MANEUVER = -1
-CODE_STRATEGY = {code: Strategy(name) for name, code in LABEL_CODES.items()}
+# The waypoint strategies' codes (the bump, BP, is not a waypoint strategy).
+CODE_STRATEGY = {code: Strategy(name) for name, code in LABEL_CODES.items()
+                 if name in Strategy.__members__}
 ROLES = ("A", "B")
 N_KNOTS = 5  # t1…t5 (eq. 20)
 
