@@ -139,7 +139,12 @@ def test_sc_dc_columns_are_format_1s() -> None:
     for name in ("ac_t2_s", "ac_psi_deg", "ac_feasible", "ac_energy_increase_pct",
                  "ac_min_separation_m"):
         assert name in three and name not in DATASET_COLUMNS
-    assert dataset.LABEL_CODES == {"SC": 0, "DC": 1, "AC": 2}
+    assert dataset.LABEL_CODES == {"SC": 0, "DC": 1, "AC": 2, "BP": 3}
+    bump = dataset.dataset_columns(("SC", "DC", "BP"))
+    assert bump[:len(FEATURE_COLUMNS) + 8] == DATASET_COLUMNS[:len(FEATURE_COLUMNS) + 8]
+    assert [c for c in bump if c.startswith("bp_")] == [
+        "bp_t_peak_s", "bp_t_end_s", "bp_lateral_m", "bp_split", "bp_feasible",
+        "bp_energy_increase_pct", "bp_min_separation_m"]
 
 
 def _with_ac(committed: tuple[dict, dict], n: int = 12) -> tuple[dict, dict]:
