@@ -26,6 +26,7 @@ from trace_ocp.result import finite_or_none
 from trace_ocp.scenario import BUILTIN, Scenario, load_scenario
 from trace_ocp.solve import (
     ATTRIBUTE_OUTPUT,
+    BUMP,
     TRANSCRIPTIONS,
     baseline,
     baseline_reference,
@@ -41,7 +42,8 @@ EXIT_USAGE = 2
 # Maneuver flags of `fly`: argparse destination → flag as the user typed it.
 MANEUVER_FLAGS = {"t2_s": "--t2", "delta_v_mps": "--delta-v", "phi_deg": "--phi-deg",
                   "psi_deg": "--psi-deg"}
-STRATEGY_CHOICES = {"sc": ["SC"], "dc": ["DC"], "ac": ["AC"], "all": ["SC", "DC"]}
+STRATEGY_CHOICES = {"sc": ["SC"], "dc": ["DC"], "ac": ["AC"], "bp": ["BP"],
+                    "all": ["SC", "DC"], "rich": ["SC", "DC", "BP"]}
 # The first solver of a choice is the one whose results label the encounter ("chosen").
 SOLVER_CHOICES = {"ipopt": ["ipopt"], "pso": ["pso"], "boundary": ["boundary"],
                   "both": ["ipopt", "pso"], "all": ["ipopt", "boundary", "pso"]}
@@ -113,7 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     source.add_argument("--demo", choices=sorted(BUILTIN), help="a built-in encounter "
                         "(default: head-on)")
     solve.add_argument("--strategy", default="all", choices=sorted(STRATEGY_CHOICES),
-                       type=str.lower, help="all = SC and DC")
+                       type=str.lower, help="all = SC and DC; bp = the minimum-snap lateral "
+                       "bump (docs/maneuvers.md); rich = SC, DC and BP")
     solve.add_argument("--solver", default="ipopt", choices=sorted(SOLVER_CHOICES),
                        type=str.lower, help="boundary = the structure-exploiting method; both "
                        "= ipopt and pso; all = ipopt, boundary and pso (the first one labels)")
@@ -148,7 +151,7 @@ def _add_campaign_parsers(sub: argparse._SubParsersAction) -> None:
                           "core count); not with --scheduler")
     campaign.add_argument("--strategies", nargs="+", default=list(STRATEGIES),
                           type=str.upper, choices=list(STRATEGY_CHOICES),
-                          help="strategies to label (default SC DC; with AC the planar DoE "
+                          help="strategies to label (default SC DC; BP the bump; with AC the planar DoE "
                           "encounters fly lifted to a level 3-D one, docs/altitude.md)")
     campaign.add_argument("--solver", default=DEFAULT_SOLVER, choices=SOLVER_CHOICES,
                           type=str.lower)
@@ -616,8 +619,11 @@ def solve_summary(result: dict) -> str:
             f"{'dE_%':>8}{'sep_m':>8}{'vmax':>7}{'feasible':>9}{'wall_s':>8}  status")
     lines.append(head)
     for m in result["maneuvers"]:
-        name, _ = ATTRIBUTE_OUTPUT[Strategy.parse(m["strategy"])]
-        attr = f"{name.rsplit('_', 1)[0]}={m[name]:.3f}"
+        if m["strategy"] == BUMP:
+            attr = f"lateral={m['lateral_m']:.3f}"
+        else:
+            name, _ = ATTRIBUTE_OUTPUT[Strategy.parse(m["strategy"])]
+            attr = f"{name.rsplit('_', 1)[0]}={m[name]:.3f}"
         lines.append(f"{m['strategy']:9}{m['solver']:9}{m['t2_s']:7.3f}{attr:>17}"
                      f"{_fmt(m['energy_J'], '11.2f')}{_fmt(m['energy_increase_pct'], '8.3f')}"
                      f"{m['min_separation_m']:8.3f}{_fmt(m['max_speed_mps'], '7.2f')}"

@@ -1,4 +1,10 @@
-"""One encounter, end to end: detect → optimize SC / DC / AC (IPOPT and/or PSO) → fly → label.
+"""One encounter, end to end: detect → optimize SC / DC / AC / BP (IPOPT and/or PSO) → fly → label.
+
+BP is the minimum-snap lateral bump (:mod:`trace_ocp.bump`), a reciprocal maneuver that is not
+a waypoint strategy: its four parameters are optimized by IPOPT over the flown simulator
+(:mod:`trace_ocp.ocp.bump`; also for ``--solver boundary``, which is SC/DC's method) or by
+PSO (:mod:`trace_ocp.bump_pso`), and it is labelled against the other strategies by the same
+constrained dominance.
 
 Every maneuver an optimizer returns is flown in the reference simulator and the numbers reported
 are the simulator's (SPEC.md §3); IPOPT's model energy (collocation or shooting) is reported
@@ -17,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.dataset import BUMP, BUMP_SOLVERS
 from trace_ocp.encounter import Detection, designate, detect
 from trace_ocp.flight import (
     energy_increase_pct,
@@ -259,7 +266,9 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
 
         return solve_mixed_encounter(scenario, strategies, solvers, config, seed=seed,
                                      with_trajectories=with_trajectories)
-    strategies = [Strategy.parse(s) for s in strategies]
+    names = [s.value if isinstance(s, Strategy) else str(s).upper() for s in strategies]
+    with_bump = BUMP in names
+    strategies = [Strategy.parse(s) for s in names if s != BUMP]
     for s in solvers:
         if s not in SOLVERS:
             raise ValueError(f"--solver: must be one of {SOLVERS}, got {s!r}")
@@ -272,6 +281,8 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     if enc.detection.collision:
         for strategy in strategies:
             check_maneuver(enc, strategy, config)
+        if with_bump:
+            check_maneuver(enc, Strategy.SC, config)
         if "ipopt" in solvers and transcription == "collocation" and len(strategies) > 1:
             # The later strategies' NLPs are read from the disk cache while the baseline
             # flies and the first strategy is solved (a second demo run: 4.2 -> x s).
@@ -310,10 +321,55 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
             if with_trajectories:
                 entry["trajectory"] = trajectory_record(enc, flight, 0, planned)
             result["maneuvers"].append(entry)
-    pool = [m for m in result["maneuvers"] if m["solver"] == solvers[0]]
+    if with_bump:
+        for solver in dict.fromkeys(BUMP_SOLVERS[s] for s in solvers):
+            result["maneuvers"].append(bump_entry(enc, solver, config, seed, base_energy,
+                                                  with_trajectories))
+    pool = [m for m in result["maneuvers"]
+            if m["solver"] in (solvers[0], BUMP_SOLVERS[solvers[0]])]
     if pool:
         result["chosen"] = label({m["strategy"]: _outcome(m) for m in pool}, config)
     return result
+
+
+def bump_entry(enc: PreparedEncounter, solver: str, config: TraceConfig, seed: int,
+               base_energy_J: float, with_trajectories: bool) -> dict:
+    """The bump (:mod:`trace_ocp.bump`) optimized by ``solver`` ("ipopt-bump" or "pso-bump"),
+    flown once more recorded, as a ``maneuvers`` entry: the parameters, ``t2_s`` (its fixed
+    start), the flight summary of :func:`flight_summary`, ``off_path_m`` (the largest distance
+    of a UAV from its original path and schedule at the horizon) and each UAV's share and
+    offset (m) in ``uavs``. The flight is the optimum's own: the same reference, flown by the
+    deterministic simulator, as the one the solver ranked."""
+    from trace_ocp.bump import bump_problem, bump_reference, fly_bump, off_path_m, offsets_m
+    from trace_ocp.bump_pso import SOLVER_NAME as PSO_NAME
+    from trace_ocp.bump_pso import solve_bump_pso
+    from trace_ocp.ocp.bump import SOLVER_NAME as IPOPT_NAME
+    from trace_ocp.ocp.bump import solve_bump_ipopt
+
+    if solver not in (IPOPT_NAME, PSO_NAME):
+        raise ValueError(f"solver: the bump is solved by {IPOPT_NAME} or {PSO_NAME}, "
+                         f"got {solver!r}")
+    problem = bump_problem(enc.positions_m, enc.velocities_mps, config)
+    res = solve_bump_pso(problem, seed) if solver == PSO_NAME else solve_bump_ipopt(problem)
+    x = res.params.array()
+    flight = fly_bump(problem, x, record=True)
+    planned = bump_reference(problem, x, inner_times_s(config)).pos_m[0]
+    entry: dict = {"strategy": BUMP, "solver": res.solver, "t2_s": problem.t_start_s,
+                   **res.params.to_dict()}
+    entry |= flight_summary(enc, flight, 0, base_energy_J, config, reference_m=planned)
+    entry["off_path_m"] = float(off_path_m(problem, flight)[0])
+    offsets = offsets_m(problem, x)[0]
+    shares = problem.shares(x[3])[0]
+    for uav, j in zip(entry["uavs"], enc.file_order, strict=True):
+        uav |= {"strategy": BUMP, "share": float(shares[j]),
+                "offset_m": offsets[j, :enc.scenario.dim].tolist()}
+    # solver_success stays null: the flown NLP's answer is the best flown point of several
+    # starts, so no single solver status describes it (``status`` lists them).
+    entry |= {"status": res.status, "solver_success": None,
+              "iterations": res.iterations, "evaluations": res.flights, "wall_s": res.wall_s}
+    if with_trajectories:
+        entry["trajectory"] = trajectory_record(enc, flight, 0, planned)
+    return entry
 
 
 def _outcome(entry: dict) -> Outcome:

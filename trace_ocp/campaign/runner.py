@@ -105,7 +105,8 @@ def campaign_params(n: int, seed: int, solver: str, config: TraceConfig,
 
 
 def check_strategies(strategies: object) -> tuple[str, ...]:
-    """The campaign's strategies in label order (SC, DC, AC), validated."""
+    """The campaign's strategies in label order (SC, DC, AC, BP), validated. BP (the bump)
+    comes with at least one waypoint strategy: a data set's classifier needs two classes."""
     if isinstance(strategies, str) or not isinstance(strategies, (list, tuple)):
         raise ValueError(f"--strategies: must be a list of {STRATEGY_CHOICES}, got {strategies!r}")
     names = [str(s).upper() for s in strategies]
@@ -113,6 +114,8 @@ def check_strategies(strategies: object) -> tuple[str, ...]:
     if bad or not names or len(set(names)) != len(names):
         raise ValueError(f"--strategies: must be distinct names of {STRATEGY_CHOICES}, "
                          f"got {list(strategies)}")
+    if names == ["BP"]:
+        raise ValueError("--strategies: BP needs at least one of SC, DC, AC beside it")
     return tuple(s for s in STRATEGY_CHOICES if s in names)
 
 
@@ -152,7 +155,8 @@ def check_identity(meta: dict[str, Any], wanted: dict[str, Any], path: Path,
 
 def solve_one(task: dict[str, Any]) -> dict[str, Any]:
     """One encounter's work on a worker: its strategies (SC and DC by default) optimized with
-    the task's solver, flown in the reference simulator and labelled
+    the task's solver (BP, the bump, by the solver :data:`trace_ocp.dataset.BUMP_SOLVERS`
+    names), flown in the reference simulator and labelled
     (:func:`trace_ocp.solve.solve_encounter`). With AC among them the planar DoE encounter is
     flown lifted to a level 3-D one (:func:`trace_ocp.scenario.lifted`), every strategy alike.
 

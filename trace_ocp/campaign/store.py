@@ -6,8 +6,9 @@ A campaign database is an SQLite file with ``PRAGMA application_id`` = :data:`AP
 ("TRCE") and ``PRAGMA user_version`` one of :data:`READABLE_SCHEMAS`. Anything else at the path
 (a text file, another application's SQLite database, a newer schema) is refused; an absent
 file, an empty file or an SQLite file without any table (what a crash before the first commit
-leaves) is created afresh. Schema 2 added ``maneuvers.psi_deg`` (AC); a schema-1 file is read
-as it is and migrated in place when a driver resumes it (:func:`_migrate`).
+leaves) is created afresh. Schema 2 added ``maneuvers.psi_deg`` (AC), schema 3 the bump's
+parameters ``t_peak_s``, ``t_end_s``, ``lateral_m`` and ``split`` (BP, :mod:`trace_ocp.bump`); an
+older file is read as it is and migrated in place when a driver resumes it (:func:`_migrate`).
 
 Schema (all quantities SI, names carry the unit)
 ------------------------------------------------
@@ -25,9 +26,11 @@ Schema (all quantities SI, names carry the unit)
     encounter is complete and ``done = 0`` means nothing of it was stored.
 ``maneuvers``
     One row per encounter, strategy and solver: optimal attributes (``t2_s``, ``delta_v_mps``,
-    ``phi_deg`` or ``psi_deg``), reference-simulator energy (total and per UAV), energy
-    increase, minimum separation, peak speed, feasibility, solver status/iterations/wall time,
-    code version; solver fields the schema does not know are kept in ``extra_json``.
+    ``phi_deg`` or ``psi_deg``; for BP its start ``t2_s`` and ``t_peak_s``, ``t_end_s``,
+    ``lateral_m``, ``split``, solver "ipopt-bump" or "pso-bump"), reference-simulator energy
+    (total and per UAV), energy increase, minimum separation, peak speed, feasibility, solver
+    status/iterations/wall time, code version; solver fields the schema does not know are kept
+    in ``extra_json``.
 ``failures``
     Encounters whose task raised (or whose worker died too often): error text; they stay
     ``done = 0`` and are retried by the next run.
@@ -74,11 +77,14 @@ import numpy as np
 
 from trace_ocp.config import TraceConfig
 from trace_ocp.dataset import (  # noqa: F401 (DATASET_COLUMNS: re-exported for readers)
+    BUMP,
+    BUMP_SOLVERS,
     DATASET_COLUMNS,
     DATASET_FORMAT_VERSION,
     DATASET_KIND,
     FEATURE_COLUMNS,
     LABEL_CODES,
+    STRATEGY_PARAMS,
     column_array,
     data_hash,
     write_dataset,
@@ -91,17 +97,19 @@ APPLICATION_ID = 0x54524345  # "TRCE"
 CHECKPOINT_INTERVAL_S = 5.0
 # Seconds a connection waits for a lock held by another (a reader, a checkpoint).
 BUSY_TIMEOUT_S = 30.0
-# Schema 2 added ``maneuvers.psi_deg`` (AC's climb angle). A schema-1 database is read as it
-# is, and migrated in place (the column added, nothing else changed) when a driver resumes it.
-SCHEMA_VERSION = 2
-READABLE_SCHEMAS = (1, 2)
+# Schema 2 added ``maneuvers.psi_deg`` (AC's climb angle), schema 3 the bump's parameters. An
+# older database is read as it is, and migrated in place (the columns added, nothing else
+# changed) when a driver resumes it.
+SCHEMA_VERSION = 3
+READABLE_SCHEMAS = (1, 2, 3)
+# The columns each schema added to ``maneuvers`` (what :func:`_migrate` adds to older files).
+ADDED_MANEUVER_COLUMNS = {2: ("psi_deg",), 3: STRATEGY_PARAMS[BUMP][:4]}
+BUMP_COLUMNS = ADDED_MANEUVER_COLUMNS[3]
 KIND = "trace-ocp campaign"
 # The strategies a campaign labels by default, and the ones it can: AC (eqs. 26–28) flies the
-# planar DoE encounter lifted to a level 3-D one (trace_ocp.scenario.lifted).
+# planar DoE encounter lifted to a level 3-D one (trace_ocp.scenario.lifted); BP is the bump.
 STRATEGIES = ("SC", "DC")
-STRATEGY_CHOICES = ("SC", "DC", "AC")
-# Each strategy's attribute column in ``maneuvers`` (and in the data set, trace_ocp.dataset).
-ATTRIBUTE_COLUMNS = {"SC": "delta_v_mps", "DC": "phi_deg", "AC": "psi_deg"}
+STRATEGY_CHOICES = ("SC", "DC", "AC", "BP")
 # Columns that differ between two otherwise identical runs; excluded from content comparisons
 # and from :func:`content_hash`.
 VOLATILE_COLUMNS = frozenset({"wall_s", "worker", "finished_utc"})
@@ -125,7 +133,8 @@ MANEUVER_COLUMNS = (
     "t2_s", "delta_v_mps", "phi_deg", "energy_J", "energy_a_J", "energy_b_J",
     "energy_increase_pct", "min_separation_m", "max_speed_mps", "feasible", "collision_free",
     "lost_control", "status", "solver_success", "iterations", "evaluations", "model_energy_J",
-    "wall_s", "code_version", "extra_json", "psi_deg",
+    "wall_s", "code_version", "extra_json", "psi_deg", "t_peak_s", "t_end_s", "lateral_m",
+    "split",
 )
 
 _SCHEMA = f"""
@@ -149,7 +158,7 @@ CREATE TABLE maneuvers (
     feasible INTEGER NOT NULL, collision_free INTEGER NOT NULL, lost_control INTEGER NOT NULL,
     status TEXT NOT NULL, solver_success INTEGER, iterations INTEGER, evaluations INTEGER,
     model_energy_J REAL, wall_s REAL, code_version TEXT NOT NULL, extra_json TEXT,
-    psi_deg REAL,
+    psi_deg REAL, t_peak_s REAL, t_end_s REAL, lateral_m REAL, split REAL,
     PRIMARY KEY (encounter_id, strategy, solver)
 );
 CREATE TABLE failures (
@@ -387,14 +396,17 @@ def _probe(path: Path) -> str:
 
 
 def _migrate(con: sqlite3.Connection) -> None:
-    """Bring a writer's database to :data:`SCHEMA_VERSION` in one transaction: schema 1 gets
-    ``maneuvers.psi_deg`` (NULL in its SC/DC rows) and ``schema_version`` 2."""
+    """Bring a writer's database to :data:`SCHEMA_VERSION` in one transaction: each later
+    schema's :data:`ADDED_MANEUVER_COLUMNS` (NULL in the existing rows) and its
+    ``schema_version``."""
     version = con.execute("PRAGMA user_version").fetchone()[0]
     if version == SCHEMA_VERSION:
         return
     con.execute("BEGIN IMMEDIATE")
     try:
-        con.execute("ALTER TABLE maneuvers ADD COLUMN psi_deg REAL")
+        for schema in range(version + 1, SCHEMA_VERSION + 1):
+            for column in ADDED_MANEUVER_COLUMNS[schema]:
+                con.execute(f"ALTER TABLE maneuvers ADD COLUMN {column} REAL")
         con.execute("INSERT OR REPLACE INTO campaign (key, value) VALUES (?, ?)",
                     ("schema_version", json.dumps(SCHEMA_VERSION)))
         con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
@@ -668,6 +680,7 @@ def _maneuver_values(m: Mapping[str, Any], result: Mapping[str, Any]) -> tuple:
         "delta_v_mps": _finite_or_null(m.get("delta_v_mps")),
         "phi_deg": _finite_or_null(m.get("phi_deg")),
         "psi_deg": _finite_or_null(m.get("psi_deg")),
+        **{k: _finite_or_null(m.get(k)) for k in BUMP_COLUMNS},
         "energy_J": _finite_or_null(m["energy_J"]),
         "energy_a_J": _finite_or_null(by_role.get("A", {}).get("energy_J")),
         "energy_b_J": _finite_or_null(by_role.get("B", {}).get("energy_J")),
@@ -728,8 +741,10 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
     strategies = tuple(meta.get("strategies", STRATEGIES))
     columns = dataset_export_columns(strategies)
     enc = store.con.execute("SELECT * FROM encounters WHERE done = 1 ORDER BY id").fetchall()
+    # Each strategy's rows of the campaign's solver; the bump's of the solver that serves it.
     man = {(r["encounter_id"], r["strategy"]): r for r in store.con.execute(
-        "SELECT * FROM maneuvers WHERE solver = ?", (solver,))}
+        "SELECT * FROM maneuvers").fetchall()
+        if r["solver"] == (BUMP_SOLVERS[solver] if r["strategy"] == BUMP else solver)}
     cols: dict[str, list] = {name: [] for name in columns}
     for e in enc:
         rows = {s: man.get((e["id"], s)) for s in strategies}
@@ -744,9 +759,9 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
             cols[c].append(e[c])
         cols["approach_angle_deg"].append(e["approach_angle_deg"])
         for strategy, row in rows.items():
-            tag, attr = strategy.lower(), ATTRIBUTE_COLUMNS[strategy]
-            cols[f"{tag}_t2_s"].append(row["t2_s"])
-            cols[f"{tag}_{attr}"].append(row[attr])
+            tag = strategy.lower()
+            for param in STRATEGY_PARAMS[strategy]:
+                cols[f"{tag}_{param}"].append(row[param])
             cols[f"{tag}_feasible"].append(bool(row["feasible"]))
             inc = row["energy_increase_pct"]
             cols[f"{tag}_energy_increase_pct"].append(math.inf if inc is None else inc)
