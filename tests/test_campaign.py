@@ -560,7 +560,8 @@ def test_schema_1_database_is_read_and_migrated_on_resume(planar_and_ac_dbs, tmp
     planar, _ = planar_and_ac_dbs
     old = copy_db(planar, tmp_path / "old.sqlite")
     con = sqlite3.connect(old)
-    con.execute("ALTER TABLE maneuvers DROP COLUMN psi_deg")  # what schema 1 wrote
+    for column in ("psi_deg", *store.BUMP_COLUMNS):  # what schema 1 wrote
+        con.execute(f"ALTER TABLE maneuvers DROP COLUMN {column}")
     con.execute("UPDATE campaign SET value = '1' WHERE key = 'schema_version'")
     con.execute("PRAGMA user_version = 1")
     con.commit()
@@ -576,9 +577,79 @@ def test_schema_1_database_is_read_and_migrated_on_resume(planar_and_ac_dbs, tmp
     assert result["solved"] == 0 and result["done"] == N_AC
     con = sqlite3.connect(old)
     assert con.execute("PRAGMA user_version").fetchone()[0] == store.SCHEMA_VERSION
-    assert "psi_deg" in [r[1] for r in con.execute("PRAGMA table_info(maneuvers)")]
+    columns = [r[1] for r in con.execute("PRAGMA table_info(maneuvers)")]
+    assert {"psi_deg", *store.BUMP_COLUMNS} <= set(columns)
     con.close()
     assert_same_campaign(old, planar)
+
+
+@pytest.fixture(scope="module")
+def bump_db(tmp_path_factory) -> Path:
+    """The planar fixture's DoE labelled with SC, DC and the bump (BP)."""
+    db = tmp_path_factory.mktemp("bump") / "bump.sqlite"
+    result = runner.run_campaign(N_AC, SEED, db, solver="boundary", workers=1, progress=False,
+                                 strategies=["BP", "SC", "DC"])
+    assert result["done"] == N_AC and result["failed_pending"] == 0
+    return db
+
+
+def test_bump_campaign_labels_the_best_of_three(planar_and_ac_dbs, bump_db, tmp_path):
+    """The bump rows re-fly bit for bit from their stored parameters, the label is the
+    constrained-dominance best of the three, and SC/DC are those of the SC/DC campaign."""
+    from trace_ocp.bump import BumpParams, bump_problem, fly_bump, off_path_m
+    from trace_ocp.dataset import BUMP_SOLVERS, DATASET_COLUMNS, LABEL_CODES, strategies_of
+
+    planar, _ = planar_and_ac_dbs
+    out, flat_out = tmp_path / "bump.npz", tmp_path / "flat.npz"
+    assert cli.main(["dataset", "--db", str(bump_db), "--out", str(out)]) == 0
+    assert cli.main(["dataset", "--db", str(planar), "--out", str(flat_out)]) == 0
+    cols, prov = load_dataset(out)
+    flat, _ = load_dataset(flat_out)
+    assert strategies_of(prov) == ("SC", "DC", "BP")
+    for name in DATASET_COLUMNS:
+        if name not in ("label", "label_code"):
+            np.testing.assert_array_equal(cols[name], flat[name], err_msg=name)
+    man = {(m["encounter_id"], m["strategy"]): m for m in rows(bump_db, "maneuvers")}
+    enc = sample_encounters(N_AC, SEED)
+    for i in range(N_AC):
+        bp = man[(i, "BP")]
+        assert bp["solver"] == BUMP_SOLVERS["boundary"]
+        params = BumpParams(bp["t_peak_s"], bp["t_end_s"], bp["lateral_m"], bp["split"])
+        problem = bump_problem(np.stack([enc.p_a[i], enc.p_b[i]]),
+                               np.stack([enc.v_a[i], enc.v_b[i]]))
+        assert bp["t2_s"] == problem.t_start_s
+        problem.check(params)
+        flight = fly_bump(problem, params.array(), record=True)
+        assert float(flight.energy_J[0].sum()) == bp["energy_J"]
+        assert float(flight.min_separation_m[0]) == bp["min_separation_m"]
+        assert bool(bp["feasible"]) == (bp["min_separation_m"] >= DEFAULT_CONFIG.d_safe_m)
+        # Back on the original path and schedule at the horizon (the family's definition).
+        extra = json.loads(bp["extra_json"])
+        assert extra["off_path_m"] == pytest.approx(float(off_path_m(problem, flight)[0]))
+        assert extra["off_path_m"] < 0.05
+        outcomes = {s: Outcome(man[(i, s)]["energy_J"] if man[(i, s)]["energy_J"] is not None
+                               else math.inf, man[(i, s)]["min_separation_m"],
+                               man[(i, s)]["max_speed_mps"] or math.inf)
+                    for s in ("SC", "DC", "BP")}
+        assert cols["label"][i] == label(outcomes)
+        assert cols["label_code"][i] == LABEL_CODES[cols["label"][i]]
+        assert cols["bp_lateral_m"][i] == bp["lateral_m"]
+
+
+def test_bump_needs_a_waypoint_strategy_beside_it():
+    with pytest.raises(ValueError, match="--strategies: BP needs"):
+        runner.check_strategies(["BP"])
+    assert runner.check_strategies(["bp", "dc"]) == ("DC", "BP")
+
+
+def test_bump_solver_names_match_the_solvers():
+    from trace_ocp.bump_pso import SOLVER_NAME as PSO_NAME
+    from trace_ocp.dataset import BUMP_SOLVERS
+    from trace_ocp.ocp.bump import SOLVER_NAME as IPOPT_NAME
+
+    assert set(BUMP_SOLVERS) == set(runner.SOLVER_CHOICES)
+    assert set(BUMP_SOLVERS.values()) == {IPOPT_NAME, PSO_NAME}
+    assert BUMP_SOLVERS["pso"] == PSO_NAME
 
 
 def test_bad_strategies_are_refused_by_name(tmp_path):

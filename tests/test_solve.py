@@ -146,3 +146,37 @@ def test_each_uav_reports_its_own_assignment():
             assert uav["role"] == result["roles"][i]
             sign = (1.0 if m["strategy"] == "DC" or speeds[i] == speeds.max() else -1.0)
             assert uav[name] == pytest.approx(sign * m[name], rel=1e-15)
+
+
+def test_bump_solve_reports_both_uavs_shares_and_beats_dc(head_on, tmp_path):
+    """`solve --strategy bp`: the bump on the head-on demo, checked against an independent
+    flight of its parameters, each UAV's share and offset, and DC's optimum of the same
+    encounter (the bump returns to the path, so it costs less than DC, issue #14's table)."""
+    import numpy as np
+
+    from trace_ocp.bump import BumpParams, bump_problem, fly_bump
+    from trace_ocp.scenario import BUILTIN
+
+    result, _ = head_on
+    dc = next(m for m in result["maneuvers"] if m["strategy"] == "DC" and m["solver"] == "ipopt")
+    bump = _solve(tmp_path, "--demo", "head-on", "--strategy", "bp", "--plot",
+                  str(tmp_path / "bp.png"))
+    (bp,) = bump["maneuvers"]
+    assert bp["strategy"] == bump["chosen"] == "BP" and bp["solver"] == "ipopt-bump"
+    assert MANEUVER_KEYS <= set(bp)
+    assert bp["feasible"] and bp["min_separation_m"] >= DEFAULT_CONFIG.d_safe_m
+    assert 0 < bp["energy_increase_pct"] < dc["energy_increase_pct"]
+    assert bp["off_path_m"] < 0.05 and bp["followed_reference"]
+    scenario = BUILTIN["head-on"]
+    problem = bump_problem(scenario.positions_m, scenario.velocities_mps)
+    params = BumpParams(*(bp[k] for k in ("t_peak_s", "t_end_s", "lateral_m", "split")))
+    flight = fly_bump(problem, params.array())
+    assert float(flight.energy_J[0].sum()) == pytest.approx(bp["energy_J"], rel=1e-12)
+    shares = [u["share"] for u in bp["uavs"]]
+    offsets = np.array([u["offset_m"] for u in bp["uavs"]])
+    assert sum(shares) == pytest.approx(1.0)
+    assert {u["role"]: u["share"] for u in bp["uavs"]}["A"] == pytest.approx(params.split)
+    # The two offsets are opposite, and together the pair's lateral offset.
+    assert np.linalg.norm(offsets[0] - offsets[1]) == pytest.approx(params.lateral_m)
+    assert float(offsets[0] @ offsets[1]) <= 0.0
+    assert (tmp_path / "bp.png").read_bytes()[:4] == b"\x89PNG"
