@@ -151,8 +151,9 @@ def _add_campaign_parsers(sub: argparse._SubParsersAction) -> None:
                           "core count); not with --scheduler")
     campaign.add_argument("--strategies", nargs="+", default=list(STRATEGIES),
                           type=str.upper, choices=list(STRATEGY_CHOICES),
-                          help="strategies to label (default SC DC; BP the bump; with AC the planar DoE "
-                          "encounters fly lifted to a level 3-D one, docs/altitude.md)")
+                          help="strategies to label (default SC DC; BP the bump, "
+                          "docs/maneuvers.md; with AC the planar DoE encounters fly lifted to a "
+                          "level 3-D one, docs/altitude.md)")
     campaign.add_argument("--solver", default=DEFAULT_SOLVER, choices=SOLVER_CHOICES,
                           type=str.lower)
     _add_timing(campaign)
