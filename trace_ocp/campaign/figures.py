@@ -8,8 +8,10 @@ with d_col and d_safe), ``fig15_attributes.png`` (histograms of the optimal attr
 ``summary.json`` (:func:`campaign_summary`), and prints the summary. A campaign that also
 labelled AC adds ``ac_energy.png``, ``ac_separation.png``, AC's attributes to Fig. 15 and
 ``ac_benefit.png`` (:func:`third_option`: feasibility and the cheapest feasible maneuver's
-energy increase per angle range, with SC/DC only and with AC as well). Bad input: one line on
-stderr, exit status 2.
+energy increase per angle range, with SC/DC only and with AC as well). A campaign that labelled
+the bump (BP) adds the same for it: ``bp_energy.png``, ``bp_separation.png``, its four
+parameters to Fig. 15 and ``bp_benefit.png`` (``bp_option`` in the summary). Bad input: one
+line on stderr, exit status 2.
 """
 
 from __future__ import annotations
@@ -93,12 +95,19 @@ def cheapest_feasible(columns: dict[str, np.ndarray], tags: Sequence[str]) -> np
     return inc.min(axis=0)
 
 
-def third_option(columns: dict[str, np.ndarray]) -> dict[str, Any]:
-    """What AC as a third strategy buys, overall and per approach-angle range: the share of
-    encounters with a feasible maneuver and the median energy increase of the cheapest
-    feasible one (over the encounters feasible both ways), with SC/DC only and with AC."""
+# The strategies a campaign may label beside SC and DC: name in the figures, and the summary
+# key of what each buys (AC's predates the bump's).
+EXTRA_OPTIONS = {"ac": ("Altitude change (AC)", "third_option"),
+                 "bp": ("Minimum-snap bump (BP)", "bp_option")}
+
+
+def third_option(columns: dict[str, np.ndarray], tag: str = "ac") -> dict[str, Any]:
+    """What strategy ``tag`` (AC, or the bump BP) buys beside SC and DC, overall and per
+    approach-angle range: the share of encounters with a feasible maneuver and the median
+    energy increase of the cheapest feasible one (over the encounters feasible both ways),
+    with SC/DC only ("two") and with ``tag`` as well ("three")."""
     two = cheapest_feasible(columns, ("sc", "dc"))
-    three = cheapest_feasible(columns, ("sc", "dc", "ac"))
+    three = cheapest_feasible(columns, ("sc", "dc", tag))
     bins = angle_bin(columns["approach_angle_deg"])
 
     def figures(mask: np.ndarray) -> dict[str, Any]:
@@ -110,7 +119,8 @@ def third_option(columns: dict[str, np.ndarray]) -> dict[str, Any]:
                 "feasible_three_pct": 100.0 * float(np.mean(np.isfinite(three[mask]))),
                 "median_increase_two_pct": finite_median(two[both]),
                 "median_increase_three_pct": finite_median(three[both]),
-                "ac_chosen_pct": 100.0 * float(np.mean(columns["label"][mask] == "AC"))}
+                f"{tag}_chosen_pct": 100.0 * float(np.mean(columns["label"][mask]
+                                                           == tag.upper()))}
 
     return {"all": figures(np.ones(two.size, dtype=bool)),
             "by_angle": {name: figures(bins == k) for k, name in enumerate(angle_ranges())}}
@@ -131,17 +141,20 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
         summary = campaign_summary(cols, store)
     summary["complete"] = provenance["complete"]
     summary["solver"] = provenance["campaign"]["solver"]
-    has_ac = "ac_feasible" in cols
-    tags = (("sc", "Speed change (SC)"), ("dc", "Direction change (DC)"))
-    if has_ac:
-        tags += (("ac", "Altitude change (AC)"),)
-        summary |= {"ac_feasible_pct": 100.0 * float(np.mean(cols["ac_feasible"])),
-                    "feasible_with_ac_pct": 100.0 * float(np.mean(
-                        cols["sc_feasible"] | cols["dc_feasible"] | cols["ac_feasible"])),
-                    "ac_median_energy_increase_pct": finite_median(cols["ac_energy_increase_pct"]),
-                    "ac_lost_control": int(np.sum(~np.isfinite(
-                        cols["ac_energy_increase_pct"]))),
-                    "third_option": third_option(cols)}
+    extras = [t for t in EXTRA_OPTIONS if f"{t}_feasible" in cols]
+    tags = (("sc", "Speed change (SC)"), ("dc", "Direction change (DC)"),
+            *((t, EXTRA_OPTIONS[t][0]) for t in extras))
+    for t in extras:
+        inc = cols[f"{t}_energy_increase_pct"]
+        summary |= {f"{t}_feasible_pct": 100.0 * float(np.mean(cols[f"{t}_feasible"])),
+                    f"feasible_with_{t}_pct": 100.0 * float(np.mean(
+                        cols["sc_feasible"] | cols["dc_feasible"] | cols[f"{t}_feasible"])),
+                    f"{t}_median_energy_increase_pct": finite_median(inc),
+                    f"{t}_lost_control": int(np.sum(~np.isfinite(inc))),
+                    EXTRA_OPTIONS[t][1]: third_option(cols, t)}
+    if len(extras) > 1:
+        summary["feasible_with_all_pct"] = 100.0 * float(np.mean(np.any(
+            [cols[f"{t}_feasible"] for t, _ in tags], axis=0)))
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -179,7 +192,7 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
                  "by approach angle")
     save(fig, "fig10_feasibility.png")
 
-    for number, (tag, name) in zip((11, 12, None), tags, strict=False):
+    for number, (tag, name) in zip((11, 12, None, None), tags, strict=False):
         inc = cols[f"{tag}_energy_increase_pct"]
         ok = np.isfinite(inc)
         feas = cols[f"{tag}_feasible"]
@@ -197,7 +210,7 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
         ax.legend(loc="best", fontsize=8)
         save(fig, f"fig{number}_{tag}_energy.png" if number else f"{tag}_energy.png")
 
-    for number, (tag, name) in zip((13, 14, None), tags, strict=False):
+    for number, (tag, name) in zip((13, 14, None, None), tags, strict=False):
         fig, ax = plt.subplots(figsize=(6.5, 4))
         ax.scatter(angle, cols[f"{tag}_min_separation_m"], s=6)
         ax.axhline(config.d_col_m, color="red", lw=2.5, label=f"d_col = {config.d_col_m:g} m")
@@ -215,9 +228,17 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
               ("sc_delta_v_mps", "SC: δV (m/s)", None),
               ("dc_t2_s", "DC: t2 (s)", (0.0, config.t2_max_s)),
               ("dc_phi_deg", "DC: φ (deg)", (0.0, config.phi_max_deg)))
-    if has_ac:
+    if "ac" in extras:
         panels += (("ac_t2_s", "AC: t2 (s)", (0.0, config.t2_max_s)),
                    ("ac_psi_deg", "AC: ψ (deg)", (0.0, config.psi_max_deg)))
+    if "bp" in extras:
+        from trace_ocp.bump import bump_bounds
+
+        _, lo, hi = bump_bounds(config)
+        panels += (("bp_t_peak_s", "BP: t_peak (s)", (lo[0], hi[0])),
+                   ("bp_t_end_s", "BP: t_end (s)", (lo[1], hi[1])),
+                   ("bp_lateral_m", "BP: lateral offset (m)", (lo[2], hi[2])),
+                   ("bp_split", "BP: UAV-A's share (split)", (lo[3], hi[3])))
     fig, axes = plt.subplots(len(panels) // 2, 2, figsize=(9, 3.25 * len(panels) // 2))
     for ax, (key, title, rng) in zip(axes.ravel(), panels, strict=True):
         x = cols[key]
@@ -228,8 +249,8 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
     fig.tight_layout()
     save(fig, "fig15_attributes.png")
 
-    if has_ac:
-        third = summary["third_option"]["by_angle"]
+    for t in extras:
+        third = summary[EXTRA_OPTIONS[t][1]]["by_angle"]
         names = list(third)
         x = np.arange(len(names))
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
@@ -241,7 +262,7 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
             two = [third[n][f"{key}_two_pct"] or np.nan for n in names]
             three = [third[n][f"{key}_three_pct"] or np.nan for n in names]
             ax.bar(x - 0.2, two, 0.4, label="SC / DC")
-            ax.bar(x + 0.2, three, 0.4, label="SC / DC / AC")
+            ax.bar(x + 0.2, three, 0.4, label=f"SC / DC / {t.upper()}")
             for xi, (a, b) in enumerate(zip(two, three, strict=True)):
                 ax.annotate(f"{a:.3g}\n{b:.3g}", (xi, max(a, b)), ha="center", va="bottom",
                             fontsize=8)
@@ -252,10 +273,10 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
         # Below the panels: inside, the legend would cover bars (annotated two over three).
         fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=2,
                    fontsize=9, frameon=False)
-        fig.suptitle("What AC buys as a third strategy (optimized maneuvers of the campaign; "
-                     "numbers: SC/DC over SC/DC/AC)")
+        fig.suptitle(f"What {t.upper()} buys beside SC and DC (optimized maneuvers of the "
+                     f"campaign; numbers: SC/DC over SC/DC/{t.upper()})")
         fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
-        save(fig, "ac_benefit.png")
+        save(fig, f"{t}_benefit.png")
 
     summary_path = out / "summary.json"
     summary["files"] = [*written, str(summary_path)]
