@@ -1,21 +1,28 @@
 """The candidate models of each output (the role of COSMOS's model pool, §3.5, Table 3).
 
 Outputs (:data:`OUTPUTS`): the strategy classifier and four regressors, SC t2, SC δV, DC t2 and
-DC φ (radians); a data set that also labels AC adds AC t2 and AC ψ (radians)
-(:func:`outputs_for`, :func:`budget_for`). Every candidate is a scikit-learn estimator
-(``__init__`` stores parameters, ``fit`` returns ``self``) from a family the C generator
-evaluates exactly and cheaply: dense MLPs, tree ensembles, Gaussian processes on a small
-support set, linear models, constants.
+DC φ (radians); a data set that also labels AC adds AC t2 and AC ψ (radians), one that labels
+the minimum-snap bump BP (:mod:`trace_ocp.bump`) adds its four parameters, peak time
+``bp_t_peak_s``, end time ``bp_t_end_s``, relative lateral offset ``bp_lateral_m`` and UAV-A's
+share ``bp_split`` (:func:`outputs_for`, :func:`budget_for`). Every candidate is a
+scikit-learn estimator (``__init__`` stores parameters, ``fit`` returns ``self``) from a family
+the C generator evaluates exactly and cheaply: dense MLPs, tree ensembles, Gaussian processes
+on a small support set, linear models, constants.
 
 :func:`model_size` and :func:`model_cost` measure a fitted candidate: float parameters (what
 goes onboard as float32) and arithmetic operations of one evaluation. :data:`BUDGET` caps them
 per output so that the whole decision fits 128 KB of float32 parameters (32 768 numbers) and
-about 5 µs in C (≈ 20 000 operations at a few operations per ns).
+about 5 µs in C (≈ 20 000 operations at a few operations per ns); :func:`budget_for` shares
+the same totals among the outputs of any other set of strategies.
+
+The bump's box (:func:`trace_ocp.bump.bump_bounds`) is read on first use only
+(:func:`bump_box`): :mod:`trace_ocp.bump` imports the compiled simulator, which the learning
+modules do not load until a BP model needs it (tests/test_imports.py).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,21 +42,64 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.tree import DecisionTreeClassifier
 from sklearn.utils.validation import check_is_fitted, validate_data
 
+from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+
 OUTPUTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
 REGRESSION_OUTPUTS = OUTPUTS[1:]
-# The regression outputs of each strategy: its maneuver start t2 and its attribute (SI).
+# The regression outputs of each strategy (SI): the waypoint strategies' maneuver start t2 and
+# attribute; the bump's four parameters in trace_ocp.bump.PARAM_NAMES order, named as their
+# data-set columns (trace_ocp.dataset.STRATEGY_PARAMS; its start t2 is fixed, bump_bounds).
 STRATEGY_OUTPUTS = {"SC": ("sc_t2_s", "sc_delta_v_mps"), "DC": ("dc_t2_s", "dc_phi_rad"),
-                    "AC": ("ac_t2_s", "ac_psi_rad")}
-# The attribute output of each strategy (the one a safety margin raises).
-ATTRIBUTE_OUTPUT = {s: outs[1] for s, outs in STRATEGY_OUTPUTS.items()}
-# SPEC.md §2 accuracy: 100 − MAE as % of these ranges (3 s t2, 5 m/s δV, 30° φ; ψ is scored
-# on its own 30° range, config.psi_max_deg).
-ACCURACY_RANGE = {"sc_t2_s": 3.0, "sc_delta_v_mps": 5.0, "dc_t2_s": 3.0,
-                  "dc_phi_rad": float(np.deg2rad(30.0)), "ac_t2_s": 3.0,
-                  "ac_psi_rad": float(np.deg2rad(30.0))}
+                    "AC": ("ac_t2_s", "ac_psi_rad"),
+                    "BP": ("bp_t_peak_s", "bp_t_end_s", "bp_lateral_m", "bp_split")}
+# The attribute output of each strategy (the one a safety margin raises): δV, φ, ψ, and the
+# bump's lateral offset (a larger offset is safer: the separation grows monotonically with it,
+# trace_ocp.bump's reciprocity paragraph).
+ATTRIBUTE_OUTPUT = {"SC": "sc_delta_v_mps", "DC": "dc_phi_rad", "AC": "ac_psi_rad",
+                    "BP": "bp_lateral_m"}
 # Strategy each regression output belongs to (its training rows: where that strategy is
 # feasible, so the target is a true optimum).
 OUTPUT_STRATEGY = {o: s for s, outs in STRATEGY_OUTPUTS.items() for o in outs}
+# The bump's outputs in trace_ocp.bump.PARAM_NAMES order (the columns of Prediction.bp_params).
+BP_OUTPUTS = STRATEGY_OUTPUTS["BP"]
+
+
+def bump_box(config: TraceConfig = DEFAULT_CONFIG) -> tuple[float, np.ndarray, np.ndarray]:
+    """:func:`trace_ocp.bump.bump_bounds` of ``config``: (fixed start t2 in s, lower (4,),
+    upper (4,)) in :data:`BP_OUTPUTS` order, imported on first use (module docstring)."""
+    from trace_ocp.bump import bump_bounds
+
+    return bump_bounds(config)
+
+
+class _AccuracyRanges(Mapping[str, float]):
+    """:data:`ACCURACY_RANGE`: fixed ranges, and the bump's box widths (``bump_box()`` upper −
+    lower, the default config) computed on first access of a BP entry."""
+
+    def __init__(self, fixed: Mapping[str, float], lazy: tuple[str, ...]) -> None:
+        self._values = dict(fixed)
+        self._keys = (*fixed, *lazy)
+
+    def __getitem__(self, key: str) -> float:
+        if key not in self._values and key in BP_OUTPUTS:
+            _, lower, upper = bump_box()
+            self._values.update(zip(BP_OUTPUTS, map(float, upper - lower), strict=True))
+        return self._values[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._keys)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+
+# SPEC.md §2 accuracy: 100 − MAE as % of these ranges (3 s t2, 5 m/s δV, 30° φ; ψ is scored
+# on its own 30° range, config.psi_max_deg; each bump parameter on the width of its box, for
+# the default config 7.4 s t_peak, 3 s t_end, 8 m lateral, 1 split).
+ACCURACY_RANGE: Mapping[str, float] = _AccuracyRanges(
+    {"sc_t2_s": 3.0, "sc_delta_v_mps": 5.0, "dc_t2_s": 3.0,
+     "dc_phi_rad": float(np.deg2rad(30.0)), "ac_t2_s": 3.0,
+     "ac_psi_rad": float(np.deg2rad(30.0))}, BP_OUTPUTS)
 FAMILIES = ("mlp", "trees", "gp", "linear", "constant")
 # The onboard totals of the whole decision: 128 KB of float32 parameters and ≈ 5 µs.
 TOTAL_PARAMS = 32768
@@ -57,13 +107,23 @@ TOTAL_OPS = 20000
 # (float parameters, operations) per output of the SC/DC decision (totals 30 720 and 19 000).
 BUDGET = {"strategy": (16384, 8000), "sc_t2_s": (1024, 1000), "sc_delta_v_mps": (6144, 4500),
           "dc_t2_s": (1024, 1000), "dc_phi_rad": (6144, 4500)}
-# A third strategy's regressors get the shares of the other strategies' (t2 as t2, ψ as φ).
+# Another strategy's regressors get the shares of the SC/DC ones by kind (t2 as t2, ψ as φ).
 STRATEGY_BUDGET = {"t2_s": BUDGET["dc_t2_s"], "attribute": BUDGET["dc_phi_rad"]}
+# The kind of every regression output, for its budget share and its candidates: the
+# attributes, and the "t2-like" rest (t2; the bump's times and split, whose optimum the box
+# pins near its bounds, docs/horizon.md: t_end at the horizon, t2 fixed).
+OUTPUT_KIND = {o: "attribute" if o in ATTRIBUTE_OUTPUT.values() else "t2_s"
+               for o in OUTPUT_STRATEGY}
+# The smallest share a t2-like output keeps when the totals cannot hold every nominal share
+# (budget_for): a quarter of its nominal share, still 3.5 × what the largest t2 candidate of the
+# quick zoo needs (mlp_3 on the 13 relative features: 72 parameters, 118 operations).
+T2_MIN_BUDGET = (STRATEGY_BUDGET["t2_s"][0] // 4, STRATEGY_BUDGET["t2_s"][1] // 4)
 
 
 def outputs_for(strategies: tuple[str, ...]) -> tuple[str, ...]:
     """The outputs of a decision among ``strategies`` (in LABEL_CODES order): the classifier,
-    then t2 and the attribute of each strategy. SC/DC gives :data:`OUTPUTS`."""
+    then the regressors of each strategy (t2 and the attribute; the bump's four parameters).
+    SC/DC gives :data:`OUTPUTS`."""
     unknown = [s for s in strategies if s not in STRATEGY_OUTPUTS]
     if unknown or len(strategies) < 2 or len(set(strategies)) != len(strategies):
         raise ValueError(f"strategies: must be at least two distinct names of "
@@ -72,18 +132,76 @@ def outputs_for(strategies: tuple[str, ...]) -> tuple[str, ...]:
     return ("strategy", *(o for s in order for o in STRATEGY_OUTPUTS[s]))
 
 
+def _nominal_budget() -> dict[str, tuple[int, int]]:
+    return {o: BUDGET.get(o) or STRATEGY_BUDGET[OUTPUT_KIND[o]] for o in OUTPUT_STRATEGY}
+
+
 def budget_for(strategies: tuple[str, ...]) -> dict[str, tuple[int, int]]:
-    """Per-output (parameters, operations) budget of a decision among ``strategies``. SC/DC:
-    :data:`BUDGET`. With more strategies every regressor keeps its share and the classifier
-    gets what is left of :data:`TOTAL_PARAMS` / :data:`TOTAL_OPS` (SC/DC/AC: 11 264 / 3 500)."""
+    """Per-output (parameters, operations) budget of a decision among ``strategies``.
+
+    SC/DC: :data:`BUDGET`. Otherwise every regressor gets its nominal share by kind
+    (:data:`OUTPUT_KIND`, :data:`STRATEGY_BUDGET`: 1024 / 1000 for t2 and the bump's times and
+    split, 6144 / 4500 for δV, φ, ψ and the bump's lateral offset) and the classifier what is
+    left of :data:`TOTAL_PARAMS` / :data:`TOTAL_OPS` (SC/DC/AC: 11 264 / 3 500, unchanged).
+
+    The classifier keeps at least that SC/DC/AC share, which holds the 32 × 32 MLP of three or
+    four classes (3 232 operations for three classes on the relative features, models-ac; 3 298
+    for four); with less no classifier of the zoo is admissible. Where the nominal shares leave
+    it less, the shortfall (separately in parameters and operations) comes out of the t2-like
+    shares first, equally, down to :data:`T2_MIN_BUDGET` (their candidates are small), then out
+    of the attribute shares, equally. With the numbers of this module:
+
+    * SC/DC/BP: nominal regressors 23 552 / 18 500 would leave the classifier 9 216 / 1 500;
+      the five t2-like outputs give 2 050 / 2 000 up and get 614 / 600 each, the three
+      attributes keep 6 144 / 4 500, the classifier gets 11 266 / 3 500;
+    * SC/DC/AC/BP: nominal regressors 30 720 / 24 000 exceed the totals; the six t2-like
+      outputs drop to 256 / 250, the four attributes to 4 992 / 3 750 (the 32 × 32 tanh MLP,
+      4 335 operations, no longer fits them; the 20-neuron MLPs do), the classifier keeps
+      11 264 / 3 500;
+    * two strategies with BP (SC/BP, DC/BP): the nominal shares fit, the classifier gets the
+      rest (16 384 / 7 000).
+    """
     outputs = outputs_for(strategies)
     if outputs == OUTPUTS:
         return dict(BUDGET)
-    out = {o: (BUDGET.get(o) or STRATEGY_BUDGET["t2_s" if o.endswith("t2_s") else "attribute"])
-           for o in outputs[1:]}
-    out["strategy"] = (TOTAL_PARAMS - sum(b[0] for b in out.values()),
-                       TOTAL_OPS - sum(b[1] for b in out.values()))
-    return {"strategy": out["strategy"], **{o: out[o] for o in outputs[1:]}}
+    nominal = _nominal_budget()
+    floor = _classifier_floor()
+    regressors = {o: nominal[o] for o in outputs[1:]}
+    shares = [_shrink({o: b[k] for o, b in regressors.items()}, total - floor[k],
+                      T2_MIN_BUDGET[k]) for k, total in enumerate((TOTAL_PARAMS, TOTAL_OPS))]
+    out = {o: (shares[0][o], shares[1][o]) for o in outputs[1:]}
+    clf = (TOTAL_PARAMS - sum(b[0] for b in out.values()),
+           TOTAL_OPS - sum(b[1] for b in out.values()))
+    return {"strategy": clf, **out}
+
+
+def _classifier_floor() -> tuple[int, int]:
+    """The classifier's share in the SC/DC/AC decision (every nominal share fits there)."""
+    used = [_nominal_budget()[o] for o in outputs_for(("SC", "DC", "AC"))[1:]]
+    return TOTAL_PARAMS - sum(b[0] for b in used), TOTAL_OPS - sum(b[1] for b in used)
+
+
+def _shrink(shares: dict[str, int], available: int, t2_min: int) -> dict[str, int]:
+    """One component (parameters or operations) of :func:`budget_for`: ``shares`` as they are
+    if they fit ``available``, else reduced, t2-like ones first down to ``t2_min``, then the
+    attributes, each group equally (integer shares, the sum never above ``available``)."""
+    excess = sum(shares.values()) - available
+    if excess <= 0:
+        return dict(shares)
+    out = dict(shares)
+    for kind, minimum in (("t2_s", t2_min), ("attribute", 0)):
+        group = [o for o in out if OUTPUT_KIND[o] == kind]
+        if not group or excess <= 0:
+            continue
+        give = min(excess, sum(out[o] - minimum for o in group))
+        cut = -(-give // len(group))  # ceil: the group gives at least its part of the excess
+        for o in group:
+            out[o] = max(out[o] - cut, minimum)
+        excess = sum(out.values()) - available
+    if excess > 0:
+        raise ValueError(f"strategies: the totals {TOTAL_PARAMS} parameters / {TOTAL_OPS} "
+                         f"operations cannot hold {len(shares)} regressors and the classifier")
+    return out
 
 
 # Misclassification cost of an unsafe pick (a strategy infeasible for that encounter while the
@@ -223,7 +341,9 @@ def regressor_candidates(output: str, feature_sets: tuple[str, ...], quick: bool
                          ) -> list[Candidate]:
     """Regressors of one attribute output: the paper's MLPs (3 and 20 hidden neurons),
     Kriging (Matérn-½ and linear kernels) on a support subset, a wider MLP, gradient boosting,
-    ridge and a constant. t2 outputs get the cheap ones only (their optimum sits at the bound)."""
+    ridge and a constant. t2-like outputs (:data:`OUTPUT_KIND`: t2, whose optimum sits at the
+    bound, and the bump's times and split, whose budget admits small models only) get the
+    cheap ones only."""
     out: list[Candidate] = []
     main = "relative" if "relative" in feature_sets else feature_sets[0]
 
@@ -236,7 +356,7 @@ def regressor_candidates(output: str, feature_sets: tuple[str, ...], quick: bool
     add("mlp_3", "mlp", main, _mlp_reg((3,)))
     if quick:
         return out
-    if output.endswith("t2_s"):
+    if OUTPUT_KIND.get(output) == "t2_s":
         add("gradient_boosting_small", "trees", main, lambda s, f: GradientBoostingRegressor(
             n_estimators=50, max_depth=2, random_state=s))
         return out
@@ -342,16 +462,24 @@ def describe(est: BaseEstimator) -> dict:
 __all__ = [
     "ACCURACY_RANGE",
     "ATTRIBUTE_OUTPUT",
+    "BP_OUTPUTS",
     "BUDGET",
     "FAMILIES",
     "OUTPUTS",
+    "OUTPUT_KIND",
+    "OUTPUT_STRATEGY",
     "REGRESSION_OUTPUTS",
+    "STRATEGY_BUDGET",
     "STRATEGY_OUTPUTS",
+    "T2_MIN_BUDGET",
+    "TOTAL_OPS",
+    "TOTAL_PARAMS",
     "UNSAFE_COST",
     "Candidate",
     "ConstantRegressor",
     "SubsetRegressor",
     "budget_for",
+    "bump_box",
     "classifier_candidates",
     "describe",
     "model_cost",
