@@ -1,11 +1,17 @@
-"""The learned decision of Fig. 3: strategy (SC/DC, or SC/DC/AC), t2 and the attribute, with a
-safety margin.
+"""The learned decision of Fig. 3: strategy (SC/DC, SC/DC/AC, or with the bump BP), t2 and
+the attribute, with a safety margin.
 
-:class:`DecisionModels` holds the selected classifier and the attribute regressors (SC t2,
-SC δV, DC t2, DC φ; with AC also AC t2 and AC ψ), the feature set each reads, and the
-out-of-fold CV residuals of the attribute models. The strategies are the manifest's
-``strategies`` entry; a manifest without it (the committed two-strategy models) is SC/DC.
+:class:`DecisionModels` holds the selected classifier and the regressors (SC t2, SC δV, DC t2,
+DC φ; with AC also AC t2 and AC ψ; with BP, the minimum-snap lateral bump of
+:mod:`trace_ocp.bump`, its peak time, end time, relative lateral offset and UAV-A's share σ,
+in :data:`trace_ocp.bump.PARAM_NAMES` order), the feature set each reads, and the out-of-fold
+CV residuals of the regressors. The strategies are the manifest's ``strategies`` entry; a
+manifest without it (the committed two-strategy models) is SC/DC.
 :meth:`DecisionModels.predict` is batched over designated pairs.
+
+The bump starts at a fixed t2 (``bump_bounds(config)[0]``, config.t2_min_s after t1) and its
+four parameters are clipped to its box (:func:`trace_ocp.bump.bump_bounds`, whose peak-time
+upper bound lies below the end-time lower bound, so t_peak < t_end after the clip).
 
 Safety margin
 -------------
@@ -15,11 +21,14 @@ the attribute is raised by the q-quantile of the CV residuals (target − predic
 training rows where that strategy is feasible), never lowered:
 
     δV = clip(δV̂ + max(Q_q(r_δV), 0), bounds),   φ = clip(φ̂ + max(Q_q(r_φ), 0), bounds),
-    ψ = clip(ψ̂ + max(Q_q(r_ψ), 0), bounds)   (AC).
+    ψ = clip(ψ̂ + max(Q_q(r_ψ), 0), bounds)   (AC),
+    a = clip(â + max(Q_q(r_a), 0), box)       (BP's lateral offset: the separation grows
+                                                monotonically with it).
 
 So q is (on the cross-validation rows) the fraction of encounters whose raised attribute
 reaches the optimum; q = None means no margin. t2 gets no margin (an earlier start is not
-safer for SC/DC in this data set, and the optimum sits at its lower bound).
+safer for SC/DC in this data set, and the optimum sits at its lower bound), nor do the bump's
+times and split (no direction of either is safer for every encounter).
 """
 
 from __future__ import annotations
@@ -42,19 +51,31 @@ from trace_ocp.learn.persist import (
     manifest_strategies,
     save_models,
 )
-from trace_ocp.learn.zoo import ATTRIBUTE_OUTPUT, STRATEGY_OUTPUTS, outputs_for
+from trace_ocp.learn.zoo import (
+    ATTRIBUTE_OUTPUT,
+    BP_OUTPUTS,
+    STRATEGY_OUTPUTS,
+    bump_box,
+    outputs_for,
+)
 from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
 
 MARGIN_OUTPUTS = ("sc_delta_v_mps", "dc_phi_rad")
+# The classifier probabilities a Prediction carries: p_<s> of every strategy but SC (1 − the
+# others' sum); DC always, AC and BP when they are strategies.
+PROBABILITY_STRATEGIES = ("DC", "AC", "BP")
 
 
 @dataclass(frozen=True, eq=False)
 class Prediction:
     """Decisions of N designated pairs, arrays (N,). ``strategy`` holds LABEL_CODES (SC 0,
-    DC 1, AC 2); ``t2_s`` and ``attribute`` (SC: δV in m/s, DC: φ in rad, AC: ψ in rad) are
-    those of the chosen strategy, clipped to their bounds with the margin applied; the
-    per-strategy values and the classifier's probability of DC (and of AC) come along for
-    inspection. The AC fields are None for an SC/DC model set."""
+    DC 1, AC 2, BP 3); ``t2_s`` and ``attribute`` (SC: δV in m/s, DC: φ in rad, AC: ψ in rad,
+    BP: the relative lateral offset in m, with t2 the bump's fixed start) are those of the
+    chosen strategy, clipped to their bounds with the margin applied; the per-strategy values
+    and the classifier's probability of DC (and of AC, of BP) come along for inspection.
+    ``bp_params`` (N, 4) is the bump's (t_peak_s, t_end_s, lateral_m, split) in
+    :data:`trace_ocp.bump.PARAM_NAMES` order, each clipped to the bump's box, the lateral
+    offset raised by its margin. The AC fields are None without AC, the BP fields without BP."""
 
     strategy: np.ndarray
     t2_s: np.ndarray
@@ -67,6 +88,8 @@ class Prediction:
     ac_t2_s: np.ndarray | None = None
     ac_psi_rad: np.ndarray | None = None
     p_ac: np.ndarray | None = None
+    bp_params: np.ndarray | None = None
+    p_bp: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.strategy.shape[0])
@@ -78,11 +101,12 @@ class Prediction:
 
 def class_probabilities(proba: np.ndarray, classes: np.ndarray, strategies: tuple[str, ...]
                         ) -> dict[str, np.ndarray]:
-    """``p_dc`` (and ``p_ac`` when AC is a strategy) from a classifier's ``predict_proba``
-    columns, ordered as its ``classes_``; a class the classifier never saw has probability 0."""
+    """``p_dc`` (and ``p_ac``, ``p_bp`` when AC, BP are strategies) from a classifier's
+    ``predict_proba`` columns, ordered as its ``classes_``; a class the classifier never saw
+    has probability 0."""
     out = {}
-    for name in ("DC", "AC"):
-        if name == "AC" and name not in strategies:
+    for name in PROBABILITY_STRATEGIES:
+        if name != "DC" and name not in strategies:
             continue
         col = np.flatnonzero(classes == LABEL_CODES[name])
         out[f"p_{name.lower()}"] = (proba[:, int(col[0])] if col.size
@@ -102,8 +126,9 @@ def _states(positions_m: object, velocities_mps: object) -> tuple[np.ndarray, np
 
 @dataclass(eq=False)
 class DecisionModels:
-    """Selected models (``estimators`` per output of :data:`~trace_ocp.learn.zoo.OUTPUTS`),
-    their feature sets, CV residuals, manifest and the safety margin (module docstring)."""
+    """Selected models (``estimators`` per output of :func:`~trace_ocp.learn.zoo.outputs_for`
+    of the manifest's strategies; :data:`~trace_ocp.learn.zoo.OUTPUTS` for SC/DC), their
+    feature sets, CV residuals, manifest and the safety margin (module docstring)."""
 
     estimators: Mapping[str, BaseEstimator]
     feature_sets: Mapping[str, str]
@@ -141,7 +166,8 @@ class DecisionModels:
 
     @property
     def margin_outputs(self) -> tuple[str, ...]:
-        """The attribute outputs a margin raises (δV, φ; ψ with AC)."""
+        """The attribute outputs a margin raises (δV, φ; ψ with AC; the lateral offset with
+        BP)."""
         return tuple(ATTRIBUTE_OUTPUT[s] for s in STRATEGY_OUTPUTS if s in self.strategies)
 
     # -- persistence -----------------------------------------------------------------------
@@ -180,8 +206,8 @@ class DecisionModels:
                 for kind in sorted(set(self.feature_sets.values()))}
 
     def raw_outputs(self, feats: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Unclipped model outputs: ``strategy`` codes, ``p_dc`` (and ``p_ac`` with AC) and
-        the regressions."""
+        """Unclipped model outputs: ``strategy`` codes, ``p_dc`` (and ``p_ac``, ``p_bp`` with
+        AC, BP) and the regressions."""
         clf = self.estimators["strategy"]
         x = feats[self.feature_sets["strategy"]]
         proba = clf.predict_proba(x)
@@ -209,7 +235,8 @@ class DecisionModels:
 
     def finish(self, raw: Mapping[str, np.ndarray], velocities: np.ndarray, t_col_s: object,
                n: int) -> Prediction:
-        """Margin and clipping (t2_bounds, attribute_bounds) of raw model outputs."""
+        """Margin and clipping (t2_bounds, attribute_bounds; the bump's box) of raw model
+        outputs."""
         t_col = np.broadcast_to(np.asarray(t_col_s, dtype=np.float64), (n,))
         lo_t2, hi_t2, hi_dv = np.empty(n), np.empty(n), np.empty(n)
         # t2 bounds once per distinct t_col (a batch of DoE encounters shares one).
@@ -238,8 +265,31 @@ class DecisionModels:
             psi = np.clip(raw["ac_psi_rad"] + self.margins["ac_psi_rad"], 0.0, hi_psi)
             is_ac = code == LABEL_CODES["AC"]
             t2, attribute = np.where(is_ac, ac_t2, t2), np.where(is_ac, psi, attribute)
-        p_ac = raw.get("p_ac")
+        bp = None
+        if "BP" in self.strategies:
+            bp = self.bump_params(raw)
+            is_bp = code == LABEL_CODES["BP"]
+            t2 = np.where(is_bp, bump_box(self.config)[0], t2)
+            attribute = np.where(is_bp, bp[:, BP_OUTPUTS.index(ATTRIBUTE_OUTPUT["BP"])],
+                                 attribute)
+        p_ac, p_bp = raw.get("p_ac"), raw.get("p_bp")
         return Prediction(strategy=code, t2_s=t2, attribute=attribute,
                           p_dc=np.asarray(raw["p_dc"]), sc_t2_s=sc_t2, sc_delta_v_mps=dv,
                           dc_t2_s=dc_t2, dc_phi_rad=phi, ac_t2_s=ac_t2, ac_psi_rad=psi,
-                          p_ac=None if p_ac is None else np.asarray(p_ac))
+                          p_ac=None if p_ac is None else np.asarray(p_ac), bp_params=bp,
+                          p_bp=None if p_bp is None else np.asarray(p_bp))
+
+    def bump_params(self, raw: Mapping[str, np.ndarray]) -> np.ndarray:
+        """(N, 4) bump parameters of raw model outputs in :data:`trace_ocp.bump.PARAM_NAMES`
+        order: the lateral offset raised by its margin, each clipped to the box of
+        ``self.config``; ``ValueError`` naming ``config`` if that box does not keep the peak
+        before the end."""
+        _, lower, upper = bump_box(self.config)
+        i_peak, i_end = BP_OUTPUTS.index("bp_t_peak_s"), BP_OUTPUTS.index("bp_t_end_s")
+        if not upper[i_peak] < lower[i_end]:
+            raise ValueError(f"config: the bump box has t_peak up to {upper[i_peak]} s and "
+                             f"t_end from {lower[i_end]} s; the peak must come first")
+        margin = {ATTRIBUTE_OUTPUT["BP"]: self.margins[ATTRIBUTE_OUTPUT["BP"]]}
+        return np.stack([np.clip(np.asarray(raw[name], dtype=np.float64)
+                                 + margin.get(name, 0.0), lower[k], upper[k])
+                         for k, name in enumerate(BP_OUTPUTS)], axis=1)

@@ -4,13 +4,14 @@
 
 1. load the data set (:func:`trace_ocp.dataset.load_dataset`, hash-checked); its ``split``
    column gives the training rows (CV and refit) and the test rows (reported, never used to
-   choose); its strategies (SC/DC, or SC/DC/AC) give the outputs
-   (:func:`trace_ocp.learn.zoo.outputs_for`) and the classes;
+   choose); its strategies (SC/DC, SC/DC/AC, or any of them with the bump BP) give the
+   outputs (:func:`trace_ocp.learn.zoo.outputs_for`: t2 and the attribute of SC, DC and AC,
+   the four parameters of BP) and the classes;
 2. per output, K-fold CV of every candidate (:mod:`trace_ocp.learn.zoo`) on the training rows
    (the attribute models on the rows where their strategy is feasible), selection by
    :func:`trace_ocp.learn.selection.select`;
 3. refit of the selected candidate on all its training rows; the out-of-fold residuals of the
-   attribute models give the safety margin;
+   attribute models (δV, φ, ψ, the bump's lateral offset) give the safety margin;
 4. test-split figures of the selected models, a manifest (:mod:`trace_ocp.learn.persist`) and
    the CV table.
 
@@ -66,8 +67,9 @@ from trace_ocp.learn.zoo import (
 )
 
 # Default safety margin of the saved models (see trace_ocp.learn.models): the CV-residual
-# quantile added to δV and φ. The flown ≥ 3.0 m rate runs 1–1.5 points below the CV coverage q
-# (the closed-loop sweep of docs/learning.md), so q = 0.98 is the smallest quantile whose
+# quantile added to δV and φ (ψ and the bump's lateral offset get the same q). The flown
+# ≥ 3.0 m rate runs 1–1.5 points below the CV coverage q (the closed-loop sweep of
+# docs/learning.md, SC/DC), so q = 0.98 is the smallest quantile whose
 # flights keep ≥ 3.0 m in ≥ 97 % of the encounters; it costs about 0.02 point of median energy
 # increase over no margin. (The sweep is measured on the test split: the choice of q is the
 # one thing tuned there.)
@@ -76,11 +78,19 @@ DEFAULT_FOLDS = 5
 
 
 def attribute_target(cols: Mapping[str, np.ndarray], output: str) -> np.ndarray:
-    """The data-set column of a regression output in SI (the angles from degrees to rad)."""
-    tag = OUTPUT_STRATEGY[output].lower()
+    """The data-set column of a regression output in SI: t2, δV, and the angles φ and ψ from
+    degrees to radians; the bump's four outputs are their columns (SI already,
+    :data:`trace_ocp.dataset.STRATEGY_PARAMS`)."""
+    strategy = OUTPUT_STRATEGY.get(output)
+    if strategy is None:
+        raise ValueError(f"output: {output!r} is not a regression output of "
+                         f"{tuple(OUTPUT_STRATEGY)}")
+    tag = strategy.lower()
+    if strategy not in ATTRIBUTE_COLUMN:
+        return cols[output]
     if output.endswith("t2_s"):
         return cols[f"{tag}_t2_s"]
-    column = f"{tag}_{ATTRIBUTE_COLUMN[OUTPUT_STRATEGY[output]]}"
+    column = f"{tag}_{ATTRIBUTE_COLUMN[strategy]}"
     return np.deg2rad(cols[column]) if column.endswith("_deg") else cols[column]
 
 
@@ -254,7 +264,8 @@ def format_summary(manifest: Mapping[str, Any]) -> str:
     m = manifest["margin"]
     text = {"sc_delta_v_mps": lambda x: f"δV +{x:.4f} m/s",
             "dc_phi_rad": lambda x: f"φ +{np.rad2deg(x):.3f}°",
-            "ac_psi_rad": lambda x: f"ψ +{np.rad2deg(x):.3f}°"}
+            "ac_psi_rad": lambda x: f"ψ +{np.rad2deg(x):.3f}°",
+            "bp_lateral_m": lambda x: f"bump lateral +{x:.4f} m"}
     margins = ", ".join(text[o](m[o]) for o in ATTRIBUTE_OUTPUT.values() if o in m)
     lines.append(f"  total {manifest['total']['n_params']} float parameters "
                  f"({4 * manifest['total']['n_params'] / 1024:.1f} KB as float32), "
