@@ -8,7 +8,9 @@
 * :mod:`trace_ocp.learn.onnx` — ONNX export and the onnxruntime twin of the decision.
 
 Only the config, detection/designation, maneuver bounds and the data-set format are imported
-(never the campaign store, the optimizers or the simulator).
+(never the campaign store, the optimizers or the simulator); the bump's box
+(:mod:`trace_ocp.bump`, which loads the simulator) only once a model set with the bump BP is
+used (:func:`trace_ocp.learn.zoo.bump_box`).
 """
 
 from trace_ocp.learn.features import FEATURE_NAMES, FEATURE_SETS, pair_features

@@ -22,10 +22,11 @@ from trace_ocp.learn.zoo import budget_for
 
 _TITLES = {"strategy": "strategy (cost-weighted accuracy)", "sc_t2_s": "SC t2",
            "sc_delta_v_mps": "SC δV", "dc_t2_s": "DC t2", "dc_phi_rad": "DC φ",
-           "ac_t2_s": "AC t2", "ac_psi_rad": "AC ψ"}
-# (output, scale to the plotted unit, unit) of the attribute panels.
+           "ac_t2_s": "AC t2", "ac_psi_rad": "AC ψ", "bp_t_peak_s": "BP t_peak",
+           "bp_t_end_s": "BP t_end", "bp_lateral_m": "BP lateral", "bp_split": "BP split"}
+# (output, scale to the plotted unit, unit) of the attribute panels (the margin's outputs).
 _ATTRIBUTE_PANELS = (("sc_delta_v_mps", 1.0, "m/s"), ("dc_phi_rad", float(np.rad2deg(1.0)), "deg"),
-                     ("ac_psi_rad", float(np.rad2deg(1.0)), "deg"))
+                     ("ac_psi_rad", float(np.rad2deg(1.0)), "deg"), ("bp_lateral_m", 1.0, "m"))
 
 
 def _panels(models: DecisionModels) -> tuple[tuple[str, float, str], ...]:
@@ -65,7 +66,8 @@ def plot_cv(models: DecisionModels, path: Path) -> Path:
 
 
 def plot_attributes(models: DecisionModels, cols: dict, path: Path) -> Path:
-    """Predicted against optimal δV and φ on the test rows where the strategy is feasible."""
+    """Predicted against optimal δV and φ (ψ, the bump's lateral offset) on the test rows
+    where the strategy is feasible."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -97,7 +99,8 @@ def plot_attributes(models: DecisionModels, cols: dict, path: Path) -> Path:
 
 
 def plot_residuals(models: DecisionModels, path: Path) -> Path:
-    """CV residuals (optimum − prediction) of δV and φ with the margin quantiles marked."""
+    """CV residuals (optimum − prediction) of δV and φ (ψ, the bump's lateral offset) with
+    the margin quantiles marked."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -8,8 +8,9 @@ Layout of a model directory (format :data:`MODEL_FORMAT_VERSION`)::
                       output: candidate, family, feature set, summary, size/cost, CV and
                       test figures; scikit-learn version; margin; sha256 of every other file
     <output>.pkl      the fitted scikit-learn estimator (pickle; scikit-learn-version bound)
-    residuals.npz     out-of-fold CV residuals (target − prediction) of the attribute models,
-                      from which the safety margin is taken
+    residuals.npz     out-of-fold CV residuals (target − prediction) of the regressors (of
+                      every strategy: SC, DC, AC, the bump BP's four parameters), from which
+                      the safety margin is taken
 
 Loading refuses, with one line naming the directory, anything that does not match this code:
 another kind or format version, a feature definition this code does not compute the same way,

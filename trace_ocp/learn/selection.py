@@ -5,13 +5,15 @@ Scores (higher is better, in %):
 * strategy: the cost-weighted accuracy 100·(1 − (cheap + UNSAFE_COST·unsafe) / n), where an
   *unsafe* error picks a strategy that is infeasible for that encounter while the labelled one
   is feasible, and a *cheap* error is any other wrong class (both feasible: it costs the small
-  energy difference, median 0.11 %). The same rule for any number K of strategies (SC/DC or
-  SC/DC/AC; with two, "the labelled one" is "the other one"). Plain accuracy, unsafe count
-  and energy regret are reported next to it.
-* attributes: SPEC.md's accuracy, 100 − MAE as % of the range (3 s t2, 5 m/s δV, 30° φ).
+  energy difference, median 0.11 %). The same rule for any number K of strategies (SC/DC,
+  SC/DC/AC, with the bump BP; with two, "the labelled one" is "the other one"). Plain
+  accuracy, unsafe count and energy regret are reported next to it.
+* regressions: SPEC.md's accuracy, 100 − MAE as % of the range (3 s t2, 5 m/s δV, 30° φ; the
+  bump's parameters on the width of its box, :data:`~trace_ocp.learn.zoo.ACCURACY_RANGE`).
 
 Selection per output: a candidate is admissible when every fold's fitted model fits that
-output's :data:`~trace_ocp.learn.zoo.BUDGET` (float parameters and operations); among the
+output's budget (:func:`~trace_ocp.learn.zoo.budget_for`; SC/DC:
+:data:`~trace_ocp.learn.zoo.BUDGET`; float parameters and operations); among the
 admissible ones, the smallest (fewest parameters, then fewest operations) whose mean CV score
 is within one standard error of the best admissible score wins (the one-standard-error rule:
 accuracy differences smaller than the fold-to-fold noise do not buy parameters).
