@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
 from tqdm import tqdm
 
@@ -62,6 +63,8 @@ from trace_ocp.learn.zoo import (
     budget_for,
     classifier_candidates,
     describe,
+    model_cost,
+    model_size,
     outputs_for,
     regressor_candidates,
 )
@@ -173,11 +176,10 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
 
     estimators, chosen_fs, residuals, summaries = {}, {}, {}, {}
     for name in outputs:
-        best = select(results[name])
         y, rows = tg[name]
         rows_tr = rows & train
-        est = fit_candidate(best.candidate, feats[best.candidate.feature_set][rows_tr],
-                            y[rows_tr], weight_all[rows_tr], seed)
+        best, est, passed_over = _refit_selected(results[name], feats, y, rows_tr, weight_all,
+                                                 seed, budget[name])
         estimators[name] = est
         chosen_fs[name] = best.candidate.feature_set
         summary = {"candidate": best.candidate.name, "family": best.candidate.family,
@@ -186,6 +188,8 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
                    "cv_score_pct": best.score, "cv_se_pct": best.se,
                    "budget": {"n_params": budget[name][0], "n_ops": budget[name][1]},
                    "model": describe(est), "n_train": int(rows_tr.sum())}
+        if passed_over:
+            summary["refit_over_budget"] = passed_over
         if name != "strategy":
             residuals[name] = y[rows_tr] - best.oof
             rows_te = rows & test
@@ -227,6 +231,25 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
               "fit_s": {r.candidate.output + ":" + r.candidate.key: r.fit_s
                         for name in outputs for r in results[name]}}
     return models, report
+
+
+def _refit_selected(results: list[CvResult], feats: Mapping[str, np.ndarray], y: np.ndarray,
+                    rows: np.ndarray, weight: np.ndarray, seed: int, budget: tuple[int, int]
+                    ) -> tuple[CvResult, BaseEstimator, list[str]]:
+    """The selected candidate (:func:`~trace_ocp.learn.selection.select`) refitted on all its
+    training ``rows``, and the keys of the candidates passed over. A refit can outgrow its
+    fold models and the budget (a forest bounded by leaves grows with the rows: 12 480
+    parameters against 11 266 on a synthetic SC/DC/BP set); then the selection runs again
+    without it (``ValueError`` from ``select`` when no candidate is left)."""
+    left, passed_over = list(results), []
+    while True:
+        best = select(left)
+        fs = best.candidate.feature_set
+        est = fit_candidate(best.candidate, feats[fs][rows], y[rows], weight[rows], seed)
+        if model_size(est) <= budget[0] and model_cost(est) <= budget[1]:
+            return best, est, passed_over
+        passed_over.append(best.candidate.key)
+        left = [r for r in left if r is not best]
 
 
 def format_cv_table(manifest: Mapping[str, Any]) -> str:
