@@ -337,3 +337,33 @@ def test_committed_models_have_no_bump_fields() -> None:
     p, v = dataset_pairs(cols)
     pred = DecisionModels.load().predict(p[:20], v[:20], 5.0)
     assert pred.bp_params is None and pred.p_bp is None
+
+
+def test_a_refit_over_budget_passes_to_the_next_selection() -> None:
+    """The selection is made on the fold models; a refit on all rows that outgrows the budget
+    (trees grow with the rows) gives way to the next choice (train._refit_selected)."""
+    from sklearn.ensemble import GradientBoostingRegressor
+
+    from trace_ocp.learn.selection import CvResult
+    from trace_ocp.learn.train import _refit_selected
+    from trace_ocp.learn.zoo import Candidate, ConstantRegressor, model_size
+
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(200, 3)), rng.normal(size=200)
+    trees = Candidate("bp_lateral_m", "trees", "trees", "relative",
+                      lambda s, f: GradientBoostingRegressor(n_estimators=5, random_state=s))
+    const = Candidate("bp_lateral_m", "constant", "constant", "relative",
+                      lambda s, f: ConstantRegressor())
+    budget = (40, 1000)
+    # CV said the trees fit (their fold sizes, faked here) and score far better.
+    results = [CvResult(trees, np.array([99.0, 99.0, 99.1]), np.zeros(1), 30, 10, 0.0,
+                        budget=budget),
+               CvResult(const, np.array([90.0, 90.0, 90.1]), np.zeros(1), 1, 1, 0.0,
+                        budget=budget)]
+    feats, rows, weight = {"relative": x}, np.ones(200, dtype=bool), np.ones(200)
+    best, est, passed = _refit_selected(results, feats, y, rows, weight, 0, budget)
+    assert model_size(trees.build(0, 3).fit(x, y)) > budget[0]
+    assert best.candidate.name == "constant" and isinstance(est, ConstantRegressor)
+    assert passed == ["trees@relative"]
+    with pytest.raises(ValueError, match="budget"):
+        _refit_selected(results[:1], feats, y, rows, weight, 0, budget)
