@@ -359,7 +359,7 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
                           "(three seeds from it)")
     evaluate.add_argument("--plots", type=Path, help="directory for the PNG figures")
     evaluate.add_argument("--against", type=Path, help="models to compare with in closed loop "
-                          "on the same test encounters (default for three-strategy models: the "
+                          "on the same test encounters (default for models with AC or BP: the "
                           "committed SC/DC models, trace_ocp/learn/models)")
     evaluate.add_argument("--baselines", nargs="+", default=[], choices=["orca"],
                           help="also fly these methods on the same test encounters, side by "
@@ -522,14 +522,15 @@ def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
 
 def _against_models(args: argparse.Namespace, models, columns: dict):
     """The models of ``--against`` (default: the committed ones when ``models`` choose among
-    more than SC/DC), checked to have the same test encounters in their own data set, so the
-    comparison flies encounters that neither model set trained on; None without."""
-    from trace_ocp.dataset import load_dataset
+    more than SC/DC: with AC or the bump), checked to have the same test encounters in their
+    own data set, so the comparison flies encounters that neither model set trained on; None
+    without."""
+    from trace_ocp.dataset import DEFAULT_STRATEGIES, load_dataset
     from trace_ocp.evaluate import encounters, same_encounters
     from trace_ocp.learn import DecisionModels
 
     path = getattr(args, "against", None)
-    if path is None and "AC" not in models.strategies:
+    if path is None and set(models.strategies) <= set(DEFAULT_STRATEGIES):
         return None
     try:
         against = DecisionModels.load(path)
