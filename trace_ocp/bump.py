@@ -45,6 +45,7 @@ separation and speed are the simulator's, feasibility and ranking :mod:`trace_oc
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -197,6 +198,22 @@ def offset_directions(positions_m: np.ndarray, velocities_mps: np.ndarray,
     return a, dirs
 
 
+def uav_share(split: np.ndarray, is_a: np.ndarray | bool) -> np.ndarray:
+    """A UAV's share of the pair's relative offset (module docstring): σ for UAV-A, 1 − σ for
+    UAV-B; ``split`` σ and ``is_a`` broadcast."""
+    s = np.asarray(split, dtype=float)
+    return np.where(is_a, s, 1.0 - s)
+
+
+def offset_vectors_m(share: np.ndarray, lateral_m: np.ndarray,
+                     direction: np.ndarray) -> np.ndarray:
+    """Δ_u = (share_u · lateral) · n̂_u (module docstring), (..., 3): ``share`` and
+    ``lateral_m`` broadcast against the leading axes of ``direction`` (..., 3). The one
+    floating-point order of the offset, shared by :func:`offsets_m` and
+    :mod:`trace_ocp.decide`."""
+    return (np.asarray(share, dtype=float) * lateral_m)[..., None] * direction
+
+
 # ----------------------------------------------------------------------------------------------
 # The problem
 # ----------------------------------------------------------------------------------------------
@@ -225,8 +242,8 @@ class BumpProblem:
         """(B, 2) each UAV's share of the relative offset: A σ, B 1 − σ."""
         s = np.asarray(split, dtype=float).reshape(-1)
         out = np.empty((s.size, 2))
-        out[:, self.a_index] = s
-        out[:, 1 - self.a_index] = 1.0 - s
+        for u in (0, 1):
+            out[:, u] = uav_share(s, u == self.a_index)
         return out
 
     def physical(self, z: np.ndarray) -> np.ndarray:
@@ -297,10 +314,32 @@ def bump_problem(positions_m: object, velocities_mps: object,
 # Reference and flight
 # ----------------------------------------------------------------------------------------------
 
+def bump_profiles(t_s: np.ndarray, t_start_s: float, x: np.ndarray) -> list[np.ndarray]:
+    """[β, β', β''] (B, T) each (module docstring) of parameter rows x (B, 4) at times t_s
+    (T,), the rise starting at ``t_start_s``. The one evaluation of the profile, shared by
+    :func:`bump_reference` and :mod:`trace_ocp.decide` (called with the same array shapes,
+    B = 1 for one maneuver, the profile is the same bit for bit)."""
+    t = np.asarray(t_s, dtype=float)
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    knots = (t_start_s, x[:, 0, None], x[:, 1, None])
+    return [profile(t[None, :], *knots, order=k) for k in range(3)]
+
+
+def offset_path(t_s: np.ndarray, positions_m: np.ndarray, velocities_mps: np.ndarray,
+                offsets: np.ndarray, beta: Sequence[np.ndarray]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(p_ref, v_ref, a_ref) = (p + v·t + Δ·β, v + Δ·β', Δ·β'') (module docstring), all
+    arguments broadcast (``beta`` = [β, β', β''], :func:`bump_profiles`). The one
+    floating-point order of the reference, shared by :func:`bump_reference` and
+    :mod:`trace_ocp.decide`."""
+    p0, v0, delta = positions_m, velocities_mps, offsets
+    return p0 + v0 * t_s + delta * beta[0], v0 + delta * beta[1], delta * beta[2]
+
+
 def offsets_m(problem: BumpProblem, x: np.ndarray) -> np.ndarray:
     """Δ (B, 2, 3) of parameter rows x (B, 4): share · lateral · direction."""
     x = np.atleast_2d(x)
-    return (problem.shares(x[:, 3]) * x[:, 2:3])[..., None] * problem.directions[None]
+    return offset_vectors_m(problem.shares(x[:, 3]), x[:, 2:3], problem.directions[None])
 
 
 def bump_reference(problem: BumpProblem, x: np.ndarray,
@@ -309,12 +348,11 @@ def bump_reference(problem: BumpProblem, x: np.ndarray,
     (default: the position-loop ticks the simulator samples)."""
     t = outer_times_s(problem.config) if times_s is None else np.asarray(times_s, dtype=float)
     x = np.atleast_2d(np.asarray(x, dtype=float))
-    knots = (problem.t_start_s, x[:, 0, None], x[:, 1, None])
-    beta = [profile(t[None, :], *knots, order=k)[:, None, :, None] for k in range(3)]
+    beta = [b[:, None, :, None] for b in bump_profiles(t, problem.t_start_s, x)]
     delta = offsets_m(problem, x)[:, :, None, :]  # (B, 2, 1, 3)
     p0, v0 = problem.positions_m[None, :, None, :], problem.velocities_mps[None, :, None, :]
     tt = t[None, None, :, None]
-    return Reference(p0 + v0 * tt + delta * beta[0], v0 + delta * beta[1], delta * beta[2])
+    return Reference(*offset_path(tt, p0, v0, delta, beta))
 
 
 def fly_bump(problem: BumpProblem, x: np.ndarray, *, record: bool = False) -> FlightResult:
