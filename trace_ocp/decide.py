@@ -9,6 +9,21 @@ sees the other's state (as sensed, possibly noisy), and computes
     minimum-snap trajectory of its own UAV
     (eqs. 22–23), which its position controller then tracks.
 
+The bump (BP, models whose ``strategies`` hold "BP"). BP is not a waypoint strategy: a BP row
+has no waypoints and no minimum-snap trajectory. The models give its four parameters
+(t_peak, t_end, lateral, σ: :data:`trace_ocp.bump.PARAM_NAMES`), and the UAV flies its own
+offset of the minimum-snap bump (:mod:`trace_ocp.bump`, docs/maneuvers.md),
+
+    p_ref(t) = p + v·t + Δ_own·β(t),   Δ_own = share_own · lateral · n̂_own,
+
+with n̂ from :func:`trace_ocp.bump.offset_directions` and the share rule
+(:func:`trace_ocp.bump.uav_share`: A σ, B 1 − σ), both evaluated on the designation-ordered
+pair lifted to 3-D, and β from :func:`trace_ocp.bump.bump_profiles` starting at
+t2 = :func:`trace_ocp.bump.bump_bounds`' start. The reference is
+:func:`trace_ocp.bump.offset_path`, the very function the campaign's
+:func:`trace_ocp.bump.fly_bump` flies, so the data set's BP optimum flown here is the
+campaign's flight bit for bit.
+
 Reciprocity. Everything after the designation is computed from the *designation-ordered* pair
 (UAV-A first), which the two UAVs form identically from the unordered pair of states: detection
 is evaluated as A against B (not own against other), the models see (A, B), and the reciprocal
@@ -28,17 +43,18 @@ t2_min, or the maneuver would end after t5) keeps its straight path too and says
 encounters (t_col = 5 s) always have a window.
 
 This module computes the decision from the config, detection, the models, the maneuvers and
-minimum snap only; :func:`fly_decisions` (the executed check) imports the simulator lazily.
+minimum snap only; :func:`fly_decisions` (the executed check) and the bump rows (which use
+:mod:`trace_ocp.bump`) import the simulator lazily.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
 from trace_ocp.dataset import LABEL_CODES
 from trace_ocp.encounter import Detection, DetectionBatch, designate_batch, detect_batch
 from trace_ocp.envelope import check_positions, check_velocities
@@ -46,13 +62,26 @@ from trace_ocp.maneuvers import ATTRIBUTE_NAME, Strategy, plan, t2_bounds
 from trace_ocp.minsnap import MinSnapBatch, MinSnapTrajectory, minimum_snap_batch
 from trace_ocp.scenario import lift_states
 
+if TYPE_CHECKING:
+    from trace_ocp.bump import BumpParams
+
 # Strategy code of a UAV that keeps its straight path (no collision, or no maneuver window).
 NO_MANEUVER = -1
 # The waypoint strategies' codes (the bump, BP, is not a waypoint strategy).
 CODE_STRATEGY = {code: Strategy(name) for name, code in LABEL_CODES.items()
                  if name in Strategy.__members__}
+# The bump's code: no maneuvers.Strategy member, decided and flown by its own branch.
+BP_CODE = LABEL_CODES["BP"]
+# The name of every strategy a decision can hold (the waypoint strategies and the bump).
+CODE_NAME = {**{code: s.value for code, s in CODE_STRATEGY.items()}, BP_CODE: "BP"}
 ROLES = ("A", "B")
 N_KNOTS = 5  # t1…t5 (eq. 20)
+# The bump's parameters (t_peak, t_end, lateral, split: trace_ocp.bump.PARAM_NAMES).
+N_BUMP_PARAMS = 4
+# Bump offsets are 3-D (trace_ocp.bump.offset_directions lifts planar states with z = 0).
+SPACE_DIM = 3
+# Tolerance of the bump box check, as trace_ocp.bump.BumpProblem.check's.
+BUMP_BOX_TOL = 1e-12
 
 
 class DecisionModel(Protocol):
@@ -62,7 +91,9 @@ class DecisionModel(Protocol):
     object with (N,) arrays ``strategy`` (codes of :data:`trace_ocp.dataset.LABEL_CODES`),
     ``t2_s`` and ``attribute`` (SI: δV in m/s for SC, φ in rad for DC, ψ in rad for AC),
     within their bounds. ``strategies`` (optional, default SC/DC) names the strategies it can
-    choose; with AC the decision is made on lifted 3-D states.
+    choose; with AC the decision is made on lifted 3-D states. With BP, ``bp_params``
+    ((N, 4), physical, :data:`trace_ocp.bump.PARAM_NAMES` order, inside the box of
+    :func:`trace_ocp.bump.bump_bounds`) holds the bump of the BP rows (read there only).
     The :class:`DecisionPolicy` rules that replace SC by DC also read ``p_dc`` (the
     classifier's probability of DC) and the DC maneuver ``dc_t2_s`` and ``dc_phi_rad``.
     """
@@ -158,9 +189,16 @@ def _states(name: str, value: object) -> np.ndarray:
 class Decision:
     """One UAV's decision (one row of a :class:`DecisionBatch`); attributes in SI units.
 
-    ``strategy`` is None when the UAV keeps its straight path (``note`` says why); waypoints,
-    knot times and ``trajectory`` (the own UAV's minimum snap) are None then. ``t3_s`` is the
-    maneuver's pivot time (t_col, see :class:`DecisionPolicy`).
+    ``strategy`` is the waypoint strategy (SC, DC, AC); None when the UAV keeps its straight
+    path (``note`` says why) and for the bump. :attr:`strategy_name` names every case ("SC",
+    "DC", "AC", "BP", None). Waypoints, knot times and ``trajectory`` (the own UAV's minimum
+    snap) are None without a waypoint strategy. ``t3_s`` is the maneuver's pivot time (t_col,
+    see :class:`DecisionPolicy`).
+
+    The bump (BP): ``bump_params`` (:class:`trace_ocp.bump.BumpParams`), ``bump_share`` (the
+    own UAV's share of the lateral offset: σ for UAV-A, 1 − σ for UAV-B), ``bump_offset_m``
+    (the own offset Δ, (3,)) and ``other_bump_offset_m`` (the other UAV's, as this UAV planned
+    it); ``t2_s`` is the bump's start and ``attribute`` its lateral offset (m). None otherwise.
     """
 
     role: str
@@ -175,16 +213,32 @@ class Decision:
     other_waypoints_m: np.ndarray | None
     trajectory: MinSnapTrajectory | None
     note: str
+    bump_params: BumpParams | None = None
+    bump_share: float | None = None
+    bump_offset_m: np.ndarray | None = None
+    other_bump_offset_m: np.ndarray | None = None
+
+    @property
+    def strategy_name(self) -> str | None:
+        """'SC', 'DC', 'AC', 'BP', or None for no maneuver."""
+        if self.bump_params is not None:
+            return CODE_NAME[BP_CODE]
+        return None if self.strategy is None else self.strategy.value
 
     def to_dict(self) -> dict:
         """JSON-ready: role, detection, strategy, attribute (SI, and degrees for angles), the
         waypoints of both UAVs as this UAV planned them, and its own minimum-snap trajectory
         (``minimum_snap``: knot ``times_s`` and ``coefficients`` [segment][power][axis] of the
-        7th-degree polynomials in the normalized time τ = (t − t_i)/(t_{i+1} − t_i), eq. 22)."""
+        7th-degree polynomials in the normalized time τ = (t − t_i)/(t_{i+1} − t_i), eq. 22).
+        The bump instead: its start ``t2_s``, ``t_peak_s``, ``t_end_s``, ``lateral_m``,
+        ``split``, the own ``share``, and the own and the other UAV's offsets Δ (m)."""
         out: dict[str, Any] = {"role": self.role, "tie_broken": self.tie_broken,
                                "detection": self.detection.to_dict(), "t3_s": self.t3_s,
-                               "strategy": None if self.strategy is None else self.strategy.value,
-                               "note": self.note}
+                               "strategy": self.strategy_name, "note": self.note}
+        if self.bump_params is not None:
+            return out | {"t2_s": self.t2_s, **self.bump_params.to_dict(),
+                          "share": self.bump_share, "offset_m": self.bump_offset_m.tolist(),
+                          "other_offset_m": self.other_bump_offset_m.tolist()}
         if self.strategy is None:
             return out
         name = ATTRIBUTE_NAME[self.strategy]
@@ -208,8 +262,15 @@ class DecisionBatch:
     pivot time (NaN without a maneuver). ``strategy`` holds the codes of
     :data:`trace_ocp.dataset.LABEL_CODES` or :data:`NO_MANEUVER`; ``t2_s``, ``attribute``,
     ``times_s`` (N, 5), ``waypoints_m`` and ``other_waypoints_m`` (N, 5, dim) are NaN where there
-    is no maneuver. ``trajectories`` holds the minimum-snap trajectories of the maneuvering rows
-    only, in row order (:attr:`maneuvering` selects them).
+    is no maneuver (and on the bump rows). ``trajectories`` holds the minimum-snap trajectories
+    of the waypoint rows only, in row order (:attr:`waypoint_rows` selects them).
+
+    The bump rows (``strategy`` = :data:`BP_CODE`, :attr:`bumping`): ``bump_params`` (N, 4)
+    (:data:`trace_ocp.bump.PARAM_NAMES`), ``bump_share`` (N,) the own share of the lateral
+    offset, ``bump_offset_m`` and ``other_bump_offset_m`` (N, 3) the own and the other UAV's
+    offsets Δ (3-D, as :func:`trace_ocp.bump.offset_directions` gives them, so the reference
+    is the campaign's bit for bit); NaN on the other rows. ``t2_s`` holds the bump's start,
+    ``attribute`` its lateral offset (m). Left out (None), they are NaN: a batch without bumps.
     """
 
     own_positions_m: np.ndarray
@@ -226,13 +287,41 @@ class DecisionBatch:
     other_waypoints_m: np.ndarray
     trajectories: MinSnapBatch | None
     notes: tuple[str, ...]
+    bump_params: np.ndarray | None = None
+    bump_share: np.ndarray | None = None
+    bump_offset_m: np.ndarray | None = None
+    other_bump_offset_m: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self)
+        for name, shape in (("bump_params", (n, N_BUMP_PARAMS)), ("bump_share", (n,)),
+                            ("bump_offset_m", (n, SPACE_DIM)),
+                            ("other_bump_offset_m", (n, SPACE_DIM))):
+            value = getattr(self, name)
+            if value is None:
+                object.__setattr__(self, name, np.full(shape, np.nan))
+            elif np.shape(value) != shape:
+                raise ValueError(f"{name}: expected shape {shape}, got {np.shape(value)}")
+        if np.any(~np.isfinite(self.bump_params[self.bumping])):
+            raise ValueError("bump_params: a bump row needs finite parameters")
 
     def __len__(self) -> int:
         return int(self.strategy.shape[0])
 
     @property
     def maneuvering(self) -> np.ndarray:
+        """Rows that maneuver (a waypoint strategy or the bump)."""
         return self.strategy != NO_MANEUVER
+
+    @property
+    def bumping(self) -> np.ndarray:
+        """Rows that fly the bump (BP)."""
+        return self.strategy == BP_CODE
+
+    @property
+    def waypoint_rows(self) -> np.ndarray:
+        """Rows with waypoints and a minimum-snap trajectory (SC, DC, AC)."""
+        return self.maneuvering & ~self.bumping
 
     @property
     def roles(self) -> np.ndarray:
@@ -256,7 +345,15 @@ class DecisionBatch:
         code = int(self.strategy[i])
         if code == NO_MANEUVER:
             return Decision(*head, None, None, None, None, None, None, None, None, self.notes[i])
-        k = int(np.count_nonzero(self.maneuvering[:i]))
+        if code == BP_CODE:
+            from trace_ocp.bump import BumpParams
+
+            return Decision(*head, float(self.t3_s[i]), None, float(self.t2_s[i]),
+                            float(self.attribute[i]), None, None, None, None, self.notes[i],
+                            BumpParams.from_array(self.bump_params[i]),
+                            float(self.bump_share[i]), self.bump_offset_m[i].copy(),
+                            self.other_bump_offset_m[i].copy())
+        k = int(np.count_nonzero(self.waypoint_rows[:i]))
         return Decision(*head, float(self.t3_s[i]), CODE_STRATEGY[code], float(self.t2_s[i]),
                         float(self.attribute[i]), self.times_s[i].copy(),
                         self.waypoints_m[i].copy(), self.other_waypoints_m[i].copy(),
@@ -264,17 +361,76 @@ class DecisionBatch:
 
     def reference(self, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each own UAV's reference position, velocity, acceleration at ``times_s``, in 3-D:
-        (N, T, 3) each; the straight path (eq. 2) where it does not maneuver."""
+        (N, T, 3) each; the straight path (eq. 2) where it does not maneuver, the minimum snap
+        on the waypoint rows, and on the bump rows (p + v·t + Δ·β, v + Δ·β', Δ·β'') by
+        :func:`trace_ocp.bump.offset_path` with :func:`trace_ocp.bump.bump_profiles`, row by
+        row as the campaign's :func:`trace_ocp.bump.fly_bump` evaluates one maneuver."""
         t = np.asarray(times_s, dtype=float)
         p0, v0 = self.own_positions_m, self.own_velocities_mps
         pos = p0[:, None, :] + v0[:, None, :] * t[None, :, None]
         vel = np.broadcast_to(v0[:, None, :], pos.shape).copy()
         acc = np.zeros_like(pos)
         if self.trajectories is not None:
-            rows = self.maneuvering
+            rows = self.waypoint_rows
             pos[rows], vel[rows], acc[rows] = self.trajectories.evaluate(t, (0, 1, 2))
-        pad = [(0, 0), (0, 0), (0, 3 - pos.shape[-1])]
-        return np.pad(pos, pad), np.pad(vel, pad), np.pad(acc, pad)
+        pad = [(0, 0), (0, 0), (0, SPACE_DIM - pos.shape[-1])]
+        pos, vel, acc = np.pad(pos, pad), np.pad(vel, pad), np.pad(acc, pad)
+        bumps = np.flatnonzero(self.bumping)
+        if bumps.size:
+            from trace_ocp.bump import bump_profiles, offset_path
+
+            p3, v3 = _lift3(p0), _lift3(v0)
+            for i in bumps:
+                beta = [b[0][:, None] for b in
+                        bump_profiles(t, float(self.t2_s[i]), self.bump_params[i:i + 1])]
+                pos[i], vel[i], acc[i] = offset_path(t[:, None], p3[i], v3[i],
+                                                     self.bump_offset_m[i], beta)
+        return pos, vel, acc
+
+
+def _lift3(arr: np.ndarray) -> np.ndarray:
+    """States (..., dim) in 3-D: planar ones with z = 0 (as :func:`trace_ocp.bump.bump_problem`
+    lifts them), 3-D ones unchanged."""
+    pad = [(0, 0)] * (arr.ndim - 1) + [(0, SPACE_DIM - arr.shape[-1])]
+    return np.pad(arr, pad)
+
+
+def _bump_rows(pred: Any, bp: np.ndarray, config: TraceConfig, settings: BumpSettings
+               ) -> tuple[float, np.ndarray]:
+    """(the bump's start t2, the models' ``bp_params`` of the rows ``bp`` (M, 4)), checked:
+    present, finite and inside the box of :func:`trace_ocp.bump.bump_bounds`."""
+    from trace_ocp.bump import PARAM_NAMES, bump_bounds
+
+    raw = getattr(pred, "bp_params", None)
+    if raw is None:
+        raise ValueError("models: predicted the bump (BP) but gave no bp_params")
+    x = np.asarray(raw, dtype=float)
+    if x.shape != (bp.size, N_BUMP_PARAMS):
+        raise ValueError(f"models: bp_params must have shape {(bp.size, N_BUMP_PARAMS)}, got "
+                         f"{x.shape}")
+    x = np.ascontiguousarray(x[bp])
+    t2, lower, upper = bump_bounds(config, settings)
+    for k, name in enumerate(PARAM_NAMES):
+        bad = ~((x[:, k] >= lower[k] - BUMP_BOX_TOL) & (x[:, k] <= upper[k] + BUMP_BOX_TOL))
+        if np.any(bad):
+            raise ValueError(f"models: bp_params {name} must be finite and lie in "
+                             f"[{lower[k]:.6g}, {upper[k]:.6g}], got {x[bad, k][0]!r}")
+    return t2, x
+
+
+def _bump_offsets(positions_m: np.ndarray, velocities_mps: np.ndarray, own_is_a: bool,
+                  x: np.ndarray, settings: BumpSettings) -> tuple[float, np.ndarray, np.ndarray]:
+    """(own share, own Δ (3,), other's Δ (3,)) of parameters x (4,) on one designation-ordered
+    pair (2, dim): :func:`trace_ocp.bump.offset_directions` and the share rule on the pair
+    lifted to 3-D, Δ_u = :func:`trace_ocp.bump.offset_vectors_m` (the arithmetic of
+    :func:`trace_ocp.bump.offsets_m`, so equal to the campaign's bit for bit)."""
+    from trace_ocp.bump import offset_directions, offset_vectors_m, uav_share
+
+    a, dirs = offset_directions(_lift3(positions_m), _lift3(velocities_mps), settings.direction)
+    shares = uav_share(x[3], np.arange(2) == a)
+    delta = offset_vectors_m(shares, x[2], dirs)
+    mine = 0 if own_is_a else 1
+    return float(shares[mine]), delta[mine], delta[1 - mine]
 
 
 def decides_in_3d(models: object) -> bool:
@@ -310,11 +466,13 @@ def _pairs(own_p: np.ndarray, own_v: np.ndarray, other_p: np.ndarray, other_v: n
 def decide_batch(own_positions_m: object, own_velocities_mps: object,
                  other_positions_m: object, other_velocities_mps: object,
                  models: DecisionModel, config: TraceConfig = DEFAULT_CONFIG,
-                 policy: DecisionPolicy = PAPER_POLICY) -> DecisionBatch:
+                 policy: DecisionPolicy = PAPER_POLICY, *,
+                 bump_settings: BumpSettings = DEFAULT_BUMP_SETTINGS) -> DecisionBatch:
     """N decisions, row i by a UAV in state (own_positions_m[i], own_velocities_mps[i]) that
     sees the other at (other_positions_m[i], other_velocities_mps[i]); (N, dim) arrays.
 
-    The models are called once, for all the rows that need a maneuver.
+    The models are called once, for all the rows that need a maneuver. ``bump_settings``
+    (the offset-direction rule and the box) must be the campaign's for a BP decision.
     """
     p_own = _states("own_positions_m", own_positions_m)
     v_own = _states("own_velocities_mps", own_velocities_mps)
@@ -336,6 +494,9 @@ def decide_batch(own_positions_m: object, own_velocities_mps: object,
             raise ValueError(f"{name}: every UAV needs a non-zero speed to define its path")
     if not isinstance(policy, DecisionPolicy):
         raise ValueError(f"policy: must be a DecisionPolicy, got {type(policy).__name__}")
+    if not isinstance(bump_settings, BumpSettings):
+        raise ValueError(f"bump_settings: must be a BumpSettings, got "
+                         f"{type(bump_settings).__name__}")
     if decides_in_3d(models) and p_own.shape[1] == 2:
         p_own, v_own = lift_states(p_own, v_own)
         p_oth, v_oth = lift_states(p_oth, v_oth)
@@ -367,11 +528,15 @@ def decide_batch(own_positions_m: object, own_velocities_mps: object,
     times = np.full((n, N_KNOTS), np.nan)
     own_wp = np.full((n, N_KNOTS, dim), np.nan)
     other_wp = np.full((n, N_KNOTS, dim), np.nan)
+    bump_params = np.full((n, N_BUMP_PARAMS), np.nan)
+    bump_share = np.full(n, np.nan)
+    own_offset = np.full((n, SPACE_DIM), np.nan)
+    other_offset = np.full((n, SPACE_DIM), np.nan)
     trajectories = None
     if rows.size:
         pred = models.predict(positions[rows], velocities[rows], t3[rows])
         codes = np.asarray(pred.strategy, dtype=int)
-        unknown = ~np.isin(codes, list(CODE_STRATEGY))
+        unknown = ~np.isin(codes, list(CODE_NAME))
         if np.any(unknown):
             raise ValueError(f"models: predicted an unknown strategy code {codes[unknown][0]}")
         t2[rows] = pred.t2_s
@@ -382,23 +547,34 @@ def decide_batch(own_positions_m: object, own_velocities_mps: object,
             t2[rows] = np.where(switch, pred.dc_t2_s, t2[rows])
             attribute[rows] = np.where(switch, pred.dc_phi_rad, attribute[rows])
         strategy[rows] = codes
-        for i in rows:
+        bp = codes == BP_CODE
+        if np.any(bp):
+            t_start, x = _bump_rows(pred, bp, config, bump_settings)
+            for i, xi in zip(rows[bp], x, strict=True):
+                bump_params[i] = xi
+                t2[i], attribute[i] = t_start, xi[2]
+                bump_share[i], own_offset[i], other_offset[i] = _bump_offsets(
+                    positions[i], velocities[i], bool(own_is_a[i]), xi, bump_settings)
+        waypoint = rows[~bp]
+        for i in waypoint:
             maneuver = plan(CODE_STRATEGY[int(strategy[i])], positions[i], velocities[i],
                             float(t3[i]), t2[i], attribute[i], config, speed_limit_mps=sensed)
             mine = 0 if own_is_a[i] else 1
             times[i] = maneuver.times_s[0, mine]
             own_wp[i] = maneuver.waypoints_m[0, mine]
             other_wp[i] = maneuver.waypoints_m[0, 1 - mine]
-        own_v = v_own[rows]
-        trajectories = minimum_snap_batch(times[rows], own_wp[rows], own_v, own_v)
+        if waypoint.size:
+            own_v = v_own[waypoint]
+            trajectories = minimum_snap_batch(times[waypoint], own_wp[waypoint], own_v, own_v)
     return DecisionBatch(p_own, v_own, own_is_a, tie_broken, detection, t3, strategy, t2,
-                         attribute, times, own_wp, other_wp, trajectories, tuple(notes))
+                         attribute, times, own_wp, other_wp, trajectories, tuple(notes),
+                         bump_params, bump_share, own_offset, other_offset)
 
 
 def decide(own_position_m: object, own_velocity_mps: object, other_position_m: object,
            other_velocity_mps: object, models: DecisionModel,
-           config: TraceConfig = DEFAULT_CONFIG, policy: DecisionPolicy = PAPER_POLICY
-           ) -> Decision:
+           config: TraceConfig = DEFAULT_CONFIG, policy: DecisionPolicy = PAPER_POLICY, *,
+           bump_settings: BumpSettings = DEFAULT_BUMP_SETTINGS) -> Decision:
     """One UAV's decision from its own view (module docstring); 2-D or 3-D state vectors."""
     arrays = []
     for name, value in (("own_position_m", own_position_m),
@@ -409,12 +585,12 @@ def decide(own_position_m: object, own_velocity_mps: object, other_position_m: o
         if arr.ndim != 1:
             raise ValueError(f"{name}: must be a 2- or 3-vector, got shape {arr.shape}")
         arrays.append(arr[None])
-    return decide_batch(*arrays, models, config, policy)[0]
+    return decide_batch(*arrays, models, config, policy, bump_settings=bump_settings)[0]
 
 
 def decide_both(positions_m: object, velocities_mps: object, models: DecisionModel,
-                config: TraceConfig = DEFAULT_CONFIG, policy: DecisionPolicy = PAPER_POLICY
-                ) -> DecisionBatch:
+                config: TraceConfig = DEFAULT_CONFIG, policy: DecisionPolicy = PAPER_POLICY, *,
+                bump_settings: BumpSettings = DEFAULT_BUMP_SETTINGS) -> DecisionBatch:
     """Both UAVs of N encounters (N, 2, dim) decide from their own exact views, in one call:
     rows 0…N−1 are the first UAVs' decisions, N…2N−1 the second UAVs'."""
     p = np.asarray(positions_m, dtype=float)
@@ -426,7 +602,8 @@ def decide_both(positions_m: object, velocities_mps: object, models: DecisionMod
     own_v = np.concatenate([v[:, 0], v[:, 1]])
     other_p = np.concatenate([p[:, 1], p[:, 0]])
     other_v = np.concatenate([v[:, 1], v[:, 0]])
-    return decide_batch(own_p, own_v, other_p, other_v, models, config, policy)
+    return decide_batch(own_p, own_v, other_p, other_v, models, config, policy,
+                        bump_settings=bump_settings)
 
 
 def fly_decisions(first: DecisionBatch, second: DecisionBatch,
