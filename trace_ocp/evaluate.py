@@ -3,9 +3,10 @@
 What is measured (the paper's §5.3–5.4, Tables 5–7 and Fig. 18, and beyond):
 
 * **Accuracy** (Tables 5–6, SPEC.md §2): classifier = % correct against the data set's label;
-  an attribute = 100 − MAE as % of its range (t2: μ·t_col = 3 s, δV: 5 m/s, φ: φ_max = 30°),
-  against the data set's optimum of that strategy, on the test encounters where that strategy
-  is feasible (elsewhere the optimum is not a target). The predictions are the models' raw
+  an attribute = 100 − MAE as % of its range (t2: μ·t_col = 3 s, δV: 5 m/s, φ: φ_max = 30°;
+  a bump parameter: the width of its box, :func:`trace_ocp.bump.bump_bounds`), against the
+  data set's optimum of that strategy, on the test encounters where that strategy is feasible
+  (elsewhere the optimum is not a target). The predictions are the models' raw
   estimates, without the safety margin. The confusion matrix is Table 7's layout (the converted
   paper text lost its numbers).
 * **Closed loop** (Fig. 18 and §5.4): each UAV decides from its own view (:mod:`trace_ocp.decide`,
@@ -36,8 +37,14 @@ from typing import Any
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.dataset import DEFAULT_STRATEGIES, LABEL_CODES
-from trace_ocp.decide import CODE_STRATEGY, NO_MANEUVER, DecisionBatch, DecisionModel, decide_batch
+from trace_ocp.dataset import DEFAULT_STRATEGIES, LABEL_CODES, STRATEGY_PARAMS
+from trace_ocp.decide import (
+    CODE_NAME,
+    NO_MANEUVER,
+    DecisionBatch,
+    DecisionModel,
+    decide_batch,
+)
 from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin
 from trace_ocp.files import save_figure
 
@@ -62,11 +69,21 @@ NOISE_LEVELS = ((0.1, 0.1), (0.3, 0.3))
 # Test encounters and the data set's optimum as a decision
 # ----------------------------------------------------------------------------------------------
 
+# The bump (BP): its data-set parameter columns are bp_<name>, in trace_ocp.bump.PARAM_NAMES
+# order.
+BP = "BP"
+BP_PARAM_NAMES = STRATEGY_PARAMS[BP]
+
+
 @dataclass(frozen=True, eq=False)
 class Encounters:
     """Encounters of a data-set split in designation order: positions, velocities (N, 2, 2);
-    the label and the optimum of each labelled strategy (``strategies``: SC/DC, or SC/DC/AC;
-    attributes in SI) with its energy increase."""
+    the label and the optimum of each labelled strategy (``strategies``: SC/DC, SC/DC/AC, with
+    or without BP; attributes in SI) with its energy increase.
+
+    The bump (BP among ``strategies``): ``bump_params`` (N, 4) its optimum
+    (:data:`BP_PARAM_NAMES`, NaN where the data set has none); its ``t2_s`` entry is the
+    bump's fixed start, its ``attribute`` entry the lateral offset (m). None without BP."""
 
     ids: np.ndarray
     positions_m: np.ndarray
@@ -78,6 +95,16 @@ class Encounters:
     energy_increase_pct: dict[str, np.ndarray]
     approach_angle_deg: np.ndarray
     strategies: tuple[str, ...] = DEFAULT_STRATEGIES
+    bump_params: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        has_bp = BP in self.strategies
+        if has_bp != (self.bump_params is not None):
+            raise ValueError("bump_params: needed exactly when BP is among the strategies "
+                             f"{list(self.strategies)}")
+        if has_bp and np.shape(self.bump_params) != (len(self), len(BP_PARAM_NAMES)):
+            raise ValueError(f"bump_params: expected shape {(len(self), len(BP_PARAM_NAMES))}, "
+                             f"got {np.shape(self.bump_params)}")
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
@@ -101,12 +128,15 @@ class Encounters:
                           {k: v[rows] for k, v in self.attribute.items()},
                           {k: v[rows] for k, v in self.feasible.items()},
                           {k: v[rows] for k, v in self.energy_increase_pct.items()},
-                          self.approach_angle_deg[rows], self.strategies)
+                          self.approach_angle_deg[rows], self.strategies,
+                          None if self.bump_params is None else self.bump_params[rows])
 
 
-def encounters(columns: dict[str, np.ndarray], split: str = "test") -> Encounters:
+def encounters(columns: dict[str, np.ndarray], split: str = "test",
+               config: TraceConfig = DEFAULT_CONFIG) -> Encounters:
     """The rows of ``split`` ('train' / 'test') of a loaded data set (its strategies: those
-    whose columns it holds, SC/DC or SC/DC/AC)."""
+    whose columns it holds, SC/DC or SC/DC/AC, and BP with its four parameter columns; the
+    bump's start is :func:`trace_ocp.bump.bump_bounds`' for ``config``)."""
     from trace_ocp.learn.features import dataset_pairs
     from trace_ocp.learn.train import attribute_target
     from trace_ocp.learn.zoo import STRATEGY_OUTPUTS
@@ -115,40 +145,52 @@ def encounters(columns: dict[str, np.ndarray], split: str = "test") -> Encounter
     if rows.size == 0:
         raise ValueError(f"split: the data set has no {split!r} rows")
     strategies = tuple(s for s in LABEL_CODES if f"{s.lower()}_feasible" in columns)
+    waypoint = tuple(s for s in strategies if s != BP)
     p, v = dataset_pairs(columns)
+    t2 = {s: columns[f"{s.lower()}_t2_s"][rows] for s in waypoint}
+    attribute = {s: attribute_target(columns, STRATEGY_OUTPUTS[s][1])[rows] for s in waypoint}
+    bump_params = None
+    if BP in strategies:
+        from trace_ocp.bump import bump_bounds
+
+        bump_params = np.stack([np.asarray(columns[f"bp_{name}"], dtype=float)[rows]
+                                for name in BP_PARAM_NAMES], axis=1)
+        t2[BP] = np.full(rows.size, bump_bounds(config)[0])
+        attribute[BP] = bump_params[:, BP_PARAM_NAMES.index("lateral_m")].copy()
     return Encounters(
         ids=columns["id"][rows], positions_m=p[rows], velocities_mps=v[rows],
-        label=columns["label_code"][rows],
-        t2_s={s: columns[f"{s.lower()}_t2_s"][rows] for s in strategies},
-        attribute={s: attribute_target(columns, STRATEGY_OUTPUTS[s][1])[rows]
-                   for s in strategies},
+        label=columns["label_code"][rows], t2_s=t2, attribute=attribute,
         feasible={s: columns[f"{s.lower()}_feasible"][rows] for s in strategies},
         energy_increase_pct={s: columns[f"{s.lower()}_energy_increase_pct"][rows]
                              for s in strategies},
-        approach_angle_deg=columns["approach_angle_deg"][rows], strategies=strategies)
+        approach_angle_deg=columns["approach_angle_deg"][rows], strategies=strategies,
+        bump_params=bump_params)
 
 
 @dataclass(frozen=True)
 class TablePrediction:
-    """A decision read from a table: (N,) strategy codes, t2 (s), attribute (SI)."""
+    """A decision read from a table: (N,) strategy codes, t2 (s), attribute (SI); with BP, the
+    bump's parameters ``bp_params`` (N, 4) (read on the BP rows)."""
 
     strategy: np.ndarray
     t2_s: np.ndarray
     attribute: np.ndarray
+    bp_params: np.ndarray | None = None
 
 
 class DatasetOptimum:
     """The data set's label and optimum as a decision model: looks an encounter up by its exact
     designation-ordered states (so it only answers for the encounters it holds, seen without
     noise). The reference of the closed loop: what a perfect learner would fly. With AC among
-    the table's strategies it decides on lifted 3-D states, as the learned decision does."""
+    the table's strategies it decides on lifted 3-D states, as the learned decision does; its
+    BP-labelled rows fly the table's bump optimum (``bp_params``)."""
 
     def __init__(self, table: Encounters) -> None:
         self._rows = {self._key(p, v): i for i, (p, v) in
                       enumerate(zip(table.positions_m, table.velocities_mps, strict=True))}
         self.strategies = table.strategies
         self._pred = TablePrediction(table.label, table.of_label(table.t2_s),
-                                     table.of_label(table.attribute))
+                                     table.of_label(table.attribute), table.bump_params)
 
     @staticmethod
     def _key(p: np.ndarray, v: np.ndarray) -> bytes:
@@ -162,8 +204,10 @@ class DatasetOptimum:
         except KeyError:
             raise ValueError("positions_m: an encounter that is not in the data set (the "
                              "optimum is only known for its exact states)") from None
+        bp = self._pred.bp_params
         return TablePrediction(*(x[rows] for x in (self._pred.strategy, self._pred.t2_s,
-                                                   self._pred.attribute)))
+                                                   self._pred.attribute)),
+                               None if bp is None else bp[rows])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -176,6 +220,31 @@ ACCURACY_ROWS = (("strategy", "classifier", None), ("sc_t2_s", "sc_t2", "SC"),
                  ("dc_phi_rad", "dc_phi", "DC"))
 # The AC rows of a three-strategy model set (the paper has no AC models).
 AC_ACCURACY_ROWS = (("ac_t2_s", "ac_t2", "AC"), ("ac_psi_rad", "ac_psi", "AC"))
+# The bump's rows (the paper has no bump): bp_<parameter>, scored against its box width.
+BP_ACCURACY_ROWS = tuple((f"bp_{name}", f"bp_{name}", BP) for name in BP_PARAM_NAMES)
+
+
+def bump_accuracy_pct(y_true: np.ndarray, y_pred: np.ndarray, width: float) -> float:
+    """SPEC.md §2's attribute accuracy for a bump parameter: 100 − MAE as % of the width of
+    its box (:func:`trace_ocp.bump.bump_bounds`, upper − lower)."""
+    if not width > 0.0:
+        raise ValueError(f"width: the box must have a positive width, got {width!r}")
+    return float(100.0 - 100.0 * np.mean(np.abs(np.asarray(y_pred) - np.asarray(y_true)))
+                 / width)
+
+
+def _bump_prediction(pred: Any, n: int) -> np.ndarray:
+    """The models' ``bp_params`` (n, 4), checked (``ValueError`` naming the field)."""
+    raw = getattr(pred, "bp_params", None)
+    if raw is None:
+        raise ValueError("models: choose BP but predict no bp_params")
+    x = np.asarray(raw, dtype=float)
+    if x.shape != (n, len(BP_PARAM_NAMES)):
+        raise ValueError(f"models: bp_params must have shape {(n, len(BP_PARAM_NAMES))}, got "
+                         f"{x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("models: bp_params must be finite")
+    return x
 
 
 def accuracy_tables(table: Encounters, models: Any,
@@ -196,18 +265,40 @@ def accuracy_tables(table: Encounters, models: Any,
         from trace_ocp.scenario import lift_states
 
         p, v = lift_states(p, v)
+    missing = [s for s in strategies if s not in table.strategies]
+    if missing:
+        raise ValueError(f"models: choose {missing}, which the data set does not label "
+                         f"(its strategies: {list(table.strategies)})")
     pred = models.with_margin(None).predict(p, v, det.t_col)
-    target = {f"{s.lower()}_t2_s": table.t2_s[s] for s in strategies}
-    target |= {ATTRIBUTE_OUTPUT[s]: table.attribute[s] for s in strategies}
+    waypoint = tuple(s for s in strategies if s != BP)
+    target = {f"{s.lower()}_t2_s": table.t2_s[s] for s in waypoint}
+    target |= {ATTRIBUTE_OUTPUT[s]: table.attribute[s] for s in waypoint}
+    # The bump's parameters: target, prediction (columns of bp_params) and box width.
+    bump: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}
+    if BP in strategies:
+        from trace_ocp.bump import bump_bounds
+
+        _, lower, upper = bump_bounds(config)
+        bp_pred = _bump_prediction(pred, len(table))
+        for k, (name, _, _) in enumerate(BP_ACCURACY_ROWS):
+            bump[name] = (table.bump_params[:, k], bp_pred[:, k], float(upper[k] - lower[k]))
     outputs = models.manifest.get("outputs", {})
     rows = []
-    for name, paper_key, strategy in ACCURACY_ROWS + (AC_ACCURACY_ROWS if "AC" in strategies
-                                                      else ()):
+    for name, paper_key, strategy in (ACCURACY_ROWS
+                                      + (AC_ACCURACY_ROWS if "AC" in strategies else ())
+                                      + (BP_ACCURACY_ROWS if BP in strategies else ())):
         sel = outputs.get(name, {})
         if strategy is None:
             test = 100.0 * float(np.mean(pred.strategy == table.label))
             cv = sel.get("cv_accuracy_pct", sel.get("cv_score_pct"))
             n = len(table)
+        elif strategy == BP:
+            ok = table.feasible[strategy]
+            y_true, y_pred, width = bump[name]
+            # None (not NaN) where no test encounter has a feasible bump to score against.
+            test = bump_accuracy_pct(y_true[ok], y_pred[ok], width) if ok.any() else None
+            cv = sel.get("cv_score_pct")
+            n = int(ok.sum())
         else:
             ok = table.feasible[strategy]
             test = spec_accuracy(name, target[name][ok], getattr(pred, name)[ok])
@@ -292,7 +383,8 @@ def _same(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def reciprocity(first: DecisionBatch, second: DecisionBatch) -> dict[str, np.ndarray]:
     """Per encounter, bit for bit: complementary roles, same strategy, t2, attribute, knot
-    times, and each UAV's plan of the other equal to the other's own plan. (N,) bools."""
+    times, bump parameters, and each UAV's plan of the other (waypoints, bump offset) equal to
+    the other's own plan. (N,) bools."""
     checks = {
         "roles_complementary": first.own_is_a != second.own_is_a,
         "strategy": first.strategy == second.strategy,
@@ -302,6 +394,9 @@ def reciprocity(first: DecisionBatch, second: DecisionBatch) -> dict[str, np.nda
         "times": _same(first.times_s, second.times_s),
         "plans": _same(first.waypoints_m, second.other_waypoints_m)
         & _same(second.waypoints_m, first.other_waypoints_m),
+        "bump": _same(first.bump_params, second.bump_params),
+        "bump_plans": _same(first.bump_offset_m, second.other_bump_offset_m)
+        & _same(second.bump_offset_m, first.other_bump_offset_m),
     }
     checks["all"] = np.logical_and.reduce(list(checks.values()))
     return checks
@@ -316,8 +411,11 @@ def agreement(first: DecisionBatch, second: DecisionBatch) -> dict[str, Any]:
     strat = both & (first.strategy != second.strategy)
     same = both & (first.strategy == second.strategy)
     d_t2 = np.abs(first.t2_s - second.t2_s)[same]
-    d_attr = {s.value: np.abs(first.attribute - second.attribute)[same & (first.strategy == c)]
-              for c, s in CODE_STRATEGY.items()}
+    d_attr = {name: np.abs(first.attribute - second.attribute)[same & (first.strategy == c)]
+              for c, name in CODE_NAME.items()}
+    both_bump = same & first.bumping
+    d_bump = {name: np.abs(first.bump_params[:, k] - second.bump_params[:, k])[both_bump]
+              for k, name in enumerate(BP_PARAM_NAMES)}
     n = len(first)
     differ = same_role | man | strat
 
@@ -329,6 +427,7 @@ def agreement(first: DecisionBatch, second: DecisionBatch) -> dict[str, Any]:
         "strategy_disagree_pct": pct(strat), "any_discrete_disagree_pct": pct(differ),
         "t2_abs_diff_s": _quantiles(d_t2),
         "attribute_abs_diff": {k: _quantiles(v) for k, v in d_attr.items()},
+        "bump_abs_diff": {k: _quantiles(v) for k, v in d_bump.items()},
         "rows": {"role_conflict": same_role, "maneuver": man, "strategy": strat},
     }
 
@@ -483,7 +582,7 @@ def _decided_name(first: DecisionBatch, second: DecisionBatch, i: int) -> str:
     names = []
     for d in (first, second):
         code = int(d.strategy[i])
-        names.append("none" if code == NO_MANEUVER else CODE_STRATEGY[code].value)
+        names.append("none" if code == NO_MANEUVER else CODE_NAME[code])
     return names[0] if names[0] == names[1] else "/".join(names)
 
 
@@ -496,12 +595,12 @@ def failures(loop: ClosedLoop, config: TraceConfig = DEFAULT_CONFIG) -> list[dic
         out.append({
             "id": int(t.ids[i]), "approach_angle_deg": float(t.approach_angle_deg[i]),
             "speed_a_mps": float(speeds[0]), "speed_b_mps": float(speeds[1]),
-            "label": CODE_STRATEGY[int(t.label[i])].value,
+            "label": CODE_NAME[int(t.label[i])],
             **{f"{s.lower()}_feasible": bool(t.feasible[s][i]) for s in t.strategies},
             "decided": _decided_name(loop.first, loop.second, i),
             "t2_s": [float(loop.first.t2_s[i]), float(loop.second.t2_s[i])],
             "attribute": [float(loop.first.attribute[i]), float(loop.second.attribute[i])],
-            "optimum_attribute": float(t.attribute[CODE_STRATEGY[int(t.label[i])].value][i]),
+            "optimum_attribute": float(t.attribute[CODE_NAME[int(t.label[i])]][i]),
             "min_separation_m": float(loop.min_separation_m[i]),
             "lost_control": bool(loop.lost_control[i]),
             "positions_m": t.positions_m[i].tolist(),
@@ -520,10 +619,10 @@ def loop_summary(loop: ClosedLoop, config: TraceConfig = DEFAULT_CONFIG) -> dict
     regret = loop.regret_pp
     finite = np.isfinite(regret)
     by_strategy = {}
-    for code, s in CODE_STRATEGY.items():
+    for code, name in CODE_NAME.items():
         rows = (loop.first.strategy == code) & (loop.second.strategy == code)
-        by_strategy[s.value] = {"n": int(rows.sum()),
-                                "median_energy_increase_pct": _median(inc[rows])}
+        by_strategy[name] = {"n": int(rows.sum()),
+                             "median_energy_increase_pct": _median(inc[rows])}
     return {
         "n": n,
         "success_pct": 100.0 * float(loop.success.mean()),
@@ -575,10 +674,10 @@ def plot_closed_loop(loop: ClosedLoop, reference: ClosedLoop | None, path: str |
     fig, axes = plt.subplots(1, 4, figsize=(18, 4.6))
     inc = loop.energy_increase_pct
     groups, names = [inc[np.isfinite(inc)]], ["all"]
-    for code, s in CODE_STRATEGY.items():
+    for code, name in CODE_NAME.items():
         rows = (loop.first.strategy == code) & (loop.second.strategy == code) & np.isfinite(inc)
         groups.append(inc[rows])
-        names.append(f"{s.value} ({rows.sum()})")
+        names.append(f"{name} ({rows.sum()})")
     axes[0].boxplot(groups, tick_labels=names, showfliers=True)
     axes[0].set_ylabel("energy increase (%)")
     axes[0].set_yscale("symlog", linthresh=0.1)
@@ -856,8 +955,7 @@ def comparison_row(loop: ClosedLoop, config: TraceConfig = DEFAULT_CONFIG,
     regret = loop.regret_pp[rows]
     finite = np.isfinite(regret)
     first, second = loop.first.strategy[rows], loop.second.strategy[rows]
-    flown = {s.value: int(np.sum((first == c) & (second == c)))
-             for c, s in CODE_STRATEGY.items()}
+    flown = {name: int(np.sum((first == c) & (second == c))) for c, name in CODE_NAME.items()}
     return {"n": n, "success_pct": 100.0 * float(ok.mean()), "n_success": int(ok.sum()),
             "safe_pct": 100.0 * float(safe.mean()),
             "collision_free_pct": 100.0 * float(loop.success[rows].mean()),
@@ -981,12 +1079,12 @@ def _f(x: float | None, spec: str) -> str:
 def evaluation_text(result: dict[str, Any]) -> str:
     """The console report of ``evaluate``: Tables 5–7, the closed loop and the studies."""
     lines = ["Tables 5-6: accuracy (SPEC.md: classifier % correct; attributes 100 - MAE as % "
-             "of 3 s / 5 m/s / 30 deg (phi, psi))",
+             "of 3 s / 5 m/s / 30 deg (phi, psi); bump parameters of their box widths)",
              f"{'output':16}{'model':24}{'CV %':>8}{'test %':>8}   {'paper model':24}"
              f"{'CV %':>7}{'test %':>8}"]
     for r in result["accuracy"]["rows"]:
         lines.append(f"{r['output']:16}{(r['model'] or '?')[:23]:24}"
-                     f"{_f(r['cv_accuracy_pct'], '8.2f')}{r['test_accuracy_pct']:8.2f}   "
+                     f"{_f(r['cv_accuracy_pct'], '8.2f')}{_f(r['test_accuracy_pct'], '8.2f')}   "
                      f"{r['paper_model'] or '—':24}{_f(r['paper_cv_accuracy_pct'], '7.1f'):>7}"
                      f"{_f(r['paper_test_accuracy_pct'], '8.1f'):>8}")
     c = result["accuracy"]["confusion"]
@@ -1013,9 +1111,11 @@ def evaluation_text(result: dict[str, Any]) -> str:
     met = [k for k, ok in s["meets"].items() if not ok]
     lines.append("targets met" if not met else f"targets missed: {', '.join(met)}")
     for f in result["failures"]:
+        feasible = ", ".join(f"{k.removesuffix('_feasible').upper()} {f[k]}" for k in f
+                             if k.endswith("_feasible"))
         lines.append(f"  failure id {f['id']}: angle {f['approach_angle_deg']:.1f} deg, speeds "
                      f"{f['speed_a_mps']:.2f}/{f['speed_b_mps']:.2f} m/s, label {f['label']} "
-                     f"(SC feasible {f['sc_feasible']}, DC {f['dc_feasible']}), flew "
+                     f"(feasible: {feasible}), flew "
                      f"{f['decided']}, min separation {f['min_separation_m']:.3f} m")
     rec = result["reciprocity"]
     lines.append("reciprocity (bit for bit): " + ", ".join(
