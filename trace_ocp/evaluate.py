@@ -676,6 +676,8 @@ def plot_closed_loop(loop: ClosedLoop, reference: ClosedLoop | None, path: str |
     groups, names = [inc[np.isfinite(inc)]], ["all"]
     for code, name in CODE_NAME.items():
         rows = (loop.first.strategy == code) & (loop.second.strategy == code) & np.isfinite(inc)
+        if name not in loop.table.strategies and not rows.any():
+            continue  # a strategy neither labelled nor flown (AC, BP of an SC/DC data set)
         groups.append(inc[rows])
         names.append(f"{name} ({rows.sum()})")
     axes[0].boxplot(groups, tick_labels=names, showfliers=True)
