@@ -18,7 +18,14 @@ import pytest
 from trace_ocp import bump
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import LABEL_CODES, load_dataset
-from trace_ocp.decide import BP_CODE, CODE_NAME, NO_MANEUVER, decide_batch, fly_decisions
+from trace_ocp.decide import (
+    BP_CODE,
+    CODE_NAME,
+    N_BUMP_PARAMS,
+    NO_MANEUVER,
+    decide_batch,
+    fly_decisions,
+)
 from trace_ocp.evaluate import (
     BP_PARAM_NAMES,
     DatasetOptimum,
@@ -401,7 +408,7 @@ def test_a_bad_bump_prediction_is_refused_naming_the_field(data, change, match):
 
 def test_the_data_sets_bump_optimum_in_the_evaluation(data, model, tmp_path):
     table, solved = data
-    assert BP_PARAM_NAMES == bump.PARAM_NAMES
+    assert BP_PARAM_NAMES == bump.PARAM_NAMES and N_BUMP_PARAMS == bump.N_PARAMS
     assert table.strategies == ("SC", "DC", BP)
     assert_bits(table.bump_params[solved.rows], solved.params)
     opt = DatasetOptimum(table)
