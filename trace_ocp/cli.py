@@ -436,8 +436,9 @@ def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -
         "collision_free": bool(separation >= config.d_col_m and finite),
         "lost_control": bool(flight.lost_control[0].any()),
     }
-    if decisions[0].strategy is not None and decisions[0].strategy == decisions[1].strategy:
-        result |= {"strategy": decisions[0].strategy.value, "t2_s": decisions[0].t2_s}
+    names = [d.strategy_name for d in decisions]
+    if names[0] is not None and names[0] == names[1]:
+        result |= {"strategy": names[0], "t2_s": decisions[0].t2_s}
     t = inner_times_s(config)
     result["trajectory"] = {"t": flight.t_s.tolist(),
                             "positions": [flight.positions[0, j].tolist() for j in (0, 1)],
@@ -471,6 +472,12 @@ def decide_summary(result: dict) -> str:
         head = f"UAV {k + 1}: role {uav['role']}" + (" (tie broken)" if uav["tie_broken"] else "")
         if uav["strategy"] is None:
             lines.append(f"{head}, no maneuver ({uav['note']})")
+            continue
+        if uav["strategy"] == BUMP:
+            lines.append(f"{head}, BP t_peak={uav['t_peak_s']:.3f} s t_end={uav['t_end_s']:.3f}"
+                         f" s lateral={uav['lateral_m']:.3f} m, own share {uav['share']:.3f}")
+            lines.append("  own offset at the peak (m): ("
+                         + ", ".join(f"{x:.3f}" for x in uav["offset_m"]) + ")")
             continue
         attr = (f"delta_v={uav['delta_v_mps']:.4f} m/s" if uav["strategy"] == "SC"
                 else f"psi={uav['psi_deg']:.4f} deg" if uav["strategy"] == "AC"
