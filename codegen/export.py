@@ -14,6 +14,13 @@ DecisionTree*, RandomForest*, ExtraTrees*, Bagging* (of trees), GradientBoosting
 GaussianProcessRegressor (sums of [constant ×] RBF / Matern ν ∈ {0.5, 1.5, 2.5} / DotProduct /
 ConstantKernel, WhiteKernel dropped: it is zero between distinct points). Anything else raises
 ``ValueError`` naming the estimator.
+
+Classifiers choose SC/DC (binary, ``class1_is_dc``) or, given ``class_codes`` (a decision among
+SC/DC/BP), any of those strategies: the strategy codes of its ``classes_`` are recorded
+(``ModelIR.class_codes``) and a classifier of more than two classes is exported as a softmax
+MLP, a forest / bagging / tree of per-class probabilities, or a multi-class gradient boosting
+whose trees add to one class each (their leaves hold a value for every class, zero but their
+own), all decided by numpy's argmax as scikit-learn's ``predict``.
 """
 
 from __future__ import annotations
@@ -26,8 +33,9 @@ import numpy as np
 # Values of the C enums in trace_internal.h (trace_model_kind, trace_activation,
 # trace_decision_rule, trace_kernel_kind).
 KIND = {"constant": 0, "linear": 1, "mlp": 2, "trees": 3, "kernel": 4}
-ACTIVATION = {"identity": 0, "relu": 1, "tanh": 2, "logistic": 3}
-RULE = {"none": 0, "gt_half": 1, "gt_zero": 2, "argmax2": 3, "ge_zero": 4}
+ACTIVATION = {"identity": 0, "relu": 1, "tanh": 2, "logistic": 3, "softmax": 4}
+RULE = {"none": 0, "gt_half": 1, "gt_zero": 2, "argmax2": 3, "ge_zero": 4, "argmax": 5,
+        "argmax_logit": 6}
 KERNEL = {"rbf": 0, "matern05": 1, "matern15": 2, "matern25": 3, "dot": 4, "constant": 5}
 # Class codes of the data set (trace_ocp/dataset.py LABEL_CODES): SC 0, DC 1.
 SC_CODES = (0, "SC")
@@ -35,6 +43,7 @@ DC_CODES = (1, "DC")
 MAX_FEATURES = 16  # TRACE_MAX_FEATURES
 MAX_HIDDEN = 128  # TRACE_MAX_HIDDEN
 MAX_KERNEL_TERMS = 4  # TRACE_MAX_KERNEL_TERMS
+MAX_CLASSES = 4  # TRACE_MAX_CLASSES
 
 
 @dataclass
@@ -49,6 +58,7 @@ class ModelIR:
     n_out: int = 1
     rule: str = "none"
     class1_is_dc: int = 1
+    class_codes: list[int] | None = None  # strategy codes of classes_ (a multi-strategy set)
     in_offset: np.ndarray | None = None
     in_scale: np.ndarray | None = None
     out_scale: float = 1.0
@@ -89,6 +99,26 @@ def _class1_is_dc(est: Any) -> int:
     raise ValueError(f"{_name(est)}: classes {classes} are not SC/DC (0/1)")
 
 
+def class_codes_of(est: Any, allowed: dict[str, int]) -> list[int]:
+    """The strategy codes of a classifier's ``classes_`` (codes or names of ``allowed``)."""
+    classes = list(getattr(est, "classes_", []))
+    names = {code: name for name, code in allowed.items()}
+    out = []
+    for c in classes:
+        c = c.item() if isinstance(c, np.generic) else c
+        if isinstance(c, str) and c in allowed:
+            out.append(allowed[c])
+        elif not isinstance(c, str | bool) and float(c).is_integer() and int(c) in names:
+            out.append(int(c))
+        else:
+            raise ValueError(f"{_name(est)}: class {c!r} is not one of the strategies "
+                             f"{sorted(allowed)} ({sorted(names)})")
+    if not 2 <= len(out) <= MAX_CLASSES or len(set(out)) != len(out):
+        raise ValueError(f"{_name(est)}: the strategy classifier must have 2 to {MAX_CLASSES} "
+                         f"distinct classes, got {classes}")
+    return out
+
+
 def round_down_f32(threshold: np.ndarray) -> np.ndarray:
     """Largest float32 ≤ each float64 threshold (exact float32 comparison, module docstring)."""
     t = np.asarray(threshold, dtype=np.float64)
@@ -114,11 +144,16 @@ def _mlp(est: Any, ir: ModelIR, classifier: bool) -> None:
             raise ValueError(f"{_name(est)}: layer {i} has {w.shape[1]} units > {MAX_HIDDEN}")
         layers.append({"weights": np.ascontiguousarray(w), "bias": np.asarray(b, float),
                        "activation": act})
-    if layers[-1]["weights"].shape[1] != 1:
-        raise ValueError(f"{_name(est)}: only one output is supported")
+    n_out = layers[-1]["weights"].shape[1]
+    multiclass = classifier and est.out_activation_ == "softmax"
+    if n_out != 1 and not (multiclass and n_out <= MAX_CLASSES):
+        raise ValueError(f"{_name(est)}: only one output (or a softmax over at most "
+                         f"{MAX_CLASSES} classes) is supported")
     ir.kind = "mlp"
     ir.layers = layers
-    if classifier:
+    if multiclass:
+        ir.rule, ir.n_out = "argmax", n_out
+    elif classifier:
         if est.out_activation_ != "logistic":
             raise ValueError(f"{_name(est)}: a binary MLP classifier has a logistic output")
         ir.rule = "gt_half"
@@ -142,20 +177,27 @@ def _tree_list(est: Any) -> tuple[list[Any], list[np.ndarray] | None, bool, floa
         return trees, None if identity else feats, True, 1.0, None
     if name.startswith("GradientBoosting"):
         stages = np.asarray(est.estimators_)
-        if stages.ndim != 2 or stages.shape[1] != 1:
-            raise ValueError(f"{name}: only one output (binary or regression) is supported")
+        if stages.ndim != 2 or not 1 <= stages.shape[1] <= MAX_CLASSES:
+            raise ValueError(f"{name}: only one output (binary or regression) or at most "
+                             f"{MAX_CLASSES} classes are supported")
         init = est._raw_predict_init(np.zeros((1, est.n_features_in_)))
-        return list(stages[:, 0]), None, False, float(est.learning_rate), float(init.ravel()[0])
+        # Stage-major, class-minor: scikit-learn's predict_stages adds them in this order.
+        return (list(stages.ravel()), None, False, float(est.learning_rate),
+                np.asarray(init, dtype=np.float64).ravel())
     raise ValueError(f"{name}: not a supported tree model")
 
 
 def _trees(est: Any, ir: ModelIR, classifier: bool) -> None:
     trees, subsets, average, scale, init = _tree_list(est)
     boosting = _name(est).startswith("GradientBoosting")
-    n_values = 2 if classifier and not boosting else 1
+    n_classes = len(getattr(est, "classes_", ())) if classifier else 0
+    if n_classes > MAX_CLASSES:
+        raise ValueError(f"{_name(est)}: {n_classes} classes > {MAX_CLASSES}")
+    boost_classes = n_classes if boosting and n_classes > 2 else 0
+    n_values = boost_classes or (n_classes if classifier and not boosting else 1)
     starts, feature, threshold, left, right, values = [], [], [], [], [], []
     node0 = leaf0 = 0
-    for tree in trees:
+    for index, tree in enumerate(trees):
         t = tree.tree_
         leaf = t.children_left < 0
         leaf_index = np.cumsum(leaf) - 1 + leaf0
@@ -165,13 +207,26 @@ def _trees(est: Any, ir: ModelIR, classifier: bool) -> None:
         left.append(np.where(leaf, leaf_index, t.children_left))
         right.append(np.where(leaf, 0, t.children_right))
         v = t.value[leaf]
-        if n_values == 2:
-            if t.n_classes[0] != 2:
-                raise ValueError(f"{_name(est)}: a tree saw {t.n_classes[0]} classes, need 2")
-            proba = v[:, 0, :2].astype(np.float64)
+        if boost_classes:
+            # Tree (stage, class k) adds to class k only: its leaves are e_k times its value.
+            one = np.zeros((v.shape[0], n_values))
+            one[:, index % boost_classes] = v[:, 0, 0]
+            values.append(one)
+        elif n_values >= 2:
+            # Bagging fits a tree on the classes of its sample only; BaggingClassifier's
+            # predict_proba adds its columns to those classes (their indices in classes_).
+            cols = (np.asarray(tree.classes_, dtype=np.int64) if _name(est).startswith("Bagging")
+                    else np.arange(n_values))
+            if t.n_classes[0] != cols.size or cols.size > n_values or (
+                    not _name(est).startswith("Bagging") and cols.size != n_values):
+                raise ValueError(f"{_name(est)}: a tree saw {t.n_classes[0]} classes, need "
+                                 f"{n_values}")
+            proba = v[:, 0, :cols.size].astype(np.float64)
             norm = proba.sum(axis=1)
             norm[norm == 0.0] = 1.0
-            values.append(proba / norm[:, None])
+            full = np.zeros((v.shape[0], n_values))
+            full[:, cols] = proba / norm[:, None]
+            values.append(full)
         else:
             values.append(v[:, 0, :1].astype(np.float64))
         node0 += t.node_count
@@ -194,11 +249,13 @@ def _trees(est: Any, ir: ModelIR, classifier: bool) -> None:
         "tree_features": None if subsets is None else np.concatenate(subsets).astype(np.int64),
         "n_tree_features": 0 if subsets is None else len(subsets[0]),
         "average": int(average), "scale": scale,
-        "init": None if init is None else np.array([init]),
+        "init": None if init is None else np.atleast_1d(np.asarray(init, dtype=np.float64)),
     }
     if subsets is not None and len({len(s) for s in subsets}) != 1:
         raise ValueError(f"{_name(est)}: feature subsets of different sizes")
-    if classifier:
+    if classifier and n_classes > 2:
+        ir.rule, ir.n_out = ("argmax_logit" if boosting else "argmax"), n_classes
+    elif classifier:
         ir.rule = "ge_zero" if boosting else "argmax2"
 
 
@@ -259,8 +316,13 @@ def _gp(est: Any, ir: ModelIR) -> None:
 # Entry point
 # ----------------------------------------------------------------------------------------------
 
-def export_model(name: str, est: Any, n_in: int, *, classifier: bool) -> ModelIR:
-    """The C description of one fitted estimator (or number) reading ``n_in`` features."""
+def export_model(name: str, est: Any, n_in: int, *, classifier: bool,
+                 class_codes: dict[str, int] | None = None) -> ModelIR:
+    """The C description of one fitted estimator (or number) reading ``n_in`` features.
+
+    ``class_codes`` (classifier of a decision among other strategies than SC/DC: the strategy
+    names and codes it may choose) records the codes of its classes and admits more than two.
+    """
     if n_in > MAX_FEATURES:
         raise ValueError(f"{name}: {n_in} features > {MAX_FEATURES}")
     if isinstance(est, int | float | np.floating | np.integer) and not isinstance(est, bool):
@@ -291,8 +353,16 @@ def export_model(name: str, est: Any, n_in: int, *, classifier: bool) -> ModelIR
     fitted_in = getattr(est, "n_features_in_", n_in)
     if fitted_in != n_in:
         raise ValueError(f"{name}: {_name(est)} reads {fitted_in} features, expected {n_in}")
-    if classifier:
+    if classifier and class_codes is None:
         ir.class1_is_dc = _class1_is_dc(est)
+    elif classifier:
+        ir.class_codes = class_codes_of(est, class_codes)
+        ir.class1_is_dc = int(ir.class_codes == [SC_CODES[0], DC_CODES[0]])
+        if len(ir.class_codes) > 2 and _name(est) not in (
+                "MLPClassifier", "RandomForestClassifier", "ExtraTreesClassifier",
+                "BaggingClassifier", "DecisionTreeClassifier", "GradientBoostingClassifier"):
+            raise ValueError(f"{name}: {_name(est)} with {len(ir.class_codes)} classes is not "
+                             "supported by the C export (MLP, trees, gradient boosting are)")
     cls = _name(est)
     if cls == "ConstantRegressor":  # trace_ocp.learn.zoo
         ir.constant = float(est.constant_)

@@ -10,6 +10,10 @@ Layout (TinyMPC's shape, STYLE.md):
 
 Only ``trace_data.c`` depends on the models; it carries the model format version, the data set's
 hash and the models' hash, and no timestamp, so the directory regenerates byte for byte.
+
+Models of a decision among SC/DC/BP (the manifest's ``strategies``) add the bump's four
+regressors, its lateral margin, box, fixed start and direction rule and the strategy codes of
+the classifier's classes (``trace_bump_models``); SC/DC models leave that pointer NULL.
 """
 
 from __future__ import annotations
@@ -23,9 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from codegen.emit import model, real, struct
+from codegen.emit import ints, model, real, struct
 from codegen.export import ModelIR, export_model
-from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
 from trace_ocp.encounter import DETECTION_REL_TOL
 
 C_DIR = Path(__file__).resolve().parent / "c"
@@ -47,6 +51,13 @@ C_FEATURES = {
 }
 FEATURE_KINDS = {kind: (cid, len(names)) for kind, (cid, names) in C_FEATURES.items()}
 MODEL_SLOTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
+# The bump's regressors (learn.zoo.BP_OUTPUTS, bump.PARAM_NAMES order: trace_bump_models.params)
+# and the strategy sets the C decides among (trace.h enum trace_strategy: the data set's codes).
+BP_SLOTS = ("bp_t_peak_s", "bp_t_end_s", "bp_lateral_m", "bp_split")
+SC_DC, SC_DC_BP = ("SC", "DC"), ("SC", "DC", "BP")
+STRATEGY_CODES = {"SC": 0, "DC": 1, "BP": 3}
+BUMP_DIRECTIONS = {"miss": 0, "left": 1}  # enum trace_bump_direction
+BUMP_MARGIN_SLOT = "bp_lateral_m"  # the one bump output a margin raises (learn/models.py)
 # Relative residual accepted from the scaled minimum-snap solve: minsnap.RESIDUAL_TOL (~5e6
 # epsilons) in the double build; in the float build ~800 float epsilons (measured residuals,
 # docs/onboard.md).
@@ -75,9 +86,20 @@ class DecisionSpec:
     dc_phi_margin_rad: float = 0.0
     policy: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
+    strategies: tuple[str, ...] = SC_DC
+    bp_lateral_margin_m: float = 0.0
+
+    @property
+    def slots(self) -> tuple[str, ...]:
+        """The models of the decision: :data:`MODEL_SLOTS`, with BP also :data:`BP_SLOTS`."""
+        return MODEL_SLOTS + (BP_SLOTS if "BP" in self.strategies else ())
 
     def __post_init__(self) -> None:
-        missing = [s for s in MODEL_SLOTS if s not in self.models or s not in self.feature_sets]
+        self.strategies = tuple(self.strategies)
+        if self.strategies not in (SC_DC, SC_DC_BP):
+            raise ValueError(f"strategies: the C library decides among {list(SC_DC)} or "
+                             f"{list(SC_DC_BP)}, got {list(self.strategies)}")
+        missing = [s for s in self.slots if s not in self.models or s not in self.feature_sets]
         if missing:
             raise ValueError(f"models: missing {missing}")
         from trace_ocp.learn.features import FEATURE_NAMES, FEATURES_VERSION
@@ -107,14 +129,18 @@ class DecisionSpec:
                    dc_phi_margin_rad=float(models.margins["dc_phi_rad"]),
                    policy=None if policy is None else policy.to_dict(),
                    notes=[f"Safety margin: quantile {manifest['margin']['quantile']} of the CV "
-                          "residuals (learn/models.py)."])
+                          "residuals (learn/models.py)."],
+                   strategies=tuple(models.strategies),
+                   bp_lateral_margin_m=float(models.margins.get(BUMP_MARGIN_SLOT, 0.0)))
 
 
 def export_spec(spec: DecisionSpec) -> list[ModelIR]:
     irs = []
-    for slot in MODEL_SLOTS:
+    codes = None if spec.strategies == SC_DC else {s: STRATEGY_CODES[s] for s in spec.strategies}
+    for slot in spec.slots:
         kind_id, n_in = FEATURE_KINDS[spec.feature_sets[slot]]
-        ir = export_model(slot, spec.models[slot], n_in, classifier=slot == "strategy")
+        ir = export_model(slot, spec.models[slot], n_in, classifier=slot == "strategy",
+                          class_codes=codes if slot == "strategy" else None)
         ir.feature_kind = kind_id
         ir.source += f" on the {spec.feature_sets[slot]!r} features"
         irs.append(ir)
@@ -151,10 +177,47 @@ def policy_c(policy: dict[str, Any] | None, config: TraceConfig) -> str:
     return "{" + ", ".join(f"{v} /* {k} */" for k, v in inner) + "}"
 
 
-def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG) -> str:
+def bump_c(spec: DecisionSpec, names: dict[str, str], class_codes: list[int],
+           config: TraceConfig, settings: BumpSettings) -> tuple[str, str]:
+    """C text of the bump's ``trace_bump_models`` and its name: the box and start of
+    bump.bump_bounds, the margins of DecisionModels.bump_params, the direction rule."""
+    from trace_ocp.bump import bump_bounds
+
+    t2, lower, upper = bump_bounds(config, settings)
+    peak, end = BP_SLOTS.index("bp_t_peak_s"), BP_SLOTS.index("bp_t_end_s")
+    if not upper[peak] < lower[end]:
+        raise ValueError(f"config: the bump box has t_peak up to {upper[peak]} s and t_end "
+                         f"from {lower[end]} s; the peak must come first")
+    if settings.direction not in BUMP_DIRECTIONS:
+        raise ValueError(f"settings: direction {settings.direction!r} is not one of "
+                         f"{sorted(BUMP_DIRECTIONS)}")
+    margin = [spec.bp_lateral_margin_m if slot == BUMP_MARGIN_SLOT else 0.0
+              for slot in BP_SLOTS]
+
+    def vec(values: Any) -> str:
+        return "{" + ", ".join(real(v) for v in values) + "}"
+
+    codes = "bump_class_codes"
+    text = ints("int8_t", codes, np.asarray(class_codes),
+                "strategy codes of the classifier's classes (classes_ order)")
+    text += "\n" + struct("trace_bump_models", "bump_models", [
+        (f"params ({', '.join(BP_SLOTS)})",
+         "{" + ", ".join(f"&{names[slot]}" for slot in BP_SLOTS) + "}"),
+        ("margin (the lateral offset's safety margin)", vec(margin)),
+        ("lower (bump.bump_bounds)", vec(lower)),
+        ("upper (bump.bump_bounds)", vec(upper)),
+        ("t2_s (bump.bump_bounds: the fixed start)", real(t2)),
+        (f"direction ({settings.direction!r})", str(BUMP_DIRECTIONS[settings.direction])),
+        ("n_classes", str(len(class_codes))), ("class_codes", codes)],
+        comment="the bump (BP): trace_ocp/bump.py, learn.DecisionModels.bump_params")
+    return text, "bump_models"
+
+
+def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG,
+           bump_settings: BumpSettings = DEFAULT_BUMP_SETTINGS) -> str:
     """The text of trace_data.c."""
     irs = export_spec(spec)
-    kinds = sorted({spec.feature_sets[s] for s in MODEL_SLOTS})
+    kinds = sorted({spec.feature_sets[s] for s in spec.slots})
     lines = [
         "/*",
         " * trace_data.c - GENERATED by `python -m codegen`; do not edit (docs/onboard.md).",
@@ -181,6 +244,11 @@ def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG) -> str:
         text, name = model(ir)
         lines += [text]
         names[ir.name] = name
+    bump = "NULL"
+    if "BP" in spec.strategies:
+        text, bump = bump_c(spec, names, irs[0].class_codes or [], config, bump_settings)
+        lines.append(text)
+        bump = f"&{bump}"
     lines.append(struct("trace_decision_models", "trace_default_models", [
         ("format_version", str(int(spec.format_version))),
         ("dataset_sha256", f'"{spec.dataset_sha256}"'),
@@ -190,12 +258,14 @@ def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG) -> str:
         ("sc_delta_v_margin_mps", real(spec.sc_delta_v_margin_mps)),
         ("dc_phi_margin_rad", real(spec.dc_phi_margin_rad)),
         ("policy (decide.DecisionPolicy)", policy_c(spec.policy, config)),
+        ("bump (NULL: SC/DC only)", bump),
     ], static=False, comment="the decision: the five models, margins and policy"))
     return "\n".join(lines)
 
 
 def generate(spec: DecisionSpec, out_dir: str | Path,
-             config: TraceConfig = DEFAULT_CONFIG) -> list[Path]:
+             config: TraceConfig = DEFAULT_CONFIG,
+             bump_settings: BumpSettings = DEFAULT_BUMP_SETTINGS) -> list[Path]:
     """Write the library into ``out_dir`` (created); returns the files written, sorted.
 
     Files of ``out_dir`` that the generator does not write are left alone (README.md).
@@ -208,7 +278,7 @@ def generate(spec: DecisionSpec, out_dir: str | Path,
         shutil.copyfile(C_DIR / rel, dst)
         written.append(dst)
     dst = out / DATA_FILE
-    dst.write_text(data_c(spec, config), encoding="utf-8")
+    dst.write_text(data_c(spec, config, bump_settings), encoding="utf-8")
     written.append(dst)
     return sorted(written)
 

@@ -32,12 +32,15 @@ if TYPE_CHECKING:
 PRECISIONS = ("double", "float")
 GENERATED_DIR = Path(__file__).resolve().parent.parent / "generated"
 N_KNOTS, N_SEGMENTS, N_COEF, MAX_DIM = 5, 4, 8, 3  # trace.h
+BUMP_N_PARAMS = 4  # TRACE_BUMP_N_PARAMS: t_peak_s, t_end_s, lateral_m, split (bump.PARAM_NAMES)
+ABI_VERSION = 2  # TRACE_ABI_VERSION: the layout below
 # Status codes of trace.h (enum trace_status).
 STATUS = {0: "TRACE_OK", 1: "TRACE_NO_TIME", -1: "TRACE_ERR_NULL", -2: "TRACE_ERR_BUFFER",
           -3: "TRACE_ERR_DIM", -4: "TRACE_ERR_NONFINITE", -5: "TRACE_ERR_SPEED",
           -6: "TRACE_ERR_COINCIDENT", -7: "TRACE_ERR_NUMERIC"}
 STATUS_OK, STATUS_NO_TIME = 0, 1
-STRATEGY_NONE, STRATEGY_SC, STRATEGY_DC = -1, 0, 1  # enum trace_strategy (= dataset codes)
+# enum trace_strategy (= the data set's LABEL_CODES; AC is not decided onboard).
+STRATEGY_NONE, STRATEGY_SC, STRATEGY_DC, STRATEGY_BP = -1, 0, 1, 3
 # -O3 without fast-math or fused multiply-add: IEEE arithmetic in source order, so the double
 # build repeats numpy's arithmetic.
 CFLAGS = ("-O3", "-std=c99", "-ffp-contract=off", "-fPIC", "-shared")
@@ -58,7 +61,11 @@ def decision_dtype(precision: str) -> np.dtype:
                      ("own_attribute", r), ("knot_times_s", r, (N_KNOTS,)),
                      ("waypoints_m", r, (N_KNOTS, MAX_DIM)),
                      ("coefficients", r, (N_SEGMENTS, N_COEF, MAX_DIM)),
-                     ("minsnap_residual", r)], align=True)
+                     ("minsnap_residual", r),
+                     # ABI 2: the bump (strategy BP; zero otherwise).
+                     ("bump_params", r, (BUMP_N_PARAMS,)), ("bump_own_share", r),
+                     ("bump_own_direction", r, (MAX_DIM,)),
+                     ("bump_own_offset_m", r, (MAX_DIM,))], align=True)
 
 
 def cache_dir() -> Path:
@@ -113,8 +120,9 @@ def build(source_dir: str | Path = GENERATED_DIR, precision: str = "double") -> 
 @dataclass(frozen=True, eq=False)
 class OnboardResult:
     """The C decisions of N rows: ``status`` (N,) and ``decisions`` (N,) structured array
-    (fields of ``trace_decision``: ``detection``, ``role`` 0 = A, ``strategy`` −1/0/1, ``t2_s``,
-    ``attribute``, ``knot_times_s``, ``waypoints_m``, ``coefficients`` …)."""
+    (fields of ``trace_decision``: ``detection``, ``role`` 0 = A, ``strategy`` −1/0/1/3, ``t2_s``,
+    ``attribute``, ``knot_times_s``, ``waypoints_m``, ``coefficients``; for BP ``bump_params``,
+    ``bump_own_share``, ``bump_own_direction``, ``bump_own_offset_m`` …)."""
 
     status: np.ndarray
     decisions: np.ndarray
@@ -142,12 +150,16 @@ class OnboardLibrary:
         lib.trace_detect.restype = ctypes.c_int
         for name in ("trace_real_size", "trace_decision_size"):
             getattr(lib, name).restype = size
-        lib.trace_model_format_version.restype = ctypes.c_int
+        for name in ("trace_model_format_version", "trace_abi_version", "trace_has_bump"):
+            getattr(lib, name).restype = ctypes.c_int
         for name in ("trace_dataset_sha256", "trace_models_sha256", "trace_feature_kind"):
             getattr(lib, name).restype = ctypes.c_char_p
         if lib.trace_real_size() != np.dtype(self.real).itemsize:
             raise RuntimeError(f"{self.path}: trace_real is {lib.trace_real_size()} bytes, "
                                f"expected {np.dtype(self.real).itemsize} ({precision})")
+        if lib.trace_abi_version() != ABI_VERSION:
+            raise RuntimeError(f"{self.path}: ABI version {lib.trace_abi_version()}, the binding "
+                               f"expects {ABI_VERSION}")
         if lib.trace_decision_size() != self.dtype.itemsize:
             raise RuntimeError(f"{self.path}: sizeof(trace_decision) is "
                                f"{lib.trace_decision_size()}, the binding expects "
@@ -157,6 +169,15 @@ class OnboardLibrary:
     @property
     def model_format_version(self) -> int:
         return int(self._lib.trace_model_format_version())
+
+    @property
+    def abi_version(self) -> int:
+        return int(self._lib.trace_abi_version())
+
+    @property
+    def has_bump(self) -> bool:
+        """True when the compiled-in models can choose BP (an SC/DC/BP model set)."""
+        return bool(self._lib.trace_has_bump())
 
     @property
     def dataset_sha256(self) -> str:

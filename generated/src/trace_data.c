@@ -1453,4 +1453,5 @@ const trace_decision_models trace_default_models = {
     0.07968265804211978, /* sc_delta_v_margin_mps */
     0.00636524544619221, /* dc_phi_margin_rad */
     {1.5 /* detection_radius_m */, 0.0 /* sc_min_speed_gap_mps */, 2.0 /* sc_max_p_dc (2: no rule) */, 1 /* allow_sc */}, /* policy (decide.DecisionPolicy) */
+    NULL, /* bump (NULL: SC/DC only) */
 };

@@ -227,6 +227,25 @@ static void mlp_layer(const trace_real *in, const trace_real *weights, int n_in,
     }
 }
 
+/* neural_network._base.inplace_softmax of n values in place: exp(x - max) / their sum. */
+static void softmax(trace_real *x, int n)
+{
+    trace_real top = x[0], sum = TR(0.0);
+    int i;
+    for (i = 1; i < n; ++i) {
+        top = x[i] > top ? x[i] : top;
+    }
+    for (i = 0; i < n; ++i) {
+        x[i] = T_EXP(x[i] - top);
+    }
+    for (i = 0; i < n; ++i) {
+        sum += x[i];
+    }
+    for (i = 0; i < n; ++i) {
+        x[i] /= sum;
+    }
+}
+
 /* out = activation(acc + bias), one loop per activation (the ReLU loop vectorizes). */
 static void mlp_activate(int activation, const trace_real *acc, const trace_real *bias, int n,
                          trace_real *out)
@@ -241,6 +260,12 @@ static void mlp_activate(int activation, const trace_real *acc, const trace_real
         break;
     case TRACE_ACT_TANH:
         tanh_layer(acc, bias, n, out);
+        break;
+    case TRACE_ACT_SOFTMAX:
+        for (i = 0; i < n; ++i) {
+            out[i] = acc[i] + bias[i];
+        }
+        softmax(out, n);
         break;
     default:
         for (i = 0; i < n; ++i) {
@@ -413,12 +438,32 @@ static trace_real expit(trace_real x)
     return activate(TRACE_ACT_LOGISTIC, x);
 }
 
-int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_dc)
+/* numpy's argmax: the first largest of n values. */
+static int argmax(const trace_real *y, int n)
 {
-    trace_real y[2] = {TR(0.0), TR(0.0)}, p1;
-    int index1;
+    int i, best = 0;
+    for (i = 1; i < n; ++i) {
+        best = y[i] > y[best] ? i : best;
+    }
+    return best;
+}
+
+int trace__model_class_index(const trace_model *m, const trace_real *x, trace_real *proba)
+{
+    trace_real y[TRACE_MAX_CLASSES] = {TR(0.0), TR(0.0), TR(0.0), TR(0.0)}, p1;
+    int index1, k;
     trace__model_eval(m, x, y);
     switch (m->rule) {
+    case TRACE_RULE_ARGMAX:
+    case TRACE_RULE_ARGMAX_LOGIT:
+        index1 = argmax(y, m->n_out);
+        if (m->rule == TRACE_RULE_ARGMAX_LOGIT) {
+            softmax(y, m->n_out);
+        }
+        for (k = 0; k < m->n_out; ++k) {
+            proba[k] = y[k];
+        }
+        return index1;
     case TRACE_RULE_GT_ZERO:
         index1 = y[0] > TR(0.0);
         p1 = expit(y[0]);
@@ -436,6 +481,15 @@ int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_
         p1 = y[0];
         break;
     }
-    *p_dc = m->class1_is_dc ? p1 : (m->rule == TRACE_RULE_ARGMAX2 ? y[0] : TR(1.0) - p1);
+    proba[0] = m->rule == TRACE_RULE_ARGMAX2 ? y[0] : TR(1.0) - p1;
+    proba[1] = p1;
+    return index1;
+}
+
+int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_dc)
+{
+    trace_real proba[TRACE_MAX_CLASSES];
+    int index1 = trace__model_class_index(m, x, proba);
+    *p_dc = proba[m->class1_is_dc ? 1 : 0];
     return m->class1_is_dc ? index1 : !index1;
 }

@@ -9,6 +9,16 @@
 
 #include "trace.h"
 
+static const char *strategy_name(int strategy)
+{
+    switch (strategy) {
+    case TRACE_STRATEGY_SC: return "SC";
+    case TRACE_STRATEGY_DC: return "DC";
+    case TRACE_STRATEGY_BP: return "BP";
+    default: return "none";
+    }
+}
+
 static void print_decision(const char *who, int status, const trace_decision *d)
 {
     int i;
@@ -19,11 +29,18 @@ static void print_decision(const char *who, int status, const trace_decision *d)
         return;
     }
     printf("  role %c, strategy %s, t2 %.4f s, attribute %.6f (own %.6f)\n",
-           d->role == TRACE_ROLE_A ? 'A' : 'B', d->strategy == TRACE_STRATEGY_SC ? "SC" : "DC",
+           d->role == TRACE_ROLE_A ? 'A' : 'B', strategy_name(d->strategy),
            (double)d->t2_s, (double)d->attribute, (double)d->own_attribute);
     for (i = 0; i < TRACE_N_KNOTS; ++i) {
         printf("  t %6.3f s  waypoint (%8.3f, %8.3f)\n", (double)d->knot_times_s[i],
                (double)d->waypoints_m[i][0], (double)d->waypoints_m[i][1]);
+    }
+    if (d->strategy == TRACE_STRATEGY_BP) {
+        printf("  bump: t_peak %.3f s, t_end %.3f s, lateral %.4f m, split %.4f; own share "
+               "%.4f, offset (%.4f, %.4f) m\n", (double)d->bump_params[0],
+               (double)d->bump_params[1], (double)d->bump_params[2], (double)d->bump_params[3],
+               (double)d->bump_own_share, (double)d->bump_own_offset_m[0],
+               (double)d->bump_own_offset_m[1]);
     }
     printf("  segment 1, x: %.6g + %.6g tau + ... + %.6g tau^7 (residual %.2g)\n",
            (double)d->coefficients[1][0][0], (double)d->coefficients[1][1][0],

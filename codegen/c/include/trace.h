@@ -3,9 +3,11 @@
  *
  * One call takes the own UAV's state and the other UAV's state and returns the whole decision
  * of the TRACE pipeline (paper Fig. 3): closed-form detection (eqs. 2-4), the A/B designation
- * with its deterministic tie-break (paper 3.3.2, SPEC.md 2), the learned strategy (SC or DC)
- * and its attributes, clipped to their bounds (eqs. 15, 19), the own waypoints (eq. 20) and the
- * own minimum-snap coefficients (eqs. 22-23), ready to fly.
+ * with its deterministic tie-break (paper 3.3.2, SPEC.md 2), the learned strategy (SC or DC;
+ * with models trained on SC/DC/BP data also BP, the minimum-snap lateral bump of
+ * trace_ocp/bump.py) and its attributes, clipped to their bounds (eqs. 15, 19; the bump's box),
+ * the own waypoints (eq. 20) and the own polynomial coefficients (minimum snap, eqs. 22-23; for
+ * BP the exact piecewise polynomial of the bump), ready to fly.
  *
  * Properties: C99, libm only, no dynamic memory, no global or static mutable state: every
  * function is reentrant and thread-safe. All model parameters are static const data in
@@ -55,12 +57,21 @@ enum trace_status {
 
 enum trace_role { TRACE_ROLE_A = 0, TRACE_ROLE_B = 1 };
 
-enum trace_strategy { TRACE_STRATEGY_NONE = -1, TRACE_STRATEGY_SC = 0, TRACE_STRATEGY_DC = 1 };
+/* The data set's LABEL_CODES (trace_ocp/dataset.py); AC (2) is not decided onboard. */
+enum trace_strategy {
+    TRACE_STRATEGY_NONE = -1, TRACE_STRATEGY_SC = 0, TRACE_STRATEGY_DC = 1,
+    TRACE_STRATEGY_BP = 3
+};
+
+/* Version of the binary interface: the layout of trace_decision and the meaning of its fields.
+ * 2: the bump fields at the end of trace_decision and TRACE_STRATEGY_BP. */
+#define TRACE_ABI_VERSION 2
 
 #define TRACE_N_KNOTS 5     /* t1 ... t5 (eq. 20) */
 #define TRACE_N_SEGMENTS 4  /* polynomial segments between the knots (eq. 22) */
 #define TRACE_N_COEF 8      /* 7th-degree polynomials */
 #define TRACE_MAX_DIM 3
+#define TRACE_BUMP_N_PARAMS 4 /* t_peak_s, t_end_s, lateral_m, split (trace_ocp.bump) */
 
 /* Detection (eqs. 2-4): both UAVs keep their velocity. */
 typedef struct {
@@ -72,7 +83,8 @@ typedef struct {
 } trace_detection;
 
 /* The decision of one UAV. Fields after `decided` are meaningful only when decided is 1; they
- * are zero otherwise (strategy TRACE_STRATEGY_NONE). */
+ * are zero otherwise (strategy TRACE_STRATEGY_NONE). The bump_* fields are meaningful only for
+ * strategy TRACE_STRATEGY_BP and zero otherwise. */
 typedef struct {
     trace_detection detection;
     int dim;            /* 2 or 3 */
@@ -80,17 +92,37 @@ typedef struct {
     int role_tie_broken;/* 1: headings tied exactly, the state order decided the role */
     int decided;        /* 1: a maneuver was planned (status TRACE_OK and a conflict) */
     int strategy;       /* trace_strategy */
-    trace_real t2_s;    /* maneuver start, clipped to its bounds (eqs. 15, 19) */
-    trace_real attribute; /* unsigned attribute, clipped: delta_V (m/s) for SC, phi (rad) DC */
+    trace_real t2_s;    /* maneuver start, clipped to its bounds (eqs. 15, 19); BP: the bump's
+                           fixed start (config.t2_min_s) */
+    trace_real attribute; /* unsigned attribute, clipped: delta_V (m/s) for SC, phi (rad) DC,
+                             the relative lateral offset lateral_m (m) for BP */
     trace_real own_attribute; /* the attribute as applied to the own UAV: SC +delta_V for the
                                  faster UAV and -delta_V for the slower one; DC +phi (both
-                                 veer left) */
-    trace_real knot_times_s[TRACE_N_KNOTS];            /* 0, t2, t_col, 2 t_col - t2, t_H */
-    trace_real waypoints_m[TRACE_N_KNOTS][TRACE_MAX_DIM]; /* own P1...P5; unused axis 0 */
-    /* Own minimum-snap polynomials (eq. 22): on segment i, with tau = (t - t_i) / (t_{i+1} -
-     * t_i) in [0, 1], axis d is sum_j coefficients[i][j][d] * tau^j. Unused axis 0. */
+                                 veer left); BP the own share of the lateral offset,
+                                 bump_own_share * lateral_m (m) */
+    trace_real knot_times_s[TRACE_N_KNOTS];            /* 0, t2, t_col, 2 t_col - t2, t_H;
+                                                          BP: 0, t2, t_peak, t_end, t_H (the last
+                                                          segment is empty when t_end = t_H) */
+    trace_real waypoints_m[TRACE_N_KNOTS][TRACE_MAX_DIM]; /* own P1...P5 (BP: the own reference
+                                                             at the knots); unused axis 0 */
+    /* Own polynomials (eq. 22): on segment i, with tau = (t - t_i) / (t_{i+1} - t_i) in [0, 1],
+     * axis d is sum_j coefficients[i][j][d] * tau^j. Unused axis 0. SC, DC: the minimum-snap
+     * interpolant of the waypoints. BP: p + v t + Delta beta(t) exactly (linear on [0, t2] and
+     * [t_end, t_H], plus Delta s(tau) on the rise and Delta s(1 - tau) on the fall). */
     trace_real coefficients[TRACE_N_SEGMENTS][TRACE_N_COEF][TRACE_MAX_DIM];
-    trace_real minsnap_residual; /* relative residual of the scaled minimum-snap solve */
+    trace_real minsnap_residual; /* relative residual of the scaled minimum-snap solve; BP: 0
+                                    (no solve) */
+    /* ---- ABI 2: the bump (BP) ---- */
+    trace_real bump_params[TRACE_BUMP_N_PARAMS]; /* t_peak_s, t_end_s, lateral_m (the pair's
+                                                    relative offset, with its safety margin),
+                                                    split (UAV-A's share sigma), each clipped
+                                                    to the bump's box; the same for both UAVs */
+    trace_real bump_own_share;   /* sigma for the bump's UAV-A, 1 - sigma for its UAV-B */
+    trace_real bump_own_direction[TRACE_MAX_DIM]; /* unit horizontal offset direction of the
+                                                     own UAV: +n for the bump's UAV-A, -n for
+                                                     its UAV-B (bump.offset_directions) */
+    trace_real bump_own_offset_m[TRACE_MAX_DIM];  /* Delta = (share * lateral_m) * direction:
+                                                     the own largest displacement, at t_peak */
 } trace_decision;
 
 /* Detection only (eqs. 2-4). Symmetric: swapping own and other gives the same result bit for
@@ -117,7 +149,9 @@ int trace_decide_batch(const trace_real *own_states, const trace_real *other_sta
 /* Provenance compiled into the library. */
 size_t trace_real_size(void);            /* sizeof(trace_real): 8 or 4 */
 size_t trace_decision_size(void);        /* sizeof(trace_decision) */
+int trace_abi_version(void);             /* TRACE_ABI_VERSION the library was built with */
 int trace_model_format_version(void);    /* format version of the exported models */
+int trace_has_bump(void);                /* 1 if the models can choose BP, else 0 */
 const char *trace_dataset_sha256(void);  /* hash of the data set the models were trained on */
 const char *trace_models_sha256(void);   /* hash of the committed model files */
 const char *trace_feature_kind(void);    /* feature definition the models read */

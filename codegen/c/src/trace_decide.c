@@ -3,9 +3,13 @@
  *
  * detection -> designation -> features -> strategy and attributes (the learned models) ->
  * clipping to the bounds -> waypoints of the reciprocal maneuver (trace_ocp/maneuvers.py: plan)
- * -> the own minimum-snap coefficients. Everything after the designation is computed from the
- * designation-ordered pair (UAV-A first), which both UAVs form identically from the unordered
- * pair of states: that makes the decision reciprocal bit for bit.
+ * -> the own minimum-snap coefficients. With models that can choose the bump (BP,
+ * trace_ocp/bump.py) the BP decision instead gives the bump's four parameters, the offset
+ * directions and shares (bump.offset_directions) and the own reference p + v t + Delta beta(t)
+ * written exactly as the piecewise polynomial of the other strategies. Everything after the
+ * designation is computed from the designation-ordered pair (UAV-A first), which both UAVs
+ * form identically from the unordered pair of states: that makes the decision reciprocal bit
+ * for bit.
  */
 #include <string.h>
 
@@ -31,6 +35,8 @@ static int t2_bounds(trace_real t_col, const trace_params *prm, trace_real *lo, 
     return 1;
 }
 
+enum { BUMP_T_PEAK = 0, BUMP_T_END = 1, BUMP_LATERAL = 2, BUMP_SPLIT = 3 }; /* PARAM_NAMES */
+
 static trace_real clip(trace_real x, trace_real lo, trace_real hi)
 {
     x = x < lo ? lo : x;
@@ -46,23 +52,51 @@ static trace_real speed(const trace_real *s, int dim)
     return T_SQRT(q);
 }
 
+/* The classifier's strategy code and its probability of DC: SC/DC models by their binary
+ * rule; with the bump by the strategy codes of the classifier's classes. */
+static int classify(const trace_decision_models *m, const trace_real *x, trace_real *p_dc)
+{
+    trace_real proba[TRACE_MAX_CLASSES];
+    const trace_bump_models *bump = m->bump;
+    int index, k;
+    if (bump == NULL) {
+        return trace__model_class(m->strategy, x, p_dc) ? TRACE_STRATEGY_DC
+                                                         : TRACE_STRATEGY_SC;
+    }
+    index = trace__model_class_index(m->strategy, x, proba);
+    *p_dc = TR(0.0); /* learn.models.class_probabilities: 0 for a class never seen */
+    for (k = 0; k < bump->n_classes; ++k) {
+        if (bump->class_codes[k] == TRACE_STRATEGY_DC) {
+            *p_dc = proba[k];
+        }
+    }
+    return bump->class_codes[index];
+}
+
 /* The learned decision on the designated pair: learn.DecisionModels.predict (features, the
- * five models, margins, clipping to the bounds) and DecisionPolicy.prefer_dc. */
+ * models, margins, clipping to the bounds; DecisionModels.bump_params for BP, which has a
+ * fixed t2 and bump[] its four parameters) and DecisionPolicy.prefer_dc. */
 static int predict(const trace_decision_models *m, const trace_params *prm,
                    const trace_real *sa, const trace_real *sb, int dim, trace_real t2_lo,
-                   trace_real t2_hi, int *strategy, trace_real *t2, trace_real *attribute)
+                   trace_real t2_hi, int *strategy, trace_real *t2, trace_real *attribute,
+                   trace_real *bump)
 {
-    const trace_model *all[5];
+    const trace_model *all[5 + TRACE_BUMP_N_PARAMS];
     trace_real x[TRACE_N_FEATURE_KINDS][TRACE_MAX_FEATURES], y[2], p_dc = TR(0.0);
     trace_real v_a = speed(sa, dim), v_b = speed(sb, dim);
     const trace_policy *policy = &m->policy;
-    int have[TRACE_N_FEATURE_KINDS] = {0, 0}, k, switch_dc;
+    int have[TRACE_N_FEATURE_KINDS] = {0, 0}, k, switch_dc, n_models = 5;
     all[0] = m->strategy;
     all[1] = m->sc_t2_s;
     all[2] = m->sc_delta_v_mps;
     all[3] = m->dc_t2_s;
     all[4] = m->dc_phi_rad;
-    for (k = 0; k < 5; ++k) { /* every feature set in use, as DecisionModels.features */
+    if (m->bump != NULL) {
+        for (k = 0; k < TRACE_BUMP_N_PARAMS; ++k) {
+            all[n_models++] = m->bump->params[k];
+        }
+    }
+    for (k = 0; k < n_models; ++k) { /* every feature set in use, as DecisionModels.features */
         int kind = all[k]->feature_kind;
         if (!have[kind]) {
             int status = trace__features(kind, sa, sb, dim, prm->v_max_mps, x[kind]);
@@ -72,8 +106,7 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
             have[kind] = 1;
         }
     }
-    *strategy = trace__model_class(m->strategy, x[m->strategy->feature_kind], &p_dc)
-                    ? TRACE_STRATEGY_DC : TRACE_STRATEGY_SC;
+    *strategy = classify(m, x[m->strategy->feature_kind], &p_dc);
     switch_dc = !policy->allow_sc;
     if (policy->sc_min_speed_gap_mps > TR(0.0)) {
         switch_dc = switch_dc || T_FABS(v_a - v_b) < policy->sc_min_speed_gap_mps;
@@ -92,14 +125,149 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
         trace__model_eval(m->sc_delta_v_mps, x[m->sc_delta_v_mps->feature_kind], y);
         *attribute = clip(y[0] + m->sc_delta_v_margin_mps, TR(0.0),
                           dv_max > TR(0.0) ? dv_max : TR(0.0));
-    } else {
+    } else if (*strategy == TRACE_STRATEGY_DC) {
         trace__model_eval(m->dc_t2_s, x[m->dc_t2_s->feature_kind], y);
         *t2 = y[0];
         trace__model_eval(m->dc_phi_rad, x[m->dc_phi_rad->feature_kind], y);
         *attribute = clip(y[0] + m->dc_phi_margin_rad, TR(0.0), prm->phi_max_rad);
+    } else if (*strategy == TRACE_STRATEGY_BP && m->bump != NULL) {
+        const trace_bump_models *b = m->bump;
+        for (k = 0; k < TRACE_BUMP_N_PARAMS; ++k) {
+            trace__model_eval(b->params[k], x[b->params[k]->feature_kind], y);
+            bump[k] = clip(y[0] + b->margin[k], b->lower[k], b->upper[k]);
+            if (!T_ISFINITE(bump[k])) {
+                return TRACE_ERR_NUMERIC;
+            }
+        }
+        *t2 = b->t2_s; /* fixed: not clipped to t2_bounds (DecisionModels.finish) */
+        *attribute = bump[BUMP_LATERAL];
+        return TRACE_OK;
+    } else {
+        return TRACE_ERR_NUMERIC; /* a class code the library cannot fly (not generated) */
     }
     *t2 = clip(*t2, t2_lo, t2_hi);
     return TRACE_OK;
+}
+
+/* bump._left: the horizontal unit left normal of (x, y); zero if (x, y) is zero. */
+static void left_normal(trace_real x, trace_real y, trace_real *n)
+{
+    trace_real norm;
+    n[0] = -y;
+    n[1] = x;
+    norm = T_HYPOT(n[0], n[1]);
+    if (norm > TR(0.0)) {
+        n[0] /= norm;
+        n[1] /= norm;
+    }
+}
+
+/* bump.offset_directions for the own UAV: its unit offset direction (horizontal) and share of
+ * the lateral offset. As the Python, the roles come from the designation of the horizontal
+ * states, and the arithmetic runs on that (A, B) pair, so both UAVs compute the same n. */
+static void bump_direction(const trace_bump_models *b, const trace_real *own,
+                           const trace_real *other, int dim, trace_real split,
+                           trace_real *direction, trace_real *share)
+{
+    trace_real own_h[4], other_h[4], n[2];
+    const trace_real *pa, *pb, *va, *vb;
+    int a_index, tie = 0, own_is_a;
+    own_h[0] = own[0];
+    own_h[1] = own[1];
+    own_h[2] = own[dim];
+    own_h[3] = own[dim + 1];
+    other_h[0] = other[0];
+    other_h[1] = other[1];
+    other_h[2] = other[dim];
+    other_h[3] = other[dim + 1];
+    a_index = trace__designate(own_h, other_h, 2, &tie);
+    own_is_a = a_index == 0;
+    pa = own_is_a ? own_h : other_h;
+    pb = own_is_a ? other_h : own_h;
+    va = pa + 2;
+    vb = pb + 2;
+    *share = own_is_a ? split : TR(1.0) - split;
+    direction[0] = direction[1] = direction[2] = TR(0.0);
+    if (b->direction == TRACE_BUMP_LEFT) {
+        left_normal(own_h[2], own_h[3], direction);
+        return;
+    } else {
+        trace_real wx = va[0] - vb[0], wy = va[1] - vb[1];
+        trace_real rx = pa[0] - pb[0], ry = pa[1] - pb[1];
+        if (wx * wx + wy * wy == TR(0.0)) {
+            left_normal(va[0], va[1], n); /* no horizontal relative motion: A's left */
+        } else {
+            trace_real miss;
+            left_normal(wx, wy, n);
+            miss = rx * n[0] + ry * n[1];
+            if (miss < TR(0.0)) { /* the side of the predicted miss; zero miss: w's left */
+                n[0] = -n[0];
+                n[1] = -n[1];
+            }
+        }
+    }
+    direction[0] = own_is_a ? n[0] : -n[0];
+    direction[1] = own_is_a ? n[1] : -n[1];
+}
+
+/* Coefficients by power of the septic smoothstep s(tau) = 35 tau^4 - 84 tau^5 + 70 tau^6 -
+ * 20 tau^7 (bump.smoothstep7): the definition of the bump's rise. */
+static const trace_real SMOOTHSTEP7[TRACE_N_COEF] = {
+    TR(0.0), TR(0.0), TR(0.0), TR(0.0), TR(35.0), TR(-84.0), TR(70.0), TR(-20.0)
+};
+
+/* The coefficients of s(1 - tau) by power of tau (the fall): sum_k s_k (1 - tau)^k expanded
+ * with binomial coefficients; small integers, so exact in either precision. */
+static void reflected_smoothstep(trace_real *r)
+{
+    trace_real binom[TRACE_N_COEF]; /* row k of Pascal's triangle, updated in place */
+    int j, k;
+    for (j = 0; j < TRACE_N_COEF; ++j) {
+        r[j] = TR(0.0);
+        binom[j] = TR(0.0);
+    }
+    binom[0] = TR(1.0);
+    for (k = 0; k < TRACE_N_COEF; ++k) {
+        if (k > 0) {
+            for (j = k; j > 0; --j) {
+                binom[j] += binom[j - 1];
+            }
+        }
+        for (j = 0; j <= k; ++j) {
+            r[j] += (j % 2 == 0 ? binom[j] : -binom[j]) * SMOOTHSTEP7[k];
+        }
+    }
+}
+
+/* The own bump reference p + v t + Delta beta(t) (bump.bump_reference) as the piecewise
+ * polynomial of trace_decision: knots 0, t2, t_peak, t_end, t_H; on segment i with h its
+ * duration, p + v t_i + (v h) tau, plus Delta s(tau) on the rise and Delta s(1 - tau) on the
+ * fall. The waypoints are the reference at the knots. */
+static void bump_trajectory(const trace_real *own, int dim, const trace_real *offset,
+                            trace_decision *out)
+{
+    trace_real fall[TRACE_N_COEF];
+    const trace_real *t = out->knot_times_s;
+    int i, j, k;
+    reflected_smoothstep(fall);
+    for (i = 0; i < TRACE_N_SEGMENTS; ++i) {
+        const trace_real *shape = i == 1 ? SMOOTHSTEP7 : i == 2 ? fall : NULL;
+        trace_real h = t[i + 1] - t[i];
+        for (k = 0; k < dim; ++k) {
+            trace_real base = own[k] + own[dim + k] * t[i];
+            out->coefficients[i][0][k] = base;
+            out->coefficients[i][1][k] = own[dim + k] * h;
+            if (shape != NULL) {
+                for (j = 0; j < TRACE_N_COEF; ++j) {
+                    out->coefficients[i][j][k] += offset[k] * shape[j];
+                }
+            }
+            out->waypoints_m[i][k] = out->coefficients[i][0][k];
+        }
+    }
+    for (k = 0; k < dim; ++k) {
+        out->waypoints_m[TRACE_N_SEGMENTS][k] = own[k] + own[dim + k] * t[TRACE_N_SEGMENTS];
+    }
 }
 
 /* maneuvers.sc_velocity / dc_velocity: the average velocity on [t2, t3] of one UAV. */
@@ -136,6 +304,7 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     trace_real *t;
     int dim = 0, status, a_index, tie = 0, strategy = TRACE_STRATEGY_NONE, k, trigger;
     trace_real t2 = TR(0.0), attribute = TR(0.0), signed_attribute, t3;
+    trace_real bump[TRACE_BUMP_N_PARAMS] = {0, 0, 0, 0};
     if (out == NULL) {
         return TRACE_ERR_NULL;
     }
@@ -177,13 +346,39 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     if (!t2_bounds(t3, prm, &t2_lo, &t2_hi)) {
         return TRACE_NO_TIME;
     }
-    status = predict(models, prm, sa, sb, dim, t2_lo, t2_hi, &strategy, &t2, &attribute);
+    status = predict(models, prm, sa, sb, dim, t2_lo, t2_hi, &strategy, &t2, &attribute, bump);
     if (status != TRACE_OK) {
         memset(out, 0, sizeof(*out));
         out->strategy = TRACE_STRATEGY_NONE;
         return status;
     }
     own = own_state;
+    if (strategy == TRACE_STRATEGY_BP) {
+        trace_real share, direction[TRACE_MAX_DIM];
+        bump_direction(models->bump, own_state, other_state, dim, bump[BUMP_SPLIT], direction,
+                       &share);
+        for (k = 0; k < TRACE_MAX_DIM; ++k) { /* bump.offsets_m: share * lateral * direction */
+            out->bump_own_direction[k] = direction[k];
+            out->bump_own_offset_m[k] = (share * bump[BUMP_LATERAL]) * direction[k];
+        }
+        for (k = 0; k < TRACE_BUMP_N_PARAMS; ++k) {
+            out->bump_params[k] = bump[k];
+        }
+        out->bump_own_share = share;
+        t = out->knot_times_s;
+        t[0] = TR(0.0);
+        t[1] = t2;
+        t[2] = bump[BUMP_T_PEAK];
+        t[3] = bump[BUMP_T_END];
+        t[4] = prm->horizon_s;
+        bump_trajectory(own, dim, out->bump_own_offset_m, out);
+        out->decided = 1;
+        out->strategy = strategy;
+        out->t2_s = t2;
+        out->attribute = attribute;
+        out->own_attribute = share * bump[BUMP_LATERAL];
+        return TRACE_OK;
+    }
     if (strategy == TRACE_STRATEGY_SC) {
         /* The faster UAV speeds up first (eqs. 11-12); exact ties by the state order. */
         int own_faster = trace__faster(sa, sb, dim) == a_index;
@@ -245,6 +440,8 @@ int trace_decide_batch(const trace_real *own_states, const trace_real *other_sta
 
 size_t trace_real_size(void) { return sizeof(trace_real); }
 size_t trace_decision_size(void) { return sizeof(trace_decision); }
+int trace_abi_version(void) { return TRACE_ABI_VERSION; }
+int trace_has_bump(void) { return trace_default_models.bump != NULL; }
 int trace_model_format_version(void) { return trace_default_models.format_version; }
 const char *trace_dataset_sha256(void) { return trace_default_models.dataset_sha256; }
 const char *trace_models_sha256(void) { return trace_default_models.models_sha256; }

@@ -26,6 +26,7 @@
 #define T_FREXP frexpf
 #define T_LDEXP ldexpf
 #define T_ISFINITE(x) (isfinite(x))
+#define T_HYPOT hypotf
 #else
 #define T_SQRT sqrt
 #define T_FABS fabs
@@ -36,6 +37,7 @@
 #define T_FREXP frexp
 #define T_LDEXP ldexp
 #define T_ISFINITE(x) (isfinite(x))
+#define T_HYPOT hypot
 #endif
 
 /* Fixed parameters (TraceConfig, SPEC.md 1) and numerical tolerances, from trace_data.c. */
@@ -62,16 +64,22 @@ enum trace_model_kind {
 };
 
 enum trace_activation {
-    TRACE_ACT_IDENTITY = 0, TRACE_ACT_RELU = 1, TRACE_ACT_TANH = 2, TRACE_ACT_LOGISTIC = 3
+    TRACE_ACT_IDENTITY = 0, TRACE_ACT_RELU = 1, TRACE_ACT_TANH = 2, TRACE_ACT_LOGISTIC = 3,
+    TRACE_ACT_SOFTMAX = 4          /* the layer's outputs together (multi-class output) */
 };
 
-/* How a classifier turns its output into class 1 (DC) or class 0 (SC). */
+/* How a classifier turns its output into a class index (classes_ order): binary rules give
+ * class 1 (DC in an SC/DC model) or class 0; the multi-class rules the first largest of
+ * n_out outputs, as numpy's argmax. */
 enum trace_decision_rule {
     TRACE_RULE_NONE = 0,          /* regressor: the output is the value */
     TRACE_RULE_GT_HALF = 1,       /* class 1 if output > 0.5 (MLP logistic output) */
     TRACE_RULE_GT_ZERO = 2,       /* class 1 if output > 0 (decision function, log-odds) */
     TRACE_RULE_ARGMAX2 = 3,       /* class 1 if output[1] > output[0] (tree probabilities) */
-    TRACE_RULE_GE_ZERO = 4        /* class 1 if output >= 0 (gradient boosting log-odds) */
+    TRACE_RULE_GE_ZERO = 4,       /* class 1 if output >= 0 (gradient boosting log-odds) */
+    TRACE_RULE_ARGMAX = 5,        /* argmax of n_out probabilities (softmax MLP, trees) */
+    TRACE_RULE_ARGMAX_LOGIT = 6   /* argmax of n_out raw scores (multi-class gradient
+                                     boosting); probabilities by softmax */
 };
 
 typedef struct {
@@ -138,8 +146,8 @@ typedef struct {
     const char *name;              /* e.g. "strategy", "sc_t2_s" */
     int feature_kind;              /* which feature map it reads (trace_features.c) */
     int kind;                      /* trace_model_kind */
-    int n_in, n_out, rule;
-    int class1_is_dc;              /* classifier: 1 if class index 1 is DC, 0 if it is SC */
+    int n_in, n_out, rule;         /* n_out: outputs of a multi-class classifier, else 1 */
+    int class1_is_dc;              /* SC/DC classifier: 1 if class index 1 is DC, 0 if SC */
     /* Input standardisation x' = (x - in_offset) / in_scale (NULL: none), output y * out_scale
      * + out_offset (target normalisation). */
     const trace_real *in_offset;
@@ -153,7 +161,8 @@ typedef struct {
     const trace_kernel *kernel;
 } trace_model;
 
-enum { TRACE_MAX_FEATURES = 16, TRACE_MAX_HIDDEN = 128, TRACE_MAX_KERNEL_TERMS = 4 };
+enum { TRACE_MAX_FEATURES = 16, TRACE_MAX_HIDDEN = 128, TRACE_MAX_KERNEL_TERMS = 4,
+       TRACE_MAX_CLASSES = 4 };
 
 /* The rules around the models (trace_ocp/decide.py: DecisionPolicy). */
 typedef struct {
@@ -162,6 +171,28 @@ typedef struct {
     trace_real sc_max_p_dc;        /* SC only when p(DC) <= this; > 1: no such rule */
     int allow_sc;                  /* 0: always DC */
 } trace_policy;
+
+/* How the bump's offset direction is chosen (BumpSettings.direction, bump.offset_directions). */
+enum trace_bump_direction {
+    TRACE_BUMP_MISS = 0,           /* "miss": +-n, n the horizontal unit normal of v_A - v_B on
+                                      the side of the predicted miss */
+    TRACE_BUMP_LEFT = 1            /* "left": each UAV to its own left */
+};
+
+/* The bump (BP, trace_ocp/bump.py) of a decision among SC/DC/BP: its four regressors in
+ * bump.PARAM_NAMES order, what DecisionModels.bump_params adds to them (the lateral offset's
+ * safety margin, 0 for the others) and the box they are clipped to (bump.bump_bounds), the
+ * fixed start, the direction rule, and the strategy codes of the classifier's classes. */
+typedef struct {
+    const trace_model *params[TRACE_BUMP_N_PARAMS]; /* t_peak_s, t_end_s, lateral_m, split */
+    trace_real margin[TRACE_BUMP_N_PARAMS];
+    trace_real lower[TRACE_BUMP_N_PARAMS];
+    trace_real upper[TRACE_BUMP_N_PARAMS];
+    trace_real t2_s;               /* bump_bounds()[0]: t1 + config.t2_min_s */
+    int direction;                 /* trace_bump_direction */
+    int n_classes;                 /* the classifier's classes ... */
+    const int8_t *class_codes;     /* ... as trace_strategy codes, in its classes_ order */
+} trace_bump_models;
 
 /* The decision's models and how they are wired (trace_data.c). */
 typedef struct {
@@ -177,6 +208,7 @@ typedef struct {
     trace_real sc_delta_v_margin_mps; /* safety margins added before clipping */
     trace_real dc_phi_margin_rad;
     trace_policy policy;
+    const trace_bump_models *bump; /* the BP strategy; NULL: the classifier chooses SC or DC */
 } trace_decision_models;
 
 extern const trace_params trace_default_params;
@@ -197,6 +229,9 @@ int trace__features(int kind, const trace_real *sa, const trace_real *sb, int di
 void trace__model_eval(const trace_model *m, const trace_real *x, trace_real *y);
 /* 1 for DC, 0 for SC; *p_dc the classifier's probability of DC (predict_proba). */
 int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_dc);
+/* The class index (classes_ order, predict) and proba[0 .. n_classes - 1] (predict_proba); a
+ * binary classifier has 2 classes, a multi-class one n_out. */
+int trace__model_class_index(const trace_model *m, const trace_real *x, trace_real *proba);
 int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim,
                    const trace_real *v_start, const trace_real *v_end, trace_real residual_tol,
                    trace_real *coefficients, trace_real *residual);
