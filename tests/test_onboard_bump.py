@@ -266,16 +266,16 @@ def _check_views(models, lib, lib_float, views) -> dict[str, float]:
     res_f = lib_float.decide_batch(*views)
     df = res_f.decisions
     pos_err = vel_err = f_pos = f_vel = f_par = 0.0
-    same_dir = 0
     for i in rows[bp]:
+        # The direction, share and offset of the C parameters: bit for bit (the C's hypot is
+        # Python's math.hypot, not libm's).
         problem = _problem(own_p[i], own_v[i], oth_p[i], oth_v[i])
         own_dir = problem.directions[0]
         share = problem.shares(d["bump_params"][i][3])[0, 0]
-        np.testing.assert_allclose(d["bump_own_direction"][i], own_dir, rtol=0, atol=1e-15)
-        same_dir += bool(np.array_equal(d["bump_own_direction"][i], own_dir))
+        np.testing.assert_array_equal(d["bump_own_direction"][i], own_dir)
         assert d["bump_own_share"][i] == share
-        np.testing.assert_allclose(d["bump_own_offset_m"][i],
-                                   share * d["bump_params"][i][2] * own_dir, rtol=0, atol=1e-14)
+        np.testing.assert_array_equal(d["bump_own_offset_m"][i],
+                                      share * d["bump_params"][i][2] * own_dir)
         assert d["own_attribute"][i] == share * d["bump_params"][i][2]
         assert d["minsnap_residual"][i] == 0.0
         t = _times(d[i])
@@ -299,8 +299,7 @@ def _check_views(models, lib, lib_float, views) -> dict[str, float]:
     assert np.mean(float_bp == bp) >= 0.99
     assert f_pos <= FLOAT_POS_TOL_M and f_vel <= FLOAT_VEL_TOL_MPS and f_par <= FLOAT_PARAM_TOL
     figures.update(pos=pos_err, vel=vel_err, float_pos=f_pos, float_vel=f_vel,
-                   float_params=f_par, direction_exact=same_dir / max(int(bp.sum()), 1),
-                   n_bp=int(bp.sum()))
+                   float_params=f_par, n_bp=int(bp.sum()))
     return figures
 
 
@@ -327,8 +326,10 @@ def test_bump_reciprocity(bump_case, views, views_3d) -> None:
             for name in ("bump_params", "t2_s", "attribute", "knot_times_s"):
                 np.testing.assert_array_equal(a[name], b[name])
             np.testing.assert_array_equal(a["bump_own_direction"], -b["bump_own_direction"])
-            np.testing.assert_array_equal(a["bump_own_share"] + b["bump_own_share"] == 1.0,
-                                          np.ones(int(bp.sum()), dtype=bool))
+            sigma = a["bump_params"][:, 3]
+            rest = (1.0 - sigma).astype(library.real)
+            assert np.all(((a["bump_own_share"] == sigma) & (b["bump_own_share"] == rest))
+                          | ((a["bump_own_share"] == rest) & (b["bump_own_share"] == sigma)))
             # Δ_A − Δ_B = lateral · n̂ (n̂ the bump's UAV-A direction).
             own_a = np.isclose(a["bump_own_share"], a["bump_params"][:, 3], rtol=0, atol=0)
             n_hat = np.where(own_a[:, None], a["bump_own_direction"], b["bump_own_direction"])

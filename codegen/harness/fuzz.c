@@ -10,7 +10,11 @@
  * status outside the enum, a non-finite or out-of-range output of a decided call, or a
  * decision that is not reciprocal (swapping the UAVs must give the same status, unless one of
  * the two own-trajectory solves fails its check, and then the complementary role and the same
- * strategy, t2 and attribute bit for bit).
+ * strategy, t2 and attribute bit for bit; for the bump BP also the same four parameters, the
+ * opposite offset direction and the shares sigma and 1 - sigma).
+ *
+ * The strategies come from the library's models: build against a directory generated from
+ * SC/DC/BP models (`python -m codegen --models DIR --out OUT`) to fuzz the BP decision too.
  */
 #include <float.h>
 #include <math.h>
@@ -50,10 +54,30 @@ static void check_decision(int status, const trace_decision *d)
         return;
     }
     check(status == TRACE_OK);
-    check(d->strategy == TRACE_STRATEGY_SC || d->strategy == TRACE_STRATEGY_DC);
+    check(d->strategy == TRACE_STRATEGY_SC || d->strategy == TRACE_STRATEGY_DC
+          || d->strategy == TRACE_STRATEGY_BP);
     check(isfinite(d->t2_s) && d->t2_s > 0 && isfinite(d->attribute) && d->attribute >= 0);
     for (i = 0; i + 1 < TRACE_N_KNOTS; ++i) {
-        check(d->knot_times_s[i] < d->knot_times_s[i + 1]);
+        /* The bump's last segment is empty when it ends at the horizon. */
+        check(d->knot_times_s[i] < d->knot_times_s[i + 1]
+              || (d->strategy == TRACE_STRATEGY_BP && i + 2 == TRACE_N_KNOTS
+                  && d->knot_times_s[i] == d->knot_times_s[i + 1]));
+    }
+    if (d->strategy == TRACE_STRATEGY_BP) {
+        trace_real n2 = 0;
+        check(d->bump_params[2] == d->attribute && d->bump_params[3] >= 0
+              && d->bump_params[3] <= 1);
+        check(d->bump_own_share >= 0 && d->bump_own_share <= 1);
+        for (k = 0; k < TRACE_MAX_DIM; ++k) {
+            check(isfinite(d->bump_own_direction[k]) && isfinite(d->bump_own_offset_m[k]));
+            n2 += d->bump_own_direction[k] * d->bump_own_direction[k];
+        }
+        check(n2 <= 1 + 8 * (sizeof(trace_real) == sizeof(float) ? FLT_EPSILON : DBL_EPSILON));
+        check(d->bump_own_direction[2] == 0);
+    } else {
+        for (k = 0; k < TRACE_BUMP_N_PARAMS; ++k) {
+            check(d->bump_params[k] == 0);
+        }
     }
     for (i = 0; i < TRACE_N_SEGMENTS; ++i) {
         for (j = 0; j < TRACE_N_COEF; ++j) {
@@ -133,6 +157,15 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             check(memcmp(&d1.attribute, &d2.attribute, sizeof d1.attribute) == 0);
             check(memcmp(&d1.detection.t_col_s, &d2.detection.t_col_s, sizeof(trace_real))
                   == 0);
+            if (d1.decided && d1.strategy == TRACE_STRATEGY_BP) {
+                trace_real sigma = d1.bump_params[3], rest = 1 - d1.bump_params[3];
+                check(memcmp(d1.bump_params, d2.bump_params, sizeof d1.bump_params) == 0);
+                for (k = 0; k < TRACE_MAX_DIM; ++k) {
+                    check(d1.bump_own_direction[k] == -d2.bump_own_direction[k]);
+                }
+                check((d1.bump_own_share == sigma && d2.bump_own_share == rest)
+                      || (d1.bump_own_share == rest && d2.bump_own_share == sigma));
+            }
         }
     }
     (void)trace_detect(own, other, state_len, &det);

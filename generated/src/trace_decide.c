@@ -149,13 +149,62 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
     return TRACE_OK;
 }
 
+#ifdef TRACE_FLOAT
+static float norm2(float x, float y)
+{
+    return hypotf(x, y);
+}
+#else
+/* sqrt(x^2 + y^2) as Python's math.hypot gives it (bump._left): correctly rounded in all but
+ * rare cases, where libm's hypot is off by an ulp in ~0.2 % of them (glibc 2.36). Both operands
+ * are scaled by the power of two that brings the larger into [0.5, 1); the sum of squares is
+ * formed exactly as a double plus a small remainder (Dekker's products, Knuth's TwoSum), and
+ * the rounded square root is corrected once by Newton's step on the exact residual. */
+#define NORM2_SPLIT 134217729.0 /* Veltkamp's split of a double in two halves: 2^27 + 1 */
+
+static double two_sum_error(double a, double b, double s)
+{
+    double bv = s - a;
+    return (a - (s - bv)) + (b - bv);
+}
+
+static double two_product_error(double a, double b, double p)
+{
+    double ta = NORM2_SPLIT * a, tb = NORM2_SPLIT * b;
+    double ah = ta - (ta - a), bh = tb - (tb - b);
+    double al = a - ah, bl = b - bh;
+    return ((ah * bh - p) + ah * bl + al * bh) + al * bl;
+}
+
+static double norm2(double x, double y)
+{
+    double ax = fabs(x), ay = fabs(y), big = ax > ay ? ax : ay, px, py, s, lo, h, hh, r;
+    int e;
+    if (big == 0.0 || !isfinite(big)) {
+        return hypot(x, y);
+    }
+    (void)frexp(big, &e);
+    ax = ldexp(ax, -e);
+    ay = ldexp(ay, -e);
+    px = ax * ax;
+    py = ay * ay;
+    s = px + py;
+    lo = two_sum_error(px, py, s) + (two_product_error(ax, ax, px)
+                                     + two_product_error(ay, ay, py));
+    h = sqrt(s);
+    hh = h * h;
+    r = ((s - hh) - two_product_error(h, h, hh)) + lo; /* s - hh is exact (Sterbenz) */
+    return ldexp(h + r / (2.0 * h), e);
+}
+#endif
+
 /* bump._left: the horizontal unit left normal of (x, y); zero if (x, y) is zero. */
 static void left_normal(trace_real x, trace_real y, trace_real *n)
 {
     trace_real norm;
     n[0] = -y;
     n[1] = x;
-    norm = T_HYPOT(n[0], n[1]);
+    norm = norm2(n[0], n[1]);
     if (norm > TR(0.0)) {
         n[0] /= norm;
         n[1] /= norm;

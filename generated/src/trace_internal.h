@@ -26,7 +26,6 @@
 #define T_FREXP frexpf
 #define T_LDEXP ldexpf
 #define T_ISFINITE(x) (isfinite(x))
-#define T_HYPOT hypotf
 #else
 #define T_SQRT sqrt
 #define T_FABS fabs
@@ -37,7 +36,6 @@
 #define T_FREXP frexp
 #define T_LDEXP ldexp
 #define T_ISFINITE(x) (isfinite(x))
-#define T_HYPOT hypot
 #endif
 
 /* Fixed parameters (TraceConfig, SPEC.md 1) and numerical tolerances, from trace_data.c. */
