@@ -150,9 +150,11 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
 }
 
 #ifdef TRACE_FLOAT
+/* sqrt(x^2 + y^2) for the bump's normal: velocity components (|x|, |y| <= 2 V_max), so no
+ * overflow. */
 static float norm2(float x, float y)
 {
-    return hypotf(x, y);
+    return sqrtf(x * x + y * y);
 }
 #else
 /* sqrt(x^2 + y^2) as Python's math.hypot gives it (bump._left): correctly rounded in all but
@@ -181,7 +183,7 @@ static double norm2(double x, double y)
     double ax = fabs(x), ay = fabs(y), big = ax > ay ? ax : ay, px, py, s, lo, h, hh, r;
     int e;
     if (big == 0.0 || !isfinite(big)) {
-        return hypot(x, y);
+        return ax + ay; /* 0, or inf / NaN (not reached: the states are finite) */
     }
     (void)frexp(big, &e);
     ax = ldexp(ax, -e);
