@@ -364,3 +364,10 @@ def test_bp_fields_unused_by_sc_dc_library() -> None:
     lib = onboard.load(precision="double")
     assert not lib.has_bump and lib.abi_version == onboard.ABI_VERSION
     assert BP_OUTPUTS == tuple(f"bp_{n}" for n in PARAM_NAMES)
+
+
+def test_decide_batch_c_refuses_the_bump(bump_case, views) -> None:
+    """decide_batch_c builds waypoint DecisionBatches: a BP row is refused, naming it."""
+    _, lib, _ = bump_case
+    with pytest.raises(ValueError, match=r"row \d+: the C library chose the bump"):
+        onboard.decide_batch_c(*views, library=lib)

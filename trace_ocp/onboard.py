@@ -251,7 +251,9 @@ def decide_batch_c(own_positions_m: object, own_velocities_mps: object,
     and the paper's policy): the same :class:`~trace_ocp.decide.DecisionBatch`, so the rest of
     the pipeline (flying, reciprocity checks, JSON) is shared. The other UAV's waypoints come
     from the C call with the two views swapped (reciprocity makes them what this UAV plans
-    for it). A negative C status raises ``ValueError`` naming the row."""
+    for it). A negative C status raises ``ValueError`` naming the row, and so does a BP
+    decision (a library generated from SC/DC/BP models): the bump is not a waypoint maneuver of
+    ``DecisionBatch``; read it from :meth:`OnboardLibrary.decide_batch`."""
     from trace_ocp.config import DEFAULT_CONFIG
     from trace_ocp.decide import NO_MANEUVER, DecisionBatch
     from trace_ocp.encounter import DetectionBatch
@@ -271,6 +273,12 @@ def decide_batch_c(own_positions_m: object, own_velocities_mps: object,
             i = int(bad[0])
             raise ValueError(f"own_positions_m: row {i}: the C decision failed with "
                              f"{STATUS.get(int(res.status[i]), res.status[i])}")
+        bump = np.flatnonzero((res.decisions["decided"] == 1)
+                              & (res.decisions["strategy"] == STRATEGY_BP))
+        if bump.size:
+            raise ValueError(f"own_positions_m: row {int(bump[0])}: the C library chose the "
+                             "bump (BP), which decide_batch_c does not fly; use "
+                             "OnboardLibrary.decide_batch")
     d, o = mine.decisions, theirs.decisions
     n, dim = p_own.shape
     det = d["detection"]
