@@ -150,11 +150,20 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
 }
 
 #ifdef TRACE_FLOAT
-/* sqrt(x^2 + y^2) for the bump's normal: velocity components (|x|, |y| <= 2 V_max), so no
- * overflow. */
+/* sqrt(x^2 + y^2) for the bump's normal, with both operands scaled by the power of two that
+ * brings the larger into [0.5, 1), so that the squares of tiny velocity differences do not
+ * underflow (the fuzzer found a unit normal of length 1.1 without the scaling). */
 static float norm2(float x, float y)
 {
-    return sqrtf(x * x + y * y);
+    float ax = fabsf(x), ay = fabsf(y), big = ax > ay ? ax : ay;
+    int e;
+    if (big == 0.0f || !isfinite(big)) {
+        return ax + ay; /* 0, or inf / NaN (not reached: the states are finite) */
+    }
+    (void)frexpf(big, &e);
+    ax = ldexpf(ax, -e);
+    ay = ldexpf(ay, -e);
+    return ldexpf(sqrtf(ax * ax + ay * ay), e);
 }
 #else
 /* sqrt(x^2 + y^2) as Python's math.hypot gives it (bump._left): correctly rounded in all but
