@@ -224,14 +224,18 @@ static void left_normal(trace_real x, trace_real y, trace_real *n)
 
 /* bump.offset_directions for the own UAV: its unit offset direction (horizontal) and share of
  * the lateral offset. As the Python, the roles come from the designation of the horizontal
- * states, and the arithmetic runs on that (A, B) pair, so both UAVs compute the same n. */
+ * states, and the arithmetic runs on that (A, B) pair, so both UAVs compute the same n. Two
+ * 3-D states with the same horizontal position and velocity (stacked UAVs in the same
+ * horizontal motion) have no horizontal order: there the decision's designation of the full
+ * states (own_is_a_3d) decides; bump.offset_directions refuses that pair (encounter.designate:
+ * "the two UAVs cannot be told apart"), the fuzzer found it. */
 static void bump_direction(const trace_bump_models *b, const trace_real *own,
-                           const trace_real *other, int dim, trace_real split,
+                           const trace_real *other, int dim, int own_is_a_3d, trace_real split,
                            trace_real *direction, trace_real *share)
 {
     trace_real own_h[4], other_h[4], n[2];
     const trace_real *pa, *pb, *va, *vb;
-    int a_index, tie = 0, own_is_a;
+    int a_index, tie = 0, own_is_a, k, same = 1;
     own_h[0] = own[0];
     own_h[1] = own[1];
     own_h[2] = own[dim];
@@ -241,7 +245,10 @@ static void bump_direction(const trace_bump_models *b, const trace_real *own,
     other_h[2] = other[dim];
     other_h[3] = other[dim + 1];
     a_index = trace__designate(own_h, other_h, 2, &tie);
-    own_is_a = a_index == 0;
+    for (k = 0; k < 4; ++k) {
+        same = same && own_h[k] == other_h[k];
+    }
+    own_is_a = same ? own_is_a_3d : a_index == 0;
     pa = own_is_a ? own_h : other_h;
     pb = own_is_a ? other_h : own_h;
     va = pa + 2;
@@ -415,8 +422,8 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     own = own_state;
     if (strategy == TRACE_STRATEGY_BP) {
         trace_real share, direction[TRACE_MAX_DIM];
-        bump_direction(models->bump, own_state, other_state, dim, bump[BUMP_SPLIT], direction,
-                       &share);
+        bump_direction(models->bump, own_state, other_state, dim, a_index == 0,
+                       bump[BUMP_SPLIT], direction, &share);
         for (k = 0; k < TRACE_MAX_DIM; ++k) { /* bump.offsets_m: share * lateral * direction */
             out->bump_own_direction[k] = direction[k];
             out->bump_own_offset_m[k] = (share * bump[BUMP_LATERAL]) * direction[k];
