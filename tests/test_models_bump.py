@@ -110,3 +110,24 @@ def test_closed_loop_returns_to_the_path(models_bp: DecisionModels, data_bp) -> 
     assert np.all(flown.off_schedule_m[bumped] <= OFF_PATH_TOL_M)
     ref = closed_loop(table, DatasetOptimum(table))
     assert np.nanmax(np.abs(ref.energy_increase_pct - table.optimum_energy_increase_pct)) < 1e-9
+
+
+def test_one_command_puts_the_bump_sc_dc_and_orca_side_by_side(models_bp, data_bp) -> None:
+    """`evaluate --models models-bp --baselines orca`: the bump's learned decision, the SC/DC
+    one and ORCA on the same encounters, and on the exact symmetric cases."""
+    from trace_ocp import orca
+    from trace_ocp.evaluate import baseline_comparison, baselines_text
+
+    if not orca.available():
+        pytest.skip("the ORCA extra (pyrvo) is not installed")
+    cols, _ = data_bp
+    table = encounters(cols, "test").subset(np.arange(4))
+    comp = baseline_comparison(table, models_bp, baselines=("orca",),
+                               against=DecisionModels.load())
+    names = ["TRACE (learned)", "data-set optimum", "TRACE SC/DC (learned)", "ORCA"]
+    assert list(comp["methods"]) == names
+    cases = {(c["case"], c["method"]) for c in comp["symmetric_cases"]}
+    assert {("exact head-on", "TRACE (learned)"), ("exact head-on", "TRACE SC/DC (learned)")} \
+        <= cases
+    assert comp["methods"]["TRACE (learned)"]["max_off_path_m"] < OFF_PATH_TOL_M
+    assert any("TRACE SC/DC (learned)" in line for line in baselines_text(comp))

@@ -901,7 +901,8 @@ def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict
         "noise": noise,
     }
     if baselines:
-        result["baselines"] = baseline_comparison(table, models, config, baselines)
+        result["baselines"] = baseline_comparison(table, models, config, baselines,
+                                                  against=against)
         bar.update(1)
     if against is not None:
         result["comparison"] = strategy_comparison(table, models, against, config)
@@ -1253,11 +1254,12 @@ def comparison_bins(approach_angle_deg: np.ndarray) -> np.ndarray:
 
 
 def symmetric_cases(models: Any, config: TraceConfig = DEFAULT_CONFIG, settings: Any = None,
-                    time_horizons_s: Sequence[float] = DEADLOCK_TIME_HORIZONS_S
-                    ) -> list[dict[str, Any]]:
+                    time_horizons_s: Sequence[float] = DEADLOCK_TIME_HORIZONS_S,
+                    against: Any = None) -> list[dict[str, Any]]:
     """The exact symmetric head-on and 90° crossing (:func:`trace_ocp.orca.symmetric_encounters`)
-    flown by TRACE's learned decision and by ORCA at its settings and at each τ of
-    ``time_horizons_s``: separation, energy, distance off the schedule, deadlock."""
+    flown by TRACE's learned decision (and the ``against`` models' when given) and by ORCA at
+    its settings and at each τ of ``time_horizons_s``: separation, energy, distance off the
+    schedule, deadlock."""
     import dataclasses
 
     from trace_ocp.orca import DEFAULT_SETTINGS, symmetric_encounters
@@ -1267,6 +1269,8 @@ def symmetric_cases(models: Any, config: TraceConfig = DEFAULT_CONFIG, settings:
     p = np.stack([c[0] for c in cases.values()])
     v = np.stack([c[1] for c in cases.values()])
     methods = {"TRACE (learned)": fly_decision_model(p, v, models, config)}
+    if against is not None:
+        methods[_against_name(against)] = fly_decision_model(p, v, against, config)
     taus = [base.time_horizon_s, *(t for t in time_horizons_s if t != base.time_horizon_s)]
     for tau in taus:
         methods[f"ORCA tau {tau:g} s"] = fly_orca_method(
@@ -1283,15 +1287,23 @@ def symmetric_cases(models: Any, config: TraceConfig = DEFAULT_CONFIG, settings:
     return out
 
 
+def _against_name(models: Any) -> str:
+    """The comparison's name of other learned models: their strategies."""
+    return f"TRACE {'/'.join(getattr(models, 'strategies', DEFAULT_STRATEGIES))} (learned)"
+
+
 def baseline_comparison(table: Encounters, models: Any, config: TraceConfig = DEFAULT_CONFIG,
-                        baselines: Sequence[str] = BASELINES, orca_settings: Any = None
-                        ) -> dict[str, Any]:
-    """TRACE's learned decision, the data set's optimum and each baseline flown on the same
+                        baselines: Sequence[str] = BASELINES, orca_settings: Any = None,
+                        against: Any = None) -> dict[str, Any]:
+    """TRACE's learned decision, the data set's optimum, the ``against`` models' learned
+    decision (e.g. the SC/DC one beside the bump's) and each baseline flown on the same
     encounters: overall and per 30° approach-angle range, plus the exact symmetric cases."""
     check_baselines(baselines)
     p, v = table.positions_m, table.velocities_mps
     methods = {"TRACE (learned)": fly_decision_model(p, v, models, config),
                "data-set optimum": fly_decision_model(p, v, DatasetOptimum(table), config)}
+    if against is not None:
+        methods[_against_name(against)] = fly_decision_model(p, v, against, config)
     if "orca" in baselines:
         methods["ORCA"] = fly_orca_method(p, v, config, orca_settings)
     bins = comparison_bins(table.approach_angle_deg)
@@ -1310,7 +1322,7 @@ def baseline_comparison(table: Encounters, models: Any, config: TraceConfig = DE
 
         s = DEFAULT_SETTINGS if orca_settings is None else orca_settings
         result["orca_settings"] = asdict(s)
-        result["symmetric_cases"] = symmetric_cases(models, config, s)
+        result["symmetric_cases"] = symmetric_cases(models, config, s, against=against)
     return result
 
 
@@ -1320,7 +1332,7 @@ def plot_baselines(comparison: dict[str, Any], path: str | Path) -> Path:
     plt = _plt()
     names = list(comparison["methods"])
     bins = comparison["by_angle"]
-    fig, ax = plt.subplots(figsize=(10, 4.8))
+    fig, ax = plt.subplots(figsize=(10, 5.4))
     width = 0.8 / len(names)
     x = np.arange(len(bins))
     for k, name in enumerate(names):
@@ -1336,25 +1348,33 @@ def plot_baselines(comparison: dict[str, Any], path: str | Path) -> Path:
     ax.set_ylabel("energy increase vs straight flights (%)")
     ax.set_title("energy increase by approach angle, flown by the same quadrotor")
     ax.grid(True, axis="y", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
+    # Below the axes: inside, the legend covers the 90th-percentile markers.
+    fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=len(names),
+               fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0.0, 0.1, 1.0, 1.0))
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
 
+# Width of the method names in the baseline table ("TRACE SC/DC/BP (learned)").
+METHOD_WIDTH = 26
+
+
 def baselines_text(comparison: dict[str, Any]) -> list[str]:
     """Console lines of the baseline comparison."""
     lines = ["baselines on the same test encounters (success >= 1.5 m, >= 3.0 m, feasible, "
              "energy increase, distance off the path at the horizon):",
-             f"{'':18}{'success %':>10}{'>=3.0 m %':>10}{'feas. %':>9}{'median dE %':>12}"
-             f"{'p90 dE %':>10}{'off path m':>11}{'p90':>7}{'deadlocks':>10}"]
+             f"{'':{METHOD_WIDTH}}{'success %':>10}{'>=3.0 m %':>10}{'feas. %':>9}"
+             f"{'median dE %':>12}{'p90 dE %':>10}{'off path m':>11}{'p90':>7}{'max':>7}"
+             f"{'deadlocks':>10}"]
     for name, r in comparison["methods"].items():
-        lines.append(f"{name:18}{r['success_pct']:10.2f}{r['safe_pct']:10.2f}"
+        lines.append(f"{name:{METHOD_WIDTH}}{r['success_pct']:10.2f}{r['safe_pct']:10.2f}"
                      f"{r['feasible_pct']:9.2f}{r['median_energy_increase_pct']:12.4f}"
                      f"{r['p90_energy_increase_pct']:10.4f}{r['median_off_path_m']:11.3f}"
-                     f"{r['p90_off_path_m']:7.3f}{r['deadlocks']:10d}")
+                     f"{r['p90_off_path_m']:7.3f}{r['max_off_path_m']:7.3f}"
+                     f"{r['deadlocks']:10d}")
     names = list(comparison["methods"])
     lines.append("median / p90 energy increase % by approach angle: "
                  + "; ".join(names))
@@ -1364,7 +1384,8 @@ def baselines_text(comparison: dict[str, Any]) -> list[str]:
         lines.append(f"  {b['angle_deg'][0]:3.0f}-{b['angle_deg'][1]:3.0f} deg "
                      f"(n {b[names[0]]['n']:3d}): {cells}")
     for c in comparison.get("symmetric_cases", []):
-        lines.append(f"  {c['case']:20} {c['method']:18} min sep {c['min_separation_m']:6.3f} m,"
+        lines.append(f"  {c['case']:20} {c['method']:{METHOD_WIDTH}} min sep "
+                     f"{c['min_separation_m']:6.3f} m,"
                      f" dE {c['energy_increase_pct']:8.4f} %, off schedule "
                      f"{c['off_schedule_m']:6.2f} m, deadlock {c['deadlocked']}")
     return lines
