@@ -181,7 +181,7 @@ def bump_c(spec: DecisionSpec, names: dict[str, str], class_codes: list[int],
            config: TraceConfig, settings: BumpSettings) -> tuple[str, str]:
     """C text of the bump's ``trace_bump_models`` and its name: the box and start of
     bump.bump_bounds, the margins of DecisionModels.bump_params, the direction rule."""
-    from trace_ocp.bump import bump_bounds
+    from trace_ocp.maneuvers import bump_bounds
 
     t2, lower, upper = bump_bounds(config, settings)
     peak, end = BP_SLOTS.index("bp_t_peak_s"), BP_SLOTS.index("bp_t_end_s")

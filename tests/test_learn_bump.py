@@ -327,7 +327,7 @@ def test_a_bump_box_without_room_is_refused(models: DecisionModels, pairs,
     t2, lower, upper = bump_bounds(models.config)
     bad_upper = upper.copy()
     bad_upper[0] = lower[1]  # the peak could reach the earliest end
-    monkeypatch.setattr(models_module, "bump_box", lambda config: (t2, lower, bad_upper))
+    monkeypatch.setattr(models_module, "bump_bounds", lambda config: (t2, lower, bad_upper))
     with pytest.raises(ValueError, match="config"):
         models.predict(p, v, 5.0)
 

@@ -52,6 +52,7 @@ import numpy as np
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
+from trace_ocp.dataset import BUMP, STRATEGY_PARAMS
 from trace_ocp.encounter import designate
 from trace_ocp.envelope import check_distinct
 from trace_ocp.flight import (
@@ -62,11 +63,17 @@ from trace_ocp.flight import (
     outer_times_s,
     straight_reference,
 )
-from trace_ocp.maneuvers import T1_S, check_state, finite_real
+from trace_ocp.maneuvers import (
+    BUMP_BOX_TOL,
+    T1_S,
+    bump_bounds,
+    check_state,
+    finite_real,
+)
 from trace_ocp.quadrotor import FlightResult
 
 FAMILY = "bump"
-PARAM_NAMES = ("t_peak_s", "t_end_s", "lateral_m", "split")
+PARAM_NAMES = STRATEGY_PARAMS[BUMP]
 N_PARAMS = len(PARAM_NAMES)
 # Flights per simulator call (unrecorded): bounds the reference arrays (~60 kB per candidate).
 FLIGHT_CHUNK = 512
@@ -261,33 +268,16 @@ class BumpProblem:
         for k, name in enumerate(PARAM_NAMES):
             value = getattr(params, name)
             lo, hi = self.lower[k], self.upper[k]
-            if not lo - 1e-12 <= value <= hi + 1e-12:
+            if not lo - BUMP_BOX_TOL <= value <= hi + BUMP_BOX_TOL:
                 raise ValueError(f"{name}: must lie in [{lo:.6g}, {hi:.6g}], got {value!r}")
         return params
 
 
-def bump_bounds(config: TraceConfig = DEFAULT_CONFIG,
-                settings: BumpSettings = DEFAULT_BUMP_SETTINGS
-                ) -> tuple[float, np.ndarray, np.ndarray]:
-    """(t2, lower (4,), upper (4,)) of the box (:class:`~trace_ocp.config.BumpSettings`). The
-    times follow the horizon t_H = ``config.horizon_s``: t_end ∈ [t_H − end_window_s, t_H],
-    t_peak ∈ [t2 + rise_min_s, t_H − end_window_s − fall_min_s] (12 s: [9, 12] and
-    [0.6, 8] s; the horizon study, docs/horizon.md, solves the bump at 16 and 20 s with it)."""
-    t2 = T1_S + config.t2_min_s
-    t_end_lo = config.horizon_s - settings.end_window_s
-    t_peak_hi = t_end_lo - settings.fall_min_s
-    t_peak_lo = t2 + settings.rise_min_s
-    if not t_peak_lo < t_peak_hi:
-        raise ValueError(f"end_window_s: the {config.horizon_s} s horizon leaves no room for a "
-                         f"rise of {settings.rise_min_s} s and a fall of "
-                         f"{settings.fall_min_s} s before the end window")
-    lower = np.array([t_peak_lo, t_end_lo, 0.0, settings.split_min])
-    upper = np.array([t_peak_hi, config.horizon_s, settings.lateral_max_m, settings.split_max])
-    return t2, lower, upper
-
-
-def _lift(arr: np.ndarray) -> np.ndarray:
-    return arr if arr.shape[-1] == SPACE_DIM else np.pad(arr, ((0, 0), (0, SPACE_DIM - 2)))
+def lift_planar(arr: np.ndarray) -> np.ndarray:
+    """States (..., dim) in 3-D: planar ones with z = 0 (the bump's lift; not the level
+    altitude of :func:`trace_ocp.scenario.lift_states`), 3-D ones unchanged."""
+    pad = [(0, 0)] * (arr.ndim - 1) + [(0, SPACE_DIM - arr.shape[-1])]
+    return np.pad(arr, pad)
 
 
 def bump_problem(positions_m: object, velocities_mps: object,
@@ -303,7 +293,7 @@ def bump_problem(positions_m: object, velocities_mps: object,
     if p.shape[0] != 2:
         raise ValueError(f"positions_m: the bump is a two-UAV maneuver, got {p.shape[0]} UAVs")
     check_distinct("positions_m", p)
-    p, v = _lift(p), _lift(v)
+    p, v = lift_planar(p), lift_planar(v)
     a, dirs = offset_directions(p, v, settings.direction)
     t2, lower, upper = bump_bounds(config, settings)
     straight = fly_reference(straight_reference(p, v, config), config)

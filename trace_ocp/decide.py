@@ -55,10 +55,17 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
-from trace_ocp.dataset import LABEL_CODES
+from trace_ocp.dataset import BUMP, LABEL_CODES, STRATEGY_PARAMS
 from trace_ocp.encounter import Detection, DetectionBatch, designate_batch, detect_batch
 from trace_ocp.envelope import check_positions, check_velocities
-from trace_ocp.maneuvers import ATTRIBUTE_NAME, Strategy, plan, t2_bounds
+from trace_ocp.maneuvers import (
+    ATTRIBUTE_NAME,
+    BUMP_BOX_TOL,
+    Strategy,
+    bump_bounds,
+    plan,
+    t2_bounds,
+)
 from trace_ocp.minsnap import MinSnapBatch, MinSnapTrajectory, minimum_snap_batch
 from trace_ocp.scenario import lift_states
 
@@ -71,17 +78,16 @@ NO_MANEUVER = -1
 CODE_STRATEGY = {code: Strategy(name) for name, code in LABEL_CODES.items()
                  if name in Strategy.__members__}
 # The bump's code: no maneuvers.Strategy member, decided and flown by its own branch.
-BP_CODE = LABEL_CODES["BP"]
+BP_CODE = LABEL_CODES[BUMP]
 # The name of every strategy a decision can hold (the waypoint strategies and the bump).
-CODE_NAME = {**{code: s.value for code, s in CODE_STRATEGY.items()}, BP_CODE: "BP"}
+CODE_NAME = {**{code: s.value for code, s in CODE_STRATEGY.items()}, BP_CODE: BUMP}
 ROLES = ("A", "B")
 N_KNOTS = 5  # t1…t5 (eq. 20)
 # The bump's parameters (t_peak, t_end, lateral, split: trace_ocp.bump.PARAM_NAMES).
-N_BUMP_PARAMS = 4
+BUMP_PARAMS = STRATEGY_PARAMS[BUMP]
+N_BUMP_PARAMS = len(BUMP_PARAMS)
 # Bump offsets are 3-D (trace_ocp.bump.offset_directions lifts planar states with z = 0).
 SPACE_DIM = 3
-# Tolerance of the bump box check, as trace_ocp.bump.BumpProblem.check's.
-BUMP_BOX_TOL = 1e-12
 
 
 class DecisionModel(Protocol):
@@ -377,9 +383,9 @@ class DecisionBatch:
         pos, vel, acc = np.pad(pos, pad), np.pad(vel, pad), np.pad(acc, pad)
         bumps = np.flatnonzero(self.bumping)
         if bumps.size:
-            from trace_ocp.bump import bump_profiles, offset_path
+            from trace_ocp.bump import bump_profiles, lift_planar, offset_path
 
-            p3, v3 = _lift3(p0), _lift3(v0)
+            p3, v3 = lift_planar(p0), lift_planar(v0)
             for i in bumps:
                 beta = [b[0][:, None] for b in
                         bump_profiles(t, float(self.t2_s[i]), self.bump_params[i:i + 1])]
@@ -388,29 +394,26 @@ class DecisionBatch:
         return pos, vel, acc
 
 
-def _lift3(arr: np.ndarray) -> np.ndarray:
-    """States (..., dim) in 3-D: planar ones with z = 0 (as :func:`trace_ocp.bump.bump_problem`
-    lifts them), 3-D ones unchanged."""
-    pad = [(0, 0)] * (arr.ndim - 1) + [(0, SPACE_DIM - arr.shape[-1])]
-    return np.pad(arr, pad)
+def bump_prediction(pred: Any, n: int) -> np.ndarray:
+    """The models' ``bp_params`` of a prediction of n rows, (n, 4), checked present and of
+    that shape (``ValueError`` naming ``models``)."""
+    raw = getattr(pred, "bp_params", None)
+    if raw is None:
+        raise ValueError("models: predicted the bump (BP) but gave no bp_params")
+    x = np.asarray(raw, dtype=float)
+    if x.shape != (n, N_BUMP_PARAMS):
+        raise ValueError(f"models: bp_params must have shape {(n, N_BUMP_PARAMS)}, got "
+                         f"{x.shape}")
+    return x
 
 
 def _bump_rows(pred: Any, bp: np.ndarray, config: TraceConfig, settings: BumpSettings
                ) -> tuple[float, np.ndarray]:
     """(the bump's start t2, the models' ``bp_params`` of the rows ``bp`` (M, 4)), checked:
-    present, finite and inside the box of :func:`trace_ocp.bump.bump_bounds`."""
-    from trace_ocp.bump import PARAM_NAMES, bump_bounds
-
-    raw = getattr(pred, "bp_params", None)
-    if raw is None:
-        raise ValueError("models: predicted the bump (BP) but gave no bp_params")
-    x = np.asarray(raw, dtype=float)
-    if x.shape != (bp.size, N_BUMP_PARAMS):
-        raise ValueError(f"models: bp_params must have shape {(bp.size, N_BUMP_PARAMS)}, got "
-                         f"{x.shape}")
-    x = np.ascontiguousarray(x[bp])
+    present, finite and inside the box of :func:`trace_ocp.maneuvers.bump_bounds`."""
+    x = np.ascontiguousarray(bump_prediction(pred, bp.size)[bp])
     t2, lower, upper = bump_bounds(config, settings)
-    for k, name in enumerate(PARAM_NAMES):
+    for k, name in enumerate(BUMP_PARAMS):
         bad = ~((x[:, k] >= lower[k] - BUMP_BOX_TOL) & (x[:, k] <= upper[k] + BUMP_BOX_TOL))
         if np.any(bad):
             raise ValueError(f"models: bp_params {name} must be finite and lie in "
@@ -424,9 +427,10 @@ def _bump_offsets(positions_m: np.ndarray, velocities_mps: np.ndarray, own_is_a:
     pair (2, dim): :func:`trace_ocp.bump.offset_directions` and the share rule on the pair
     lifted to 3-D, Δ_u = :func:`trace_ocp.bump.offset_vectors_m` (the arithmetic of
     :func:`trace_ocp.bump.offsets_m`, so equal to the campaign's bit for bit)."""
-    from trace_ocp.bump import offset_directions, offset_vectors_m, uav_share
+    from trace_ocp.bump import lift_planar, offset_directions, offset_vectors_m, uav_share
 
-    a, dirs = offset_directions(_lift3(positions_m), _lift3(velocities_mps), settings.direction)
+    a, dirs = offset_directions(lift_planar(positions_m), lift_planar(velocities_mps),
+                                settings.direction)
     shares = uav_share(x[3], np.arange(2) == a)
     delta = offset_vectors_m(shares, x[2], dirs)
     mine = 0 if own_is_a else 1

@@ -37,16 +37,19 @@ from typing import Any
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.dataset import DEFAULT_STRATEGIES, LABEL_CODES, STRATEGY_PARAMS
+from trace_ocp.dataset import BUMP, DEFAULT_STRATEGIES, LABEL_CODES
 from trace_ocp.decide import (
+    BUMP_PARAMS,
     CODE_NAME,
     NO_MANEUVER,
     DecisionBatch,
     DecisionModel,
+    bump_prediction,
     decide_batch,
 )
 from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin
 from trace_ocp.files import save_figure
+from trace_ocp.maneuvers import bump_bounds
 
 # The paper's numbers (Tables 5 and 6, §5.4); Table 7's entries are not in the converted text.
 PAPER_CV_ACCURACY_PCT = {"classifier": 87.6, "sc_t2": 91.6, "sc_delta_v": 96.4, "dc_t2": 94.9,
@@ -71,8 +74,8 @@ NOISE_LEVELS = ((0.1, 0.1), (0.3, 0.3))
 
 # The bump (BP): its data-set parameter columns are bp_<name>, in trace_ocp.bump.PARAM_NAMES
 # order.
-BP = "BP"
-BP_PARAM_NAMES = STRATEGY_PARAMS[BP]
+BP = BUMP
+BP_PARAM_NAMES = BUMP_PARAMS
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,8 +154,6 @@ def encounters(columns: dict[str, np.ndarray], split: str = "test",
     attribute = {s: attribute_target(columns, STRATEGY_OUTPUTS[s][1])[rows] for s in waypoint}
     bump_params = None
     if BP in strategies:
-        from trace_ocp.bump import bump_bounds
-
         bump_params = np.stack([np.asarray(columns[f"bp_{name}"], dtype=float)[rows]
                                 for name in BP_PARAM_NAMES], axis=1)
         t2[BP] = np.full(rows.size, bump_bounds(config)[0])
@@ -224,24 +225,10 @@ AC_ACCURACY_ROWS = (("ac_t2_s", "ac_t2", "AC"), ("ac_psi_rad", "ac_psi", "AC"))
 BP_ACCURACY_ROWS = tuple((f"bp_{name}", f"bp_{name}", BP) for name in BP_PARAM_NAMES)
 
 
-def bump_accuracy_pct(y_true: np.ndarray, y_pred: np.ndarray, width: float) -> float:
-    """SPEC.md §2's attribute accuracy for a bump parameter: 100 − MAE as % of the width of
-    its box (:func:`trace_ocp.bump.bump_bounds`, upper − lower)."""
-    if not width > 0.0:
-        raise ValueError(f"width: the box must have a positive width, got {width!r}")
-    return float(100.0 - 100.0 * np.mean(np.abs(np.asarray(y_pred) - np.asarray(y_true)))
-                 / width)
-
-
 def _bump_prediction(pred: Any, n: int) -> np.ndarray:
-    """The models' ``bp_params`` (n, 4), checked (``ValueError`` naming the field)."""
-    raw = getattr(pred, "bp_params", None)
-    if raw is None:
-        raise ValueError("models: choose BP but predict no bp_params")
-    x = np.asarray(raw, dtype=float)
-    if x.shape != (n, len(BP_PARAM_NAMES)):
-        raise ValueError(f"models: bp_params must have shape {(n, len(BP_PARAM_NAMES))}, got "
-                         f"{x.shape}")
+    """The models' ``bp_params`` (n, 4) (:func:`trace_ocp.decide.bump_prediction`), finite
+    on every row (``ValueError`` naming the field)."""
+    x = bump_prediction(pred, n)
     if not np.all(np.isfinite(x)):
         raise ValueError("models: bp_params must be finite")
     return x
@@ -273,15 +260,13 @@ def accuracy_tables(table: Encounters, models: Any,
     waypoint = tuple(s for s in strategies if s != BP)
     target = {f"{s.lower()}_t2_s": table.t2_s[s] for s in waypoint}
     target |= {ATTRIBUTE_OUTPUT[s]: table.attribute[s] for s in waypoint}
-    # The bump's parameters: target, prediction (columns of bp_params) and box width.
-    bump: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}
+    predicted = {name: getattr(pred, name) for name in target}
+    # The bump's parameters: the columns of bp_params, scored as the outputs of those names
+    # (their ACCURACY_RANGE is the width of the box).
     if BP in strategies:
-        from trace_ocp.bump import bump_bounds
-
-        _, lower, upper = bump_bounds(config)
         bp_pred = _bump_prediction(pred, len(table))
         for k, (name, _, _) in enumerate(BP_ACCURACY_ROWS):
-            bump[name] = (table.bump_params[:, k], bp_pred[:, k], float(upper[k] - lower[k]))
+            target[name], predicted[name] = table.bump_params[:, k], bp_pred[:, k]
     outputs = models.manifest.get("outputs", {})
     rows = []
     for name, paper_key, strategy in (ACCURACY_ROWS
@@ -292,16 +277,11 @@ def accuracy_tables(table: Encounters, models: Any,
             test = 100.0 * float(np.mean(pred.strategy == table.label))
             cv = sel.get("cv_accuracy_pct", sel.get("cv_score_pct"))
             n = len(table)
-        elif strategy == BP:
-            ok = table.feasible[strategy]
-            y_true, y_pred, width = bump[name]
-            # None (not NaN) where no test encounter has a feasible bump to score against.
-            test = bump_accuracy_pct(y_true[ok], y_pred[ok], width) if ok.any() else None
-            cv = sel.get("cv_score_pct")
-            n = int(ok.sum())
         else:
             ok = table.feasible[strategy]
-            test = spec_accuracy(name, target[name][ok], getattr(pred, name)[ok])
+            # None (not NaN) where no test encounter has that strategy feasible to score.
+            test = (spec_accuracy(name, target[name][ok], predicted[name][ok]) if ok.any()
+                    else None)
             cv = sel.get("cv_score_pct")
             n = int(ok.sum())
         rows.append({"output": name, "model": sel.get("candidate"), "family": sel.get("family"),

@@ -35,7 +35,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
 from trace_ocp.encounter import faster_uav
 from trace_ocp.envelope import check_distinct, check_positions, check_velocities
 
@@ -259,6 +259,33 @@ def attribute_bounds(strategy: Strategy | str, velocities_mps: object,
     if strategy is Strategy.DC:
         return 0.0, float(np.deg2rad(config.phi_max_deg))
     return 0.0, float(np.deg2rad(config.psi_max_deg))
+
+
+# Tolerance of a bump parameter against its box (floating-point noise of a clip).
+BUMP_BOX_TOL = 1e-12
+
+
+def bump_bounds(config: TraceConfig = DEFAULT_CONFIG,
+                settings: BumpSettings = DEFAULT_BUMP_SETTINGS
+                ) -> tuple[float, np.ndarray, np.ndarray]:
+    """(t2, lower (4,), upper (4,)) of the box of the minimum-snap bump
+    (:mod:`trace_ocp.bump`, :class:`~trace_ocp.config.BumpSettings`), beside SC/DC/AC's
+    :func:`attribute_bounds`; numpy and the config only, so the learning and onboard code
+    read it without the simulator. The
+    times follow the horizon t_H = ``config.horizon_s``: t_end ∈ [t_H − end_window_s, t_H],
+    t_peak ∈ [t2 + rise_min_s, t_H − end_window_s − fall_min_s] (12 s: [9, 12] and
+    [0.6, 8] s; the horizon study, docs/horizon.md, solves the bump at 16 and 20 s with it)."""
+    t2 = T1_S + config.t2_min_s
+    t_end_lo = config.horizon_s - settings.end_window_s
+    t_peak_hi = t_end_lo - settings.fall_min_s
+    t_peak_lo = t2 + settings.rise_min_s
+    if not t_peak_lo < t_peak_hi:
+        raise ValueError(f"end_window_s: the {config.horizon_s} s horizon leaves no room for a "
+                         f"rise of {settings.rise_min_s} s and a fall of "
+                         f"{settings.fall_min_s} s before the end window")
+    lower = np.array([t_peak_lo, t_end_lo, 0.0, settings.split_min])
+    upper = np.array([t_peak_hi, config.horizon_s, settings.lateral_max_m, settings.split_max])
+    return t2, lower, upper
 
 
 def uav_velocity_23(codes: np.ndarray, velocities_mps: np.ndarray,

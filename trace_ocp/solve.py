@@ -119,11 +119,13 @@ def prepare(scenario: Scenario, config: TraceConfig = DEFAULT_CONFIG, *,
                              timing, t3)
 
 
-def check_maneuver(enc: PreparedEncounter, strategy: Strategy,
+def check_maneuver(enc: PreparedEncounter, strategy: Strategy | None,
                    config: TraceConfig = DEFAULT_CONFIG) -> tuple[float, float]:
     """Refuse, in one line, an encounter that ``strategy`` cannot serve: no collision ahead, a
     collision that has begun (inside d_col at t = 0), one too soon or too late for the horizon,
-    AC on a 2-D scenario. Returns the bounds of t2 (s)."""
+    AC on a 2-D scenario. ``strategy`` None: a maneuver that is not a waypoint strategy (the
+    bump), which needs the same window as every maneuver the decision flies
+    (:mod:`trace_ocp.decide`). Returns the bounds of t2 (s)."""
     if strategy is Strategy.AC and enc.scenario.dim != 3:
         raise ValueError("--strategy: AC needs a 3-D scenario (positions and velocities with z)")
     det = enc.detection
@@ -282,7 +284,7 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
         for strategy in strategies:
             check_maneuver(enc, strategy, config)
         if with_bump:
-            check_maneuver(enc, Strategy.SC, config)
+            check_maneuver(enc, None, config)
         if "ipopt" in solvers and transcription == "collocation" and len(strategies) > 1:
             # The later strategies' NLPs are read from the disk cache while the baseline
             # flies and the first strategy is solved (a second demo run: 4.2 -> x s).

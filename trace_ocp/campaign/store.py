@@ -103,7 +103,7 @@ BUSY_TIMEOUT_S = 30.0
 SCHEMA_VERSION = 3
 READABLE_SCHEMAS = (1, 2, 3)
 # The columns each schema added to ``maneuvers`` (what :func:`_migrate` adds to older files).
-ADDED_MANEUVER_COLUMNS = {2: ("psi_deg",), 3: STRATEGY_PARAMS[BUMP][:4]}
+ADDED_MANEUVER_COLUMNS = {2: ("psi_deg",), 3: STRATEGY_PARAMS[BUMP]}
 BUMP_COLUMNS = ADDED_MANEUVER_COLUMNS[3]
 KIND = "trace-ocp campaign"
 # The strategies a campaign labels by default, and the ones it can: AC (eqs. 26–28) flies the
@@ -743,8 +743,8 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
     enc = store.con.execute("SELECT * FROM encounters WHERE done = 1 ORDER BY id").fetchall()
     # Each strategy's rows of the campaign's solver; the bump's of the solver that serves it.
     man = {(r["encounter_id"], r["strategy"]): r for r in store.con.execute(
-        "SELECT * FROM maneuvers").fetchall()
-        if r["solver"] == (BUMP_SOLVERS[solver] if r["strategy"] == BUMP else solver)}
+        "SELECT * FROM maneuvers WHERE solver = CASE WHEN strategy = ? THEN ? ELSE ? END",
+        (BUMP, BUMP_SOLVERS[solver], solver))}
     cols: dict[str, list] = {name: [] for name in columns}
     for e in enc:
         rows = {s: man.get((e["id"], s)) for s in strategies}

@@ -8,9 +8,8 @@
 * :mod:`trace_ocp.learn.onnx` — ONNX export and the onnxruntime twin of the decision.
 
 Only the config, detection/designation, maneuver bounds and the data-set format are imported
-(never the campaign store, the optimizers or the simulator); the bump's box
-(:mod:`trace_ocp.bump`, which loads the simulator) only once a model set with the bump BP is
-used (:func:`trace_ocp.learn.zoo.bump_box`).
+(never the campaign store, the optimizers or the simulator); the bump's box is
+:func:`trace_ocp.maneuvers.bump_bounds`.
 """
 
 from trace_ocp.learn.features import FEATURE_NAMES, FEATURE_SETS, pair_features

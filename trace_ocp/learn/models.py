@@ -10,7 +10,7 @@ manifest without it (the committed two-strategy models) is SC/DC.
 :meth:`DecisionModels.predict` is batched over designated pairs.
 
 The bump starts at a fixed t2 (``bump_bounds(config)[0]``, config.t2_min_s after t1) and its
-four parameters are clipped to its box (:func:`trace_ocp.bump.bump_bounds`, whose peak-time
+four parameters are clipped to its box (:func:`trace_ocp.maneuvers.bump_bounds`, whose peak-time
 upper bound lies below the end-time lower bound, so t_peak < t_end after the clip).
 
 Safety margin
@@ -55,10 +55,9 @@ from trace_ocp.learn.zoo import (
     ATTRIBUTE_OUTPUT,
     BP_OUTPUTS,
     STRATEGY_OUTPUTS,
-    bump_box,
     outputs_for,
 )
-from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
+from trace_ocp.maneuvers import Strategy, attribute_bounds, bump_bounds, t2_bounds
 
 MARGIN_OUTPUTS = ("sc_delta_v_mps", "dc_phi_rad")
 # The classifier probabilities a Prediction carries: p_<s> of every strategy but SC (1 − the
@@ -269,7 +268,7 @@ class DecisionModels:
         if "BP" in self.strategies:
             bp = self.bump_params(raw)
             is_bp = code == LABEL_CODES["BP"]
-            t2 = np.where(is_bp, bump_box(self.config)[0], t2)
+            t2 = np.where(is_bp, bump_bounds(self.config)[0], t2)
             attribute = np.where(is_bp, bp[:, BP_OUTPUTS.index(ATTRIBUTE_OUTPUT["BP"])],
                                  attribute)
         p_ac, p_bp = raw.get("p_ac"), raw.get("p_bp")
@@ -284,7 +283,7 @@ class DecisionModels:
         order: the lateral offset raised by its margin, each clipped to the box of
         ``self.config``; ``ValueError`` naming ``config`` if that box does not keep the peak
         before the end."""
-        _, lower, upper = bump_box(self.config)
+        _, lower, upper = bump_bounds(self.config)
         i_peak, i_end = BP_OUTPUTS.index("bp_t_peak_s"), BP_OUTPUTS.index("bp_t_end_s")
         if not upper[i_peak] < lower[i_end]:
             raise ValueError(f"config: the bump box has t_peak up to {upper[i_peak]} s and "

@@ -15,14 +15,13 @@ per output so that the whole decision fits 128 KB of float32 parameters (32 768 
 about 5 µs in C (≈ 20 000 operations at a few operations per ns); :func:`budget_for` shares
 the same totals among the outputs of any other set of strategies.
 
-The bump's box (:func:`trace_ocp.bump.bump_bounds`) is read on first use only
-(:func:`bump_box`): :mod:`trace_ocp.bump` imports the compiled simulator, which the learning
-modules do not load until a BP model needs it (tests/test_imports.py).
+The bump's box is :func:`trace_ocp.maneuvers.bump_bounds` (numpy and the config only, so the
+learning modules still load without the simulator, tests/test_imports.py).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +41,9 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.tree import DecisionTreeClassifier
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.config import DEFAULT_CONFIG
+from trace_ocp.dataset import BUMP, STRATEGY_PARAMS
+from trace_ocp.maneuvers import bump_bounds
 
 OUTPUTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
 REGRESSION_OUTPUTS = OUTPUTS[1:]
@@ -51,7 +52,7 @@ REGRESSION_OUTPUTS = OUTPUTS[1:]
 # data-set columns (trace_ocp.dataset.STRATEGY_PARAMS; its start t2 is fixed, bump_bounds).
 STRATEGY_OUTPUTS = {"SC": ("sc_t2_s", "sc_delta_v_mps"), "DC": ("dc_t2_s", "dc_phi_rad"),
                     "AC": ("ac_t2_s", "ac_psi_rad"),
-                    "BP": ("bp_t_peak_s", "bp_t_end_s", "bp_lateral_m", "bp_split")}
+                    BUMP: tuple(f"bp_{name}" for name in STRATEGY_PARAMS[BUMP])}
 # The attribute output of each strategy (the one a safety margin raises): δV, φ, ψ, and the
 # bump's lateral offset (a larger offset is safer: the separation grows monotonically with it,
 # trace_ocp.bump's reciprocity paragraph).
@@ -64,42 +65,15 @@ OUTPUT_STRATEGY = {o: s for s, outs in STRATEGY_OUTPUTS.items() for o in outs}
 BP_OUTPUTS = STRATEGY_OUTPUTS["BP"]
 
 
-def bump_box(config: TraceConfig = DEFAULT_CONFIG) -> tuple[float, np.ndarray, np.ndarray]:
-    """:func:`trace_ocp.bump.bump_bounds` of ``config``: (fixed start t2 in s, lower (4,),
-    upper (4,)) in :data:`BP_OUTPUTS` order, imported on first use (module docstring)."""
-    from trace_ocp.bump import bump_bounds
-
-    return bump_bounds(config)
-
-
-class _AccuracyRanges(Mapping[str, float]):
-    """:data:`ACCURACY_RANGE`: fixed ranges, and the bump's box widths (``bump_box()`` upper −
-    lower, the default config) computed on first access of a BP entry."""
-
-    def __init__(self, fixed: Mapping[str, float], lazy: tuple[str, ...]) -> None:
-        self._values = dict(fixed)
-        self._keys = (*fixed, *lazy)
-
-    def __getitem__(self, key: str) -> float:
-        if key not in self._values and key in BP_OUTPUTS:
-            _, lower, upper = bump_box()
-            self._values.update(zip(BP_OUTPUTS, map(float, upper - lower), strict=True))
-        return self._values[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._keys)
-
-    def __len__(self) -> int:
-        return len(self._keys)
-
-
 # SPEC.md §2 accuracy: 100 − MAE as % of these ranges (3 s t2, 5 m/s δV, 30° φ; ψ is scored
 # on its own 30° range, config.psi_max_deg; each bump parameter on the width of its box, for
 # the default config 7.4 s t_peak, 3 s t_end, 8 m lateral, 1 split).
-ACCURACY_RANGE: Mapping[str, float] = _AccuracyRanges(
-    {"sc_t2_s": 3.0, "sc_delta_v_mps": 5.0, "dc_t2_s": 3.0,
-     "dc_phi_rad": float(np.deg2rad(30.0)), "ac_t2_s": 3.0,
-     "ac_psi_rad": float(np.deg2rad(30.0))}, BP_OUTPUTS)
+ACCURACY_RANGE: dict[str, float] = {
+    "sc_t2_s": 3.0, "sc_delta_v_mps": 5.0, "dc_t2_s": 3.0,
+    "dc_phi_rad": float(np.deg2rad(30.0)), "ac_t2_s": 3.0,
+    "ac_psi_rad": float(np.deg2rad(30.0)),
+    **{output: float(hi - lo) for output, lo, hi in
+       zip(BP_OUTPUTS, *bump_bounds(DEFAULT_CONFIG)[1:], strict=True)}}
 FAMILIES = ("mlp", "trees", "gp", "linear", "constant")
 # The onboard totals of the whole decision: 128 KB of float32 parameters and ≈ 5 µs.
 TOTAL_PARAMS = 32768
@@ -479,7 +453,6 @@ __all__ = [
     "ConstantRegressor",
     "SubsetRegressor",
     "budget_for",
-    "bump_box",
     "classifier_candidates",
     "describe",
     "model_cost",

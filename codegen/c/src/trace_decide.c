@@ -283,28 +283,11 @@ static const trace_real SMOOTHSTEP7[TRACE_N_COEF] = {
     TR(0.0), TR(0.0), TR(0.0), TR(0.0), TR(35.0), TR(-84.0), TR(70.0), TR(-20.0)
 };
 
-/* The coefficients of s(1 - tau) by power of tau (the fall): sum_k s_k (1 - tau)^k expanded
- * with binomial coefficients; small integers, so exact in either precision. */
-static void reflected_smoothstep(trace_real *r)
-{
-    trace_real binom[TRACE_N_COEF]; /* row k of Pascal's triangle, updated in place */
-    int j, k;
-    for (j = 0; j < TRACE_N_COEF; ++j) {
-        r[j] = TR(0.0);
-        binom[j] = TR(0.0);
-    }
-    binom[0] = TR(1.0);
-    for (k = 0; k < TRACE_N_COEF; ++k) {
-        if (k > 0) {
-            for (j = k; j > 0; --j) {
-                binom[j] += binom[j - 1];
-            }
-        }
-        for (j = 0; j <= k; ++j) {
-            r[j] += (j % 2 == 0 ? binom[j] : -binom[j]) * SMOOTHSTEP7[k];
-        }
-    }
-}
+/* The coefficients of s(1 - tau) by power of tau (the fall): 1 - s(tau), by the smoothstep's
+ * symmetry s(tau) + s(1 - tau) = 1. */
+static const trace_real SMOOTHSTEP7_FALL[TRACE_N_COEF] = {
+    TR(1.0), TR(0.0), TR(0.0), TR(0.0), TR(-35.0), TR(84.0), TR(-70.0), TR(20.0)
+};
 
 /* The own bump reference p + v t + Delta beta(t) (bump.bump_reference) as the piecewise
  * polynomial of trace_decision: knots 0, t2, t_peak, t_end, t_H; on segment i with h its
@@ -313,12 +296,10 @@ static void reflected_smoothstep(trace_real *r)
 static void bump_trajectory(const trace_real *own, int dim, const trace_real *offset,
                             trace_decision *out)
 {
-    trace_real fall[TRACE_N_COEF];
     const trace_real *t = out->knot_times_s;
     int i, j, k;
-    reflected_smoothstep(fall);
     for (i = 0; i < TRACE_N_SEGMENTS; ++i) {
-        const trace_real *shape = i == 1 ? SMOOTHSTEP7 : i == 2 ? fall : NULL;
+        const trace_real *shape = i == 1 ? SMOOTHSTEP7 : i == 2 ? SMOOTHSTEP7_FALL : NULL;
         trace_real h = t[i + 1] - t[i];
         for (k = 0; k < dim; ++k) {
             trace_real base = own[k] + own[dim + k] * t[i];
