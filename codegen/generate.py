@@ -73,7 +73,7 @@ class DecisionSpec:
     ``feature_sets`` each slot to the feature set it reads ('paper' or 'relative'). Margins
     (SI: m/s, rad) are added to the raw δV and φ predictions before clipping, as
     :meth:`trace_ocp.learn.DecisionModels.finish` does. ``policy`` holds the fields of
-    :class:`trace_ocp.decide.DecisionPolicy` (None: the paper's policy).
+    :class:`trace_ocp.decide.decide.DecisionPolicy` (None: the paper's policy).
     """
 
     models: dict[str, Any]
@@ -181,7 +181,7 @@ def bump_c(spec: DecisionSpec, names: dict[str, str], class_codes: list[int],
            config: TraceConfig, settings: BumpSettings) -> tuple[str, str]:
     """C text of the bump's ``trace_bump_models`` and its name: the box and start of
     bump.bump_bounds, the margins of DecisionModels.bump_params, the direction rule."""
-    from trace_ocp.maneuvers import bump_bounds
+    from trace_ocp.maneuvers.waypoints import bump_bounds
 
     t2, lower, upper = bump_bounds(config, settings)
     peak, end = BP_SLOTS.index("bp_t_peak_s"), BP_SLOTS.index("bp_t_end_s")
@@ -209,7 +209,7 @@ def bump_c(spec: DecisionSpec, names: dict[str, str], class_codes: list[int],
         ("t2_s (bump.bump_bounds: the fixed start)", real(t2)),
         (f"direction ({settings.direction!r})", str(BUMP_DIRECTIONS[settings.direction])),
         ("n_classes", str(len(class_codes))), ("class_codes", codes)],
-        comment="the bump (BP): trace_ocp/bump.py, learn.DecisionModels.bump_params")
+        comment="the bump (BP): trace_ocp/maneuvers/bump.py, learn.DecisionModels.bump_params")
     return text, "bump_models"
 
 

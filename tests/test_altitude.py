@@ -7,11 +7,11 @@ import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.encounter import approach_angle_deg
-from trace_ocp.flight import fly_outcomes, fly_plan
-from trace_ocp.maneuvers import Strategy, attribute_bounds, plan, t2_bounds
-from trace_ocp.ocp import solve_maneuver
+from trace_ocp.maneuvers.waypoints import Strategy, attribute_bounds, plan, t2_bounds
+from trace_ocp.optimize.ocp import solve_maneuver
 from trace_ocp.scenario import BUILTIN
-from trace_ocp.solve import baseline, prepare
+from trace_ocp.sim.flight import fly_outcomes, fly_plan
+from trace_ocp.solve.pair import baseline, prepare
 
 D_SAFE = DEFAULT_CONFIG.d_safe_m
 

@@ -8,18 +8,18 @@ import numpy as np
 import pytest
 
 from trace_ocp import labels
-from trace_ocp.boundary import (
+from trace_ocp.config import DEFAULT_CONFIG
+from trace_ocp.maneuvers.waypoints import attribute_bounds, plan, t2_bounds
+from trace_ocp.optimize.boundary import (
     STATUS_FALLBACK,
     STATUS_INFEASIBLE,
     STATUS_OPTIMAL,
     StructureError,
     solve_boundary,
 )
-from trace_ocp.config import DEFAULT_CONFIG
-from trace_ocp.flight import fly_plan
-from trace_ocp.maneuvers import attribute_bounds, plan, t2_bounds
 from trace_ocp.scenario import BUILTIN
-from trace_ocp.solve import prepare
+from trace_ocp.sim.flight import fly_plan
+from trace_ocp.solve.pair import prepare
 
 C = DEFAULT_CONFIG
 

@@ -1,4 +1,4 @@
-"""The minimum-snap bump family (trace_ocp.bump): profile, reference, reciprocity, flight,
+"""The minimum-snap bump family (trace_ocp.maneuvers.bump): profile, reference, reciprocity, flight,
 validation, and its optimizers (IPOPT, PSO) against a grid."""
 
 from __future__ import annotations
@@ -8,13 +8,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from trace_ocp import bump
-from trace_ocp.bump_oracle import grid_unit, solve_bump_oracle
-from trace_ocp.bump_pso import solve_bump_pso
 from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings
 from trace_ocp.doe import sample_encounters
-from trace_ocp.flight import inner_times_s, straight_reference
-from trace_ocp.ocp.bump import solve_bump_ipopt
+from trace_ocp.maneuvers import bump
+from trace_ocp.optimize.flown.bump import solve_bump_ipopt
+from trace_ocp.optimize.oracle.bump import grid_unit, solve_bump_oracle
+from trace_ocp.optimize.pso.bump import solve_bump_pso
+from trace_ocp.sim.flight import inner_times_s, straight_reference
 
 T2, T_PEAK, T_END = 0.1, 4.3, 11.2
 # Flown distance off the original path and schedule at t_H (m) that the family guarantees:

@@ -1,4 +1,4 @@
-"""The bump comparison's CLI (trace_ocp.bump_compare): the seeded test-split draw, refusals,
+"""The bump comparison's CLI (trace_ocp.studies.compare_bump): the seeded test-split draw, refusals,
 and a small end-to-end run."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trace_ocp import bump_compare
+from trace_ocp.studies import compare_bump as bump_compare
 
 
 def test_draw_is_seeded_and_from_the_test_split() -> None:

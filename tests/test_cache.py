@@ -1,4 +1,5 @@
-"""The solver disk cache (trace_ocp.ocp.cache): location, key, atomic and checked entries, and
+"""The solver disk cache (trace_ocp.optimize.ocp.cache): location, key, atomic and checked entries,
+and
 solvers restored from it that solve exactly as freshly built ones."""
 
 from __future__ import annotations
@@ -18,10 +19,10 @@ import pytest
 import trace_ocp
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.encounter import designate, detect
-from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
-from trace_ocp.ocp import cache, collocation, shooting, solve_maneuver
-from trace_ocp.ocp.collocation import CollocationSettings
-from trace_ocp.ocp.shooting import ShootingSettings
+from trace_ocp.maneuvers.waypoints import Strategy, attribute_bounds, t2_bounds
+from trace_ocp.optimize.ocp import cache, collocation, shooting, solve_maneuver
+from trace_ocp.optimize.ocp.collocation import CollocationSettings
+from trace_ocp.optimize.ocp.shooting import ShootingSettings
 from trace_ocp.scenario import BUILTIN
 
 PACKAGE = Path(trace_ocp.__file__).resolve().parent
@@ -281,7 +282,7 @@ def test_unwritable_cache_falls_back_to_memory(tmp_path: Path,
 CONCURRENT_WRITER = textwrap.dedent("""
     import sys, time
     import casadi as ca
-    from trace_ocp.ocp import cache
+    from trace_ocp.optimize.ocp import cache
 
     def build():
         time.sleep(0.5)  # both processes are building when the first one stores
@@ -457,7 +458,7 @@ def test_numba_functions_cache_their_compile_across_processes() -> None:
     from numba.core.caching import NullCache
 
     from trace_ocp import minsnap
-    from trace_ocp.quadrotor import controller, dynamics, simulator
+    from trace_ocp.sim.quadrotor import controller, dynamics, simulator
 
     dispatchers = [obj for module in (dynamics, controller, simulator, minsnap)
                    for obj in vars(module).values()
@@ -468,9 +469,9 @@ def test_numba_functions_cache_their_compile_across_processes() -> None:
 
 
 JIT_PROCESS = textwrap.dedent("""
-    from trace_ocp.maneuvers import Strategy
-    from trace_ocp.ocp import shooting
-    from trace_ocp.ocp.shooting import ShootingSettings
+    from trace_ocp.maneuvers.waypoints import Strategy
+    from trace_ocp.optimize.ocp import shooting
+    from trace_ocp.optimize.ocp.shooting import ShootingSettings
 
     _, seconds = shooting.get_solver(Strategy.DC, 2, 4.8, settings=ShootingSettings(max_step_s=0.1))
     print(seconds)

@@ -518,9 +518,9 @@ def planar_and_ac_dbs(tmp_path_factory) -> tuple[Path, Path]:
 
 def test_ac_campaign_labels_the_best_of_three(planar_and_ac_dbs, tmp_path):
     from trace_ocp.dataset import DATASET_FORMAT_VERSION, LABEL_CODES, strategies_of
-    from trace_ocp.flight import fly_plan
-    from trace_ocp.maneuvers import attribute_bounds, plan
+    from trace_ocp.maneuvers.waypoints import attribute_bounds, plan
     from trace_ocp.scenario import LEVEL_ALTITUDE_M
+    from trace_ocp.sim.flight import fly_plan
 
     planar, ac = planar_and_ac_dbs
     out = tmp_path / "ac.npz"
@@ -596,8 +596,8 @@ def bump_db(tmp_path_factory) -> Path:
 def test_bump_campaign_labels_the_best_of_three(planar_and_ac_dbs, bump_db, tmp_path):
     """The bump rows re-fly bit for bit from their stored parameters, the label is the
     constrained-dominance best of the three, and SC/DC are those of the SC/DC campaign."""
-    from trace_ocp.bump import BumpParams, bump_problem, fly_bump, off_path_m
     from trace_ocp.dataset import BUMP_SOLVERS, DATASET_COLUMNS, LABEL_CODES, strategies_of
+    from trace_ocp.maneuvers.bump import BumpParams, bump_problem, fly_bump, off_path_m
 
     planar, _ = planar_and_ac_dbs
     out, flat_out = tmp_path / "bump.npz", tmp_path / "flat.npz"
@@ -643,9 +643,9 @@ def test_bump_needs_a_waypoint_strategy_beside_it():
 
 
 def test_bump_solver_names_match_the_solvers():
-    from trace_ocp.bump_pso import SOLVER_NAME as PSO_NAME
     from trace_ocp.dataset import BUMP_SOLVERS
-    from trace_ocp.ocp.bump import SOLVER_NAME as IPOPT_NAME
+    from trace_ocp.optimize.flown.bump import SOLVER_NAME as IPOPT_NAME
+    from trace_ocp.optimize.pso.bump import SOLVER_NAME as PSO_NAME
 
     assert set(BUMP_SOLVERS) == set(runner.SOLVER_CHOICES)
     assert set(BUMP_SOLVERS.values()) == {IPOPT_NAME, PSO_NAME}

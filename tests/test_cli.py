@@ -55,8 +55,8 @@ def test_dc_maneuver_contract(tmp_path):
 
 
 def test_json_energy_matches_library(tmp_path):
-    from trace_ocp.flight import fly_plan
-    from trace_ocp.maneuvers import plan
+    from trace_ocp.maneuvers.waypoints import plan
+    from trace_ocp.sim.flight import fly_plan
 
     s = BUILTIN["crossing"]
     scenario = tmp_path / "s.json"

@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from trace_ocp.compare import METHODS, ORACLE, main, run, summarize
-from trace_ocp.oracle import OracleSettings
+from trace_ocp.optimize.oracle.grid import OracleSettings
+from trace_ocp.studies.compare import METHODS, ORACLE, main, run, summarize
 
 # A coarse oracle keeps the smoke test fast; the committed comparison uses the defaults.
 SMALL = OracleSettings(t2_points=4, attribute_points=8, refine_points=5, attribute_levels=1,
@@ -34,7 +34,7 @@ def test_compare_refuses_unknown_method():
 
 
 def test_compare_cli_writes_outputs(tmp_path, monkeypatch):
-    import trace_ocp.compare as compare
+    import trace_ocp.studies.compare as compare
 
     monkeypatch.setattr(compare, "ORACLE_SETTINGS", SMALL)
     assert main(["--n", "1", "--seed", "3", "--out", str(tmp_path), "--no-progress",
@@ -47,6 +47,6 @@ def test_compare_cli_writes_outputs(tmp_path, monkeypatch):
 
 
 def test_methods_cover_every_solver():
-    from trace_ocp.solve import SOLVERS
+    from trace_ocp.solve.pair import SOLVERS
 
     assert {solver for solver, _ in METHODS.values()} == set(SOLVERS)

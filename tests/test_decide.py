@@ -1,4 +1,4 @@
-"""The online decision of one UAV (trace_ocp.decide) and `python -m trace_ocp decide`.
+"""The online decision of one UAV (trace_ocp.decide.decide) and `python -m trace_ocp decide`.
 
 Checked against facts that do not come from the pipeline itself: the geometry of eq. 20 and
 eq. 16 (P1 is the own position, P4/P5 on the straight path, DC veers left by φ), the
@@ -16,7 +16,7 @@ from trace_ocp import labels
 from trace_ocp.cli import main
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import LABEL_CODES, load_dataset
-from trace_ocp.decide import (
+from trace_ocp.decide.decide import (
     NO_MANEUVER,
     PAPER_POLICY,
     ROBUST_POLICY,
@@ -26,7 +26,7 @@ from trace_ocp.decide import (
     decide_both,
     fly_decisions,
 )
-from trace_ocp.evaluate import (
+from trace_ocp.decide.evaluate import (
     DatasetOptimum,
     decide_views,
     encounters,
@@ -36,7 +36,7 @@ from trace_ocp.evaluate import (
     transformed,
 )
 from trace_ocp.learn import DecisionModels
-from trace_ocp.maneuvers import t2_bounds
+from trace_ocp.maneuvers.waypoints import t2_bounds
 from trace_ocp.scenario import BUILTIN
 
 DATA = "data/trace-doe-4271-seed0.npz"
@@ -289,9 +289,9 @@ def test_decision_does_not_import_the_simulator_or_optimizers():
     import subprocess
     import sys
 
-    code = ("import sys, trace_ocp.decide, trace_ocp.learn; "
-            "bad = [m for m in sys.modules if m.startswith(('trace_ocp.quadrotor', "
-            "'trace_ocp.flight', 'trace_ocp.ocp', 'trace_ocp.pso', 'trace_ocp.campaign', "
+    code = ("import sys, trace_ocp.decide.decide, trace_ocp.learn; "
+            "bad = [m for m in sys.modules if m.startswith(('trace_ocp.sim', "
+            "'trace_ocp.optimize', 'trace_ocp.campaign', "
             "'casadi'))]; print(bad); sys.exit(bool(bad))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr

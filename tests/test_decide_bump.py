@@ -1,4 +1,5 @@
-"""The bump (BP) in the online decision (trace_ocp.decide) and its evaluation (trace_ocp.evaluate).
+"""The bump (BP) in the online decision (trace_ocp.decide.decide) and its evaluation
+(trace_ocp.decide.evaluate).
 
 Checked against facts that do not come from the decision pipeline itself: the geometry of the
 reciprocal rule (computed here from the relative velocity and the miss, not by
@@ -15,10 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from trace_ocp import bump
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import LABEL_CODES, load_dataset
-from trace_ocp.decide import (
+from trace_ocp.decide.decide import (
     BP_CODE,
     CODE_NAME,
     N_BUMP_PARAMS,
@@ -26,7 +26,7 @@ from trace_ocp.decide import (
     decide_batch,
     fly_decisions,
 )
-from trace_ocp.evaluate import (
+from trace_ocp.decide.evaluate import (
     BP_PARAM_NAMES,
     DatasetOptimum,
     Encounters,
@@ -43,8 +43,9 @@ from trace_ocp.evaluate import (
     reciprocity,
     transformed,
 )
-from trace_ocp.flight import inner_times_s, outer_times_s
-from trace_ocp.ocp.bump import solve_bump_ipopt
+from trace_ocp.maneuvers import bump
+from trace_ocp.optimize.flown.bump import solve_bump_ipopt
+from trace_ocp.sim.flight import inner_times_s, outer_times_s
 
 DATA = "data/trace-doe-4271-seed0.npz"
 N_BP = 2        # encounters of the test split given a solved bump optimum (~1 s of IPOPT each)

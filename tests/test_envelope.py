@@ -15,10 +15,10 @@ from hypothesis import strategies as st
 from trace_ocp.cli import main
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.encounter import detect, detect_batch
-from trace_ocp.flight import fly_straight
-from trace_ocp.maneuvers import plan
+from trace_ocp.maneuvers.waypoints import plan
 from trace_ocp.scenario import BUILTIN, Scenario
-from trace_ocp.solve import prepare, solve_encounter
+from trace_ocp.sim.flight import fly_straight
+from trace_ocp.solve.pair import prepare, solve_encounter
 
 C = DEFAULT_CONFIG
 HEAD_ON = BUILTIN["head-on"]

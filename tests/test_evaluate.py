@@ -1,4 +1,4 @@
-"""Closed-loop evaluation (trace_ocp.evaluate) and `python -m trace_ocp evaluate`.
+"""Closed-loop evaluation (trace_ocp.decide.evaluate) and `python -m trace_ocp evaluate`.
 
 Fast tests use a handful of test encounters; the full 425-encounter evaluation is marked slow.
 """
@@ -11,9 +11,8 @@ import pytest
 from trace_ocp.cli import main
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import LABEL_CODES, load_dataset
-from trace_ocp.decide import ROBUST_POLICY
-from trace_ocp.encounter import designate_batch, detect_batch
-from trace_ocp.evaluate import (
+from trace_ocp.decide.decide import ROBUST_POLICY
+from trace_ocp.decide.evaluate import (
     PAPER_CV_ACCURACY_PCT,
     PAPER_TEST_ACCURACY_PCT,
     DatasetOptimum,
@@ -29,6 +28,7 @@ from trace_ocp.evaluate import (
     tie_encounters,
     transformed,
 )
+from trace_ocp.encounter import designate_batch, detect_batch
 from trace_ocp.learn import DecisionModels
 
 DATA = "data/trace-doe-4271-seed0.npz"

@@ -13,7 +13,8 @@ import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.doe import sample_encounters
-from trace_ocp.flight import (
+from trace_ocp.maneuvers.waypoints import attribute_bounds, plan
+from trace_ocp.sim.flight import (
     energy_increase_pct,
     fly_plan,
     fly_straight,
@@ -23,7 +24,6 @@ from trace_ocp.flight import (
     straight_reference,
     tracking_error_m,
 )
-from trace_ocp.maneuvers import attribute_bounds, plan
 
 TRACK_TOL_M = 0.10
 T_COL = DEFAULT_CONFIG.t_col_doe_s

@@ -1,4 +1,5 @@
-"""The horizon study (trace_ocp.horizon): rows, baselines per horizon, the bump, refusals."""
+"""The horizon study (trace_ocp.studies.horizon): rows, baselines per horizon, the bump,
+refusals."""
 
 from __future__ import annotations
 
@@ -9,14 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trace_ocp import bump, horizon
-from trace_ocp.boundary import solve_boundary
 from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG
 from trace_ocp.doe import sample_encounters
 from trace_ocp.encounter import detect
-from trace_ocp.flight import fly_plan, fly_straight
-from trace_ocp.maneuvers import plan
-from trace_ocp.ocp.bump import solve_bump_ipopt
+from trace_ocp.maneuvers import bump
+from trace_ocp.maneuvers.waypoints import plan
+from trace_ocp.optimize.boundary import solve_boundary
+from trace_ocp.optimize.flown.bump import solve_bump_ipopt
+from trace_ocp.sim.flight import fly_plan, fly_straight
+from trace_ocp.studies import horizon
 
 
 def lift(p: np.ndarray) -> np.ndarray:

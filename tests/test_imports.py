@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("module", ["trace_ocp", "trace_ocp.config", "trace_ocp.labels",
-                                    "trace_ocp.dataset", "trace_ocp.maneuvers",
+                                    "trace_ocp.dataset", "trace_ocp.maneuvers.waypoints",
                                     "trace_ocp.encounter", "trace_ocp.learn"])
 def test_light_modules_do_not_import_numba(module):
     code = (f"import sys, {module}; "

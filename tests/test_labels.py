@@ -46,7 +46,7 @@ def test_violation_definition():
 def test_straight_flight_at_v_max_is_feasible():
     """Issue #11: a straight flight at exactly V_max peaks at V_max + ~2e-13 in the simulator;
     the verdict must not flip on that noise."""
-    from trace_ocp.flight import fly_straight
+    from trace_ocp.sim.flight import fly_straight
 
     flight = fly_straight(np.array([[0.0, 0.0], [0.0, 50.0]]),
                           np.array([[V_MAX, 0.0], [V_MAX, 0.0]]), record=False)
@@ -119,9 +119,9 @@ def test_label_cases():
 
 
 def test_outcome_from_flight():
-    from trace_ocp.flight import fly_plan
-    from trace_ocp.maneuvers import plan
+    from trace_ocp.maneuvers.waypoints import plan
     from trace_ocp.scenario import BUILTIN
+    from trace_ocp.sim.flight import fly_plan
 
     s = BUILTIN["crossing"]
     flight = fly_plan(plan("dc", s.positions_m, s.velocities_mps, 4.5, [1.0, 2.0],

@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trace_ocp.bump import PARAM_NAMES, bump_bounds
 from trace_ocp.cli import main
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import (
@@ -39,6 +38,7 @@ from trace_ocp.learn.zoo import (
     budget_for,
     outputs_for,
 )
+from trace_ocp.maneuvers.bump import PARAM_NAMES, bump_bounds
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA_2 = ROOT / "data" / "trace-doe-4271-seed0.npz"

@@ -17,7 +17,7 @@ from trace_ocp.learn import DecisionModels
 from trace_ocp.learn.features import dataset_pairs, pair_features
 from trace_ocp.learn.selection import CvResult, cross_validate, select, strategy_costs
 from trace_ocp.learn.zoo import BUDGET, OUTPUTS, Candidate, regressor_candidates
-from trace_ocp.maneuvers import Strategy, attribute_bounds, t2_bounds
+from trace_ocp.maneuvers.waypoints import Strategy, attribute_bounds, t2_bounds
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data" / "trace-doe-4271-seed0.npz"

@@ -12,9 +12,8 @@ import pytest
 
 from trace_ocp.cli import main
 from trace_ocp.dataset import LABEL_CODES, data_hash, dataset_columns, load_dataset, write_dataset
-from trace_ocp.decide import NO_MANEUVER, decide_both
-from trace_ocp.encounter import detect_batch
-from trace_ocp.evaluate import (
+from trace_ocp.decide.decide import NO_MANEUVER, decide_both
+from trace_ocp.decide.evaluate import (
     DatasetOptimum,
     closed_loop,
     decide_views,
@@ -25,6 +24,7 @@ from trace_ocp.evaluate import (
     strategy_comparison,
     transformed,
 )
+from trace_ocp.encounter import detect_batch
 from trace_ocp.learn import DecisionModels
 from trace_ocp.learn.features import dataset_pairs
 from trace_ocp.learn.persist import manifest_strategies, model_outputs
@@ -43,7 +43,7 @@ from trace_ocp.learn.zoo import (
     budget_for,
     outputs_for,
 )
-from trace_ocp.maneuvers import Strategy, attribute_bounds
+from trace_ocp.maneuvers.waypoints import Strategy, attribute_bounds
 from trace_ocp.scenario import LEVEL_ALTITUDE_M, lift_states
 
 ROOT = Path(__file__).resolve().parents[1]

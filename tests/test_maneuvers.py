@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.doe import sample_encounters
-from trace_ocp.maneuvers import (
+from trace_ocp.maneuvers.waypoints import (
     Strategy,
     attribute_bounds,
     plan,
@@ -160,7 +160,7 @@ def test_bad_states_rejected():
 def test_reciprocal_problem_validates_once_for_every_optimizer():
     """The shared entry check of IPOPT's driver, the boundary method, PSO and the oracle: its
     bounds are the module's own, and bad input is refused naming the argument."""
-    from trace_ocp.maneuvers import reciprocal_problem
+    from trace_ocp.maneuvers.waypoints import reciprocal_problem
 
     p = np.array([[-20.0, 0.0], [20.0, 0.5]])
     v = np.array([[4.0, 0.0], [-4.0, 0.0]])
@@ -181,8 +181,8 @@ def test_reciprocal_signs_are_a_rule_of_the_unordered_pair() -> None:
     """One definition for plan() and the NLPs: the faster UAV speeds up in SC (whichever way
     the pair is listed, exact ties included), both veer alike in DC, A climbs and B descends
     in AC; and plan's waypoints follow it."""
-    from trace_ocp.maneuvers import reciprocal_signs
-    from trace_ocp.ocp.problem import ReciprocalRule
+    from trace_ocp.maneuvers.waypoints import reciprocal_signs
+    from trace_ocp.optimize.ocp.problem import ReciprocalRule
 
     rng = np.random.default_rng(5)
     for _ in range(50):
@@ -208,7 +208,7 @@ def test_reciprocal_signs_are_a_rule_of_the_unordered_pair() -> None:
 # ----------------------------------------------------------------------------------------------
 
 def test_reciprocal_assignment_signs_and_json():
-    from trace_ocp.maneuvers import reciprocal_assignment
+    from trace_ocp.maneuvers.waypoints import reciprocal_assignment
 
     p = np.array([[-20.0, 0.0, 10.0], [20.0, 0.5, 10.0]])
     v = np.array([[5.0, 0.0, 0.0], [-4.0, 0.0, 0.0]])  # A is the faster one
@@ -225,7 +225,7 @@ def test_reciprocal_assignment_signs_and_json():
 def test_plan_uavs_composes_per_uav_strategies_by_hand():
     """A climbs (AC), B veers (DC), each on its own apex: P3 = P2 + V̄23·(t3 − t2) with V̄23
     written out from §5.2.1 and eq. 16, P4 on the path at 2·t3 − t2 (eq. 20)."""
-    from trace_ocp.maneuvers import code_of, plan_uavs
+    from trace_ocp.maneuvers.waypoints import code_of, plan_uavs
 
     p = np.array([[-20.0, 0.0, 10.0], [20.0, 0.5, 10.0]])
     v = np.array([[4.0, 0.0, 0.0], [-4.0, 0.0, 0.0]])
@@ -243,7 +243,7 @@ def test_plan_uavs_composes_per_uav_strategies_by_hand():
 
 @pytest.mark.parametrize("strategy", ["SC", "DC", "AC"])
 def test_plan_is_the_planner_of_the_reciprocal_assignment(strategy):
-    from trace_ocp.maneuvers import plan_uavs, reciprocal_assignment
+    from trace_ocp.maneuvers.waypoints import plan_uavs, reciprocal_assignment
 
     p, v = _state(3, dim=3)
     t2, value = 0.7, 0.2
@@ -257,8 +257,8 @@ def test_plan_is_the_planner_of_the_reciprocal_assignment(strategy):
 
 
 def test_assignment_refusals_name_the_field():
-    from trace_ocp.maneuvers import STRAIGHT_CODE, Assignment, code_of
-    from trace_ocp.mixed import MIXED_STRATEGIES, MixedAssignment
+    from trace_ocp.maneuvers.mixed import MIXED_STRATEGIES, MixedAssignment
+    from trace_ocp.maneuvers.waypoints import STRAIGHT_CODE, Assignment, code_of
 
     assert Assignment(("AC", None), (0.5, 0.0), (0.1, 0.0)).codes().tolist() == [
         code_of(Strategy.AC), STRAIGHT_CODE]
@@ -271,6 +271,6 @@ def test_assignment_refusals_name_the_field():
     with pytest.raises(ValueError, match=r"attribute\[1\]: must be finite"):
         Assignment(("SC", "DC"), (0.5, 0.5), (0.1, float("nan")))
     with pytest.raises(ValueError, match="attribute: must be finite"):
-        from trace_ocp.maneuvers import reciprocal_assignment
+        from trace_ocp.maneuvers.waypoints import reciprocal_assignment
 
         reciprocal_assignment("DC", *_state(3), 0.5, float("inf"))

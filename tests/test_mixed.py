@@ -12,9 +12,7 @@ from trace_ocp import labels
 from trace_ocp.cli import main
 from trace_ocp.config import DEFAULT_CONFIG, MixedSettings
 from trace_ocp.encounter import designate, detect, detect_all, faster_uav
-from trace_ocp.maneuvers import plan
-from trace_ocp.mdpso_mixed import solve_mdpso
-from trace_ocp.mixed import (
+from trace_ocp.maneuvers.mixed import (
     STRAIGHT_CODE,
     MixedAssignment,
     evaluate,
@@ -24,11 +22,13 @@ from trace_ocp.mixed import (
     plan_assignment,
     plan_batch,
 )
-from trace_ocp.mixed_bench import no_worse, random_encounter
-from trace_ocp.ocp.mixed import latin_hypercube, solve_enumeration
-from trace_ocp.quadrotor.simulator import pair_min_separation
+from trace_ocp.maneuvers.waypoints import plan
+from trace_ocp.optimize.flown.mixed import latin_hypercube, solve_enumeration
+from trace_ocp.optimize.pso.mixed import solve_mdpso
 from trace_ocp.scenario import BUILTIN, Scenario
-from trace_ocp.solve import solve_encounter
+from trace_ocp.sim.quadrotor.simulator import pair_min_separation
+from trace_ocp.solve.pair import solve_encounter
+from trace_ocp.studies.mixed_bench import no_worse, random_encounter
 
 C = DEFAULT_CONFIG
 SC, DC = 0, 1
@@ -358,8 +358,12 @@ def test_flown_feasibility_phase_rows_and_result(three):
     −τ and the pair and speed margins of one N-UAV simulator call at the same maneuvers, and
     IPOPT on it, started from a flight far inside d_safe, ends on a point that flies with a
     larger smallest separation (here: feasible), never a worse one."""
-    from trace_ocp.mixed import fly_assignment
-    from trace_ocp.ocp.mixed import CombinationNlp, SeparationNlp, solve_combination_separation
+    from trace_ocp.maneuvers.mixed import fly_assignment
+    from trace_ocp.optimize.flown.mixed import (
+        CombinationNlp,
+        SeparationNlp,
+        solve_combination_separation,
+    )
 
     codes = np.array([DC, DC, STRAIGHT_CODE])
     z0 = np.array([0.0, 0.5, 0.0, 0.5])  # t2 at its lower bound, φ = 0: the head-on itself

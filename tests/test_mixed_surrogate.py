@@ -6,9 +6,14 @@ import numpy as np
 import pytest
 
 from trace_ocp.config import MixedSettings
-from trace_ocp.mixed import evaluate, mixed_problem, straight_codes_like
-from trace_ocp.ocp.mixed import CombinationNlp, combinations, latin_hypercube, solve_enumeration
-from trace_ocp.ocp.mixed_surrogate import SurrogateNlp, build_surrogate, solve_lockstep
+from trace_ocp.maneuvers.mixed import evaluate, mixed_problem, straight_codes_like
+from trace_ocp.optimize.flown.mixed import (
+    CombinationNlp,
+    combinations,
+    latin_hypercube,
+    solve_enumeration,
+)
+from trace_ocp.optimize.flown.mixed_surrogate import SurrogateNlp, build_surrogate, solve_lockstep
 from trace_ocp.scenario import BUILTIN
 
 SC, DC = 0, 1
@@ -137,7 +142,7 @@ def test_surrogate_settings_refusals_name_the_field():
 
 def test_lockstep_without_scipys_core_runs_minimize_per_run(four, surrogate, monkeypatch):
     """The fallback for a scipy without the private SLSQP core gives the same points."""
-    from trace_ocp.ocp import mixed_surrogate
+    from trace_ocp.optimize.flown import mixed_surrogate
 
     m = four.moving_index.size
     seeds = latin_hypercube(8, 2 * m, 1)
@@ -155,7 +160,7 @@ def test_lockstep_without_scipys_core_runs_minimize_per_run(four, surrogate, mon
 def test_a_changed_private_core_falls_back_on_minimize(monkeypatch):
     """scipy's SLSQP core is private API: one that raises or computes something else is not
     used (checked once per core), and the enumeration runs one minimize() per NLP instead."""
-    from trace_ocp.ocp import mixed_surrogate
+    from trace_ocp.optimize.flown import mixed_surrogate
 
     assert mixed_surrogate.lockstep_available() == (mixed_surrogate._slsqp_step is not None)
 

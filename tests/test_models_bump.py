@@ -9,11 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trace_ocp.bump import bump_bounds
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import LABEL_CODES, load_dataset
-from trace_ocp.decide import decide_both
-from trace_ocp.evaluate import (
+from trace_ocp.decide.decide import decide_both
+from trace_ocp.decide.evaluate import (
     DatasetOptimum,
     closed_loop,
     decide_views,
@@ -26,6 +25,7 @@ from trace_ocp.evaluate import (
 from trace_ocp.learn import DecisionModels
 from trace_ocp.learn.features import dataset_pairs
 from trace_ocp.learn.onnx import OnnxDecision
+from trace_ocp.maneuvers.bump import bump_bounds
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA_BP = ROOT / "data" / "trace-doe-4271-seed0-bp.npz"
@@ -115,8 +115,8 @@ def test_closed_loop_returns_to_the_path(models_bp: DecisionModels, data_bp) -> 
 def test_one_command_puts_the_bump_sc_dc_and_orca_side_by_side(models_bp, data_bp) -> None:
     """`evaluate --models models-bp --baselines orca`: the bump's learned decision, the SC/DC
     one and ORCA on the same encounters, and on the exact symmetric cases."""
-    from trace_ocp import orca
-    from trace_ocp.evaluate import baseline_comparison, baselines_text
+    from trace_ocp.decide import orca
+    from trace_ocp.decide.evaluate import baseline_comparison, baselines_text
 
     if not orca.available():
         pytest.skip("the ORCA extra (pyrvo) is not installed")

@@ -1,4 +1,5 @@
-"""The maneuver NLP (trace_ocp.ocp): problem statement, collocation, IPOPT, simulator check."""
+"""The maneuver NLP (trace_ocp.optimize.ocp): problem statement, collocation, IPOPT, simulator
+check."""
 
 from __future__ import annotations
 
@@ -10,12 +11,11 @@ import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.encounter import designate, detect
-from trace_ocp.flight import fly_outcomes, fly_plan, plan_trajectories
-from trace_ocp.maneuvers import Strategy, attribute_bounds, plan, t2_bounds
-from trace_ocp.ocp import OcpSolution, solve_maneuver
-from trace_ocp.ocp.collocation import CollocationSettings, get_solver
-from trace_ocp.ocp.driver import SEPARATION_OUT_OF_REACH
-from trace_ocp.ocp.problem import (
+from trace_ocp.maneuvers.waypoints import Strategy, attribute_bounds, plan, t2_bounds
+from trace_ocp.optimize.ocp import OcpSolution, solve_maneuver
+from trace_ocp.optimize.ocp.collocation import CollocationSettings, get_solver
+from trace_ocp.optimize.ocp.driver import SEPARATION_OUT_OF_REACH
+from trace_ocp.optimize.ocp.problem import (
     ClosedLoop,
     ReciprocalRule,
     initial_state,
@@ -24,8 +24,9 @@ from trace_ocp.ocp.problem import (
     reference_sym,
     waypoints_sym,
 )
-from trace_ocp.quadrotor import simulate
 from trace_ocp.scenario import BUILTIN
+from trace_ocp.sim.flight import fly_outcomes, fly_plan, plan_trajectories
+from trace_ocp.sim.quadrotor import simulate
 
 D_SAFE = DEFAULT_CONFIG.d_safe_m
 CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -307,8 +308,8 @@ def test_costly_separation_surplus_is_trimmed(monkeypatch: pytest.MonkeyPatch) -
     which costs 0.5 % of the energy: the multipliers price it, and re-solves with the target
     lowered by the surplus fly within a few millimetres of d_safe. On crossing DC the surplus is
     cheap; any trim there must still fly feasible and cost no more."""
-    from trace_ocp.ocp import collocation
-    from trace_ocp.ocp.driver import MAX_TRIMS, TRIM_KEEP_M
+    from trace_ocp.optimize.ocp import collocation
+    from trace_ocp.optimize.ocp.driver import MAX_TRIMS, TRIM_KEEP_M
 
     monkeypatch.setattr(collocation, "SEPARATION_MARGIN_M", 0.25)
     first = solve_maneuver(*NEAR_HEAD_ON_SC, "SC", feasibility_rounds=0)
@@ -332,8 +333,8 @@ def test_warm_re_solve_reaches_the_cold_optimum_in_fewer_iterations(transcriptio
     (ipopt.WARM_START_OPTIONS). Against a cold re-solve from the same point, with the
     separation target moved 2 cm, and with it unchanged: the same optimum, in fewer
     iterations."""
-    from trace_ocp.maneuvers import reciprocal_problem
-    from trace_ocp.ocp.transcription import transcribe
+    from trace_ocp.maneuvers.waypoints import reciprocal_problem
+    from trace_ocp.optimize.ocp.transcription import transcribe
 
     p, v, t_col = NEAR_HEAD_ON_SC
     solver, _ = transcribe(transcription, reciprocal_problem(p, v, t_col, "SC"),

@@ -1,4 +1,4 @@
-"""The generated onboard C library against the Python pipeline (trace_ocp/decide.py).
+"""The generated onboard C library against the Python pipeline (trace_ocp/decide/decide.py).
 
 Parity (issue #10): the double build gives the same conflict flag, role and strategy as
 decide.decide_batch and t2, attributes and minimum-snap coefficients within 1e-9 relative; the
@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from onboard_cases import both_views, dataset_pairs, exact_minimum_snap, random_pairs
 
-from trace_ocp import onboard
-from trace_ocp.decide import NO_MANEUVER, decide_batch
+from trace_ocp.decide import onboard
+from trace_ocp.decide.decide import NO_MANEUVER, decide_batch
 from trace_ocp.encounter import detect
 from trace_ocp.learn.models import DecisionModels
 from trace_ocp.minsnap import MinSnapBatch, equilibrate, system_matrix, system_structure

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trace_ocp.onboard import GENERATED_DIR
+from trace_ocp.decide.onboard import GENERATED_DIR
 
 # Symbols the objects may import: libm, and the string functions the compiler may emit.
 ALLOWED_UNDEFINED = {"sqrt", "sqrtf", "fabs", "fabsf", "exp", "expf", "tanh", "tanhf", "cos",

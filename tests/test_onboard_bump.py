@@ -34,22 +34,22 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
 from codegen.generate import DecisionSpec, generate
-from trace_ocp import onboard
-from trace_ocp.bump import (
+from trace_ocp.config import DEFAULT_CONFIG
+from trace_ocp.dataset import LABEL_CODES
+from trace_ocp.decide import onboard
+from trace_ocp.decide.decide import NO_MANEUVER, decide_batch
+from trace_ocp.encounter import designate_batch, detect_batch
+from trace_ocp.learn.features import FEATURE_NAMES, pair_features
+from trace_ocp.learn.models import DecisionModels
+from trace_ocp.learn.zoo import BP_OUTPUTS, ConstantRegressor
+from trace_ocp.maneuvers.bump import (
     PARAM_NAMES,
     BumpProblem,
     bump_bounds,
     bump_reference,
     offset_directions,
 )
-from trace_ocp.config import DEFAULT_CONFIG
-from trace_ocp.dataset import LABEL_CODES
-from trace_ocp.decide import NO_MANEUVER, decide_batch
-from trace_ocp.encounter import designate_batch, detect_batch
-from trace_ocp.learn.features import FEATURE_NAMES, pair_features
-from trace_ocp.learn.models import DecisionModels
-from trace_ocp.learn.zoo import BP_OUTPUTS, ConstantRegressor
-from trace_ocp.maneuvers import t2_bounds
+from trace_ocp.maneuvers.waypoints import t2_bounds
 
 _CC = shlex.split(os.environ.get("CC", "cc"))
 pytestmark = pytest.mark.skipif(not _CC or shutil.which(_CC[0]) is None,

@@ -26,8 +26,8 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
 from codegen.generate import DecisionSpec, generate
-from trace_ocp import onboard
-from trace_ocp.decide import NO_MANEUVER, decide_batch
+from trace_ocp.decide import onboard
+from trace_ocp.decide.decide import NO_MANEUVER, decide_batch
 from trace_ocp.learn.features import pair_features
 from trace_ocp.learn.models import DecisionModels
 from trace_ocp.learn.zoo import ConstantRegressor, _gp

@@ -8,9 +8,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from trace_ocp import onboard
 from trace_ocp.config import DEFAULT_CONFIG
-from trace_ocp.decide import NO_MANEUVER, decide_batch
+from trace_ocp.decide import onboard
+from trace_ocp.decide.decide import NO_MANEUVER, decide_batch
 from trace_ocp.learn.models import DecisionModels
 
 VALID_STATUS = set(onboard.STATUS)

@@ -8,9 +8,9 @@ import pytest
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG
-from trace_ocp.oracle import OracleSettings, solve_oracle
+from trace_ocp.optimize.oracle.grid import OracleSettings, solve_oracle
 from trace_ocp.scenario import BUILTIN
-from trace_ocp.solve import prepare
+from trace_ocp.solve.pair import prepare
 
 C = DEFAULT_CONFIG
 FIXTURE = Path(__file__).parent / "fixtures" / "oracle_doe.json"
@@ -26,8 +26,8 @@ def test_settings_validated():
 
 def test_small_oracle_is_the_best_of_its_own_grid():
     """With no refinement the oracle is the constrained-dominance best of a plain grid."""
-    from trace_ocp.flight import fly_plan
-    from trace_ocp.maneuvers import attribute_bounds, plan, t2_bounds
+    from trace_ocp.maneuvers.waypoints import attribute_bounds, plan, t2_bounds
+    from trace_ocp.sim.flight import fly_plan
 
     enc = prepare(BUILTIN["crossing"], C)
     p, v, t_col = enc.positions_m, enc.velocities_mps, enc.detection.t_col
@@ -46,12 +46,12 @@ def test_small_oracle_is_the_best_of_its_own_grid():
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["boundary", "pso", "ipopt-collocation", "ipopt-shooting"])
 def test_methods_against_committed_oracle(method):
-    """Every optimizer against the committed oracle results (``python -m trace_ocp.compare
+    """Every optimizer against the committed oracle results (``python -m trace_ocp.studies.compare
     --fixture tests/fixtures/oracle_doe.json --n 8 --seed 99``): the same feasibility verdict,
     and within the method's energy tolerance of the oracle where both are feasible."""
-    from trace_ocp.compare import GAP_TOL_PCT, METHODS, encounters
-    from trace_ocp.maneuvers import Strategy
-    from trace_ocp.solve import run_solver
+    from trace_ocp.maneuvers.waypoints import Strategy
+    from trace_ocp.solve.pair import run_solver
+    from trace_ocp.studies.compare import GAP_TOL_PCT, METHODS, encounters
 
     data = json.loads(FIXTURE.read_text())
     prepared, _, baseline_J = encounters(data["n"], data["seed"], C)

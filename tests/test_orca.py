@@ -1,4 +1,4 @@
-"""The ORCA baseline (trace_ocp/orca.py) and its place in `evaluate` (docs/orca.md).
+"""The ORCA baseline (trace_ocp/decide/orca.py) and its place in `evaluate` (docs/orca.md).
 
 Independent checks: the closest approach of a constant relative velocity in closed form (ORCA's
 guarantee that the chosen velocities are collision-free for τ), the equal-and-opposite change of
@@ -12,19 +12,19 @@ import pytest
 
 pytest.importorskip("pyrvo", reason="ORCA tests need the optional extra: pip install -e '.[orca]'")
 
-from trace_ocp import orca
 from trace_ocp.cli import main
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import load_dataset
-from trace_ocp.evaluate import (
+from trace_ocp.decide import orca
+from trace_ocp.decide.evaluate import (
     baseline_comparison,
     baselines_text,
     check_baselines,
     encounters,
     plot_baselines,
 )
+from trace_ocp.decide.orca import OrcaSettings, fly_orca, orca_plan, symmetric_encounters
 from trace_ocp.learn import DecisionModels
-from trace_ocp.orca import OrcaSettings, fly_orca, orca_plan, symmetric_encounters
 
 DATA = "data/trace-doe-4271-seed0.npz"
 

@@ -8,9 +8,8 @@ from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, MdpsoSettings
 from trace_ocp.doe import sample_encounters
 from trace_ocp.encounter import designate, detect
-from trace_ocp.flight import fly_plan
-from trace_ocp.maneuvers import attribute_bounds, plan, t2_bounds
-from trace_ocp.pso import (
+from trace_ocp.maneuvers.waypoints import attribute_bounds, plan, t2_bounds
+from trace_ocp.optimize.pso.pair import (
     STATUS_CONVERGED,
     STATUS_MAX_ITERATIONS,
     _stalled,
@@ -19,6 +18,7 @@ from trace_ocp.pso import (
     solve_pso,
 )
 from trace_ocp.scenario import BUILTIN
+from trace_ocp.sim.flight import fly_plan
 
 T_COL = DEFAULT_CONFIG.t_col_doe_s
 GRID_N = 40

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG, ControllerGains
-from trace_ocp.quadrotor import (
+from trace_ocp.sim.quadrotor import (
     casadi_closed_loop_rhs,
     casadi_controller,
     casadi_dynamics,
@@ -18,9 +18,9 @@ from trace_ocp.quadrotor import (
     simulate,
     trim,
 )
-from trace_ocp.quadrotor import controller as ctl
-from trace_ocp.quadrotor import dynamics as dyn
-from trace_ocp.quadrotor import simulator as sim
+from trace_ocp.sim.quadrotor import controller as ctl
+from trace_ocp.sim.quadrotor import dynamics as dyn
+from trace_ocp.sim.quadrotor import simulator as sim
 
 C = DEFAULT_CONFIG
 K = C.n_outer_steps

@@ -1,4 +1,5 @@
-"""Single shooting (trace_ocp.ocp.shooting): the second transcription of the same maneuver NLP."""
+"""Single shooting (trace_ocp.optimize.ocp.shooting): the second transcription of the same maneuver
+NLP."""
 
 from __future__ import annotations
 
@@ -10,18 +11,18 @@ import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.encounter import designate, detect
-from trace_ocp.flight import fly_plan
-from trace_ocp.maneuvers import Strategy, attribute_bounds, plan, t2_bounds
-from trace_ocp.ocp import OcpSolution, solve_maneuver
-from trace_ocp.ocp.collocation import CollocationSettings
-from trace_ocp.ocp.driver import SEPARATION_OUT_OF_REACH
-from trace_ocp.ocp.shooting import (
+from trace_ocp.maneuvers.waypoints import Strategy, attribute_bounds, plan, t2_bounds
+from trace_ocp.optimize.ocp import OcpSolution, solve_maneuver
+from trace_ocp.optimize.ocp.collocation import CollocationSettings
+from trace_ocp.optimize.ocp.driver import SEPARATION_OUT_OF_REACH
+from trace_ocp.optimize.ocp.shooting import (
     SEPARATION_MARGIN_M,
     ShootingSettings,
     get_solver,
     steps_per_phase,
 )
 from trace_ocp.scenario import BUILTIN
+from trace_ocp.sim.flight import fly_plan
 
 D_SAFE = DEFAULT_CONFIG.d_safe_m
 V_MAX = DEFAULT_CONFIG.v_max_mps

@@ -78,8 +78,8 @@ def test_shooting_transcription(tmp_path):
 
 
 def test_transcription_names_agree_with_the_driver():
-    from trace_ocp.ocp import driver
-    from trace_ocp.solve import TRANSCRIPTIONS
+    from trace_ocp.optimize.ocp import driver
+    from trace_ocp.solve.pair import TRANSCRIPTIONS
 
     assert TRANSCRIPTIONS == driver.TRANSCRIPTIONS
 
@@ -118,7 +118,7 @@ def test_bad_input_one_line_exit_2(args, needle, capsys):
 
 def test_builtin_demos_collide():
     from trace_ocp.encounter import detect_all
-    from trace_ocp.solve import prepare
+    from trace_ocp.solve.pair import prepare
 
     for name, scenario in BUILTIN.items():
         if scenario.n_uavs > 2:
@@ -134,7 +134,7 @@ def test_each_uav_reports_its_own_assignment():
     roles): SC the faster UAV +δV and the other −δV, DC both +φ."""
     import numpy as np
 
-    from trace_ocp.solve import solve_encounter
+    from trace_ocp.solve.pair import solve_encounter
 
     scenario = BUILTIN["overtaking"]
     speeds = np.linalg.norm(scenario.velocities_mps, axis=1)
@@ -154,7 +154,7 @@ def test_bump_solve_reports_both_uavs_shares_and_beats_dc(head_on, tmp_path):
     encounter (the bump returns to the path, so it costs less than DC, issue #14's table)."""
     import numpy as np
 
-    from trace_ocp.bump import BumpParams, bump_problem, fly_bump
+    from trace_ocp.maneuvers.bump import BumpParams, bump_problem, fly_bump
     from trace_ocp.scenario import BUILTIN
 
     result, _ = head_on

@@ -12,10 +12,10 @@ from trace_ocp import cli
 from trace_ocp.campaign import runner
 from trace_ocp.campaign.runner import CampaignError
 from trace_ocp.config import DEFAULT_CONFIG
-from trace_ocp.flight import fly_plan
-from trace_ocp.maneuvers import TIMINGS, apex_time, plan
+from trace_ocp.maneuvers.waypoints import TIMINGS, apex_time, plan
 from trace_ocp.scenario import Scenario
-from trace_ocp.solve import prepare, solve_encounter
+from trace_ocp.sim.flight import fly_plan
+from trace_ocp.solve.pair import prepare, solve_encounter
 
 # A 0.5 m/s head-on with 0.1 m of lateral offset (issue #12's example): the pair closes at
 # 1 m/s from 6.5 m, so by hand d(t) = sqrt((6.5 − t)² + 0.1²): within d_col = 1.5 m at

@@ -1,4 +1,4 @@
-"""The transcription interface (trace_ocp.ocp.transcription): both methods implement it."""
+"""The transcription interface (trace_ocp.optimize.ocp.transcription): both methods implement it."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG
-from trace_ocp.maneuvers import reciprocal_problem
-from trace_ocp.ocp import driver
-from trace_ocp.ocp.collocation import CollocationSettings, CollocationSolver
-from trace_ocp.ocp.shooting import ShootingSettings, ShootingSolver
-from trace_ocp.ocp.transcription import METHODS, Transcription, transcribe
-from trace_ocp.solve import TRANSCRIPTIONS
+from trace_ocp.maneuvers.waypoints import reciprocal_problem
+from trace_ocp.optimize.ocp import driver
+from trace_ocp.optimize.ocp.collocation import CollocationSettings, CollocationSolver
+from trace_ocp.optimize.ocp.shooting import ShootingSettings, ShootingSolver
+from trace_ocp.optimize.ocp.transcription import METHODS, Transcription, transcribe
+from trace_ocp.solve.pair import TRANSCRIPTIONS
 
 MEMBERS = [name for name, value in vars(Transcription).items()
            if callable(value) and not name.startswith("_")]

@@ -1,8 +1,8 @@
 """trace-ocp: reciprocal collision avoidance between quadrotors (TRACE) as optimal control.
 
 The pipeline flows one way: scenario → detection (:func:`detect`) → maneuver waypoints
-(:mod:`trace_ocp.maneuvers`) → minimum-snap trajectory (:func:`minimum_snap`) → reference
-simulator (:mod:`trace_ocp.quadrotor`) → energy and separation (:mod:`trace_ocp.flight`).
+(:mod:`trace_ocp.maneuvers.waypoints`) → minimum-snap trajectory (:func:`minimum_snap`) → reference
+simulator (:mod:`trace_ocp.sim.quadrotor`) → energy and separation (:mod:`trace_ocp.sim.flight`).
 
 The names below are imported on first use (PEP 562), so that a module that needs only the
 config, the labels or the data set (learning, codegen) does not pull in the compiled

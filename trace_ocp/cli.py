@@ -21,10 +21,10 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.files import write_text
-from trace_ocp.maneuvers import TIMINGS, Strategy, attribute_bounds
+from trace_ocp.maneuvers.waypoints import TIMINGS, Strategy, attribute_bounds
 from trace_ocp.result import finite_or_none
 from trace_ocp.scenario import BUILTIN, Scenario, load_scenario
-from trace_ocp.solve import (
+from trace_ocp.solve.pair import (
     ATTRIBUTE_OUTPUT,
     BUMP,
     TRANSCRIPTIONS,
@@ -394,10 +394,10 @@ def _load_models(args: argparse.Namespace, data_sha256: str | None = None):
 
 def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
     """Both UAVs decide from their own (exact) views; both decisions flown together."""
-    from trace_ocp.decide import PAPER_POLICY, ROBUST_POLICY, decide_batch, fly_decisions
-    from trace_ocp.evaluate import reciprocity
-    from trace_ocp.flight import energy_increase_pct, inner_times_s
+    from trace_ocp.decide.decide import PAPER_POLICY, ROBUST_POLICY, decide_batch, fly_decisions
+    from trace_ocp.decide.evaluate import reciprocity
     from trace_ocp.labels import Outcome
+    from trace_ocp.sim.flight import energy_increase_pct, inner_times_s
 
     scenario = (load_scenario(args.scenario, config) if args.scenario is not None
                 else BUILTIN["head-on"])
@@ -454,8 +454,8 @@ def _decide_c(args: argparse.Namespace, p: np.ndarray, v: np.ndarray, policy: ob
               config: TraceConfig) -> list:
     """``decide --backend c``: both views through the generated C library (docs/onboard.md),
     which holds the committed models, their saved margin and the paper's policy."""
-    from trace_ocp.decide import PAPER_POLICY
-    from trace_ocp.onboard import decide_batch_c
+    from trace_ocp.decide.decide import PAPER_POLICY
+    from trace_ocp.decide.onboard import decide_batch_c
 
     if args.models is not None or args.margin_quantile is not None or policy != PAPER_POLICY \
             or config != DEFAULT_CONFIG:
@@ -499,7 +499,7 @@ def decide_summary(result: dict) -> str:
 
 def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
     from trace_ocp.dataset import load_dataset
-    from trace_ocp.evaluate import run_evaluation
+    from trace_ocp.decide.evaluate import run_evaluation
 
     if args.seed < 0:
         raise ValueError(f"--seed: must be >= 0, got {args.seed}")
@@ -533,7 +533,7 @@ def _against_models(args: argparse.Namespace, models, columns: dict):
     own data set, so the comparison flies encounters that neither model set trained on; None
     without."""
     from trace_ocp.dataset import DEFAULT_STRATEGIES, load_dataset
-    from trace_ocp.evaluate import encounters, same_encounters
+    from trace_ocp.decide.evaluate import encounters, same_encounters
     from trace_ocp.learn import DecisionModels
 
     path = getattr(args, "against", None)
@@ -560,7 +560,7 @@ def _against_models(args: argparse.Namespace, models, columns: dict):
 
 
 def evaluate_summary(result: dict) -> str:
-    from trace_ocp.evaluate import evaluation_text
+    from trace_ocp.decide.evaluate import evaluation_text
 
     return evaluation_text(result)
 
@@ -614,7 +614,7 @@ def _tracking_line(entry: dict, config: TraceConfig = DEFAULT_CONFIG) -> str:
 
 def solve_summary(result: dict) -> str:
     if result.get("mixed"):
-        from trace_ocp.solve_mixed import mixed_summary
+        from trace_ocp.solve.mixed import mixed_summary
 
         return mixed_summary(result)
     lines = [_detection_line(result)]

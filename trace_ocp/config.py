@@ -71,7 +71,8 @@ class ControllerGains:
 
 @dataclass(frozen=True)
 class MdpsoSettings:
-    """MDPSO coefficients (trace_ocp.pso docstring); the paper uses MDPSO's defaults without
+    """MDPSO coefficients (trace_ocp.optimize.pso.pair docstring); the paper uses MDPSO's defaults
+    without
     listing them (§4.2), so these are our reading, docs/comparison.md."""
 
     inertia: float = 0.5          # α
@@ -95,8 +96,9 @@ class MdpsoSettings:
 
 @dataclass(frozen=True)
 class MixedSettings:
-    """Settings of the N-UAV mixed maneuver's optimizers (trace_ocp.mixed, trace_ocp.ocp.mixed,
-    trace_ocp.mdpso_mixed; docs/multi-uav.md). Not a TraceConfig field on purpose: adding one
+    """Settings of the N-UAV mixed maneuver's optimizers (trace_ocp.maneuvers.mixed,
+    trace_ocp.optimize.flown.mixed,
+    trace_ocp.optimize.pso.mixed; docs/multi-uav.md). Not a TraceConfig field on purpose: adding one
     would change TraceConfig.digest(), the identity of every campaign store and solver cache,
     for settings that no two-UAV result depends on."""
 
@@ -124,7 +126,8 @@ class MixedSettings:
     # violation (scaled by d_safe and V_max) is below the next.
     ipopt_acceptable_obj_change_tol: float = 1e20
     ipopt_acceptable_constr_viol_tol: float = 1e-6
-    # The per-UAV surrogate (trace_ocp.ocp.mixed_surrogate): every maneuvering UAV is flown
+    # The per-UAV surrogate (trace_ocp.optimize.flown.mixed_surrogate): every maneuvering UAV is
+    # flown
     # under both strategies on a grid of surrogate_grid_t2 × surrogate_grid_attribute points
     # of the unit box; positions and velocities are kept every surrogate_stride inner ticks
     # over the window where some pair can come within d_safe + surrogate_window_slack_m (m).
@@ -163,7 +166,7 @@ class MixedSettings:
     # The flown feasibility phase (ocp.mixed.SeparationNlp) of those combinations, before the
     # flown energy NLP: at most this many IPOPT iterations.
     separation_max_iter: int = 60
-    # MDPSO's discrete diversity preservation (trace_ocp.mdpso_mixed): the largest
+    # MDPSO's discrete diversity preservation (trace_ocp.optimize.pso.mixed): the largest
     # probability per iteration of re-drawing a particle's strategy bit at zero diversity.
     discrete_diversity_gain: float = 0.1
 
@@ -203,7 +206,8 @@ class MixedSettings:
 DEFAULT_MIXED_SETTINGS = MixedSettings()
 
 
-# Offset directions of the bump family (trace_ocp.bump): "miss" pushes the pair apart along
+# Offset directions of the bump family (trace_ocp.maneuvers.bump): "miss" pushes the pair apart
+# along
 # the horizontal normal of the relative velocity that widens the predicted miss (A by +σ, B by
 # −(1−σ) of it); "left" moves each UAV to its own left, as DC's "both veer left".
 BUMP_DIRECTIONS = ("miss", "left")
@@ -211,9 +215,11 @@ BUMP_DIRECTIONS = ("miss", "left")
 
 @dataclass(frozen=True)
 class BumpSettings:
-    """The minimum-snap bump family (trace_ocp.bump, docs/maneuvers.md): its parameter box and
-    the settings of its optimizers (IPOPT: trace_ocp.ocp.bump; PSO: trace_ocp.bump_pso; the
-    grid oracle: trace_ocp.bump_oracle). Not a TraceConfig field, for the reason given at
+    """The minimum-snap bump family (trace_ocp.maneuvers.bump, docs/maneuvers.md): its parameter
+    box and
+    the settings of its optimizers (IPOPT: trace_ocp.optimize.flown.bump; PSO:
+    trace_ocp.optimize.pso.bump; the
+    grid oracle: trace_ocp.optimize.oracle.bump). Not a TraceConfig field, for the reason given at
     :class:`MixedSettings` (TraceConfig.digest() is the identity of stores and caches)."""
 
     direction: str = "miss"
@@ -241,7 +247,7 @@ class BumpSettings:
     ipopt_tol: float = 1e-6
     ipopt_acceptable_tol: float = 1e-4
     ipopt_acceptable_iter: int = 3
-    # Grid oracle (trace_ocp.bump_oracle): points per parameter (t_peak, t_end, lateral,
+    # Grid oracle (trace_ocp.optimize.oracle.bump): points per parameter (t_peak, t_end, lateral,
     # split), then Nelder–Mead over (t_peak, t_end, split) on the separation boundary from the
     # best oracle_starts grid cells, at most oracle_max_evals reduced evaluations each, with an
     # exact penalty (% of energy per unit of violation).

@@ -22,7 +22,8 @@ One row per encounter, columns in :func:`dataset_columns` order for the campaign
 
 Version 1 (SC and DC only, no ``strategies`` in the provenance) is read as version 2 with
 strategies SC and DC: its columns are exactly :data:`DATASET_COLUMNS`. Version 3 added the
-bump (BP, :mod:`trace_ocp.bump`); a version-2 data set has the same columns as version 3 with
+bump (BP, :mod:`trace_ocp.maneuvers.bump`); a version-2 data set has the same columns as version 3
+with
 the same strategies.
 
 ``.npz``: one array per column, ``features`` (n, 8) in :data:`FEATURE_COLUMNS` order, and
@@ -56,14 +57,14 @@ DEFAULT_STRATEGIES = ("SC", "DC")
 # Each waypoint strategy's attribute column (degrees for the angles, as in the campaign store).
 ATTRIBUTE_COLUMN = {"SC": "delta_v_mps", "DC": "phi_deg", "AC": "psi_deg"}
 # Each strategy's parameter columns (``<tag>_<name>``): t2 and the attribute of the waypoint
-# strategies, the four parameters of the bump (trace_ocp.bump.PARAM_NAMES; its start t2 is
+# strategies, the four parameters of the bump (trace_ocp.maneuvers.bump.PARAM_NAMES; its start t2 is
 # fixed at t2_min).
 BUMP = "BP"
 STRATEGY_PARAMS = {**{s: ("t2_s", a) for s, a in ATTRIBUTE_COLUMN.items()},
                    BUMP: ("t_peak_s", "t_end_s", "lateral_m", "split")}
 # The solver whose bump rows label a data set, for each solver of the other strategies: the
-# boundary method is SC/DC's, so the bump goes to IPOPT there (trace_ocp.ocp.bump,
-# trace_ocp.bump_pso; a test checks these names against theirs).
+# boundary method is SC/DC's, so the bump goes to IPOPT there (trace_ocp.optimize.flown.bump,
+# trace_ocp.optimize.pso.bump; a test checks these names against theirs).
 BUMP_SOLVERS = {"ipopt": "ipopt-bump", "boundary": "ipopt-bump", "pso": "pso-bump"}
 # The paper's 8 model inputs (§3.5.1–3.5.2): P_A, V_A, P_B, V_B.
 FEATURE_COLUMNS = ("p_a_x_m", "p_a_y_m", "v_a_x_mps", "v_a_y_mps", "p_b_x_m", "p_b_y_m",

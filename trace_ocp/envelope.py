@@ -1,10 +1,11 @@
 """The physical envelope: which UAV states trace-ocp accepts, defined once from the config.
 
 Every entry that takes UAV states applies these checks — scenario files and the CLI
-(:func:`trace_ocp.scenario.load_scenario`), the encounter API (:func:`trace_ocp.solve.prepare`,
+(:func:`trace_ocp.scenario.load_scenario`), the encounter API (:func:`trace_ocp.solve.pair.prepare`,
 :func:`trace_ocp.encounter.detect`), the maneuver and flight API
-(:func:`trace_ocp.maneuvers.plan`, :func:`trace_ocp.flight.fly_straight`) and the decision
-(:func:`trace_ocp.decide.decide_batch`):
+(:func:`trace_ocp.maneuvers.waypoints.plan`, :func:`trace_ocp.sim.flight.fly_straight`) and the
+decision
+(:func:`trace_ocp.decide.decide.decide_batch`):
 
 * every number finite;
 * every coordinate within ±``position_max_m`` (1000 km by default), so that no product or

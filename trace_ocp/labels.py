@@ -43,7 +43,7 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 
 if TYPE_CHECKING:  # a type only: importing it would pull the compiled simulator in
-    from trace_ocp.quadrotor import FlightResult
+    from trace_ocp.sim.quadrotor import FlightResult
 
 # Tie-break order of strategies in :func:`label` (complete ties only): the paper's two main
 # strategies first, in the order of §3.3, then AC (§5.2.1).

@@ -12,7 +12,7 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.files import save_figure
-from trace_ocp.maneuvers import knot_list
+from trace_ocp.maneuvers.waypoints import knot_list
 
 UAV_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
 

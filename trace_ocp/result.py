@@ -16,7 +16,7 @@ from typing import Any
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.maneuvers import Strategy
+from trace_ocp.maneuvers.waypoints import Strategy
 
 
 def finite_or_none(x: float | None) -> float | None:

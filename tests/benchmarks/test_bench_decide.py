@@ -1,6 +1,6 @@
 """Latency of the online decision in Python (paper §5.4: 0.032 ms in MATLAB on an i7).
 
-One UAV's decision end to end (:func:`trace_ocp.decide.decide`: designation, detection,
+One UAV's decision end to end (:func:`trace_ocp.decide.decide.decide`: designation, detection,
 features, the learned models, waypoints, its own minimum snap), the models' prediction alone
 (the part the generated C replaces), and the 425 test encounters decided by both UAVs in one
 batch each (the closed loop's decision step). Run with
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from trace_ocp.dataset import load_dataset
-from trace_ocp.decide import decide, decide_batch
+from trace_ocp.decide.decide import decide, decide_batch
+from trace_ocp.decide.evaluate import encounters, exact_views
 from trace_ocp.encounter import detect_batch
-from trace_ocp.evaluate import encounters, exact_views
 from trace_ocp.learn import DecisionModels
 
 DATA = "data/trace-doe-4271-seed0.npz"

@@ -11,8 +11,8 @@ import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.doe import sample_encounters
-from trace_ocp.flight import fly_plan
-from trace_ocp.maneuvers import plan
+from trace_ocp.maneuvers.waypoints import plan
+from trace_ocp.sim.flight import fly_plan
 
 BATCH = 40
 

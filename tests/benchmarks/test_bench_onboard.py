@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trace_ocp import onboard
 from trace_ocp.dataset import load_dataset
-from trace_ocp.decide import decide, decide_batch
-from trace_ocp.evaluate import encounters
+from trace_ocp.decide import onboard
+from trace_ocp.decide.decide import decide, decide_batch
+from trace_ocp.decide.evaluate import encounters
 from trace_ocp.learn import DecisionModels
 from trace_ocp.learn.onnx import OnnxDecision
 

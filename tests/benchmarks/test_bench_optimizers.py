@@ -11,11 +11,11 @@ Without ``--benchmark-enable`` each runs once as a smoke test.
 import numpy as np
 import pytest
 
-from trace_ocp.boundary import solve_boundary
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.doe import sample_encounters
-from trace_ocp.ocp import solve_maneuver
-from trace_ocp.pso import solve_pso
+from trace_ocp.optimize.boundary import solve_boundary
+from trace_ocp.optimize.ocp import solve_maneuver
+from trace_ocp.optimize.pso.pair import solve_pso
 
 
 def _pair():

@@ -10,7 +10,7 @@ import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.doe import sample_encounters
-from trace_ocp.pso import solve_pso
+from trace_ocp.optimize.pso.pair import solve_pso
 
 
 def _pair():

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG
-from trace_ocp.quadrotor import simulate
+from trace_ocp.sim.quadrotor import simulate
 
 C = DEFAULT_CONFIG
 T = np.arange(C.n_outer_steps + 1) * C.outer_dt_s

@@ -232,7 +232,7 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
         panels += (("ac_t2_s", "AC: t2 (s)", (0.0, config.t2_max_s)),
                    ("ac_psi_deg", "AC: ψ (deg)", (0.0, config.psi_max_deg)))
     if "bp" in extras:
-        from trace_ocp.maneuvers import bump_bounds
+        from trace_ocp.maneuvers.waypoints import bump_bounds
 
         _, lo, hi = bump_bounds(config)
         panels += (("bp_t_peak_s", "BP: t_peak (s)", (lo[0], hi[0])),

@@ -62,7 +62,7 @@ from trace_ocp.campaign.store import (
     utc_now,
 )
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.maneuvers import TIMINGS
+from trace_ocp.maneuvers.waypoints import TIMINGS
 
 SOLVER_CHOICES = ("boundary", "pso", "ipopt")
 # The campaign's solver when --solver is not given; everything else follows from this one name.
@@ -157,7 +157,7 @@ def solve_one(task: dict[str, Any]) -> dict[str, Any]:
     """One encounter's work on a worker: its strategies (SC and DC by default) optimized with
     the task's solver (BP, the bump, by the solver :data:`trace_ocp.dataset.BUMP_SOLVERS`
     names), flown in the reference simulator and labelled
-    (:func:`trace_ocp.solve.solve_encounter`). With AC among them the planar DoE encounter is
+    (:func:`trace_ocp.solve.pair.solve_encounter`). With AC among them the planar DoE encounter is
     flown lifted to a level 3-D one (:func:`trace_ocp.scenario.lifted`), every strategy alike.
 
     ``task``: ``id``, ``p`` and ``v`` ((2, 2) nested lists, A first), ``pso_seed``, ``solver``,
@@ -166,7 +166,7 @@ def solve_one(task: dict[str, Any]) -> dict[str, Any]:
     so that one bad encounter is recorded instead of ending the campaign.
     """
     from trace_ocp.scenario import Scenario, lifted
-    from trace_ocp.solve import solve_encounter
+    from trace_ocp.solve.pair import solve_encounter
 
     start = time.perf_counter()
     out: dict[str, Any] = {"id": int(task["id"]), "code_version": code_version(),
@@ -260,7 +260,7 @@ def run_campaign(n: int, seed: int, db: str | os.PathLike, *, solver: str = DEFA
     ``scheduler``: address of an existing Dask scheduler; otherwise a LocalCluster with
     ``workers`` processes (default: the core count), one thread each. ``strategies``: the
     ones labelled (SC and DC; with AC the encounters fly lifted to 3-D). ``timing``: where
-    the maneuvers' apex sits (:data:`trace_ocp.maneuvers.TIMINGS`; part of the campaign's
+    the maneuvers' apex sits (:data:`trace_ocp.maneuvers.waypoints.TIMINGS`; part of the campaign's
     identity, "paper" for a database that predates it). Raises ``ValueError``
     (:class:`CampaignError`) for bad arguments and for a database that is not this campaign.
     """

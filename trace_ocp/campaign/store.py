@@ -7,7 +7,8 @@ A campaign database is an SQLite file with ``PRAGMA application_id`` = :data:`AP
 (a text file, another application's SQLite database, a newer schema) is refused; an absent
 file, an empty file or an SQLite file without any table (what a crash before the first commit
 leaves) is created afresh. Schema 2 added ``maneuvers.psi_deg`` (AC), schema 3 the bump's
-parameters ``t_peak_s``, ``t_end_s``, ``lateral_m`` and ``split`` (BP, :mod:`trace_ocp.bump`); an
+parameters ``t_peak_s``, ``t_end_s``, ``lateral_m`` and ``split`` (BP,
+:mod:`trace_ocp.maneuvers.bump`); an
 older file is read as it is and migrated in place when a driver resumes it (:func:`_migrate`).
 
 Schema (all quantities SI, names carry the unit)

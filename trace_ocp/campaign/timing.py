@@ -3,7 +3,7 @@
 ``python -m trace_ocp.campaign.timing --paper PAPER.npz --closest CLOSEST.npz --out DIR
 [--strategies SC DC]`` compares a campaign labelled with the paper's timing (apex
 t3 = t_col) and the same campaign with ``--timing closest`` (t3 on the closest approach,
-:func:`trace_ocp.maneuvers.apex_time`), for the strategies both labelled (or those of
+:func:`trace_ocp.maneuvers.waypoints.apex_time`), for the strategies both labelled (or those of
 ``--strategies``): per approach-angle range and overall, the share of encounters with a
 feasible maneuver under each timing and under the better of the two (the union), the median
 energy increase of the cheapest feasible maneuver (over the encounters feasible under both),

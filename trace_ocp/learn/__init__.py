@@ -9,7 +9,7 @@
 
 Only the config, detection/designation, maneuver bounds and the data-set format are imported
 (never the campaign store, the optimizers or the simulator); the bump's box is
-:func:`trace_ocp.maneuvers.bump_bounds`.
+:func:`trace_ocp.maneuvers.waypoints.bump_bounds`.
 """
 
 from trace_ocp.learn.features import FEATURE_NAMES, FEATURE_SETS, pair_features

@@ -3,14 +3,17 @@ the attribute, with a safety margin.
 
 :class:`DecisionModels` holds the selected classifier and the regressors (SC t2, SC δV, DC t2,
 DC φ; with AC also AC t2 and AC ψ; with BP, the minimum-snap lateral bump of
-:mod:`trace_ocp.bump`, its peak time, end time, relative lateral offset and UAV-A's share σ,
-in :data:`trace_ocp.bump.PARAM_NAMES` order), the feature set each reads, and the out-of-fold
+:mod:`trace_ocp.maneuvers.bump`, its peak time, end time, relative lateral offset and UAV-A's share
+σ,
+in :data:`trace_ocp.maneuvers.bump.PARAM_NAMES` order), the feature set each reads, and the
+out-of-fold
 CV residuals of the regressors. The strategies are the manifest's ``strategies`` entry; a
 manifest without it (the committed two-strategy models) is SC/DC.
 :meth:`DecisionModels.predict` is batched over designated pairs.
 
 The bump starts at a fixed t2 (``bump_bounds(config)[0]``, config.t2_min_s after t1) and its
-four parameters are clipped to its box (:func:`trace_ocp.maneuvers.bump_bounds`, whose peak-time
+four parameters are clipped to its box (:func:`trace_ocp.maneuvers.waypoints.bump_bounds`, whose
+peak-time
 upper bound lies below the end-time lower bound, so t_peak < t_end after the clip).
 
 Safety margin
@@ -57,7 +60,7 @@ from trace_ocp.learn.zoo import (
     STRATEGY_OUTPUTS,
     outputs_for,
 )
-from trace_ocp.maneuvers import Strategy, attribute_bounds, bump_bounds, t2_bounds
+from trace_ocp.maneuvers.waypoints import Strategy, attribute_bounds, bump_bounds, t2_bounds
 
 MARGIN_OUTPUTS = ("sc_delta_v_mps", "dc_phi_rad")
 # The classifier probabilities a Prediction carries: p_<s> of every strategy but SC (1 − the
@@ -73,7 +76,7 @@ class Prediction:
     chosen strategy, clipped to their bounds with the margin applied; the per-strategy values
     and the classifier's probability of DC (and of AC, of BP) come along for inspection.
     ``bp_params`` (N, 4) is the bump's (t_peak_s, t_end_s, lateral_m, split) in
-    :data:`trace_ocp.bump.PARAM_NAMES` order, each clipped to the bump's box, the lateral
+    :data:`trace_ocp.maneuvers.bump.PARAM_NAMES` order, each clipped to the bump's box, the lateral
     offset raised by its margin. The AC fields are None without AC, the BP fields without BP."""
 
     strategy: np.ndarray
@@ -279,7 +282,8 @@ class DecisionModels:
                           p_bp=None if p_bp is None else np.asarray(p_bp))
 
     def bump_params(self, raw: Mapping[str, np.ndarray]) -> np.ndarray:
-        """(N, 4) bump parameters of raw model outputs in :data:`trace_ocp.bump.PARAM_NAMES`
+        """(N, 4) bump parameters of raw model outputs in
+        :data:`trace_ocp.maneuvers.bump.PARAM_NAMES`
         order: the lateral offset raised by its margin, each clipped to the box of
         ``self.config``; ``ValueError`` naming ``config`` if that box does not keep the peak
         before the end."""

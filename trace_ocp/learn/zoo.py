@@ -2,7 +2,7 @@
 
 Outputs (:data:`OUTPUTS`): the strategy classifier and four regressors, SC t2, SC δV, DC t2 and
 DC φ (radians); a data set that also labels AC adds AC t2 and AC ψ (radians), one that labels
-the minimum-snap bump BP (:mod:`trace_ocp.bump`) adds its four parameters, peak time
+the minimum-snap bump BP (:mod:`trace_ocp.maneuvers.bump`) adds its four parameters, peak time
 ``bp_t_peak_s``, end time ``bp_t_end_s``, relative lateral offset ``bp_lateral_m`` and UAV-A's
 share ``bp_split`` (:func:`outputs_for`, :func:`budget_for`). Every candidate is a
 scikit-learn estimator (``__init__`` stores parameters, ``fit`` returns ``self``) from a family
@@ -15,7 +15,8 @@ per output so that the whole decision fits 128 KB of float32 parameters (32 768 
 about 5 µs in C (≈ 20 000 operations at a few operations per ns); :func:`budget_for` shares
 the same totals among the outputs of any other set of strategies.
 
-The bump's box is :func:`trace_ocp.maneuvers.bump_bounds` (numpy and the config only, so the
+The bump's box is :func:`trace_ocp.maneuvers.waypoints.bump_bounds` (numpy and the config only, so
+the
 learning modules still load without the simulator, tests/test_imports.py).
 """
 
@@ -43,25 +44,27 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import BUMP, STRATEGY_PARAMS
-from trace_ocp.maneuvers import bump_bounds
+from trace_ocp.maneuvers.waypoints import bump_bounds
 
 OUTPUTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
 REGRESSION_OUTPUTS = OUTPUTS[1:]
 # The regression outputs of each strategy (SI): the waypoint strategies' maneuver start t2 and
-# attribute; the bump's four parameters in trace_ocp.bump.PARAM_NAMES order, named as their
+# attribute; the bump's four parameters in trace_ocp.maneuvers.bump.PARAM_NAMES order, named as
+# their
 # data-set columns (trace_ocp.dataset.STRATEGY_PARAMS; its start t2 is fixed, bump_bounds).
 STRATEGY_OUTPUTS = {"SC": ("sc_t2_s", "sc_delta_v_mps"), "DC": ("dc_t2_s", "dc_phi_rad"),
                     "AC": ("ac_t2_s", "ac_psi_rad"),
                     BUMP: tuple(f"bp_{name}" for name in STRATEGY_PARAMS[BUMP])}
 # The attribute output of each strategy (the one a safety margin raises): δV, φ, ψ, and the
 # bump's lateral offset (a larger offset is safer: the separation grows monotonically with it,
-# trace_ocp.bump's reciprocity paragraph).
+# trace_ocp.maneuvers.bump's reciprocity paragraph).
 ATTRIBUTE_OUTPUT = {"SC": "sc_delta_v_mps", "DC": "dc_phi_rad", "AC": "ac_psi_rad",
                     "BP": "bp_lateral_m"}
 # Strategy each regression output belongs to (its training rows: where that strategy is
 # feasible, so the target is a true optimum).
 OUTPUT_STRATEGY = {o: s for s, outs in STRATEGY_OUTPUTS.items() for o in outs}
-# The bump's outputs in trace_ocp.bump.PARAM_NAMES order (the columns of Prediction.bp_params).
+# The bump's outputs in trace_ocp.maneuvers.bump.PARAM_NAMES order (the columns of
+# Prediction.bp_params).
 BP_OUTPUTS = STRATEGY_OUTPUTS["BP"]
 
 
