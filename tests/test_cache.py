@@ -147,8 +147,11 @@ def _imported_modules(path: Path) -> set[Path]:
 def test_nlp_sources_cover_what_the_nlp_modules_import() -> None:
     listed = {PACKAGE / rel for rel in cache.NLP_SOURCES}
     assert all(p.is_file() for p in listed)
-    # ocp/__init__ (the driver) is imported for the package, not for the NLP's definition.
-    imported = set().union(*(_imported_modules(p) for p in listed)) - {PACKAGE / "ocp/__init__.py"}
+    # optimize/ocp/__init__ (the driver) and the docstring-only role packages are imported for
+    # the package, not for the NLP's definition.
+    imported = set().union(*(_imported_modules(p) for p in listed)) - {
+        PACKAGE / "optimize/ocp/__init__.py", PACKAGE / "maneuvers/__init__.py",
+        PACKAGE / "sim/__init__.py", PACKAGE / "optimize/__init__.py"}
     assert imported <= listed, sorted(str(p.relative_to(PACKAGE)) for p in imported - listed)
 
 

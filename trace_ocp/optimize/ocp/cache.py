@@ -71,7 +71,6 @@ NLP_SOURCES = (
     "jitcache.py",
     "maneuvers/waypoints.py",
     "minsnap.py",
-    "optimize/ocp/__init__.py",
     "optimize/ocp/cache.py",
     "optimize/ocp/collocation.py",
     "optimize/ocp/ipopt.py",
