@@ -30,7 +30,10 @@ if TYPE_CHECKING:
     from trace_ocp.decide.decide import DecisionBatch
 
 PRECISIONS = ("double", "float")
-GENERATED_DIR = Path(__file__).resolve().parents[2] / "generated"
+# The C sources: the checkout's generated/ beside the package, or trace_ocp/generated in an
+# installed wheel (setup.py maps the one into the other).
+_CHECKOUT_DIR, _WHEEL_DIR = (Path(__file__).resolve().parents[k] / "generated" for k in (2, 1))
+GENERATED_DIR = _WHEEL_DIR if _WHEEL_DIR.is_dir() and not _CHECKOUT_DIR.is_dir() else _CHECKOUT_DIR
 N_KNOTS, N_SEGMENTS, N_COEF, MAX_DIM = 5, 4, 8, 3  # trace.h
 BUMP_N_PARAMS = 4  # TRACE_BUMP_N_PARAMS: t_peak_s, t_end_s, lateral_m, split (bump.PARAM_NAMES)
 ABI_VERSION = 2  # TRACE_ABI_VERSION: the layout below
