@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -15,6 +18,20 @@ from trace_ocp.files import save_figure
 from trace_ocp.maneuvers.waypoints import knot_list
 
 UAV_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
+
+
+@contextmanager
+def figure(path: str | Path, *, flag: str, dpi: int = 110, **subplots: Any
+           ) -> Iterator[tuple[Any, Any]]:
+    """``(fig, axes)`` of ``plt.subplots(**subplots)`` for the block to draw on; when the block
+    ends without an error the PNG is written whole at ``path`` (:func:`trace_ocp.files.save_figure`,
+    errors naming ``flag``); the figure is closed in any case. The one save tail of every plot."""
+    fig, axes = plt.subplots(**subplots)
+    try:
+        yield fig, axes
+        save_figure(fig, path, flag=flag, dpi=dpi)
+    finally:
+        plt.close(fig)
 
 
 def _original_path(uav: dict, t: np.ndarray) -> np.ndarray:
