@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -55,16 +55,12 @@ from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.envelope import check_states
 from trace_ocp.labels import feasible
 from trace_ocp.minsnap import minimum_snap_batch
-from trace_ocp.sim.flight import (
-    SPACE_DIM,
-    Reference,
-    energy_increase_pct,
-    fly_reference,
-    outer_times_s,
-    straight_reference,
-)
+
+if TYPE_CHECKING:
+    from trace_ocp.sim.flight import Reference
 
 PLANE_DIM = 2  # ORCA (RVO2) plans in the horizontal plane
+SPACE_DIM = 3  # the simulator flies in 3-D (trace_ocp.sim.flight.SPACE_DIM), at z = 0 here
 MISSING_EXTRA = ("ORCA needs the optional dependency pyrvo (the RVO2 library): "
                  "pip install -e '.[orca]'")
 
@@ -257,6 +253,9 @@ def smoothed_reference(plans: list[OrcaPlan], config: TraceConfig = DEFAULT_CONF
                        settings: OrcaSettings = DEFAULT_SETTINGS) -> Reference:
     """Minimum snap (eqs. 22–23) through ORCA's positions every ``waypoint_interval_s``, from
     the original velocity to ORCA's last one, sampled at the outer ticks: (B, U, K+1, 3)."""
+    # The simulator only where ORCA is flown: planning needs minimum snap alone.
+    from trace_ocp.sim.flight import Reference, outer_times_s
+
     settings.check(config)
     step = round(settings.waypoint_interval_s / config.outer_dt_s)
     n_uav = plans[0].positions_m.shape[0]
@@ -329,6 +328,13 @@ def fly_orca(positions_m: Any, velocities_mps: Any, config: TraceConfig = DEFAUL
              settings: OrcaSettings = DEFAULT_SETTINGS) -> OrcaFlight:
     """Plan with ORCA, smooth, and fly B encounters of U UAVs, (B, U, 2) states, in one
     compiled batch; the straight flights of the same states are the energy baseline."""
+    from trace_ocp.sim.flight import (
+        Reference,
+        energy_increase_pct,
+        fly_reference,
+        straight_reference,
+    )
+
     p, v = _check_states(positions_m, velocities_mps, batched=True)
     plans = [orca_plan(p[b], v[b], config, settings) for b in range(p.shape[0])]
     flight = fly_reference(smoothed_reference(plans, config, settings), config)
