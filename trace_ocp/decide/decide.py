@@ -45,8 +45,9 @@ t2_min, or the maneuver would end after t5) keeps its straight path too and says
 encounters (t_col = 5 s) always have a window.
 
 This module computes the decision from the config, detection, the models, the maneuvers and
-minimum snap only; :func:`fly_decisions` (the executed check) and the bump rows (which use
-:mod:`trace_ocp.maneuvers.bump`) import the simulator lazily.
+minimum snap only, with the policy (:mod:`trace_ocp.decide.policy`) and the bump rows
+(:mod:`trace_ocp.decide.bump_rows`); :func:`fly_decisions` (the executed check) and the bump's
+offsets (:mod:`trace_ocp.maneuvers.bump` flies, so it imports the simulator) load it lazily.
 """
 
 from __future__ import annotations
@@ -57,22 +58,26 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
-from trace_ocp.dataset import BUMP, LABEL_CODES, STRATEGY_PARAMS
+from trace_ocp.dataset import BUMP, LABEL_CODES
+from trace_ocp.decide.bump_rows import BUMP_PARAMS, N_BUMP_PARAMS, bump_plans, bump_prediction
+from trace_ocp.decide.policy import PAPER_POLICY, ROBUST_POLICY, DecisionPolicy
 from trace_ocp.encounter import Detection, DetectionBatch, designate_batch, detect_batch
 from trace_ocp.envelope import check_positions, check_velocities
-from trace_ocp.maneuvers.waypoints import (
-    ATTRIBUTE_NAME,
-    BUMP_BOX_TOL,
-    Strategy,
-    bump_bounds,
-    plan,
-    t2_bounds,
-)
+from trace_ocp.maneuvers.waypoints import ATTRIBUTE_NAME, Strategy, plan, t2_bounds
 from trace_ocp.minsnap import MinSnapBatch, MinSnapTrajectory, minimum_snap_batch
 from trace_ocp.scenario import lift_states
 
 if TYPE_CHECKING:
     from trace_ocp.maneuvers.bump import BumpParams
+
+# The decision's names, with those of the policy (decide/policy.py) and of the bump rows
+# (decide/bump_rows.py) at their historical path trace_ocp.decide.decide.X.
+__all__ = [
+    "BP_CODE", "BUMP_PARAMS", "CODE_NAME", "CODE_STRATEGY", "NO_MANEUVER", "N_BUMP_PARAMS",
+    "N_KNOTS", "PAPER_POLICY", "ROBUST_POLICY", "ROLES", "SPACE_DIM", "Decision",
+    "DecisionBatch", "DecisionModel", "DecisionPolicy", "bump_prediction", "decide",
+    "decide_batch", "decide_both", "decides_in_3d", "fly_decisions",
+]
 
 # Strategy code of a UAV that keeps its straight path (no collision, or no maneuver window).
 NO_MANEUVER = -1
@@ -85,9 +90,6 @@ BP_CODE = LABEL_CODES[BUMP]
 CODE_NAME = {**{code: s.value for code, s in CODE_STRATEGY.items()}, BP_CODE: BUMP}
 ROLES = ("A", "B")
 N_KNOTS = 5  # t1…t5 (eq. 20)
-# The bump's parameters (t_peak, t_end, lateral, split: trace_ocp.maneuvers.bump.PARAM_NAMES).
-BUMP_PARAMS = STRATEGY_PARAMS[BUMP]
-N_BUMP_PARAMS = len(BUMP_PARAMS)
 # Bump offsets are 3-D (trace_ocp.maneuvers.bump.offset_directions lifts planar states with z = 0).
 SPACE_DIM = 3
 
@@ -110,75 +112,8 @@ class DecisionModel(Protocol):
                 t_col_s: np.ndarray) -> Any: ...
 
 
-@dataclass(frozen=True)
-class DecisionPolicy:
-    """The rules around the models that make two independent decisions agree (docs/learning.md
-    "Closed loop"). The defaults are the paper's pipeline as it stands.
-
-    ``detection_radius_m``: maneuver when the predicted closest approach is at most this (None:
-    d_col, eq. 4). A UAV that sees the other with noise misjudges the miss distance by about
-    σ_p + σ_v·t_col, and the DoE's encounters miss by up to d_col, so with the paper's threshold
-    one UAV often maneuvers while the other does not. A radius above d_col (d_safe, say) makes
-    both maneuver; the maneuver then pivots on t3 = t_col where the paths come within d_col, and
-    on the time of closest approach t_min where they only come within the radius (the two
-    coincide when d_min = d_col, so t3 is continuous in the states).
-
-    ``sc_min_speed_gap_mps``: choose SC only when the two speeds differ by at least this; DC
-    otherwise. SC speeds up the faster UAV (eqs. 11–12); with nearly equal speeds the two views
-    can disagree on which is faster, and both speed up (or both slow down) into the collision.
-
-    ``sc_max_p_dc``: choose SC only when the classifier's probability of DC is at most this
-    (None: the classifier's own choice), "DC when unsure". ``allow_sc=False``: always DC. Two
-    views that straddle the classifier's boundary fly SC against DC, which loses most of the
-    separation; DC is feasible on 99 % of the data set (4224 of 4271), so DC alone trades a
-    little energy for agreement.
-    """
-
-    detection_radius_m: float | None = None
-    sc_min_speed_gap_mps: float = 0.0
-    sc_max_p_dc: float | None = None
-    allow_sc: bool = True
-
-    def __post_init__(self) -> None:
-        r = self.detection_radius_m
-        if r is not None and not (isinstance(r, (int, float)) and np.isfinite(r) and r > 0):
-            raise ValueError(f"detection_radius_m: must be finite and > 0, got {r!r}")
-        g = self.sc_min_speed_gap_mps
-        if not (isinstance(g, (int, float)) and np.isfinite(g) and g >= 0):
-            raise ValueError(f"sc_min_speed_gap_mps: must be finite and >= 0, got {g!r}")
-        p = self.sc_max_p_dc
-        if p is not None and not (isinstance(p, (int, float)) and 0.0 <= p <= 1.0):
-            raise ValueError(f"sc_max_p_dc: must be None or in [0, 1], got {p!r}")
-        if not isinstance(self.allow_sc, bool):
-            raise ValueError(f"allow_sc: must be True or False, got {self.allow_sc!r}")
-
-    def radius_m(self, config: TraceConfig) -> float:
-        r = config.d_col_m if self.detection_radius_m is None else self.detection_radius_m
-        if r < config.d_col_m:
-            raise ValueError(f"detection_radius_m: must be >= d_col = {config.d_col_m} m, got {r}")
-        return r
-
-    def prefer_dc(self, codes: np.ndarray, velocities_mps: np.ndarray, pred: Any) -> np.ndarray:
-        """Rows (N,) where the policy replaces the models' SC by their DC maneuver;
-        ``velocities_mps`` (N, 2, dim) designation-ordered."""
-        switch = np.full(codes.shape, not self.allow_sc)
-        if self.sc_min_speed_gap_mps > 0:
-            s = np.sqrt(np.sum(velocities_mps * velocities_mps, axis=2))
-            switch |= np.abs(s[:, 0] - s[:, 1]) < self.sc_min_speed_gap_mps
-        if self.sc_max_p_dc is not None:
-            switch |= np.asarray(pred.p_dc) > self.sc_max_p_dc
-        return switch & (codes == LABEL_CODES["SC"])
-
-    def to_dict(self) -> dict:
-        return {"detection_radius_m": self.detection_radius_m,
-                "sc_min_speed_gap_mps": self.sc_min_speed_gap_mps,
-                "sc_max_p_dc": self.sc_max_p_dc, "allow_sc": self.allow_sc}
 
 
-PAPER_POLICY = DecisionPolicy()
-# The decision made robust to each UAV's own view of the other (docs/learning.md "Closed
-# loop"): maneuver whenever the paths come within d_safe, and always DC.
-ROBUST_POLICY = DecisionPolicy(detection_radius_m=DEFAULT_CONFIG.d_safe_m, allow_sc=False)
 
 
 def _states(name: str, value: object) -> np.ndarray:
@@ -338,14 +273,6 @@ class DecisionBatch:
         """'A' or 'B' per row."""
         return np.where(self.own_is_a, ROLES[0], ROLES[1])
 
-    @property
-    def own_speed_change_mps(self) -> np.ndarray:
-        """Own average speed on [t2, t3] minus the original speed: ±δV in SC (+ for the UAV
-        that speeds up), |V|(1/cos φ − 1) in DC; NaN without a maneuver."""
-        wp, t = self.waypoints_m, self.times_s
-        leg = np.sqrt(np.sum((wp[:, 2] - wp[:, 1]) ** 2, axis=1)) / (t[:, 2] - t[:, 1])
-        return leg - np.sqrt(np.sum(self.own_velocities_mps ** 2, axis=1))
-
     def __getitem__(self, i: int) -> Decision:
         n = len(self)
         if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not -n <= i < n:
@@ -399,47 +326,10 @@ class DecisionBatch:
         return pos, vel, acc
 
 
-def bump_prediction(pred: Any, n: int) -> np.ndarray:
-    """The models' ``bp_params`` of a prediction of n rows, (n, 4), checked present and of
-    that shape (``ValueError`` naming ``models``)."""
-    raw = getattr(pred, "bp_params", None)
-    if raw is None:
-        raise ValueError("models: predicted the bump (BP) but gave no bp_params")
-    x = np.asarray(raw, dtype=float)
-    if x.shape != (n, N_BUMP_PARAMS):
-        raise ValueError(f"models: bp_params must have shape {(n, N_BUMP_PARAMS)}, got "
-                         f"{x.shape}")
-    return x
 
 
-def _bump_rows(pred: Any, bp: np.ndarray, config: TraceConfig, settings: BumpSettings
-               ) -> tuple[float, np.ndarray]:
-    """(the bump's start t2, the models' ``bp_params`` of the rows ``bp`` (M, 4)), checked:
-    present, finite and inside the box of :func:`trace_ocp.maneuvers.waypoints.bump_bounds`."""
-    x = np.ascontiguousarray(bump_prediction(pred, bp.size)[bp])
-    t2, lower, upper = bump_bounds(config, settings)
-    for k, name in enumerate(BUMP_PARAMS):
-        bad = ~((x[:, k] >= lower[k] - BUMP_BOX_TOL) & (x[:, k] <= upper[k] + BUMP_BOX_TOL))
-        if np.any(bad):
-            raise ValueError(f"models: bp_params {name} must be finite and lie in "
-                             f"[{lower[k]:.6g}, {upper[k]:.6g}], got {x[bad, k][0]!r}")
-    return t2, x
 
 
-def _bump_offsets(positions_m: np.ndarray, velocities_mps: np.ndarray, own_is_a: bool,
-                  x: np.ndarray, settings: BumpSettings) -> tuple[float, np.ndarray, np.ndarray]:
-    """(own share, own Δ (3,), other's Δ (3,)) of parameters x (4,) on one designation-ordered
-    pair (2, dim): :func:`trace_ocp.maneuvers.bump.offset_directions` and the share rule on the pair
-    lifted to 3-D, Δ_u = :func:`trace_ocp.maneuvers.bump.offset_vectors_m` (the arithmetic of
-    :func:`trace_ocp.maneuvers.bump.offsets_m`, so equal to the campaign's bit for bit)."""
-    from trace_ocp.maneuvers.bump import lift_planar, offset_directions, offset_vectors_m, uav_share
-
-    a, dirs = offset_directions(lift_planar(positions_m), lift_planar(velocities_mps),
-                                settings.direction)
-    shares = uav_share(x[3], np.arange(2) == a)
-    delta = offset_vectors_m(shares, x[2], dirs)
-    mine = 0 if own_is_a else 1
-    return float(shares[mine]), delta[mine], delta[1 - mine]
 
 
 def decides_in_3d(models: object) -> bool:
@@ -472,6 +362,122 @@ def _pairs(own_p: np.ndarray, own_v: np.ndarray, other_p: np.ndarray, other_v: n
     return own_is_a, designation.tie_broken, positions, velocities
 
 
+def _checked_states(own_positions_m: object, own_velocities_mps: object,
+                    other_positions_m: object, other_velocities_mps: object,
+                    config: TraceConfig) -> list[np.ndarray]:
+    """The four (N, dim) state arrays, checked: numbers, one shape, finite, inside the physical
+    envelope, every UAV moving (``ValueError`` naming the argument)."""
+    names = ("own_positions_m", "own_velocities_mps", "other_positions_m",
+             "other_velocities_mps")
+    arrays = [_states(name, value) for name, value in zip(
+        names, (own_positions_m, own_velocities_mps, other_positions_m, other_velocities_mps),
+        strict=True)]
+    for name, arr in zip(names[1:], arrays[1:], strict=True):
+        if arr.shape != arrays[0].shape:
+            raise ValueError(f"{name}: shape {arr.shape} does not match own_positions_m "
+                             f"{arrays[0].shape}")
+    # The physical envelope (trace_ocp.envelope); states here are sensed, so their speeds may
+    # exceed V_max by the config's estimation margin.
+    for name, arr in zip(names[::2], arrays[::2], strict=True):
+        check_positions(name, arr, config)
+    for name, arr in zip(names[1::2], arrays[1::2], strict=True):
+        check_velocities(name, arr, config, moving=True,
+                         speed_limit_mps=config.sensed_speed_limit_mps)
+        if np.any(np.sum(arr * arr, axis=1) == 0.0):
+            raise ValueError(f"{name}: every UAV needs a non-zero speed to define its path")
+    return arrays
+
+
+def _maneuver_rows(positions: np.ndarray, velocities: np.ndarray, config: TraceConfig,
+                   policy: DecisionPolicy
+                   ) -> tuple[DetectionBatch, np.ndarray, np.ndarray, list[str]]:
+    """Detection (eq. 4) of A against B on the designation-ordered pairs (N, 2, dim), the pivot
+    t3 (NaN where no maneuver), the rows that maneuver and every row's note."""
+    pa, va, pb, vb = positions[:, 0], velocities[:, 0], positions[:, 1], velocities[:, 1]
+    sensed = config.sensed_speed_limit_mps
+    detection = detect_batch(pa, va, pb, vb, d_col=config.d_col_m, horizon_s=config.horizon_s,
+                             config=config, speed_limit_mps=sensed)
+    radius = policy.radius_m(config)
+    if radius > config.d_col_m:
+        # Triggered within the policy's radius; the pivot t_min where eq. 4 sees no collision
+        # (DecisionPolicy: continuous in the states at d_min = d_col).
+        trigger = detect_batch(pa, va, pb, vb, d_col=radius, horizon_s=config.horizon_s,
+                               config=config, speed_limit_mps=sensed).collision
+        t3 = np.where(detection.collision, detection.t_col, detection.t_min)
+    else:
+        trigger, t3 = detection.collision, detection.t_col
+    n = positions.shape[0]
+    notes = ["no collision predicted within the horizon"] * n
+    rows = []
+    for i in np.flatnonzero(trigger):
+        reason = _window(float(t3[i]), config)
+        notes[i] = reason or "maneuver"
+        if not reason:
+            rows.append(i)
+    rows = np.array(rows, dtype=int)
+    t3 = np.where(np.isin(np.arange(n), rows), t3, np.nan)
+    return detection, t3, rows, notes
+
+
+def _predicted(models: DecisionModel, positions: np.ndarray, velocities: np.ndarray,
+               t3: np.ndarray, policy: DecisionPolicy
+               ) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
+    """The models on M maneuvering pairs (M, 2, dim) with the policy's SC → DC rule: (the raw
+    prediction, strategy codes, t2 (s), attribute (SI)), (M,) each."""
+    pred = models.predict(positions, velocities, t3)
+    codes = np.asarray(pred.strategy, dtype=int)
+    unknown = ~np.isin(codes, list(CODE_NAME))
+    if np.any(unknown):
+        raise ValueError(f"models: predicted an unknown strategy code {codes[unknown][0]}")
+    t2 = np.array(pred.t2_s, dtype=float)
+    attribute = np.array(pred.attribute, dtype=float)
+    switch = policy.prefer_dc(codes, velocities, pred)
+    if np.any(switch):
+        codes = np.where(switch, LABEL_CODES["DC"], codes)
+        t2 = np.where(switch, pred.dc_t2_s, t2)
+        attribute = np.where(switch, pred.dc_phi_rad, attribute)
+    return pred, codes, t2, attribute
+
+
+@dataclass(frozen=True, eq=False)
+class _Rows:
+    """The per-row arrays of a :class:`DecisionBatch` being filled (NaN where unset)."""
+
+    strategy: np.ndarray
+    t2_s: np.ndarray
+    attribute: np.ndarray
+    times_s: np.ndarray
+    waypoints_m: np.ndarray
+    other_waypoints_m: np.ndarray
+    bump_params: np.ndarray
+    bump_share: np.ndarray
+    bump_offset_m: np.ndarray
+    other_bump_offset_m: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int, dim: int) -> _Rows:
+        return cls(np.full(n, NO_MANEUVER), np.full(n, np.nan), np.full(n, np.nan),
+                   np.full((n, N_KNOTS), np.nan), np.full((n, N_KNOTS, dim), np.nan),
+                   np.full((n, N_KNOTS, dim), np.nan), np.full((n, N_BUMP_PARAMS), np.nan),
+                   np.full(n, np.nan), np.full((n, SPACE_DIM), np.nan),
+                   np.full((n, SPACE_DIM), np.nan))
+
+
+def _fill_waypoints(out: _Rows, rows: np.ndarray, positions: np.ndarray,
+                    velocities: np.ndarray, t3: np.ndarray, own_is_a: np.ndarray,
+                    config: TraceConfig) -> None:
+    """The waypoint rows (SC, DC, AC): knot times and both UAVs' waypoints (eq. 20) of the
+    designation-ordered pair, the own UAV's and the other's by role."""
+    for i in rows:
+        maneuver = plan(CODE_STRATEGY[int(out.strategy[i])], positions[i], velocities[i],
+                        float(t3[i]), out.t2_s[i], out.attribute[i], config,
+                        speed_limit_mps=config.sensed_speed_limit_mps)
+        mine = 0 if own_is_a[i] else 1
+        out.times_s[i] = maneuver.times_s[0, mine]
+        out.waypoints_m[i] = maneuver.waypoints_m[0, mine]
+        out.other_waypoints_m[i] = maneuver.waypoints_m[0, 1 - mine]
+
+
 def decide_batch(own_positions_m: object, own_velocities_mps: object,
                  other_positions_m: object, other_velocities_mps: object,
                  models: DecisionModel, config: TraceConfig = DEFAULT_CONFIG,
@@ -480,27 +486,15 @@ def decide_batch(own_positions_m: object, own_velocities_mps: object,
     """N decisions, row i by a UAV in state (own_positions_m[i], own_velocities_mps[i]) that
     sees the other at (other_positions_m[i], other_velocities_mps[i]); (N, dim) arrays.
 
-    The models are called once, for all the rows that need a maneuver. ``bump_settings``
-    (the offset-direction rule and the box) must be the campaign's for a BP decision.
+    The steps of the module docstring: checked states, (lifted to 3-D for AC models),
+    designation, detection and the maneuver window, the models (called once, for all the rows
+    that need a maneuver) with the policy, then the bump rows and the waypoint rows with the
+    own UAV's minimum snap. ``bump_settings`` (the offset-direction rule and the box) must be
+    the campaign's for a BP decision.
     """
-    p_own = _states("own_positions_m", own_positions_m)
-    v_own = _states("own_velocities_mps", own_velocities_mps)
-    p_oth = _states("other_positions_m", other_positions_m)
-    v_oth = _states("other_velocities_mps", other_velocities_mps)
-    for name, arr in (("own_velocities_mps", v_own), ("other_positions_m", p_oth),
-                      ("other_velocities_mps", v_oth)):
-        if arr.shape != p_own.shape:
-            raise ValueError(f"{name}: shape {arr.shape} does not match own_positions_m "
-                             f"{p_own.shape}")
-    # The physical envelope (trace_ocp.envelope); states here are sensed, so their speeds may
-    # exceed V_max by the config's estimation margin.
-    for name, arr in (("own_positions_m", p_own), ("other_positions_m", p_oth)):
-        check_positions(name, arr, config)
-    for name, arr in (("own_velocities_mps", v_own), ("other_velocities_mps", v_oth)):
-        check_velocities(name, arr, config, moving=True,
-                         speed_limit_mps=config.sensed_speed_limit_mps)
-        if np.any(np.sum(arr * arr, axis=1) == 0.0):
-            raise ValueError(f"{name}: every UAV needs a non-zero speed to define its path")
+    p_own, v_own, p_oth, v_oth = _checked_states(own_positions_m, own_velocities_mps,
+                                                  other_positions_m, other_velocities_mps,
+                                                  config)
     if not isinstance(policy, DecisionPolicy):
         raise ValueError(f"policy: must be a DecisionPolicy, got {type(policy).__name__}")
     if not isinstance(bump_settings, BumpSettings):
@@ -511,73 +505,30 @@ def decide_batch(own_positions_m: object, own_velocities_mps: object,
         p_oth, v_oth = lift_states(p_oth, v_oth)
     n, dim = p_own.shape
     own_is_a, tie_broken, positions, velocities = _pairs(p_own, v_own, p_oth, v_oth)
-    pa, va, pb, vb = positions[:, 0], velocities[:, 0], positions[:, 1], velocities[:, 1]
-    sensed = config.sensed_speed_limit_mps
-    detection = detect_batch(pa, va, pb, vb, d_col=config.d_col_m, horizon_s=config.horizon_s,
-                             config=config, speed_limit_mps=sensed)
-    radius = policy.radius_m(config)
-    if radius > config.d_col_m:
-        trigger = detect_batch(pa, va, pb, vb, d_col=radius, horizon_s=config.horizon_s,
-                               config=config, speed_limit_mps=sensed).collision
-        t3 = np.where(detection.collision, detection.t_col, detection.t_min)
-    else:
-        trigger, t3 = detection.collision, detection.t_col
-    notes = ["no collision predicted within the horizon"] * n
-    rows = []
-    for i in np.flatnonzero(trigger):
-        reason = _window(float(t3[i]), config)
-        notes[i] = reason or "maneuver"
-        if not reason:
-            rows.append(i)
-    rows = np.array(rows, dtype=int)
-    t3 = np.where(np.isin(np.arange(n), rows), t3, np.nan)
-    strategy = np.full(n, NO_MANEUVER)
-    t2 = np.full(n, np.nan)
-    attribute = np.full(n, np.nan)
-    times = np.full((n, N_KNOTS), np.nan)
-    own_wp = np.full((n, N_KNOTS, dim), np.nan)
-    other_wp = np.full((n, N_KNOTS, dim), np.nan)
-    bump_params = np.full((n, N_BUMP_PARAMS), np.nan)
-    bump_share = np.full(n, np.nan)
-    own_offset = np.full((n, SPACE_DIM), np.nan)
-    other_offset = np.full((n, SPACE_DIM), np.nan)
+    detection, t3, rows, notes = _maneuver_rows(positions, velocities, config, policy)
+    out = _Rows.empty(n, dim)
     trajectories = None
     if rows.size:
-        pred = models.predict(positions[rows], velocities[rows], t3[rows])
-        codes = np.asarray(pred.strategy, dtype=int)
-        unknown = ~np.isin(codes, list(CODE_NAME))
-        if np.any(unknown):
-            raise ValueError(f"models: predicted an unknown strategy code {codes[unknown][0]}")
-        t2[rows] = pred.t2_s
-        attribute[rows] = pred.attribute
-        switch = policy.prefer_dc(codes, velocities[rows], pred)
-        if np.any(switch):
-            codes = np.where(switch, LABEL_CODES["DC"], codes)
-            t2[rows] = np.where(switch, pred.dc_t2_s, t2[rows])
-            attribute[rows] = np.where(switch, pred.dc_phi_rad, attribute[rows])
-        strategy[rows] = codes
+        pred, codes, out.t2_s[rows], out.attribute[rows] = _predicted(
+            models, positions[rows], velocities[rows], t3[rows], policy)
+        out.strategy[rows] = codes
         bp = codes == BP_CODE
         if np.any(bp):
-            t_start, x = _bump_rows(pred, bp, config, bump_settings)
-            for i, xi in zip(rows[bp], x, strict=True):
-                bump_params[i] = xi
-                t2[i], attribute[i] = t_start, xi[2]
-                bump_share[i], own_offset[i], other_offset[i] = _bump_offsets(
-                    positions[i], velocities[i], bool(own_is_a[i]), xi, bump_settings)
+            i = rows[bp]
+            t_start, x, *offsets = bump_plans(pred, bp, positions[i], velocities[i],
+                                              own_is_a[i], config, bump_settings)
+            out.bump_params[i], out.t2_s[i], out.attribute[i] = x, t_start, x[:, 2]
+            out.bump_share[i], out.bump_offset_m[i], out.other_bump_offset_m[i] = offsets
         waypoint = rows[~bp]
-        for i in waypoint:
-            maneuver = plan(CODE_STRATEGY[int(strategy[i])], positions[i], velocities[i],
-                            float(t3[i]), t2[i], attribute[i], config, speed_limit_mps=sensed)
-            mine = 0 if own_is_a[i] else 1
-            times[i] = maneuver.times_s[0, mine]
-            own_wp[i] = maneuver.waypoints_m[0, mine]
-            other_wp[i] = maneuver.waypoints_m[0, 1 - mine]
+        _fill_waypoints(out, waypoint, positions, velocities, t3, own_is_a, config)
         if waypoint.size:
             own_v = v_own[waypoint]
-            trajectories = minimum_snap_batch(times[waypoint], own_wp[waypoint], own_v, own_v)
-    return DecisionBatch(p_own, v_own, own_is_a, tie_broken, detection, t3, strategy, t2,
-                         attribute, times, own_wp, other_wp, trajectories, tuple(notes),
-                         bump_params, bump_share, own_offset, other_offset)
+            trajectories = minimum_snap_batch(out.times_s[waypoint], out.waypoints_m[waypoint],
+                                              own_v, own_v)
+    return DecisionBatch(p_own, v_own, own_is_a, tie_broken, detection, t3, out.strategy,
+                         out.t2_s, out.attribute, out.times_s, out.waypoints_m,
+                         out.other_waypoints_m, trajectories, tuple(notes), out.bump_params,
+                         out.bump_share, out.bump_offset_m, out.other_bump_offset_m)
 
 
 def decide(own_position_m: object, own_velocity_mps: object, other_position_m: object,
