@@ -54,6 +54,16 @@ N_PER_LABEL = 2  # SC- and DC-labelled encounters next to them
 BACK_ON_PATH_M = 0.05
 # Float tolerance of the independent geometry (a few ulps of metre-sized numbers).
 GEOMETRY_TOL_M = 1e-12
+# Two code paths that fly the same maneuver (the decision's batch against the campaign's own
+# flight of one encounter, or against the data set, written on another machine) agree to
+# rounding, not bit for bit: the compiled simulator (fastmath: contraction, approximate
+# functions) may round differently on another CPU. Tolerances from the physics:
+ENERGY_RTOL = 1e-9  # relative, on rotor energies of 10^2-10^3 J
+SPEED_RTOL = 1e-9  # relative, on peak speeds of a few m/s
+SEPARATION_TOL_M = 1e-6  # a micrometre, far below labels.py's feasibility tolerance at d_safe
+# Eq. 25, 100 (E/E0 - 1) with E/E0 ~ 1: both energies off by ENERGY_RTOL move the increase
+# (and the regret) by at most 2 * 100 * ENERGY_RTOL percentage points.
+INCREASE_TOL_PP = 200.0 * ENERGY_RTOL
 
 BP = "BP"
 
@@ -63,10 +73,17 @@ def _bits(x: np.ndarray) -> np.ndarray:
 
 
 def assert_bits(a: np.ndarray, b: np.ndarray) -> None:
-    """Bit-for-bit equality (NaN equals NaN; -0.0 differs from 0.0)."""
+    """Bit-for-bit equality (NaN equals NaN; -0.0 differs from 0.0): only where the same code
+    runs twice on the same numbers (reciprocity, a copy, the shared reference arithmetic)."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     assert a.shape == b.shape
     np.testing.assert_array_equal(_bits(a), _bits(b))
+
+
+def assert_flown_alike(a, b, *, rtol: float = 0.0, atol: float = 0.0) -> None:
+    """Two flights of one maneuver by two code paths: equal within the stated tolerance."""
+    np.testing.assert_allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float),
+                               rtol=rtol, atol=atol)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -305,20 +322,26 @@ def test_a_flown_bump_decision_is_the_campaigns_flight(data, model, order):
     for j, i in enumerate(solved.rows):
         problem, campaign = _campaign_flight(p[i], v[i], solved.params[j])
         expected = bump.bump_reference(problem, solved.params[j])
+        # The reference: the same functions on arrays of the same shapes (bump.offset_path,
+        # bump_profiles, offset_vectors_m, elementwise IEEE arithmetic), so bit for bit.
         for k, name in enumerate(("pos_m", "vel_mps", "acc_mps2")):
             for u in (0, 1):
                 assert_bits(ref[u][k][i], getattr(expected, name)[0, u])
-        assert_bits(flight.energy_J[i], campaign.energy_J[0])
-        assert_bits(flight.min_separation_m[i], campaign.min_separation_m[0])
-        assert_bits(flight.max_speed_mps[i], campaign.max_speed_mps[0])
-        assert_bits(base.energy_J[i].sum(), problem.baseline_energy_J)
+        # Its flight: the decision's batch against the campaign's flight of this encounter.
+        assert_flown_alike(flight.energy_J[i], campaign.energy_J[0], rtol=ENERGY_RTOL)
+        assert_flown_alike(flight.min_separation_m[i], campaign.min_separation_m[0],
+                           atol=SEPARATION_TOL_M)
+        assert_flown_alike(flight.max_speed_mps[i], campaign.max_speed_mps[0], rtol=SPEED_RTOL)
+        assert_flown_alike(base.energy_J[i].sum(), problem.baseline_energy_J, rtol=ENERGY_RTOL)
     loop = closed_loop(Encounters(table.ids, p, v, table.label, table.t2_s, table.attribute,
                                   table.feasible, table.energy_increase_pct,
                                   table.approach_angle_deg, table.strategies,
                                   table.bump_params), model)
-    # The data set's energy increase (the campaign's result_at), reproduced bit for bit.
-    assert_bits(loop.energy_increase_pct[solved.rows], solved.energy_increase_pct)
-    assert_bits(loop.min_separation_m[solved.rows], solved.min_separation_m)
+    # The data set's energy increase (the campaign's result_at), reproduced to rounding.
+    assert_flown_alike(loop.energy_increase_pct[solved.rows], solved.energy_increase_pct,
+                       atol=INCREASE_TOL_PP)
+    assert_flown_alike(loop.min_separation_m[solved.rows], solved.min_separation_m,
+                       atol=SEPARATION_TOL_M)
 
 
 def test_a_flown_bump_ends_on_its_original_path_and_schedule(data, views):
@@ -365,6 +388,8 @@ def test_bump_rows_leave_the_waypoint_rows_bit_identical(data, model, views):
             assert_bits(a.coefficients, b.coefficients)
         for x, y in zip(mixed.reference(t), only.reference(t), strict=True):
             assert_bits(x[keep], y)
+    # The same compiled code flies each row on its own (rows do not interact, the loop over the
+    # batch only repeats it), so the rows are bit-identical whatever else is in the batch.
     flight, _ = fly_decisions(first, second)
     flight_alone, _ = fly_decisions(*alone)
     assert_bits(flight.energy_J[keep], flight_alone.energy_J)
@@ -411,17 +436,21 @@ def test_the_data_sets_bump_optimum_in_the_evaluation(data, model, tmp_path):
     table, solved = data
     assert BP_PARAM_NAMES == bump.PARAM_NAMES and N_BUMP_PARAMS == bump.N_PARAMS
     assert table.strategies == ("SC", "DC", BP)
-    assert_bits(table.bump_params[solved.rows], solved.params)
+    assert_bits(table.bump_params[solved.rows], solved.params)  # a copy
     opt = DatasetOptimum(table)
     loop = closed_loop(table, opt)
-    assert_bits(loop.energy_increase_pct[solved.rows], solved.energy_increase_pct)
-    assert np.all(loop.regret_pp == 0.0)
+    # Flown here against the campaign's flight (BP rows) and the data set's (the others).
+    assert_flown_alike(loop.energy_increase_pct[solved.rows], solved.energy_increase_pct,
+                       atol=INCREASE_TOL_PP)
+    assert_flown_alike(loop.regret_pp, 0.0, atol=INCREASE_TOL_PP)
     summary = loop_summary(loop)
     assert summary["by_strategy"]["BP"]["n"] == N_BP
     assert summary["strategy_disagreements"] == 0 and summary["success_pct"] == 100.0
     assert failures(loop) == []
     agree = agreement(loop.first, loop.second)
     assert agree["any_discrete_disagree_pct"] == 0.0
+    # Both UAVs read one table entry (the designation-ordered lookup, no arithmetic): the
+    # reciprocity claim, exact.
     assert agree["bump_abs_diff"]["lateral_m"]["max"] == 0.0
     tables = accuracy_tables(table, model)
     rows = {r["output"]: r for r in tables["rows"]}

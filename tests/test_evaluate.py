@@ -122,6 +122,8 @@ def test_noise_makes_views_disagree_and_robust_policy_keeps_one_strategy(table, 
     robust = closed_loop(table, models, sigma_position_m=0.3, sigma_velocity_mps=0.3, seed=2,
                          policy=ROBUST_POLICY)
     ra = agreement(robust.first, robust.second)
+    # A count, not a float of two paths: the robust policy never flies SC, so two maneuvering
+    # UAVs fly DC both, whatever each sees.
     assert ra["strategy_disagree_pct"] == 0.0
     assert ra["maneuver_disagree_pct"] <= a["maneuver_disagree_pct"]
 
