@@ -285,11 +285,13 @@ def test_no_maneuver_codes_are_consistent(models):
 
 def test_decision_does_not_import_the_simulator_or_optimizers():
     """LAYOUT.md: the decision needs config, detection, models, maneuvers and minimum snap
-    only; the simulator is imported lazily by the executed check."""
+    only; the simulator is imported lazily by the executed check (and by ORCA's and the
+    evaluation's flights, so no module of decide/ loads it on import)."""
     import subprocess
     import sys
 
-    code = ("import sys, trace_ocp.decide.decide, trace_ocp.learn; "
+    code = ("import sys, trace_ocp.decide.decide, trace_ocp.learn, trace_ocp.decide.orca, "
+            "trace_ocp.decide.evaluate, trace_ocp.decide.onboard; "
             "bad = [m for m in sys.modules if m.startswith(('trace_ocp.sim', "
             "'trace_ocp.optimize', 'trace_ocp.campaign', "
             "'casadi'))]; print(bad); sys.exit(bool(bad))")
