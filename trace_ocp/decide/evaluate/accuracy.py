@@ -16,25 +16,20 @@ from trace_ocp.decide.evaluate.tables import BP, BP_PARAM_NAMES, Encounters
 PAPER_CV_ACCURACY_PCT = {"classifier": 87.6, "sc_t2": 91.6, "sc_delta_v": 96.4, "dc_t2": 94.9,
                          "dc_phi": 97.4}
 
-
 PAPER_TEST_ACCURACY_PCT = {"classifier": 87.5, "sc_t2": 90.7, "sc_delta_v": 97.6,
                            "dc_t2": 96.2, "dc_phi": 94.7}
-
 
 PAPER_MODELS = {"classifier": "ensemble bagged tree", "sc_t2": "NN, 3 hidden neurons",
                 "sc_delta_v": "Kriging, exp. kernel", "dc_t2": "NN, 20 hidden neurons",
                 "dc_phi": "Kriging, linear kernel"}
-
 
 # Table rows: our output name, the paper's key, the strategy whose feasible rows are scored.
 ACCURACY_ROWS = (("strategy", "classifier", None), ("sc_t2_s", "sc_t2", "SC"),
                  ("sc_delta_v_mps", "sc_delta_v", "SC"), ("dc_t2_s", "dc_t2", "DC"),
                  ("dc_phi_rad", "dc_phi", "DC"))
 
-
 # The AC rows of a three-strategy model set (the paper has no AC models).
 AC_ACCURACY_ROWS = (("ac_t2_s", "ac_t2", "AC"), ("ac_psi_rad", "ac_psi", "AC"))
-
 
 # The bump's rows (the paper has no bump): bp_<parameter>, scored against its box width.
 BP_ACCURACY_ROWS = tuple((f"bp_{name}", f"bp_{name}", BP) for name in BP_PARAM_NAMES)

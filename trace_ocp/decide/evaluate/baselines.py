@@ -17,10 +17,8 @@ from trace_ocp.decide.evaluate.views import decide_views, exact_views
 
 BASELINES = ("orca",)
 
-
 # The comparison's approach-angle ranges: 30° wide (issue #14), finer than Fig. 10's 45°.
 COMPARISON_ANGLE_EDGES_DEG = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 180.0)
-
 
 # ORCA's time horizons τ flown on the exact symmetric encounters besides the settings' own:
 # whether ORCA deadlocks there depends on τ against the time to collision (docs/orca.md).

@@ -24,7 +24,6 @@ from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin
 # §5.4: 20 of the 425 test encounters failed (min separation < 1.5 m).
 PAPER_CLOSED_LOOP = {"success_pct": 100.0 * (425 - 20) / 425, "median_energy_increase_pct": "< 1"}
 
-
 # Issue #9's targets for the closed loop.
 TARGETS = {"success_pct": 99.5, "safe_pct": 97.0, "median_energy_increase_pct": 0.1,
            "p90_regret_pp": 0.05}

@@ -19,7 +19,6 @@ from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin
 PLOTS_FLAG = "--plots"
 FIGURE_DPI = 110
 
-
 # Room below the lowest success bar of the comparison plot (percentage points).
 SUCCESS_AXIS_PAD_PCT = 5.0
 

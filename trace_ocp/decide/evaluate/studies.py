@@ -17,14 +17,12 @@ from trace_ocp.decide.evaluate.views import agreement
 # σ of the position (m) and velocity (m/s) noise levels of the robustness study (issue #9).
 NOISE_LEVELS = ((0.1, 0.1), (0.3, 0.3))
 
-
 # Safety-margin quantiles of the trade-off sweep (None: no margin).
 MARGIN_SWEEP = (None, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.96, 0.97, 0.98, 0.99, 1.0)
 
-
+# Seeds of the noise study: each draws both UAVs' noise afresh; the mean is reported.
 NOISE_SEEDS = (0, 1, 2)
-
-
+# A policy of the noise study that keeps the models' own (saved) safety margin.
 SAVED_MARGIN = "saved"
 
 

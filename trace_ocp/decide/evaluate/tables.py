@@ -13,10 +13,8 @@ from trace_ocp.decide.decide import BUMP_PARAMS
 from trace_ocp.maneuvers.waypoints import bump_bounds
 
 # The bump (BP): its data-set parameter columns are bp_<name>, in
-# trace_ocp.maneuvers.bump.PARAM_NAMES
-# order.
+# trace_ocp.maneuvers.bump.PARAM_NAMES order.
 BP = BUMP
-
 
 BP_PARAM_NAMES = BUMP_PARAMS
 
