@@ -37,9 +37,10 @@ designation order. With ``"left"`` each UAV moves to its own left (DC's "both ve
 UAVs evaluate the same floating-point operations on the same (A, B) pair, so either UAV's view
 gives the same maneuver bit for bit (tested by swapping the UAVs).
 
-Flight: the reference is sampled at the position-loop ticks and flown by
-:func:`trace_ocp.sim.quadrotor.simulate` (the cascaded PID on the 6-DoF model); energy (eq. 25),
-separation and speed are the simulator's, feasibility and ranking :mod:`trace_ocp.labels`'.
+Flight (:mod:`trace_ocp.sim.bump`, not here: this module is numpy geometry): the reference is
+sampled at the position-loop ticks and flown by :func:`trace_ocp.sim.quadrotor.simulate` (the
+cascaded PID on the 6-DoF model); energy (eq. 25), separation and speed are the simulator's,
+feasibility and ranking :mod:`trace_ocp.labels`'.
 """
 
 from __future__ import annotations
@@ -47,14 +48,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from trace_ocp import labels
 from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
 from trace_ocp.dataset import BUMP, STRATEGY_PARAMS
 from trace_ocp.encounter import designate
 from trace_ocp.envelope import check_distinct
+from trace_ocp.maneuvers.reference import SPACE_DIM, Reference, outer_times_s
 from trace_ocp.maneuvers.waypoints import (
     BUMP_BOX_TOL,
     T1_S,
@@ -62,21 +64,13 @@ from trace_ocp.maneuvers.waypoints import (
     check_state,
     finite_real,
 )
-from trace_ocp.sim.flight import (
-    SPACE_DIM,
-    Reference,
-    fly_reference,
-    inner_times_s,
-    outer_times_s,
-    straight_reference,
-)
-from trace_ocp.sim.quadrotor import FlightResult
+
+if TYPE_CHECKING:  # the type only: the straight flight is flown by trace_ocp.sim.bump
+    from trace_ocp.sim.quadrotor import FlightResult
 
 FAMILY = "bump"
 PARAM_NAMES = STRATEGY_PARAMS[BUMP]
 N_PARAMS = len(PARAM_NAMES)
-# Flights per simulator call (unrecorded): bounds the reference arrays (~60 kB per candidate).
-FLIGHT_CHUNK = 512
 
 
 # ----------------------------------------------------------------------------------------------
@@ -228,7 +222,8 @@ def offset_vectors_m(share: np.ndarray, lateral_m: np.ndarray,
 @dataclass(frozen=True, eq=False)
 class BumpProblem:
     """One two-UAV bump problem, validated: lifted 3-D states (2, 3) in the caller's order,
-    UAV-A's index, the offset directions, the box and the straight-flight baseline."""
+    UAV-A's index, the offset directions, the box (:func:`bump_frame`) and the recorded
+    straight-flight baseline (flown by :func:`trace_ocp.sim.bump.bump_problem`)."""
 
     positions_m: np.ndarray
     velocities_mps: np.ndarray
@@ -280,11 +275,14 @@ def lift_planar(arr: np.ndarray) -> np.ndarray:
     return np.pad(arr, pad)
 
 
-def bump_problem(positions_m: object, velocities_mps: object,
-                 config: TraceConfig = DEFAULT_CONFIG,
-                 settings: BumpSettings = DEFAULT_BUMP_SETTINGS) -> BumpProblem:
-    """Validate two UAV states at t1 = 0 ((2, 2) or (2, 3), in the envelope, distinct), set
-    the roles, directions and box, and fly the straight baseline (eq. 25's reference)."""
+def bump_frame(positions_m: object, velocities_mps: object,
+               config: TraceConfig = DEFAULT_CONFIG,
+               settings: BumpSettings = DEFAULT_BUMP_SETTINGS
+               ) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, float, np.ndarray, np.ndarray]:
+    """Validate two UAV states at t1 = 0 ((2, 2) or (2, 3), in the envelope, distinct) and set
+    the roles, directions and box: (positions (2, 3), velocities (2, 3), UAV-A's index,
+    directions (2, 3), t2, lower, upper), every field of a :class:`BumpProblem` but its
+    straight flight (:func:`trace_ocp.sim.bump.bump_problem` flies it)."""
     if not isinstance(config, TraceConfig):
         raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
     if not isinstance(settings, BumpSettings):
@@ -296,12 +294,11 @@ def bump_problem(positions_m: object, velocities_mps: object,
     p, v = lift_planar(p), lift_planar(v)
     a, dirs = offset_directions(p, v, settings.direction)
     t2, lower, upper = bump_bounds(config, settings)
-    straight = fly_reference(straight_reference(p, v, config), config)
-    return BumpProblem(p, v, a, dirs, t2, lower, upper, straight, config, settings)
+    return p, v, a, dirs, t2, lower, upper
 
 
 # ----------------------------------------------------------------------------------------------
-# Reference and flight
+# Reference
 # ----------------------------------------------------------------------------------------------
 
 def bump_profiles(t_s: np.ndarray, t_start_s: float, x: np.ndarray) -> list[np.ndarray]:
@@ -343,94 +340,3 @@ def bump_reference(problem: BumpProblem, x: np.ndarray,
     p0, v0 = problem.positions_m[None, :, None, :], problem.velocities_mps[None, :, None, :]
     tt = t[None, None, :, None]
     return Reference(*offset_path(tt, p0, v0, delta, beta))
-
-
-def fly_bump(problem: BumpProblem, x: np.ndarray, *, record: bool = False) -> FlightResult:
-    """Fly parameter rows x (B, 4) in the reference simulator (one call; record to keep the
-    trajectories)."""
-    return fly_reference(bump_reference(problem, x), problem.config, record=record)
-
-
-@dataclass(frozen=True, eq=False)
-class BumpOutcomes:
-    """Flown outcomes of a batch (B,): total energy (J), min separation (m), peak speed (m/s),
-    per-UAV peak speed (B, 2), lost control; ``flights`` counts candidates flown."""
-
-    energy_J: np.ndarray
-    min_separation_m: np.ndarray
-    max_speed_mps: np.ndarray
-    uav_speed_mps: np.ndarray
-    lost_control: np.ndarray
-
-    def sort_key(self, config: TraceConfig) -> tuple[np.ndarray, np.ndarray]:
-        return labels.sort_key(self.energy_J, self.min_separation_m, self.max_speed_mps, config)
-
-
-def outcomes(problem: BumpProblem, x: np.ndarray) -> BumpOutcomes:
-    """Fly x (B, 4) unrecorded, in chunks, and return what the optimizers rank."""
-    x = np.atleast_2d(np.asarray(x, dtype=float))
-    parts = []
-    for k in range(0, x.shape[0], FLIGHT_CHUNK):
-        flight = fly_bump(problem, x[k:k + FLIGHT_CHUNK])
-        energy, sep, speed = labels.outcome_arrays(flight)
-        parts.append((energy, sep, speed, np.asarray(flight.max_speed_mps, dtype=float),
-                      flight.lost_control.any(axis=1)))
-    return BumpOutcomes(*(np.concatenate([p[i] for p in parts]) for i in range(5)))
-
-
-def off_path_m(problem: BumpProblem, flight: FlightResult) -> np.ndarray:
-    """(B,) the largest distance of a UAV at t_H from its original path and schedule
-    (p + v·t_H), from a recorded flight."""
-    if flight.positions is None:
-        raise ValueError("flight: the distance off the path needs a recorded flight")
-    t_h = inner_times_s(problem.config)[-1]
-    target = problem.positions_m + problem.velocities_mps * t_h
-    return np.linalg.norm(flight.positions[:, :, -1] - target[None], axis=-1).max(axis=1)
-
-
-def energy_increase_pct(problem: BumpProblem, energy_J: np.ndarray) -> np.ndarray:
-    """Energy change against both UAVs flying the original paths (eq. 25, SPEC.md §2)."""
-    base = problem.baseline_energy_J
-    return 100.0 * (np.asarray(energy_J, dtype=float) - base) / base
-
-
-@dataclass(frozen=True)
-class BumpResult:
-    """The optimum one solver reports for one bump problem, flown: parameters, outcome, and
-    how it was found (``flights`` counts simulator flights; ``wall_s`` excludes nothing but
-    the one-off JIT of the process)."""
-
-    solver: str
-    params: BumpParams
-    energy_J: float
-    energy_increase_pct: float
-    min_separation_m: float
-    max_speed_mps: float
-    violation: float
-    status: str
-    iterations: int
-    flights: int
-    wall_s: float
-
-    @property
-    def feasible(self) -> bool:
-        return self.violation == 0.0
-
-    def to_dict(self) -> dict[str, object]:
-        return {"solver": self.solver, **self.params.to_dict(), "energy_J": self.energy_J,
-                "energy_increase_pct": self.energy_increase_pct,
-                "min_separation_m": self.min_separation_m,
-                "max_speed_mps": self.max_speed_mps, "violation": self.violation,
-                "feasible": self.feasible, "status": self.status,
-                "iterations": self.iterations, "flights": self.flights, "wall_s": self.wall_s}
-
-
-def result_at(problem: BumpProblem, solver: str, x: np.ndarray, status: str, iterations: int,
-              flights: int, wall_s: float, flown: BumpOutcomes | None = None) -> BumpResult:
-    """A :class:`BumpResult` of parameter row x, flown once more unless ``flown`` (B = 1)."""
-    out = outcomes(problem, x) if flown is None else flown
-    viol, energy = out.sort_key(problem.config)
-    return BumpResult(solver, BumpParams.from_array(x), float(energy[0]),
-                      float(energy_increase_pct(problem, energy[0])),
-                      float(out.min_separation_m[0]), float(out.max_speed_mps[0]),
-                      float(viol[0]), status, iterations, flights, wall_s)

@@ -25,28 +25,29 @@ Flights
 UAVs do not interact in the reference simulator (each is flown by its own controller; only
 the separation couples them), so a candidate's outcome decomposes: E_i and the peak speed of
 UAV i depend on UAV i's own (s_i, t2_i, attribute_i) only, and the separation of pair (i, j)
-on the two UAVs' recorded flights. :func:`evaluate` flies every distinct per-UAV maneuver of a
-batch once (alone, recorded) and pairs the recordings with
-:func:`trace_ocp.sim.quadrotor.simulator.pair_min_separation`, the simulator's own between-sample
-minimum. The result equals one N-UAV call of :func:`trace_ocp.sim.quadrotor.simulate` bit for bit
-(tested), at a fraction of the cost when candidates share per-UAV maneuvers: a forward
-finite-difference Jacobian perturbs one UAV at a time, so it needs 2·M new single-UAV flights
-for M maneuvering UAVs (the centre's are cached, :class:`FlightCache`) instead of
-(2·M + 1)·N.
+on the two UAVs' recorded flights. :func:`trace_ocp.sim.mixed.evaluate` flies every distinct
+per-UAV maneuver of a batch once (alone, recorded) and pairs the recordings with
+:func:`trace_ocp.sim.quadrotor.simulator.pair_min_separation`, the simulator's own
+between-sample minimum. The result equals one N-UAV call of
+:func:`trace_ocp.sim.quadrotor.simulate` bit for bit (tested), at a fraction of the cost when
+candidates share per-UAV maneuvers: a forward finite-difference Jacobian perturbs one UAV at a
+time, so it needs 2·M new single-UAV flights for M maneuvering UAVs (the centre's are cached,
+:class:`trace_ocp.sim.mixed.FlightCache`) instead of (2·M + 1)·N. This module is the geometry
+(numpy only); :mod:`trace_ocp.sim.mixed` flies it.
 
 Feasibility and ranking are :mod:`trace_ocp.labels`' with the minimum over all pairs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
-from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.encounter import PairDetections, detect_all
 from trace_ocp.envelope import check_distinct
@@ -59,17 +60,14 @@ from trace_ocp.maneuvers.waypoints import (
     plan_uavs,
     t2_bounds,
 )
-from trace_ocp.minsnap import minimum_snap_batch
-from trace_ocp.sim.flight import SPACE_DIM, outer_times_s, straight_reference
-from trace_ocp.sim.quadrotor import FlightResult, simulate
-from trace_ocp.sim.quadrotor.simulator import pair_min_separation
+
+if TYPE_CHECKING:  # the type only: the straight flight is flown by trace_ocp.sim.mixed
+    from trace_ocp.sim.quadrotor import FlightResult
 
 # The strategies a UAV may pick in the mixed maneuver (Table 4); their integer codes in batched
 # arrays are maneuvers.code_of's (SC 0, DC 1), STRAIGHT_CODE marks a UAV in no predicted
 # conflict (no maneuver).
 MIXED_STRATEGIES = (Strategy.SC, Strategy.DC)
-# Single-UAV flights recorded per simulator call (~60 kB kept each, ~150 kB while flying).
-FLIGHT_CHUNK = 256
 
 
 # ----------------------------------------------------------------------------------------------
@@ -178,12 +176,14 @@ class MixedProblem:
             raise ValueError(f"order: must be a permutation of 0..{self.n_uavs - 1}, "
                              f"got {order.tolist()}")
         f = self.straight
-        straight = FlightResult(
-            f.t_s, f.energy_J[:, order], f.max_speed_mps[:, order], f.min_separation_m,
-            f.t_min_separation_s, f.pair_min_separation_m[:, order][:, :, order],
-            f.lost_control[:, order], *(None if x is None else x[:, order] for x in (
-                f.positions, f.velocities, f.euler_rad, f.body_rates_radps,
-                f.rotor_thrusts_N)))
+        straight = dataclasses.replace(
+            f, energy_J=f.energy_J[:, order], max_speed_mps=f.max_speed_mps[:, order],
+            pair_min_separation_m=f.pair_min_separation_m[:, order][:, :, order],
+            lost_control=f.lost_control[:, order],
+            **{name: None if x is None else x[:, order] for name, x in (
+                ("positions", f.positions), ("velocities", f.velocities),
+                ("euler_rad", f.euler_rad), ("body_rates_radps", f.body_rates_radps),
+                ("rotor_thrusts_N", f.rotor_thrusts_N))})
         p, v = self.positions_m[order], self.velocities_mps[order]
         return MixedProblem(p, v, detect_all(p, v, config=self.config), self.t_col_s[order],
                             self.moving[order], self.t2_bounds_s[order],
@@ -201,12 +201,14 @@ class MixedProblem:
         return np.where(self.moving, 0, STRAIGHT_CODE)
 
 
-def mixed_problem(positions_m: object, velocities_mps: object,
-                  config: TraceConfig = DEFAULT_CONFIG) -> MixedProblem:
+def mixed_frame(positions_m: object, velocities_mps: object,
+                config: TraceConfig = DEFAULT_CONFIG) -> tuple[np.ndarray, ...]:
     """Validate N ≥ 2 UAV states (the physical envelope, distinct positions), detect over all
-    pairs (eqs. 2–4) and set the bounds (eq. 31). A UAV whose conflict leaves no time to
-    maneuver (t_col = 0, or μ·t_col below t2_min, or too late for the horizon) is refused
-    with ``uavs: …`` naming it."""
+    pairs (eqs. 2–4) and set the bounds (eq. 31): (positions, velocities, detection, t_col,
+    moving, t2 bounds, attribute bounds), every field of a :class:`MixedProblem` but its
+    straight flight (:func:`trace_ocp.sim.mixed.mixed_problem` flies it). A UAV whose
+    conflict leaves no time to maneuver (t_col = 0, or μ·t_col below t2_min, or too late for
+    the horizon) is refused with ``uavs: …`` naming it."""
     if not isinstance(config, TraceConfig):
         raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
     p, v = check_state(positions_m, velocities_mps, config)
@@ -232,13 +234,7 @@ def mixed_problem(positions_m: object, velocities_mps: object,
             raise ValueError(f"uavs: UAV {i}: " + str(exc).removeprefix("t_col_s: ")) from None
         attr_lim[code_of(Strategy.SC), i] = (-speeds[i], config.v_max_mps - speeds[i])
         attr_lim[code_of(Strategy.DC), i] = (-phi_max, phi_max)
-    straight = simulate(*_reference_arrays(straight_reference(p, v, config)), config,
-                        record=True)
-    return MixedProblem(p, v, detection, t_col, moving, t2_lim, attr_lim, straight, config)
-
-
-def _reference_arrays(ref: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return ref.pos_m, ref.vel_mps, ref.acc_mps2
+    return p, v, detection, t_col, moving, t2_lim, attr_lim
 
 
 # ----------------------------------------------------------------------------------------------
@@ -310,245 +306,6 @@ def plan_assignment(problem: MixedProblem, assignment: MixedAssignment) -> Mixed
     problem.check(assignment)
     return plan_batch(problem, assignment.codes()[None], np.array(assignment.t2_s)[None],
                       np.array(assignment.attribute)[None])
-
-
-def _lift(x: np.ndarray) -> np.ndarray:
-    """2-D vectors into 3-D at z = 0 (last axis), as trace_ocp.sim.flight does."""
-    if x.shape[-1] == SPACE_DIM:
-        return x
-    out = np.zeros((*x.shape[:-1], SPACE_DIM))
-    out[..., :x.shape[-1]] = x
-    return out
-
-
-def uav_references(problem: MixedProblem, uav: np.ndarray, times_s: np.ndarray,
-                   waypoints_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Minimum-snap references (n, K+1, 3) of n single-UAV maneuvers at the outer ticks
-    (eqs. 22–23): UAV ``uav[k]`` with knots ``times_s[k]`` (5,) and ``waypoints_m[k]``."""
-    t = outer_times_s(problem.config)
-    v = problem.velocities_mps[uav]
-    traj = minimum_snap_batch(times_s, waypoints_m, v, v)
-    pos, vel, acc = traj.evaluate(t, (0, 1, 2))
-    return _lift(pos), _lift(vel), _lift(acc)
-
-
-# ----------------------------------------------------------------------------------------------
-# Flying: every distinct per-UAV maneuver once, then all pairs
-# ----------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True, eq=False)
-class MixedOutcomes:
-    """Flown outcomes of B candidates: per-UAV ``energy_J`` and ``max_speed_mps`` (B, N),
-    ``pair_separation_m`` (B, P) over :attr:`MixedProblem.pairs`, ``lost_control`` (B, N);
-    ``flights`` counts the single-UAV simulations this evaluation needed."""
-
-    energy_J: np.ndarray
-    max_speed_mps: np.ndarray
-    pair_separation_m: np.ndarray
-    lost_control: np.ndarray
-    flights: int
-
-    def totals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(total energy, min separation over all pairs, max speed over UAVs), each (B,):
-        the triple :mod:`trace_ocp.labels` ranks."""
-        return (self.energy_J.sum(axis=1), self.pair_separation_m.min(axis=1),
-                self.max_speed_mps.max(axis=1))
-
-    def violation(self, config: TraceConfig = DEFAULT_CONFIG) -> np.ndarray:
-        return labels.violation(*self.totals(), config)
-
-    def feasible(self, config: TraceConfig = DEFAULT_CONFIG) -> np.ndarray:
-        return labels.feasible(*self.totals(), config)
-
-
-def fly_uavs(problem: MixedProblem, uav: np.ndarray, times_s: np.ndarray,
-             waypoints_m: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Fly n single-UAV maneuvers alone (recorded): (energy (n,), max speed (n,), lost (n,),
-    positions (n, T, 3), velocities (n, T, 3))."""
-    cfg = problem.config
-    n = len(uav)
-    n_t = cfg.n_inner_steps + 1
-    energy, speed = np.empty(n), np.empty(n)
-    lost = np.empty(n, dtype=bool)
-    pos, vel = np.empty((n, n_t, 3)), np.empty((n, n_t, 3))
-    for k0 in range(0, n, FLIGHT_CHUNK):
-        sl = slice(k0, min(n, k0 + FLIGHT_CHUNK))
-        ref = uav_references(problem, uav[sl], times_s[sl], waypoints_m[sl])
-        flight = simulate(*(x[:, None] for x in ref), cfg, record=True)
-        energy[sl], speed[sl] = flight.energy_J[:, 0], flight.max_speed_mps[:, 0]
-        lost[sl] = flight.lost_control[:, 0]
-        pos[sl], vel[sl] = flight.positions[:, 0], flight.velocities[:, 0]
-    return energy, speed, lost, pos, vel
-
-
-class FlightCache:
-    """The last ``max_flights`` single-UAV flights of one problem, keyed by (UAV, strategy
-    code, t2, attribute): an NLP's Jacobian reuses its centre's flights, a line search its
-    last trial's. ~60 kB a flight."""
-
-    def __init__(self, max_flights: int = 512) -> None:
-        self.max_flights = max_flights
-        self._store: dict[tuple[float, ...], tuple[Any, ...]] = {}
-
-    def get(self, key: tuple[float, ...]) -> tuple[Any, ...] | None:
-        return self._store.get(key)
-
-    def put(self, key: tuple[float, ...], value: tuple[Any, ...]) -> None:
-        if len(self._store) >= self.max_flights:
-            self._store.pop(next(iter(self._store)))
-        self._store[key] = value
-
-
-def evaluate(problem: MixedProblem, codes: object, t2_s: object, attribute: object, *,
-             check_bounds: bool = True, cache: FlightCache | None = None) -> MixedOutcomes:
-    """Fly B candidates (codes, t2, attribute) of shape (B, N) in the reference simulator.
-
-    Every distinct (UAV, strategy, t2, attribute) is flown once, alone (or taken from
-    ``cache``); straight UAVs reuse the baseline flight; pair separations come from the
-    recordings (module docstring). ``flights`` counts the simulations actually run.
-    """
-    plan = plan_batch(problem, codes, t2_s, attribute, check_bounds=check_bounds)
-    c = plan.codes
-    n_b, n = c.shape
-    moving = c != STRAIGHT_CODE
-    b_idx, u_idx = np.nonzero(moving)
-    a = np.broadcast_to(np.asarray(attribute, dtype=float), c.shape)
-    keys = np.column_stack([u_idx, c[b_idx, u_idx], plan.times_s[b_idx, u_idx, 1],
-                            a[b_idx, u_idx]])
-    unique, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.ravel()
-    energy = np.broadcast_to(problem.straight.energy_J[0], (n_b, n)).copy()
-    speed = np.broadcast_to(problem.straight.max_speed_mps[0], (n_b, n)).copy()
-    lost = np.broadcast_to(problem.straight.lost_control[0], (n_b, n)).copy()
-    # Flight index per (b, u): 0..F-1 the distinct maneuvers, F + u the straight flight of u.
-    n_f = len(unique)
-    flight_of = np.broadcast_to(n_f + np.arange(n), (n_b, n)).copy()
-    flown = 0
-    if n_f:
-        cached = [None if cache is None else cache.get(tuple(k)) for k in unique.tolist()]
-        todo_rows = np.array([r for r, hit in zip(first, cached, strict=True) if hit is None],
-                             dtype=np.int64)
-        n_t = problem.config.n_inner_steps + 1
-        e, s, lc = np.empty(n_f), np.empty(n_f), np.empty(n_f, dtype=bool)
-        pos, vel = np.empty((n_f + n, n_t, 3)), np.empty((n_f + n, n_t, 3))
-        if todo_rows.size:
-            new = fly_uavs(problem, u_idx[todo_rows],
-                           plan.times_s[b_idx[todo_rows], u_idx[todo_rows]],
-                           plan.waypoints_m[b_idx[todo_rows], u_idx[todo_rows]])
-            flown = todo_rows.size
-        k_new = 0
-        for f, hit in enumerate(cached):
-            if hit is None:
-                hit = tuple(x[k_new] for x in new)
-                k_new += 1
-                if cache is not None:
-                    cache.put(tuple(unique[f].tolist()), hit)
-            e[f], s[f], lc[f], pos[f], vel[f] = hit
-        energy[b_idx, u_idx], speed[b_idx, u_idx] = e[inverse], s[inverse]
-        lost[b_idx, u_idx] = lc[inverse]
-        flight_of[b_idx, u_idx] = inverse
-        pos[n_f:], vel[n_f:] = problem.straight.positions[0], problem.straight.velocities[0]
-    else:
-        pos, vel = problem.straight.positions[0], problem.straight.velocities[0]
-    pairs = problem.pairs
-    fa, fb = flight_of[:, pairs[:, 0]], flight_of[:, pairs[:, 1]]  # (B, P)
-    # Each distinct pair of flights once.
-    pair_keys = np.stack([fa.ravel(), fb.ravel()], axis=1)
-    uniq_pairs, inv_pairs = np.unique(pair_keys, axis=0, return_inverse=True)
-    sep_unique = np.empty(len(uniq_pairs))
-    from_straight = (uniq_pairs[:, 0] >= n_f) & (uniq_pairs[:, 1] >= n_f)
-    if np.any(from_straight):
-        ua, ub = uniq_pairs[from_straight, 0] - n_f, uniq_pairs[from_straight, 1] - n_f
-        sep_unique[from_straight] = problem.straight.pair_min_separation_m[0][ua, ub]
-    todo = ~from_straight
-    if np.any(todo):
-        ia, ib = uniq_pairs[todo, 0], uniq_pairs[todo, 1]
-        sep_unique[todo] = pair_min_separation(pos, vel, ia, ib, problem.config)[0]
-    sep = sep_unique[inv_pairs.ravel()].reshape(fa.shape)
-    # A UAV that lost control has +inf energy and speed (the simulator's marker), so labels
-    # rank the candidate below every controlled flight whatever its separation.
-    return MixedOutcomes(energy, speed, sep, lost, flown)
-
-
-def fly_assignment(problem: MixedProblem, assignment: MixedAssignment, *,
-                   record: bool = True) -> FlightResult:
-    """Fly one assignment with all N UAVs in one simulator call (the reported flight)."""
-    plan = plan_assignment(problem, assignment)
-    return fly_plans(problem, plan, record=record)
-
-
-def fly_plans(problem: MixedProblem, plan: MixedPlan, *, record: bool = False) -> FlightResult:
-    """Fly B candidate plans with all N UAVs per call (MDPSO's flights, and the reported one)."""
-    c = plan.codes
-    n_b = c.shape[0]
-    straight = straight_reference(problem.positions_m, problem.velocities_mps, problem.config)
-    ref = [np.broadcast_to(x, (n_b, *x.shape[1:])).copy() for x in _reference_arrays(straight)]
-    b_idx, u_idx = np.nonzero(c != STRAIGHT_CODE)
-    if len(b_idx):
-        for x, y in zip(ref, uav_references(problem, u_idx, plan.times_s[b_idx, u_idx],
-                                            plan.waypoints_m[b_idx, u_idx]), strict=True):
-            x[b_idx, u_idx] = y
-    return simulate(*ref, problem.config, record=record)
-
-
-def outcomes_of_flight(flight: FlightResult, problem: MixedProblem) -> MixedOutcomes:
-    """:class:`MixedOutcomes` of an N-UAV simulator batch (counting N flights a candidate)."""
-    pairs = problem.pairs
-    sep = flight.pair_min_separation_m[:, pairs[:, 0], pairs[:, 1]]
-    return MixedOutcomes(np.asarray(flight.energy_J), np.asarray(flight.max_speed_mps), sep,
-                         np.asarray(flight.lost_control),
-                         int(flight.energy_J.shape[0] * int(problem.moving.sum())))
-
-
-# ----------------------------------------------------------------------------------------------
-# The result type of both optimizers
-# ----------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True, eq=False)
-class MixedResult:
-    """The best assignment an optimizer found for one N-UAV encounter, with its flown outcome
-    (reference simulator, all N UAVs in one call): per-UAV ``energy_J`` and ``max_speed_mps``
-    (N,), ``pair_separation_m`` (P,) over :attr:`MixedProblem.pairs`. ``flights`` counts
-    single-UAV simulations (an N-UAV candidate of MDPSO counts its M maneuvering UAVs);
-    ``wall_s`` the optimizer's wall time. ``details`` holds JSON-ready solver facts."""
-
-    solver: str
-    assignment: MixedAssignment
-    energy_J: np.ndarray
-    max_speed_mps: np.ndarray
-    pair_separation_m: np.ndarray
-    status: str
-    flights: int
-    wall_s: float
-    details: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def total_energy_J(self) -> float:
-        return float(np.sum(self.energy_J))
-
-    @property
-    def min_separation_m(self) -> float:
-        return float(np.min(self.pair_separation_m))
-
-    def outcome(self) -> labels.Outcome:
-        return labels.Outcome(self.total_energy_J, self.min_separation_m,
-                              float(np.max(self.max_speed_mps)))
-
-    def feasible(self, config: TraceConfig = DEFAULT_CONFIG) -> bool:
-        return self.outcome().feasible(config)
-
-    def violation(self, config: TraceConfig = DEFAULT_CONFIG) -> float:
-        return self.outcome().violation(config)
-
-
-def result_from_assignment(problem: MixedProblem, solver: str, assignment: MixedAssignment,
-                           status: str, flights: int, wall_s: float,
-                           details: dict[str, Any] | None = None) -> MixedResult:
-    """Fly ``assignment`` (all N UAVs in one call) and wrap it as a :class:`MixedResult`."""
-    flight = fly_assignment(problem, assignment, record=False)
-    out = outcomes_of_flight(flight, problem)
-    return MixedResult(solver, assignment, out.energy_J[0], out.max_speed_mps[0],
-                       out.pair_separation_m[0], status, flights, wall_s, details or {})
 
 
 def straight_codes_like(problem: MixedProblem, combo: Sequence[int]) -> np.ndarray:

@@ -8,35 +8,21 @@ A batch of candidate maneuvers of one encounter is flown in one compiled call.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.labels import outcome_arrays
-from trace_ocp.maneuvers.waypoints import ManeuverPlan, Strategy, check_state, plan
+from trace_ocp.maneuvers.reference import (
+    SPACE_DIM,
+    Reference,
+    inner_times_s,
+    outer_times_s,
+    straight_reference,
+)
+from trace_ocp.maneuvers.reference import lift_3d as _lift
+from trace_ocp.maneuvers.waypoints import ManeuverPlan, Strategy, plan
 from trace_ocp.minsnap import MinSnapBatch, minimum_snap_batch
 from trace_ocp.sim.quadrotor import FlightResult, simulate
-
-SPACE_DIM = 3  # the simulator flies in 3-D; 2-D encounters fly at constant altitude z = 0
-
-
-def _lift(arr: np.ndarray) -> np.ndarray:
-    """Embed 2-D vectors in 3-D at z = 0 (last axis)."""
-    if arr.shape[-1] == SPACE_DIM:
-        return arr
-    pad = [(0, 0)] * (arr.ndim - 1) + [(0, SPACE_DIM - arr.shape[-1])]
-    return np.pad(arr, pad)
-
-
-def outer_times_s(config: TraceConfig = DEFAULT_CONFIG) -> np.ndarray:
-    """Position-loop ticks 0, Δt_outer, …, t_H at which the reference is sampled."""
-    return np.arange(config.n_outer_steps + 1) * config.outer_dt_s
-
-
-def inner_times_s(config: TraceConfig = DEFAULT_CONFIG) -> np.ndarray:
-    """Attitude-loop ticks 0, Δt_inner, …, t_H: the simulator's output grid."""
-    return np.arange(config.n_inner_steps + 1) * config.inner_dt_s
 
 
 def plan_trajectories(plan: ManeuverPlan) -> MinSnapBatch:
@@ -49,15 +35,6 @@ def plan_trajectories(plan: ManeuverPlan) -> MinSnapBatch:
                               plan.waypoints_m.reshape(-1, 5, dim), v_start, v_end)
 
 
-@dataclass(frozen=True)
-class Reference:
-    """Reference position, velocity and acceleration (B, U, K+1, 3) at the outer-loop ticks."""
-
-    pos_m: np.ndarray
-    vel_mps: np.ndarray
-    acc_mps2: np.ndarray
-
-
 def maneuver_reference(plan: ManeuverPlan, config: TraceConfig = DEFAULT_CONFIG,
                        times_s: np.ndarray | None = None) -> Reference:
     """The minimum-snap reference of a plan sampled at ``times_s`` (default: outer ticks)."""
@@ -66,18 +43,6 @@ def maneuver_reference(plan: ManeuverPlan, config: TraceConfig = DEFAULT_CONFIG,
     pos, vel, acc = plan_trajectories(plan).evaluate(t, (0, 1, 2))
     shape = (n_batch, n_uav, t.size, -1)
     return Reference(*(_lift(x.reshape(shape)) for x in (pos, vel, acc)))
-
-
-def straight_reference(positions_m: np.ndarray, velocities_mps: np.ndarray,
-                       config: TraceConfig = DEFAULT_CONFIG,
-                       times_s: np.ndarray | None = None) -> Reference:
-    """The no-maneuver reference: every UAV on its original straight path (eq. 2), B = 1."""
-    p, v = check_state(positions_m, velocities_mps, config)
-    t = outer_times_s(config) if times_s is None else times_s
-    p3, v3 = _lift(p), _lift(v)
-    pos = p3[:, None, :] + v3[:, None, :] * t[None, :, None]
-    vel = np.broadcast_to(v3[:, None, :], pos.shape).copy()
-    return Reference(pos[None], vel[None], np.zeros_like(pos)[None])
 
 
 def fly_reference(ref: Reference, config: TraceConfig = DEFAULT_CONFIG, *,
