@@ -14,6 +14,7 @@ from trace_ocp.maneuvers import bump
 from trace_ocp.optimize.flown.bump import solve_bump_ipopt
 from trace_ocp.optimize.oracle.bump import grid_unit, solve_bump_oracle
 from trace_ocp.optimize.pso.bump import solve_bump_pso
+from trace_ocp.sim import bump as sim_bump
 from trace_ocp.sim.flight import inner_times_s, straight_reference
 
 T2, T_PEAK, T_END = 0.1, 4.3, 11.2
@@ -29,7 +30,7 @@ def _states(i: int) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def problem() -> bump.BumpProblem:
-    return bump.bump_problem(*_states(0))
+    return sim_bump.bump_problem(*_states(0))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -113,7 +114,7 @@ def test_miss_rule_pushes_the_relative_path_apart(problem: bump.BumpProblem) -> 
     assert abs(n @ w) < 1e-12 * np.linalg.norm(w)  # normal to the relative velocity
     assert n @ r > 0.0  # on the side of the miss
     x = np.array([[5.8, 12.0, lat, 0.5] for lat in (0.0, 1.0, 2.0, 3.0)])
-    sep = bump.outcomes(problem, x).min_separation_m
+    sep = sim_bump.outcomes(problem, x).min_separation_m
     assert np.all(np.diff(sep) > 0.9)  # about a metre of separation per metre of offset
 
 
@@ -127,15 +128,15 @@ def test_swapping_the_uavs_gives_the_same_maneuver(case: str, direction: str) ->
     else:  # zero relative velocity: side by side at the same velocity
         p, v = np.array([[0.0, 0.0], [0.0, 1.0]]), np.array([[5.0, 0.0], [5.0, 0.0]])
     settings = dataclasses.replace(DEFAULT_BUMP_SETTINGS, direction=direction)
-    one = bump.bump_problem(p, v, settings=settings)
-    two = bump.bump_problem(p[::-1], v[::-1], settings=settings)
+    one = sim_bump.bump_problem(p, v, settings=settings)
+    two = sim_bump.bump_problem(p[::-1], v[::-1], settings=settings)
     assert one.a_index == 1 - two.a_index
     np.testing.assert_array_equal(one.directions, two.directions[::-1])
     x = np.array([[T_PEAK, T_END, 2.0, 0.3], [6.0, 12.0, 3.0, 0.9]])
     r1, r2 = bump.bump_reference(one, x), bump.bump_reference(two, x)
     for f in ("pos_m", "vel_mps", "acc_mps2"):
         np.testing.assert_array_equal(getattr(r1, f), getattr(r2, f)[:, ::-1])
-    f1, f2 = bump.fly_bump(one, x), bump.fly_bump(two, x)
+    f1, f2 = sim_bump.fly_bump(one, x), sim_bump.fly_bump(two, x)
     np.testing.assert_array_equal(f1.energy_J, f2.energy_J[:, ::-1])
     np.testing.assert_array_equal(f1.max_speed_mps, f2.max_speed_mps[:, ::-1])
     # The simulator's between-sample separation refinement works on r = p_0 − p_1, whose
@@ -145,14 +146,14 @@ def test_swapping_the_uavs_gives_the_same_maneuver(case: str, direction: str) ->
 
 def test_flight_returns_to_path_and_schedule(problem: bump.BumpProblem) -> None:
     x = np.array([[5.8, 12.0, 3.0, 0.5], [4.0, 9.0, 4.0, 0.0], [2.0, 10.5, 2.0, 1.0]])
-    flight = bump.fly_bump(problem, x, record=True)
-    assert np.all(bump.off_path_m(problem, flight) < OFF_PATH_TOL_M)
+    flight = sim_bump.fly_bump(problem, x, record=True)
+    assert np.all(sim_bump.off_path_m(problem, flight) < OFF_PATH_TOL_M)
     assert not flight.lost_control.any()
 
 
 def test_energy_grows_with_the_offset(problem: bump.BumpProblem) -> None:
     x = np.array([[5.8, 12.0, lat, 0.5] for lat in (0.0, 1.0, 2.0)])
-    inc = bump.energy_increase_pct(problem, bump.outcomes(problem, x).energy_J)
+    inc = sim_bump.energy_increase_pct(problem, sim_bump.outcomes(problem, x).energy_J)
     assert abs(inc[0]) < 1e-9  # no offset: the straight flight, bit for bit up to rounding
     assert 0.0 < inc[1] < inc[2]
 
@@ -200,15 +201,15 @@ def test_bad_settings_raise_naming_the_field(kwargs: dict, field: str) -> None:
 def test_bad_problems_raise_naming_the_argument() -> None:
     p, v = _states(0)
     with pytest.raises(ValueError, match=r"^positions_m:"):
-        bump.bump_problem(np.vstack([p, p[:1] + 5.0]), np.vstack([v, v[:1]]))
+        sim_bump.bump_problem(np.vstack([p, p[:1] + 5.0]), np.vstack([v, v[:1]]))
     with pytest.raises(ValueError, match=r"^settings:"):
-        bump.bump_problem(p, v, settings=object())
+        sim_bump.bump_problem(p, v, settings=object())
     with pytest.raises(ValueError, match=r"^end_window_s:"):
-        bump.bump_problem(p, v, settings=BumpSettings(end_window_s=11.0))
+        sim_bump.bump_problem(p, v, settings=BumpSettings(end_window_s=11.0))
     with pytest.raises(ValueError, match=r"^problem:"):
         solve_bump_ipopt(object())
     with pytest.raises(ValueError, match=r"^seed:"):
-        solve_bump_pso(bump.bump_problem(p, v), seed=-1)
+        solve_bump_pso(sim_bump.bump_problem(p, v), seed=-1)
 
 
 def test_settings_are_not_in_the_config_digest() -> None:
@@ -222,14 +223,14 @@ def test_settings_are_not_in_the_config_digest() -> None:
 
 def _grid_best(problem: bump.BumpProblem, points: tuple[int, ...]) -> tuple[float, float]:
     grid = problem.physical(grid_unit(points))
-    viol, energy = bump.outcomes(problem, grid).sort_key(problem.config)
+    viol, energy = sim_bump.outcomes(problem, grid).sort_key(problem.config)
     k = int(np.lexsort((energy, viol))[0])
     return float(viol[k]), float(energy[k])
 
 
 def test_ipopt_beats_a_grid(problem: bump.BumpProblem) -> None:
     res = solve_bump_ipopt(problem)
-    assert res.feasible
+    assert res.feasible(problem.config)
     assert res.min_separation_m >= problem.config.d_safe_m
     viol, energy = _grid_best(problem, (4, 3, 9, 5))
     assert viol == 0.0 and res.energy_J <= energy
@@ -240,18 +241,18 @@ def test_pso_is_seeded_and_reproducible(problem: bump.BumpProblem) -> None:
     one, two = solve_bump_pso(problem, seed=3), solve_bump_pso(problem, seed=3)
     np.testing.assert_array_equal(one.params.array(), two.params.array())
     assert one.energy_J == two.energy_J and one.iterations == two.iterations
-    assert one.flights == one.iterations * problem.config.pso_particles
-    assert one.feasible
+    assert one.evaluations == one.iterations * problem.config.pso_particles
+    assert one.feasible(problem.config)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("i", [2, 4])
 def test_ipopt_against_the_dense_grid_oracle(i: int) -> None:
-    problem = bump.bump_problem(*_states(i))
+    problem = sim_bump.bump_problem(*_states(i))
     ipopt, oracle = solve_bump_ipopt(problem), solve_bump_oracle(problem)
-    assert ipopt.feasible == oracle.feasible
+    assert ipopt.feasible(problem.config) == oracle.feasible(problem.config)
     # compare.py's gap: % of the oracle's energy; issue #14's target 0.01 %.
     assert 100.0 * (ipopt.energy_J - oracle.energy_J) / oracle.energy_J <= 0.01
     # and the oracle is no worse than a plain dense grid
     viol, energy = _grid_best(problem, (6, 4, 25, 9))
-    assert (oracle.violation, oracle.energy_J) <= (viol, energy)
+    assert (oracle.violation(problem.config), oracle.energy_J) <= (viol, energy)

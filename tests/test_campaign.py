@@ -597,7 +597,8 @@ def test_bump_campaign_labels_the_best_of_three(planar_and_ac_dbs, bump_db, tmp_
     """The bump rows re-fly bit for bit from their stored parameters, the label is the
     constrained-dominance best of the three, and SC/DC are those of the SC/DC campaign."""
     from trace_ocp.dataset import BUMP_SOLVERS, DATASET_COLUMNS, LABEL_CODES, strategies_of
-    from trace_ocp.maneuvers.bump import BumpParams, bump_problem, fly_bump, off_path_m
+    from trace_ocp.maneuvers.bump import BumpParams
+    from trace_ocp.sim.bump import bump_problem, fly_bump, off_path_m
 
     planar, _ = planar_and_ac_dbs
     out, flat_out = tmp_path / "bump.npz", tmp_path / "flat.npz"

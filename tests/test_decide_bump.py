@@ -3,7 +3,7 @@
 
 Checked against facts that do not come from the decision pipeline itself: the geometry of the
 reciprocal rule (computed here from the relative velocity and the miss, not by
-bump.offset_directions), the campaign's own flight of a bump optimum (bump.fly_bump, the
+bump.offset_directions), the campaign's own flight of a bump optimum (sim.bump.fly_bump, the
 path that labels the data set; the decision must reproduce it bit for bit), the original
 straight path at the horizon, and the SC/DC rows of a batch without any bump.
 """
@@ -45,6 +45,7 @@ from trace_ocp.decide.evaluate import (
 )
 from trace_ocp.maneuvers import bump
 from trace_ocp.optimize.flown.bump import solve_bump_ipopt
+from trace_ocp.sim import bump as sim_bump
 from trace_ocp.sim.flight import inner_times_s, outer_times_s
 
 DATA = "data/trace-doe-4271-seed0.npz"
@@ -100,7 +101,7 @@ def data():
                       [cols["p_b_x_m"][i], cols["p_b_y_m"][i]]])
         v = np.array([[cols["v_a_x_mps"][i], cols["v_a_y_mps"][i]],
                       [cols["v_b_x_mps"][i], cols["v_b_y_mps"][i]]])
-        results.append(solve_bump_ipopt(bump.bump_problem(p, v)))
+        results.append(solve_bump_ipopt(sim_bump.bump_problem(p, v)))
     n = cols["id"].size
     cols = dict(cols)
     for name in BP_PARAM_NAMES:
@@ -112,7 +113,7 @@ def data():
     for i, r in zip(bp, results, strict=True):
         for name in BP_PARAM_NAMES:
             cols[f"bp_{name}"][i] = getattr(r.params, name)
-        cols["bp_feasible"][i] = r.feasible
+        cols["bp_feasible"][i] = r.feasible()
         cols["bp_energy_increase_pct"][i] = r.energy_increase_pct
         cols["bp_min_separation_m"][i] = r.min_separation_m
         cols["label_code"][i] = BP_CODE
@@ -123,7 +124,7 @@ def data():
     assert np.all(table.label[rows] == BP_CODE)
     solved = Solved(rows, np.stack([r.params.array() for r in results]),
                     np.array([r.energy_increase_pct for r in results]),
-                    np.array([r.feasible for r in results]),
+                    np.array([r.feasible() for r in results]),
                     np.array([r.min_separation_m for r in results]))
     return table, solved
 
@@ -288,8 +289,8 @@ def test_a_bump_decision_is_one_row_and_reports_itself(data, views):
 # ----------------------------------------------------------------------------------------------
 
 def _campaign_flight(p: np.ndarray, v: np.ndarray, x: np.ndarray, record: bool = False):
-    problem = bump.bump_problem(p, v)
-    return problem, bump.fly_bump(problem, x, record=record)
+    problem = sim_bump.bump_problem(p, v)
+    return problem, sim_bump.fly_bump(problem, x, record=record)
 
 
 @pytest.mark.parametrize("order", ["as given", "swapped"])
@@ -316,7 +317,7 @@ def test_a_flown_bump_decision_is_the_campaigns_flight(data, model, order):
                                   table.feasible, table.energy_increase_pct,
                                   table.approach_angle_deg, table.strategies,
                                   table.bump_params), model)
-    # The data set's energy increase (the campaign's result_at), reproduced bit for bit.
+    # The data set's energy increase (the campaign's bump_result), reproduced bit for bit.
     assert_bits(loop.energy_increase_pct[solved.rows], solved.energy_increase_pct)
     assert_bits(loop.min_separation_m[solved.rows], solved.min_separation_m)
 

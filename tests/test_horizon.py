@@ -17,6 +17,7 @@ from trace_ocp.maneuvers import bump
 from trace_ocp.maneuvers.waypoints import plan
 from trace_ocp.optimize.boundary import solve_boundary
 from trace_ocp.optimize.flown.bump import solve_bump_ipopt
+from trace_ocp.sim import bump as sim_bump
 from trace_ocp.sim.flight import fly_plan, fly_straight
 from trace_ocp.studies import horizon
 
@@ -101,7 +102,7 @@ def test_bump_rows_are_direct_solves_at_a_changed_horizon(bump_rows: list[dict])
         (16.0, 0, "bump"), (16.0, 1, "bump")]
     for r in bump_rows:
         p, v = horizon._states(enc, r["encounter"], "bump")
-        problem = bump.bump_problem(p, v, cfg)
+        problem = sim_bump.bump_problem(p, v, cfg)
         # The box follows the horizon by bump_bounds' rule: the end in the last
         # end_window_s, the peak a fall_min_s before that window.
         s = DEFAULT_BUMP_SETTINGS
@@ -116,12 +117,12 @@ def test_bump_rows_are_direct_solves_at_a_changed_horizon(bump_rows: list[dict])
         direct = solve_bump_ipopt(problem)
         assert [r[k] for k in bump.PARAM_NAMES] == list(direct.params.array())
         assert (r["energy_J"], r["min_separation_m"], r["feasible"]) == (
-            direct.energy_J, direct.min_separation_m, direct.feasible)
+            direct.energy_J, direct.min_separation_m, direct.feasible(cfg))
         assert r["energy_increase_J"] == pytest.approx(r["energy_J"] - base, abs=1e-9)
         assert r["t2_s"] == problem.t_start_s
         assert np.isnan(r["attribute"]) and np.isnan(r["planned_off_path_after_t4_m"])
         # Off the path at t5 = 16 s, against the closed form p + v·t5 of a flight of its own.
-        flight = bump.fly_bump(problem, direct.params.array(), record=True)
+        flight = sim_bump.fly_bump(problem, direct.params.array(), record=True)
         at_t5 = np.linalg.norm(flight.positions[0][:, -1] - lift(p + v * 16.0), axis=1)
         assert r["off_path_m"] == pytest.approx(float(at_t5.max()), abs=1e-12)
         assert r["feasible"] and r["off_path_m"] < 0.01

@@ -274,3 +274,21 @@ def test_assignment_refusals_name_the_field():
         from trace_ocp.maneuvers.waypoints import reciprocal_assignment
 
         reciprocal_assignment("DC", *_state(3), 0.5, float("inf"))
+
+
+def test_maneuvers_are_geometry_without_the_simulator_or_optimizers():
+    """LAYOUT.md: maneuvers/ is numpy geometry; the flights live in trace_ocp.sim (sim.bump,
+    sim.mixed). Importing every maneuvers module (and the result type) loads no numba,
+    casadi, simulator or optimizer."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    modules = ["trace_ocp.maneuvers.waypoints", "trace_ocp.maneuvers.reference",
+               "trace_ocp.maneuvers.bump", "trace_ocp.maneuvers.mixed", "trace_ocp.result"]
+    code = (f"import sys, {', '.join(modules)}; "
+            "print(sorted(m for m in sys.modules if m in ('numba', 'casadi') "
+            "or m.startswith(('trace_ocp.sim', 'trace_ocp.optimize', 'trace_ocp.minsnap'))))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                         capture_output=True, text=True, check=True, timeout=120).stdout
+    assert out.strip() == "[]", out

@@ -12,20 +12,12 @@ from trace_ocp import labels
 from trace_ocp.cli import main
 from trace_ocp.config import DEFAULT_CONFIG, MixedSettings
 from trace_ocp.encounter import designate, detect, detect_all, faster_uav
-from trace_ocp.maneuvers.mixed import (
-    STRAIGHT_CODE,
-    MixedAssignment,
-    evaluate,
-    fly_plans,
-    mixed_problem,
-    outcomes_of_flight,
-    plan_assignment,
-    plan_batch,
-)
+from trace_ocp.maneuvers.mixed import STRAIGHT_CODE, MixedAssignment, plan_assignment, plan_batch
 from trace_ocp.maneuvers.waypoints import plan
 from trace_ocp.optimize.flown.mixed import latin_hypercube, solve_enumeration
 from trace_ocp.optimize.pso.mixed import solve_mdpso
 from trace_ocp.scenario import BUILTIN, Scenario
+from trace_ocp.sim.mixed import evaluate, fly_plans, mixed_problem, outcomes_of_flight
 from trace_ocp.sim.quadrotor.simulator import pair_min_separation
 from trace_ocp.solve.pair import solve_encounter
 from trace_ocp.studies.mixed_bench import no_worse, random_encounter
@@ -251,7 +243,7 @@ def test_enumeration_matches_a_dense_grid(three):
             if best is None or labels.dominates(labels.Outcome(*cand), labels.Outcome(*best)):
                 best = cand
     assert labels.Outcome(*best).feasible()
-    assert res.total_energy_J <= best[0] * (1 + 1e-4)
+    assert res.energy_J <= best[0] * (1 + 1e-4)
 
 
 def test_uav_order_does_not_change_the_result(three):
@@ -262,8 +254,8 @@ def test_uav_order_does_not_change_the_result(three):
                                  MixedSettings(seed_points=16, ipopt_max_iter=15))
     assert shuffled.assignment == res.assignment.permuted(order)
     # The same flights bit for bit; only the sum over UAVs runs in another order.
-    np.testing.assert_array_equal(shuffled.energy_J, res.energy_J[order])
-    assert shuffled.total_energy_J == pytest.approx(res.total_energy_J, rel=1e-15)
+    np.testing.assert_array_equal(shuffled.uav_energy_J, res.uav_energy_J[order])
+    assert shuffled.energy_J == pytest.approx(res.energy_J, rel=1e-15)
     assert shuffled.min_separation_m == res.min_separation_m
 
 
@@ -273,22 +265,22 @@ def test_paper_4uav_case_meets_its_targets(four):
     assert float(four.straight.min_separation_m[0]) == pytest.approx(0.31, abs=0.01)
     res = solve_enumeration(four)
     assert res.feasible() and res.min_separation_m >= C.separation_limit_m
-    increase = 100 * (res.total_energy_J / four.baseline_energy_J - 1)
+    increase = 100 * (res.energy_J / four.baseline_energy_J - 1)
     assert 0 < increase <= 2.5
     pso = solve_mdpso(four, seed=0)
-    assert no_worse({"energy_J": res.total_energy_J, "min_separation_m": res.min_separation_m,
-                     "max_speed_mps": float(res.max_speed_mps.max())},
-                    {"energy_J": pso.total_energy_J, "min_separation_m": pso.min_separation_m,
-                     "max_speed_mps": float(pso.max_speed_mps.max())})
+    assert no_worse({"energy_J": res.energy_J, "min_separation_m": res.min_separation_m,
+                     "max_speed_mps": res.max_speed_mps},
+                    {"energy_J": pso.energy_J, "min_separation_m": pso.min_separation_m,
+                     "max_speed_mps": pso.max_speed_mps})
 
 
 def test_mdpso_is_seeded_bounded_and_counts_flights(three):
     a = solve_mdpso(three, seed=4, particles=8, iterations=6)
     b = solve_mdpso(three, seed=4, particles=8, iterations=6)
-    assert a.assignment == b.assignment and a.total_energy_J == b.total_energy_J
+    assert a.assignment == b.assignment and a.energy_J == b.energy_J
     three.check(a.assignment)  # inside eq. 31's bounds, straight UAV kept straight
     assert a.assignment.strategies[2] is None
-    assert a.flights == 8 * 6 * 2
+    assert a.evaluations == 8 * 6 * 2
     only_dc = solve_mdpso(three, seed=4, particles=8, iterations=3, allowed=(DC,))
     assert only_dc.assignment.strategies[:2] == ("DC", "DC")
     with pytest.raises(ValueError, match="particles"):
@@ -358,12 +350,12 @@ def test_flown_feasibility_phase_rows_and_result(three):
     −τ and the pair and speed margins of one N-UAV simulator call at the same maneuvers, and
     IPOPT on it, started from a flight far inside d_safe, ends on a point that flies with a
     larger smallest separation (here: feasible), never a worse one."""
-    from trace_ocp.maneuvers.mixed import fly_assignment
     from trace_ocp.optimize.flown.mixed import (
         CombinationNlp,
         SeparationNlp,
         solve_combination_separation,
     )
+    from trace_ocp.sim.mixed import fly_assignment
 
     codes = np.array([DC, DC, STRAIGHT_CODE])
     z0 = np.array([0.0, 0.5, 0.0, 0.5])  # t2 at its lower bound, φ = 0: the head-on itself

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from trace_ocp.config import MixedSettings
-from trace_ocp.maneuvers.mixed import evaluate, mixed_problem, straight_codes_like
+from trace_ocp.maneuvers.mixed import straight_codes_like
 from trace_ocp.optimize.flown.mixed import (
     CombinationNlp,
     combinations,
@@ -15,6 +15,7 @@ from trace_ocp.optimize.flown.mixed import (
 )
 from trace_ocp.optimize.flown.mixed_surrogate import SurrogateNlp, build_surrogate, solve_lockstep
 from trace_ocp.scenario import BUILTIN
+from trace_ocp.sim.mixed import evaluate, mixed_problem
 
 SC, DC = 0, 1
 # Surrogate against flights at random off-grid points with the attribute in the central
@@ -125,11 +126,11 @@ def test_enumeration_solves_every_combination_and_reports_a_flown_point(four):
     # The reported outcome is the assignment flown again, here per UAV and paired.
     a = res.assignment
     out = evaluate(four, a.codes()[None], np.array(a.t2_s)[None], np.array(a.attribute)[None])
-    np.testing.assert_array_equal(out.energy_J[0], res.energy_J)
+    np.testing.assert_array_equal(out.energy_J[0], res.uav_energy_J)
     np.testing.assert_array_equal(out.pair_separation_m[0], res.pair_separation_m)
     # The winner is the best flown point of the table.
     best = min(table, key=lambda row: (row["violation"], row["energy_J"]))
-    assert res.total_energy_J == pytest.approx(best["energy_J"], rel=1e-12)
+    assert res.energy_J == pytest.approx(best["energy_J"], rel=1e-12)
 
 
 def test_surrogate_settings_refusals_name_the_field():

@@ -154,8 +154,9 @@ def test_bump_solve_reports_both_uavs_shares_and_beats_dc(head_on, tmp_path):
     encounter (the bump returns to the path, so it costs less than DC, issue #14's table)."""
     import numpy as np
 
-    from trace_ocp.maneuvers.bump import BumpParams, bump_problem, fly_bump
+    from trace_ocp.maneuvers.bump import BumpParams
     from trace_ocp.scenario import BUILTIN
+    from trace_ocp.sim.bump import bump_problem, fly_bump
 
     result, _ = head_on
     dc = next(m for m in result["maneuvers"] if m["strategy"] == "DC" and m["solver"] == "ipopt")

@@ -41,13 +41,15 @@ import numpy as np
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.maneuvers.waypoints import Strategy, reciprocal_problem
-from trace_ocp.result import ManeuverResult
+from trace_ocp.result import ManeuverResult, Status
 from trace_ocp.sim.flight import fly_outcomes
 
 SOLVER_NAME = "boundary"
-STATUS_OPTIMAL = "boundary_root"
-STATUS_INFEASIBLE = "least_violation"
-STATUS_FALLBACK = "fallback_ipopt"
+# How the method ended, in trace_ocp.result.Status's words: the root with every structure
+# check passed; the least-violation verdict (d_safe out of reach); IPOPT took over.
+STATUS_OPTIMAL = Status.SOLVE_SUCCEEDED
+STATUS_INFEASIBLE = Status.SEPARATION_OUT_OF_REACH
+STATUS_FALLBACK = Status.FALLBACK_TO_IPOPT
 # Attribute points of the t2_min row of the bracket (the row whose root is the answer) and of
 # the check rows; attribute 0 is not flown: it is the straight flight, closer than d_col.
 ROOT_ROW_POINTS = 16

@@ -14,18 +14,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_MIXED_SETTINGS, MixedSettings, TraceConfig
-from trace_ocp.maneuvers.mixed import (
-    MIXED_STRATEGIES,
-    STRAIGHT_CODE,
-    MixedProblem,
-    MixedResult,
-    fly_assignment,
-    mixed_problem,
-    plan_assignment,
-)
+from trace_ocp.maneuvers.mixed import MIXED_STRATEGIES, STRAIGHT_CODE, MixedProblem, plan_assignment
 from trace_ocp.maneuvers.waypoints import Strategy
 from trace_ocp.minsnap import minimum_snap_batch
-from trace_ocp.result import finite_or_none
+from trace_ocp.result import ManeuverResult, finite_or_none
 from trace_ocp.scenario import Scenario, check_scenario
 from trace_ocp.sim.flight import (
     energy_increase_pct,
@@ -33,6 +25,7 @@ from trace_ocp.sim.flight import (
     inner_times_s,
     tracking_error_m,
 )
+from trace_ocp.sim.mixed import mixed_problem
 
 # solve's solver names → the mixed maneuver's optimizers.
 MIXED_SOLVERS = {"ipopt": "enumeration", "pso": "mdpso"}
@@ -50,7 +43,7 @@ def _allowed(strategies: Sequence[Strategy | str]) -> tuple[int, ...]:
 def run_mixed_solver(problem: MixedProblem, solver: str, *, seed: int = 0,
                      allowed: tuple[int, ...] = (0, 1),
                      settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
-                     progress: bool = False) -> MixedResult:
+                     progress: bool = False) -> ManeuverResult:
     """One optimizer of :data:`MIXED_SOLVERS` on ``problem``."""
     if solver == "ipopt":
         from trace_ocp.optimize.flown.mixed import solve_enumeration
@@ -64,34 +57,38 @@ def run_mixed_solver(problem: MixedProblem, solver: str, *, seed: int = 0,
                      f"(exact enumeration with IPOPT, MDPSO), got {solver!r}")
 
 
-def _entry(problem: MixedProblem, res: MixedResult, with_trajectory: bool,
+def _entry(problem: MixedProblem, res: ManeuverResult, with_trajectory: bool,
            config: TraceConfig) -> dict:
-    base = problem.baseline_energy_J
-    total = res.total_energy_J
+    """One optimizer's assignment as a ``maneuvers`` entry, from its recorded flight (the
+    optimizer's own, with all N UAVs; nothing is flown again). ``flights`` is the mixed
+    JSON's name for :attr:`ManeuverResult.evaluations` (single-UAV flights)."""
+    assert res.assignment is not None and res.flight is not None
+    total = res.energy_J
     uavs = []
     for i, a in enumerate(res.assignment.to_list()):
-        a |= {"energy_J": finite_or_none(res.energy_J[i]),
-              "max_speed_mps": finite_or_none(res.max_speed_mps[i]),
+        a |= {"energy_J": finite_or_none(res.uav_energy_J[i]),
+              "max_speed_mps": finite_or_none(res.uav_max_speed_mps[i]),
               "t_col_s": finite_or_none(problem.t_col_s[i])}
         uavs.append(a)
     entry = {
         "solver": res.solver, "status": res.status,
         "strategies": [u["strategy"] for u in uavs], "uavs": uavs,
         "energy_J": finite_or_none(total),
-        "energy_increase_pct": finite_or_none(energy_increase_pct(total, base)),
+        "energy_increase_pct": finite_or_none(energy_increase_pct(total,
+                                                                  res.baseline_energy_J)),
         "min_separation_m": res.min_separation_m,
         "pair_separation_m": [{"uavs": [int(i), int(j)], "separation_m": float(d)}
                               for (i, j), d in zip(problem.pairs, res.pair_separation_m,
                                                    strict=True)],
-        "max_speed_mps": finite_or_none(float(np.max(res.max_speed_mps))),
+        "max_speed_mps": finite_or_none(res.max_speed_mps),
         "feasible": res.feasible(config),
         "collision_free": bool(res.min_separation_m >= config.d_col_m),
-        "flights": int(res.flights), "wall_s": float(res.wall_s),
+        "flights": int(res.evaluations), "wall_s": float(res.wall_s),
     }
     entry |= {k: v for k, v in res.details.items() if k != "per_combination"}
     if "per_combination" in res.details:
         entry["per_combination"] = res.details["per_combination"]
-    flight = fly_assignment(problem, res.assignment, record=True)
+    flight = res.flight
     planned = planned_positions(problem, res)
     error = tracking_error_m(flight, planned[None])[0]
     entry["tracking_error_m"] = finite_or_none(float(error.max()))
@@ -103,7 +100,7 @@ def _entry(problem: MixedProblem, res: MixedResult, with_trajectory: bool,
     return entry
 
 
-def planned_positions(problem: MixedProblem, res: MixedResult) -> np.ndarray:
+def planned_positions(problem: MixedProblem, res: ManeuverResult) -> np.ndarray:
     """The planned positions (N, T, 3) of a result at the 100 Hz grid: minimum snap for the
     maneuvering UAVs (eqs. 22–23), the straight path for the others."""
     plan = plan_assignment(problem, res.assignment)

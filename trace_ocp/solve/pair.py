@@ -29,6 +29,7 @@ from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.dataset import BUMP, BUMP_SOLVERS
 from trace_ocp.encounter import Detection, designate, detect
 from trace_ocp.labels import Outcome, label
+from trace_ocp.maneuvers.bump import BumpProblem, bump_reference, offsets_m
 from trace_ocp.maneuvers.waypoints import (
     TIMINGS,
     Strategy,
@@ -249,6 +250,46 @@ def run_solver(enc: PreparedEncounter, strategy: Strategy, solver: str,
     raise ValueError(f"--solver: must be one of {SOLVERS}, got {solver!r}")
 
 
+def _requested(strategies: Sequence[Strategy | str], solvers: Sequence[str],
+               transcription: str) -> tuple[list[Strategy], bool]:
+    """The waypoint strategies asked for and whether the bump is, with every solver and the
+    transcription checked (one-line ``ValueError`` naming the flag)."""
+    names = [s.value if isinstance(s, Strategy) else str(s).upper() for s in strategies]
+    for s in solvers:
+        if s not in SOLVERS:
+            raise ValueError(f"--solver: must be one of {SOLVERS}, got {s!r}")
+    if transcription not in TRANSCRIPTIONS:
+        raise ValueError(f"--transcription: must be one of {TRANSCRIPTIONS}, "
+                         f"got {transcription!r}")
+    return [Strategy.parse(s) for s in names if s != BUMP], BUMP in names
+
+
+def pair_entry(enc: PreparedEncounter, res: ManeuverResult, base_energy_J: float,
+               config: TraceConfig, with_trajectories: bool) -> dict:
+    """One SC / DC / AC optimum as a ``maneuvers`` entry: :meth:`ManeuverResult.to_dict` with
+    the strategy's named attribute, the recorded flight's summary (:func:`flight_summary`)
+    and each UAV's own strategy, t2 and signed attribute in ``uavs``."""
+    strategy = Strategy.parse(res.strategy_name)
+    # The pair's optimizers rank unrecorded batches (IPOPT, PSO, boundary): the reported
+    # optimum is flown here once, recorded, for its trajectory and tracking error.
+    flight, planned = fly_attributes(enc, strategy, res.t2_s, res.attribute, config)
+    name, scale = ATTRIBUTE_OUTPUT[strategy]
+    fields = res.to_dict()
+    entry = {"strategy": fields.pop("strategy"), "solver": fields.pop("solver"),
+             "t2_s": float(fields.pop("t2_s")), name: float(fields.pop("attribute")) * scale}
+    entry |= flight_summary(enc, flight, 0, base_energy_J, config, reference_m=planned)
+    # Each UAV's own strategy, t2 and signed attribute, as the mixed maneuver reports them:
+    # the reciprocal maneuver is the case of a shared t2 and |attribute|.
+    own = reciprocal_assignment(strategy, enc.positions_m, enc.velocities_mps,
+                                res.t2_s, res.attribute).permuted(enc.file_order)
+    for uav, assigned in zip(entry["uavs"], own.to_list(), strict=True):
+        uav |= assigned
+    entry |= fields
+    if with_trajectories:
+        entry["trajectory"] = trajectory_record(enc, flight, 0, planned)
+    return entry
+
+
 def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = ("SC", "DC"),
                     solvers: Sequence[str] = ("ipopt",), config: TraceConfig = DEFAULT_CONFIG,
                     *, seed: int = 0, with_trajectories: bool = True,
@@ -259,7 +300,8 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     ``baseline``, ``maneuvers`` (one entry per strategy and solver) and ``chosen`` (None when
     no collision is predicted or nothing was solved). ``transcription`` is IPOPT's NLP;
     ``timing`` the rule that places the apex t3 (:func:`trace_ocp.maneuvers.waypoints.apex_time`),
-    reported with t3 as ``timing`` and ``apex_s``.
+    reported with t3 as ``timing`` and ``apex_s``. The scenario is validated once, here
+    (:func:`prepare`); everything below takes its validated arrays.
 
     A scenario of more than 2 UAVs goes to the mixed maneuver (§5.2.2,
     :func:`trace_ocp.solve.mixed.solve_mixed_encounter`): "ipopt" is the exact enumeration of
@@ -273,15 +315,7 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
 
         return solve_mixed_encounter(scenario, strategies, solvers, config, seed=seed,
                                      with_trajectories=with_trajectories)
-    names = [s.value if isinstance(s, Strategy) else str(s).upper() for s in strategies]
-    with_bump = BUMP in names
-    strategies = [Strategy.parse(s) for s in names if s != BUMP]
-    for s in solvers:
-        if s not in SOLVERS:
-            raise ValueError(f"--solver: must be one of {SOLVERS}, got {s!r}")
-    if transcription not in TRANSCRIPTIONS:
-        raise ValueError(f"--transcription: must be one of {TRANSCRIPTIONS}, "
-                         f"got {transcription!r}")
+    strategies, with_bump = _requested(strategies, solvers, transcription)
     enc = prepare(scenario, config, timing=timing)
     if Strategy.AC in strategies and scenario.dim != 3:
         raise ValueError("--strategy: AC needs a 3-D scenario (positions and velocities with z)")
@@ -292,7 +326,7 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
             check_maneuver(enc, None, config)
         if "ipopt" in solvers and transcription == "collocation" and len(strategies) > 1:
             # The later strategies' NLPs are read from the disk cache while the baseline
-            # flies and the first strategy is solved (a second demo run: 4.2 -> x s).
+            # flies and the first strategy is solved.
             from trace_ocp.optimize.ocp.collocation import preload
 
             preload(strategies[1:], scenario.dim, config)
@@ -300,8 +334,7 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     base_energy = float(base.energy_J[0].sum())
     result: dict = {
         "scenario": scenario.to_dict(), "roles": enc.roles,
-        "detection": enc.detection.to_dict(), "timing": timing,
-        "apex_s": enc.t3_s,
+        "detection": enc.detection.to_dict(), "timing": timing, "apex_s": enc.t3_s,
         "baseline": {"energy_J": base_energy,
                      "min_separation_m": float(base.min_separation_m[0])},
         "maneuvers": [], "chosen": None,
@@ -311,27 +344,12 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     for strategy in strategies:
         for solver in solvers:
             res = run_solver(enc, strategy, solver, config, seed, transcription, base_energy)
-            flight, planned = fly_attributes(enc, strategy, res.t2_s, res.attribute, config)
-            name, scale = ATTRIBUTE_OUTPUT[strategy]
-            fields = res.to_dict()
-            entry = {"strategy": fields.pop("strategy"), "solver": fields.pop("solver"),
-                     "t2_s": float(fields.pop("t2_s")),
-                     name: float(fields.pop("attribute")) * scale}
-            entry |= flight_summary(enc, flight, 0, base_energy, config, reference_m=planned)
-            # Each UAV's own strategy, t2 and signed attribute, as the mixed maneuver reports
-            # them: the reciprocal maneuver is the case of a shared t2 and |attribute|.
-            own = reciprocal_assignment(strategy, enc.positions_m, enc.velocities_mps,
-                                        res.t2_s, res.attribute).permuted(enc.file_order)
-            for uav, assigned in zip(entry["uavs"], own.to_list(), strict=True):
-                uav |= assigned
-            entry |= fields
-            if with_trajectories:
-                entry["trajectory"] = trajectory_record(enc, flight, 0, planned)
-            result["maneuvers"].append(entry)
+            result["maneuvers"].append(pair_entry(enc, res, base_energy, config,
+                                                  with_trajectories))
     if with_bump:
         for solver in dict.fromkeys(BUMP_SOLVERS[s] for s in solvers):
-            result["maneuvers"].append(bump_entry(enc, solver, config, seed, base_energy,
-                                                  with_trajectories))
+            problem, res = solve_bump(enc, solver, config, seed, base)
+            result["maneuvers"].append(bump_entry(enc, problem, res, with_trajectories))
     pool = [m for m in result["maneuvers"]
             if m["solver"] in (solvers[0], BUMP_SOLVERS[solvers[0]])]
     if pool:
@@ -339,50 +357,53 @@ def solve_encounter(scenario: Scenario, strategies: Sequence[Strategy | str] = (
     return result
 
 
-def bump_entry(enc: PreparedEncounter, solver: str, config: TraceConfig, seed: int,
-               base_energy_J: float, with_trajectories: bool) -> dict:
-    """The bump (:mod:`trace_ocp.maneuvers.bump`) optimized by ``solver`` ("ipopt-bump" or
-    "pso-bump"),
-    flown once more recorded, as a ``maneuvers`` entry: the parameters, ``t2_s`` (its fixed
-    start), the flight summary of :func:`flight_summary`, ``off_path_m`` (the largest distance
-    of a UAV from its original path and schedule at the horizon) and each UAV's share and
-    offset (m) in ``uavs``. The flight is the optimum's own: the same reference, flown by the
-    deterministic simulator, as the one the solver ranked."""
-    from trace_ocp.maneuvers.bump import (
-        bump_problem,
-        bump_reference,
-        fly_bump,
-        off_path_m,
-        offsets_m,
-    )
+def solve_bump(enc: PreparedEncounter, solver: str, config: TraceConfig, seed: int,
+               straight: FlightResult) -> tuple[BumpProblem, ManeuverResult]:
+    """The bump (:mod:`trace_ocp.maneuvers.bump`) of a prepared encounter optimized by
+    ``solver`` ("ipopt-bump" or "pso-bump"); ``straight`` is the encounter's recorded
+    baseline flight (designation order), so the bump's problem does not fly it again."""
     from trace_ocp.optimize.flown.bump import SOLVER_NAME as IPOPT_NAME
     from trace_ocp.optimize.flown.bump import solve_bump_ipopt
     from trace_ocp.optimize.pso.bump import SOLVER_NAME as PSO_NAME
     from trace_ocp.optimize.pso.bump import solve_bump_pso
+    from trace_ocp.sim.bump import bump_problem
 
     if solver not in (IPOPT_NAME, PSO_NAME):
         raise ValueError(f"solver: the bump is solved by {IPOPT_NAME} or {PSO_NAME}, "
                          f"got {solver!r}")
-    problem = bump_problem(enc.positions_m, enc.velocities_mps, config)
-    res = solve_bump_pso(problem, seed) if solver == PSO_NAME else solve_bump_ipopt(problem)
+    problem = bump_problem(enc.positions_m, enc.velocities_mps, config, straight=straight)
+    return problem, (solve_bump_pso(problem, seed) if solver == PSO_NAME
+                     else solve_bump_ipopt(problem))
+
+
+def bump_entry(enc: PreparedEncounter, problem: BumpProblem, res: ManeuverResult,
+               with_trajectories: bool) -> dict:
+    """A bump optimum (:func:`solve_bump`) as a ``maneuvers`` entry:
+    :meth:`ManeuverResult.to_dict` (the parameters, ``t2_s`` its fixed start, how the solver
+    ended), the summary of its recorded flight (:func:`flight_summary`; the optimizer's own
+    flight, nothing is flown again), ``off_path_m`` (the largest distance of a UAV from its
+    original path and schedule at the horizon) and each UAV's share and offset (m) in
+    ``uavs``."""
+    from trace_ocp.sim.bump import off_path_m
+
+    if res.params is None or res.flight is None:
+        raise ValueError("res: a bump entry needs the bump's parameters and recorded flight")
+    config = problem.config
     x = res.params.array()
-    flight = fly_bump(problem, x, record=True)
     planned = bump_reference(problem, x, inner_times_s(config)).pos_m[0]
-    entry: dict = {"strategy": BUMP, "solver": res.solver, "t2_s": problem.t_start_s,
-                   **res.params.to_dict()}
-    entry |= flight_summary(enc, flight, 0, base_energy_J, config, reference_m=planned)
-    entry["off_path_m"] = float(off_path_m(problem, flight)[0])
+    fields = res.to_dict()
+    entry: dict = {k: fields.pop(k) for k in ("strategy", "solver", "t2_s", *res.params.to_dict())}
+    entry |= flight_summary(enc, res.flight, 0, res.baseline_energy_J, config,
+                            reference_m=planned)
+    entry["off_path_m"] = float(off_path_m(problem, res.flight)[0])
     offsets = offsets_m(problem, x)[0]
     shares = problem.shares(x[3])[0]
     for uav, j in zip(entry["uavs"], enc.file_order, strict=True):
         uav |= {"strategy": BUMP, "share": float(shares[j]),
                 "offset_m": offsets[j, :enc.scenario.dim].tolist()}
-    # solver_success stays null: the flown NLP's answer is the best flown point of several
-    # starts, so no single solver status describes it (``status`` lists them).
-    entry |= {"status": res.status, "solver_success": None,
-              "iterations": res.iterations, "evaluations": res.flights, "wall_s": res.wall_s}
+    entry |= fields
     if with_trajectories:
-        entry["trajectory"] = trajectory_record(enc, flight, 0, planned)
+        entry["trajectory"] = trajectory_record(enc, res.flight, 0, planned)
     return entry
 
 

@@ -55,12 +55,14 @@ from trace_ocp.maneuvers.waypoints import plan  # noqa: E402
 from trace_ocp.optimize.flown.bump import solve_bump_ipopt  # noqa: E402
 from trace_ocp.optimize.oracle.bump import solve_bump_oracle  # noqa: E402
 from trace_ocp.optimize.pso.bump import solve_bump_pso  # noqa: E402
+from trace_ocp.result import ManeuverResult  # noqa: E402
+from trace_ocp.sim import bump as sim_bump  # noqa: E402
 from trace_ocp.sim.flight import fly_plan, fly_straight, inner_times_s  # noqa: E402
 from trace_ocp.sim.flight import maneuver_off_path_m as sc_dc_off_path_m  # noqa: E402
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2] / "data" / "trace-doe-4271-seed0.npz"
 ORACLE = "oracle"
-METHODS: dict[str, Callable[[bump.BumpProblem, int], bump.BumpResult]] = {
+METHODS: dict[str, Callable[[bump.BumpProblem, int], ManeuverResult]] = {
     ORACLE: lambda p, seed: solve_bump_oracle(p),
     "ipopt": lambda p, seed: solve_bump_ipopt(p),
     "pso": lambda p, seed: solve_bump_pso(p, seed),
@@ -132,9 +134,9 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
             raise ValueError(f"--methods: {m!r} is not one of {tuple(METHODS)}")
     encounters = draw_test_encounters(n, seed, dataset)
     # Warm the compiled simulator and build IPOPT once, before the timed problems.
-    warm = bump.bump_problem(encounters[0].positions_m, encounters[0].velocities_mps, config,
-                             settings)
-    bump.outcomes(warm, warm.physical(np.full((1, bump.N_PARAMS), 0.5)))
+    warm = sim_bump.bump_problem(encounters[0].positions_m, encounters[0].velocities_mps,
+                                 config, settings)
+    sim_bump.outcomes(warm, warm.physical(np.full((1, bump.N_PARAMS), 0.5)))
     rows = []
     jobs = [(i, m) for i in range(n) for m in methods]
     problems: dict[int, bump.BumpProblem] = {}
@@ -142,20 +144,21 @@ def run(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG,
     for i, m in tqdm(jobs, desc="bump", disable=not progress):
         e = encounters[i]
         if i not in problems:
-            problems = {i: bump.bump_problem(e.positions_m, e.velocities_mps, config, settings)}
+            problems = {i: sim_bump.bump_problem(e.positions_m, e.velocities_mps, config,
+                                                 settings)}
             dataset_off[i] = sc_dc_off_path_m(e.label, e.positions_m, e.velocities_mps,
                                               _t_col(e, config), e.t2_s, e.attribute, config)
         problem = problems[i]
         res = METHODS[m](problem, seed + i)
-        flight = bump.fly_bump(problem, res.params.array(), record=True)
         rows.append({
             "encounter": i, "id": e.id, "approach_angle_deg": e.approach_angle_deg,
             "method": m, **res.params.to_dict(), "energy_J": res.energy_J,
             "energy_increase_pct": res.energy_increase_pct,
             "min_separation_m": res.min_separation_m, "max_speed_mps": res.max_speed_mps,
-            "violation": res.violation, "feasible": res.feasible,
-            "off_path_m": float(bump.off_path_m(problem, flight)[0]), "status": res.status,
-            "iterations": res.iterations, "flights": res.flights, "wall_s": res.wall_s,
+            "violation": res.violation(config), "feasible": res.feasible(config),
+            "off_path_m": float(sim_bump.off_path_m(problem, res.flight)[0]),
+            "status": res.status, "iterations": res.iterations, "flights": res.evaluations,
+            "wall_s": res.wall_s,
             "dataset_label": e.label, "dataset_energy_increase_pct": e.energy_increase_pct,
             "dataset_feasible": e.feasible, "dataset_off_path_m": dataset_off[i][0],
             "dataset_planned_off_path_after_t4_m": dataset_off[i][1]})
@@ -342,9 +345,9 @@ def plot(rows: Sequence[dict[str, Any]], summary: dict[str, Any], out: Path,
     fig_s, axes_s = plt.subplots(1, len(picks), figsize=(6.5 * len(picks), 4), squeeze=False)
     for ax_p, ax_d, ax_s, r in zip(axes_p[0], axes_p[1], axes_s[0], picks, strict=True):
         e = encounters[r["encounter"]]
-        problem = bump.bump_problem(e.positions_m, e.velocities_mps, config, settings)
+        problem = sim_bump.bump_problem(e.positions_m, e.velocities_mps, config, settings)
         x = np.array([r[k] for k in bump.PARAM_NAMES])
-        flown = bump.fly_bump(problem, x, record=True)
+        flown = sim_bump.fly_bump(problem, x, record=True)
         planned = bump.bump_reference(problem, x, t).pos_m[0]
         straight = fly_straight(e.positions_m, e.velocities_mps, config)
         t_col = _t_col(e, config)

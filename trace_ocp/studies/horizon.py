@@ -62,6 +62,7 @@ from trace_ocp.maneuvers import bump
 from trace_ocp.optimize.boundary import solve_boundary
 from trace_ocp.optimize.flown.bump import solve_bump_ipopt
 from trace_ocp.scenario import Scenario, lifted
+from trace_ocp.sim import bump as sim_bump
 from trace_ocp.sim.flight import (
     fly_straight,
     maneuver_off_path_m,
@@ -97,20 +98,20 @@ def _family(name: str) -> str:
 
 
 def bump_row(problem: bump.BumpProblem, baseline_energy_J: float) -> dict[str, Any]:
-    """The bump's columns of a row: IPOPT's flown optimum on ``problem``, flown once more,
-    recorded, for the distance off the path at t5; against ``baseline_energy_J``."""
+    """The bump's columns of a row: IPOPT's flown optimum on ``problem`` and its recorded
+    flight, for the distance off the path at t5; against ``baseline_energy_J``."""
     res = solve_bump_ipopt(problem)
     x = res.params.array()
-    flight = bump.fly_bump(problem, x, record=True)
     at_12 = bump.bump_reference(problem, x, np.array([PAPER_HORIZON_S])).pos_m[0, :, 0]
     straight_12 = problem.positions_m + problem.velocities_mps * PAPER_HORIZON_S
     base = baseline_energy_J
-    return {"feasible": res.feasible, "t2_s": problem.t_start_s, "attribute": float("nan"),
+    return {"feasible": res.feasible(problem.config), "t2_s": problem.t_start_s,
+            "attribute": float("nan"),
             "energy_J": res.energy_J, "baseline_energy_J": base,
             "energy_increase_J": res.energy_J - base,
             "energy_increase_pct": 100.0 * (res.energy_J - base) / base,
             "min_separation_m": res.min_separation_m,
-            "off_path_m": float(bump.off_path_m(problem, flight)[0]),
+            "off_path_m": float(sim_bump.off_path_m(problem, res.flight)[0]),
             "planned_off_path_after_t4_m": float("nan"), "status": res.status,
             **res.params.to_dict(), "t_peak_max_s": float(problem.upper[0]),
             "t_end_min_s": float(problem.lower[1]),
@@ -158,7 +159,7 @@ def run(n: int, seed: int, horizons: Sequence[float] = HORIZONS_S,
             baselines[(h, i)] = float(fly_straight(p, v, cfg).energy_J[0].sum())
         base = baselines[(h, i)]
         if s == BUMP:
-            problem = bump.bump_problem(p, v, cfg, bump_at[h])
+            problem = sim_bump.bump_problem(p, v, cfg, bump_at[h])
             rows.append({"horizon_s": float(h), "encounter": i, "strategy": s,
                          **bump_row(problem, base)})
             continue

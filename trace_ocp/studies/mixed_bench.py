@@ -33,7 +33,9 @@ from tqdm import tqdm
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_MIXED_SETTINGS, MixedSettings, TraceConfig
 from trace_ocp.files import write_text
-from trace_ocp.maneuvers.mixed import MixedProblem, MixedResult, mixed_problem
+from trace_ocp.maneuvers.mixed import MixedProblem
+from trace_ocp.result import ManeuverResult
+from trace_ocp.sim.mixed import mixed_problem
 
 
 @dataclass(frozen=True)
@@ -87,18 +89,18 @@ def random_encounter(n_uavs: int, rng: np.random.Generator,
                      f"{design.max_draws} draws")
 
 
-def _row(problem: MixedProblem, res: MixedResult, n_uavs: int, index: int,
+def _row(problem: MixedProblem, res: ManeuverResult, n_uavs: int, index: int,
          config: TraceConfig) -> dict:
     base = problem.baseline_energy_J
     return {"n_uavs": n_uavs, "encounter": index, "solver": res.solver,
             "strategies": "".join(u["strategy"][0] for u in res.assignment.to_list()),
-            "energy_J": res.total_energy_J, "baseline_energy_J": base,
-            "energy_increase_pct": 100.0 * (res.total_energy_J - base) / base,
+            "energy_J": res.energy_J, "baseline_energy_J": base,
+            "energy_increase_pct": 100.0 * (res.energy_J - base) / base,
             "min_separation_m": res.min_separation_m,
             "baseline_min_separation_m": float(problem.straight.min_separation_m[0]),
-            "max_speed_mps": float(np.max(res.max_speed_mps)),
+            "max_speed_mps": res.max_speed_mps,
             "feasible": res.feasible(config), "violation": res.violation(config),
-            "flights": res.flights, "wall_s": res.wall_s, "status": res.status}
+            "flights": res.evaluations, "wall_s": res.wall_s, "status": res.status}
 
 
 def run_benchmark(sizes: tuple[int, ...] = (3, 4, 6), encounters: int = 20, seed: int = 0,
@@ -125,7 +127,7 @@ def run_benchmark(sizes: tuple[int, ...] = (3, 4, 6), encounters: int = 20, seed
         if matched:
             # MDPSO given the enumeration's flight count (its stall rule may stop it sooner).
             per_iteration = config.pso_particles * int(problem.moving.sum())
-            iterations = max(config.pso_iterations, math.ceil(enum.flights / per_iteration))
+            iterations = max(config.pso_iterations, math.ceil(enum.evaluations / per_iteration))
             row = _row(problem, solve_mdpso(problem, seed=k, settings=settings,
                                             iterations=iterations), n, k, config)
             rows.append(row | {"solver": MATCHED})

@@ -33,16 +33,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from trace_ocp.maneuvers.bump import (
-    N_PARAMS,
-    BumpProblem,
-    BumpResult,
-    energy_increase_pct,
-    outcomes,
-    result_at,
-)
+from trace_ocp.maneuvers.bump import N_PARAMS, BumpProblem
 from trace_ocp.optimize.flown.base import FlownNlp, flown_solver
 from trace_ocp.optimize.flown.mixed import latin_hypercube
+from trace_ocp.result import ManeuverResult, best_status
+from trace_ocp.sim.bump import bump_result, energy_increase_pct, outcomes
 
 SOLVER_NAME = "ipopt-bump"
 
@@ -91,7 +86,7 @@ def _solver(nlp: BumpNlp) -> tuple[ca.Function, Any]:
         "acceptable_tol": s.ipopt_acceptable_tol, "acceptable_iter": s.ipopt_acceptable_iter})
 
 
-def solve_bump_ipopt(problem: BumpProblem) -> BumpResult:
+def solve_bump_ipopt(problem: BumpProblem) -> ManeuverResult:
     """IPOPT on the flown bump NLP (module docstring), warm-started from a flown seed batch."""
     if not isinstance(problem, BumpProblem):
         raise ValueError(f"problem: must be a BumpProblem, got {type(problem).__name__}")
@@ -114,6 +109,8 @@ def solve_bump_ipopt(problem: BumpProblem) -> BumpResult:
     assert nlp.best is not None
     x = problem.physical(nlp.best[2])[0]
     flights = nlp.flights
-    # The reported flight is flown once more (deterministic: the best seen, bit for bit).
-    return result_at(problem, SOLVER_NAME, x, ";".join(statuses), iterations, flights,
-                     time.perf_counter() - start)
+    # The answer is the best flown point of every start and seed: converged when one start
+    # converged (result.best_status). The reported flight is flown once more, recorded
+    # (deterministic: the best seen, bit for bit), and the report reads it.
+    return bump_result(problem, SOLVER_NAME, x, best_status(statuses), iterations, flights,
+                       time.perf_counter() - start)

@@ -56,17 +56,14 @@ from trace_ocp import labels
 from trace_ocp.config import DEFAULT_MIXED_SETTINGS, MixedSettings
 from trace_ocp.maneuvers.mixed import (
     MIXED_STRATEGIES,
-    FlightCache,
     MixedAssignment,
-    MixedOutcomes,
     MixedProblem,
-    MixedResult,
-    evaluate,
-    result_from_assignment,
     straight_codes_like,
 )
 from trace_ocp.optimize.flown.base import FlownNlp, flown_solver
 from trace_ocp.optimize.flown.mixed_surrogate import SurrogateNlp, build_surrogate, solve_lockstep
+from trace_ocp.result import ManeuverResult, Status
+from trace_ocp.sim.mixed import FlightCache, MixedOutcomes, evaluate, mixed_result
 
 SOLVER_NAME = "ipopt-enum"
 
@@ -288,7 +285,7 @@ def _flown_values(out: MixedOutcomes, problem: MixedProblem) -> np.ndarray:
 
 def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
                       *, allowed: tuple[int, ...] = (0, 1), progress: bool = False
-                      ) -> MixedResult:
+                      ) -> ManeuverResult:
     """Exact enumeration (module docstring): every strategy combination's NLP solved on the
     per-UAV surrogate, every combination's optimum flown, the best polished on flights, the
     best flown point returned (flown again with all N UAVs in one simulator call, the reported
@@ -457,10 +454,10 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
               "surrogate_energy_J": sur_key[k][1], "surrogate_violation": sur_key[k][0],
               "energy_J": best_key[k][1], "violation": best_key[k][0],
               "polished": k in polish} for k in range(n_c)]
-    return result_from_assignment(
+    return mixed_result(
         original, SOLVER_NAME, assignment,
-        "feasible" if best_key[best][0] == 0.0 else "infeasible", flights,
-        time.perf_counter() - start,
+        Status.SOLVE_SUCCEEDED if best_key[best][0] == 0.0 else Status.SEPARATION_OUT_OF_REACH,
+        flights, time.perf_counter() - start,
         {"combinations": n_c, "surrogate_flights": surrogate.flights,
          "surrogate_lost_flights": surrogate.lost_flights, "starts": n_starts,
          "iterations": iterations, "polish_rounds": rounds, "restarts": restarts,

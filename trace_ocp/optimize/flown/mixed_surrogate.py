@@ -47,7 +47,8 @@ from scipy.optimize import minimize
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_MIXED_SETTINGS, MixedSettings
-from trace_ocp.maneuvers.mixed import MIXED_STRATEGIES, MixedProblem, fly_uavs, plan_batch
+from trace_ocp.maneuvers.mixed import MIXED_STRATEGIES, MixedProblem, plan_batch
+from trace_ocp.sim.mixed import fly_uavs
 from trace_ocp.sim.quadrotor.dynamics import JIT_OPTIONS
 
 SPLINE_DEGREE = 3  # cubic B-splines (not-a-knot): 4th-order accurate in the grid step

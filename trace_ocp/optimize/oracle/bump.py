@@ -28,13 +28,9 @@ import time
 import numpy as np
 from scipy.optimize import brentq, minimize
 
-from trace_ocp.maneuvers.bump import (
-    BumpProblem,
-    BumpResult,
-    energy_increase_pct,
-    outcomes,
-    result_at,
-)
+from trace_ocp.maneuvers.bump import BumpProblem
+from trace_ocp.result import ManeuverResult, Status
+from trace_ocp.sim.bump import bump_result, energy_increase_pct, outcomes
 
 SOLVER_NAME = "oracle-bump"
 # Nelder–Mead's simplex and value tolerances in the unit box and in % of the baseline energy
@@ -117,7 +113,7 @@ class _Oracle:
             + outside
 
 
-def solve_bump_oracle(problem: BumpProblem) -> BumpResult:
+def solve_bump_oracle(problem: BumpProblem) -> ManeuverResult:
     """The grid oracle of one bump problem (module docstring)."""
     if not isinstance(problem, BumpProblem):
         raise ValueError(f"problem: must be a BumpProblem, got {type(problem).__name__}")
@@ -135,7 +131,7 @@ def solve_bump_oracle(problem: BumpProblem) -> BumpResult:
             starts.append(w)
         if len(starts) == s.oracle_starts:
             break
-    iterations = 0
+    iterations, all_converged = 0, True
     for w0 in starts:
         oracle.last_root_m = None
         simplex = np.vstack([w0, w0 + NM_SIMPLEX_UNIT * np.eye(w0.size)])
@@ -143,5 +139,7 @@ def solve_bump_oracle(problem: BumpProblem) -> BumpResult:
                        options={"initial_simplex": simplex, "xatol": NM_XATOL,
                                 "fatol": NM_FATOL, "maxfev": s.oracle_max_evals})
         iterations += int(res.nit)
-    return result_at(problem, SOLVER_NAME, oracle.best[2], "grid+boundary-nelder-mead",
-                     iterations, oracle.flights, time.perf_counter() - start)
+        all_converged &= bool(res.success)
+    status = Status.SOLVE_SUCCEEDED if all_converged else Status.MAXIMUM_ITERATIONS_EXCEEDED
+    return bump_result(problem, SOLVER_NAME, oracle.best[2], status, iterations,
+                       oracle.flights, time.perf_counter() - start)

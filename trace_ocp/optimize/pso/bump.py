@@ -9,7 +9,7 @@ particles, ``config.pso_iterations`` = 50 iterations, relative tolerance ``confi
 = 1e-6 with the stall rule :func:`~trace_ocp.optimize.pso.pair.stalled`), personal and global bests
 by
 constrained dominance (:mod:`trace_ocp.labels`). Only the variables differ: the four bump
-parameters in the unit box, every candidate flown (:func:`trace_ocp.maneuvers.bump.outcomes`), one
+parameters in the unit box, every candidate flown (:func:`trace_ocp.sim.bump.outcomes`), one
 swarm
 iteration one batch. Deterministic for a given seed.
 """
@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from trace_ocp import labels
-from trace_ocp.maneuvers.bump import N_PARAMS, BumpProblem, BumpResult, outcomes, result_at
+from trace_ocp.maneuvers.bump import N_PARAMS, BumpProblem
 from trace_ocp.optimize.pso.pair import (
     STATUS_CONVERGED,
     STATUS_MAX_ITERATIONS,
@@ -30,11 +30,13 @@ from trace_ocp.optimize.pso.pair import (
     stalled,
     swarm_step,
 )
+from trace_ocp.result import ManeuverResult
+from trace_ocp.sim.bump import bump_result, outcomes
 
 SOLVER_NAME = "pso-bump"
 
 
-def solve_bump_pso(problem: BumpProblem, seed: int = 0) -> BumpResult:
+def solve_bump_pso(problem: BumpProblem, seed: int = 0) -> ManeuverResult:
     """MDPSO over (t_peak, t_end, lateral, split) of one bump problem (module docstring)."""
     if not isinstance(problem, BumpProblem):
         raise ValueError(f"problem: must be a BumpProblem, got {type(problem).__name__}")
@@ -81,5 +83,5 @@ def solve_bump_pso(problem: BumpProblem, seed: int = 0) -> BumpResult:
             status = STATUS_CONVERGED
             break
     xg = problem.physical(best_x[g])[0]
-    return result_at(problem, SOLVER_NAME, xg, status, iterations, flights,
-                     time.perf_counter() - start)
+    return bump_result(problem, SOLVER_NAME, xg, status, iterations, flights,
+                       time.perf_counter() - start)

@@ -37,12 +37,8 @@ from trace_ocp.maneuvers.mixed import (
     MIXED_STRATEGIES,
     MixedAssignment,
     MixedProblem,
-    MixedResult,
     code_of,
-    fly_plans,
-    outcomes_of_flight,
     plan_batch,
-    result_from_assignment,
 )
 from trace_ocp.optimize.pso.pair import (
     DIVERSITY_SIGMA,
@@ -53,6 +49,8 @@ from trace_ocp.optimize.pso.pair import (
     diversity_metric,
     swarm_step,
 )
+from trace_ocp.result import ManeuverResult
+from trace_ocp.sim.mixed import fly_plans, mixed_result, outcomes_of_flight
 
 SOLVER_NAME = "mdpso"
 VARIABLES_PER_UAV = 5  # s, t2_SC, δV, t2_DC, φ (§5.2.2)
@@ -72,11 +70,15 @@ def discrete_diversity(bits: np.ndarray) -> float:
 
 
 class _Swarm:
-    """Unit-box coordinates (P, 5M) → (codes, t2, attribute) (P, N) of the problem."""
+    """Unit-box coordinates (P, 5M) → (codes, t2, attribute) (P, N) of the problem, flown;
+    ``pinned`` holds every strategy coordinate at one value (one strategy allowed)."""
 
-    def __init__(self, problem: MixedProblem) -> None:
+    def __init__(self, problem: MixedProblem, pinned: float | None = None) -> None:
         self.problem = problem
         self.moving = problem.moving_index
+        self.pinned = pinned
+        self.cols = np.arange(self.moving.size) * VARIABLES_PER_UAV
+        self.flights = 0
         sc, dc = code_of(MIXED_STRATEGIES[0]), code_of(MIXED_STRATEGIES[1])
         lo_sc, hi_sc = problem.lower_upper(np.full(problem.n_uavs, sc))
         lo_dc, hi_dc = problem.lower_upper(np.full(problem.n_uavs, dc))
@@ -100,20 +102,45 @@ class _Swarm:
         t2[:, self.moving], attr[:, self.moving] = phys[..., 0], phys[..., 1]
         return codes, t2, attr
 
+    def fly(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(total energy, min separation, max speed) (P,) of coordinates x (P, 5M), each
+        candidate flown with all N UAVs in one call (pins x's strategy coordinates)."""
+        if self.pinned is not None:
+            x[:, self.cols] = self.pinned
+        codes, t2, attr = self.decode(x)
+        out = outcomes_of_flight(fly_plans(self.problem, plan_batch(self.problem, codes, t2,
+                                                                    attr)), self.problem)
+        self.flights += out.flights
+        return out.totals()
+
+
+def _check(problem: MixedProblem, settings: MixedSettings, seed: object,
+           allowed: tuple[int, ...]) -> tuple[int, ...]:
+    """Refuse what MDPSO cannot run (``ValueError`` naming it); the allowed codes, sorted."""
+    if not isinstance(settings, MixedSettings):
+        raise ValueError(f"settings: must be a MixedSettings, got {type(settings).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
+    if problem.moving_index.size == 0:
+        raise ValueError("uavs: no collision is predicted within the horizon, so there is "
+                         "nothing to avoid")
+    allowed = tuple(sorted(set(allowed)))
+    if not allowed or any(a not in range(len(MIXED_STRATEGIES)) for a in allowed):
+        raise ValueError(f"allowed: must be a non-empty subset of "
+                         f"{tuple(range(len(MIXED_STRATEGIES)))}, got {allowed!r}")
+    return allowed
+
 
 def solve_mdpso(problem: MixedProblem, *, seed: int = 0,
                 settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
                 particles: int | None = None, iterations: int | None = None,
-                allowed: tuple[int, ...] = (0, 1)) -> MixedResult:
+                allowed: tuple[int, ...] = (0, 1)) -> ManeuverResult:
     """MDPSO on the mixed maneuver of ``problem`` (module docstring); deterministic per seed.
     ``allowed`` restricts the strategies (codes of
     :data:`~trace_ocp.maneuvers.mixed.MIXED_STRATEGIES`):
     with one, the discrete coordinate is pinned to it."""
     start = time.perf_counter()
-    if not isinstance(settings, MixedSettings):
-        raise ValueError(f"settings: must be a MixedSettings, got {type(settings).__name__}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
+    allowed = _check(problem, settings, seed, allowed)
     original = problem
     order = problem.canonical_order()  # the UAV order does not change the swarm
     problem = problem.permuted(order)
@@ -124,35 +151,13 @@ def solve_mdpso(problem: MixedProblem, *, seed: int = 0,
     n_iterations = _positive_int("iterations", cfg.pso_iterations if iterations is None
                                  else iterations)
     m = problem.moving_index.size
-    if m == 0:
-        raise ValueError("uavs: no collision is predicted within the horizon, so there is "
-                         "nothing to avoid")
-    allowed = tuple(sorted(set(allowed)))
-    if not allowed or any(a not in range(len(MIXED_STRATEGIES)) for a in allowed):
-        raise ValueError(f"allowed: must be a non-empty subset of "
-                         f"{tuple(range(len(MIXED_STRATEGIES)))}, got {allowed!r}")
     # One strategy only: the relaxed coordinate is held at it (0.25 SC, 0.75 DC).
-    pinned = None if len(allowed) > 1 else 0.25 + 0.5 * allowed[0]
-    swarm = _Swarm(problem)
-    n_var = VARIABLES_PER_UAV * m
+    swarm = _Swarm(problem, None if len(allowed) > 1 else 0.25 + 0.5 * allowed[0])
+    cols = swarm.cols
     rng = np.random.default_rng(int(seed))
-    flights = 0
-
-    cols = np.arange(m) * VARIABLES_PER_UAV
-
-    def evaluate(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        nonlocal flights
-        if pinned is not None:
-            x[:, cols] = pinned
-        codes, t2, attr = swarm.decode(x)
-        out = outcomes_of_flight(fly_plans(problem, plan_batch(problem, codes, t2, attr)),
-                                 problem)
-        flights += out.flights
-        return out.totals()
-
-    x = rng.random((n_particles, n_var))
+    x = rng.random((n_particles, VARIABLES_PER_UAV * m))
     vel = np.zeros_like(x)
-    energy, sep, speed = evaluate(x)
+    energy, sep, speed = swarm.fly(x)
     best_x = x.copy()
     best = [energy.copy(), sep.copy(), speed.copy()]
     energy_hist: list[float] = []
@@ -177,7 +182,7 @@ def solve_mdpso(problem: MixedProblem, *, seed: int = 0,
         flip = rng.random((n_particles, m)) < p_flip
         flip[g] = False
         x[:, cols] = np.where(flip, 1.0 - x[:, cols], x[:, cols])
-        energy, sep, speed = evaluate(x)
+        energy, sep, speed = swarm.fly(x)
         better = labels.dominates_array((energy, sep, speed), tuple(best), cfg)
         best_x[better] = x[better]
         for arr, new in zip(best, (energy, sep, speed), strict=True):
@@ -191,7 +196,7 @@ def solve_mdpso(problem: MixedProblem, *, seed: int = 0,
     codes, t2, attr = swarm.decode(best_x[g][None])
     assignment = MixedAssignment.from_arrays(codes[0], t2[0], attr[0])
     assignment = assignment.permuted(np.argsort(order))
-    return result_from_assignment(original, SOLVER_NAME, assignment, status, flights,
-                                  time.perf_counter() - start,
-                                  {"seed": int(seed), "iterations": done,
-                                   "particles": n_particles})
+    return mixed_result(original, SOLVER_NAME, assignment, status, swarm.flights,
+                        time.perf_counter() - start,
+                        {"seed": int(seed), "iterations": done, "particles": n_particles},
+                        iterations=done)

@@ -69,12 +69,13 @@ import numpy as np
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, MdpsoSettings, TraceConfig
-from trace_ocp.maneuvers.waypoints import Strategy, plan, reciprocal_problem
-from trace_ocp.result import ManeuverResult
+from trace_ocp.maneuvers.waypoints import ReciprocalProblem, Strategy, plan, reciprocal_problem
+from trace_ocp.result import ManeuverResult, Status
 from trace_ocp.sim.flight import fly_plan
 
-STATUS_CONVERGED = "converged: relative tolerance"
-STATUS_MAX_ITERATIONS = "max iterations"
+# The stall rule held / the iteration budget ran out (trace_ocp.result.Status's words).
+STATUS_CONVERGED = Status.SOLVE_SUCCEEDED
+STATUS_MAX_ITERATIONS = Status.MAXIMUM_ITERATIONS_EXCEEDED
 N_VARIABLES = 2  # (t2, attribute)
 # σ_c of the diversity coefficient's Gaussian: 1/√(2π) makes γ_c = γ_c0 at zero diversity.
 DIVERSITY_SIGMA = 1.0 / math.sqrt(2.0 * math.pi)
@@ -154,6 +155,17 @@ def swarm_step(x: np.ndarray, vel: np.ndarray, best_x: np.ndarray, g: int, gamma
     return np.clip(x, 0.0, 1.0), vel
 
 
+def _settings(config: TraceConfig, settings: MdpsoSettings | None) -> MdpsoSettings:
+    """The swarm's settings (``config.pso`` unless given), type-checked with the config."""
+    if not isinstance(config, TraceConfig):
+        raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
+    if settings is None:
+        settings = config.pso
+    if not isinstance(settings, MdpsoSettings):
+        raise ValueError(f"settings: must be an MdpsoSettings, got {type(settings).__name__}")
+    return settings
+
+
 def _seed(seed: object) -> int:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
@@ -185,6 +197,20 @@ def _stalled(energy: list[float], viol: list[float], window: int, tol: float) ->
 stalled = _stalled
 
 
+def _fly_unit(problem: ReciprocalProblem, unit: np.ndarray, config: TraceConfig
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Fly unit-box candidates (P, 2) of ``problem`` as one unrecorded batch: (per-UAV
+    energies, separations, per-UAV peak speeds, the physical (t2, attribute) points)."""
+    lower = np.array([problem.t2_bounds[0], problem.attribute_bounds[0]])
+    upper = np.array([problem.t2_bounds[1], problem.attribute_bounds[1]])
+    x = np.clip(lower + unit * (upper - lower), lower, upper)
+    flight = fly_plan(plan(problem.strategy, problem.positions_m, problem.velocities_mps,
+                           problem.t_col_s, x[:, 0], x[:, 1], config), config, record=False)
+    return (np.asarray(flight.energy_J, dtype=float),
+            np.asarray(flight.min_separation_m, dtype=float),
+            np.asarray(flight.max_speed_mps, dtype=float), x)
+
+
 def solve_pso(positions_m: object, velocities_mps: object, t_col_s: float,
               strategy: Strategy | str, config: TraceConfig = DEFAULT_CONFIG, *,
               seed: int = 0, settings: MdpsoSettings | None = None,
@@ -196,33 +222,15 @@ def solve_pso(positions_m: object, velocities_mps: object, t_col_s: float,
     attribute is δV (m/s), φ (rad) or ψ (rad). Fully deterministic for a given ``seed``.
     """
     start = time.perf_counter()
-    if not isinstance(config, TraceConfig):
-        raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
-    if settings is None:
-        settings = config.pso
-    if not isinstance(settings, MdpsoSettings):
-        raise ValueError(f"settings: must be an MdpsoSettings, got {type(settings).__name__}")
+    settings = _settings(config, settings)
     seed = _seed(seed)
     problem = reciprocal_problem(positions_m, velocities_mps, t_col_s, strategy, config)
-    strategy, p, v, t_col_s = (problem.strategy, problem.positions_m, problem.velocities_mps,
-                               problem.t_col_s)
-    lower = np.array([problem.t2_bounds[0], problem.attribute_bounds[0]])
-    upper = np.array([problem.t2_bounds[1], problem.attribute_bounds[1]])
-
     n_particles, n_iterations = config.pso_particles, config.pso_iterations
     rng = np.random.default_rng(seed)
 
-    def evaluate(unit: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        x = np.clip(lower + unit * (upper - lower), lower, upper)
-        flight = fly_plan(plan(strategy, p, v, t_col_s, x[:, 0], x[:, 1], config), config,
-                          record=False)
-        return (np.asarray(flight.energy_J, dtype=float),
-                np.asarray(flight.min_separation_m, dtype=float),
-                np.asarray(flight.max_speed_mps, dtype=float), x)
-
     x = rng.random((n_particles, N_VARIABLES))
     vel = np.zeros_like(x)
-    energy, sep, speed, phys = evaluate(x)
+    energy, sep, speed, phys = _fly_unit(problem, x, config)
     # Copies: the bests are updated in place and must not alias the recorded swarm.
     best_x, best_phys = x.copy(), phys.copy()
     best_energy, best_sep, best_speed = energy.copy(), sep.copy(), speed.copy()
@@ -246,7 +254,7 @@ def solve_pso(positions_m: object, velocities_mps: object, t_col_s: float,
     while iterations < n_iterations:
         gamma = diversity_coefficient(div_hist[-1], settings.diversity_gain)
         x, vel = swarm_step(x, vel, best_x, g, gamma, settings, rng)
-        energy, sep, speed, phys = evaluate(x)
+        energy, sep, speed, phys = _fly_unit(problem, x, config)
         if record_swarm:
             swarm.append(phys)
         better = labels.dominates_array(_triple(energy, sep, speed),
@@ -261,20 +269,18 @@ def solve_pso(positions_m: object, velocities_mps: object, t_col_s: float,
             status = STATUS_CONVERGED
             break
 
-    viol = viol_hist[-1]
-    swarm_arr = np.stack(swarm) if record_swarm else None
     arrays = [best_energy[g].copy(), best_speed[g].copy(), np.array(energy_hist),
               np.array(viol_hist), np.array(div_hist)]
-    if swarm_arr is not None:
+    if record_swarm:
+        swarm_arr = np.stack(swarm)
         arrays += [swarm_arr[..., 0].copy(), swarm_arr[..., 1].copy()]
     for arr in arrays:
         arr.flags.writeable = False
     return PsoResult(
-        strategy=strategy, t2_s=float(best_phys[g, 0]), attribute=float(best_phys[g, 1]),
+        strategy=problem.strategy, t2_s=float(best_phys[g, 0]), attribute=float(best_phys[g, 1]),
         energy_J=arrays[0], min_separation_m=float(best_sep[g]), max_speed_mps=arrays[1],
-        feasible=viol == 0.0, violation=viol, iterations=iterations,
+        feasible=viol_hist[-1] == 0.0, violation=viol_hist[-1], iterations=iterations,
         evaluations=iterations * n_particles, wall_s=time.perf_counter() - start,
         status=status, seed=seed, history=arrays[2], violation_history=arrays[3],
-        diversity_history=arrays[4],
-        swarm_t2_s=arrays[5] if swarm_arr is not None else None,
-        swarm_attribute=arrays[6] if swarm_arr is not None else None)
+        diversity_history=arrays[4], swarm_t2_s=arrays[5] if record_swarm else None,
+        swarm_attribute=arrays[6] if record_swarm else None)
