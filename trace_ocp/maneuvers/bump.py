@@ -277,20 +277,24 @@ def lift_planar(arr: np.ndarray) -> np.ndarray:
 
 def bump_frame(positions_m: object, velocities_mps: object,
                config: TraceConfig = DEFAULT_CONFIG,
-               settings: BumpSettings = DEFAULT_BUMP_SETTINGS
+               settings: BumpSettings = DEFAULT_BUMP_SETTINGS, *, validated: bool = False
                ) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, float, np.ndarray, np.ndarray]:
     """Validate two UAV states at t1 = 0 ((2, 2) or (2, 3), in the envelope, distinct) and set
     the roles, directions and box: (positions (2, 3), velocities (2, 3), UAV-A's index,
     directions (2, 3), t2, lower, upper), every field of a :class:`BumpProblem` but its
-    straight flight (:func:`trace_ocp.sim.bump.bump_problem` flies it)."""
+    straight flight (:func:`trace_ocp.sim.bump.bump_problem` flies it). ``validated``: the
+    caller checked the states already (``solve``'s prepare), so they are not checked again."""
     if not isinstance(config, TraceConfig):
         raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
     if not isinstance(settings, BumpSettings):
         raise ValueError(f"settings: must be a BumpSettings, got {type(settings).__name__}")
-    p, v = check_state(positions_m, velocities_mps, config)
+    if validated:
+        p, v = np.asarray(positions_m, dtype=float), np.asarray(velocities_mps, dtype=float)
+    else:
+        p, v = check_state(positions_m, velocities_mps, config)
+        check_distinct("positions_m", p)
     if p.shape[0] != 2:
         raise ValueError(f"positions_m: the bump is a two-UAV maneuver, got {p.shape[0]} UAVs")
-    check_distinct("positions_m", p)
     p, v = lift_planar(p), lift_planar(v)
     a, dirs = offset_directions(p, v, settings.direction)
     t2, lower, upper = bump_bounds(config, settings)

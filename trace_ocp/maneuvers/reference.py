@@ -50,8 +50,14 @@ def straight_reference(positions_m: np.ndarray, velocities_mps: np.ndarray,
                        times_s: np.ndarray | None = None) -> Reference:
     """The no-maneuver reference: every UAV on its original straight path (eq. 2), B = 1."""
     p, v = check_state(positions_m, velocities_mps, config)
-    t = outer_times_s(config) if times_s is None else times_s
-    p3, v3 = lift_3d(p), lift_3d(v)
+    return straight_paths(p, v, outer_times_s(config) if times_s is None else times_s)
+
+
+def straight_paths(positions_m: np.ndarray, velocities_mps: np.ndarray,
+                   times_s: np.ndarray) -> Reference:
+    """:func:`straight_reference` of states (U, dim) the caller has validated, at ``times_s``."""
+    t = np.asarray(times_s, dtype=float)
+    p3, v3 = lift_3d(np.asarray(positions_m, float)), lift_3d(np.asarray(velocities_mps, float))
     pos = p3[:, None, :] + v3[:, None, :] * t[None, :, None]
     vel = np.broadcast_to(v3[:, None, :], pos.shape).copy()
     return Reference(pos[None], vel[None], np.zeros_like(pos)[None])

@@ -484,6 +484,22 @@ def plan(strategy: Strategy | str, positions_m: object, velocities_mps: object, 
     if p.shape[0] != 2:
         raise ValueError(f"positions_m: a reciprocal maneuver needs 2 UAVs, got {p.shape[0]}")
     check_distinct("positions_m", p)
+    return _plan_states(strategy, p, v, float(t_col_s), t2_s, attribute, config, check_bounds)
+
+
+def plan_problem(problem: ReciprocalProblem, t2_s: object, attribute: object,
+                 config: TraceConfig = DEFAULT_CONFIG, *,
+                 check_bounds: bool = True) -> ManeuverPlan:
+    """:func:`plan` of a validated :class:`ReciprocalProblem`: its states were checked once
+    (:func:`reciprocal_problem`), so an optimizer's batches check only (t2, attribute)."""
+    return _plan_states(problem.strategy, problem.positions_m, problem.velocities_mps,
+                        problem.t_col_s, t2_s, attribute, config, check_bounds)
+
+
+def _plan_states(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
+                 t2_s: object, attribute: object, config: TraceConfig,
+                 check_bounds: bool) -> ManeuverPlan:
+    """:func:`plan` on validated states (2, dim): the (t2, attribute) checks and eq. 20."""
     t2 = np.atleast_1d(_finite_array("t2_s", t2_s))
     value = np.atleast_1d(_finite_array("attribute", attribute))
     if t2.ndim != 1 or value.shape != t2.shape:
@@ -553,3 +569,15 @@ def reciprocal_problem(positions_m: object, velocities_mps: object, t_col_s: obj
     if strategy is Strategy.AC:
         plan(strategy, p, v, t_col, t2_lim[0], attr_lim[0], config)  # refuses vertical flight
     return ReciprocalProblem(strategy, p, v, t_col, t2_lim, attr_lim)
+
+
+def validated_problem(positions_m: np.ndarray, velocities_mps: np.ndarray, t_col_s: float,
+                      strategy: Strategy | str, config: TraceConfig = DEFAULT_CONFIG
+                      ) -> ReciprocalProblem:
+    """The :class:`ReciprocalProblem` of states the caller has validated already (``solve``'s
+    :func:`~trace_ocp.solve.pair.prepare` checks the scenario and the maneuver's window once):
+    the bounds only, no second envelope check."""
+    strategy = Strategy.parse(strategy)
+    p, v = np.asarray(positions_m, dtype=float), np.asarray(velocities_mps, dtype=float)
+    return ReciprocalProblem(strategy, p, v, float(t_col_s), t2_bounds(float(t_col_s), config),
+                             attribute_bounds(strategy, v, config))

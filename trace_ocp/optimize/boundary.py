@@ -40,9 +40,15 @@ import numpy as np
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.maneuvers.waypoints import Strategy, reciprocal_problem
+from trace_ocp.labels import outcome_arrays
+from trace_ocp.maneuvers.waypoints import (
+    ReciprocalProblem,
+    Strategy,
+    plan_problem,
+    reciprocal_problem,
+)
 from trace_ocp.result import ManeuverResult, Status
-from trace_ocp.sim.flight import fly_outcomes
+from trace_ocp.sim.flight import fly_plan
 
 SOLVER_NAME = "boundary"
 # How the method ended, in trace_ocp.result.Status's words: the root with every structure
@@ -84,12 +90,9 @@ class StructureError(Exception):
 
 @dataclass
 class _Flights:
-    """Flies (t2, attribute) batches of one encounter and counts them."""
+    """Flies (t2, attribute) batches of one validated problem and counts them."""
 
-    strategy: Strategy
-    p: np.ndarray
-    v: np.ndarray
-    t_col_s: float
+    problem: ReciprocalProblem
     config: TraceConfig
     evaluations: int = 0
     rounds: int = 0
@@ -99,8 +102,9 @@ class _Flights:
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t2, a = np.broadcast_arrays(np.asarray(t2, float), np.asarray(a, float))
         t2, a = t2.ravel(), a.ravel()
-        energy, sep, speed = fly_outcomes(self.strategy, self.p, self.v, self.t_col_s, t2, a,
-                                          self.config)
+        energy, sep, speed = outcome_arrays(fly_plan(plan_problem(self.problem, t2, a,
+                                                                  self.config),
+                                                     self.config, record=False))
         self.evaluations += t2.size
         self.rounds += 1
         for row in zip(t2, a, energy, sep, speed, strict=True):
@@ -227,12 +231,19 @@ def solve_boundary(positions_m: object, velocities_mps: object, t_col_s: float,
     the energy at attribute 0; flown when not given. With ``fallback`` False a failed check
     raises :class:`StructureError` instead of calling IPOPT.
     """
-    start = time.perf_counter()
     problem = reciprocal_problem(positions_m, velocities_mps, t_col_s, strategy, config)
-    strategy, p, v, t_col = (problem.strategy, problem.positions_m, problem.velocities_mps,
-                             problem.t_col_s)
+    return solve_boundary_problem(problem, config, baseline_energy_J=baseline_energy_J,
+                                  fallback=fallback)
+
+
+def solve_boundary_problem(problem: ReciprocalProblem, config: TraceConfig = DEFAULT_CONFIG,
+                           *, baseline_energy_J: float | None = None,
+                           fallback: bool = True) -> ManeuverResult:
+    """:func:`solve_boundary` of a validated problem (its states are not checked again)."""
+    start = time.perf_counter()
+    strategy = problem.strategy
     t2_lim, a_lim = problem.t2_bounds, problem.attribute_bounds
-    fly = _Flights(strategy, p, v, t_col, config)
+    fly = _Flights(problem, config)
     if baseline_energy_J is None:
         baseline_energy_J = float(fly(np.array([t2_lim[0]]), np.array([a_lim[0]]))[0][0])
     a_range = a_lim[1] - a_lim[0]
@@ -313,7 +324,8 @@ def _fallback(fly: _Flights, reason: str, details: dict, result, config: TraceCo
     from trace_ocp.optimize.ocp import solve_maneuver
 
     own = fly.best_point()
-    sol = solve_maneuver(fly.p, fly.v, fly.t_col_s, fly.strategy, fly.config,
+    pb = fly.problem
+    sol = solve_maneuver(pb.positions_m, pb.velocities_mps, pb.t_col_s, pb.strategy, fly.config,
                          starts=[own[:2]])
     details["fallback"] = "ipopt-collocation"
     details["fallback_reason"] = reason

@@ -32,8 +32,10 @@ def bump_problem(positions_m: object, velocities_mps: object,
                  straight: FlightResult | None = None) -> BumpProblem:
     """Validate two UAV states at t1 = 0 (:func:`~trace_ocp.maneuvers.bump.bump_frame`) and
     fly the straight baseline (eq. 25's reference), recorded. ``straight``: that flight
-    already flown (the same two UAVs in the same order, recorded, B = 1), not flown again."""
-    p, v, a, dirs, t2, lower, upper = bump_frame(positions_m, velocities_mps, config, settings)
+    already flown from validated states (``solve``: the same two UAVs in the same order,
+    recorded, B = 1), so neither the states are checked nor the flight flown again."""
+    p, v, a, dirs, t2, lower, upper = bump_frame(positions_m, velocities_mps, config, settings,
+                                                 validated=straight is not None)
     if straight is None:
         straight = fly_reference(straight_reference(p, v, config), config)
     elif straight.positions is None or straight.energy_J.shape != (1, 2):

@@ -30,24 +30,26 @@ from trace_ocp.dataset import BUMP, BUMP_SOLVERS
 from trace_ocp.encounter import Detection, designate, detect
 from trace_ocp.labels import Outcome, label
 from trace_ocp.maneuvers.bump import BumpProblem, bump_reference, offsets_m
+from trace_ocp.maneuvers.reference import outer_times_s, straight_paths
 from trace_ocp.maneuvers.waypoints import (
     TIMINGS,
+    ReciprocalProblem,
     Strategy,
     apex_time,
-    plan,
+    plan_problem,
     reciprocal_assignment,
     t2_bounds,
+    validated_problem,
 )
 from trace_ocp.result import ManeuverResult, finite_or_none
 from trace_ocp.scenario import Scenario, check_scenario
 from trace_ocp.sim.flight import (
     energy_increase_pct,
     fly_plan,
-    fly_straight,
+    fly_reference,
     followed_reference,
     inner_times_s,
     maneuver_reference,
-    straight_reference,
     tracking_error_m,
 )
 from trace_ocp.sim.quadrotor import FlightResult
@@ -105,6 +107,13 @@ class PreparedEncounter:
     @property
     def roles(self) -> list[str]:
         return ["A" if i == self.a_index else "B" for i in range(2)]
+
+    def problem(self, strategy: Strategy, config: TraceConfig = DEFAULT_CONFIG
+                ) -> ReciprocalProblem:
+        """The reciprocal problem of ``strategy`` on the apex, from the states :func:`prepare`
+        validated (designation order): the optimizers take it without checking them again."""
+        return validated_problem(self.positions_m, self.velocities_mps, self.apex_s, strategy,
+                                 config)
 
 
 def prepare(scenario: Scenario, config: TraceConfig = DEFAULT_CONFIG, *,
@@ -205,8 +214,7 @@ def fly_attributes(enc: PreparedEncounter, strategy: Strategy, t2_s: float, attr
                    config: TraceConfig = DEFAULT_CONFIG) -> tuple[FlightResult, np.ndarray]:
     """Fly one maneuver (recorded) and return it with its planned positions at the 100 Hz grid."""
     check_maneuver(enc, strategy, config)
-    maneuver = plan(strategy, enc.positions_m, enc.velocities_mps, enc.apex_s, t2_s, attribute,
-                    config)
+    maneuver = plan_problem(enc.problem(strategy, config), t2_s, attribute, config)
     planned = maneuver_reference(maneuver, config, inner_times_s(config)).pos_m[0]
     return fly_plan(maneuver, config), planned
 
@@ -214,13 +222,14 @@ def fly_attributes(enc: PreparedEncounter, strategy: Strategy, t2_s: float, attr
 def baseline_reference(enc: PreparedEncounter, config: TraceConfig = DEFAULT_CONFIG
                        ) -> np.ndarray:
     """The straight paths' positions (U, T, 3) at the 100 Hz grid, designation order."""
-    return straight_reference(enc.positions_m, enc.velocities_mps, config,
-                              inner_times_s(config)).pos_m[0]
+    return straight_paths(enc.positions_m, enc.velocities_mps, inner_times_s(config)).pos_m[0]
 
 
 def baseline(enc: PreparedEncounter, config: TraceConfig = DEFAULT_CONFIG) -> FlightResult:
-    """Both UAVs on their original straight paths (the reference of every energy increase)."""
-    return fly_straight(enc.positions_m, enc.velocities_mps, config)
+    """Both UAVs on their original straight paths (the reference of every energy increase),
+    recorded, from the states :func:`prepare` validated."""
+    return fly_reference(straight_paths(enc.positions_m, enc.velocities_mps,
+                                        outer_times_s(config)), config)
 
 
 def run_solver(enc: PreparedEncounter, strategy: Strategy, solver: str,
@@ -239,14 +248,14 @@ def run_solver(enc: PreparedEncounter, strategy: Strategy, solver: str,
         sol = solve_maneuver(p, v, t_col, strategy, config, transcription=transcription)
         return sol.result()
     if solver == "boundary":
-        from trace_ocp.optimize.boundary import solve_boundary
+        from trace_ocp.optimize.boundary import solve_boundary_problem
 
-        return solve_boundary(p, v, t_col, strategy, config,
-                              baseline_energy_J=baseline_energy_J)
+        return solve_boundary_problem(enc.problem(strategy, config), config,
+                                      baseline_energy_J=baseline_energy_J)
     if solver == "pso":
-        from trace_ocp.optimize.pso.pair import solve_pso
+        from trace_ocp.optimize.pso.pair import solve_pso_problem
 
-        return solve_pso(p, v, t_col, strategy, config, seed=seed).result()
+        return solve_pso_problem(enc.problem(strategy, config), config, seed=seed).result()
     raise ValueError(f"--solver: must be one of {SOLVERS}, got {solver!r}")
 
 

@@ -69,7 +69,12 @@ import numpy as np
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, MdpsoSettings, TraceConfig
-from trace_ocp.maneuvers.waypoints import ReciprocalProblem, Strategy, plan, reciprocal_problem
+from trace_ocp.maneuvers.waypoints import (
+    ReciprocalProblem,
+    Strategy,
+    plan_problem,
+    reciprocal_problem,
+)
 from trace_ocp.result import ManeuverResult, Status
 from trace_ocp.sim.flight import fly_plan
 
@@ -204,8 +209,8 @@ def _fly_unit(problem: ReciprocalProblem, unit: np.ndarray, config: TraceConfig
     lower = np.array([problem.t2_bounds[0], problem.attribute_bounds[0]])
     upper = np.array([problem.t2_bounds[1], problem.attribute_bounds[1]])
     x = np.clip(lower + unit * (upper - lower), lower, upper)
-    flight = fly_plan(plan(problem.strategy, problem.positions_m, problem.velocities_mps,
-                           problem.t_col_s, x[:, 0], x[:, 1], config), config, record=False)
+    # The problem's states were validated once (reciprocal_problem); a batch checks (t2, a).
+    flight = fly_plan(plan_problem(problem, x[:, 0], x[:, 1], config), config, record=False)
     return (np.asarray(flight.energy_J, dtype=float),
             np.asarray(flight.min_separation_m, dtype=float),
             np.asarray(flight.max_speed_mps, dtype=float), x)
@@ -221,10 +226,18 @@ def solve_pso(positions_m: object, velocities_mps: object, t_col_s: float,
     ``t_col_s`` the predicted collision time (eq. 4); ``strategy`` "SC", "DC" or "AC". The
     attribute is δV (m/s), φ (rad) or ψ (rad). Fully deterministic for a given ``seed``.
     """
+    problem = reciprocal_problem(positions_m, velocities_mps, t_col_s, strategy, config)
+    return solve_pso_problem(problem, config, seed=seed, settings=settings,
+                             record_swarm=record_swarm)
+
+
+def solve_pso_problem(problem: ReciprocalProblem, config: TraceConfig = DEFAULT_CONFIG, *,
+                      seed: int = 0, settings: MdpsoSettings | None = None,
+                      record_swarm: bool = False) -> PsoResult:
+    """:func:`solve_pso` of a validated problem (its states are not checked again)."""
     start = time.perf_counter()
     settings = _settings(config, settings)
     seed = _seed(seed)
-    problem = reciprocal_problem(positions_m, velocities_mps, t_col_s, strategy, config)
     n_particles, n_iterations = config.pso_particles, config.pso_iterations
     rng = np.random.default_rng(seed)
 
