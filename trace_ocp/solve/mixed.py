@@ -62,7 +62,9 @@ def _entry(problem: MixedProblem, res: ManeuverResult, with_trajectory: bool,
     """One optimizer's assignment as a ``maneuvers`` entry, from its recorded flight (the
     optimizer's own, with all N UAVs; nothing is flown again). ``flights`` is the mixed
     JSON's name for :attr:`ManeuverResult.evaluations` (single-UAV flights)."""
-    assert res.assignment is not None and res.flight is not None
+    if res.assignment is None or res.flight is None or res.uav_energy_J is None:
+        raise ValueError("res: a mixed entry needs the assignment, per-UAV figures and "
+                         "recorded flight of trace_ocp.sim.mixed.mixed_result")
     total = res.energy_J
     uavs = []
     for i, a in enumerate(res.assignment.to_list()):
