@@ -22,7 +22,7 @@ designation-ordered
 pair lifted to 3-D, and β from :func:`trace_ocp.maneuvers.bump.bump_profiles` starting at
 t2 = :func:`trace_ocp.maneuvers.bump.bump_bounds`' start. The reference is
 :func:`trace_ocp.maneuvers.bump.offset_path`, the very function the campaign's
-:func:`trace_ocp.maneuvers.bump.fly_bump` flies, so the data set's BP optimum flown here is the
+:func:`trace_ocp.sim.bump.fly_bump` flies, so the data set's BP optimum flown here is the
 campaign's flight bit for bit.
 
 Reciprocity. Everything after the designation is computed from the *designation-ordered* pair
@@ -302,7 +302,7 @@ class DecisionBatch:
         on the waypoint rows, and on the bump rows (p + v·t + Δ·β, v + Δ·β', Δ·β'') by
         :func:`trace_ocp.maneuvers.bump.offset_path` with
         :func:`trace_ocp.maneuvers.bump.bump_profiles`, row by
-        row as the campaign's :func:`trace_ocp.maneuvers.bump.fly_bump` evaluates one maneuver."""
+        row as the campaign's :func:`trace_ocp.sim.bump.fly_bump` evaluates one maneuver."""
         t = np.asarray(times_s, dtype=float)
         p0, v0 = self.own_positions_m, self.own_velocities_mps
         pos = p0[:, None, :] + v0[:, None, :] * t[None, :, None]
