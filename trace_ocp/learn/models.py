@@ -47,13 +47,9 @@ from sklearn.base import BaseEstimator
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.dataset import LABEL_CODES
 from trace_ocp.encounter import designate_batch
-from trace_ocp.learn.features import pair_features
-from trace_ocp.learn.persist import (
-    DEFAULT_MODEL_DIR,
-    load_models,
-    manifest_strategies,
-    save_models,
-)
+from trace_ocp.learn.features import FEATURE_NAMES, pair_features
+from trace_ocp.learn.persist import DEFAULT_MODEL_DIR, load_models, save_models
+from trace_ocp.learn.schema import check_contents, manifest_strategies, margin_value
 from trace_ocp.learn.zoo import (
     ATTRIBUTE_OUTPUT,
     BP_OUTPUTS,
@@ -149,11 +145,8 @@ class DecisionModels:
         if q is not None and (isinstance(q, bool) or not isinstance(q, int | float)
                               or not 0.0 <= q <= 1.0):
             raise ValueError(f"margin_quantile: must be None or in [0, 1], got {q!r}")
-        self.margins = {}
-        for name in self.margin_outputs:
-            r = np.asarray(self.residuals.get(name, np.zeros(0)), dtype=float)
-            self.margins[name] = (0.0 if q is None or r.size == 0
-                                  else max(float(np.quantile(r, q)), 0.0))
+        self.margins = {name: margin_value(self.residuals.get(name, np.zeros(0)), q)
+                        for name in self.margin_outputs}
         self.manifest = {**self.manifest, "margin": {"quantile": q, **self.margins}}
 
     @property
@@ -186,14 +179,33 @@ class DecisionModels:
         if v_max != config.v_max_mps:
             raise ValueError(f"models: {directory} computes features with V_max {v_max} m/s, "
                              f"the config has {config.v_max_mps} m/s")
-        q = manifest.get("margin", {}).get("quantile") if margin_quantile == "saved" \
-            else margin_quantile
+        # The schema (load_models) has checked the saved margin: present, in range, and the
+        # one its residuals give; "saved" flies exactly that.
+        q = manifest["margin"]["quantile"] if margin_quantile == "saved" else margin_quantile
         outputs = outputs_for(manifest_strategies(manifest))
         feature_sets = {o: manifest["outputs"][o]["feature_set"] for o in outputs}
         return cls(estimators, feature_sets, residuals, manifest, q, config)
 
-    def save(self, directory: str | os.PathLike) -> None:
-        save_models(directory, self.estimators, self.residuals, self.manifest)
+    def validate(self) -> None:
+        """The schema's checks of the unpickled set (:func:`trace_ocp.learn.schema.
+        check_contents`: the classifier knows the strategies, the residuals give the margin);
+        ``ValueError`` naming the field."""
+        check_contents(self.estimators, self.residuals, self.manifest)
+
+    def save(self, directory: str | os.PathLike, *, onnx: bool = False) -> None:
+        """Write the set (:func:`trace_ocp.learn.persist.save_models`: schema-checked, every
+        file or none); ``onnx`` also writes each output's ONNX graph (``<output>.onnx``),
+        hashed in the manifest with the pickles."""
+        extra = None
+        if onnx:
+            # Lazy: learn.onnx imports this module (and skl2onnx, heavy).
+            from trace_ocp.learn.onnx import to_onnx_bytes
+
+            extra = {f"{name}.onnx": to_onnx_bytes(self.estimators[name],
+                                                   len(FEATURE_NAMES[self.feature_sets[name]]),
+                                                   name) for name in self.outputs}
+        save_models(directory, self.estimators, self.residuals, self.manifest,
+                    extra_files=extra)
 
     def with_margin(self, margin_quantile: float | None) -> DecisionModels:
         """The same models with another safety margin (no retraining)."""

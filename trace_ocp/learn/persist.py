@@ -11,16 +11,22 @@ Layout of a model directory (format :data:`MODEL_FORMAT_VERSION`)::
     residuals.npz     out-of-fold CV residuals (target − prediction) of the regressors (of
                       every strategy: SC, DC, AC, the bump BP's four parameters), from which
                       the safety margin is taken
+    <output>.onnx     (sets written by ``train``) the ONNX graph of each output, hashed too
 
-Loading refuses, with one line naming the directory, anything that does not match this code:
-another kind or format version, a feature definition this code does not compute the same way,
-another scikit-learn minor version (pickles are not portable across them), a file whose hash
-differs from the manifest, or (when the caller gives one) another data-set hash. Pickles
-execute code when loaded: load only model directories you trust (the committed ones).
+What a set must be is :mod:`trace_ocp.learn.schema`, checked here on both sides: a set that
+fails it is not written (nothing of it), and is not loaded. Loading refuses, with one line
+naming the directory and the field, anything that does not match this code: another kind or
+format version, a missing or mistyped field (the margin among them), a feature definition
+this code does not compute the same way, another scikit-learn minor version (pickles are not
+portable across them), a file whose hash differs from the manifest (checked on the bytes
+before they are unpickled), a file that does not unpickle or read, a classifier that does not
+know the strategies, or (when the caller gives one) another data-set hash. Pickles execute
+code when loaded: load only model directories you trust (the committed ones).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -35,63 +41,70 @@ import numpy as np
 import sklearn
 from sklearn.base import BaseEstimator
 
-from trace_ocp.dataset import DEFAULT_STRATEGIES, LABEL_CODES
 from trace_ocp.files import write_files
-from trace_ocp.learn.features import FEATURE_NAMES, FEATURES_VERSION
-from trace_ocp.learn.zoo import outputs_for
+from trace_ocp.learn.schema import (
+    MODEL_FORMAT_VERSION,
+    MODEL_KIND,
+    RESIDUALS_FILE,
+    check_contents,
+    check_manifest,
+    manifest_strategies,
+    model_outputs,
+)
 
-MODEL_KIND = "trace-ocp decision models"
-MODEL_FORMAT_VERSION = 1
+__all__ = ["DEFAULT_MODEL_DIR", "MODEL_FORMAT_VERSION", "MODEL_KIND", "load_models",
+           "manifest_strategies", "model_outputs", "read_manifest", "save_models"]
+
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "models"
-_RESIDUALS = "residuals.npz"
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _minor(version: str) -> tuple[str, ...]:
-    return tuple(version.split(".")[:2])
-
-
-def manifest_strategies(manifest: Mapping[str, Any]) -> tuple[str, ...]:
-    """The strategies a model set decides among: the manifest's ``strategies`` (in
-    LABEL_CODES order), SC/DC for a manifest without that entry (the committed models)."""
-    value = manifest.get("strategies", list(DEFAULT_STRATEGIES))
-    if (not isinstance(value, list | tuple) or any(s not in LABEL_CODES for s in value)
-            or len(set(value)) != len(value) or len(value) < 2):
-        raise ValueError(f"models: manifest strategies must be two or more distinct names of "
-                         f"{tuple(LABEL_CODES)}, got {value!r}")
-    return tuple(sorted(value, key=LABEL_CODES.__getitem__))
-
-
-def model_outputs(manifest: Mapping[str, Any]) -> tuple[str, ...]:
-    """The outputs of a model set: those of its manifest's strategies."""
-    return outputs_for(manifest_strategies(manifest))
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 def save_models(directory: str | os.PathLike, estimators: Mapping[str, BaseEstimator],
-                residuals: Mapping[str, np.ndarray], manifest: Mapping[str, Any]) -> None:
-    """Write a model directory (layout in the module docstring); the bytes depend only on the
-    models and the manifest (no timestamps), so a reproducible training run reproduces them."""
+                residuals: Mapping[str, np.ndarray], manifest: Mapping[str, Any], *,
+                extra_files: Mapping[str, bytes] | None = None) -> None:
+    """Write a model directory (layout in the module docstring) after the schema's checks
+    (``ValueError`` naming the directory and the field; nothing written); ``extra_files``
+    (``<output>.onnx``) are hashed into the manifest and written with the rest. The bytes
+    depend only on the models and the manifest (no timestamps), so a reproducible training
+    run reproduces them."""
     directory = Path(directory)
     # Every file is built in memory, then all are written whole or not at all (files.py): a
     # failure (full disk, Ctrl-C) leaves the directory as it was, never a half-written model.
-    blobs: dict[str, bytes] = {f"{name}.pkl": pickle.dumps(estimators[name], protocol=5)
-                               for name in model_outputs(manifest)}
+    try:
+        blobs: dict[str, bytes] = {f"{name}.pkl": pickle.dumps(estimators[name], protocol=5)
+                                   for name in model_outputs(manifest)}
+    except (ValueError, KeyError) as exc:
+        raise ValueError(f"--out: {directory} not written: {_one_line(exc)}") from None
     buffer = io.BytesIO()
     np.savez(buffer, **{k: np.asarray(v, dtype=np.float64) for k, v in residuals.items()})
-    blobs[_RESIDUALS] = buffer.getvalue()
+    blobs[RESIDUALS_FILE] = buffer.getvalue()
+    blobs.update(extra_files or {})
     files = {name: hashlib.sha256(data).hexdigest() for name, data in blobs.items()}
     full = {**manifest, "kind": MODEL_KIND, "format_version": MODEL_FORMAT_VERSION,
             "sklearn_version": sklearn.__version__, "files": files}
+    try:
+        check_manifest(full)
+        check_contents(estimators, residuals, full)
+    except ValueError as exc:
+        raise ValueError(f"--out: {directory} not written: {exc}") from None
     blobs["manifest.json"] = (json.dumps(full, indent=1, sort_keys=True) + "\n").encode()
+    created = not directory.exists()
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ValueError(f"--out: cannot write {directory}: {exc.strerror}") from None
-    write_files([(directory / name, _writer(data)) for name, data in blobs.items()],
-                flag="--out")
+    try:
+        write_files([(directory / name, _writer(data)) for name, data in blobs.items()],
+                    flag="--out")
+    except BaseException:
+        if created:  # no empty directory left behind by a failed first write
+            with contextlib.suppress(OSError):  # not empty after all: leave it
+                directory.rmdir()
+        raise
 
 
 def _writer(data: bytes) -> Callable[[BinaryIO], None]:
@@ -101,31 +114,33 @@ def _writer(data: bytes) -> Callable[[BinaryIO], None]:
 
 
 def read_manifest(directory: str | os.PathLike) -> dict[str, Any]:
-    """The manifest of a model directory, checked for kind, format, feature definition and
-    scikit-learn version (``ValueError`` with one line otherwise)."""
+    """The manifest of a model directory, checked against the schema
+    (:func:`trace_ocp.learn.schema.check_manifest`; ``ValueError`` with one line naming the
+    directory and the field otherwise)."""
     directory = Path(directory)
     try:
         manifest = json.loads((directory / "manifest.json").read_text())
     except (OSError, ValueError) as exc:
-        raise ValueError(f"models: {directory} has no readable manifest.json ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("kind") != MODEL_KIND:
-        raise ValueError(f"models: {directory} is not a trace-ocp model directory")
-    if manifest.get("format_version") != MODEL_FORMAT_VERSION:
-        raise ValueError(f"models: {directory} has model format {manifest.get('format_version')!r}"
-                         f", this code reads {MODEL_FORMAT_VERSION}")
-    feats = manifest.get("features", {})
-    if feats.get("version") != FEATURES_VERSION:
-        raise ValueError(f"models: {directory} was trained on feature definition "
-                         f"{feats.get('version')!r}, this code computes {FEATURES_VERSION}")
-    for kind, names in feats.get("names", {}).items():
-        if tuple(names) != FEATURE_NAMES.get(kind):
-            raise ValueError(f"models: {directory} uses feature set {kind!r} with features "
-                             f"{names}, this code computes {FEATURE_NAMES.get(kind)}")
-    saved = str(manifest.get("sklearn_version"))
-    if _minor(saved) != _minor(sklearn.__version__):
-        raise ValueError(f"models: {directory} was saved with scikit-learn {saved}, this is "
-                         f"{sklearn.__version__} (retrain with `python -m trace_ocp train`)")
+        raise ValueError(f"models: {directory} has no readable manifest.json "
+                         f"({_one_line(exc)})") from None
+    try:
+        check_manifest(manifest)
+    except ValueError as exc:
+        raise ValueError(f"models: {directory}: {exc}") from None
     return manifest
+
+
+def _verified(directory: Path, name: str, files: Mapping[str, str]) -> bytes:
+    """The bytes of ``name``, read once and checked against the manifest's sha256 before
+    anything parses them (a truncated or altered file never reaches the unpickler)."""
+    path = directory / name
+    try:
+        data = path.read_bytes()
+    except OSError:
+        data = None
+    if data is None or hashlib.sha256(data).hexdigest() != files[name]:
+        raise ValueError(f"models: {path} is missing or does not match its manifest hash")
+    return data
 
 
 def load_models(directory: str | os.PathLike, *, data_sha256: str | None = None
@@ -134,23 +149,34 @@ def load_models(directory: str | os.PathLike, *, data_sha256: str | None = None
     module docstring; ``data_sha256`` (optional) must equal the manifest's."""
     directory = Path(directory)
     manifest = read_manifest(directory)
-    if data_sha256 is not None and manifest.get("data_sha256") != data_sha256:
+    if data_sha256 is not None and manifest["data_sha256"] != data_sha256:
         raise ValueError(f"models: {directory} was trained on data set "
-                         f"{str(manifest.get('data_sha256'))[:12]}…, not {data_sha256[:12]}…")
-    files = manifest.get("files", {})
-    outputs = model_outputs(manifest)
-    for name in [f"{o}.pkl" for o in outputs] + [_RESIDUALS]:
-        path = directory / name
-        if name not in files or not path.is_file() or _sha256(path) != files[name]:
-            raise ValueError(f"models: {path} is missing or does not match its manifest hash")
+                         f"{manifest['data_sha256'][:12]}…, not {data_sha256[:12]}…")
+    # Every listed file (the .onnx graphs too, when listed) before any is parsed.
+    blobs = {name: _verified(directory, name, manifest["files"]) for name in manifest["files"]}
     estimators: dict[str, BaseEstimator] = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", sklearn.exceptions.InconsistentVersionWarning)
-        for name in outputs:
-            est = pickle.loads((directory / f"{name}.pkl").read_bytes())
-            if not isinstance(est, BaseEstimator):
-                raise ValueError(f"models: {directory / name}.pkl is not an estimator")
-            estimators[name] = est
-    with np.load(directory / _RESIDUALS, allow_pickle=False) as data:
-        residuals = {k: data[k] for k in data.files}
+        for name in model_outputs(manifest):
+            estimators[name] = _unpickle(directory / f"{name}.pkl", blobs[f"{name}.pkl"])
+    try:
+        with np.load(io.BytesIO(blobs[RESIDUALS_FILE]), allow_pickle=False) as data:
+            residuals = {k: np.asarray(data[k]) for k in data.files}
+    except Exception as exc:  # any reading error: the one-line refusal
+        raise ValueError(f"models: {directory / RESIDUALS_FILE} does not read "
+                         f"({_one_line(exc)})") from None
+    try:
+        check_contents(estimators, residuals, manifest)
+    except ValueError as exc:
+        raise ValueError(f"models: {directory}: {exc}") from None
     return estimators, residuals, manifest
+
+
+def _unpickle(path: Path, data: bytes) -> BaseEstimator:
+    try:
+        est = pickle.loads(data)
+    except Exception as exc:  # unpickling raises any type: one line for all
+        raise ValueError(f"models: {path} does not unpickle ({_one_line(exc)})") from None
+    if not isinstance(est, BaseEstimator):
+        raise ValueError(f"models: {path} is not an estimator")
+    return est
