@@ -41,6 +41,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def run_train(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
+    """Train, fly the acceptance panel (trace_ocp.decide.acceptance), then write the set:
+    a set that fails the schema or the panel is refused in one line, nothing written."""
+    from trace_ocp.decide.acceptance import acceptance_hook
     from trace_ocp.learn.train import DEFAULT_MARGIN_QUANTILE
     from trace_ocp.learn.train import run_train as train_models
 
@@ -53,7 +56,8 @@ def run_train(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) ->
         raise ValueError(f"--margin-quantile: must be in [0, 1], got {q}")
     return train_models(args.data, args.out, seed=args.seed, folds=args.folds,
                         quick=args.quick, margin_quantile=q, log=None,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress,
+                        accept=acceptance_hook(args.out, config))
 
 
 def train_summary(result: dict) -> str:

@@ -300,21 +300,25 @@ def format_summary(manifest: Mapping[str, Any]) -> str:
 def run_train(data: str | os.PathLike, out: str | os.PathLike, *, seed: int = 0,
               folds: int = DEFAULT_FOLDS, quick: bool = False,
               margin_quantile: float | None = DEFAULT_MARGIN_QUANTILE,
-              progress: bool = True, log: Callable[[str], None] | None = print
-              ) -> dict[str, Any]:
+              progress: bool = True, log: Callable[[str], None] | None = print,
+              accept: Callable[[DecisionModels, Mapping[str, np.ndarray]], Mapping[str, Any]]
+              | None = None) -> dict[str, Any]:
     """Train on the data set at ``data`` and save the models to ``out``; returns a JSON-ready
-    result (output directory, manifest, wall time)."""
+    result (output directory, manifest, wall time). ``accept`` (the train CLI passes
+    :func:`trace_ocp.decide.acceptance.acceptance_hook`) gets the models and the data set's
+    columns before anything is written, raises ``ValueError`` to refuse the set, and returns
+    the record saved as the manifest's ``acceptance``."""
     t0 = time.perf_counter()
     cols, provenance = load_dataset(data)
     models, report = train_models(cols, provenance, seed=seed, folds=folds, quick=quick,
                                   margin_quantile=margin_quantile, progress=progress)
     models.manifest["data"]["file"] = Path(data).name
-    models.save(out)
+    if accept is not None:
+        # learn/ does not fly (LAYOUT.md): the closed-loop check comes from above, as a hook.
+        models.manifest["acceptance"] = dict(accept(models, cols))
     # The ONNX graphs next to the pickles (same directory, <output>.onnx), for onnxruntime
-    # and for anyone who reads the models without scikit-learn.
-    from trace_ocp.learn.onnx import export_onnx
-
-    export_onnx(models, out)
+    # and for anyone who reads the models without scikit-learn; hashed and written with them.
+    models.save(out, onnx=True)
     if log is not None:
         log(format_cv_table(models.manifest))
     return {"out": str(out), "manifest": models.manifest,
