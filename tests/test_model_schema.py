@@ -79,6 +79,9 @@ def test_the_bump_set_lacks_sc_because_its_data_never_labels_it(tmp_path: Path) 
 
     with pytest.raises(ValueError, match="SC was never seen in training"):
         DecisionModels.load(_copy(MODELS_BP, tmp_path, labelled_sc))
+    with pytest.raises(ValueError, match="SC was never seen in training"):
+        DecisionModels.load(_copy(MODELS_BP, tmp_path, _set([], "outputs", "strategy", "test"),
+                                  name="no-test"))
 
 
 # -- refusals at load ---------------------------------------------------------------------

@@ -260,7 +260,8 @@ def _check_classes(clf: Any, manifest: Mapping[str, Any], strategies: tuple[str,
         raise ValueError(f"outputs.strategy: the classifier was trained on {known}, the set "
                          f"decides among {list(strategies)} (a one-class set always picks "
                          "the same strategy)")
-    confusion = manifest["outputs"]["strategy"].get("test", {}).get("confusion")
+    test = manifest["outputs"]["strategy"].get("test")
+    confusion = test.get("confusion") if isinstance(test, dict) else None
     for i, name in enumerate(strategies):
         if name in known:
             continue
