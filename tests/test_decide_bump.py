@@ -57,8 +57,8 @@ BACK_ON_PATH_M = 0.05
 GEOMETRY_TOL_M = 1e-12
 # Two code paths that fly the same maneuver (the decision's batch against the campaign's own
 # flight of one encounter, or against the data set, written on another machine) agree to
-# rounding, not bit for bit: the compiled simulator (fastmath: contraction, approximate
-# functions) may round differently on another CPU. Tolerances from the physics:
+# rounding, not bit for bit: another CPU or numpy build (and the committed data sets, flown
+# before the kernels dropped fastmath) may round differently. Tolerances from the physics:
 ENERGY_RTOL = 1e-9  # relative, on rotor energies of 10^2-10^3 J
 SPEED_RTOL = 1e-9  # relative, on peak speeds of a few m/s
 SEPARATION_TOL_M = 1e-6  # a micrometre, far below labels.py's feasibility tolerance at d_safe

@@ -52,10 +52,13 @@ __all__ = [
 ]
 
 # Numerical settings (not physical parameters, hence not in TraceConfig).
-# fastmath without the no-NaN/no-inf assumptions (the simulator tests for lost control with
-# isfinite), numpy's error model (x/0 gives inf instead of raising and costs no branch).
-FASTMATH = frozenset({"nsz", "arcp", "contract", "afn", "reassoc"})
-JIT_OPTIONS: dict[str, Any] = {"cache": True, "fastmath": set(FASTMATH), "error_model": "numpy"}
+# IEEE semantics, no fastmath: with contraction (FMA), reassociation or approximate functions,
+# LLVM rounds a kernel differently when it inlines a callee compiled in the same session than
+# when it links the callee's cached object, so a cold and a warm numba cache gave the same
+# campaign rows differing by up to 3.6e-7 J (and another data_sha256). Without them every
+# compilation rounds alike (tests/test_reproducible.py), at ~20 % more simulator time.
+# numpy's error model: x/0 gives inf instead of raising and costs no branch.
+JIT_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy"}
 # Floor (N²) on the squared horizontal force inside the tilt limiter, only to avoid 0/0 at
 # exact hover; any value far below (min_vertical_force·tan(tilt))² is equivalent.
 HORIZONTAL_FORCE_SQ_FLOOR_N2 = 1e-24

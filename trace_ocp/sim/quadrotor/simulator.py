@@ -33,7 +33,8 @@ from trace_ocp.sim.quadrotor.dynamics import (
 )
 
 # The kernels compile (and write numba's cache) at their first call: a full disk must not
-# turn that cache write into a traceback (trace_ocp.jitcache).
+# turn that cache write into a traceback (trace_ocp.jitcache). They compile with IEEE
+# semantics (dynamics.JIT_OPTIONS), so a cached and a fresh compilation give the same bits.
 tolerate_cache_write_errors()
 
 __all__ = ["FlightResult", "pair_min_separation", "simulate", "trim"]
