@@ -460,7 +460,7 @@ def test_numba_functions_cache_their_compile_across_processes() -> None:
     import numba
     from numba.core.caching import NullCache
 
-    from trace_ocp import minsnap
+    from trace_ocp.minsnap import numeric as minsnap
     from trace_ocp.sim.quadrotor import controller, dynamics, simulator
 
     dispatchers = [obj for module in (dynamics, controller, simulator, minsnap)

@@ -342,7 +342,7 @@ def test_sparse_equilibration_matches_dense() -> None:
     h = np.diff(times, axis=1)
     st_ = ms.system_structure(4)
     r_dense, c_dense = equilibrate(system_matrix(h))
-    r_fast, c_fast = ms._equilibrate_nonzeros(st_, st_.nonzero_values(h))
+    r_fast, c_fast = ms.system._equilibrate_nonzeros(st_, st_.nonzero_values(h))
     np.testing.assert_array_equal(r_dense, r_fast)
     np.testing.assert_array_equal(c_dense, c_fast)
 
@@ -388,8 +388,8 @@ def test_banded_solve_equals_dense(n: int, spread: tuple[float, float]) -> None:
     rng = np.random.default_rng(n)
     for _ in range(5):
         t, w, vs, ve = _random_knots(rng, n, *spread)
-        banded, rel_b = ms._solve_banded(t, w, vs, ve, 0)
-        dense, rel_d = ms._solve_dense(t[None], w[None], vs[None], ve[None], 0)
+        banded, rel_b = ms.numeric._solve_banded(t, w, vs, ve, 0)
+        dense, rel_d = ms.numeric._solve_dense(t[None], w[None], vs[None], ve[None], 0)
         assert np.abs(banded - dense).max() <= 1e-12 * np.abs(dense).max()
         assert rel_b[0] < 1e-14 and rel_d[0] < 1e-14
 
@@ -476,7 +476,7 @@ def test_residuals_are_reported_and_small() -> None:
 
 def test_residual_check_raises(monkeypatch: pytest.MonkeyPatch) -> None:
     times, w, v = _trace_waypoints(0.1, 5.0, 0.0, np.zeros(3))
-    monkeypatch.setattr(ms, "RESIDUAL_TOL", -1.0)  # every residual now fails the check
+    monkeypatch.setattr(ms.numeric, "RESIDUAL_TOL", -1.0)  # every residual now fails the check
     with pytest.raises(MinSnapConditioningError, match="times: relative residual"):
         minimum_snap(times, w, v, v)
 
