@@ -78,8 +78,11 @@ IDENTITY_DEFAULTS = {"timing": "paper"}
 # that a driver kill loses little queued work (queued tasks are simply resubmitted, though).
 IN_FLIGHT_PER_THREAD = 2
 MIN_IN_FLIGHT = 4
-# Log level of the local cluster's processes (module logging): warnings are silenced.
-CLUSTER_LOG_LEVEL = logging.ERROR
+# Log level of the local cluster's processes (module logging). CRITICAL, not ERROR: a worker
+# still running while the cluster is torn down after SIGTERM logs "Failed to communicate with
+# scheduler during heartbeat" at ERROR, which broke the one-line contract of an interrupted
+# run. Nothing is lost: a task's error reaches the driver through its future.
+CLUSTER_LOG_LEVEL = logging.CRITICAL
 # The loggers of the driver process's Dask parts (the local cluster's scheduler runs here).
 DASK_LOGGERS = ("distributed", "distributed.scheduler", "distributed.client",
                 "distributed.core", "distributed.nanny")
@@ -212,8 +215,9 @@ def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
         except (OSError, TimeoutError) as exc:
             raise CampaignError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
-    # The cluster's own warnings (tasks cancelled by a shutdown, a busy worker killed after its
-    # grace period) would break the one-line contract of an interrupted run; errors still show.
+    # The cluster's own logs (tasks cancelled by a shutdown, a busy worker killed after its
+    # grace period, a worker's heartbeat to a closed scheduler) would break the one-line
+    # contract of an interrupted run; task errors arrive through the futures instead.
     # Its worker processes are started with SIGINT ignored (they inherit that): Ctrl-C in a
     # terminal reaches the whole process group, and only the driver must act on it, shutting
     # the cluster down. A Ctrl-C in the seconds the cluster takes to start is therefore not
@@ -315,6 +319,26 @@ def _run(path: Path, n: int, seed: int, solver: str, scheduler: str | None,
         store.close()
 
 
+def _record(store: CampaignStore, fut: Any, eid: int) -> dict[str, Any]:
+    """Store one finished task's result (or its failure) and return it; a worker running other
+    code than the driver stops the campaign."""
+    try:
+        res = fut.result()
+    except Exception as exc:  # KilledWorker, cancelled, unpicklable result …
+        res = {"id": eid, "code_version": code_version(),
+               "error": f"{type(exc).__name__}: {exc}"}
+    fut.release()
+    if res["code_version"] != code_version():
+        raise CampaignError(f"--scheduler: worker {res.get('worker')} runs trace_ocp "
+                            f"{res['code_version']}, the driver {code_version()}; "
+                            "install the same code on every worker")
+    if "error" in res:
+        store.record_failure(eid, res["error"], res["code_version"])
+    else:
+        store.record_result(res)
+    return res
+
+
 def _drive(store: CampaignStore, solver: str, config: TraceConfig, scheduler: str | None,
            workers: int | None, progress: bool, max_in_flight: int | None,
            on_result: Callable[[dict], None] | None, started: float) -> dict[str, Any]:
@@ -359,23 +383,11 @@ def _drive(store: CampaignStore, solver: str, config: TraceConfig, scheduler: st
         for _ in range(min(window, len(queue))):
             submit_next()
         for fut in results:
-            eid = ids.pop(fut)
-            try:
-                res = fut.result()
-            except Exception as exc:  # KilledWorker, cancelled, unpicklable result …
-                res = {"id": eid, "code_version": code_version(),
-                       "error": f"{type(exc).__name__}: {exc}"}
-            fut.release()
-            if res["code_version"] != code_version():
-                raise CampaignError(f"--scheduler: worker {res.get('worker')} runs trace_ocp "
-                                    f"{res['code_version']}, the driver {code_version()}; "
-                                    "install the same code on every worker")
+            res = _record(store, fut, ids.pop(fut))
             if "error" in res:
-                store.record_failure(eid, res["error"], res["code_version"])
                 failed += 1
                 bar.set_postfix(failed=failed)
             else:
-                store.record_result(res)
                 solved += 1
                 bar.update(1)
             store.update_run(run_id, solved, failed, time.perf_counter() - t0)
