@@ -28,7 +28,7 @@ import psutil
 import pytest
 
 from trace_ocp import cli
-from trace_ocp.campaign import figures, runner, store
+from trace_ocp.campaign import figures, runner, schema, store
 from trace_ocp.campaign.store import CampaignError, CampaignStore
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,7 +210,7 @@ def test_read_only_directory_gets_one_line(reference, tmp_path, capsys, monkeypa
     ro.mkdir()
     existing = copy_of(reference, ro / "done.sqlite")
     if IS_ROOT:  # chmod denies root nothing: report the directory unwritable instead
-        monkeypatch.setattr(store, "_dir_writable", lambda path: path.parent != ro)
+        monkeypatch.setattr(schema, "_dir_writable", lambda path: path.parent != ro)
     else:
         ro.chmod(0o555)
     try:
@@ -256,7 +256,7 @@ def test_a_finished_database_is_read_on_a_read_only_mount(reference, tmp_path, m
         con.execute("PRAGMA journal_mode=WAL")
         con.close()  # the last connection checkpoints and deletes the -wal
     if IS_ROOT:
-        monkeypatch.setattr(store, "_dir_writable", lambda path: path.parent != ro)
+        monkeypatch.setattr(schema, "_dir_writable", lambda path: path.parent != ro)
     else:
         ro.chmod(0o555)
     try:

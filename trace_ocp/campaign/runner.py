@@ -43,14 +43,10 @@ from typing import Any
 
 import numpy as np
 
-from trace_ocp.campaign.store import (
-    KIND,
-    SCHEMA_VERSION,
+from trace_ocp.campaign.identity import (
     SPLIT_RULE,
     STRATEGIES,
     STRATEGY_CHOICES,
-    CampaignError,
-    CampaignStore,
     code_version,
     config_dict,
     config_hash,
@@ -58,9 +54,15 @@ from trace_ocp.campaign.store import (
     design_table,
     pso_seed,
     split_labels,
+)
+from trace_ocp.campaign.schema import (
+    KIND,
+    SCHEMA_VERSION,
+    CampaignError,
     storage_message,
     utc_now,
 )
+from trace_ocp.campaign.store import CampaignStore
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.maneuvers.waypoints import TIMINGS
 
