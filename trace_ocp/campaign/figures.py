@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -126,24 +126,14 @@ def third_option(columns: dict[str, np.ndarray], tag: str = "ac") -> dict[str, A
             "by_angle": {name: figures(bins == k) for k, name in enumerate(angle_ranges())}}
 
 
-def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = False,
-                 config: TraceConfig = DEFAULT_CONFIG) -> dict[str, Any]:
-    """Write Figs. 10–15 and ``summary.json`` into ``out_dir``; returns the summary with the
-    list of files written."""
-    import matplotlib
+Save = Callable[[Any, str], None]
+Tags = tuple[tuple[str, str], ...]
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    out = Path(out_dir)
-    with CampaignStore.open(db) as store:
-        cols, provenance = dataset_columns(store, allow_partial=allow_partial)
-        summary = campaign_summary(cols, store)
-    summary["complete"] = provenance["complete"]
-    summary["solver"] = provenance["campaign"]["solver"]
-    extras = [t for t in EXTRA_OPTIONS if f"{t}_feasible" in cols]
-    tags = (("sc", "Speed change (SC)"), ("dc", "Direction change (DC)"),
-            *((t, EXTRA_OPTIONS[t][0]) for t in extras))
+def _extra_summary(cols: dict[str, np.ndarray], extras: list[str], tags: Tags
+                   ) -> dict[str, Any]:
+    """The summary numbers of the strategies labelled beside SC and DC (AC, BP)."""
+    summary: dict[str, Any] = {}
     for t in extras:
         inc = cols[f"{t}_energy_increase_pct"]
         summary |= {f"{t}_feasible_pct": 100.0 * float(np.mean(cols[f"{t}_feasible"])),
@@ -155,23 +145,12 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
     if len(extras) > 1:
         summary["feasible_with_all_pct"] = 100.0 * float(np.mean(np.any(
             [cols[f"{t}_feasible"] for t, _ in tags], axis=0)))
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"--out: cannot create {out}: {exc.strerror}") from None
-    angle = cols["approach_angle_deg"]
-    written = []
+    return summary
 
-    def save(fig: Any, name: str) -> None:
-        path = out / name
-        try:
-            save_figure(fig, path, flag="--out", dpi=FIGURE_DPI, bbox_inches="tight")
-        finally:
-            plt.close(fig)
-        written.append(str(path))
 
-    # Fig. 10: share of feasible outcomes per approach-angle range.
-    bins = angle_bin(angle)
+def _fig10_feasibility(plt: Any, cols: dict[str, np.ndarray], save: Save) -> None:
+    """Fig. 10: share of feasible outcomes per approach-angle range."""
+    bins = angle_bin(cols["approach_angle_deg"])
     fig, axes = plt.subplots(1, 4, figsize=(14, 4.6))
     colors = ("tab:blue", "tab:orange", "tab:green", "tab:gray")
     for k, (ax, name) in enumerate(zip(axes, angle_ranges(), strict=True)):
@@ -192,6 +171,10 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
                  "by approach angle")
     save(fig, "fig10_feasibility.png")
 
+
+def _energy_figures(plt: Any, cols: dict[str, np.ndarray], tags: Tags, save: Save) -> None:
+    """Figs. 11–12 (SC, DC) and the extras': energy increase against approach angle."""
+    angle = cols["approach_angle_deg"]
     for number, (tag, name) in zip((11, 12, None, None), tags, strict=False):
         inc = cols[f"{tag}_energy_increase_pct"]
         ok = np.isfinite(inc)
@@ -210,6 +193,11 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
         ax.legend(loc="best", fontsize=8)
         save(fig, f"fig{number}_{tag}_energy.png" if number else f"{tag}_energy.png")
 
+
+def _separation_figures(plt: Any, cols: dict[str, np.ndarray], tags: Tags, save: Save,
+                        config: TraceConfig) -> None:
+    """Figs. 13–14 (SC, DC) and the extras': minimum separation against approach angle."""
+    angle = cols["approach_angle_deg"]
     for number, (tag, name) in zip((13, 14, None, None), tags, strict=False):
         fig, ax = plt.subplots(figsize=(6.5, 4))
         ax.scatter(angle, cols[f"{tag}_min_separation_m"], s=6)
@@ -224,6 +212,10 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
         ax.legend(loc="best", fontsize=8)
         save(fig, f"fig{number}_{tag}_separation.png" if number else f"{tag}_separation.png")
 
+
+def _fig15_attributes(plt: Any, cols: dict[str, np.ndarray], extras: list[str], save: Save,
+                      config: TraceConfig) -> None:
+    """Fig. 15: histograms of the optimal attributes (and the extras' parameters)."""
     panels = (("sc_t2_s", "SC: t2 (s)", (0.0, config.t2_max_s)),
               ("sc_delta_v_mps", "SC: δV (m/s)", None),
               ("dc_t2_s", "DC: t2 (s)", (0.0, config.t2_max_s)),
@@ -249,34 +241,76 @@ def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = F
     fig.tight_layout()
     save(fig, "fig15_attributes.png")
 
+
+def _benefit_figure(plt: Any, third: dict[str, Any], t: str, save: Save) -> None:
+    """What strategy ``t`` buys beside SC and DC per angle range (:func:`third_option`)."""
+    names = list(third)
+    x = np.arange(len(names))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, (key, ylabel) in zip(axes, (("feasible", "encounters with a feasible "
+                                                      "maneuver (%)"),
+                                        ("median_increase", "median energy increase of "
+                                                            "the cheapest (%)")),
+                                 strict=True):
+        two = [third[n][f"{key}_two_pct"] or np.nan for n in names]
+        three = [third[n][f"{key}_three_pct"] or np.nan for n in names]
+        ax.bar(x - 0.2, two, 0.4, label="SC / DC")
+        ax.bar(x + 0.2, three, 0.4, label=f"SC / DC / {t.upper()}")
+        for xi, (a, b) in enumerate(zip(two, three, strict=True)):
+            ax.annotate(f"{a:.3g}\n{b:.3g}", (xi, max(a, b)), ha="center", va="bottom",
+                        fontsize=8)
+        ax.set_xticks(x, names)
+        ax.set_xlabel("approach angle")
+        ax.set_ylabel(ylabel)
+    axes[0].set_ylim(min(95.0, *(third[n]["feasible_two_pct"] for n in names)) - 1, 101)
+    # Below the panels: inside, the legend would cover bars (annotated two over three).
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=2,
+               fontsize=9, frameon=False)
+    fig.suptitle(f"What {t.upper()} buys beside SC and DC (optimized maneuvers of the "
+                 f"campaign; numbers: SC/DC over SC/DC/{t.upper()})")
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
+    save(fig, f"{t}_benefit.png")
+
+
+def make_figures(db: str | Path, out_dir: str | Path, *, allow_partial: bool = False,
+                 config: TraceConfig = DEFAULT_CONFIG) -> dict[str, Any]:
+    """Write Figs. 10–15 and ``summary.json`` into ``out_dir``; returns the summary with the
+    list of files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    with CampaignStore.open(db) as store:
+        cols, provenance = dataset_columns(store, allow_partial=allow_partial)
+        summary = campaign_summary(cols, store)
+    summary["complete"] = provenance["complete"]
+    summary["solver"] = provenance["campaign"]["solver"]
+    extras = [t for t in EXTRA_OPTIONS if f"{t}_feasible" in cols]
+    tags = (("sc", "Speed change (SC)"), ("dc", "Direction change (DC)"),
+            *((t, EXTRA_OPTIONS[t][0]) for t in extras))
+    summary |= _extra_summary(cols, extras, tags)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--out: cannot create {out}: {exc.strerror}") from None
+    written = []
+
+    def save(fig: Any, name: str) -> None:
+        path = out / name
+        try:
+            save_figure(fig, path, flag="--out", dpi=FIGURE_DPI, bbox_inches="tight")
+        finally:
+            plt.close(fig)
+        written.append(str(path))
+
+    _fig10_feasibility(plt, cols, save)
+    _energy_figures(plt, cols, tags, save)
+    _separation_figures(plt, cols, tags, save, config)
+    _fig15_attributes(plt, cols, extras, save, config)
     for t in extras:
-        third = summary[EXTRA_OPTIONS[t][1]]["by_angle"]
-        names = list(third)
-        x = np.arange(len(names))
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-        for ax, (key, ylabel) in zip(axes, (("feasible", "encounters with a feasible "
-                                                          "maneuver (%)"),
-                                            ("median_increase", "median energy increase of "
-                                                                "the cheapest (%)")),
-                                     strict=True):
-            two = [third[n][f"{key}_two_pct"] or np.nan for n in names]
-            three = [third[n][f"{key}_three_pct"] or np.nan for n in names]
-            ax.bar(x - 0.2, two, 0.4, label="SC / DC")
-            ax.bar(x + 0.2, three, 0.4, label=f"SC / DC / {t.upper()}")
-            for xi, (a, b) in enumerate(zip(two, three, strict=True)):
-                ax.annotate(f"{a:.3g}\n{b:.3g}", (xi, max(a, b)), ha="center", va="bottom",
-                            fontsize=8)
-            ax.set_xticks(x, names)
-            ax.set_xlabel("approach angle")
-            ax.set_ylabel(ylabel)
-        axes[0].set_ylim(min(95.0, *(third[n]["feasible_two_pct"] for n in names)) - 1, 101)
-        # Below the panels: inside, the legend would cover bars (annotated two over three).
-        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=2,
-                   fontsize=9, frameon=False)
-        fig.suptitle(f"What {t.upper()} buys beside SC and DC (optimized maneuvers of the "
-                     f"campaign; numbers: SC/DC over SC/DC/{t.upper()})")
-        fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
-        save(fig, f"{t}_benefit.png")
+        _benefit_figure(plt, summary[EXTRA_OPTIONS[t][1]]["by_angle"], t, save)
 
     summary_path = out / "summary.json"
     summary["files"] = [*written, str(summary_path)]
