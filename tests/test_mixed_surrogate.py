@@ -142,7 +142,7 @@ def test_surrogate_settings_refusals_name_the_field():
 
 def test_lockstep_without_scipys_core_runs_minimize_per_run(four, surrogate, monkeypatch):
     """The fallback for a scipy without the private SLSQP core gives the same points."""
-    from trace_ocp.optimize.flown import mixed_surrogate
+    from trace_ocp.optimize.flown import lockstep
 
     m = four.moving_index.size
     seeds = latin_hypercube(8, 2 * m, 1)
@@ -150,7 +150,7 @@ def test_lockstep_without_scipys_core_runs_minimize_per_run(four, surrogate, mon
     starts = seeds[:3]
     for separation in (False, True):
         z, iterations = solve_lockstep(surrogate, combos, starts, separation=separation)
-        monkeypatch.setattr(mixed_surrogate, "_slsqp_step", None)
+        monkeypatch.setattr(lockstep, "_slsqp_step", None)
         z_seq, it_seq = solve_lockstep(surrogate, combos, starts, separation=separation)
         monkeypatch.undo()
         np.testing.assert_allclose(z_seq, z, rtol=0, atol=1e-9)
@@ -160,9 +160,9 @@ def test_lockstep_without_scipys_core_runs_minimize_per_run(four, surrogate, mon
 def test_a_changed_private_core_falls_back_on_minimize(monkeypatch):
     """scipy's SLSQP core is private API: one that raises or computes something else is not
     used (checked once per core), and the enumeration runs one minimize() per NLP instead."""
-    from trace_ocp.optimize.flown import mixed_surrogate
+    from trace_ocp.optimize.flown import lockstep
 
-    assert mixed_surrogate.lockstep_available() == (mixed_surrogate._slsqp_step is not None)
+    assert lockstep.lockstep_available() == (lockstep._slsqp_step is not None)
 
     def raises(*args):
         raise TypeError("slsqp() takes 12 positional arguments")
@@ -171,7 +171,7 @@ def test_a_changed_private_core_falls_back_on_minimize(monkeypatch):
         state["mode"] = 0  # "converged" at the start
 
     for broken in (raises, does_nothing):
-        monkeypatch.setattr(mixed_surrogate, "_slsqp_step", broken)
-        assert not mixed_surrogate.lockstep_available()
-    monkeypatch.setattr(mixed_surrogate, "_slsqp_step", None)
-    assert not mixed_surrogate.lockstep_available()
+        monkeypatch.setattr(lockstep, "_slsqp_step", broken)
+        assert not lockstep.lockstep_available()
+    monkeypatch.setattr(lockstep, "_slsqp_step", None)
+    assert not lockstep.lockstep_available()

@@ -32,15 +32,16 @@ asked for per step), in the energy phase (the NLP) or the feasibility phase (max
 smallest pair separation). The surrogate's accuracy against real flights at off-grid points
 is measured in the tests and docs/multi-uav.md; what is returned to a caller is always flown
 (:func:`trace_ocp.optimize.flown.mixed.solve_enumeration`).
+
+By role: the compiled evaluation is :mod:`trace_ocp.optimize.flown.mixed_surrogate_eval`, the
+lockstep SLSQP :mod:`trace_ocp.optimize.flown.lockstep`; this module holds the model
+(:class:`MixedSurrogate`, :func:`build_surrogate`) and its NLP.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
-from typing import Any
 
-import numba
 import numpy as np
 from scipy.interpolate import make_interp_spline
 from scipy.optimize import minimize
@@ -48,266 +49,18 @@ from scipy.optimize import minimize
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_MIXED_SETTINGS, MixedSettings
 from trace_ocp.maneuvers.mixed import MIXED_STRATEGIES, MixedProblem, fly_uavs, plan_batch
-from trace_ocp.sim.quadrotor.dynamics import JIT_OPTIONS
+from trace_ocp.optimize.flown.lockstep import lockstep, lockstep_available, sequential
+from trace_ocp.optimize.flown.mixed_surrogate_eval import (
+    SPLINE_DEGREE,
+    STATE_COLUMNS,
+    SurrogateTables,
+    evaluate_many,
+    unit_grid,
+)
 
-SPLINE_DEGREE = 3  # cubic B-splines (not-a-knot): 4th-order accurate in the grid step
-STATE_COLUMNS = 6  # x, y, z, v_x, v_y, v_z at every kept sample
 # A grid flight that lost control enters the peak-speed table at this multiple of V_max, so
 # that its neighbourhood is infeasible on the surrogate.
 LOST_SPEED_FACTOR = 2.0
-
-
-def _knots(n_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """Grid of [0, 1] with ``n_points`` nodes and its not-a-knot cubic knot vector."""
-    x = np.linspace(0.0, 1.0, n_points)
-    return x, make_interp_spline(x, x, k=SPLINE_DEGREE).t
-
-
-@numba.njit(**JIT_OPTIONS)
-def _basis(knots, n_coef, x, values, slopes):
-    """The 4 non-zero cubic B-spline basis functions at x and their derivatives (Cox–de Boor,
-    Piegl & Tiller A2.2, the derivative from the quadratic basis). Returns the first index."""
-    span = SPLINE_DEGREE
-    while span < n_coef - 1 and x >= knots[span + 1]:
-        span += 1
-    left = np.empty(SPLINE_DEGREE + 1)
-    right = np.empty(SPLINE_DEGREE + 1)
-    n = values  # built in place
-    quad = np.zeros(SPLINE_DEGREE + 1)
-    n[:] = 0.0
-    n[0] = 1.0
-    for j in range(1, SPLINE_DEGREE + 1):
-        left[j] = x - knots[span + 1 - j]
-        right[j] = knots[span + j] - x
-        saved = 0.0
-        for r in range(j):
-            temp = n[r] / (right[r + 1] + left[j - r])
-            n[r] = saved + right[r + 1] * temp
-            saved = left[j - r] * temp
-        n[j] = saved
-        if j == SPLINE_DEGREE - 1:
-            for r in range(SPLINE_DEGREE):
-                quad[r] = n[r]
-    first = span - SPLINE_DEGREE
-    for a in range(SPLINE_DEGREE + 1):
-        j = first + a
-        d = 0.0
-        if a >= 1:
-            d += quad[a - 1] / (knots[j + SPLINE_DEGREE] - knots[j])
-        if a <= SPLINE_DEGREE - 1:
-            d -= quad[a] / (knots[j + SPLINE_DEGREE + 1] - knots[j + 1])
-        slopes[a] = SPLINE_DEGREE * d
-    return first
-
-
-@numba.njit(**JIT_OPTIONS)
-def _spline(coef, it, wt, ia, wa, out):
-    """Tensor B-spline ``coef`` (G_t, G_a, D) at one point (basis ``wt``, ``wa`` from index
-    ``it``, ``ia``) into ``out`` (D,). Derivatives: pass the derivative basis of one axis."""
-    out[:] = 0.0
-    for a in range(SPLINE_DEGREE + 1):
-        for b in range(SPLINE_DEGREE + 1):
-            w = wt[a] * wa[b]
-            c = coef[it + a, ia + b]
-            for k in range(out.shape[0]):
-                out[k] += w * c[k]
-
-
-@numba.njit(**JIT_OPTIONS)
-def _herm(s, h):
-    """Cubic Hermite basis (h00, h10, h01, h11) at s ∈ [0, 1] on an interval of length h."""
-    s2 = s * s
-    s3 = s2 * s
-    return 2.0 * s3 - 3.0 * s2 + 1.0, h * (s3 - 2.0 * s2 + s), 3.0 * s2 - 2.0 * s3, h * (s3 - s2)
-
-
-@numba.njit(**JIT_OPTIONS)
-def _hermite_min(ya0, ya1, yb0, yb1, h, s, n_newton):
-    """Minimum of |r(s)| on one cubic Hermite interval of the relative state of two UAVs
-    (states (6,) at the interval's ends), Newton on d/ds |r|² from s, both ends compared.
-    Returns (distance, s)."""
-    for _ in range(n_newton):
-        s2 = s * s
-        h00, h10, h01, h11 = _herm(s, h)
-        d00, d10, d11 = 6.0 * s2 - 6.0 * s, h * (3.0 * s2 - 4.0 * s + 1.0), \
-            h * (3.0 * s2 - 2.0 * s)
-        e00, e10, e11 = 12.0 * s - 6.0, h * (6.0 * s - 4.0), h * (6.0 * s - 2.0)
-        dq = 0.0
-        ddq = 0.0
-        for d in range(3):
-            r0, r1 = ya0[d] - yb0[d], ya1[d] - yb1[d]
-            w0, w1 = ya0[3 + d] - yb0[3 + d], ya1[3 + d] - yb1[3 + d]
-            r = h00 * r0 + h10 * w0 + h01 * r1 + h11 * w1
-            v = d00 * (r0 - r1) + d10 * w0 + d11 * w1
-            acc = e00 * (r0 - r1) + e10 * w0 + e11 * w1
-            dq += 2.0 * r * v
-            ddq += 2.0 * (v * v + r * acc)
-        if ddq <= 0.0:
-            break
-        s = min(1.0, max(0.0, s - dq / ddq))
-    best_q = np.inf
-    best_s = 0.0
-    for cand in (0.0, 1.0, s):
-        q = _hermite_sq(ya0, ya1, yb0, yb1, h, cand)
-        if q < best_q:
-            best_q, best_s = q, cand
-    return np.sqrt(best_q), best_s
-
-
-@numba.njit(**JIT_OPTIONS)
-def _hermite_sq(ya0, ya1, yb0, yb1, h, s):
-    """|r(s)|² of the relative position on one cubic Hermite interval."""
-    h00, h10, h01, h11 = _herm(s, h)
-    q = 0.0
-    for d in range(3):
-        r = (h00 * (ya0[d] - yb0[d]) + h10 * (ya0[3 + d] - yb0[3 + d])
-             + h01 * (ya1[d] - yb1[d]) + h11 * (ya1[3 + d] - yb1[3 + d]))
-        q += r * r
-    return q
-
-
-@numba.njit(**JIT_OPTIONS)
-def _sample(traj, slot, code, it, wt, ia, wa, k, out):
-    """Tensor B-spline of ``traj[slot, code]`` at kept sample k into ``out`` (6,), indexed in
-    place (no array views: their reference counting dominated the cost)."""
-    for d in range(STATE_COLUMNS):
-        out[d] = 0.0
-    for a in range(SPLINE_DEGREE + 1):
-        for b in range(SPLINE_DEGREE + 1):
-            w = wt[a] * wa[b]
-            for d in range(STATE_COLUMNS):
-                out[d] += w * traj[slot, code, it + a, ia + b, k, d]
-
-
-@numba.njit(**JIT_OPTIONS)
-def _state(traj, straight, slot, code, basis, k, out):
-    """Position and velocity (6,) of UAV ``slot`` (≥ 0 maneuvering, −1 − j straight j) at kept
-    sample k."""
-    if slot < 0:
-        for d in range(STATE_COLUMNS):
-            out[d] = straight[-1 - slot, k, d]
-        return
-    _sample(traj, slot, code, int(basis[slot, 0, 0]), basis[slot, 1], int(basis[slot, 0, 1]),
-            basis[slot, 3], k, out)
-
-
-@numba.njit(**JIT_OPTIONS)
-def _evaluate(z, codes, traj, energy, speed, straight, pair_a, pair_b, knots_t, knots_a, h,
-              n_newton, with_jac, values, jac):
-    """Surrogate outcome of one unit point z (2M,) under strategy codes (M,) (module
-    docstring): ``values`` (2M + P,) receives the M energies (J), M peak speeds (m/s) and P pair
-    separations (m), ``jac`` (2M + P, 2M) their derivatives. A pair's UAV index ≥ 0 is a
-    maneuvering UAV's slot, −1 − j straight UAV j's (``straight`` (S, W, 6)).
-
-    Positions are interpolated at every kept sample only to select each pair's closest
-    interval; velocities and derivatives only on the intervals refined, derivatives only
-    ``with_jac``."""
-    m = codes.shape[0]
-    n_t, n_a, n_w = traj.shape[2], traj.shape[3], traj.shape[4]
-    # basis[u] rows: (it, ia, -, -), t-values, t-slopes, a-values, a-slopes.
-    basis = np.zeros((m, 5, SPLINE_DEGREE + 1))
-    pos = np.empty((m, n_w, 3))
-    scalar = np.empty(1)
-    jac[:] = 0.0
-    for u in range(m):
-        it = _basis(knots_t, n_t, z[2 * u], basis[u, 1], basis[u, 2])
-        ia = _basis(knots_a, n_a, z[2 * u + 1], basis[u, 3], basis[u, 4])
-        basis[u, 0, 0], basis[u, 0, 1] = it, ia
-        c = codes[u]
-        for row, table in ((u, energy), (m + u, speed)):
-            coef = table[u, c].reshape(n_t, n_a, 1)
-            _spline(coef, it, basis[u, 1], ia, basis[u, 3], scalar)
-            values[row] = scalar[0]
-            if not with_jac:
-                continue
-            _spline(coef, it, basis[u, 2], ia, basis[u, 3], scalar)
-            jac[row, 2 * u] = scalar[0]
-            _spline(coef, it, basis[u, 1], ia, basis[u, 4], scalar)
-            jac[row, 2 * u + 1] = scalar[0]
-        pos[u] = 0.0
-        for a in range(SPLINE_DEGREE + 1):
-            for b in range(SPLINE_DEGREE + 1):
-                w = basis[u, 1, a] * basis[u, 3, b]
-                for k in range(n_w):
-                    for d in range(3):
-                        pos[u, k, d] += w * traj[u, c, it + a, ia + b, k, d]
-    ya0, ya1, yb0, yb1 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
-    grad = np.empty(6)
-    unit = np.empty(3)
-    for p in range(pair_a.shape[0]):
-        ka, kb = pair_a[p], pair_b[p]
-        pa = pos[ka] if ka >= 0 else straight[-1 - ka, :, :3]
-        pb = pos[kb] if kb >= 0 else straight[-1 - kb, :, :3]
-        # Linear selection (the simulator's rule).
-        best_sq = np.inf
-        best_n = 0
-        best_s = 0.0
-        for n in range(n_w - 1):
-            dd = 0.0
-            rd = 0.0
-            r0sq = 0.0
-            for d in range(3):
-                r0 = pa[n, d] - pb[n, d]
-                dr = pa[n + 1, d] - pb[n + 1, d] - r0
-                dd += dr * dr
-                rd += r0 * dr
-                r0sq += r0 * r0
-            s = 0.0
-            if dd > 0.0:
-                s = min(1.0, max(0.0, -rd / dd))
-            d_sq = r0sq + 2.0 * s * rd + s * s * dd
-            if d_sq < best_sq:
-                best_sq, best_n, best_s = d_sq, n, s
-        # Hermite refinement on the interval and its neighbours.
-        best = np.inf
-        out_n, out_s = best_n, best_s
-        ca = codes[ka] if ka >= 0 else 0
-        cb = codes[kb] if kb >= 0 else 0
-        for n in range(max(0, best_n - 1), min(n_w - 1, best_n + 2)):
-            _state(traj, straight, ka, ca, basis, n, ya0)
-            _state(traj, straight, ka, ca, basis, n + 1, ya1)
-            _state(traj, straight, kb, cb, basis, n, yb0)
-            _state(traj, straight, kb, cb, basis, n + 1, yb1)
-            s0 = best_s if n == best_n else (1.0 if n < best_n else 0.0)
-            dist, s = _hermite_min(ya0, ya1, yb0, yb1, h, s0, n_newton)
-            if dist < best:
-                best, out_n, out_s = dist, n, s
-        values[2 * m + p] = best
-        if not with_jac:
-            continue
-        # Envelope theorem: d|r(t*)|/dz = (r/|r|)·∂r(t*)/∂z.
-        h00, h10, h01, h11 = _herm(out_s, h)
-        _state(traj, straight, ka, ca, basis, out_n, ya0)
-        _state(traj, straight, ka, ca, basis, out_n + 1, ya1)
-        _state(traj, straight, kb, cb, basis, out_n, yb0)
-        _state(traj, straight, kb, cb, basis, out_n + 1, yb1)
-        for d in range(3):
-            unit[d] = (h00 * (ya0[d] - yb0[d]) + h10 * (ya0[3 + d] - yb0[3 + d])
-                       + h01 * (ya1[d] - yb1[d]) + h11 * (ya1[3 + d] - yb1[3 + d])) \
-                / max(best, 1e-12)
-        for k, sign in ((ka, 1.0), (kb, -1.0)):
-            if k < 0:
-                continue
-            it, ia = int(basis[k, 0, 0]), int(basis[k, 0, 1])
-            for var in range(2):
-                wt = basis[k, 2] if var == 0 else basis[k, 1]
-                wa = basis[k, 3] if var == 0 else basis[k, 4]
-                total = 0.0
-                for n, weight_p, weight_v in ((out_n, h00, h10), (out_n + 1, h01, h11)):
-                    _sample(traj, k, codes[k], it, wt, ia, wa, n, grad)
-                    for d in range(3):
-                        total += unit[d] * (weight_p * grad[d] + weight_v * grad[3 + d])
-                jac[2 * m + p, 2 * k + var] += sign * total
-
-
-@numba.njit(**JIT_OPTIONS)
-def _evaluate_many(z, codes, traj, energy, speed, straight, pair_a, pair_b, knots_t, knots_a,
-                   h, n_newton, with_jac, values, jac):
-    """:func:`_evaluate` at many unit points z (B, 2M) with strategy codes (B, M) into
-    ``values`` (B, 2M + P) and ``jac`` (B, 2M + P, 2M)."""
-    for b in range(z.shape[0]):
-        _evaluate(z[b], codes[b], traj, energy, speed, straight, pair_a, pair_b, knots_t,
-                  knots_a, h, n_newton, with_jac, values[b], jac[b])
 
 
 @dataclass(frozen=True, eq=False)
@@ -340,10 +93,10 @@ class MixedSurrogate:
     def n_moving(self) -> int:
         return self.traj.shape[0]
 
-    def _args(self) -> tuple:
-        return (self.traj, self.energy, self.speed, self.straight, self.pair_a, self.pair_b,
-                self.knots_t, self.knots_a, self.sample_step_s,
-                self.settings.surrogate_newton_iterations)
+    def _tables(self) -> SurrogateTables:
+        return SurrogateTables(self.traj, self.energy, self.speed, self.straight, self.pair_a,
+                               self.pair_b, self.knots_t, self.knots_a, self.sample_step_s,
+                               self.settings.surrogate_newton_iterations)
 
     def _straight_pairs(self, values: np.ndarray) -> None:
         """A pair of two straight UAVs: their recorded separation (over the whole horizon)."""
@@ -372,7 +125,7 @@ class MixedSurrogate:
         n_v = 2 * self.n_moving + self.pair_a.size
         values = np.empty((z.shape[0], n_v))
         jac = np.empty((z.shape[0], n_v, z.shape[1]))
-        _evaluate_many(z, codes, *self._args(), with_jac, values, jac)
+        evaluate_many(z, codes, self._tables(), with_jac, values, jac)
         self._straight_pairs(values)
         return values, jac
 
@@ -403,8 +156,8 @@ def build_surrogate(problem: MixedProblem,
     moving = problem.moving_index
     m = moving.size
     g_t, g_a = settings.surrogate_grid_t2, settings.surrogate_grid_attribute
-    x_t, knots_t = _knots(g_t)
-    x_a, knots_a = _knots(g_a)
+    x_t, knots_t = unit_grid(g_t)
+    x_a, knots_a = unit_grid(g_a)
     grid_t, grid_a = np.meshgrid(x_t, x_a, indexing="ij")
     n_g = grid_t.size
     n_s = len(MIXED_STRATEGIES)
@@ -556,13 +309,6 @@ class SurrogateNlp:
                                        self.surrogate.problem.config)
         return np.lexsort((energy, viol))
 
-
-try:  # scipy >= 1.16: SLSQP's reverse-communication core, one call per step
-    from scipy.optimize._slsqplib import slsqp as _slsqp_step
-except ImportError:  # pragma: no cover - older scipy: one minimize() per problem
-    _slsqp_step = None
-
-
 def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray,
                    offsets: np.ndarray | None = None, max_iter: int | None = None, *,
                    separation: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -627,111 +373,9 @@ def solve_lockstep(surrogate: MixedSurrogate, combos: np.ndarray, z0: np.ndarray
         tau0 = np.clip(closest / (cfg.d_safe_m + s.separation_margin_m), 0.0, 1.0)
         x = np.column_stack([z0, tau0])
     if not lockstep_available():  # the same algorithm, one minimize() per run
-        return _finish(models, z0, *_sequential(evaluate, x, max_iter, s.surrogate_ftol))
-    return _finish(models, z0, *_lockstep(evaluate, x, n_con, max_iter, s.surrogate_ftol))
+        return _finish(models, z0, *sequential(evaluate, x, max_iter, s.surrogate_ftol))
+    return _finish(models, z0, *lockstep(evaluate, x, n_con, max_iter, s.surrogate_ftol))
 
-
-def _lockstep(evaluate: Any, x: np.ndarray, n_con: int, max_iter: int, ftol: float
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """B SLSQP runs on [0, 1]^n from the rows of ``x`` (B, n), advanced together through
-    scipy's reverse-communication core (:func:`solve_lockstep`); ``evaluate(rows, points,
-    with_jac)`` returns (f, df, g, dg) of those runs at those points, g ≥ 0 the ``n_con``
-    inequality rows. Returns (points (B, n), iterations (B,))."""
-    assert _slsqp_step is not None
-    n_b, n = x.shape
-    f, df, g, dg = evaluate(list(range(n_b)), x)
-    fx = f.tolist()
-    grad = [df[k].copy() for k in range(n_b)]
-    cons = [np.array(g[k]) for k in range(n_b)]
-    normals = [np.asfortranarray(dg[k]) for k in range(n_b)]
-    # The work array size of scipy's _minimize_slsqp (scipy 1.16-1.17).
-    buffer_size = n * (n + 1) // 2 + 3 * n_con * n + 9 * n_con + 8 * n * n + 35 * n + 28
-    buffers = [np.zeros(max(buffer_size, 1)) for _ in range(n_b)]
-    indices = [np.zeros(max(n_con + 2 * n + 2, 1), dtype=np.int32) for _ in range(n_b)]
-    mult = [np.zeros(max(1, n_con + 2 * n + 2)) for _ in range(n_b)]
-    lower, upper = np.zeros(n), np.ones(n)
-    states = [{"acc": ftol, "alpha": 0.0, "f0": 0.0, "gs": 0.0, "h1": 0.0,
-               "h2": 0.0, "h3": 0.0, "h4": 0.0, "t": 0.0, "t0": 0.0,
-               "tol": 10.0 * ftol, "exact": 0, "inconsistent": 0, "reset": 0,
-               "iter": 0, "itermax": int(max_iter), "line": 0, "m": n_con, "meq": 0,
-               "mode": 0, "n": n} for _ in range(n_b)]
-    rows = [np.ascontiguousarray(x[k]) for k in range(n_b)]
-    active = list(range(n_b))
-    while active:
-        asking = []
-        for k in active:
-            _slsqp_step(states[k], fx[k], grad[k], normals[k], cons[k], rows[k], mult[k],
-                        lower, upper, buffers[k], indices[k])
-            if abs(states[k]["mode"]) == 1:
-                asking.append(k)
-        if not asking:
-            break
-        for mode in (1, -1):  # objective and constraints; their gradients
-            ask = [k for k in asking if states[k]["mode"] == mode]
-            if not ask:
-                continue
-            f, df, g, dg = evaluate(ask, np.array([rows[k] for k in ask]), mode == -1)
-            for j, k in enumerate(ask):
-                if mode == 1:
-                    fx[k] = float(f[j])
-                    cons[k][:] = g[j]
-                else:
-                    grad[k] = df[j].copy()
-                    normals[k][:] = dg[j]
-        active = asking
-    return np.array(rows), np.array([st["iter"] for st in states])
-
-
-def lockstep_available() -> bool:
-    """Whether scipy's private SLSQP core is there and still the algorithm of
-    ``minimize(method="SLSQP")``: checked once per process (:func:`_core_matches_minimize`).
-    A scipy whose private core moved or changed makes the enumeration fall back on one
-    ``minimize`` per run (slower, the same results), never fail."""
-    return _slsqp_step is not None and _core_matches_minimize(_slsqp_step)
-
-
-@lru_cache(maxsize=4)
-def _core_matches_minimize(step: Any) -> bool:
-    """``step`` (the private core) drives two runs of a small constrained problem to the
-    points that two ``minimize(method="SLSQP")`` calls reach, bit for bit."""
-    assert step is _slsqp_step
-    centre = np.array([[0.9, 0.2], [0.3, 0.8]])
-
-    def evaluate(rows: list[int], points: np.ndarray, with_jac: bool = True
-                 ) -> tuple[np.ndarray, ...]:
-        d = points - centre[rows]
-        f = np.sum(d * d, axis=1)
-        df = 2.0 * d
-        g = (1.0 - points[:, 0] - points[:, 1])[:, None]  # stay below x + y = 1
-        dg = np.broadcast_to(np.array([[[-1.0, -1.0]]]), (len(rows), 1, 2)).copy()
-        return f, df, g, dg
-
-    x0 = np.array([[0.1, 0.1], [0.5, 0.0]])
-    try:
-        lock, _ = _lockstep(evaluate, x0, 1, 50, 1e-10)
-        seq, _ = _sequential(evaluate, x0, 50, 1e-10)
-    except Exception:  # any change of the private API means: do not use it
-        return False
-    return bool(np.array_equal(lock, seq))
-
-
-def _sequential(evaluate: Any, x: np.ndarray, max_iter: int, ftol: float
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`solve_lockstep`'s runs one after the other through ``minimize`` (points (B, n),
-    iterations (B,))."""
-    out, iterations = x.copy(), np.zeros(len(x), dtype=np.int64)
-    for k in range(len(x)):
-        def fun(p: np.ndarray, k: int = k) -> tuple[float, np.ndarray]:
-            f, df, _, _ = evaluate([k], p[None])
-            return float(f[0]), df[0]
-
-        res = minimize(fun, x[k], jac=True, method="SLSQP", bounds=[(0.0, 1.0)] * x.shape[1],
-                       constraints=[{"type": "ineq",
-                                     "fun": lambda p, k=k: evaluate([k], p[None], False)[2][0],
-                                     "jac": lambda p, k=k: evaluate([k], p[None])[3][0]}],
-                       options={"maxiter": max_iter, "ftol": ftol})
-        out[k], iterations[k] = res.x, res.nit
-    return out, iterations
 
 
 def _finish(models: list[SurrogateNlp], z0: np.ndarray, x: np.ndarray,
