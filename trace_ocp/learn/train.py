@@ -176,40 +176,72 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
 
     estimators, chosen_fs, residuals, summaries = {}, {}, {}, {}
     for name in outputs:
-        y, rows = tg[name]
-        rows_tr = rows & train
-        best, est, passed_over = _refit_selected(results[name], feats, y, rows_tr, weight_all,
-                                                 seed, budget[name])
+        est, residual, summaries[name] = _select_output(
+            name, results[name], feats, tg[name], train, test, weight_all, seed, budget[name],
+            cols, strategies)
         estimators[name] = est
-        chosen_fs[name] = best.candidate.feature_set
-        summary = {"candidate": best.candidate.name, "family": best.candidate.family,
-                   "feature_set": best.candidate.feature_set,
-                   "cost_sensitive": best.candidate.weighted,
-                   "cv_score_pct": best.score, "cv_se_pct": best.se,
-                   "budget": {"n_params": budget[name][0], "n_ops": budget[name][1]},
-                   "model": describe(est), "n_train": int(rows_tr.sum())}
-        if passed_over:
-            summary["refit_over_budget"] = passed_over
-        if name != "strategy":
-            residuals[name] = y[rows_tr] - best.oof
-            rows_te = rows & test
-            if rows_te.any():
-                pred = est.predict(feats[best.candidate.feature_set][rows_te])
-                summary["test_accuracy_pct"] = spec_accuracy(name, y[rows_te], pred)
-                summary["n_test"] = int(rows_te.sum())
-        else:
-            summary.update({k: v for k, v in best.extra.items()})
-            if test.any():
-                pred = est.predict(feats[best.candidate.feature_set][test])
-                summary["test"] = strategy_costs(np.asarray(pred, dtype=np.int64),
-                                                 _subset(cols, test), strategies)
-                summary["test"]["confusion"] = confusion(pred, cols["label_code"][test],
-                                                         strategies)
-        summaries[name] = summary
+        chosen_fs[name] = summaries[name]["feature_set"]
+        if residual is not None:
+            residuals[name] = residual
+    manifest = _manifest(cols, provenance, strategies, results, summaries, chosen_fs, train,
+                         test, seed=seed, folds=folds, quick=quick, feature_sets=feature_sets)
+    models = DecisionModels(estimators, chosen_fs, residuals, manifest, margin_quantile)
+    report = {"manifest": models.manifest,
+              "fit_s": {r.candidate.output + ":" + r.candidate.key: r.fit_s
+                        for name in outputs for r in results[name]}}
+    return models, report
+
+
+def _select_output(name: str, results: list[CvResult], feats: Mapping[str, np.ndarray],
+                   target: tuple[np.ndarray, np.ndarray], train: np.ndarray, test: np.ndarray,
+                   weight_all: np.ndarray, seed: int, budget: tuple[int, int],
+                   cols: Mapping[str, np.ndarray], strategies: tuple[str, ...]
+                   ) -> tuple[BaseEstimator, np.ndarray | None, dict[str, Any]]:
+    """Output ``name``'s selected model refitted on its training rows, its out-of-fold
+    residuals (None for the strategy classifier) and its manifest summary with the test
+    figures."""
+    y, rows = target
+    rows_tr = rows & train
+    best, est, passed_over = _refit_selected(results, feats, y, rows_tr, weight_all, seed,
+                                             budget)
+    summary = {"candidate": best.candidate.name, "family": best.candidate.family,
+               "feature_set": best.candidate.feature_set,
+               "cost_sensitive": best.candidate.weighted,
+               "cv_score_pct": best.score, "cv_se_pct": best.se,
+               "budget": {"n_params": budget[0], "n_ops": budget[1]},
+               "model": describe(est), "n_train": int(rows_tr.sum())}
+    if passed_over:
+        summary["refit_over_budget"] = passed_over
+    residual = None
+    if name != "strategy":
+        residual = y[rows_tr] - best.oof
+        rows_te = rows & test
+        if rows_te.any():
+            pred = est.predict(feats[best.candidate.feature_set][rows_te])
+            summary["test_accuracy_pct"] = spec_accuracy(name, y[rows_te], pred)
+            summary["n_test"] = int(rows_te.sum())
+    else:
+        summary.update({k: v for k, v in best.extra.items()})
+        if test.any():
+            pred = est.predict(feats[best.candidate.feature_set][test])
+            summary["test"] = strategy_costs(np.asarray(pred, dtype=np.int64),
+                                             _subset(cols, test), strategies)
+            summary["test"]["confusion"] = confusion(pred, cols["label_code"][test],
+                                                     strategies)
+    return est, residual, summary
+
+
+def _manifest(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
+              strategies: tuple[str, ...], results: dict[str, list[CvResult]],
+              summaries: dict[str, dict[str, Any]], chosen_fs: dict[str, str],
+              train: np.ndarray, test: np.ndarray, *, seed: int, folds: int, quick: bool,
+              feature_sets: tuple[str, ...]) -> dict[str, Any]:
+    """The model set's manifest: strategies, features, data provenance, training settings,
+    the per-output summaries, the CV table and the total budget."""
     cv_table = [{k: v for k, v in r.row().items() if k != "fit_s"}
-                for name in outputs for r in results[name]]
+                for name in summaries for r in results[name]]
     used = sorted(set(chosen_fs.values()))
-    manifest = {
+    return {
         "strategies": list(strategies),
         "features": {"version": FEATURES_VERSION, "v_max_mps": DEFAULT_CONFIG.v_max_mps,
                      "names": {k: list(FEATURE_NAMES[k]) for k in used}},
@@ -226,11 +258,6 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
         "total": {"n_params": sum(o["model"]["n_params"] for o in summaries.values()),
                   "n_ops": sum(o["model"]["n_ops"] for o in summaries.values())},
     }
-    models = DecisionModels(estimators, chosen_fs, residuals, manifest, margin_quantile)
-    report = {"manifest": models.manifest,
-              "fit_s": {r.candidate.output + ":" + r.candidate.key: r.fit_s
-                        for name in outputs for r in results[name]}}
-    return models, report
 
 
 def _refit_selected(results: list[CvResult], feats: Mapping[str, np.ndarray], y: np.ndarray,

@@ -324,81 +324,72 @@ def _examples(rows: Sequence[dict[str, Any]], method: str) -> list[dict[str, Any
     return picks
 
 
-def plot(rows: Sequence[dict[str, Any]], summary: dict[str, Any], out: Path,
-         config: TraceConfig, settings: BumpSettings, dataset: Path, n: int,
-         seed: int) -> None:
-    import matplotlib
+def _save(plt: Any, fig: Any, path: Path) -> None:
+    """Write ``fig`` atomically (:func:`trace_ocp.files.save_figure`) and close it."""
+    try:
+        save_figure(fig, path, flag="--out", dpi=FIGURE_DPI)
+    finally:
+        plt.close(fig)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    method = summary["family"]["method"]
-    encounters = draw_test_encounters(n, seed, dataset)
-    picks = _examples(rows, method)
-    t = inner_times_s(config)
-    # Paths (zoomed on the encounter), distance off the original path and schedule, and
-    # separation of the examples: straight, the bump (planned and flown), the SC/DC optimum.
-    fig_p, axes_p = plt.subplots(2, len(picks), figsize=(6.5 * len(picks), 9), squeeze=False)
-    fig_s, axes_s = plt.subplots(1, len(picks), figsize=(6.5 * len(picks), 4), squeeze=False)
-    for ax_p, ax_d, ax_s, r in zip(axes_p[0], axes_p[1], axes_s[0], picks, strict=True):
-        e = encounters[r["encounter"]]
-        problem = bump.bump_problem(e.positions_m, e.velocities_mps, config, settings)
-        x = np.array([r[k] for k in bump.PARAM_NAMES])
-        flown = bump.fly_bump(problem, x, record=True)
-        planned = bump.bump_reference(problem, x, t).pos_m[0]
-        straight = fly_straight(e.positions_m, e.velocities_mps, config)
-        t_col = _t_col(e, config)
-        sc_dc = fly_plan(plan(e.label, e.positions_m, e.velocities_mps, t_col, e.t2_s,
-                              e.attribute, config), config)
-        on_path = (problem.positions_m[:, None, :]
-                   + problem.velocities_mps[:, None, :] * t[None, :, None])
-        near = np.abs(t - t_col) <= PATH_WINDOW_S
-        for u, name in ((problem.a_index, "A"), (1 - problem.a_index, "B")):
-            c = "C0" if name == "A" else "C3"
-            ax_p.plot(*on_path[u, near, :2].T, color=c, lw=0.8, ls=":",
-                      label=f"{name} original path")
-            ax_p.plot(*sc_dc.positions[0, u, near, :2].T, color=c, lw=0.8, ls="--",
-                      label=f"{name} {e.label} optimum (flown)")
-            ax_p.plot(*planned[u, near, :2].T, color="k", lw=0.6, alpha=0.6)
-            ax_p.plot(*flown.positions[0, u, near, :2].T, color=c, lw=1.6,
-                      label=f"{name} bump (flown; planned in black)")
-            ax_d.plot(t, np.linalg.norm(sc_dc.positions[0, u] - on_path[u], axis=-1), color=c,
-                      ls="--", lw=0.8, label=f"{name} {e.label} optimum")
-            ax_d.plot(t, np.linalg.norm(flown.positions[0, u] - on_path[u], axis=-1), color=c,
-                      lw=1.6, label=f"{name} bump")
-        ax_p.set_aspect("equal", adjustable="datalim")
-        ax_p.set_title(f"encounter {e.id}: {e.approach_angle_deg:.0f}°, split "
-                       f"{r['split']:.2f}, lateral {r['lateral_m']:.2f} m "
-                       f"(t_col ± {PATH_WINDOW_S:g} s)")
-        ax_p.set_xlabel("x (m)")
-        ax_p.set_ylabel("y (m)")
-        ax_p.legend(fontsize=7)
-        ax_d.set_yscale("log")
-        ax_d.set_ylim(1e-4, None)
-        ax_d.set_xlabel("t (s)")
-        ax_d.set_ylabel("flown distance off the original path and schedule (m)")
-        ax_d.legend(fontsize=7)
+def _separation(f: Any) -> np.ndarray:
+    """Pair separation (m) over time of flight ``f``'s first row."""
+    return np.linalg.norm(f.positions[0, 0] - f.positions[0, 1], axis=-1)
 
-        def sep(f: Any) -> np.ndarray:
-            return np.linalg.norm(f.positions[0, 0] - f.positions[0, 1], axis=-1)
 
-        ax_s.plot(t, sep(straight), "k:", label="straight")
-        ax_s.plot(t, sep(sc_dc), "C2--", label=f"{e.label} optimum")
-        ax_s.plot(t, sep(flown), "C1", label="bump")
-        ax_s.axhline(config.d_safe_m, color="r", lw=0.8, label="d_safe")
-        ax_s.set_ylim(0, 4 * config.d_safe_m)
-        ax_s.set_xlabel("t (s)")
-        ax_s.set_ylabel("separation (m)")
-        ax_s.set_title(f"encounter {e.id} ({e.approach_angle_deg:.0f}°)")
-        ax_s.legend(fontsize=8)
-    for fig, name in ((fig_p, "paths.png"), (fig_s, "separation.png")):
-        fig.tight_layout()
-        try:
-            save_figure(fig, out / name, flag="--out", dpi=FIGURE_DPI)
-        finally:
-            plt.close(fig)
-    # Energy by approach angle.
-    fam = [r for r in rows if r["method"] == method]
+def _draw_example(ax_p: Any, ax_d: Any, ax_s: Any, r: dict[str, Any], e: Any,
+                  config: TraceConfig, settings: BumpSettings, t: np.ndarray) -> None:
+    """One example encounter: paths near t_col, flown distance off the original path and
+    schedule, separation; straight, the bump (planned and flown), the SC/DC optimum."""
+    problem = bump.bump_problem(e.positions_m, e.velocities_mps, config, settings)
+    x = np.array([r[k] for k in bump.PARAM_NAMES])
+    flown = bump.fly_bump(problem, x, record=True)
+    planned = bump.bump_reference(problem, x, t).pos_m[0]
+    straight = fly_straight(e.positions_m, e.velocities_mps, config)
+    t_col = _t_col(e, config)
+    sc_dc = fly_plan(plan(e.label, e.positions_m, e.velocities_mps, t_col, e.t2_s,
+                          e.attribute, config), config)
+    on_path = (problem.positions_m[:, None, :]
+               + problem.velocities_mps[:, None, :] * t[None, :, None])
+    near = np.abs(t - t_col) <= PATH_WINDOW_S
+    for u, name in ((problem.a_index, "A"), (1 - problem.a_index, "B")):
+        c = "C0" if name == "A" else "C3"
+        ax_p.plot(*on_path[u, near, :2].T, color=c, lw=0.8, ls=":",
+                  label=f"{name} original path")
+        ax_p.plot(*sc_dc.positions[0, u, near, :2].T, color=c, lw=0.8, ls="--",
+                  label=f"{name} {e.label} optimum (flown)")
+        ax_p.plot(*planned[u, near, :2].T, color="k", lw=0.6, alpha=0.6)
+        ax_p.plot(*flown.positions[0, u, near, :2].T, color=c, lw=1.6,
+                  label=f"{name} bump (flown; planned in black)")
+        ax_d.plot(t, np.linalg.norm(sc_dc.positions[0, u] - on_path[u], axis=-1), color=c,
+                  ls="--", lw=0.8, label=f"{name} {e.label} optimum")
+        ax_d.plot(t, np.linalg.norm(flown.positions[0, u] - on_path[u], axis=-1), color=c,
+                  lw=1.6, label=f"{name} bump")
+    ax_p.set_aspect("equal", adjustable="datalim")
+    ax_p.set_title(f"encounter {e.id}: {e.approach_angle_deg:.0f}°, split "
+                   f"{r['split']:.2f}, lateral {r['lateral_m']:.2f} m "
+                   f"(t_col ± {PATH_WINDOW_S:g} s)")
+    ax_p.set_xlabel("x (m)")
+    ax_p.set_ylabel("y (m)")
+    ax_p.legend(fontsize=7)
+    ax_d.set_yscale("log")
+    ax_d.set_ylim(1e-4, None)
+    ax_d.set_xlabel("t (s)")
+    ax_d.set_ylabel("flown distance off the original path and schedule (m)")
+    ax_d.legend(fontsize=7)
+    ax_s.plot(t, _separation(straight), "k:", label="straight")
+    ax_s.plot(t, _separation(sc_dc), "C2--", label=f"{e.label} optimum")
+    ax_s.plot(t, _separation(flown), "C1", label="bump")
+    ax_s.axhline(config.d_safe_m, color="r", lw=0.8, label="d_safe")
+    ax_s.set_ylim(0, 4 * config.d_safe_m)
+    ax_s.set_xlabel("t (s)")
+    ax_s.set_ylabel("separation (m)")
+    ax_s.set_title(f"encounter {e.id} ({e.approach_angle_deg:.0f}°)")
+    ax_s.legend(fontsize=8)
+
+
+def _plot_energy(plt: Any, fam: list[dict[str, Any]], out: Path) -> None:
+    """Energy increase by approach angle: the bump against the data set's SC/DC optimum."""
     bins = _bins(np.array([r["approach_angle_deg"] for r in fam]))
     n_bins = round(180.0 / ANGLE_BIN_DEG)
     fig, ax = plt.subplots(figsize=(9, 4.5))
@@ -418,36 +409,58 @@ def plot(rows: Sequence[dict[str, Any]], summary: dict[str, Any], out: Path,
     ax.set_title("Energy increase by approach angle (feasible optima)")
     ax.legend()
     fig.tight_layout()
-    try:
-        save_figure(fig, out / "energy_by_angle.png", flag="--out", dpi=FIGURE_DPI)
-    finally:
-        plt.close(fig)
-    # Gaps to the oracle and wall times.
-    if "against_oracle" in summary:
-        by = {(r["encounter"], r["method"]): r for r in rows}
-        keys = sorted({r["encounter"] for r in rows})
-        others = list(summary["against_oracle"])
-        fig, (ax_g, ax_w) = plt.subplots(1, 2, figsize=(11, 4))
-        for k, m in enumerate(others):
-            pairs = [(by[(i, m)], by[(i, ORACLE)]) for i in keys]
-            gaps = [_gap_pct(a, o) for a, o in pairs if a["feasible"] and o["feasible"]]
-            ax_g.scatter([o["approach_angle_deg"] for a, o in pairs
-                          if a["feasible"] and o["feasible"]], gaps, s=10, color=f"C{k}",
-                         label=m)
-        ax_g.axhline(GAP_TOL_PCT, color="r", lw=0.8, label=f"{GAP_TOL_PCT} % target")
-        ax_g.set_yscale("symlog", linthresh=1e-6)
-        ax_g.set_xlabel("approach angle (deg)")
-        ax_g.set_ylabel("energy gap to the oracle (%)")
-        ax_g.legend(fontsize=8)
-        ax_w.boxplot([[by[(i, m)]["wall_s"] for i in keys] for m in [ORACLE, *others]])
-        ax_w.set_xticks(np.arange(1, len(others) + 2), [ORACLE, *others])
-        ax_w.set_yscale("log")
-        ax_w.set_ylabel("wall time per problem (s)")
+    _save(plt, fig, out / "energy_by_angle.png")
+
+
+def _plot_oracle_gap(plt: Any, rows: Sequence[dict[str, Any]], others: list[str],
+                     out: Path) -> None:
+    """Each method's energy gap to the oracle by approach angle, and the wall times."""
+    by = {(r["encounter"], r["method"]): r for r in rows}
+    keys = sorted({r["encounter"] for r in rows})
+    fig, (ax_g, ax_w) = plt.subplots(1, 2, figsize=(11, 4))
+    for k, m in enumerate(others):
+        pairs = [(by[(i, m)], by[(i, ORACLE)]) for i in keys]
+        gaps = [_gap_pct(a, o) for a, o in pairs if a["feasible"] and o["feasible"]]
+        ax_g.scatter([o["approach_angle_deg"] for a, o in pairs
+                      if a["feasible"] and o["feasible"]], gaps, s=10, color=f"C{k}",
+                     label=m)
+    ax_g.axhline(GAP_TOL_PCT, color="r", lw=0.8, label=f"{GAP_TOL_PCT} % target")
+    ax_g.set_yscale("symlog", linthresh=1e-6)
+    ax_g.set_xlabel("approach angle (deg)")
+    ax_g.set_ylabel("energy gap to the oracle (%)")
+    ax_g.legend(fontsize=8)
+    ax_w.boxplot([[by[(i, m)]["wall_s"] for i in keys] for m in [ORACLE, *others]])
+    ax_w.set_xticks(np.arange(1, len(others) + 2), [ORACLE, *others])
+    ax_w.set_yscale("log")
+    ax_w.set_ylabel("wall time per problem (s)")
+    fig.tight_layout()
+    _save(plt, fig, out / "oracle_gap.png")
+
+
+def plot(rows: Sequence[dict[str, Any]], summary: dict[str, Any], out: Path,
+         config: TraceConfig, settings: BumpSettings, dataset: Path, n: int,
+         seed: int) -> None:
+    """The study's figures: paths and separation of two examples, energy by approach angle,
+    and (with the oracle) the gaps to it and the wall times."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    method = summary["family"]["method"]
+    encounters = draw_test_encounters(n, seed, dataset)
+    picks = _examples(rows, method)
+    t = inner_times_s(config)
+    fig_p, axes_p = plt.subplots(2, len(picks), figsize=(6.5 * len(picks), 9), squeeze=False)
+    fig_s, axes_s = plt.subplots(1, len(picks), figsize=(6.5 * len(picks), 4), squeeze=False)
+    for ax_p, ax_d, ax_s, r in zip(axes_p[0], axes_p[1], axes_s[0], picks, strict=True):
+        _draw_example(ax_p, ax_d, ax_s, r, encounters[r["encounter"]], config, settings, t)
+    for fig, name in ((fig_p, "paths.png"), (fig_s, "separation.png")):
         fig.tight_layout()
-        try:
-            save_figure(fig, out / "oracle_gap.png", flag="--out", dpi=FIGURE_DPI)
-        finally:
-            plt.close(fig)
+        _save(plt, fig, out / name)
+    _plot_energy(plt, [r for r in rows if r["method"] == method], out)
+    if "against_oracle" in summary:
+        _plot_oracle_gap(plt, rows, list(summary["against_oracle"]), out)
 
 
 def read_rows(path: Path) -> list[dict[str, Any]]:

@@ -286,6 +286,180 @@ def _flown_values(out: MixedOutcomes, problem: MixedProblem) -> np.ndarray:
                             out.pair_separation_m])
 
 
+@dataclass(eq=False)
+class _Enumeration:
+    """The state of one :func:`solve_enumeration` (canonical UAV order): the combinations, their
+    flown NLPs and surrogate NLPs, the seeds, per combination the best flown point and its
+    (violation, energy J) key, and the counters of the report."""
+
+    problem: MixedProblem
+    settings: MixedSettings
+    combos: list[np.ndarray]
+    nlps: list[CombinationNlp]
+    models: list[SurrogateNlp]
+    surrogate: Any
+    codes: np.ndarray
+    seeds: np.ndarray
+    seed_rank: list[np.ndarray]
+    flights: int
+    iterations: int = 0
+    restarts: int = 0
+    best_z: np.ndarray | None = None
+    best_key: list[tuple[float, float]] | None = None
+
+    def fly(self, index: list[int] | np.ndarray, z: np.ndarray
+            ) -> tuple[MixedOutcomes, np.ndarray, np.ndarray]:
+        """Fly combinations ``index`` at unit points z (counted): (outcomes, violation,
+        energy J)."""
+        out = _fly_points(self.problem, self.nlps, np.asarray(index), z)
+        self.flights += out.flights
+        viol, energy = labels.sort_key(*out.totals(), self.problem.config)
+        return out, viol, energy
+
+    def keep_better(self, index: list[int], z: np.ndarray, viol: np.ndarray,
+                    energy: np.ndarray) -> None:
+        """Each flown point that beats its combination's best by constrained dominance."""
+        for i, k in enumerate(index):
+            if (viol[i], energy[i]) < self.best_key[k]:
+                self.best_key[k], self.best_z[k] = (float(viol[i]), float(energy[i])), z[i]
+
+    def corrected_offsets(self, index: list[int], z: np.ndarray) -> np.ndarray:
+        """Fly combinations ``index`` at z (counted) and return the flown-minus-surrogate
+        discrepancy there: the zeroth-order correction of the polish."""
+        flown = _flown_values(_fly_points(self.problem, self.nlps, np.array(index), z),
+                              self.problem)
+        self.flights += len(index) * self.codes.shape[1]
+        return flown - self.surrogate.evaluate_many(z, self.codes[index], with_jac=False)[0]
+
+
+def _two_phase(e: _Enumeration, rows: np.ndarray, z0: np.ndarray) -> tuple[np.ndarray, int]:
+    """Feasibility phase then energy phase on the surrogate, in lockstep."""
+    z_sep, its_sep = solve_lockstep(e.surrogate, e.codes[rows], z0, separation=True)
+    z, its = solve_lockstep(e.surrogate, e.codes[rows], z_sep)
+    return z, int(its_sep.sum() + its.sum())
+
+
+def _surrogate_optima(e: _Enumeration) -> tuple[np.ndarray, list[tuple[float, float]], int]:
+    """Step 1: every combination on the surrogate in two phases, all combinations in
+    lockstep: the feasibility phase (maximize the smallest pair separation) from the
+    combination's best seed, then the energy phase (the NLP) from there; then the
+    surrogate_restart_combinations best again from their next surrogate_starts − 1 seeds
+    (local optima of one combination differ by which side each pair passes). Returns the
+    surrogate optima, their surrogate keys and the number of starts."""
+    n_c, settings = len(e.combos), e.settings
+    z_opt, e.iterations = _two_phase(e, np.arange(n_c), e.seeds[[r[0] for r in e.seed_rank]])
+    sur_key = [e.models[k].key(z_opt[k]) for k in range(n_c)]
+    by_surrogate = sorted(range(n_c), key=lambda k: sur_key[k])
+    again = [(k, rank) for k in by_surrogate[:settings.surrogate_restart_combinations]
+             for rank in range(1, min(len(e.seeds), settings.surrogate_starts))]
+    if again:
+        owner = np.array([k for k, _ in again])
+        z_again, its = _two_phase(e, owner,
+                                  e.seeds[[e.seed_rank[k][rank] for k, rank in again]])
+        e.iterations += its
+        for k, z in zip(owner, z_again, strict=True):
+            key = e.models[k].key(z)
+            if key < sur_key[k]:
+                z_opt[k], sur_key[k] = z, key
+    return z_opt, sur_key, n_c + len(again)
+
+
+def _polish(e: _Enumeration, polish: list[int], z_opt: np.ndarray, out: MixedOutcomes
+            ) -> tuple[list[int], int]:
+    """Step 3: the combinations ``polish`` re-solved on the surrogate corrected by the
+    flown-minus-surrogate discrepancy at their last flown point (zeroth-order correction) and
+    flown again, for polish_rounds rounds. Returns the last round's combinations and the
+    rounds flown."""
+    settings = e.settings
+    current_z = {k: z_opt[k] for k in polish}
+    current_values = dict(zip(polish, _flown_values(out, e.problem)[polish], strict=True))
+    rounds = 0
+    for _ in range(settings.polish_rounds):
+        todo = [k for k in polish if np.all(np.isfinite(current_values[k]))]
+        if not todo:
+            break
+        z_cur = np.array([current_z[k] for k in todo])
+        sur_values, _ = e.surrogate.evaluate_many(z_cur, e.codes[todo], with_jac=False)
+        offsets = np.array([current_values[k] for k in todo]) - sur_values
+        z_new, its = solve_lockstep(e.surrogate, e.codes[todo], z_cur, offsets)
+        e.iterations += int(its.sum())
+        moved = np.max(np.abs(z_new - z_cur), axis=1) > settings.polish_step_tol
+        todo = [k for k, mv in zip(todo, moved, strict=True) if mv]
+        z_new = z_new[moved]
+        if not todo:
+            break
+        rounds += 1
+        out, viol, energy = e.fly(todo, z_new)
+        values = _flown_values(out, e.problem)
+        for j, k in enumerate(todo):
+            current_z[k], current_values[k] = z_new[j], values[j]
+        e.keep_better(todo, z_new, viol, energy)
+        polish = todo
+    return polish, rounds
+
+
+def _feasibility_restarts(e: _Enumeration) -> None:
+    """Step 4, nothing flown-feasible: the feasibility phase (maximize the smallest pair
+    separation, labels' violation) for the infeasible_restarts least-violating combinations,
+    from their best flown point and their next seeds, on the surrogate corrected at their last
+    flown point; flown; feasibility_rounds rounds of correction; then the energy phase from
+    there."""
+    settings, seeds = e.settings, e.seeds
+    n_starts = min(len(seeds), settings.surrogate_starts)
+    hard = sorted(range(len(e.combos)), key=lambda k: e.best_key[k])[:settings.infeasible_restarts]
+    z_hard = np.array([e.best_z[k] for k in hard])
+    offsets = e.corrected_offsets(hard, z_hard)
+    owner = [j for j in range(len(hard)) for _ in range(n_starts)]
+    starts = np.concatenate([[z_hard[j], *seeds[e.seed_rank[k][:n_starts - 1]]]
+                             for j, k in enumerate(hard)])
+    for phase in range(1 + settings.feasibility_rounds):
+        rows = [hard[j] for j in owner]
+        z_new, its = solve_lockstep(e.surrogate, e.codes[rows], starts, offsets[owner],
+                                    separation=True)
+        e.iterations += int(its.sum())
+        e.restarts += len(owner)
+        out, viol, energy = e.fly(rows, z_new)
+        values = _flown_values(out, e.problem)
+        latest = {}
+        for i, j in enumerate(owner):
+            if j not in latest or (viol[i], energy[i]) < latest[j][0]:
+                latest[j] = ((viol[i], energy[i]), z_new[i], values[i])
+        e.keep_better(rows, z_new, viol, energy)
+        if phase == settings.feasibility_rounds or any(e.best_key[k][0] == 0.0 for k in hard):
+            break
+        # Next round: from each combination's best new point, corrected there.
+        owner = sorted(latest)
+        starts = np.array([latest[j][1] for j in owner])
+        offsets = np.zeros_like(offsets)
+        sur = e.surrogate.evaluate_many(starts, e.codes[[hard[j] for j in owner]],
+                                        with_jac=False)[0]
+        for i, j in enumerate(owner):
+            offsets[j] = latest[j][2] - sur[i]
+    feasible = [k for k in hard if e.best_key[k][0] == 0.0]
+    if feasible:
+        z_f = np.array([e.best_z[k] for k in feasible])
+        offsets = e.corrected_offsets(feasible, z_f)
+        z_new, its = solve_lockstep(e.surrogate, e.codes[feasible], z_f, offsets)
+        e.iterations += int(its.sum())
+        _, viol, energy = e.fly(feasible, z_new)
+        e.keep_better(feasible, z_new, viol, energy)
+
+
+def _flown_restarts(e: _Enumeration) -> None:
+    """Step 5, still nothing flown-feasible (the surrogate can be far off when a UAV has
+    almost no time to maneuver): the flown feasibility phase, then IPOPT on the flown NLP,
+    from the best flown points of the infeasible_restarts least-violating combinations."""
+    order = sorted(range(len(e.combos)), key=lambda k: e.best_key[k])
+    for k in order[:e.settings.infeasible_restarts]:
+        for solve in (solve_combination_separation, solve_combination):
+            res = solve(e.problem, e.combos[k], e.best_z[k], e.settings)
+            e.restarts += 1
+            e.flights += res.flights
+            e.iterations += res.iterations
+            if (res.violation, res.energy_J) < e.best_key[k]:
+                e.best_key[k], e.best_z[k] = (res.violation, res.energy_J), res.z
+
+
 def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
                       *, allowed: tuple[int, ...] = (0, 1), progress: bool = False
                       ) -> MixedResult:
@@ -307,161 +481,41 @@ def solve_enumeration(problem: MixedProblem, settings: MixedSettings = DEFAULT_M
     combos = combinations(problem, allowed)
     n_c = len(combos)
     moving = problem.moving_index
-    cfg = problem.config
     surrogate = build_surrogate(problem, settings)
-    flights = surrogate.flights
     seeds = latin_hypercube(settings.seed_points, 2 * m, settings.seed)
-    nlps = [CombinationNlp(problem, c, settings) for c in combos]
     models = [SurrogateNlp(surrogate, c[moving]) for c in combos]
-    # 1. Every combination on the surrogate in two phases, all combinations in lockstep:
-    # the feasibility phase (maximize the smallest pair separation) from the combination's
-    # best seed, then the energy phase (the NLP) from there; then the
-    # surrogate_restart_combinations best again from their next surrogate_starts − 1 seeds
-    # (local optima of one combination differ by which side each pair passes).
-    codes = np.stack([c[moving] for c in combos])
-    seed_rank = [model.rank_seeds(seeds) for model in models]
-
-    def two_phase(rows: np.ndarray, z0: np.ndarray) -> tuple[np.ndarray, int]:
-        z_sep, its_sep = solve_lockstep(surrogate, codes[rows], z0, separation=True)
-        z, its = solve_lockstep(surrogate, codes[rows], z_sep)
-        return z, int(its_sep.sum() + its.sum())
-
-    z_opt, iterations = two_phase(np.arange(n_c), seeds[[r[0] for r in seed_rank]])
-    sur_key = [models[k].key(z_opt[k]) for k in range(n_c)]
+    e = _Enumeration(problem, settings, combos, [CombinationNlp(problem, c, settings)
+                                                 for c in combos],
+                     models, surrogate, np.stack([c[moving] for c in combos]), seeds,
+                     [model.rank_seeds(seeds) for model in models], surrogate.flights)
+    z_opt, sur_key, n_starts = _surrogate_optima(e)
     by_surrogate = sorted(range(n_c), key=lambda k: sur_key[k])
-    again = [(k, rank) for k in by_surrogate[:settings.surrogate_restart_combinations]
-             for rank in range(1, min(len(seeds), settings.surrogate_starts))]
-    n_starts = n_c + len(again)
-    if again:
-        owner = np.array([k for k, _ in again])
-        z_again, its = two_phase(owner, seeds[[seed_rank[k][rank] for k, rank in again]])
-        iterations += its
-        for k, z in zip(owner, z_again, strict=True):
-            key = models[k].key(z)
-            if key < sur_key[k]:
-                z_opt[k], sur_key[k] = z, key
-        by_surrogate = sorted(range(n_c), key=lambda k: sur_key[k])
     # 2. Every combination's surrogate optimum flown, in one batch.
-    out = _fly_points(problem, nlps, np.arange(n_c), z_opt)
-    flights += out.flights
-    viol, energy = labels.sort_key(*out.totals(), cfg)
-    best_z = z_opt.copy()
-    best_key = list(zip(viol.tolist(), energy.tolist(), strict=True))
-    # 3. Polish on flights: the best combinations by the surrogate and by the flights are
-    # re-solved on the surrogate corrected by the flown-minus-surrogate discrepancy at their
-    # last flown point (zeroth-order correction) and flown again, for polish_rounds rounds.
-    by_flight = sorted(range(n_c), key=lambda k: best_key[k])
-    polish = list(dict.fromkeys(by_surrogate[:settings.polish_combinations]
-                                + by_flight[:settings.polish_combinations]))
-    current_z = {k: z_opt[k] for k in polish}
-    current_values = dict(zip(polish, _flown_values(out, problem)[polish], strict=True))
-    rounds = 0
-    for _ in range(settings.polish_rounds):
-        todo = [k for k in polish if np.all(np.isfinite(current_values[k]))]
-        if not todo:
-            break
-        z_cur = np.array([current_z[k] for k in todo])
-        sur_values, _ = surrogate.evaluate_many(z_cur, codes[todo], with_jac=False)
-        offsets = np.array([current_values[k] for k in todo]) - sur_values
-        z_new, its = solve_lockstep(surrogate, codes[todo], z_cur, offsets)
-        iterations += int(its.sum())
-        moved = np.max(np.abs(z_new - z_cur), axis=1) > settings.polish_step_tol
-        todo = [k for k, mv in zip(todo, moved, strict=True) if mv]
-        z_new = z_new[moved]
-        if not todo:
-            break
-        rounds += 1
-        out = _fly_points(problem, nlps, np.array(todo), z_new)
-        flights += out.flights
-        viol, energy = labels.sort_key(*out.totals(), cfg)
-        values = _flown_values(out, problem)
-        for j, k in enumerate(todo):
-            current_z[k], current_values[k] = z_new[j], values[j]
-            if (viol[j], energy[j]) < best_key[k]:
-                best_key[k], best_z[k] = (float(viol[j]), float(energy[j])), z_new[j]
-        polish = todo
-    # 4. Nothing flown-feasible: the feasibility phase (maximize the smallest pair separation,
-    # labels' violation) for the infeasible_restarts least-violating combinations, from their
-    # best flown point and their next seeds, on the surrogate corrected at their last flown
-    # point; flown; feasibility_rounds rounds of correction; then the energy phase from there.
-    restarts = 0
-    if not any(key[0] == 0.0 for key in best_key):
-        hard = sorted(range(n_c), key=lambda k: best_key[k])[:settings.infeasible_restarts]
-        z_hard = np.array([best_z[k] for k in hard])
-        flown = _flown_values(_fly_points(problem, nlps, np.array(hard), z_hard), problem)
-        flights += len(hard) * m
-        offsets = flown - surrogate.evaluate_many(z_hard, codes[hard], with_jac=False)[0]
-        owner = [j for j in range(len(hard))
-                 for _ in range(min(len(seeds), settings.surrogate_starts))]
-        starts = np.concatenate([
-            [z_hard[j], *seeds[seed_rank[k][:min(len(seeds), settings.surrogate_starts) - 1]]]
-            for j, k in enumerate(hard)])
-        for phase in range(1 + settings.feasibility_rounds):
-            z_new, its = solve_lockstep(surrogate, codes[[hard[j] for j in owner]], starts,
-                                        offsets[owner], separation=True)
-            iterations += int(its.sum())
-            restarts += len(owner)
-            out = _fly_points(problem, nlps, np.array([hard[j] for j in owner]), z_new)
-            flights += out.flights
-            viol, energy = labels.sort_key(*out.totals(), cfg)
-            values = _flown_values(out, problem)
-            latest = {}
-            for i, j in enumerate(owner):
-                k = hard[j]
-                if (viol[i], energy[i]) < best_key[k]:
-                    best_key[k], best_z[k] = (float(viol[i]), float(energy[i])), z_new[i]
-                if j not in latest or (viol[i], energy[i]) < latest[j][0]:
-                    latest[j] = ((viol[i], energy[i]), z_new[i], values[i])
-            if phase == settings.feasibility_rounds or any(best_key[k][0] == 0.0
-                                                           for k in hard):
-                break
-            # Next round: from each combination's best new point, corrected there.
-            owner = sorted(latest)
-            starts = np.array([latest[j][1] for j in owner])
-            offsets = np.zeros_like(offsets)
-            sur = surrogate.evaluate_many(starts, codes[[hard[j] for j in owner]],
-                                          with_jac=False)[0]
-            for i, j in enumerate(owner):
-                offsets[j] = latest[j][2] - sur[i]
-        feasible = [k for k in hard if best_key[k][0] == 0.0]
-        if feasible:
-            z_f = np.array([best_z[k] for k in feasible])
-            flown = _flown_values(_fly_points(problem, nlps, np.array(feasible), z_f), problem)
-            flights += len(feasible) * m
-            offsets = flown - surrogate.evaluate_many(z_f, codes[feasible], with_jac=False)[0]
-            z_new, its = solve_lockstep(surrogate, codes[feasible], z_f, offsets)
-            iterations += int(its.sum())
-            out = _fly_points(problem, nlps, np.array(feasible), z_new)
-            flights += out.flights
-            viol, energy = labels.sort_key(*out.totals(), cfg)
-            for i, k in enumerate(feasible):
-                if (viol[i], energy[i]) < best_key[k]:
-                    best_key[k], best_z[k] = (float(viol[i]), float(energy[i])), z_new[i]
-    # 5. Still nothing flown-feasible (the surrogate can be far off when a UAV has almost no
-    # time to maneuver): the flown feasibility phase, then IPOPT on the flown NLP, from the
-    # best flown points of the infeasible_restarts least-violating combinations.
-    if not any(key[0] == 0.0 for key in best_key):
-        for k in sorted(range(n_c), key=lambda k: best_key[k])[:settings.infeasible_restarts]:
-            for solve in (solve_combination_separation, solve_combination):
-                res = solve(problem, combos[k], best_z[k], settings)
-                restarts += 1
-                flights += res.flights
-                iterations += res.iterations
-                if (res.violation, res.energy_J) < best_key[k]:
-                    best_key[k], best_z[k] = (res.violation, res.energy_J), res.z
+    out, viol, energy = e.fly(np.arange(n_c), z_opt)
+    e.best_z = z_opt.copy()
+    e.best_key = list(zip(viol.tolist(), energy.tolist(), strict=True))
+    # 3. Polish on flights: the best combinations by the surrogate and by the flights.
+    by_flight = sorted(range(n_c), key=lambda k: e.best_key[k])
+    polish, rounds = _polish(e, list(dict.fromkeys(by_surrogate[:settings.polish_combinations]
+                                                   + by_flight[:settings.polish_combinations])),
+                             z_opt, out)
+    if not any(key[0] == 0.0 for key in e.best_key):
+        _feasibility_restarts(e)  # 4.
+    if not any(key[0] == 0.0 for key in e.best_key):
+        _flown_restarts(e)  # 5.
+    best_key, best_z = e.best_key, e.best_z
     best = min(range(n_c), key=lambda k: best_key[k])
-    assignment = nlps[best].assignment(best_z[best])
     # Back to the caller's UAV order.
-    assignment = assignment.permuted(np.argsort(order))
+    assignment = e.nlps[best].assignment(best_z[best]).permuted(np.argsort(order))
     table = [{"strategies": "".join(MIXED_STRATEGIES[c].value[0] for c in combos[k][moving]),
               "surrogate_energy_J": sur_key[k][1], "surrogate_violation": sur_key[k][0],
               "energy_J": best_key[k][1], "violation": best_key[k][0],
               "polished": k in polish} for k in range(n_c)]
     return result_from_assignment(
         original, SOLVER_NAME, assignment,
-        "feasible" if best_key[best][0] == 0.0 else "infeasible", flights,
+        "feasible" if best_key[best][0] == 0.0 else "infeasible", e.flights,
         time.perf_counter() - start,
         {"combinations": n_c, "surrogate_flights": surrogate.flights,
          "surrogate_lost_flights": surrogate.lost_flights, "starts": n_starts,
-         "iterations": iterations, "polish_rounds": rounds, "restarts": restarts,
+         "iterations": e.iterations, "polish_rounds": rounds, "restarts": e.restarts,
          "per_combination": table})
