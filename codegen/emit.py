@@ -72,6 +72,89 @@ def _ptr(name: str | None) -> str:
     return name if name is not None else "NULL"
 
 
+def _mlp(ir: ModelIR, p: str, out: list[str]) -> str:
+    """The layers of an MLP into ``out``; returns the address of its ``trace_mlp``."""
+    layer_items = []
+    for i, layer in enumerate(ir.layers):
+        w, b = layer["weights"], layer["bias"]
+        out.append(reals(f"{p}_w{i}", w, f"layer {i} weights ({w.shape[0]} x {w.shape[1]}, "
+                                          "row = input)"))
+        out.append(reals(f"{p}_b{i}", b, f"layer {i} biases ({b.size})"))
+        layer_items.append(f"    {{{w.shape[0]}, {w.shape[1]}, "
+                           f"{ACTIVATION[layer['activation']]}, {p}_w{i}, {p}_b{i}}}, "
+                           f"/* layer {i}: n_in, n_out, {layer['activation']}, weights, "
+                           "biases */")
+    out.append(f"/* layers of {ir.name} */\nstatic const trace_layer {p}_layers"
+               f"[{len(ir.layers)}] = {{\n" + "\n".join(layer_items) + "\n};\n")
+    out.append(struct("trace_mlp", f"{p}_mlp", [("n_layers", str(len(ir.layers))),
+                                                ("layers", f"{p}_layers")]))
+    return f"&{p}_mlp"
+
+
+def _trees(ir: ModelIR, p: str, out: list[str]) -> str:
+    """The node arrays of a tree ensemble into ``out``; returns its ``trace_trees`` address."""
+    t = ir.trees
+    out.append(ints("int32_t", f"{p}_tree_start", t["tree_start"], "first node of each tree"))
+    out.append(ints("int8_t", f"{p}_feature", t["feature"],
+                    "node feature (-1: leaf)"))
+    out.append(array("float", f"{p}_threshold", (f32(v) for v in t["threshold"]),
+                     "node threshold, float32 rounded down (0 at leaves)"))
+    out.append(ints("uint16_t", f"{p}_left", t["left"],
+                    "left child (tree-relative); at a leaf: its row in the values"))
+    out.append(ints("uint16_t", f"{p}_right", t["right"], "right child (tree-relative)"))
+    out.append(reals(f"{p}_values", t["values"],
+                     f"leaf values ({t['n_values']} per leaf"
+                     + (": class probabilities" if t["n_values"] == 2 else "") + ")"))
+    tf = None
+    if t["tree_features"] is not None:
+        tf = f"{p}_tree_features"
+        out.append(ints("uint8_t", tf, t["tree_features"],
+                        "model input read by each tree feature (bagging subsets)"))
+    init = None
+    if t["init"] is not None:
+        init = f"{p}_init"
+        out.append(reals(init, t["init"], "initial raw prediction (boosting prior)"))
+    out.append(struct("trace_trees", f"{p}_trees", [
+        ("n_trees", str(t["n_trees"])), ("n_values", str(t["n_values"])),
+        ("tree_start", f"{p}_tree_start"), ("feature", f"{p}_feature"),
+        ("threshold", f"{p}_threshold"), ("left", f"{p}_left"), ("right", f"{p}_right"),
+        ("values", f"{p}_values"), ("tree_features", _ptr(tf)),
+        ("n_tree_features", str(t["n_tree_features"])), ("average", str(t["average"])),
+        ("scale", real(t["scale"])), ("init", _ptr(init))]))
+    return f"&{p}_trees"
+
+
+def _kernel(ir: ModelIR, p: str, out: list[str]) -> str:
+    """The support points and terms of a kernel model into ``out``; returns its
+    ``trace_kernel`` address."""
+    k = ir.kernel
+    n_sup = k["alpha"].size
+    raw = None
+    if k["raw_support"] is not None:
+        raw = f"{p}_raw_support"
+        out.append(reals(raw, k["raw_support"], f"support points ({n_sup} x {ir.n_in})"))
+    items = []
+    for i, term in enumerate(k["terms"]):
+        ls = sup = None
+        if "length_scale" in term:
+            ls, sup = f"{p}_k{i}_length_scale", f"{p}_k{i}_support"
+            out.append(reals(ls, term["length_scale"], f"term {i}: length scales"))
+            out.append(reals(sup, term["support"],
+                             f"term {i}: support points / length scales "
+                             f"({n_sup} x {ir.n_in})"))
+        items.append(f"    {{{KERNEL[term['kind']]}, {real(term['amplitude'])}, "
+                     f"{real(term.get('sigma0_sq', 0.0))}, {_ptr(ls)}, {_ptr(sup)}}}, "
+                     f"/* term {i}: {term['kind']}, amplitude, sigma0^2, length scales, "
+                     "support */")
+    out.append(reals(f"{p}_alpha", k["alpha"], f"dual coefficients ({n_sup})"))
+    out.append(f"/* kernel terms of {ir.name} */\nstatic const trace_kernel_term "
+               f"{p}_terms[{len(items)}] = {{\n" + "\n".join(items) + "\n};\n")
+    out.append(struct("trace_kernel", f"{p}_kernel", [
+        ("n_support", str(n_sup)), ("n_terms", str(len(items))), ("terms", f"{p}_terms"),
+        ("raw_support", _ptr(raw)), ("alpha", f"{p}_alpha")]))
+    return f"&{p}_kernel"
+
+
 def model(ir: ModelIR) -> tuple[str, str]:
     """C text for one model and the name of its ``trace_model`` object."""
     p = f"m_{ir.name}"
@@ -85,78 +168,11 @@ def model(ir: ModelIR) -> tuple[str, str]:
         lin_w = f"{p}_w"
         out.append(reals(lin_w, ir.linear_w, f"linear weights ({ir.n_in})"))
     elif ir.kind == "mlp":
-        layer_items = []
-        for i, layer in enumerate(ir.layers):
-            w, b = layer["weights"], layer["bias"]
-            out.append(reals(f"{p}_w{i}", w, f"layer {i} weights ({w.shape[0]} x {w.shape[1]}, "
-                                              "row = input)"))
-            out.append(reals(f"{p}_b{i}", b, f"layer {i} biases ({b.size})"))
-            layer_items.append(f"    {{{w.shape[0]}, {w.shape[1]}, "
-                               f"{ACTIVATION[layer['activation']]}, {p}_w{i}, {p}_b{i}}}, "
-                               f"/* layer {i}: n_in, n_out, {layer['activation']}, weights, "
-                               "biases */")
-        out.append(f"/* layers of {ir.name} */\nstatic const trace_layer {p}_layers"
-                   f"[{len(ir.layers)}] = {{\n" + "\n".join(layer_items) + "\n};\n")
-        out.append(struct("trace_mlp", f"{p}_mlp", [("n_layers", str(len(ir.layers))),
-                                                    ("layers", f"{p}_layers")]))
-        mlp = f"&{p}_mlp"
+        mlp = _mlp(ir, p, out)
     elif ir.kind == "trees":
-        t = ir.trees
-        out.append(ints("int32_t", f"{p}_tree_start", t["tree_start"], "first node of each tree"))
-        out.append(ints("int8_t", f"{p}_feature", t["feature"],
-                        "node feature (-1: leaf)"))
-        out.append(array("float", f"{p}_threshold", (f32(v) for v in t["threshold"]),
-                         "node threshold, float32 rounded down (0 at leaves)"))
-        out.append(ints("uint16_t", f"{p}_left", t["left"],
-                        "left child (tree-relative); at a leaf: its row in the values"))
-        out.append(ints("uint16_t", f"{p}_right", t["right"], "right child (tree-relative)"))
-        out.append(reals(f"{p}_values", t["values"],
-                         f"leaf values ({t['n_values']} per leaf"
-                         + (": class probabilities" if t["n_values"] == 2 else "") + ")"))
-        tf = None
-        if t["tree_features"] is not None:
-            tf = f"{p}_tree_features"
-            out.append(ints("uint8_t", tf, t["tree_features"],
-                            "model input read by each tree feature (bagging subsets)"))
-        init = None
-        if t["init"] is not None:
-            init = f"{p}_init"
-            out.append(reals(init, t["init"], "initial raw prediction (boosting prior)"))
-        out.append(struct("trace_trees", f"{p}_trees", [
-            ("n_trees", str(t["n_trees"])), ("n_values", str(t["n_values"])),
-            ("tree_start", f"{p}_tree_start"), ("feature", f"{p}_feature"),
-            ("threshold", f"{p}_threshold"), ("left", f"{p}_left"), ("right", f"{p}_right"),
-            ("values", f"{p}_values"), ("tree_features", _ptr(tf)),
-            ("n_tree_features", str(t["n_tree_features"])), ("average", str(t["average"])),
-            ("scale", real(t["scale"])), ("init", _ptr(init))]))
-        trees = f"&{p}_trees"
+        trees = _trees(ir, p, out)
     elif ir.kind == "kernel":
-        k = ir.kernel
-        n_sup = k["alpha"].size
-        raw = None
-        if k["raw_support"] is not None:
-            raw = f"{p}_raw_support"
-            out.append(reals(raw, k["raw_support"], f"support points ({n_sup} x {ir.n_in})"))
-        items = []
-        for i, term in enumerate(k["terms"]):
-            ls = sup = None
-            if "length_scale" in term:
-                ls, sup = f"{p}_k{i}_length_scale", f"{p}_k{i}_support"
-                out.append(reals(ls, term["length_scale"], f"term {i}: length scales"))
-                out.append(reals(sup, term["support"],
-                                 f"term {i}: support points / length scales "
-                                 f"({n_sup} x {ir.n_in})"))
-            items.append(f"    {{{KERNEL[term['kind']]}, {real(term['amplitude'])}, "
-                         f"{real(term.get('sigma0_sq', 0.0))}, {_ptr(ls)}, {_ptr(sup)}}}, "
-                         f"/* term {i}: {term['kind']}, amplitude, sigma0^2, length scales, "
-                         "support */")
-        out.append(reals(f"{p}_alpha", k["alpha"], f"dual coefficients ({n_sup})"))
-        out.append(f"/* kernel terms of {ir.name} */\nstatic const trace_kernel_term "
-                   f"{p}_terms[{len(items)}] = {{\n" + "\n".join(items) + "\n};\n")
-        out.append(struct("trace_kernel", f"{p}_kernel", [
-            ("n_support", str(n_sup)), ("n_terms", str(len(items))), ("terms", f"{p}_terms"),
-            ("raw_support", _ptr(raw)), ("alpha", f"{p}_alpha")]))
-        kernel = f"&{p}_kernel"
+        kernel = _kernel(ir, p, out)
     out.append(struct("trace_model", p, [
         ("name", f'"{ir.name}"'), ("feature_kind", str(ir.feature_kind)),
         ("kind", f"{KIND[ir.kind]} /* {ir.kind} */"),
