@@ -85,6 +85,10 @@ MIN_IN_FLIGHT = 4
 # scheduler during heartbeat" at ERROR, which broke the one-line contract of an interrupted
 # run. Nothing is lost: a task's error reaches the driver through its future.
 CLUSTER_LOG_LEVEL = logging.CRITICAL
+# The local scheduler's HTTP server (health routes; no dashboard): an ephemeral local port.
+# Without it the scheduler takes 8787 and, when another cluster holds that port, warns
+# "Port 8787 is already in use" on stderr, which broke the one-line contract.
+SCHEDULER_HTTP_ADDRESS = "127.0.0.1:0"
 # The loggers of the driver process's Dask parts (the local cluster's scheduler runs here).
 DASK_LOGGERS = ("distributed", "distributed.scheduler", "distributed.client",
                 "distributed.core", "distributed.nanny")
@@ -228,7 +232,8 @@ def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main_thread else None
     try:
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=CLUSTER_LOG_LEVEL)
+                               dashboard_address=None, silence_logs=CLUSTER_LOG_LEVEL,
+                               scheduler_kwargs={"dashboard_address": SCHEDULER_HTTP_ADDRESS})
     finally:
         if in_main_thread:
             signal.signal(signal.SIGINT, previous)
