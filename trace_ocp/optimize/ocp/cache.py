@@ -75,6 +75,7 @@ NLP_SOURCES = (
     "optimize/ocp/collocation.py",
     "optimize/ocp/ipopt.py",
     "optimize/ocp/problem.py",
+    "optimize/ocp/sampling.py",
     "optimize/ocp/shooting.py",
     "sim/quadrotor/__init__.py",
     "sim/quadrotor/controller.py",

@@ -36,37 +36,31 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.maneuvers.waypoints import Strategy, knot_times, plan
-from trace_ocp.minsnap import N_COEF
 from trace_ocp.optimize.ocp import cache
-from trace_ocp.optimize.ocp.ipopt import (
-    BASE_IPOPT_OPTIONS,
-    NLPSOL_OPTIONS,
-    MaxSeparation,
-    RawSolve,
-    clip_attributes,
-    constraint_bounds,
-    run_ipopt,
-    warm_start_args,
-    warm_start_solver,
-)
+from trace_ocp.optimize.ocp.ipopt import BASE_IPOPT_OPTIONS, NLPSOL_OPTIONS
 from trace_ocp.optimize.ocp.problem import (
     N_BASE_STATES,
     N_PHASES,
     ClosedLoop,
-    ReciprocalRule,
     initial_state,
     lift3,
     minsnap_hermite_sym,
     n_states,
     phase_durations_sym,
-    reference_dim,
     reference_sym,
     separation_sq,
     speed_sq,
     waypoints_sym,
 )
+from trace_ocp.optimize.ocp.sampling import (
+    ATTRIBUTE_INDEX,
+    N_UAV,
+    T2_INDEX,
+    SamplingMethod,
+    diagnostics_function,
+    separation_parts_function,
+)
 
-N_UAV = 2
 # Euler-angle bounds on the collocated states (rad): keep iterates away from the W(η) pole at
 # θ = ±90°; the simulator calls a UAV at 90° tilt lost anyway.
 EULER_BOUND_RAD = 1.4
@@ -200,8 +194,43 @@ class _Layout:
         return s
 
 
-class CollocationSolver:
+@dataclass
+class _Graph:
+    """The symbols of one collocation graph while :meth:`CollocationSolver._build` builds it:
+    the decision vector's parts in order (t2, the attribute, the knot derivatives, the node
+    states) and the parameters."""
+
+    layout: _Layout
+    w_parts: list[Any] = field(default_factory=list)
+    params: dict[str, Any] = field(default_factory=dict)
+
+    def new_var(self, name: str, size: int) -> Any:
+        self.layout.add_w(name, size)
+        v = ca.SX.sym(name, size)
+        self.w_parts.append(v)
+        return v
+
+    def new_param(self, name: str, rows: int, cols: int = 1) -> Any:
+        self.layout.add_p(name, rows * cols)
+        self.params[name] = ca.SX.sym(name, rows, cols)
+        return self.params[name]
+
+
+@dataclass
+class _Nodes:
+    """Node states per UAV and interval: the start (x0 for the first interval) and the d
+    Legendre points; ``ends[u][i]`` is the polynomial's value at the interval's end."""
+
+    starts: list[list[Any]]
+    colloc: list[list[Any]]
+    ends: list[list[Any]]
+
+
+class CollocationSolver(SamplingMethod):
     """The transcribed NLP for one (strategy, dim, config, settings), built once."""
+
+    method = "collocation"
+    separation_max_iter = SEPARATION_MAX_ITER
 
     def __init__(self, strategy: Strategy, dim: int, config: TraceConfig = DEFAULT_CONFIG,
                  settings: CollocationSettings = CollocationSettings()) -> None:
@@ -212,190 +241,161 @@ class CollocationSolver:
 
     def _setup(self, strategy: Strategy, dim: int, config: TraceConfig,
                settings: CollocationSettings) -> None:
-        """What both a build and a restore from the disk cache start from (cheap, numeric)."""
-        self.strategy = strategy
-        self.dim = dim
-        self.config = config
-        self.settings = settings
-        self.rule = ReciprocalRule(strategy)
-        self.rdim = reference_dim(strategy, dim)
+        super()._setup(strategy, dim, config, settings)
         self.nx = n_states(config)
         self.basis = _basis(settings.degree, settings.checks_per_interval)
+        self.interval_info = [(k, j) for k in range(N_PHASES)
+                              for j in range(settings.intervals_per_phase[k])]
+        self.n_intervals = len(self.interval_info)
         # Held while the energy NLP is read from the disk cache (prepare_solve, preload).
         self._load_lock = threading.Lock()
 
     # -- construction ---------------------------------------------------------------------------
 
-    def _build(self) -> None:
-        cfg, d, nx, rdim = self.config, self.settings.degree, self.nx, self.rdim
-        bs = self.basis
-        lay = _Layout()
-        sx = ca.SX
-        w_parts: list[Any] = []
-
-        def new_var(name: str, size: int) -> Any:
-            lay.add_w(name, size)
-            v = sx.sym(name, size)
-            w_parts.append(v)
-            return v
-
-        t2 = new_var("t2", 1)
-        attr = new_var("attribute", 1)
+    def _symbols(self) -> _Graph:
+        """(t2, attribute) first (sampling.T2_INDEX, ATTRIBUTE_INDEX), then each UAV's knot
+        derivatives; the encounter's parameters."""
+        gr = _Graph(_Layout())
+        gr.new_var("t2", 1)
+        gr.new_var("attribute", 1)
         n_kd = 3 * (N_PHASES - 1)
-        kd = [ca.reshape(new_var(f"kd{u}", n_kd * rdim), n_kd, rdim) for u in range(N_UAV)]
-        # Parameters.
-        p_p1 = sx.sym("p1", N_UAV, self.dim)
-        p_v1 = sx.sym("v1", N_UAV, self.dim)
-        p_tcol = sx.sym("t_col")
-        p_x0 = sx.sym("x0", nx, N_UAV)
-        p_sign = sx.sym("sign", N_UAV)
-        for name, sym in (("p1", p_p1), ("v1", p_v1), ("t_col", p_tcol), ("x0", p_x0),
-                          ("sign", p_sign)):
-            lay.add_p(name, sym.numel())
-        params = ca.vertcat(*(ca.vec(s) for s in (p_p1, p_v1, p_tcol, p_x0, p_sign)))
-
-        lift = self.rdim > self.dim  # AC of a 2-D encounter
-        p1 = ca.horzcat(p_p1, sx.zeros(N_UAV, rdim - self.dim)) if lift else p_p1
-        v1 = ca.horzcat(p_v1, sx.zeros(N_UAV, rdim - self.dim)) if lift else p_v1
-        durations = phase_durations_sym(t2, p_tcol, cfg)
-
-        g_eq: list[Any] = []
-        alphas = []
         for u in range(N_UAV):
-            wp = waypoints_sym(self.strategy, p1[u, :], v1[u, :], t2, p_tcol,
-                               p_sign[u] * attr, cfg)
-            resid, alpha = minsnap_hermite_sym(durations, wp, v1[u, :], v1[u, :], kd[u])
+            gr.new_var(f"kd{u}", n_kd * self.rdim)
+        gr.new_param("p1", N_UAV, self.dim)
+        gr.new_param("v1", N_UAV, self.dim)
+        gr.new_param("t_col", 1)
+        gr.new_param("x0", self.nx, N_UAV)
+        gr.new_param("sign", N_UAV)
+        return gr
+
+    def _minsnap(self, gr: _Graph, durations: list[Any]) -> tuple[list[Any], list[Any]]:
+        """Each UAV's waypoints (eq. 20) and minimum snap (eqs. 22–23, Hermite form): the
+        C⁴…C⁶ residuals and α."""
+        t2, attr = gr.w_parts[T2_INDEX], gr.w_parts[ATTRIBUTE_INDEX]
+        p1, v1, sign = gr.params["p1"], gr.params["v1"], gr.params["sign"]
+        if self.rdim > self.dim:  # AC of a 2-D encounter
+            p1 = ca.horzcat(p1, ca.SX.zeros(N_UAV, self.rdim - self.dim))
+            v1 = ca.horzcat(v1, ca.SX.zeros(N_UAV, self.rdim - self.dim))
+        g_eq, alphas = [], []
+        n_kd = 3 * (N_PHASES - 1)
+        for u in range(N_UAV):
+            wp = waypoints_sym(self.strategy, p1[u, :], v1[u, :], t2, gr.params["t_col"],
+                               sign[u] * attr, self.config)
+            kd = ca.reshape(gr.w_parts[2 + u], n_kd, self.rdim)
+            resid, alpha = minsnap_hermite_sym(durations, wp, v1[u, :], v1[u, :], kd)
             g_eq.append(ca.vec(resid))
             alphas.append(alpha)
+        return g_eq, alphas
 
-        loop = ClosedLoop(cfg)
-        energy = 0
-        # Node states per UAV and interval: the start (x0 for the first interval) and the d
-        # Legendre points; ends[u][i] is the polynomial's value at the interval's end.
-        interval_info = [(k, j) for k in range(N_PHASES)
-                         for j in range(self.settings.intervals_per_phase[k])]
-        self.n_intervals = len(interval_info)
-        starts: list[list[Any]] = [[] for _ in range(N_UAV)]
-        colloc: list[list[Any]] = [[] for _ in range(N_UAV)]
-        ends: list[list[Any]] = [[] for _ in range(N_UAV)]
-        for i, (k, j) in enumerate(interval_info):
+    def _collocate(self, gr: _Graph, durations: list[Any], alphas: list[Any]
+                   ) -> tuple[Any, list[Any], _Nodes]:
+        """The collocation equations of both UAVs' closed loops on every interval, the
+        continuity between intervals, and the energy's Gauss quadrature (eqs. 24–25)."""
+        d, nx, bs = self.settings.degree, self.nx, self.basis
+        loop = ClosedLoop(self.config)
+        energy: Any = 0
+        g_eq: list[Any] = []
+        nodes = _Nodes([[] for _ in range(N_UAV)], [[] for _ in range(N_UAV)],
+                       [[] for _ in range(N_UAV)])
+        for i, (k, j) in enumerate(self.interval_info):
             n_k = self.settings.intervals_per_phase[k]
             h = durations[k] / n_k
-            refs = [[reference_sym(alphas[u], k, (j + bs.nodes[c + 1]) / n_k, durations[k])
-                     for c in range(d)] for u in range(N_UAV)]
             for u in range(N_UAV):
-                x_start = p_x0[:, u] if i == 0 else new_var(f"xs{u}_{i}", nx)
-                xc = [new_var(f"xc{u}_{i}_{c}", nx) for c in range(d)]
-                nodes = [x_start, *xc]
+                x_start = gr.params["x0"][:, u] if i == 0 else gr.new_var(f"xs{u}_{i}", nx)
+                xc = [gr.new_var(f"xc{u}_{i}_{c}", nx) for c in range(d)]
+                x_nodes = [x_start, *xc]
                 for c in range(d):
-                    pr, vr, ar = refs[u][c]
+                    pr, vr, ar = reference_sym(alphas[u], k, (j + bs.nodes[c + 1]) / n_k,
+                                               durations[k])
                     xdot, power = loop(xc[c], lift3(pr), lift3(vr), lift3(ar))
-                    poly_der = sum(bs.colloc_der[r, c] * nodes[r] for r in range(d + 1))
+                    poly_der = sum(bs.colloc_der[r, c] * x_nodes[r] for r in range(d + 1))
                     g_eq.append(poly_der - h * xdot)
                     energy = energy + h * bs.quad[c] * power
-                starts[u].append(x_start)
-                colloc[u].append(xc)
-                ends[u].append(sum(bs.end_val[r] * nodes[r] for r in range(d + 1)))
+                nodes.starts[u].append(x_start)
+                nodes.colloc[u].append(xc)
+                nodes.ends[u].append(sum(bs.end_val[r] * x_nodes[r] for r in range(d + 1)))
         for u in range(N_UAV):
             for i in range(self.n_intervals - 1):
-                g_eq.append(starts[u][i + 1] - ends[u][i])
-        finals = [ends[u][-1] for u in range(N_UAV)]
+                g_eq.append(nodes.starts[u][i + 1] - nodes.ends[u][i])
+        return energy, g_eq, nodes
 
-        # Path-constraint points: every node, the extra checks, and t5.
+    def _path_points(self, nodes: _Nodes) -> tuple[list[list[Any]], list[tuple[int, int, float]]]:
+        """The states where g1 and g2 are imposed: every node, the extra checks, and t5; and
+        their (phase, interval in phase, normalized time)."""
+        bs, d = self.basis, self.settings.degree
         path_states: list[list[Any]] = [[] for _ in range(N_UAV)]
         path_times: list[tuple[int, int, float]] = []
-        for i, (k, j) in enumerate(interval_info):
+        for i, (k, j) in enumerate(self.interval_info):
             taus = [0.0, *bs.nodes[1:].tolist(), *bs.check_tau.tolist()]
             for u in range(N_UAV):
-                nodes = [starts[u][i], *colloc[u][i]]
-                pts = [nodes[0], *nodes[1:]]
-                for q in range(bs.check_tau.size):
-                    pts.append(sum(bs.check_val[r, q] * nodes[r] for r in range(d + 1)))
+                pts = [nodes.starts[u][i], *nodes.colloc[u][i]]
+                pts += [sum(bs.check_val[r, q] * pts[r] for r in range(d + 1))
+                        for q in range(bs.check_tau.size)]
                 # At t = 0 the state is the fixed trim: a constant constraint, left out.
                 path_states[u].extend(pts[1:] if i == 0 else pts)
             path_times.extend((k, j, float(t)) for t in (taus[1:] if i == 0 else taus))
         for u in range(N_UAV):
-            path_states[u].append(finals[u])
+            path_states[u].append(nodes.ends[u][-1])
         path_times.append((N_PHASES - 1, self.settings.intervals_per_phase[-1], 0.0))
+        return path_states, path_times
+
+    def _build(self) -> None:
+        gr = self._symbols()
+        p = gr.params
+        durations = phase_durations_sym(gr.w_parts[T2_INDEX], p["t_col"], self.config)
+        g_minsnap, alphas = self._minsnap(gr, durations)
+        energy, g_dynamics, nodes = self._collocate(gr, durations, alphas)
+        path_states, self.path_times = self._path_points(nodes)
         speed = ca.vertcat(*[speed_sq(x) for u in range(N_UAV) for x in path_states[u]])
         sep = ca.vertcat(*[separation_sq(xa, xb)
                            for xa, xb in zip(path_states[0], path_states[1], strict=True)])
-
-        w = ca.vertcat(*w_parts)
-        g_eq_v = ca.vertcat(*g_eq)
-        g = ca.vertcat(g_eq_v, speed, sep)
-        self.n_eq = g_eq_v.numel()
-        self.n_speed = speed.numel()
-        self.n_sep = sep.numel()
-        self.layout = lay
-        self.n_variables = w.numel()
-        self.path_times = path_times
-        self.interval_info = interval_info
-
-        nlp = {"x": w, "p": params, "f": energy, "g": g}
+        w = ca.vertcat(*gr.w_parts)
+        params = ca.vertcat(*(ca.vec(p[name]) for name in gr.layout.p_slices))
+        g_eq = ca.vertcat(*g_minsnap, *g_dynamics)
+        self.layout = gr.layout
+        nlp = {"x": w, "p": params, "f": energy, "g": ca.vertcat(g_eq, speed, sep)}
         solver = ca.nlpsol("maneuver_collocation", "ipopt", nlp,
                            NLPSOL_OPTIONS | {"ipopt": self.settings.ipopt_options()})
-        diagnostics = ca.Function(
-            "diagnostics", [w, params],
-            [energy, ca.sqrt(speed), ca.sqrt(sep), g_eq_v, *[ca.vec(a) for a in alphas]])
-        parts = ca.Function("separation_parts", [w, params], [g_eq_v, speed, sep])
-        self._finish(solver, diagnostics, parts)
+        self._finish(solver, diagnostics_function(w, params, energy, speed, sep, g_eq, alphas),
+                     separation_parts_function(w, params, g_eq, speed, sep),
+                     (g_eq.numel(), speed.numel(), sep.numel()))
 
-    def _finish(self, solver: Any, diagnostics: Any, separation_parts: Any) -> None:
-        """The built (or restored) Functions, and what follows from them and the layout.
-        ``solver`` is the nlpsol, or a loader of it (a restored entry reads it at first use)."""
-        lay, d = self.layout, self.settings.degree
+    def _finish(self, solver: Any, diagnostics: Any, separation_parts: Any,
+                sizes: tuple[int, int, int] | None = None) -> None:
+        """The built (or restored) Functions (:meth:`SamplingMethod._finish`); ``solver`` is
+        the nlpsol, or a loader of it (a restored entry reads it at first use), and
+        ``separation_parts`` may be a loader too."""
+        lay = self.layout
+        if (lay.w_slices["t2"].start, lay.w_slices["attribute"].start) != (T2_INDEX,
+                                                                          ATTRIBUTE_INDEX):
+            raise ValueError("collocation layout: (t2, attribute) must lead w")
         loaded = isinstance(solver, ca.Function)
-        self._solver = solver if loaded else None
         self._solver_loader = None if loaded else solver
-        self._warm_solver: Any = None  # its warm-start twin, made at the first re-solve
-        self.diagnostics = diagnostics
         if not isinstance(separation_parts, ca.Function):
             separation_parts = self._parts_loader(separation_parts)
-        self._separation = MaxSeparation(
-            "maneuver_collocation_separation", separation_parts, self.settings.ipopt_options(),
-            self.config.d_safe_m, cache_key=self.cache_key(),
-            sizes=(self.n_eq, self.n_speed, self.n_sep), max_iter=SEPARATION_MAX_ITER)
         # Node state indices for warm starts: (interval, node r, uav) → slice in w.
         self._node_slices = {}
         for i in range(self.n_intervals):
             for u in range(N_UAV):
                 if i > 0:
                     self._node_slices[(i, 0, u)] = lay.w_slices[f"xs{u}_{i}"]
-                for c in range(d):
+                for c in range(self.settings.degree):
                     self._node_slices[(i, c + 1, u)] = lay.w_slices[f"xc{u}_{i}_{c}"]
-        # State bounds: Euler roll/pitch bounded, everything else free.
-        lbx = np.full(self.n_variables, -np.inf)
-        ubx = np.full(self.n_variables, np.inf)
+        super()._finish(solver if loaded else None, diagnostics, separation_parts, sizes)
+
+    def _state_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Euler roll/pitch of every node state bounded (:data:`EULER_BOUND_RAD`)."""
+        lbx, ubx = super()._state_bounds()
         for s in self._node_slices.values():
             idx = np.arange(s.start, s.stop)
             lbx[idx[6:8]] = -EULER_BOUND_RAD
             ubx[idx[6:8]] = EULER_BOUND_RAD
-        self._lbx = lbx
-        self._ubx = ubx
-
-    @property
-    def solver(self) -> Any:
-        """The energy NLP's IPOPT nlpsol."""
-        self.prepare_solve()
-        return self._solver
-
-    def prepare_solve(self, warm: bool = False) -> float:
-        """Read the energy NLP from the disk cache if that is still to do (and, with ``warm``,
-        make its warm-start twin, :func:`~trace_ocp.optimize.ocp.ipopt.warm_start_solver`): the
-        seconds
-        it took (0 when it is in memory). A solver restored from the cache defers this ~130 MB
-        read to its first solve, which many problems never make (the feasibility phase finds
-        the separation out of reach). Should the file fail its check by then, it is built."""
-        seconds = self._load_solver()
-        if warm and self._warm_solver is None:
-            t0 = time.perf_counter()
-            self._warm_solver = warm_start_solver(self._solver, self.settings.ipopt_options())
-            seconds += time.perf_counter() - t0
-            self.build_s += time.perf_counter() - t0
-        return seconds
+        return lbx, ubx
 
     def _load_solver(self) -> float:
+        """A solver restored from the disk cache defers the ~130 MB read of its energy NLP to
+        its first solve, which many problems never make (the feasibility phase finds the
+        separation out of reach); should the file fail its check by then, it is built."""
         if self._solver is not None:
             return 0.0
         t0 = time.perf_counter()
@@ -422,24 +422,15 @@ class CollocationSolver:
                                          self.settings)._separation.parts
         return parts
 
-    # -- disk cache (trace_ocp.optimize.ocp.cache)
-    # ---------------------------------------------------------
-
-    def cache_key(self) -> dict[str, Any]:
-        """The disk-cache key of this solver
-        (:func:`~trace_ocp.optimize.ocp.cache.transcription_key`)."""
-        return cache.transcription_key("collocation", self.strategy, self.dim, self.config,
-                                       self.settings)
+    # -- disk cache (trace_ocp.optimize.ocp.cache) ----------------------------------------------
 
     def _dump(self) -> tuple[dict[str, Any], dict[str, Any]]:
         """The layout (JSON-ready) and the Functions that :meth:`_restore` rebuilds it from."""
         lay = self.layout
         data = {"n_w": lay.n_w, "n_p": lay.n_p, "w_slices": cache.slices_to_json(lay.w_slices),
                 "p_slices": cache.slices_to_json(lay.p_slices), "n_eq": self.n_eq,
-                "n_speed": self.n_speed, "n_sep": self.n_sep, "n_intervals": self.n_intervals,
-                "path_times": self.path_times, "interval_info": self.interval_info}
-        return data, {"solver": self.solver, "diagnostics": self.diagnostics,
-                      "separation_parts": self._separation.parts}
+                "n_speed": self.n_speed, "n_sep": self.n_sep, "path_times": self.path_times}
+        return data, self._functions()
 
     @classmethod
     def _restore(cls, strategy: Strategy, dim: int, config: TraceConfig,
@@ -450,18 +441,16 @@ class CollocationSolver:
         self.layout = _Layout(n_w=int(data["n_w"]), n_p=int(data["n_p"]),
                               w_slices=cache.slices_from_json(data["w_slices"]),
                               p_slices=cache.slices_from_json(data["p_slices"]))
-        self.n_eq, self.n_speed, self.n_sep = (int(data[k]) for k in ("n_eq", "n_speed", "n_sep"))
-        self.n_intervals = int(data["n_intervals"])
-        self.n_variables = self.layout.n_w
+        sizes = tuple(int(data[k]) for k in ("n_eq", "n_speed", "n_sep"))
         self.path_times = [(int(k), int(j), float(t)) for k, j, t in data["path_times"]]
-        self.interval_info = [(int(k), int(j)) for k, j in data["interval_info"]]
         diagnostics = functions["diagnostics"]
-        if ((diagnostics.numel_in(0), diagnostics.numel_in(1),
-             *(diagnostics.numel_out(i) for i in (3, 1, 2)))
-                != (self.n_variables, self.layout.n_p, self.n_eq, self.n_speed, self.n_sep)):
+        if ((diagnostics.numel_in("w"), diagnostics.numel_in("p"),
+             *(diagnostics.numel_out(name) for name in ("eq_residual", "speed_mps",
+                                                         "separation_m")))
+                != (self.layout.n_w, self.layout.n_p, *sizes)):
             raise ValueError("cached solver: sizes disagree with its layout")
         self.build_s = 0.0
-        self._finish(functions["solver"], diagnostics, functions["separation_parts"])
+        self._finish(functions["solver"], diagnostics, functions["separation_parts"], sizes)
         return self
 
     # -- numeric helpers ------------------------------------------------------------------------
@@ -483,14 +472,6 @@ class CollocationSolver:
                 out[(i, r)] = knots[k] + h * (j + tau)
         return out
 
-    def path_time_values(self, t2_s: float, t_col_s: float) -> np.ndarray:
-        knots = knot_times(t2_s, t_col_s, self.config.horizon_s)
-        out = []
-        for k, j, tau in self.path_times:
-            n_k = self.settings.intervals_per_phase[k]
-            out.append(knots[k] + (knots[k + 1] - knots[k]) / n_k * (j + tau))
-        return np.array(out)
-
     def parameters(self, positions_m: np.ndarray, velocities_mps: np.ndarray,
                    t_col_s: float) -> np.ndarray:
         """The parameter vector of one encounter (designation order)."""
@@ -506,9 +487,6 @@ class CollocationSolver:
                                                   np.asarray(velocities_mps, float))
         return p
 
-    def _durations(self, t2_s: float, t_col_s: float) -> np.ndarray:
-        return np.diff(knot_times(t2_s, t_col_s, self.config.horizon_s))
-
     def initial_guess(self, positions_m: np.ndarray, velocities_mps: np.ndarray,
                       t_col_s: float, t2_s: float, attribute: float, params: np.ndarray,
                       flight: Any | None = None) -> np.ndarray:
@@ -522,8 +500,8 @@ class CollocationSolver:
             flight = fly_plan(pl, self.config, record=True)
         lay = self.layout
         w0 = np.zeros(self.n_variables)
-        w0[lay.w_slices["t2"]] = t2_s
-        w0[lay.w_slices["attribute"]] = attribute
+        w0[T2_INDEX] = t2_s
+        w0[ATTRIBUTE_INDEX] = attribute
         traj = plan_trajectories(pl)
         knots = pl.times_s[0, 0]
         for u in range(N_UAV):
@@ -539,59 +517,6 @@ class CollocationSolver:
             x = np.array([np.interp(t, t_grid, states[u, :, m]) for m in range(N_BASE_STATES)])
             w0[s][:N_BASE_STATES] = x
         return w0
-
-    # -- solve ------------------------------------------------------------------------------------
-
-    def _bounds(self, t2_bounds: tuple[float, float], attribute_bounds: tuple[float, float]
-                ) -> tuple[np.ndarray, np.ndarray]:
-        lay = self.layout
-        lbx = self._lbx.copy()
-        ubx = self._ubx.copy()
-        lbx[lay.w_slices["t2"]], ubx[lay.w_slices["t2"]] = t2_bounds
-        lbx[lay.w_slices["attribute"]], ubx[lay.w_slices["attribute"]] = attribute_bounds
-        return lbx, ubx
-
-    def solve(self, params: np.ndarray, w0: np.ndarray, t2_bounds: tuple[float, float],
-              attribute_bounds: tuple[float, float], separation_target_m: float,
-              speed_target_mps: float, warm: RawSolve | None = None) -> RawSolve:
-        """One energy solve from ``w0``; ``warm``, an earlier solve of this NLP, makes it a
-        warm start from that solve's multipliers too (``w0`` is then its point)."""
-        lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
-        lbg, ubg = constraint_bounds(self.n_eq, self.n_speed, self.n_sep, separation_target_m,
-                                     speed_target_mps)
-        self.prepare_solve(warm is not None)
-        solver = self._solver if warm is None else self._warm_solver
-        return run_ipopt(solver, x0=np.clip(w0, lbx, ubx), p=params,
-                         lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **warm_start_args(warm))
-
-    def solve_separation(self, params: np.ndarray, w0: np.ndarray,
-                         t2_bounds: tuple[float, float], attribute_bounds: tuple[float, float],
-                         separation_cap_m: float, speed_target_mps: float
-                         ) -> tuple[RawSolve, float]:
-        """The largest smallest separation at the path points, up to ``separation_cap_m``,
-        under the same dynamics, speed limit and bounds
-        (:class:`~trace_ocp.optimize.ocp.ipopt.MaxSeparation`); and the one-off build time of that
-        NLP
-        (0 once built)."""
-        lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
-        return self._separation.solve(params, w0, lbx, ubx, separation_cap_m, speed_target_mps,
-                                      self.evaluate)
-
-    def attributes(self, w: np.ndarray, t2_bounds: tuple[float, float],
-                   attribute_bounds: tuple[float, float]) -> tuple[float, float]:
-        """(t2, attribute) of a solution, clipped into their bounds (:func:`clip_attributes`)."""
-        lay = self.layout
-        return clip_attributes(w[lay.w_slices["t2"]][0], w[lay.w_slices["attribute"]][0],
-                               t2_bounds, attribute_bounds)
-
-    def evaluate(self, w: np.ndarray, params: np.ndarray) -> dict[str, np.ndarray]:
-        """Model energy, speeds and separations at the path points, equality residuals, α."""
-        out = self.diagnostics(w, params)
-        return {"energy_J": float(out[0]), "speed_mps": np.array(out[1]).ravel(),
-                "separation_m": np.array(out[2]).ravel(),
-                "eq_residual": np.array(out[3]).ravel(),
-                "alpha": [np.array(a).reshape(N_COEF * N_PHASES, -1, order="F")
-                          for a in out[4:]]}
 
 
 _CACHE: dict[tuple[Any, ...], CollocationSolver] = {}

@@ -46,30 +46,25 @@ from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.maneuvers.waypoints import Strategy, t2_bounds
 from trace_ocp.minsnap import FALLING, N_COEF
 from trace_ocp.optimize.ocp import cache
-from trace_ocp.optimize.ocp.ipopt import (
-    BASE_IPOPT_OPTIONS,
-    NLPSOL_OPTIONS,
-    MaxSeparation,
-    RawSolve,
-    clip_attributes,
-    constraint_bounds,
-    run_ipopt,
-    warm_start_args,
-    warm_start_solver,
-)
+from trace_ocp.optimize.ocp.ipopt import BASE_IPOPT_OPTIONS, NLPSOL_OPTIONS
 from trace_ocp.optimize.ocp.problem import (
     N_PHASES,
     SPACE_DIM,
     ClosedLoop,
-    ReciprocalRule,
     initial_state,
     minsnap_hermite_sym,
     phase_durations_sym,
-    reference_dim,
     waypoints_sym,
 )
+from trace_ocp.optimize.ocp.sampling import (
+    ATTRIBUTE_INDEX,
+    N_UAV,
+    T2_INDEX,
+    SamplingMethod,
+    diagnostics_function,
+    separation_parts_function,
+)
 
-N_UAV = 2
 REF_ROWS = 3 * SPACE_DIM  # p_ref, v_ref, a_ref of one UAV
 RK4_STAGES = 3  # distinct reference times of an RK4 step: t, t + h/2, t + h
 
@@ -145,8 +140,11 @@ def _reference_weights(n_steps: int) -> np.ndarray:
     return w
 
 
-class ShootingSolver:
+class ShootingSolver(SamplingMethod):
     """The single-shooting NLP for one (strategy, dim, config, settings, steps), built once."""
+
+    method = "shooting"
+    separation_max_iter = SEPARATION_MAX_ITER
 
     def __init__(self, strategy: Strategy, dim: int, steps: tuple[int, ...],
                  config: TraceConfig = DEFAULT_CONFIG,
@@ -159,13 +157,8 @@ class ShootingSolver:
     def _setup(self, strategy: Strategy, dim: int, steps: tuple[int, ...], config: TraceConfig,
                settings: ShootingSettings) -> None:
         """What both a build and a restore from the disk cache start from (cheap)."""
-        self.strategy = strategy
-        self.dim = dim
+        super()._setup(strategy, dim, config, settings)
         self.steps = tuple(steps)
-        self.config = config
-        self.settings = settings
-        self.rule = ReciprocalRule(strategy)
-        self.rdim = reference_dim(strategy, dim)
         self.loop = ClosedLoop(config)
         self.nx = self.loop.nx
 
@@ -285,58 +278,29 @@ class ShootingSolver:
         sep_mids = ca.sum1((mids[0] - mids[1]) ** 2).T
         sep = ca.vertcat(sep_ends, sep_mids)
 
-        w = ca.vertcat(t2, attr, e_J)
-        g = ca.vertcat(energy - e_J, speed, sep)
+        w = ca.vertcat(t2, attr, e_J)  # (t2, attribute) first: sampling.T2_INDEX, ATTRIBUTE_INDEX
+        g_eq = energy - e_J
         solver = ca.nlpsol("maneuver_shooting", "ipopt",
-                           {"x": w, "p": params, "f": e_J, "g": g},
+                           {"x": w, "p": params, "f": e_J, "g": ca.vertcat(g_eq, speed, sep)},
                            NLPSOL_OPTIONS | {"ipopt": self.settings.ipopt_options()})
-        diagnostics = ca.Function(
-            "diagnostics", [w, params],
-            [energy, ca.sqrt(speed), ca.sqrt(sep), ca.mtimes(a_mat, kd) + r0, *alphas])
+        diagnostics = diagnostics_function(w, params, energy, speed, sep,
+                                           ca.mtimes(a_mat, kd) + r0, alphas)
         # Reuses the compiled RK4 roll: no second JIT build. L-BFGS here too: on 7 infeasible
         # DoE SC problems the exact Hessian converged on all (L-BFGS hit the iteration limit on
         # 2 flat ones) and saved 2 s, but its build took 8.6 s.
-        parts = ca.Function("separation_parts", [w, params], [energy - e_J, speed, sep])
-        self._finish(solver, diagnostics, parts)
+        self._finish(solver, diagnostics, separation_parts_function(w, params, g_eq, speed, sep))
 
-    def _finish(self, solver: Any, diagnostics: Any, separation_parts: Any) -> None:
-        """The built (or restored) Functions."""
-        self.solver = solver
-        self._warm_solver: Any = None  # its warm-start twin, made at the first re-solve
-        self.diagnostics = diagnostics
-        self._separation = MaxSeparation(
-            "maneuver_shooting_separation", separation_parts, self.settings.ipopt_options(),
-            self.config.d_safe_m, cache_key=self.cache_key(), max_iter=SEPARATION_MAX_ITER)
-        self.n_eq, self.n_speed, self.n_sep = (self._separation.n_eq, self._separation.n_speed,
-                                               self._separation.n_sep)
-        self.n_variables = diagnostics.numel_in(0)
+    # -- disk cache (trace_ocp.optimize.ocp.cache) ----------------------------------------------
 
-    def prepare_solve(self, warm: bool = False) -> float:
-        """As :meth:`CollocationSolver.prepare_solve
-        <trace_ocp.optimize.ocp.collocation.CollocationSolver.prepare_solve>`: this solver is read
-        whole (its compiled code is ~10 MB), so only the warm-start twin may be to make."""
-        if not warm or self._warm_solver is not None:
-            return 0.0
-        t0 = time.perf_counter()
-        self._warm_solver = warm_start_solver(self.solver, self.settings.ipopt_options())
-        return time.perf_counter() - t0
-
-    # -- disk cache (trace_ocp.optimize.ocp.cache)
-    # ---------------------------------------------------------
-
-    def cache_key(self) -> dict[str, Any]:
-        """The disk-cache key of this solver
-        (:func:`~trace_ocp.optimize.ocp.cache.transcription_key`,
-        with the RK4 grid)."""
-        return cache.transcription_key("shooting", self.strategy, self.dim, self.config,
-                                       self.settings, steps=list(self.steps))
+    def _key_extra(self) -> dict[str, Any]:
+        """The RK4 grid (:func:`steps_per_phase`)."""
+        return {"steps": list(self.steps)}
 
     def _dump(self) -> tuple[dict[str, Any], dict[str, Any]]:
         # The compiled code is embedded, but loading it writes the shared objects back to the
         # JIT directory the builder used: see get_solver.
         data = {"jit_directory": _jit_directory() if self.settings.jit else None}
-        return data, {"solver": self.solver, "diagnostics": self.diagnostics,
-                      "separation_parts": self._separation.parts}
+        return data, self._functions()
 
     @classmethod
     def _restore(cls, strategy: Strategy, dim: int, steps: tuple[int, ...],
@@ -344,6 +308,7 @@ class ShootingSolver:
                  ) -> ShootingSolver:
         self = cls.__new__(cls)
         self._setup(strategy, dim, steps, config, settings)
+        self.build_s = 0.0
         self._finish(functions["solver"], functions["diagnostics"], functions["separation_parts"])
         return self
 
@@ -367,54 +332,10 @@ class ShootingSolver:
                       t_col_s: float, t2_s: float, attribute: float,
                       params: np.ndarray) -> np.ndarray:
         """(t2, attribute) and the model's own energy there (the epigraph variable)."""
-        w0 = np.array([t2_s, attribute, 0.0])
-        w0[2] = float(self.diagnostics(w0, params)[0])
+        w0 = np.zeros(self.n_variables)
+        w0[T2_INDEX], w0[ATTRIBUTE_INDEX] = t2_s, attribute
+        w0[-1] = self.evaluate(w0, params)["energy_J"]
         return w0
-
-    @staticmethod
-    def _bounds(t2_bounds: tuple[float, float], attribute_bounds: tuple[float, float]
-                ) -> tuple[np.ndarray, np.ndarray]:
-        return (np.array([t2_bounds[0], attribute_bounds[0], -np.inf]),
-                np.array([t2_bounds[1], attribute_bounds[1], np.inf]))
-
-    def solve(self, params: np.ndarray, w0: np.ndarray, t2_bounds: tuple[float, float],
-              attribute_bounds: tuple[float, float], separation_target_m: float,
-              speed_target_mps: float, warm: RawSolve | None = None) -> RawSolve:
-        """As :meth:`CollocationSolver.solve
-        <trace_ocp.optimize.ocp.collocation.CollocationSolver.solve>`, on this transcription."""
-        lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
-        lbg, ubg = constraint_bounds(self.n_eq, self.n_speed, self.n_sep, separation_target_m,
-                                     speed_target_mps)
-        self.prepare_solve(warm is not None)
-        solver = self.solver if warm is None else self._warm_solver
-        return run_ipopt(solver, x0=np.clip(w0, lbx, ubx), p=params, lbx=lbx, ubx=ubx,
-                         lbg=lbg, ubg=ubg, **warm_start_args(warm))
-
-    def solve_separation(self, params: np.ndarray, w0: np.ndarray,
-                         t2_bounds: tuple[float, float], attribute_bounds: tuple[float, float],
-                         separation_cap_m: float, speed_target_mps: float
-                         ) -> tuple[RawSolve, float]:
-        """As :meth:`CollocationSolver.solve_separation
-        <trace_ocp.optimize.ocp.collocation.CollocationSolver.solve_separation>`, on this
-        transcription."""
-        lbx, ubx = self._bounds(t2_bounds, attribute_bounds)
-        return self._separation.solve(params, w0, lbx, ubx, separation_cap_m, speed_target_mps,
-                                      self.evaluate)
-
-    def attributes(self, w: np.ndarray, t2_bounds: tuple[float, float],
-                   attribute_bounds: tuple[float, float]) -> tuple[float, float]:
-        """(t2, attribute) of a solution, clipped into their bounds (:func:`clip_attributes`)."""
-        return clip_attributes(w[0], w[1], t2_bounds, attribute_bounds)
-
-    def evaluate(self, w: np.ndarray, params: np.ndarray) -> dict[str, Any]:
-        """Model energy, speeds and separations at the path points, the minimum-snap residual
-        (its knot derivatives are solved, so this is round-off), α."""
-        out = self.diagnostics(w, params)
-        return {"energy_J": float(out[0]), "speed_mps": np.array(out[1]).ravel(),
-                "separation_m": np.array(out[2]).ravel(),
-                "eq_residual": np.array(out[3]).ravel(),
-                "alpha": [np.array(a).reshape(N_COEF * N_PHASES, -1, order="F")
-                          for a in out[4:]]}
 
 
 _CACHE: dict[tuple[Any, ...], ShootingSolver] = {}

@@ -1,12 +1,13 @@
 """The interface every transcription of the maneuver NLP implements (rockit's shape).
 
-rockit keeps the problem (its ``stage.py``) apart from how it is transcribed (one class per
-method). Here :mod:`trace_ocp.optimize.ocp.problem` states the problem once; each method lives in
-its
-own module (:mod:`~trace_ocp.optimize.ocp.collocation`, :mod:`~trace_ocp.optimize.ocp.shooting`)
-and gives
-:class:`Transcription` objects; :mod:`~trace_ocp.optimize.ocp.driver` (seeding, multi-start,
-feasibility in the reference simulator) sees only this interface and :data:`METHODS`.
+rockit keeps the problem (its ``stage.py``) apart from how it is transcribed (one
+``SamplingMethod`` subclass per method). Here :mod:`trace_ocp.optimize.ocp.problem` states the
+problem once; :class:`~trace_ocp.optimize.ocp.sampling.SamplingMethod` holds what every method
+does alike once built (the solves, the feasibility phase, the bounds, the named diagnostics);
+each method subclasses it in its own module (:mod:`~trace_ocp.optimize.ocp.collocation`,
+:mod:`~trace_ocp.optimize.ocp.shooting`) and gives :class:`Transcription` objects;
+:mod:`~trace_ocp.optimize.ocp.driver` (seeding, multi-start, feasibility in the reference
+simulator) sees only this interface and :data:`METHODS`.
 
 The decision vector ``w`` and the parameter vector ``params`` are the method's own; the driver
 only moves them between the methods below. (t2, attribute) come out through
