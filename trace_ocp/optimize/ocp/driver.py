@@ -6,28 +6,33 @@
 (:mod:`trace_ocp.optimize.ocp.shooting`) and solves it with IPOPT. Around the NLP, the same for
 both:
 
-* Seeding (§3.3.3: the problem is multi-modal). A batch of reference-simulator flights over a
-  coarse grid of (t2, attribute) — :data:`SEED_T2_POINTS` × :data:`SEED_ATTRIBUTE_POINTS`
+* Seeding (§3.3.3: the problem is multi-modal; :mod:`~trace_ocp.optimize.ocp.seeding`). A
+  batch of reference-simulator flights over a coarse grid of (t2, attribute) — 5 × 8
   candidates, attribute = 0 left out since it leaves IPOPT no feasible direction — is ranked by
-  constrained dominance (§3.5.1); the best candidate starts IPOPT. With ``n_starts`` = 2 the
-  best candidate whose t2 lies in the other half of the t2 range starts a second solve; on 20
-  DoE encounters (SC and DC) both starts always reached the same optimum (t2 at its lower
-  bound), so the default is :data:`N_STARTS` = 1. For collocation the state guess is the flight
-  of the seed interpolated on the collocation grid, the minimum-snap knot derivatives its numpy
-  solution; shooting needs only the seed and the model's energy there. The best converged
-  start wins (lowest model energy).
+  constrained dominance (§3.5.1). Where the best flies feasible, a few regula-falsi flights
+  narrow the flown separation's root along the attribute at the t2 lower bound (where every
+  optimum of the DoE problems lies), and that root starts IPOPT if it is better by constrained
+  dominance: it is millimetres from the optimum, so IPOPT needs about half the iterations it
+  needs from the best grid point. With ``n_starts`` = 2 the best candidate whose t2 lies in the
+  other half of the t2 range starts a second solve; on 20 DoE encounters (SC and DC) both
+  starts always reached the same optimum (t2 at its lower bound), so the default is
+  :data:`N_STARTS` = 1. For collocation the state guess is the flight of the start
+  interpolated on the collocation grid, the minimum-snap knot derivatives its numpy solution;
+  shooting needs only the start and the model's energy there. The best converged start wins
+  (lowest model energy).
 * Feasibility in the reference simulator. The model checks speed and separation at a finite
   set of points, and its closed loop has no 20/100 Hz sample-and-hold, so once flown the
   separation can fall short of the model's. The first solve asks for d_safe plus the
-  transcription's ``initial_separation_margin_m`` (1 cm for both). The winner is flown; while its
-  executed separation is below d_safe (or its speed above V_max), the model's target is moved
-  by the shortfall plus :data:`TARGET_MARGIN_M` (:data:`TARGET_MARGIN_MPS`) and the NLP is
-  re-solved warm from the previous optimum (its point and multipliers,
-  :data:`~trace_ocp.optimize.ocp.ipopt.WARM_START_OPTIONS`), at most :data:`FEASIBILITY_ROUNDS`
-  times. A
-  feasible optimum whose surplus separation IPOPT's multipliers price above
-  :data:`TRIM_MIN_SAVING` of the energy is re-solved with the target lowered by the surplus
-  (the earlier optimum stands, and trimming ends, if that flies short).
+  transcription's ``initial_separation_margin_m`` (1 cm for both), or, from a feasible start,
+  plus what the model over-states the start's flown separation and :data:`GAP_MARGIN_M` if
+  that is more (near the optimum the gap is nearly the optimum's). The winner is flown; while
+  its executed separation is below d_safe (or its speed above V_max), the model's target is
+  moved by the shortfall plus :data:`TARGET_MARGIN_M` (:data:`TARGET_MARGIN_MPS`) and the NLP
+  is re-solved warm from the previous optimum (its point and multipliers,
+  :data:`~trace_ocp.optimize.ocp.ipopt.WARM_START_OPTIONS`), at most
+  :data:`FEASIBILITY_ROUNDS` times. A feasible optimum whose surplus separation IPOPT's
+  multipliers price above :data:`TRIM_MIN_SAVING` of the energy is re-solved with the target
+  lowered by the surplus (the earlier optimum stands, and trimming ends, if that flies short).
 * Feasibility phase. A start that flies infeasible first goes to the transcription's
   ``solve_separation`` (:class:`~trace_ocp.optimize.ocp.ipopt.MaxSeparation`: the largest smallest
   separation under the same dynamics, speed limit and bounds, capped at the target). Converged
@@ -37,10 +42,11 @@ both:
   ``SEPARATION_MAX_ITER``: 60 collocation, 120 shooting): if its last point flies feasible, the
   energy NLP starts from it; if not, no feasible point was found, the energy NLP is not solved
   either, and the result is the less violating flight of that point and the start (``status``
-  the phase's IPOPT status). Before the feasibility phase, a start that flies
-  infeasible gets one more batch of flights along the attribute at the t2 lower bound
-  (:data:`LINE_ATTRIBUTE_POINTS`); its best flight becomes the start if it is better by
-  constrained dominance (a feasible one, or a smaller violation for the feasibility phase).
+  the phase's IPOPT status). Before the feasibility phase, a seeding without a feasible
+  flight gets one more batch of flights along the attribute at the t2 lower bound
+  (:data:`~trace_ocp.optimize.ocp.seeding.LINE_ATTRIBUTE_POINTS`); its best flight becomes
+  the start if it is better by constrained dominance (a feasible one, or a smaller violation
+  for the feasibility phase).
 * IPOPT failures are reported (``success`` False, ``status`` the return_status), never
   replaced: every solve is listed in ``starts``.
 """
@@ -56,24 +62,21 @@ import numpy as np
 
 from trace_ocp import labels
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
-from trace_ocp.maneuvers.waypoints import ReciprocalProblem, Strategy, plan, reciprocal_problem
+from trace_ocp.maneuvers.waypoints import Strategy, plan, reciprocal_problem
 from trace_ocp.optimize.ocp.collocation import CollocationSettings
 from trace_ocp.optimize.ocp.ipopt import separation_price_J_per_m
+from trace_ocp.optimize.ocp.seeding import Flights, Start, start_points
 from trace_ocp.optimize.ocp.shooting import ShootingSettings
 from trace_ocp.optimize.ocp.transcription import METHODS, Transcription, transcribe
 from trace_ocp.result import ManeuverResult
-from trace_ocp.sim.flight import fly_outcomes
 
 __all__ = ["SEPARATION_OUT_OF_REACH", "OcpSolution", "SolveRecord", "solve_maneuver"]
 
-SEED_T2_POINTS = 5
-SEED_ATTRIBUTE_POINTS = 8
-# When no seed flies feasible: one more batch of flights along the attribute at the t2 lower
-# bound, where every optimum of the DoE problems lies (docs/optimal-control.md). On the
-# 300-encounter comparison 7 of the 600 problems had a feasible optimum but no feasible seed;
-# this line found a feasible start for 4 (whose feasibility phase ran to its iteration limit);
-# where it finds none, its least violation may still be a better start for that phase.
-LINE_ATTRIBUTE_POINTS = 32
+# What the first target asks above d_safe plus the model-minus-flight gap at a feasible start
+# (_gap_target): at the optimum the gap differs from the start's by ~1 mm, and where a
+# separation is dear (27 J/m on the overtaking SC test problem) every millimetre kept costs
+# 1.3e-5 of the energy.
+GAP_MARGIN_M = 0.0005
 N_STARTS = 1
 # Flights of the feasibility phase's point, each followed by a re-solve with the cap raised by
 # the model-minus-flight gap when it flies short.
@@ -174,38 +177,6 @@ class OcpSolution:
              "model_separation_m": float(self.model_separation_m)})
 
 
-def _seeds(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float,
-           t2_lim: tuple[float, float], attr_lim: tuple[float, float],
-           config: TraceConfig, n_starts: int) -> list[tuple[float, float, float]]:
-    """Start points (t2, attribute, flown violation) from one batch of reference-simulator
-    flights over a (t2, attribute) grid."""
-    t2_grid = np.linspace(*t2_lim, SEED_T2_POINTS)
-    if attr_lim[1] > attr_lim[0]:
-        a_grid = np.linspace(*attr_lim, SEED_ATTRIBUTE_POINTS + 1)[1:]
-    else:
-        a_grid = np.array([attr_lim[0]])
-    tt, aa = (x.ravel() for x in np.meshgrid(t2_grid, a_grid, indexing="ij"))
-    energy, sep, speed = fly_outcomes(strategy, p, v, t_col_s, tt, aa, config)
-    # Best-first by constrained dominance, labels.py's rule and tie-breaks (stable).
-    violation, energy_key = labels.sort_key(energy, sep, speed, config)
-    order = np.lexsort((energy_key, violation))
-    best = int(order[0])
-    chosen = [best]
-    half = 0.5 * (t2_lim[1] - t2_lim[0])
-    for i in order[1:]:
-        if len(chosen) >= n_starts:
-            break
-        if abs(tt[i] - tt[best]) >= half:
-            chosen.append(int(i))
-    return [(float(tt[i]), float(aa[i]), float(violation[i])) for i in chosen]
-
-
-def _fly(strategy: Strategy, p: np.ndarray, v: np.ndarray, t_col_s: float, t2_s: float,
-         attribute: float, config: TraceConfig) -> tuple[float, float, float]:
-    energy, sep, speed = fly_outcomes(strategy, p, v, t_col_s, t2_s, attribute, config)
-    return float(energy[0]), float(sep[0]), float(speed[0])
-
-
 def _feasible(flown: tuple[float, float, float], config: TraceConfig) -> bool:
     return bool(labels.feasible(*flown, config=config))
 
@@ -227,45 +198,18 @@ def _minsnap_error(solver: Transcription, w: np.ndarray, params: np.ndarray,
 
 
 @dataclass
-class _Problem:
-    """One maneuver NLP being solved: its solver and parameters, the current targets, and the
-    record of every solve and flight (the state the steps of :func:`solve_maneuver` share)."""
+class _Problem(Flights):
+    """One maneuver NLP being solved: its encounter and flights (:class:`~trace_ocp.optimize.
+    ocp.seeding.Flights`), its solver and parameters, the current targets, and the record of
+    every solve (the state the steps of :func:`solve_maneuver` share)."""
 
     solver: Transcription
-    problem: ReciprocalProblem
-    config: TraceConfig
     params: np.ndarray
     sep_target: float
     speed_target: float
     # One-off costs at first use: the feasibility phase's NLP built, a cached NLP read.
     build_s: float = 0.0
-    flights: int = 0
     records: list[SolveRecord] = field(default_factory=list)
-
-    # The problem's fields under the short names the steps below use.
-    @property
-    def strategy(self) -> Strategy:
-        return self.problem.strategy
-
-    @property
-    def p(self) -> np.ndarray:
-        return self.problem.positions_m
-
-    @property
-    def v(self) -> np.ndarray:
-        return self.problem.velocities_mps
-
-    @property
-    def t_col_s(self) -> float:
-        return self.problem.t_col_s
-
-    @property
-    def t2_lim(self) -> tuple[float, float]:
-        return self.problem.t2_bounds
-
-    @property
-    def attr_lim(self) -> tuple[float, float]:
-        return self.problem.attribute_bounds
 
     def attributes(self, w: np.ndarray) -> tuple[float, float]:
         return self.solver.attributes(w, self.t2_lim, self.attr_lim)
@@ -275,9 +219,7 @@ class _Problem:
 
     def fly(self, w: np.ndarray) -> tuple[float, float, float]:
         """(energy, separation, peak speed) of the point ``w`` flown in the simulator."""
-        self.flights += 1
-        return _fly(self.strategy, self.p, self.v, self.t_col_s, *self.attributes(w),
-                    self.config)
+        return self.one(*self.attributes(w))
 
     def record(self, kind: str, t2_0: float, a_0: float, raw: Any) -> Any:
         t2_o, a_o = self.attributes(raw.w)
@@ -305,60 +247,6 @@ class _Problem:
                                                     self.attr_lim, cap_m, self.speed_target)
         self.build_s += build_s
         return self.record("separation", t2_0, a_0, raw)
-
-
-def _check_starts(starts: Any, t2_lim: tuple[float, float], attr_lim: tuple[float, float]
-                  ) -> list[tuple[float, float]]:
-    given = []
-    for i, sp in enumerate(starts):
-        try:
-            t2_i, a_i = (float(x) for x in sp)
-        except (TypeError, ValueError):
-            raise ValueError(f"starts[{i}]: must be a (t2_s, attribute) pair") from None
-        if not (t2_lim[0] <= t2_i <= t2_lim[1] and attr_lim[0] <= a_i <= attr_lim[1]):
-            raise ValueError(f"starts[{i}]: ({t2_i}, {a_i}) outside the bounds "
-                             f"t2 {t2_lim}, attribute {attr_lim}")
-        given.append((t2_i, a_i))
-    if not given:
-        raise ValueError("starts: must contain at least one (t2_s, attribute) pair")
-    return given
-
-
-def _start_points(pb: _Problem, starts: Any, n_starts: int
-                  ) -> list[tuple[float, float, bool]]:
-    """(t2, attribute, flies feasible) of each start: the seeding grid's best, or the given
-    starts, flown as one batch. When no seed flies feasible, :func:`_line_seed` flies one more
-    batch, and the best start becomes the best of both by constrained dominance (the
-    feasibility phase then starts from the least violation)."""
-    if starts is None:
-        pb.flights += SEED_T2_POINTS * (SEED_ATTRIBUTE_POINTS if pb.attr_lim[1] > pb.attr_lim[0]
-                                        else 1)
-        seeds = _seeds(pb.strategy, pb.p, pb.v, pb.t_col_s, pb.t2_lim, pb.attr_lim, pb.config,
-                       n_starts)
-        if seeds[0][2] > 0.0 and pb.attr_lim[1] > pb.attr_lim[0]:
-            line = _line_seed(pb)
-            if line[2] < seeds[0][2]:
-                seeds[0] = line
-        return [(t2_i, a_i, violation_i == 0.0) for t2_i, a_i, violation_i in seeds]
-    given = _check_starts(starts, pb.t2_lim, pb.attr_lim)
-    t2_given, a_given = (np.array(x) for x in zip(*given, strict=True))
-    flown = fly_outcomes(pb.strategy, pb.p, pb.v, pb.t_col_s, t2_given, a_given, pb.config)
-    pb.flights += len(given)
-    return [(t2_i, a_i, bool(f)) for (t2_i, a_i), f
-            in zip(given, labels.feasible(*flown, config=pb.config), strict=True)]
-
-
-def _line_seed(pb: _Problem) -> tuple[float, float, float]:
-    """(t2, attribute, flown violation) of the best of :data:`LINE_ATTRIBUTE_POINTS` flights
-    along the attribute at the t2 lower bound (one batch), by constrained dominance."""
-    a_line = np.linspace(*pb.attr_lim, LINE_ATTRIBUTE_POINTS + 1)[1:]
-    t2_line = np.full(a_line.size, pb.t2_lim[0])
-    energy, sep, speed = fly_outcomes(pb.strategy, pb.p, pb.v, pb.t_col_s, t2_line, a_line,
-                                      pb.config)
-    pb.flights += a_line.size
-    best = labels.best_index(energy, sep, speed, pb.config)
-    violation = labels.violation(energy[best], sep[best], speed[best], pb.config)
-    return float(t2_line[best]), float(a_line[best]), float(violation)
 
 
 def _reach(pb: _Problem, w0: np.ndarray, t2_0: float, a_0: float
@@ -456,88 +344,132 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
         raise ValueError(f"transcription: must be one of {TRANSCRIPTIONS}, got {transcription!r}")
     _check_int("feasibility_rounds", feasibility_rounds, 0)
     problem = reciprocal_problem(positions_m, velocities_mps, t_col_s, strategy, config)
-    strategy, p, v, t_col = (problem.strategy, problem.positions_m, problem.velocities_mps,
-                             problem.t_col_s)
     solver, build_s = transcribe(transcription, problem, config, settings)
     wall0 += build_s  # the one-off build is reported separately
     _check_int("n_starts", n_starts, 1)
+    p, v = problem.positions_m, problem.velocities_mps
     closing_mps = float(np.linalg.norm(v[0] - v[1]))
-    pb = _Problem(solver, problem, config, solver.parameters(p, v, t_col),
+    pb = _Problem(problem, config, solver, solver.parameters(p, v, problem.t_col_s),
                   config.d_safe_m + solver.initial_separation_margin_m(closing_mps),
                   config.v_max_mps)
-    start_points = _start_points(pb, starts, n_starts)
+    out = _Outcomes()
+    for start in start_points(pb, starts, n_starts):
+        if not _solve_start(pb, start, out):
+            break
+    raw, flown, phase, success, status = _pick(pb, out, feasibility_rounds)
+    return _solution(pb, transcription, raw, flown, phase, success, status,
+                     time.perf_counter() - wall0 - pb.build_s, build_s)
 
-    params = pb.params
-    results = []
+
+@dataclass
+class _Outcomes:
+    """What the starts of :func:`solve_maneuver` gave."""
+
+    # The energy solves.
+    results: list[Any] = field(default_factory=list)
     # The feasibility phase's best point: (model separation above what the flight needs, solve).
     reach: tuple[float, Any] | None = None
     # A feasibility phase that did not converge: (its solve, its flight, the start it came from).
     unresolved: tuple[Any, tuple[float, float, float], np.ndarray] | None = None
-    for t2_0, a_0, feasible0 in start_points:
-        w0 = solver.initial_guess(p, v, t_col, t2_0, a_0, params)
-        if not feasible0:
-            # No flown feasible start: find out first whether the separation is within the
-            # model's reach at all (a converging NLP), instead of letting the energy NLP
-            # search for a feasible point (its restoration phase, 5–30 s near head-on).
-            raw_sep, need_m, within = _reach(pb, w0, t2_0, a_0)
-            if raw_sep.success:
-                model_m = pb.model_separation_m(raw_sep.w)
-                if reach is None or model_m - need_m > reach[0]:
-                    reach = (model_m - need_m, raw_sep)
-                if not within:
-                    continue  # out of reach from this start: no energy solve
-                pb.sep_target = max(min(pb.sep_target, model_m), need_m)
-                w0 = raw_sep.w
-            else:
-                # Not converged within its iteration limit. A last point that flies feasible
-                # still starts the energy NLP; otherwise no feasible point was found, and the
-                # energy NLP from the same infeasible start never turned feasible on the
-                # comparison's problems either (its restoration phase took 1–3 s to say so).
-                flown_sep = pb.fly(raw_sep.w)
-                if not _feasible(flown_sep, config):
-                    unresolved = (raw_sep, flown_sep, w0)
-                    continue
-                w0 = raw_sep.w
-        results.append(pb.energy("start", t2_0, a_0, w0))
-        if (results[-1].status == "Infeasible_Problem_Detected"
-                and pb.sep_target > config.d_safe_m):
-            # The margin may ask for more separation than the maneuver can give (e.g. φ at its
-            # bound): try the bare d_safe once before calling the problem infeasible.
-            pb.sep_target = config.d_safe_m
-            results.append(pb.energy("start", t2_0, a_0, w0))
-        if results[-1].status == "Infeasible_Problem_Detected":
-            break  # IPOPT found the constraints locally inconsistent: a further start costs
-            # as much again and, on the encounters tried, never turned feasible
-    phase = "energy"
-    if results:
-        converged = [i for i, r in enumerate(results) if r.success]
-        pick = (min(converged, key=lambda i: results[i].objective_J) if converged else 0)
-        raw, flown = _refine(pb, results[pick], feasibility_rounds)
-        success, status = raw.success, raw.status
-    elif reach is not None:  # every start was out of reach: the feasibility phase's best point
-        raw, phase = reach[1], "separation"
-        flown = pb.fly(raw.w)
-        success, status = False, SEPARATION_OUT_OF_REACH
-    else:  # the feasibility phase did not converge: the less violating of its point and start
-        assert unresolved is not None
-        raw, flown, w_start = unresolved
-        phase, success, status = "separation", False, raw.status
-        flown_start = pb.fly(w_start)
-        if labels.violation(*flown_start, config) < labels.violation(*flown, config):
-            raw = dataclasses.replace(raw, w=w_start)
-            flown = flown_start
+
+
+def _solve_start(pb: _Problem, start: Start, out: _Outcomes) -> bool:
+    """The solves from one start, into ``out``; False when IPOPT found the constraints locally
+    inconsistent (a further start costs as much again and, on the encounters tried, never
+    turned feasible)."""
+    t2_0, a_0 = start.t2_s, start.attribute
+    w0 = pb.solver.initial_guess(pb.p, pb.v, pb.t_col_s, t2_0, a_0, pb.params)
+    if start.violation(pb.config) > 0.0:
+        # No flown feasible start: find out first whether the separation is within the
+        # model's reach at all (a converging NLP), instead of letting the energy NLP search
+        # for a feasible point (its restoration phase, 5–30 s near head-on).
+        w0 = _reach_start(pb, w0, t2_0, a_0, out)
+        if w0 is None:
+            return True
+    elif not out.results:
+        _gap_target(pb, start, w0)
+    out.results.append(pb.energy("start", t2_0, a_0, w0))
+    if (out.results[-1].status == "Infeasible_Problem_Detected"
+            and pb.sep_target > pb.config.d_safe_m):
+        # The margin may ask for more separation than the maneuver can give (e.g. φ at its
+        # bound): try the bare d_safe once before calling the problem infeasible.
+        pb.sep_target = pb.config.d_safe_m
+        out.results.append(pb.energy("start", t2_0, a_0, w0))
+    return out.results[-1].status != "Infeasible_Problem_Detected"
+
+
+def _gap_target(pb: _Problem, start: Start, w0: np.ndarray) -> None:
+    """Raise the first target by what the model over-states the start's flown separation
+    (the closest approach between its checks) plus :data:`TARGET_MARGIN_M`: near the optimum
+    the gap is nearly the optimum's, so its first flight keeps d_safe without the re-solve
+    that would move the target by the shortfall (SC benchmark problem: a 9 cm gap, 11
+    iterations saved)."""
+    gap_m = pb.model_separation_m(w0) - start.flown[1]
+    pb.sep_target = max(pb.sep_target, pb.config.d_safe_m + gap_m + GAP_MARGIN_M)
+
+
+def _reach_start(pb: _Problem, w0: np.ndarray, t2_0: float, a_0: float, out: _Outcomes
+                 ) -> np.ndarray | None:
+    """The feasibility phase from an infeasible start (:func:`_reach`): the energy NLP's start,
+    or None when there is none (out of reach, or no feasible point found)."""
+    raw_sep, need_m, within = _reach(pb, w0, t2_0, a_0)
+    if raw_sep.success:
+        model_m = pb.model_separation_m(raw_sep.w)
+        if out.reach is None or model_m - need_m > out.reach[0]:
+            out.reach = (model_m - need_m, raw_sep)
+        if not within:
+            return None  # out of reach from this start: no energy solve
+        pb.sep_target = max(min(pb.sep_target, model_m), need_m)
+        return raw_sep.w
+    # Not converged within its iteration limit. A last point that flies feasible still
+    # starts the energy NLP; otherwise no feasible point was found, and the energy NLP from
+    # the same infeasible start never turned feasible on the comparison's problems either
+    # (its restoration phase took 1–3 s to say so).
+    flown_sep = pb.fly(raw_sep.w)
+    if not _feasible(flown_sep, pb.config):
+        out.unresolved = (raw_sep, flown_sep, w0)
+        return None
+    return raw_sep.w
+
+
+def _pick(pb: _Problem, out: _Outcomes, feasibility_rounds: int
+          ) -> tuple[Any, tuple[float, float, float], str, bool, str]:
+    """The reported solve, its flight, phase, success and status."""
+    if out.results:
+        converged = [i for i, r in enumerate(out.results) if r.success]
+        pick = (min(converged, key=lambda i: out.results[i].objective_J) if converged else 0)
+        raw, flown = _refine(pb, out.results[pick], feasibility_rounds)
+        return raw, flown, "energy", raw.success, raw.status
+    if out.reach is not None:  # every start was out of reach: the phase's best point
+        raw = out.reach[1]
+        return raw, pb.fly(raw.w), "separation", False, SEPARATION_OUT_OF_REACH
+    # The feasibility phase did not converge: the less violating of its point and start.
+    assert out.unresolved is not None
+    raw, flown, w_start = out.unresolved
+    flown_start = pb.fly(w_start)
+    if labels.violation(*flown_start, pb.config) < labels.violation(*flown, pb.config):
+        raw, flown = dataclasses.replace(raw, w=w_start), flown_start
+    return raw, flown, "separation", False, raw.status
+
+
+def _solution(pb: _Problem, transcription: str, raw: Any, flown: tuple[float, float, float],
+              phase: str, success: bool, status: str, wall_s: float, build_s: float
+              ) -> OcpSolution:
+    """The reported solve ``raw`` and its flight as an :class:`OcpSolution`, with the model's
+    view of that point and the record of every solve."""
     t2_s, attr = pb.attributes(raw.w)
-    model = solver.evaluate(raw.w, params)
+    model = pb.solver.evaluate(raw.w, pb.params)
     return OcpSolution(
-        strategy=strategy, transcription=transcription, t2_s=t2_s, attribute=attr,
+        strategy=pb.strategy, transcription=transcription, t2_s=t2_s, attribute=attr,
         model_energy_J=float(model["energy_J"]),
         model_separation_m=float(model["separation_m"].min()), phase=phase,
         success=success, status=status,
         iterations=sum(r.iterations for r in pb.records),
-        wall_s=time.perf_counter() - wall0 - pb.build_s, build_s=build_s + pb.build_s,
-        n_variables=solver.n_variables, starts=tuple(pb.records),
+        wall_s=wall_s, build_s=build_s + pb.build_s,
+        n_variables=pb.solver.n_variables, starts=tuple(pb.records),
         separation_target_m=pb.sep_target, speed_target_mps=pb.speed_target,
         flown_energy_J=flown[0], flown_separation_m=flown[1], flown_max_speed_mps=flown[2],
-        flown_feasible=_feasible(flown, config),
-        minsnap_error=_minsnap_error(solver, raw.w, params, p, v, t_col, t2_s, attr),
+        flown_feasible=_feasible(flown, pb.config),
+        minsnap_error=_minsnap_error(pb.solver, raw.w, pb.params, pb.p, pb.v, pb.t_col_s,
+                                     t2_s, attr),
         flights=pb.flights)
