@@ -12,8 +12,9 @@ both:
   constrained dominance (§3.5.1). Where the best flies feasible, a few regula-falsi flights
   narrow the flown separation's root along the attribute at the t2 lower bound (where every
   optimum of the DoE problems lies), and that root starts IPOPT if it is better by constrained
-  dominance: it is millimetres from the optimum, so IPOPT needs about half the iterations it
-  needs from the best grid point. With ``n_starts`` = 2 the best candidate whose t2 lies in the
+  dominance and the transcription asks for it (``root_start``: collocation): it is
+  millimetres from the optimum, so IPOPT needs about half the iterations it needs from the best
+  grid point. With ``n_starts`` = 2 the best candidate whose t2 lies in the
   other half of the t2 range starts a second solve; on 20 DoE encounters (SC and DC) both
   starts always reached the same optimum (t2 at its lower bound), so the default is
   :data:`N_STARTS` = 1. For collocation the state guess is the flight of the start
@@ -353,7 +354,7 @@ def solve_maneuver(positions_m: Any, velocities_mps: Any, t_col_s: float,
                   config.d_safe_m + solver.initial_separation_margin_m(closing_mps),
                   config.v_max_mps)
     out = _Outcomes()
-    for start in start_points(pb, starts, n_starts):
+    for start in start_points(pb, starts, n_starts, solver.root_start):
         if not _solve_start(pb, start, out):
             break
     raw, flown, phase, success, status = _pick(pb, out, feasibility_rounds)

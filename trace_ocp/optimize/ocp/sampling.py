@@ -82,6 +82,8 @@ class SamplingMethod:
 
     method: ClassVar[str]
     separation_max_iter: ClassVar[int]
+    # Whether the driver starts this NLP at the flown separation root (seeding.root_start).
+    root_start: ClassVar[bool] = True
     strategy: Strategy
     config: TraceConfig
     n_variables: int

@@ -100,7 +100,7 @@ def starts_of(t2: np.ndarray, a: np.ndarray, flown: tuple[np.ndarray, ...],
             for i in index]
 
 
-def seeds(fl: Flights, n_starts: int) -> list[Start]:
+def seeds(fl: Flights, n_starts: int, root: bool = True) -> list[Start]:
     """Start points from one batch of reference-simulator flights over a (t2, attribute) grid,
     best first by constrained dominance (labels.py's rule and tie-breaks, stable); the batch
     also flies the lower attribute bound at the t2 lower bound, the root bracket's lower end
@@ -125,7 +125,7 @@ def seeds(fl: Flights, n_starts: int) -> list[Start]:
         if abs(tt[i] - tt[order[0]]) >= half:
             chosen.append(i)
     best = starts_of(tt, aa, flown, chosen)
-    if best[0].violation(fl.config) == 0.0 and attr_lim[1] > attr_lim[0]:
+    if root and best[0].violation(fl.config) == 0.0 and attr_lim[1] > attr_lim[0]:
         # The row at the t2 lower bound (its first SEED_ATTRIBUTE_POINTS entries), preceded
         # by the lower attribute bound.
         row = [n_grid, *range(SEED_ATTRIBUTE_POINTS)]
@@ -189,13 +189,13 @@ def check_starts(starts: Any, t2_lim: tuple[float, float], attr_lim: tuple[float
     return given
 
 
-def start_points(fl: Flights, starts: Any, n_starts: int) -> list[Start]:
+def start_points(fl: Flights, starts: Any, n_starts: int, root: bool = True) -> list[Start]:
     """The starts and their flights: the seeding grid's best (:func:`_seeds`), or the given
     starts, flown as one batch. When no seed flies feasible, :func:`line_seed` flies one more
     batch, and the best start becomes the best of both by constrained dominance (the
     feasibility phase then starts from the least violation)."""
     if starts is None:
-        best = seeds(fl, n_starts)
+        best = seeds(fl, n_starts, root)
         if best[0].violation(fl.config) > 0.0 and fl.attr_lim[1] > fl.attr_lim[0]:
             line = line_seed(fl)
             if line.violation(fl.config) < best[0].violation(fl.config):

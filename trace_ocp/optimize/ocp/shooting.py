@@ -145,6 +145,10 @@ class ShootingSolver(SamplingMethod):
 
     method = "shooting"
     separation_max_iter = SEPARATION_MAX_ITER
+    # Not from the flown root: L-BFGS, whose first curvature pairs are then taken on the
+    # separation boundary, took 27 and 21 iterations from there on the benchmark's DC and SC
+    # problems against 13 and 12 from the seed grid's best, to the same optima.
+    root_start = False
 
     def __init__(self, strategy: Strategy, dim: int, steps: tuple[int, ...],
                  config: TraceConfig = DEFAULT_CONFIG,
