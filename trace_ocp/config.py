@@ -286,6 +286,30 @@ class BumpSettings:
 DEFAULT_BUMP_SETTINGS = BumpSettings()
 
 
+# Work limits (README "Limits"): the largest sizes the command line serves. Each larger one is
+# refused up front, before any work, in one line naming the limit: it would not finish in about
+# a minute and a few GB on a 2-core machine. Module constants, not TraceConfig fields, for the
+# reason given at MixedSettings (no result depends on them).
+#
+# solve with more than 2 UAVs, --solver ipopt: the exact enumeration solves all 2^N strategy
+# combinations (§5.2.2, eq. 31). Measured on random encounters with every UAV in conflict
+# (trace_ocp.studies.mixed_bench.random_encounter, seed 0; 2 cores shared, load average 6-7,
+# warm caches): N = 6 in 3.2 s, 8 in 29 s (0.43 GB), 10 in 115 s (1.4 GB); 9 would take ~60 s.
+MAX_ENUMERATION_UAVS = 8
+# --solver pso: MDPSO flies its 20 × 50 candidates with all N UAVs and their N(N−1)/2 pairs.
+# Same encounters: N = 6 in 1.9 s, 10 in 3.3 s, 20 in 15.5 s, 30 in 38 s (0.21 GB): ~N².
+MAX_MDPSO_UAVS = 30
+# A scenario file holds at most as many UAVs as some command serves (trace_ocp.scenario).
+MAX_SCENARIO_UAVS = max(MAX_ENUMERATION_UAVS, MAX_MDPSO_UAVS)
+# campaign --workers on the local cluster: a worker process holds 0.2 GB once it has solved an
+# encounter (measured: 197 MB max RSS after the default solver's first encounter), so 16 take
+# ~3 GB; a machine with more cores may start one per core. More: --scheduler.
+MAX_LOCAL_WORKERS = 16
+# train --folds: every fold refits every candidate model, so the time grows with K; 20 folds
+# are four times the default's 5 (the default run takes minutes, not seconds).
+MAX_TRAIN_FOLDS = 20
+
+
 @dataclass(frozen=True)
 class TraceConfig:
     """All fixed parameters of SPEC.md §1.

@@ -2,8 +2,9 @@
 
 A scenario file is ``{"uavs": [{"position": [x, y], "velocity": [vx, vy]}, {...}]}``; positions in
 m and velocities in m/s at the decision time t1 = 0, 2-vectors or 3-vectors (all UAVs alike).
-Files are UTF-8 (a byte-order mark is accepted) and at most :data:`MAX_FILE_BYTES`; a key that
-is not part of the format (``"velocity_units"``, say) is refused rather than silently ignored.
+Files are UTF-8 (a byte-order mark is accepted), at most :data:`MAX_FILE_BYTES` and at most
+:data:`trace_ocp.config.MAX_SCENARIO_UAVS` UAVs (the most any command serves); a key that is not
+part of the format (``"velocity_units"``, say) is refused rather than silently ignored.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.config import DEFAULT_CONFIG, MAX_SCENARIO_UAVS, TraceConfig
 from trace_ocp.envelope import check_states
 
 # A scenario of a few UAVs is a few hundred bytes; a larger file is not a scenario.
@@ -84,6 +85,9 @@ def scenario_from_dict(data: object, name: str = "scenario") -> Scenario:
         raise ValueError(f"{unknown[0]}: is not a scenario key (the file holds only \"uavs\")")
     if not isinstance(uavs, list) or len(uavs) < 2:
         raise ValueError("uavs: must be a list of at least 2 UAVs")
+    if len(uavs) > MAX_SCENARIO_UAVS:  # refused before any UAV is read
+        raise ValueError(f"uavs: {len(uavs)} UAVs; no command serves more than "
+                         f"{MAX_SCENARIO_UAVS} (solve --solver pso; README \"Limits\")")
     positions, velocities = [], []
     for i, entry in enumerate(uavs):
         if not isinstance(entry, dict):
@@ -133,6 +137,8 @@ def load_scenario(path: str | Path, config: TraceConfig = DEFAULT_CONFIG) -> Sce
                          ) from None
     except RecursionError:
         raise ValueError(f"--scenario: {path} is nested too deeply to be a scenario") from None
+    except ValueError as exc:  # an integer literal beyond Python's 4300-digit conversion limit
+        raise ValueError(f"--scenario: {path} is not a scenario ({exc})") from None
     try:
         return check_scenario(scenario_from_dict(data, name=path.stem), config)
     except ValueError as exc:

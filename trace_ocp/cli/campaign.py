@@ -4,10 +4,11 @@ and export it as the data set, one row per encounter (§3.5)."""
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from trace_ocp.cli.common import add_timing
-from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.config import DEFAULT_CONFIG, MAX_LOCAL_WORKERS, TraceConfig
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -57,6 +58,11 @@ def run_campaign(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
 
     if args.scheduler is not None and args.workers is not None:
         raise ValueError("--workers: applies to the local cluster only, not with --scheduler")
+    most = max(MAX_LOCAL_WORKERS, os.cpu_count() or 1)
+    if args.workers is not None and args.workers > most:
+        raise ValueError(f"--workers: at most {most} local worker processes (about 0.2 GB "
+                         f"each), got {args.workers}; for more, start a Dask cluster and give "
+                         "--scheduler")
     result = campaign(args.n, args.seed, args.db, solver=args.solver, scheduler=args.scheduler,
                       workers=args.workers, config=config,
                       allow_code_change=args.allow_code_change, progress=not args.no_progress,

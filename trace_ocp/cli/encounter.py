@@ -76,6 +76,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                        help="IPOPT's NLP: direct collocation (default) or single shooting")
     solve.add_argument("--seed", type=int, default=0, help="PSO seed")
     add_timing(solve)
+    add_io(solve)
 
 
 def _fly_attribute(args: argparse.Namespace, strategy: Strategy) -> float:

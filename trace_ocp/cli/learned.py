@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from trace_ocp.cli.common import add_io, detection_line, fmt, number, write_plot
-from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.config import DEFAULT_CONFIG, MAX_TRAIN_FOLDS, TraceConfig
 from trace_ocp.scenario import BUILTIN, load_scenario
 from trace_ocp.solve.pair import BUMP
 
@@ -46,8 +46,8 @@ def run_train(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) ->
 
     if args.seed < 0:
         raise ValueError(f"--seed: must be >= 0, got {args.seed}")
-    if args.folds < 2:
-        raise ValueError(f"--folds: must be >= 2, got {args.folds}")
+    if not 2 <= args.folds <= MAX_TRAIN_FOLDS:
+        raise ValueError(f"--folds: must lie in [2, {MAX_TRAIN_FOLDS}], got {args.folds}")
     q = DEFAULT_MARGIN_QUANTILE if args.margin_quantile is None else args.margin_quantile
     if not 0.0 <= q <= 1.0:
         raise ValueError(f"--margin-quantile: must be in [0, 1], got {q}")

@@ -13,7 +13,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_MIXED_SETTINGS, MixedSettings, TraceConfig
+from trace_ocp.config import (
+    DEFAULT_CONFIG,
+    DEFAULT_MIXED_SETTINGS,
+    MAX_ENUMERATION_UAVS,
+    MAX_MDPSO_UAVS,
+    MixedSettings,
+    TraceConfig,
+)
 from trace_ocp.maneuvers.mixed import MIXED_STRATEGIES, STRAIGHT_CODE, MixedProblem, plan_assignment
 from trace_ocp.maneuvers.waypoints import Strategy
 from trace_ocp.minsnap import minimum_snap_batch
@@ -29,6 +36,22 @@ from trace_ocp.sim.mixed import mixed_problem
 
 # solve's solver names → the mixed maneuver's optimizers.
 MIXED_SOLVERS = {"ipopt": "enumeration", "pso": "mdpso"}
+# The most UAVs each optimizer serves in about a minute (trace_ocp.config, measured there).
+MAX_UAVS = {"ipopt": MAX_ENUMERATION_UAVS, "pso": MAX_MDPSO_UAVS}
+
+
+def check_size(n_uavs: int, solvers: Sequence[str]) -> None:
+    """Refuse, before any work, an encounter too large for one of ``solvers``: the exact
+    enumeration solves all 2^N strategy combinations (eq. 31's s_i ∈ {SC, DC} per UAV), MDPSO
+    flies every candidate with all N UAVs and their N(N−1)/2 pairs."""
+    for s in solvers:
+        if s in MAX_UAVS and n_uavs > MAX_UAVS[s]:
+            what = ("the exact enumeration of the 2^N strategy combinations" if s == "ipopt"
+                    else "MDPSO")
+            other = (f"; --solver pso takes up to {MAX_UAVS['pso']}"
+                     if s == "ipopt" and n_uavs <= MAX_UAVS["pso"] else "")
+            raise ValueError(f"uavs: {n_uavs} UAVs; --solver {s} ({what}) serves at most "
+                             f"{MAX_UAVS[s]} in about a minute{other}")
 
 
 def _allowed(strategies: Sequence[Strategy | str]) -> tuple[int, ...]:
@@ -45,6 +68,7 @@ def run_mixed_solver(problem: MixedProblem, solver: str, *, seed: int = 0,
                      settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
                      progress: bool = False) -> ManeuverResult:
     """One optimizer of :data:`MIXED_SOLVERS` on ``problem``."""
+    check_size(problem.n_uavs, (solver,))
     if solver == "ipopt":
         from trace_ocp.optimize.flown.mixed import solve_enumeration
 
@@ -130,6 +154,7 @@ def solve_mixed_encounter(scenario: Scenario, strategies: Sequence[Strategy | st
         if s not in MIXED_SOLVERS:
             raise ValueError(f"--solver: with more than 2 UAVs the solvers are "
                              f"{sorted(MIXED_SOLVERS)}, got {s!r}")
+    check_size(scenario.n_uavs, solvers)
     check_scenario(scenario, config)
     problem = mixed_problem(scenario.positions_m, scenario.velocities_mps, config)
     det = problem.detection
