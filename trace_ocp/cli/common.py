@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
+import os
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,6 +36,15 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise ValueError(message)
+
+    def _print_message(self, message: str, file: Any = None) -> None:
+        # argparse drops a failed write, so `--help > /dev/full` would exit 0 having written
+        # nothing; here the OSError reaches the CLI's main, which reports it in one line.
+        if message:
+            if file is None:  # the stream was closed at start (Python's sys.stdout is None)
+                raise OSError(errno.EBADF, os.strerror(errno.EBADF))
+            file.write(message)
+            file.flush()
 
 
 def number(text: str) -> float:
