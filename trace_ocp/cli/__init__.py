@@ -125,7 +125,7 @@ def _silence(stream: TextIO | None) -> None:
     is left alone."""
     try:
         fd = stream.fileno() if stream is not None else -1
-    except (OSError, ValueError):  # io.UnsupportedOperation is both
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation: both of the last
         return
     if fd in (1, 2):
         null = os.open(os.devnull, os.O_WRONLY)
