@@ -6,10 +6,11 @@ One module per family of subcommands: :mod:`.encounter` (fly, solve), :mod:`.cam
 parses, dispatches, writes ``--json`` and turns every refusal, signal and failed standard
 stream into one line (README "Command line"):
 
-* Ctrl-C (SIGINT) at any moment, the start-up's imports included: one line, exit 130;
-  SIGTERM: one line, exit 143 (128 + the signal, the shell's convention). The subcommand
-  modules are therefore imported inside :func:`main`, not when this module is (their names
-  stay importable from here, on first use).
+* Ctrl-C (SIGINT) at any moment from the import of this module on, the seconds of the
+  start-up's imports included: one line, exit 130; SIGTERM: one line, exit 143 (128 + the
+  signal, the shell's convention). The subcommand modules are therefore imported inside
+  :func:`main`, not when this module is (their names stay importable from here, on first
+  use). Only the interpreter's own start-up before it (~0.1 s) is Python's to report.
 * stdout that cannot be written (``> /dev/full``, closed with ``>&-``): ``error: stdout: …``
   on stderr, exit 2. A reader that leaves early (``| head -1``) is no error: the command ends
   quietly with the status it would have had (0), as ``--json`` and the database are complete.
