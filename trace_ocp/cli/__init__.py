@@ -10,7 +10,9 @@ stream into one line (README "Command line"):
   start-up's imports included: one line, exit 130; SIGTERM: one line, exit 143 (128 + the
   signal, the shell's convention). The subcommand modules are therefore imported inside
   :func:`main`, not when this module is (their names stay importable from here, on first
-  use). Only the interpreter's own start-up before it (~0.1 s) is Python's to report.
+  use). Only the interpreter's own start-up before it (~0.1 s) is Python's to report. Rarely
+  (about 1 in 20 interrupts landing in numpy's or numba's imports) the process still ends by
+  SIGINT after its line and exit(130), which the shell reports as 130 as well; not understood.
 * stdout that cannot be written (``> /dev/full``, closed with ``>&-``): ``error: stdout: …``
   on stderr, exit 2. A reader that leaves early (``| head -1``) is no error: the command ends
   quietly with the status it would have had (0), as ``--json`` and the database are complete.
