@@ -18,6 +18,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from trace_ocp.optimize.ocp import cache
+
 
 class FlownNlp:
     """[f; g] of unit points by flights, memoised, with their finite-difference Jacobian.
@@ -139,7 +141,7 @@ def flown_solver(name: str, nlp: FlownNlp, ipopt_options: dict[str, Any]
     values = _Values(nlp, name)
     x = ca.MX.sym("z", nlp.n_x)
     out = values(x)
-    solver = ca.nlpsol(name, "ipopt", {"x": x, "f": out[0], "g": out[1:]}, {
+    solver = cache.nlpsol(name, "ipopt", {"x": x, "f": out[0], "g": out[1:]}, {
         # A lost-control flight is NaN on purpose (IPOPT backs off); no warning per trial.
         "print_time": False, "error_on_fail": False, "show_eval_warnings": False,
         "ipopt": {"print_level": 0, "sb": "yes", "hessian_approximation": "limited-memory",

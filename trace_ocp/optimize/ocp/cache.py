@@ -38,6 +38,7 @@ import json
 import os
 import platform
 import shutil
+import threading
 import time
 import uuid
 import zlib
@@ -85,6 +86,14 @@ NLP_SOURCES = (
     "sim/quadrotor/dynamics.py",
     "sim/quadrotor/simulator.py",
 )
+
+# CasADi's nlpsol construction (and its plugin loader) is not thread-safe: with a cold cache,
+# a preload thread building one NLP while the main thread built another crashed 7 of 49 `solve`
+# runs (segmentation faults, heap corruption). Every build and every read of a compiled NLP in
+# this process holds this lock (re-entrant: a build may read or build a part); solves do not,
+# so a preload still reads the next NLP while the current one is solved. Across processes the
+# entries are written to a private directory and renamed into place (:func:`store_entry`).
+BUILD_LOCK = threading.RLock()
 
 T = TypeVar("T")
 Functions = dict[str, Any]
@@ -234,7 +243,8 @@ def _load_file(directory: Path, name: str, info: dict[str, Any]) -> Any:
     if path.stat().st_size != info["size"] or _crc32(path) != info["crc32"]:
         raise ValueError(f"{path.name}: size or checksum mismatch")
     # Function.load, not deserialize from a string: 1.3 s against 1.7 s for 127 MB.
-    fn = ca.Function.load(str(path))
+    with BUILD_LOCK:
+        fn = ca.Function.load(str(path))
     if fn.is_null():
         raise ValueError(f"{path.name}: not a saved Function")
     return fn
@@ -319,6 +329,14 @@ def cached(key: dict[str, Any], build: Callable[[], T],
     CasADi Functions, ``restore`` turns those back into an equivalent object; the Functions
     named in ``deferred`` reach ``restore`` as loaders (:func:`load_entry`).
     """
+    with BUILD_LOCK:
+        return _cached(key, build, dump, restore, deferred)
+
+
+def _cached(key: dict[str, Any], build: Callable[[], T],
+            dump: Callable[[T], tuple[dict[str, Any], Functions]],
+            restore: Callable[[dict[str, Any], Functions], T],
+            deferred: tuple[str, ...]) -> tuple[T, float, bool]:
     root = cache_root()
     directory = None if root is None else root / "solvers" / entry_name(key)
     if directory is not None and directory.exists():
@@ -338,6 +356,12 @@ def cached(key: dict[str, Any], build: Callable[[], T],
     if directory is not None and store_entry(directory, key, *dump(obj)):
         prune(directory.parent, keep=directory)
     return obj, time.perf_counter() - t0, False
+
+
+def nlpsol(name: str, plugin: str, problem: Any, options: dict[str, Any]) -> Any:
+    """``casadi.nlpsol`` under :data:`BUILD_LOCK`: every NLP of the package is built here."""
+    with BUILD_LOCK:
+        return ca.nlpsol(name, plugin, problem, options)
 
 
 def peek(key: dict[str, Any]) -> dict[str, Any] | None:

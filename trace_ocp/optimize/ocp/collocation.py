@@ -354,7 +354,7 @@ class CollocationSolver(SamplingMethod):
         g_eq = ca.vertcat(*g_minsnap, *g_dynamics)
         self.layout = gr.layout
         nlp = {"x": w, "p": params, "f": energy, "g": ca.vertcat(g_eq, speed, sep)}
-        solver = ca.nlpsol("maneuver_collocation", "ipopt", nlp,
+        solver = cache.nlpsol("maneuver_collocation", "ipopt", nlp,
                            NLPSOL_OPTIONS | {"ipopt": self.settings.ipopt_options()})
         self._finish(solver, diagnostics_function(w, params, energy, speed, sep, g_eq, alphas),
                      separation_parts_function(w, params, g_eq, speed, sep),

@@ -84,7 +84,7 @@ def warm_start_solver(solver: Any, options: dict[str, Any]) -> Any:
     derivatives = {option: solver.get_function(name) for option, name in
                    (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l"))
                    if solver.has_function(name)}
-    return ca.nlpsol(f"{solver.name()}_warm", "ipopt", solver.oracle(),
+    return cache.nlpsol(f"{solver.name()}_warm", "ipopt", solver.oracle(),
                      NLPSOL_OPTIONS | derivatives | {"ipopt": options | WARM_START_OPTIONS})
 
 
@@ -172,7 +172,7 @@ class MaxSeparation:
         s = sym.sym("separation_sq")
         nlp = {"x": ca.vertcat(w, s), "p": params, "f": -s / self._scale_m2,
                "g": ca.vertcat(g_eq, speed_sq, sep_sq - s)}
-        return ca.nlpsol(self._name, "ipopt", nlp, NLPSOL_OPTIONS | {"ipopt": self._options})
+        return cache.nlpsol(self._name, "ipopt", nlp, NLPSOL_OPTIONS | {"ipopt": self._options})
 
     def _build(self) -> float:
         """Build (or load from the disk cache) the solver; the seconds it took."""

@@ -284,7 +284,7 @@ class ShootingSolver(SamplingMethod):
 
         w = ca.vertcat(t2, attr, e_J)  # (t2, attribute) first: sampling.T2_INDEX, ATTRIBUTE_INDEX
         g_eq = energy - e_J
-        solver = ca.nlpsol("maneuver_shooting", "ipopt",
+        solver = cache.nlpsol("maneuver_shooting", "ipopt",
                            {"x": w, "p": params, "f": e_J, "g": ca.vertcat(g_eq, speed, sep)},
                            NLPSOL_OPTIONS | {"ipopt": self.settings.ipopt_options()})
         diagnostics = diagnostics_function(w, params, energy, speed, sep,
