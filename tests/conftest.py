@@ -1,9 +1,94 @@
-"""Test-session setup shared by every test module."""
+"""Test-session setup shared by every test module: one session-wide scratch directory for the
+on-disk caches, so that no test reads or writes the user's caches and the suite always starts
+cold (what a fresh clone and CI see).
+
+* The solver cache (:mod:`trace_ocp.optimize.ocp.cache`) goes to ``<scratch>/solvers``: the
+  first process that builds a maneuver NLP stores it and every later one (CLI subprocesses,
+  campaign workers) loads it instead of rebuilding (~2 s for collocation, ~4 s for shooting).
+  Tests of the cache itself point ``$TRACE_OCP_CACHE_DIR`` at their own directories.
+* The onboard C library (:mod:`trace_ocp.decide.onboard`) is built once per precision into
+  ``<scratch>/onboard``, not into ``~/.cache``.
+* numba's cache of compiled kernels stays where ``$NUMBA_CACHE_DIR`` says (numba reads it once,
+  at import, before this file could change it; default: ``__pycache__`` beside the sources).
+  ``.ci/run`` sets it to a fresh directory, so CI compiles every kernel cold.
+* Where ``$PYTHONDONTWRITEBYTECODE`` is set (nothing written beside the sources), the suite's
+  subprocesses (CLI runs, campaign drivers and workers: dozens) would each compile trace_ocp
+  from source again (~1 s each); they write and share their bytecode under
+  ``<scratch>/pycache`` instead (``$PYTHONPYCACHEPREFIX``), still nothing beside the sources.
+
+The scratch directory is removed when the session ends; subprocesses inherit the variables.
+
+The latency benchmarks (tests/benchmarks) run on request: when a path into that folder is on
+the command line, or with ``--benchmark-enable`` / ``--benchmark-only``; ``python -m pytest``
+alone leaves them out (what they exercise has its own tests; timing it is their only point).
+"""
+
+from __future__ import annotations
 
 import os
+import shutil
+import tempfile
+from pathlib import Path
 
-# The solver cache (trace_ocp.optimize.ocp.cache) stays off for the suite: no test reads or writes
-# the
-# user's cache directory, and subprocesses (CLI tests, campaign workers) inherit this. Tests of
-# the cache itself point it at a temporary directory.
-os.environ["TRACE_OCP_CACHE_DIR"] = "off"
+import pytest
+
+# The variables this file sets, and the subdirectory of the scratch directory each names.
+SCRATCH_DIRS = {"TRACE_OCP_CACHE_DIR": "solvers", "TRACE_OCP_ONBOARD_DIR": "onboard"}
+BENCHMARKS = Path(__file__).resolve().parent / "benchmarks"
+_scratch: Path | None = None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Point the caches at a fresh scratch directory before any test module is imported
+    (a user's ``$TRACE_OCP_CACHE_DIR`` is overridden on purpose: tests never touch it)."""
+    global _scratch
+    _scratch = Path(tempfile.mkdtemp(prefix="trace-ocp-tests-"))
+    for name, sub in SCRATCH_DIRS.items():
+        os.environ[name] = str(_scratch / sub)
+    if os.environ.pop("PYTHONDONTWRITEBYTECODE", ""):
+        os.environ["PYTHONPYCACHEPREFIX"] = str(_scratch / "pycache")
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _scratch is not None:
+        shutil.rmtree(_scratch, ignore_errors=True)
+
+
+def benchmarks_requested(config: pytest.Config) -> bool:
+    """Whether this run asked for the benchmarks: a path into tests/benchmarks among the
+    arguments, or pytest-benchmark told to measure."""
+    if config.getoption("benchmark_enable", False) or config.getoption("benchmark_only", False):
+        return True
+    for arg in config.args:
+        path = (config.invocation_params.dir / arg.split("::")[0]).resolve()
+        if path == BENCHMARKS or BENCHMARKS in path.parents:
+            return True
+    return False
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    """Leave tests/benchmarks out of a run that did not ask for it (module docstring)."""
+    if collection_path == BENCHMARKS and not benchmarks_requested(config):
+        return True
+    return None
+
+
+@pytest.fixture(scope="session")
+def session_scratch() -> Path:
+    """The session's scratch directory (the caches live in its subdirectories)."""
+    assert _scratch is not None
+    return _scratch
+
+
+@pytest.fixture(scope="session")
+def dask_cluster(tmp_path_factory: pytest.TempPathFactory):
+    """One external Dask cluster (a scheduler and two workers without nanny, on loopback) for
+    every campaign test that is not about the cluster's own life: its workers stay warm
+    (imports, compiled kernels, built solvers) from one campaign to the next, where each
+    LocalCluster would start cold. A campaign's rows do not depend on the cluster it ran on
+    (tests/test_campaign.py::test_local_cluster_run_is_identical)."""
+    from dask_cluster import DaskProcesses
+
+    procs = DaskProcesses(tmp_path_factory.mktemp("dask"), 2)
+    yield procs
+    procs.close()
