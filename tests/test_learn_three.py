@@ -335,7 +335,10 @@ def test_comparison_closed_loop(models3: DecisionModels, data3) -> None:
     assert set(comp["overall"]) == {"learned", "against", "dataset_optimum"}
     assert comp["strategies"]["learned"] == list(THREE)
     assert sum(b["n"] for b in comp["by_angle"]) == len(table)
-    assert comp["overall"]["dataset_optimum"]["median_regret_pp"] == 0.0
+    # The data set's optimum flown again reproduces its stored increase within 1e-9 pp (above),
+    # on another CPU not bit for bit: its regret is zero within that.
+    assert comp["overall"]["dataset_optimum"]["median_regret_pp"] == pytest.approx(0.0,
+                                                                                  abs=1e-9)
     det = detect_batch(table.positions_m[:, 0], table.velocities_mps[:, 0],
                        table.positions_m[:, 1], table.velocities_mps[:, 1])
     assert np.all(det.collision)
