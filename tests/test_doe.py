@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -15,14 +16,25 @@ T_COL = DEFAULT_CONFIG.t_col_doe_s
 D_COL = DEFAULT_CONFIG.d_col_m
 V_LO, V_HI = DEFAULT_CONFIG.doe_speed_min_mps, DEFAULT_CONFIG.v_max_mps
 N = 400
-SETS = {seed: sample_encounters(N, seed=seed) for seed in (0, 1, 2)}
+SEEDS = (0, 1, 2)
 ARRAYS = ("p_a", "v_a", "p_b", "v_b", "theta_col_deg", "theta_a_deg", "theta_b_deg",
           "speed_a_mps", "speed_b_mps", "approach_angle_deg", "closing_speed_mps", "swapped",
           "tie_broken", "lhs_unit")
 
 
+@functools.cache
+def encounter_set(seed: int) -> EncounterSet:
+    """The N-encounter DoE of ``seed``, built on first use (not while the suite is collected)."""
+    return sample_encounters(N, seed=seed)
+
+
+@pytest.fixture
+def enc(request: pytest.FixtureRequest) -> EncounterSet:
+    return encounter_set(request.param)
+
+
 def all_sets():
-    return pytest.mark.parametrize("enc", list(SETS.values()), ids=[f"seed{s}" for s in SETS])
+    return pytest.mark.parametrize("enc", SEEDS, ids=[f"seed{s}" for s in SEEDS], indirect=True)
 
 
 def unit_to_inputs(u, v_lo=V_LO, v_hi=V_HI):
@@ -41,10 +53,11 @@ def separation(enc, t):
 def test_reproducible_per_seed_and_seeds_differ():
     again = sample_encounters(N, seed=1)
     for name in ARRAYS:
-        np.testing.assert_array_equal(getattr(again, name), getattr(SETS[1], name), err_msg=name)
+        np.testing.assert_array_equal(getattr(again, name), getattr(encounter_set(1), name),
+                                      err_msg=name)
     assert again.seed == 1 and len(again) == N
-    assert not np.allclose(SETS[0].lhs_unit, SETS[1].lhs_unit)
-    assert not np.allclose(SETS[0].p_a, SETS[1].p_a)
+    assert not np.allclose(encounter_set(0).lhs_unit, encounter_set(1).lhs_unit)
+    assert not np.allclose(encounter_set(0).p_a, encounter_set(1).p_a)
 
 
 @all_sets()
@@ -61,7 +74,7 @@ def test_latin_hypercube_stratification(enc):
 def test_optimized_lhs_beats_plain_lhs_on_discrepancy():
     from scipy.stats import qmc
     plain = qmc.LatinHypercube(5, rng=np.random.default_rng(0)).random(N)
-    assert qmc.discrepancy(SETS[0].lhs_unit) < qmc.discrepancy(plain)
+    assert qmc.discrepancy(encounter_set(0).lhs_unit) < qmc.discrepancy(plain)
 
 
 @all_sets()
@@ -163,7 +176,7 @@ def test_arrays_reconstruct_from_lhs_points(enc):
 
 
 def test_encounters_from_inputs_reproduces_the_sample():
-    enc = SETS[2]
+    enc = encounter_set(2)
     built = encounters_from_inputs(*unit_to_inputs(enc.lhs_unit))
     for name in ("p_a", "v_a", "p_b", "v_b", "theta_col_deg", "approach_angle_deg",
                  "lhs_unit"):
@@ -206,7 +219,7 @@ def test_config_overrides_the_construction():
 
 
 def test_set_api():
-    enc = SETS[0]
+    enc = encounter_set(0)
     x = enc.model_inputs()
     assert x.shape == (N, 8)
     np.testing.assert_array_equal(x[:, 2:4], enc.v_a)

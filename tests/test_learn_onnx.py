@@ -5,17 +5,21 @@ double precision, Matérn-½; constants: the hand-written graph)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import onnxruntime as ort
 import pytest
 from sklearn.ensemble import GradientBoostingClassifier, RandomForestClassifier
 
 from trace_ocp.dataset import load_dataset
 from trace_ocp.learn import DecisionModels, pair_features
 from trace_ocp.learn.features import dataset_pairs
-from trace_ocp.learn.onnx import OnnxDecision, export_onnx, to_onnx_bytes
 from trace_ocp.learn.zoo import OUTPUTS, ConstantRegressor, _gp
+
+if TYPE_CHECKING:
+    import onnxruntime as ort
+# onnx and onnxruntime (~1 s to import) are imported by the tests that use them, not while the
+# suite is collected.
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data" / "trace-doe-4271-seed0.npz"
@@ -34,10 +38,20 @@ def data() -> dict:
 
 
 def _session(blob: bytes) -> ort.InferenceSession:
-    return ort.InferenceSession(blob, providers=["CPUExecutionProvider"])
+    import onnxruntime
+
+    return onnxruntime.InferenceSession(blob, providers=["CPUExecutionProvider"])
+
+
+def _to_onnx_bytes(model: object, n_features: int, kind: str) -> bytes:
+    from trace_ocp.learn.onnx import to_onnx_bytes
+
+    return to_onnx_bytes(model, n_features, kind)
 
 
 def test_committed_models_same_decisions_on_every_test_encounter(data, tmp_path: Path) -> None:
+    from trace_ocp.learn.onnx import OnnxDecision, export_onnx
+
     models = DecisionModels.load()
     paths = export_onnx(models, tmp_path)
     assert sorted(paths) == sorted(OUTPUTS)
@@ -54,7 +68,7 @@ def test_tree_ensembles_compare_float32_features_like_sklearn(data) -> None:
     for clf in (RandomForestClassifier(20, max_leaf_nodes=64, random_state=0),
                 GradientBoostingClassifier(n_estimators=40, random_state=0)):
         clf.fit(data["x_train"], data["y_train"])
-        sess = _session(to_onnx_bytes(clf, data["x_test"].shape[1], "trees"))
+        sess = _session(_to_onnx_bytes(clf, data["x_test"].shape[1], "trees"))
         label = sess.run(None, {"X": data["x_test"].astype(np.float32)})[0]
         assert np.array_equal(label, clf.predict(data["x_test"]))
 
@@ -63,12 +77,12 @@ def test_tree_ensembles_compare_float32_features_like_sklearn(data) -> None:
 def test_matern_gp_in_double_precision(data) -> None:
     gp = _gp("matern12", data["x_train"].shape[1], 0, 80).fit(data["x_train"],
                                                               data["phi_train"])
-    sess = _session(to_onnx_bytes(gp, data["x_test"].shape[1], "gp"))
+    sess = _session(_to_onnx_bytes(gp, data["x_test"].shape[1], "gp"))
     y = sess.run(None, {"X": data["x_test"]})[0].ravel()
     np.testing.assert_allclose(y, gp.predict(data["x_test"]), rtol=0, atol=1e-9)
 
 
 def test_constant_graph() -> None:
     model = ConstantRegressor().fit(np.zeros((5, 3)), np.array([0.1, 0.1, 0.2, 0.1, 0.3]))
-    y = _session(to_onnx_bytes(model, 3, "c")).run(None, {"X": np.ones((7, 3))})[0]
+    y = _session(_to_onnx_bytes(model, 3, "c")).run(None, {"X": np.ones((7, 3))})[0]
     assert y.shape == (7, 1) and np.all(y == 0.1)
