@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dask_cluster import DaskProcesses
 
 from trace_ocp import cli
 from trace_ocp.campaign import runner, store
@@ -37,7 +38,6 @@ ROOT = Path(__file__).resolve().parents[1]
 N, SEED = 6, 3
 ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
        "OMP_NUM_THREADS": "1"}
-READY_TIMEOUT_S = 60.0
 RUN_TIMEOUT_S = 240.0
 
 
@@ -45,70 +45,10 @@ RUN_TIMEOUT_S = 240.0
 # A real Dask cluster: `dask scheduler` and `dask worker` processes on loopback
 # ----------------------------------------------------------------------------------------------
 
-class DaskProcesses:
-    """A scheduler on a free loopback port (--port 0, address read from --scheduler-file) and
-    worker processes without nanny (so a SIGKILL really removes a worker)."""
-
-    def __init__(self, workdir: Path, n_workers: int) -> None:
-        self.workdir = workdir
-        self.procs: list[subprocess.Popen] = []
-        self.workers: list[subprocess.Popen] = []
-        sched_file = workdir / "scheduler.json"
-        self.scheduler = self._spawn([sys.executable, "-m", "distributed.cli.dask_scheduler",
-                                      "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                                      "--scheduler-file", str(sched_file)], "scheduler")
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while not sched_file.exists() or not sched_file.read_text().strip():
-            self._check_alive(deadline)
-            time.sleep(0.1)
-        self.address = json.loads(sched_file.read_text())["address"]
-        for i in range(n_workers):
-            self.workers.append(self._spawn(
-                [sys.executable, "-m", "distributed.cli.dask_worker", self.address,
-                 "--nthreads", "1", "--no-nanny", "--name", f"w{i}", "--no-dashboard",
-                 "--local-directory", str(workdir / f"w{i}")], f"worker{i}"))
-        self.wait_for_workers(n_workers)
-
-    def _spawn(self, argv: list[str], name: str) -> subprocess.Popen:
-        log = open(self.workdir / f"{name}.log", "wb")  # closed in close()
-        proc = subprocess.Popen(argv, cwd=self.workdir, env=ENV, stdout=log,
-                                stderr=subprocess.STDOUT)
-        proc.log = log  # type: ignore[attr-defined]
-        self.procs.append(proc)
-        return proc
-
-    def _check_alive(self, deadline: float) -> None:
-        for p in self.procs:
-            if p.poll() is not None:
-                raise RuntimeError(f"dask process exited early ({p.args[2]}): "
-                                   f"{Path(p.log.name).read_text()[-2000:]}")
-        if time.monotonic() > deadline:
-            raise RuntimeError("dask cluster not ready in time")
-
-    def wait_for_workers(self, n: int) -> None:
-        from distributed import Client
-
-        with Client(self.address, timeout="30s") as client:
-            client.wait_for_workers(n, timeout=READY_TIMEOUT_S)
-
-    def close(self) -> None:
-        for p in reversed(self.procs):
-            if p.poll() is None:
-                p.terminate()
-        for p in self.procs:
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-            p.log.close()
-
-
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory):
-    procs = DaskProcesses(tmp_path_factory.mktemp("dask"), 2)
-    yield procs
-    procs.close()
+def cluster(dask_cluster: DaskProcesses) -> DaskProcesses:
+    """The session's external cluster (tests/conftest.py): two workers without nanny."""
+    return dask_cluster
 
 
 def campaign_argv(db: Path, *extra: str, n: int = N, seed: int = SEED) -> list[str]:
@@ -505,13 +445,15 @@ N_AC = 4
 
 
 @pytest.fixture(scope="module")
-def planar_and_ac_dbs(tmp_path_factory) -> tuple[Path, Path]:
-    """The same small DoE labelled with SC/DC and with SC/DC/AC (boundary method, 1 worker)."""
+def planar_and_ac_dbs(cluster, tmp_path_factory) -> tuple[Path, Path]:
+    """The same small DoE labelled with SC/DC and with SC/DC/AC (boundary method, on the
+    session's cluster)."""
     root = tmp_path_factory.mktemp("ac")
     planar, ac = root / "planar.sqlite", root / "ac.sqlite"
     for db, strategies in ((planar, ["SC", "DC"]), (ac, ["SC", "DC", "AC"])):
-        result = runner.run_campaign(N_AC, SEED, db, solver="boundary", workers=1,
-                                     progress=False, strategies=strategies)
+        result = runner.run_campaign(N_AC, SEED, db, solver="boundary",
+                                     scheduler=cluster.address, progress=False,
+                                     strategies=strategies)
         assert result["done"] == N_AC and result["failed_pending"] == 0
     return planar, ac
 
@@ -584,11 +526,11 @@ def test_schema_1_database_is_read_and_migrated_on_resume(planar_and_ac_dbs, tmp
 
 
 @pytest.fixture(scope="module")
-def bump_db(tmp_path_factory) -> Path:
+def bump_db(cluster, tmp_path_factory) -> Path:
     """The planar fixture's DoE labelled with SC, DC and the bump (BP)."""
     db = tmp_path_factory.mktemp("bump") / "bump.sqlite"
-    result = runner.run_campaign(N_AC, SEED, db, solver="boundary", workers=1, progress=False,
-                                 strategies=["BP", "SC", "DC"])
+    result = runner.run_campaign(N_AC, SEED, db, solver="boundary", scheduler=cluster.address,
+                                 progress=False, strategies=["BP", "SC", "DC"])
     assert result["done"] == N_AC and result["failed_pending"] == 0
     return db
 

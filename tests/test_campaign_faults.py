@@ -96,11 +96,32 @@ def fresh(path: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> tuple[Path, str]:
-    """An uninterrupted run of the default driver: the database and its content hash."""
-    db = tmp_path_factory.mktemp("faults") / "ref.sqlite"
-    proc = run(campaign_argv(db))
-    assert proc.returncode == 0, proc.stderr
+def checkpointed_run(tmp_path_factory) -> tuple[Path, list[tuple[int, Path]]]:
+    """An uninterrupted run of the default driver (a LocalCluster of WORKERS processes, the
+    default solver) with the WAL checkpointed after every encounter, and a copy of the
+    .sqlite file alone taken as each result was stored: (database, [(done count, copy)]).
+    One run serves as the reference of every resume below and as the checkpoint test's."""
+    root = tmp_path_factory.mktemp("faults")
+    db = root / "ref.sqlite"
+    copies: list[tuple[int, Path]] = []
+
+    def copy_main_file_only(result: dict) -> None:
+        dst = root / f"copy{len(copies)}.sqlite"
+        shutil.copyfile(db, dst)
+        copies.append((done_count(db), dst))
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(store, "CHECKPOINT_INTERVAL_S", 0.0)
+        result = runner.run_campaign(N, SEED, db, workers=int(WORKERS), progress=False,
+                                     on_result=copy_main_file_only)
+    assert result["done"] == N and result["failed_pending"] == 0
+    return db, copies
+
+
+@pytest.fixture(scope="module")
+def reference(checkpointed_run) -> tuple[Path, str]:
+    """The uninterrupted run's database and its content hash."""
+    db, _ = checkpointed_run
     return db, content(db)
 
 
@@ -273,20 +294,10 @@ def test_a_finished_database_is_read_on_a_read_only_mount(reference, tmp_path, m
 # WAL checkpoints and a full disk
 # ----------------------------------------------------------------------------------------------
 
-def test_wal_is_checkpointed_as_the_campaign_goes(tmp_path, monkeypatch):
+def test_wal_is_checkpointed_as_the_campaign_goes(checkpointed_run):
     """A copy of the .sqlite file alone, taken mid-run, holds the progress up to the last
     checkpoint (here: every encounter, the interval set to 0)."""
-    monkeypatch.setattr(store, "CHECKPOINT_INTERVAL_S", 0.0)
-    db = tmp_path / "live.sqlite"
-    copies: list[tuple[int, Path]] = []
-
-    def copy_main_file_only(result: dict) -> None:
-        dst = tmp_path / f"copy{len(copies)}.sqlite"
-        shutil.copyfile(db, dst)
-        copies.append((done_count(db), dst))
-
-    runner.run_campaign(N, SEED, db, workers=int(WORKERS), progress=False,
-                        on_result=copy_main_file_only)
+    _, copies = checkpointed_run
     assert len(copies) == N
     for done, dst in copies:
         assert not Path(f"{dst}-wal").exists()

@@ -98,9 +98,11 @@ N, SEED = 3, 5
 
 
 @pytest.fixture(scope="module")
-def closest_db(tmp_path_factory):
+def closest_db(dask_cluster, tmp_path_factory):
+    """The closest-approach timing's campaign, on the session's cluster (tests/conftest.py)."""
     db = tmp_path_factory.mktemp("timing") / "closest.sqlite"
-    result = runner.run_campaign(N, SEED, db, solver="boundary", workers=1, progress=False,
+    result = runner.run_campaign(N, SEED, db, solver="boundary",
+                                 scheduler=dask_cluster.address, progress=False,
                                  timing="closest")
     assert result["done"] == N and result["failed_pending"] == 0
     return db
@@ -178,11 +180,12 @@ def test_compare_timings_by_hand():
     assert out["by_angle"]["135-180°"]["median_increase_pct"]["paper"] is None
 
 
-def test_timing_cli_on_two_campaigns(closest_db, tmp_path, capsys):
+def test_timing_cli_on_two_campaigns(closest_db, dask_cluster, tmp_path, capsys):
     from trace_ocp.campaign import timing
 
     paper_db = tmp_path / "paper.sqlite"
-    runner.run_campaign(N, SEED, paper_db, solver="boundary", workers=1, progress=False)
+    runner.run_campaign(N, SEED, paper_db, solver="boundary", scheduler=dask_cluster.address,
+                        progress=False)
     paper, closest = tmp_path / "paper.npz", tmp_path / "closest.npz"
     for db, out in ((paper_db, paper), (closest_db, closest)):
         assert cli.main(["dataset", "--db", str(db), "--out", str(out)]) == 0
