@@ -66,6 +66,7 @@ def test_rows_are_each_horizons_own_optimum(rows: list[dict]) -> None:
 def test_summary_and_cli(rows: list[dict], tmp_path: Path) -> None:
     summary = horizon.summarize(rows)
     assert set(summary) == {"12s/DC", "12s/AC", "16s/DC", "16s/AC"}
+    # The first horizon's move is against its own rows (x − x): zero exactly on any machine.
     assert summary["12s/DC"]["median_attribute_move"] == 0.0
     dc16 = [r["energy_increase_J"] for r in rows if r["horizon_s"] == 16.0
             and r["strategy"] == "DC"]
@@ -180,6 +181,7 @@ def test_bump_against_the_best_of_sc_dc_ac() -> None:
     # is not counted.
     assert (b["t_end_at_horizon"], b["t_end_at_lower_bound"], b["t_peak_at_upper_bound"]) == (
         3, 0, 0)
+    # One horizon only: each bump's move is against its own row (x − x), zero exactly.
     assert b["median_t_peak_s_move"] == 0.0
 
 
