@@ -26,6 +26,9 @@ def child_env() -> dict[str, str]:
 # serves HTTP (health, metrics) on :8787 unless told otherwise, and a LocalCluster started
 # while that port is taken warns on stderr, which breaks the campaign's one-line contract.
 LOOPBACK_HTTP = ("--dashboard-address", "127.0.0.1:0")
+# A worker whose scheduler is gone (a test session killed before its teardown) exits after
+# this long instead of waiting for it forever.
+WORKER_DEATH_TIMEOUT_S = "60"
 
 
 class DaskProcesses:
@@ -50,8 +53,8 @@ class DaskProcesses:
             self.workers.append(self._spawn(
                 [sys.executable, "-m", "distributed.cli.dask_worker", self.address,
                  "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--name", f"w{i}",
-                 "--no-dashboard", *LOOPBACK_HTTP, "--local-directory", str(workdir / f"w{i}")],
-                f"worker{i}"))
+                 "--no-dashboard", *LOOPBACK_HTTP, "--death-timeout", WORKER_DEATH_TIMEOUT_S,
+                 "--local-directory", str(workdir / f"w{i}")], f"worker{i}"))
         self.wait_for_workers(n_workers)
 
     def _spawn(self, argv: list[str], name: str) -> subprocess.Popen:
