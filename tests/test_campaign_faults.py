@@ -12,6 +12,7 @@ failure (the directory reported unwritable, ``os.open`` raising EACCES) instead.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import resource
@@ -431,3 +432,26 @@ def test_store_errors_are_campaign_errors():
     msg = store.storage_message(Path("x.sqlite"),
                                 sqlite3.DatabaseError("database disk image is malformed"))
     assert "is damaged" in msg
+
+
+def test_ctrl_c_while_the_cluster_starts_ends_with_one_line(tmp_path):
+    """Ctrl-C (SIGINT to the process group) as soon as the first worker process exists, while
+    the LocalCluster is still starting: held back until the cluster is up, then one line,
+    exit 130, no worker left, nothing stored."""
+    db = fresh(tmp_path / "starting.sqlite")
+    driver = Driver(db)
+
+    def a_worker_is_starting() -> bool:
+        for pid in driver.children:
+            with contextlib.suppress(psutil.Error):
+                if "spawn_main" in " ".join(psutil.Process(pid).cmdline()):
+                    return True
+        return False
+
+    driver.wait_until(a_worker_is_starting, "a worker process")
+    os.killpg(driver.proc.pid, signal.SIGINT)
+    code, err = driver.finish()
+    assert code == cli.EXIT_INTERRUPTED, err
+    assert one_line(err).startswith("interrupted (a campaign resumes")
+    driver.assert_workers_gone()
+    assert done_count(db) < N

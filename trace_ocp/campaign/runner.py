@@ -98,7 +98,8 @@ def campaign_params(n: int, seed: int, solver: str, config: TraceConfig,
                     strategies: tuple[str, ...] = STRATEGIES, timing: str = "paper"
                     ) -> dict[str, Any]:
     """The ``campaign`` table of a new database (identity keys and provenance)."""
-    import distributed
+    from importlib.metadata import version
+
     import scipy
 
     return {
@@ -108,7 +109,7 @@ def campaign_params(n: int, seed: int, solver: str, config: TraceConfig,
         "code_versions": [code_version()], "split": SPLIT_RULE,
         "n_test": int(np.sum(split_labels(n, seed, config) == "test")),
         "versions": {"numpy": np.__version__, "scipy": scipy.__version__,
-                     "distributed": distributed.__version__},
+                     "distributed": version("distributed")},
         "created_utc": utc_now(),
     }
 
@@ -213,9 +214,9 @@ def _task(row: Any, solver: str, config: TraceConfig,
 
 def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     """(client, cluster or None): an existing scheduler, or a LocalCluster on this machine."""
-    from distributed import Client, LocalCluster
-
     if scheduler is not None:
+        from distributed import Client
+
         try:
             return Client(scheduler, timeout="20s"), None
         except (OSError, TimeoutError) as exc:
@@ -224,20 +225,37 @@ def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     # The cluster's own logs (tasks cancelled by a shutdown, a busy worker killed after its
     # grace period, a worker's heartbeat to a closed scheduler) would break the one-line
     # contract of an interrupted run; task errors arrive through the futures instead.
-    # Its worker processes are started with SIGINT ignored (they inherit that): Ctrl-C in a
-    # terminal reaches the whole process group, and only the driver must act on it, shutting
-    # the cluster down. A Ctrl-C in the seconds the cluster takes to start is therefore not
-    # seen; the next one is.
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main_thread else None
+    # Ctrl-C in a terminal reaches the whole process group, and only the driver must act on
+    # it, shutting the cluster down: the worker processes start with SIGINT blocked, and keep
+    # it so (a child inherits the signal mask of the thread that starts it through fork and
+    # exec; Dask starts them from threads that distributed's import creates, hence the block
+    # before that import). The driver's Ctrl-C during the seconds the cluster takes to start
+    # stays pending and is raised once the cluster is up, which is then shut down: one line,
+    # no process left. multiprocessing's resource tracker is started first: starting it
+    # unblocks SIGINT in the calling thread.
+    blocking = threading.current_thread() is threading.main_thread()
+    if blocking:
+        from multiprocessing import resource_tracker
+
+        resource_tracker.ensure_running()
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    client = cluster = None
     try:
+        from distributed import Client, LocalCluster
+
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=CLUSTER_LOG_LEVEL,
                                scheduler_kwargs={"dashboard_address": SCHEDULER_HTTP_ADDRESS})
+        client = Client(cluster)
     finally:
-        if in_main_thread:
-            signal.signal(signal.SIGINT, previous)
-    return Client(cluster), cluster
+        if blocking:
+            try:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+                time.sleep(0)  # a call: the pending Ctrl-C is raised here, inside the try
+            except KeyboardInterrupt:
+                _shutdown(client, cluster)
+                raise
+    return client, cluster
 
 
 def _shutdown(client: Any, cluster: Any) -> None:
@@ -349,7 +367,6 @@ def _record(store: CampaignStore, fut: Any, eid: int) -> dict[str, Any]:
 def _drive(store: CampaignStore, solver: str, config: TraceConfig, scheduler: str | None,
            workers: int | None, progress: bool, max_in_flight: int | None,
            on_result: Callable[[dict], None] | None, started: float) -> dict[str, Any]:
-    from distributed import as_completed
     from tqdm import tqdm
 
     counts = store.counts()
@@ -372,6 +389,9 @@ def _drive(store: CampaignStore, solver: str, config: TraceConfig, scheduler: st
     try:
         # Inside the try: an interrupt while the cluster starts still shuts it down.
         client, cluster = _client(scheduler, workers)
+        # After the cluster: importing distributed starts the threads its workers inherit
+        # their signal mask from (_client).
+        from distributed import as_completed
         threads = sum(client.nthreads().values())
         window = max_in_flight or max(MIN_IN_FLIGHT, IN_FLIGHT_PER_THREAD * max(threads, 1))
         queue = deque(pending_rows)
