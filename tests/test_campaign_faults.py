@@ -466,3 +466,19 @@ def test_ctrl_c_while_the_cluster_starts_ends_with_one_line(tmp_path):
     assert one_line(err).startswith("interrupted (a campaign resumes")
     driver.assert_workers_gone()
     assert done_count(db) < N
+
+
+@pytest.mark.parametrize("size", [100, 4096, "half"])
+def test_a_truncated_database_is_refused_in_one_line(reference, tmp_path, capsys, size):
+    """A database cut short (a copy interrupted, a full disk): every reader refuses it."""
+    db = copy_of(reference, tmp_path / "cut.sqlite")
+    os.truncate(db, db.stat().st_size // 2 if size == "half" else size)
+    for main, argv in ((cli.main, ["dataset", "--db", str(db), "--out",
+                                   str(tmp_path / "x.npz")]),
+                       (cli.main, ["campaign", "--n", str(N), "--seed", str(SEED), "--db",
+                                   str(db), "--no-progress"]),
+                       (figures.main, ["--db", str(db), "--out", str(tmp_path / "figs")])):
+        assert main(argv) == 2
+        err = one_line(capsys.readouterr().err)
+        assert "is damaged" in err and str(db) in err, err
+    assert not (tmp_path / "x.npz").exists()

@@ -183,7 +183,7 @@ def _connect(path: Path, *, readonly: bool = False) -> sqlite3.Connection:
                               timeout=BUSY_TIMEOUT_S)
         try:
             con.execute("SELECT count(*) FROM sqlite_master").fetchone()
-        except sqlite3.OperationalError as exc:
+        except sqlite3.DatabaseError as exc:  # also "malformed": a truncated file
             con.close()
             if unfinished and not _dir_writable(path):
                 raise CampaignError(f"--db: {path} has an unfinished write-ahead log ({wal.name})"
