@@ -2,10 +2,12 @@
 on-disk caches, so that no test reads or writes the user's caches and the suite always starts
 cold (what a fresh clone and CI see).
 
-* The solver cache (:mod:`trace_ocp.optimize.ocp.cache`) goes to ``<scratch>/solvers``: the
-  first process that builds a maneuver NLP stores it and every later one (CLI subprocesses,
-  campaign workers) loads it instead of rebuilding (~2 s for collocation, ~4 s for shooting).
-  Tests of the cache itself point ``$TRACE_OCP_CACHE_DIR`` at their own directories.
+* The solver cache (:mod:`trace_ocp.optimize.ocp.cache`) is off (``$TRACE_OCP_CACHE_DIR=off``):
+  NLPs are built in each process and kept in its memory. Storing every NLP the suite builds
+  (127 MB for a collocation NLP, 1.6 GB for a whole run) cost more than the subprocesses saved
+  by loading them: the suite took 467 s with the session cache on, and four IPOPT tests of
+  tests/test_ocp.py 54 s against 27 s with it off. Tests of the cache itself, of a cold cache
+  and of the campaign's reuse point ``$TRACE_OCP_CACHE_DIR`` at directories of their own.
 * The onboard C library (:mod:`trace_ocp.decide.onboard`) is built once per precision into
   ``<scratch>/onboard``, not into ``~/.cache``.
 * numba's cache of compiled kernels stays where ``$NUMBA_CACHE_DIR`` says (numba reads it once,
@@ -33,16 +35,18 @@ from pathlib import Path
 import pytest
 
 # The variables this file sets, and the subdirectory of the scratch directory each names.
-SCRATCH_DIRS = {"TRACE_OCP_CACHE_DIR": "solvers", "TRACE_OCP_ONBOARD_DIR": "onboard"}
+SCRATCH_DIRS = {"TRACE_OCP_ONBOARD_DIR": "onboard"}
 BENCHMARKS = Path(__file__).resolve().parent / "benchmarks"
 _scratch: Path | None = None
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """Point the caches at a fresh scratch directory before any test module is imported
-    (a user's ``$TRACE_OCP_CACHE_DIR`` is overridden on purpose: tests never touch it)."""
+    """Turn the solver cache off and point the other caches at a fresh scratch directory
+    before any test module is imported (a user's ``$TRACE_OCP_CACHE_DIR`` is overridden on
+    purpose: tests never touch it)."""
     global _scratch
     _scratch = Path(tempfile.mkdtemp(prefix="trace-ocp-tests-"))
+    os.environ["TRACE_OCP_CACHE_DIR"] = "off"
     for name, sub in SCRATCH_DIRS.items():
         os.environ[name] = str(_scratch / sub)
     if os.environ.pop("PYTHONDONTWRITEBYTECODE", ""):
