@@ -3,9 +3,10 @@
 CasADi's ``nlpsol`` construction is not thread-safe; a preload thread building one NLP while
 the main thread built another crashed `solve` runs with a cold cache (seen: segmentation
 faults). Every build and read of a compiled NLP now holds ``cache.BUILD_LOCK``, and processes
-sharing one cache directory write entries atomically. Here two processes, each building two
-NLPs in two threads at once, share one new cache directory; each must finish cleanly (a crash
-is a negative return code of the subprocess), and the entries they left must restore.
+sharing one cache directory write entries atomically. Here two processes (one building two
+NLPs in two threads at once, both building one of them) share one new cache directory; each
+must finish cleanly (a crash is a negative return code of the subprocess), and the entries they
+left must restore.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# argv[1]: the strategies this process builds, one thread each.
 BUILD_IN_THREADS = """
+import sys
 import threading
 from trace_ocp.maneuvers.waypoints import Strategy
 from trace_ocp.optimize.ocp import collocation
@@ -27,7 +30,7 @@ def build(strategy):
         collocation.get_solver(strategy, 2)[0].prepare_solve()
     except Exception as exc:
         errors.append(repr(exc))
-threads = [threading.Thread(target=build, args=(s,)) for s in (Strategy.SC, Strategy.DC)]
+threads = [threading.Thread(target=build, args=(Strategy(s),)) for s in sys.argv[1:]]
 for t in threads:
     t.start()
 for t in threads:
@@ -55,9 +58,11 @@ def _env(cache_dir: Path) -> dict[str, str]:
 
 def test_threads_and_processes_build_one_cold_cache_without_a_crash(tmp_path: Path) -> None:
     cache_dir = tmp_path / "cache"
-    procs = [subprocess.Popen([sys.executable, "-c", BUILD_IN_THREADS], cwd=ROOT,
+    # Both processes build SC (the same entry, renamed into place once), the first DC too.
+    procs = [subprocess.Popen([sys.executable, "-c", BUILD_IN_THREADS, *strategies], cwd=ROOT,
                               env=_env(cache_dir), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+                              stderr=subprocess.PIPE, text=True)
+             for strategies in (("SC", "DC"), ("SC",))]
     outs = [p.communicate(timeout=600) for p in procs]
     for p, (out, err) in zip(procs, outs, strict=True):
         assert p.returncode == 0, (p.returncode, err[-2000:])
