@@ -34,6 +34,13 @@ from pathlib import Path
 
 import pytest
 
+# One BLAS thread for the session and its subprocesses, set before casadi or numpy load their
+# OpenBLAS: with several threads the order of BLAS sums follows the core count, and IPOPT's
+# iteration counts with it (a warm re-solve took 7 iterations against a cold one's 6 in a CI
+# run, 6 against more in every other); two xdist workers on two cores need no more threads.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 # The variables this file sets, and the subdirectory of the scratch directory each names.
 SCRATCH_DIRS = {"TRACE_OCP_ONBOARD_DIR": "onboard"}
 BENCHMARKS = Path(__file__).resolve().parent / "benchmarks"
