@@ -17,7 +17,8 @@ thrusts stay in [rotor_thrust_min_N, rotor_thrust_max_N] with roll/pitch > colle
 priority when saturated (:func:`mix_and_clip`).
 
 All functions are :func:`~trace_ocp.sim.quadrotor.dynamics.shared`: numba-compiled for the
-simulator, and available to CasADi through :func:`~trace_ocp.sim.quadrotor.dynamics.symbolic`.
+simulator (IEEE semantics, no fastmath: ``dynamics.JIT_OPTIONS``), and available to CasADi
+through :func:`~trace_ocp.sim.quadrotor.dynamics.symbolic`.
 """
 
 from __future__ import annotations
