@@ -13,10 +13,11 @@ cold (what a fresh clone and CI see).
 * numba's cache of compiled kernels stays where ``$NUMBA_CACHE_DIR`` says (numba reads it once,
   at import, before this file could change it; default: ``__pycache__`` beside the sources).
   ``.ci/run`` sets it to a fresh directory, so CI compiles every kernel cold.
-* Where ``$PYTHONDONTWRITEBYTECODE`` is set (nothing written beside the sources), the suite's
-  subprocesses (CLI runs, campaign drivers and workers: dozens) would each compile trace_ocp
-  from source again (~1 s each); they write and share their bytecode under
-  ``<scratch>/pycache`` instead (``$PYTHONPYCACHEPREFIX``), still nothing beside the sources.
+* Where ``$PYTHONDONTWRITEBYTECODE`` is set (nothing written beside the sources), the suite and
+  its subprocesses (CLI runs, campaign drivers and workers: dozens) would compile trace_ocp and
+  rewrite the tests from source again at every start; they write and share their bytecode
+  under ``trace-ocp-pycache-<uid>`` in the system's temporary directory instead
+  (``$PYTHONPYCACHEPREFIX``), still nothing beside the sources.
 
 The scratch directory is removed when the session ends; subprocesses inherit the variables.
 
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -57,7 +59,13 @@ def pytest_configure(config: pytest.Config) -> None:
     for name, sub in SCRATCH_DIRS.items():
         os.environ[name] = str(_scratch / sub)
     if os.environ.pop("PYTHONDONTWRITEBYTECODE", ""):
-        os.environ["PYTHONPYCACHEPREFIX"] = str(_scratch / "pycache")
+        # Outside the tree and kept between sessions (the system's temporary directory), so
+        # that collection reads the test modules' and the package's bytecode instead of
+        # compiling and rewriting them again (7-10 s against 4.5-4.9 s here).
+        prefix = Path(tempfile.gettempdir()) / f"trace-ocp-pycache-{os.getuid()}"
+        os.environ["PYTHONPYCACHEPREFIX"] = str(prefix)
+        sys.pycache_prefix = str(prefix)
+        sys.dont_write_bytecode = False
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
