@@ -70,17 +70,6 @@ class ModelIR:
     trees: dict[str, Any] | None = None
     kernel: dict[str, Any] | None = None
 
-    def parameter_count(self) -> int:
-        arrays = [self.in_offset, self.in_scale, self.linear_w]
-        for layer in self.layers:
-            arrays += [layer["weights"], layer["bias"]]
-        if self.trees is not None:
-            arrays += [self.trees[k] for k in ("threshold", "values")]
-        if self.kernel is not None:
-            arrays += [self.kernel["alpha"], self.kernel.get("raw_support")]
-            arrays += [t.get("support") for t in self.kernel["terms"]]
-        return int(sum(a.size for a in arrays if a is not None))
-
 
 def _name(est: Any) -> str:
     return type(est).__name__

@@ -281,11 +281,3 @@ def generate(spec: DecisionSpec, out_dir: str | Path,
     dst.write_text(data_c(spec, config, bump_settings), encoding="utf-8")
     written.append(dst)
     return sorted(written)
-
-
-def tree_digest(paths: list[Path], root: Path) -> str:
-    """sha256 over the relative names and bytes of ``paths`` (what CI compares)."""
-    h = hashlib.sha256()
-    for p in sorted(paths):
-        h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
-    return h.hexdigest()

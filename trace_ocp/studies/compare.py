@@ -34,6 +34,7 @@ from tqdm import tqdm  # noqa: E402
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig  # noqa: E402
 from trace_ocp.doe import sample_encounters  # noqa: E402
 from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin  # noqa: E402
+from trace_ocp.files import save_figure  # noqa: E402
 from trace_ocp.maneuvers.waypoints import Strategy  # noqa: E402
 from trace_ocp.optimize.oracle.grid import OracleSettings, solve_oracle  # noqa: E402
 from trace_ocp.result import ManeuverResult  # noqa: E402
@@ -51,6 +52,7 @@ METHODS = {"ipopt-collocation": ("ipopt", "collocation"),
            "pso": ("pso", "collocation"),
            "boundary": ("boundary", "collocation")}
 ORACLE = "oracle"
+FIGURE_DPI = 110  # the figures of docs/comparison/
 # The oracle's grid of the committed comparison and fixture (trace_ocp.optimize.oracle.grid's
 # defaults).
 ORACLE_SETTINGS = OracleSettings()
@@ -260,7 +262,7 @@ def plot(rows: list[dict], out: Path) -> None:
         ax.set_title(f"{s}: whiskers at min and max; red: targets")
         ax.tick_params(axis="x", labelrotation=15)
     fig.tight_layout()
-    fig.savefig(out / "energy_gap.png", dpi=110)
+    save_figure(fig, out / "energy_gap.png", flag="--out", dpi=FIGURE_DPI)
     plt.close(fig)
 
     present = [*methods, ORACLE]
@@ -282,7 +284,7 @@ def plot(rows: list[dict], out: Path) -> None:
         ax.set_title(s)
         ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "feasibility.png", dpi=110)
+    save_figure(fig, out / "feasibility.png", flag="--out", dpi=FIGURE_DPI)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(3 + 1.3 * len(present) * len(strategies), 4.2))
@@ -297,7 +299,7 @@ def plot(rows: list[dict], out: Path) -> None:
     ax.grid(True, alpha=0.3)
     ax.tick_params(axis="x", labelsize=7)
     fig.tight_layout()
-    fig.savefig(out / "wall_time.png", dpi=110)
+    save_figure(fig, out / "wall_time.png", flag="--out", dpi=FIGURE_DPI)
     plt.close(fig)
 
 

@@ -183,12 +183,6 @@ def euler_rates_trig(sphi, cphi, stheta, ctheta, omega):
 
 
 @shared
-def euler_rates(eta, omega):
-    """Euler-angle rates η̇ = W(η)⁻¹ ω for ZYX angles η = (φ, θ, ψ) and body rates ω."""
-    return euler_rates_trig(sin(eta[0]), cos(eta[0]), sin(eta[1]), cos(eta[1]), omega)
-
-
-@shared
 def thrust_and_moments(f, P):
     """Plus-frame map rotor thrusts (N) → total thrust T (N) and body moments τ (N m)."""
     thrust = f[0] + f[1] + f[2] + f[3]
