@@ -286,6 +286,64 @@ class BumpSettings:
 DEFAULT_BUMP_SETTINGS = BumpSettings()
 
 
+@dataclass(frozen=True)
+class InFlightSettings:
+    """The onboard loop of the decision in flight (trace_ocp.decide.loop, docs/inflight.md):
+    each UAV senses, predicts and decides at every sensor sample. Not a TraceConfig field, for
+    the reason given at :class:`MixedSettings` (no stored result depends on it)."""
+
+    # Sensor samples per second: the loop runs once per sample (a multiple of the position
+    # loop's period, outer_dt_s). 10 Hz is a typical rate of a UAV's neighbour tracking
+    # (ADS-B-like broadcasts, onboard radar or vision tracks).
+    sensor_rate_hz: float = 10.0
+    # Act when the predicted time to collision is at most this: the DoE's t_col, where the
+    # models are trained densest; a neighbour seen earlier is watched until then (the tau
+    # alerting threshold of TCAS and ACAS X, their time to closest approach).
+    act_t_col_s: float = 5.0
+    # Sensor samples averaged by the constant-velocity estimate of a noisy neighbour
+    # (exact views use the last sample alone): sqrt(5) less noise, 0.4 s of lag.
+    window_samples: int = 5
+    # Consecutive samples that must predict the conflict before the UAV commits to a maneuver,
+    # and that must agree on another strategy before it changes a committed one (hysteresis).
+    confirm_samples: int = 2
+    switch_samples: int = 3
+    # A side, a speed order or a designation is trusted when the estimate lies this many
+    # standard deviations of the estimate from its tie (the compatibility rule).
+    ambiguity_sigmas: float = 3.0
+    # The plan check: both UAVs' planned references must keep d_safe plus this apart, else the
+    # attribute is scaled by the repair factors in turn. 0: with exact views the flown
+    # separation of a plan that passes is >= d_safe on the test encounters (tracking adds
+    # as much as it takes), and 0.3 m costs +0.012 points of median energy there.
+    plan_margin_m: float = 0.0
+    # ... plus this many σ of the view's predicted miss distance (σ_p + σ_v·t_col of the
+    # window estimate): the two views' plans differ by about that much.
+    plan_margin_sigmas: float = 2.0
+    repair_factors: tuple[float, ...] = (1.25, 1.5, 2.0, 3.0)
+
+    def __post_init__(self) -> None:
+        _finite_positive(self, ("sensor_rate_hz", "act_t_col_s", "ambiguity_sigmas"))
+        _finite_nonnegative(self, ("plan_margin_m", "plan_margin_sigmas"))
+        for name in ("window_samples", "confirm_samples", "switch_samples"):
+            value = getattr(self, name)
+            _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
+                     f"must be a positive integer, got {value!r}")
+        f = self.repair_factors
+        _require(isinstance(f, tuple) and all(isinstance(x, (int, float)) and x > 1.0
+                                              and math.isfinite(x) for x in f),
+                 "repair_factors", f"must be a tuple of finite numbers > 1, got {f!r}")
+
+    def sample_period_s(self, config: TraceConfig) -> float:
+        """The sensor period, checked to be a whole number of position-loop ticks."""
+        ticks = 1.0 / (self.sensor_rate_hz * config.outer_dt_s)
+        _require(abs(ticks - round(ticks)) < 1e-9 and round(ticks) >= 1, "sensor_rate_hz",
+                 f"its period must be a multiple of outer_dt_s = {config.outer_dt_s} s, got "
+                 f"{self.sensor_rate_hz!r} Hz")
+        return round(ticks) * config.outer_dt_s
+
+
+DEFAULT_INFLIGHT_SETTINGS = InFlightSettings()
+
+
 # Work limits (README "Limits"): the largest sizes the command line serves. Each larger one is
 # refused up front, before any work, in one line naming the limit: it would not finish in about
 # a minute and a few GB on a 2-core machine. Module constants, not TraceConfig fields, for the

@@ -20,6 +20,9 @@ from trace_ocp.envelope import check_states
 
 # A scenario of a few UAVs is a few hundred bytes; a larger file is not a scenario.
 MAX_FILE_BYTES = 1 << 20
+# A list of scenarios (evaluate --scenarios): up to 10 000 two-UAV encounters, ~200 B each.
+MAX_SCENARIOS = 10_000
+MAX_LIST_FILE_BYTES = 8 << 20
 UAV_KEYS = frozenset({"position", "velocity"})
 SCENARIO_KEYS = frozenset({"uavs"})
 
@@ -113,36 +116,65 @@ def check_scenario(scenario: Scenario, config: TraceConfig = DEFAULT_CONFIG) -> 
     return scenario
 
 
+def _read_json(path: Path, flag: str, max_bytes: int) -> object:
+    """The JSON value of a small file; every problem raises ``ValueError`` naming ``flag`` and
+    the file."""
+    try:
+        with path.open("rb") as fh:
+            raw = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise ValueError(f"{flag}: cannot read {path}: {exc.strerror}") from None
+    if len(raw) > max_bytes:
+        raise ValueError(f"{flag}: {path} is larger than {max_bytes // 1024} KiB; "
+                         "a scenario is a few UAV states")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{flag}: {path} is not UTF-8 text (byte {exc.start})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{flag}: {path} is not valid JSON ({exc.msg}, line {exc.lineno})"
+                         ) from None
+    except RecursionError:
+        raise ValueError(f"{flag}: {path} is nested too deeply to be a scenario") from None
+    except ValueError as exc:  # an integer literal beyond Python's 4300-digit conversion limit
+        raise ValueError(f"{flag}: {path} is not a scenario ({exc})") from None
+
+
 def load_scenario(path: str | Path, config: TraceConfig = DEFAULT_CONFIG) -> Scenario:
     """Read a scenario file and check it against the physical envelope of ``config``;
     unreadable, oversized, non-UTF-8, too deeply nested, malformed or out-of-envelope files
     raise ``ValueError`` naming the file and the field."""
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            raw = fh.read(MAX_FILE_BYTES + 1)
-    except OSError as exc:
-        raise ValueError(f"--scenario: cannot read {path}: {exc.strerror}") from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ValueError(f"--scenario: {path} is larger than {MAX_FILE_BYTES // 1024} KiB; "
-                         "a scenario is a few UAV states")
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"--scenario: {path} is not UTF-8 text (byte {exc.start})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"--scenario: {path} is not valid JSON ({exc.msg}, line {exc.lineno})"
-                         ) from None
-    except RecursionError:
-        raise ValueError(f"--scenario: {path} is nested too deeply to be a scenario") from None
-    except ValueError as exc:  # an integer literal beyond Python's 4300-digit conversion limit
-        raise ValueError(f"--scenario: {path} is not a scenario ({exc})") from None
+    data = _read_json(path, "--scenario", MAX_FILE_BYTES)
     try:
         return check_scenario(scenario_from_dict(data, name=path.stem), config)
     except ValueError as exc:
         raise ValueError(f"--scenario {path}: {exc}") from None
+
+
+def load_scenarios(path: str | Path, config: TraceConfig = DEFAULT_CONFIG,
+                   flag: str = "--scenarios") -> list[Scenario]:
+    """A JSON list of scenarios in the format of :func:`load_scenario` (a single scenario
+    object too), each checked; at most :data:`MAX_SCENARIOS`. A problem raises ``ValueError``
+    naming the flag, the file and the entry (``[i].uavs[j].position``)."""
+    path = Path(path)
+    data = _read_json(path, flag, MAX_LIST_FILE_BYTES)
+    entries = data if isinstance(data, list) else [data]
+    if not entries:
+        raise ValueError(f"{flag} {path}: the list holds no scenario")
+    if len(entries) > MAX_SCENARIOS:
+        raise ValueError(f"{flag} {path}: {len(entries)} scenarios; at most {MAX_SCENARIOS}")
+    out = []
+    for i, entry in enumerate(entries):
+        where = f"[{i}]." if isinstance(data, list) else ""
+        try:
+            out.append(check_scenario(scenario_from_dict(entry, name=f"{path.stem}[{i}]"),
+                                      config))
+        except ValueError as exc:
+            raise ValueError(f"{flag} {path}: {where}{exc}") from None
+    return out
 
 
 # The altitude of a planar encounter lifted to 3-D (the paper's altitude-change case flies at

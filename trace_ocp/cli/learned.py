@@ -95,6 +95,15 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
                           "side with TRACE (orca: needs the extra '.[orca]'; docs/orca.md)")
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
     evaluate.add_argument("--json", type=Path, dest="json_out", help="write every figure as JSON")
+    evaluate.add_argument("--scenarios", type=Path, help="your own encounters: a JSON list of "
+                          "scenarios (or one) in the format of solve --scenario, flown with the "
+                          "decision in flight (docs/inflight.md; default models: "
+                          "trace_ocp/learn/models-bp)")
+    evaluate.add_argument("--noise", nargs=2, type=number, metavar=("SIGMA_P", "SIGMA_V"),
+                          help="with --scenarios: Gaussian sensing noise per axis, m and m/s, "
+                          "drawn per sample at 10 Hz (default 0 0: exact views)")
+    evaluate.add_argument("--seeds", type=int, help="with --scenarios: noise seeds per scenario "
+                          "(default 1; from --seed on)")
 
 
 def _add_model_options(parser: argparse.ArgumentParser, policy: bool = True) -> None:
@@ -230,6 +239,14 @@ def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
     from trace_ocp.dataset import load_dataset
     from trace_ocp.decide.evaluate import run_evaluation
 
+    if getattr(args, "scenarios", None) is not None:
+        from trace_ocp.cli.inflight import run_inflight
+
+        return run_inflight(args, config)
+    for flag in ("noise", "seeds"):
+        if getattr(args, flag, None) is not None:
+            raise ValueError(f"--{flag}: only with --scenarios")
+
     if args.seed < 0:
         raise ValueError(f"--seed: must be >= 0, got {args.seed}")
     models = _load_models(args)
@@ -291,4 +308,8 @@ def _against_models(args: argparse.Namespace, models, columns: dict):
 def evaluate_summary(result: dict) -> str:
     from trace_ocp.decide.evaluate import evaluation_text
 
+    if result.get("mode") == "in-flight":
+        from trace_ocp.cli.inflight import inflight_text
+
+        return inflight_text(result)
     return evaluation_text(result)

@@ -150,6 +150,71 @@ def _store(x, n, pos, vel, eul, rates):
 
 
 @numba.njit(**JIT_OPTIONS)
+def _outer_tick(x, ix, iy, iz, rp, rv, ra, P, outer_dt, n_sub, n_rk, n, pos, vel, eul, rates,
+                thr, vmax_sq):
+    """One position-loop tick on the reference sample (rp, rv, ra): the integrators, the outer
+    set-point, then n_sub inner steps with held thrusts, samples n+1…n+n_sub written. Returns
+    (x, ix, iy, iz, n, vmax_sq) after the tick. The one tick both :func:`_fly_one` and the
+    stepper (:mod:`~trace_ocp.sim.quadrotor.stepper`) fly, so they agree bit for bit."""
+    h = outer_dt / n_sub / n_rk
+    yaw_des = 0.0
+    ex = rp[0] - x[0]
+    ey = rp[1] - x[1]
+    ez = rp[2] - x[2]
+    ix += ex * outer_dt
+    iy += ey * outer_dt
+    iz += ez * outer_dt
+    thrust, roll_des, pitch_des = position_control(
+        (x[0], x[1], x[2]), (x[3], x[4], x[5]), (rp[0], rp[1], rp[2]), (rv[0], rv[1], rv[2]),
+        (ra[0], ra[1], ra[2]), (ix, iy, iz), yaw_des, P)
+    setpoint = (thrust, roll_des, pitch_des, yaw_des)
+    for _ in range(n_sub):
+        trig = attitude_trig(x)
+        f = inner_control_trig(x, setpoint, trig, P)
+        thr[n, 0] = f[0]
+        thr[n, 1] = f[1]
+        thr[n, 2] = f[2]
+        thr[n, 3] = f[3]
+        x = _rk4(x, trig, f, P, h)
+        for _s in range(1, n_rk):
+            x = _rk4(x, attitude_trig(x), f, P, h)
+        n += 1
+        _store(x, n, pos, vel, eul, rates)
+        v_sq = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+        if v_sq > vmax_sq:
+            vmax_sq = v_sq
+    return x, ix, iy, iz, n, vmax_sq
+
+
+@numba.njit(**JIT_OPTIONS)
+def _trim_state(rp, rv, ra, P):
+    """The start state on the reference sample (rp, rv, ra): trim (the outer loop's own
+    set-point at zero error), yaw 0, zero body rates."""
+    yaw_des = 0.0
+    p0 = (rp[0], rp[1], rp[2])
+    v0 = (rv[0], rv[1], rv[2])
+    _, roll0, pitch0 = position_control(p0, v0, p0, v0, (ra[0], ra[1], ra[2]),
+                                        (0.0, 0.0, 0.0), yaw_des, P)
+    return (p0[0], p0[1], p0[2], v0[0], v0[1], v0[2], roll0, pitch0, yaw_des, 0.0, 0.0, 0.0)
+
+
+@numba.njit(**JIT_OPTIONS)
+def _stop(x_good, n_good, pos, vel, eul, rates, thr):
+    """Control lost: the samples after n_good repeat the last good state, later thrusts 0."""
+    for m in range(n_good + 1, pos.shape[0]):
+        _store(x_good, m, pos, vel, eul, rates)
+    for m in range(n_good, thr.shape[0]):
+        for r in range(4):
+            thr[m, r] = 0.0
+
+
+@numba.njit(**JIT_OPTIONS)
+def _upright(x):
+    """At an outer tick: finite state and the body z axis above the horizon."""
+    return math.cos(x[6]) * math.cos(x[7]) > 0.0 and math.isfinite(sum(x))
+
+
+@numba.njit(**JIT_OPTIONS)
 def _fly_one(ref_pos, ref_vel, ref_acc, P, outer_dt, n_sub, n_rk, pos, vel, eul, rates, thr):
     """Fly one UAV; writes inner-tick samples into pos/vel/eul/rates (N+1, 3) and the held
     rotor thrusts into thr (N, 4). Returns (max_speed_mps, lost_control).
@@ -159,16 +224,7 @@ def _fly_one(ref_pos, ref_vel, ref_acc, P, outer_dt, n_sub, n_rk, pos, vel, eul,
     last good outer-tick state, later thrusts are 0 and the speed is reported as +inf.
     """
     n_outer = ref_pos.shape[0] - 1
-    inner_dt = outer_dt / n_sub
-    h = inner_dt / n_rk
-    yaw_des = 0.0
-    p0 = (ref_pos[0, 0], ref_pos[0, 1], ref_pos[0, 2])
-    v0 = (ref_vel[0, 0], ref_vel[0, 1], ref_vel[0, 2])
-    # Trim on the reference at t = 0: the outer loop's own set-point at zero error.
-    _, roll0, pitch0 = position_control(p0, v0, p0, v0, (ref_acc[0, 0], ref_acc[0, 1],
-                                                         ref_acc[0, 2]), (0.0, 0.0, 0.0),
-                                        yaw_des, P)
-    x = (p0[0], p0[1], p0[2], v0[0], v0[1], v0[2], roll0, pitch0, yaw_des, 0.0, 0.0, 0.0)
+    x = _trim_state(ref_pos[0], ref_vel[0], ref_acc[0], P)
     x_good = x
     ix = 0.0
     iy = 0.0
@@ -177,43 +233,13 @@ def _fly_one(ref_pos, ref_vel, ref_acc, P, outer_dt, n_sub, n_rk, pos, vel, eul,
     n = 0
     _store(x, 0, pos, vel, eul, rates)
     for k in range(n_outer):
-        upright = math.cos(x[6]) * math.cos(x[7])
-        if not (upright > 0.0 and math.isfinite(sum(x))):
-            n_good = (k - 1) * n_sub
-            for m in range(n_good + 1, pos.shape[0]):
-                _store(x_good, m, pos, vel, eul, rates)
-            for m in range(n_good, thr.shape[0]):
-                for r in range(4):
-                    thr[m, r] = 0.0
+        if not _upright(x):
+            _stop(x_good, (k - 1) * n_sub, pos, vel, eul, rates, thr)
             return np.inf, True
         x_good = x
-        ex = ref_pos[k, 0] - x[0]
-        ey = ref_pos[k, 1] - x[1]
-        ez = ref_pos[k, 2] - x[2]
-        ix += ex * outer_dt
-        iy += ey * outer_dt
-        iz += ez * outer_dt
-        thrust, roll_des, pitch_des = position_control(
-            (x[0], x[1], x[2]), (x[3], x[4], x[5]),
-            (ref_pos[k, 0], ref_pos[k, 1], ref_pos[k, 2]),
-            (ref_vel[k, 0], ref_vel[k, 1], ref_vel[k, 2]),
-            (ref_acc[k, 0], ref_acc[k, 1], ref_acc[k, 2]), (ix, iy, iz), yaw_des, P)
-        setpoint = (thrust, roll_des, pitch_des, yaw_des)
-        for _ in range(n_sub):
-            trig = attitude_trig(x)
-            f = inner_control_trig(x, setpoint, trig, P)
-            thr[n, 0] = f[0]
-            thr[n, 1] = f[1]
-            thr[n, 2] = f[2]
-            thr[n, 3] = f[3]
-            x = _rk4(x, trig, f, P, h)
-            for _s in range(1, n_rk):
-                x = _rk4(x, attitude_trig(x), f, P, h)
-            n += 1
-            _store(x, n, pos, vel, eul, rates)
-            v_sq = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
-            if v_sq > vmax_sq:
-                vmax_sq = v_sq
+        x, ix, iy, iz, n, vmax_sq = _outer_tick(x, ix, iy, iz, ref_pos[k], ref_vel[k],
+                                                ref_acc[k], P, outer_dt, n_sub, n_rk, n, pos,
+                                                vel, eul, rates, thr, vmax_sq)
     if not math.isfinite(sum(x)):
         return np.inf, True
     return math.sqrt(vmax_sq), False

@@ -1,0 +1,257 @@
+"""The decision in flight (trace_ocp.decide.loop, docs/inflight.md): the stepped simulator, the
+window estimate, the state machine, the compatibility rule under swapped noisy views, a small
+closed loop and the ``evaluate --scenarios`` contract. The 64-encounter runs are benchmarks
+(tests/benchmarks/test_bench_inflight.py)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from functools import cache
+
+import numpy as np
+import pytest
+
+from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_INFLIGHT_SETTINGS
+from trace_ocp.decide.decide import ROBUST_POLICY, decide_batch
+from trace_ocp.decide.loop import Sensing, fly_in_flight
+from trace_ocp.decide.loop.compat import compatible_models
+from trace_ocp.decide.loop.fly import first_sight_t_col_s, flight_horizon_s
+from trace_ocp.decide.loop.machine import CRUISE, MANEUVER, LoopMachine
+from trace_ocp.decide.loop.sensing import WindowEstimate, noise_rng
+
+C = DEFAULT_CONFIG
+S = DEFAULT_INFLIGHT_SETTINGS
+
+
+@cache
+def bp_models():
+    from trace_ocp.cli.inflight import DEFAULT_INFLIGHT_MODELS
+    from trace_ocp.learn import DecisionModels
+
+    return DecisionModels.load(DEFAULT_INFLIGHT_MODELS)
+
+
+def meeting(speeds_headings: list[tuple[float, float]], t_col_s: float, miss_m: float = 0.5
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Two UAVs meeting (miss_m apart across UAV 1's heading) at t_col_s: (2, 2) states."""
+    v = np.array([[s * np.cos(np.radians(h)), s * np.sin(np.radians(h))]
+                  for s, h in speeds_headings])
+    at = np.array([[0.0, 0.0], [-miss_m * v[0, 1], miss_m * v[0, 0]] / np.linalg.norm(v[0])])
+    return at - v * t_col_s, v
+
+
+def test_stepper_flies_the_simulators_flight_bit_for_bit():
+    """A reference flown in segments of one sensor period is simulate's flight: the same
+    position-loop tick on the same state (stepper docstring), so equal bits."""
+    from trace_ocp.maneuvers.waypoints import plan
+    from trace_ocp.sim.flight import fly_reference, maneuver_reference
+    from trace_ocp.sim.quadrotor.stepper import Stepper
+
+    p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 5.0)
+    ref = maneuver_reference(plan("DC", p, v, 5.0, [0.8, 1.6], [0.1, 0.25]), C)
+    flight = fly_reference(ref, C)
+    shape = (-1, C.n_outer_steps + 1, 3)
+    pos, vel, acc = (x.reshape(shape) for x in (ref.pos_m, ref.vel_mps, ref.acc_mps2))
+    stepper = Stepper(pos.shape[0], C.n_outer_steps, C)
+    stepper.start(pos[:, 0], vel[:, 0], acc[:, 0])
+    for k in range(0, C.n_outer_steps, 2):
+        stepper.advance(pos[:, k:k + 2], vel[:, k:k + 2], acc[:, k:k + 2])
+    stepper.finish()
+    assert np.array_equal(stepper.positions_m, flight.positions.reshape(stepper.positions_m.shape))
+    # Eq. 25 summed per flight instead of per batch: the same terms, another rounding order.
+    np.testing.assert_allclose(stepper.energy_J(), flight.energy_J.ravel(), rtol=1e-12)
+
+
+def test_window_estimate_divides_the_noise_by_the_root_of_the_window():
+    rng = np.random.default_rng(3)
+    n, window, sigma = 4000, 5, 0.2
+    p0, v = rng.normal(size=(n, 3)) * 10, rng.normal(size=(n, 3))
+    est = WindowEstimate(n, window)
+    for j in range(window):
+        t = 0.1 * j
+        p_hat, v_hat = est.update(t, p0 + v * t + sigma * rng.standard_normal((n, 3)),
+                                  v + sigma * rng.standard_normal((n, 3)))
+    # Statistical: the std of the mean of 5 independent draws is sigma/sqrt(5) = 0.089; with
+    # 12 000 axis samples it is known to ~1 %.
+    assert np.std(v_hat - v) == pytest.approx(sigma / np.sqrt(window), rel=0.05)
+    assert np.std(p_hat - (p0 + v * t)) < sigma / np.sqrt(window) * 1.6
+    exact = WindowEstimate(2, 1)
+    q, w = exact.update(1.0, np.ones((2, 3)), np.zeros((2, 3)))
+    assert np.array_equal(q, np.ones((2, 3))) and np.array_equal(w, np.zeros((2, 3)))
+
+
+def test_noise_is_drawn_per_encounter_and_seed():
+    a = noise_rng(0, 3).standard_normal(6)
+    assert np.array_equal(a, noise_rng(0, 3).standard_normal(6))
+    assert not np.array_equal(a, noise_rng(1, 3).standard_normal(6))
+    assert not np.array_equal(a, noise_rng(0, 4).standard_normal(6))
+    with pytest.raises(ValueError, match="sigma_velocity_mps"):
+        Sensing(0.1, -0.1)
+
+
+def test_flight_horizon_follows_the_data_sets_rule():
+    t = np.array([2.7, 5.0, 8.0, np.nan])
+    assert flight_horizon_s(t, 0.1, C).tolist() == pytest.approx([12.0, 12.0, 15.0, 12.0])
+    p, v = meeting([(6.0, 0.0), (5.0, 90.0)], 7.0, miss_m=0.0)
+    assert first_sight_t_col_s(p[None], v[None], C)[0] == pytest.approx(
+        7.0 - C.d_col_m / np.linalg.norm(v[0] - v[1]), rel=1e-9)
+
+
+def _machine(p: np.ndarray, v: np.ndarray, sensing: Sensing) -> LoopMachine:
+    rows_p = np.pad(p, ((0, 0), (0, 1)))
+    rows_v = np.pad(v, ((0, 0), (0, 1)))
+    window = sensing.window(S.window_samples)
+    return LoopMachine(rows_p, rows_v, 2, compatible_models(bp_models(), sensing, S, C), S,
+                       ROBUST_POLICY, C, window)
+
+
+def test_the_machine_waits_for_act_t_col_then_commits_then_returns():
+    """A neighbour first seen 8 s from collision is watched until t_col <= act_t_col_s (5 s),
+    then both UAVs commit at the same sample, and return to their paths after the maneuver."""
+    p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 8.0)
+    machine = _machine(p, v, Sensing())
+    count = np.ones(2, dtype=int)
+    decided_at = None
+    for j in range(200):
+        t = 0.1 * j
+        other_p = (p + v * t)[::-1]
+        plans = machine.step(t, np.pad(other_p, ((0, 0), (0, 1))),
+                             np.pad(v[::-1], ((0, 0), (0, 1))), count)
+        if plans and decided_at is None:
+            decided_at = t
+            assert set(plans) == {0, 1}
+            assert np.all(machine.mode == MANEUVER)
+            pos, vel, _ = plans[0]
+            # The plan starts on the path (continuity of the reference).
+            assert np.allclose(pos[0, :2], p[0] + v[0] * t, atol=1e-9)
+        if decided_at is not None and np.all(machine.mode == CRUISE):
+            break
+    assert decided_at is not None
+    t_col_then = 8.0 - decided_at - C.d_col_m / np.linalg.norm(v[0] - v[1])
+    assert t_col_then <= S.act_t_col_s
+    assert decided_at > 8.0 - S.act_t_col_s - 0.5
+    assert [e["event"] for e in machine.events[0]] == ["decide", "return"]
+
+
+def test_confirmation_hysteresis_ignores_a_single_noisy_conflict():
+    """Under noise a conflict must be predicted on confirm_samples consecutive samples."""
+    p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 3.0)
+    machine = _machine(p, v, Sensing(0.1, 0.1))
+    far = np.array([[500.0, 500.0, 0.0], [-500.0, -500.0, 0.0]])
+    count = np.full(2, S.window_samples)
+    seen = np.pad(p[::-1], ((0, 0), (0, 1)))
+    vel = np.pad(v[::-1], ((0, 0), (0, 1)))
+    assert machine.step(0.0, seen, vel, count) == {}          # conflict 1 of 2
+    assert machine.step(0.1, far, vel, count) == {}           # gone: counter reset
+    assert machine.step(0.2, seen + 0.1 * 2 * vel, vel, count) == {}
+    assert set(machine.step(0.3, seen + 0.1 * 3 * vel, vel, count)) == {0, 1}
+
+
+def _push_12(batch, k: int, own_is_1: bool, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The horizontal push a decision plans on p_1 − p_2 (per unit): BP the planned offsets,
+    DC left(w) of the view's designation (both veer left), in global UAV order."""
+    if batch.bumping[k]:
+        own, other = batch.bump_offset_m[k, :2], batch.other_bump_offset_m[k, :2]
+        push = own - other if own_is_1 else other - own
+    else:
+        w = v[0] - v[1]
+        push = np.array([-w[1], w[0]])
+    return push / np.linalg.norm(push)
+
+
+def test_compatibility_rule_under_swapped_noisy_views():
+    """Two UAVs, each deciding from its own noisy view (0.3 m, 0.3 m/s, one sample), push the
+    pair the same way in every encounter where both maneuver (BP and DC mixed included)."""
+    rng = np.random.default_rng(5)
+    n = 48
+    speeds = rng.uniform(4.0, 12.0, (n, 2))
+    heading_b = rng.uniform(20.0, 340.0, n)
+    p = np.empty((n, 2, 2))
+    v = np.empty((n, 2, 2))
+    for i in range(n):
+        p[i], v[i] = meeting([(speeds[i, 0], 0.0), (speeds[i, 1], heading_b[i])], 5.0,
+                             miss_m=rng.uniform(-1.0, 1.0))
+    sensing = Sensing(0.3, 0.3)
+    models = compatible_models(bp_models(), sensing, S, C)
+    seen = [p[:, ::-1] + 0.3 * rng.standard_normal(p.shape),
+            v[:, ::-1] + 0.3 * rng.standard_normal(v.shape)]
+    first = decide_batch(p[:, 0], v[:, 0], seen[0][:, 0], seen[1][:, 0], models, C,
+                         ROBUST_POLICY)
+    second = decide_batch(p[:, 1], v[:, 1], seen[0][:, 1], seen[1][:, 1], models, C,
+                          ROBUST_POLICY)
+    both = np.flatnonzero(first.maneuvering & second.maneuvering)
+    assert both.size >= 0.8 * n
+    kinds = set()
+    for i in both:
+        kinds.add((int(first.strategy[i]), int(second.strategy[i])))
+        a = _push_12(first, i, True, p[i], v[i])
+        b = _push_12(second, i, False, p[i], v[i])
+        assert a @ b > 0.5, (i, first[i].strategy_name, second[i].strategy_name)
+    assert len(kinds) >= 2  # mixed choices happen and stay compatible
+
+
+def test_a_small_closed_loop():
+    """Head-on and crossing pairs first seen at 3, 5 and 8 s: exact views keep d_safe (to the
+    tracking's 2 cm); under noise the same seed flies the same bits twice."""
+    cases = [meeting([(6.0, 0.0), (5.0, 180.0)], 3.0), meeting([(8.0, 0.0), (7.0, 95.0)], 5.0),
+             meeting([(10.0, 0.0), (6.0, 140.0)], 8.0)]
+    p = np.stack([c[0] for c in cases])
+    v = np.stack([c[1] for c in cases])
+    exact = fly_in_flight(p, v, bp_models())
+    # Flown, not planned: the tracking of the plan may cost a few millimetres.
+    assert np.all(exact.min_separation_m >= C.d_safe_m - 0.02), exact.min_separation_m
+    assert np.all((exact.energy_increase_pct > 0) & (exact.energy_increase_pct < 1.0))
+    assert all(s[0] and s[1] for s in exact.strategies)
+    noisy = [fly_in_flight(p, v, bp_models(), sensing=Sensing(0.1, 0.1), seed=1)
+             for _ in range(2)]
+    assert np.array_equal(noisy[0].min_separation_m, noisy[1].min_separation_m)
+    assert np.all(noisy[0].min_separation_m >= C.d_col_m)
+
+
+def _evaluate(tmp_path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "trace_ocp", "evaluate", "--no-progress",
+                           *args], capture_output=True, text=True, cwd=tmp_path)
+
+
+def test_evaluate_scenarios_contract(tmp_path):
+    cases = [meeting([(6.0, 0.0), (5.0, 180.0)], 4.0), meeting([(8.0, 0.0), (7.0, 95.0)], 6.0)]
+    file = tmp_path / "mine.json"
+    file.write_text(json.dumps([{"uavs": [{"position": p.tolist(), "velocity": w.tolist()}
+                                          for p, w in zip(*c, strict=True)]} for c in cases]))
+    out = tmp_path / "out.json"
+    run = _evaluate(tmp_path, "--scenarios", str(file), "--noise", "0.1", "0.1", "--seeds", "2",
+                    "--json", str(out))
+    assert run.returncode == 0, run.stderr
+    result = json.loads(out.read_text())
+    assert len(result["encounters"]) == 4
+    assert {(e["scenario"], e["seed"]) for e in result["encounters"]} == {
+        (0, 0), (1, 0), (0, 1), (1, 1)}
+    for e in result["encounters"]:
+        assert {"min_separation_m", "energy_increase_pct", "strategies", "redecisions"} <= set(e)
+        assert e["min_separation_m"] >= C.d_col_m
+    assert result["sensing"]["rate_hz"] == S.sensor_rate_hz
+    assert "trace" in run.stdout
+
+
+@pytest.mark.parametrize("args, names", [
+    (["--scenarios", "missing.json"], "--scenarios"),
+    (["--scenarios", "bad.json"], "[0].uavs[1].velocity"),
+    (["--scenarios", "three.json"], "[0].uavs"),
+    (["--scenarios", "one.json", "--noise", "-1", "0"], "--noise"),
+    (["--scenarios", "one.json", "--seeds", "0"], "--seeds"),
+    (["--noise", "0.1", "0.1"], "--noise"),
+])
+def test_evaluate_scenarios_refusals(tmp_path, args, names):
+    uav = {"position": [-20.0, 0.0], "velocity": [4.0, 0.0]}
+    other = {"position": [20.0, 0.0], "velocity": [-4.0, 0.0]}
+    (tmp_path / "one.json").write_text(json.dumps({"uavs": [uav, other]}))
+    (tmp_path / "bad.json").write_text(json.dumps([{"uavs": [uav, {"position": [1, 2],
+                                                                   "velocity": "fast"}]}]))
+    (tmp_path / "three.json").write_text(json.dumps([{"uavs": [uav, other, {
+        "position": [0.0, 30.0], "velocity": [0.0, -4.0]}]}]))
+    run = _evaluate(tmp_path, *args)
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and names in lines[0], run.stderr

@@ -1,0 +1,174 @@
+"""``evaluate --scenarios FILE``: the decision in flight on a user's own encounters
+(docs/inflight.md). Each scenario is flown once per seed with every UAV running the onboard
+loop at the sensor rate under the given sensing; with ``--baselines orca`` ORCA flies the same
+scenarios under the same sensing, seeds and noise. One record per scenario and seed in
+``encounters``; the summary per method."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_INFLIGHT_SETTINGS, TraceConfig
+
+__all__ = ["DEFAULT_INFLIGHT_MODELS", "inflight_text", "run_inflight"]
+
+# The default model set of the decision in flight: SC, DC and the bump, the set that meets the
+# in-flight targets with the lowest energy (docs/inflight.md "Default").
+DEFAULT_INFLIGHT_MODELS = Path(__file__).resolve().parents[1] / "learn" / "models-bp"
+# Seeds served by one run (each seed flies every scenario once more).
+MAX_SEEDS = 100
+
+
+def _checked_args(args: argparse.Namespace) -> tuple[Any, int, tuple[str, ...]]:
+    from trace_ocp.decide.loop import Sensing
+
+    noise = args.noise if args.noise is not None else (0.0, 0.0)
+    try:
+        sensing = Sensing(float(noise[0]), float(noise[1]))
+    except ValueError as exc:
+        raise ValueError(f"--noise: {exc}") from None
+    seeds = args.seeds if args.seeds is not None else 1
+    if not 1 <= seeds <= MAX_SEEDS:
+        raise ValueError(f"--seeds: must be in [1, {MAX_SEEDS}], got {seeds}")
+    if args.seed < 0:
+        raise ValueError(f"--seed: must be >= 0, got {args.seed}")
+    for flag in ("data", "against", "margin_quantile"):
+        if getattr(args, flag, None) is not None:
+            raise ValueError(f"--{flag.replace('_', '-')}: not used with --scenarios")
+    return sensing, seeds, tuple(args.baselines)
+
+
+def _pairs(scenarios: list) -> tuple[np.ndarray, np.ndarray]:
+    dims = {s.dim for s in scenarios}
+    for i, s in enumerate(scenarios):
+        if s.n_uavs != 2:
+            raise ValueError(f"--scenarios: [{i}].uavs: the decision in flight serves two UAVs "
+                             f"per encounter, got {s.n_uavs}")
+    if len(dims) != 1:
+        raise ValueError("--scenarios: all scenarios must have the same dimension (2 or 3)")
+    return (np.stack([s.positions_m for s in scenarios]),
+            np.stack([s.velocities_mps for s in scenarios]))
+
+
+def run_inflight(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
+    """Fly every scenario × seed with the loop (and the baselines): the JSON-ready result."""
+    from tqdm import tqdm
+
+    from trace_ocp.decide.loop import fly_in_flight
+    from trace_ocp.learn import DecisionModels
+    from trace_ocp.scenario import load_scenarios
+
+    sensing, n_seeds, baselines = _checked_args(args)
+    scenarios = load_scenarios(args.scenarios, config)
+    p, v = _pairs(scenarios)
+    if "orca" in baselines:
+        from trace_ocp.decide.orca import _rvo
+
+        try:
+            _rvo()
+        except ImportError as exc:
+            raise ValueError(f"--baselines: {exc}") from None
+    path = args.models if args.models is not None else DEFAULT_INFLIGHT_MODELS
+    try:
+        models = DecisionModels.load(path)
+    except ValueError as exc:
+        raise ValueError(f"--models: {exc}") from None
+    seeds = [args.seed + k for k in range(n_seeds)]
+    flights = {"trace": []} | {name: [] for name in baselines}
+    settings = DEFAULT_INFLIGHT_SETTINGS
+    with tqdm(total=len(seeds) * len(flights), desc="evaluate in flight", unit="run",
+              disable=args.no_progress) as bar:
+        for seed in seeds:
+            flights["trace"].append(fly_in_flight(p, v, models, sensing=sensing, seed=seed,
+                                                  settings=settings, config=config))
+            bar.update()
+            if "orca" in baselines:
+                from trace_ocp.decide.loop.orca_loop import fly_orca_in_flight
+
+                flights["orca"].append(fly_orca_in_flight(p, v, sensing=sensing, seed=seed,
+                                                          settings=settings, config=config))
+                bar.update()
+    return _report(args, path, scenarios, seeds, sensing, settings, flights, config)
+
+
+def _record(result: Any, b: int, *, events: bool) -> dict:
+    out = {"min_separation_m": float(result.min_separation_m[b]),
+           "energy_increase_pct": float(result.energy_increase_pct[b]),
+           "success": bool(result.success[b]), "lost_control": bool(result.lost_control[b]),
+           "strategies": result.strategies[b], "redecisions": int(result.redecisions[b])}
+    if events:
+        out["events"] = result.events[b]
+    return out
+
+
+def _summary(records: list[dict], config: TraceConfig) -> dict:
+    sep = np.array([r["min_separation_m"] for r in records])
+    inc = np.array([r["energy_increase_pct"] for r in records])
+    lost = np.array([r["lost_control"] for r in records])
+    finite = np.isfinite(inc)
+    return {"n": len(records),
+            "below_d_col": int(np.count_nonzero((sep < config.d_col_m) | lost)),
+            "success_pct": 100.0 * float(np.mean((sep >= config.d_col_m) & ~lost)),
+            "safe_pct": 100.0 * float(np.mean((sep >= config.separation_limit_m) & ~lost)),
+            "min_separation_m": float(sep.min()),
+            "median_energy_increase_pct": float(np.median(inc[finite])) if finite.any()
+            else None,
+            "p90_energy_increase_pct": float(np.percentile(inc[finite], 90)) if finite.any()
+            else None,
+            "redecisions": int(sum(r.get("redecisions", 0) for r in records))}
+
+
+def _report(args: argparse.Namespace, models_path: Path, scenarios: list, seeds: list[int],
+            sensing: Any, settings: Any, flights: dict, config: TraceConfig) -> dict:
+    encounters, per_method = [], {name: [] for name in flights}
+    for k, seed in enumerate(seeds):
+        trace = flights["trace"][k]
+        for b in range(len(scenarios)):
+            record = {"scenario": b, "seed": seed,
+                      "t_col_first_s": _finite(trace.t_col_first_s[b]),
+                      "horizon_s": float(trace.horizon_s[b]),
+                      **_record(trace, b, events=True)}
+            per_method["trace"].append(record)
+            for name in flights:
+                if name != "trace":
+                    other = _record(flights[name][k], b, events=False)
+                    record[name] = other
+                    per_method[name].append(other)
+            encounters.append(record)
+    return {"mode": "in-flight", "scenarios": str(args.scenarios), "models": str(models_path),
+            "sensing": sensing.to_dict(settings.sensor_rate_hz), "seeds": seeds,
+            "settings": {"act_t_col_s": settings.act_t_col_s,
+                         "window_samples": settings.window_samples,
+                         "confirm_samples": settings.confirm_samples,
+                         "switch_samples": settings.switch_samples,
+                         "ambiguity_sigmas": settings.ambiguity_sigmas,
+                         "plan_margin_m": settings.plan_margin_m,
+                         "plan_margin_sigmas": settings.plan_margin_sigmas},
+            "summary": {name: _summary(rows, config) for name, rows in per_method.items()},
+            "encounters": encounters}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def inflight_text(result: dict) -> str:
+    """The summary table: one row per method."""
+    s = result["sensing"]
+    lines = [f"in flight: {len(result['encounters'])} flights ({len(result['seeds'])} seeds), "
+             f"sensing sigma {s['sigma_position_m']} m, {s['sigma_velocity_mps']} m/s at "
+             f"{s['rate_hz']} Hz, models {result['models']}",
+             f"{'method':8} {'n':>5} {'<d_col':>7} {'>=d_safe %':>11} {'min sep m':>10} "
+             f"{'median +E %':>12} {'p90 +E %':>9} {'re-decisions':>13}"]
+    for name, m in result["summary"].items():
+        med = "-" if m["median_energy_increase_pct"] is None \
+            else f"{m['median_energy_increase_pct']:.4f}"
+        p90 = "-" if m["p90_energy_increase_pct"] is None \
+            else f"{m['p90_energy_increase_pct']:.4f}"
+        lines.append(f"{name:8} {m['n']:5d} {m['below_d_col']:7d} {m['safe_pct']:11.1f} "
+                     f"{m['min_separation_m']:10.2f} {med:>12} {p90:>9} {m['redecisions']:13d}")
+    return "\n".join(lines)

@@ -1,0 +1,221 @@
+"""The decision in flight, flown: B encounters of two UAVs, each running its onboard loop at the
+sensor rate inside the reference simulator (docs/inflight.md).
+
+At every sensor sample t_j = j / rate, for every UAV, in lockstep over the batch:
+
+1. **sense** the neighbour's *flown* state (the simulator's, :class:`~.sensing.Sensing`) and
+   update the window estimate (:class:`~.sensing.WindowEstimate`);
+2. **predict** the conflict of its own path (the straight mission path and schedule of eq. 2,
+   which every maneuver returns to: P4, P5 of eq. 20 lie on it) against the estimate, eq. 4
+   with the policy's detection radius;
+3. **decide** (:mod:`~.machine`): commit to a maneuver, keep it, change it, or return;
+4. the UAV's reference from t_j on is the committed plan, and the simulator flies the
+   position-loop ticks up to the next sample (:class:`~trace_ocp.sim.quadrotor.stepper.Stepper`).
+
+The flight of an encounter lasts its flight horizon (:func:`flight_horizon_s`); energy is
+eq. 25 over it, against the two UAVs' straight flights over the same horizon (eq. 25's
+increase, :func:`~trace_ocp.sim.flight.energy_increase_pct`), and the separation is the
+simulator's between-sample minimum over it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from trace_ocp.config import (
+    DEFAULT_CONFIG,
+    DEFAULT_INFLIGHT_SETTINGS,
+    InFlightSettings,
+    TraceConfig,
+)
+from trace_ocp.decide.decide import ROBUST_POLICY, DecisionPolicy
+from trace_ocp.decide.loop.compat import compatible_models
+from trace_ocp.decide.loop.machine import LoopMachine
+from trace_ocp.decide.loop.sensing import Sensing, WindowEstimate, noise_rng
+from trace_ocp.encounter import detect_batch
+
+__all__ = ["InFlightResult", "first_sight_t_col_s", "flight_horizon_s", "fly_in_flight"]
+
+N_UAV = 2
+SPACE_DIM = 3
+# Each UAV sees the other's flown state as it is.
+EXACT_VIEWS = Sensing()
+# How far ahead the first sight looks for a collision (s): beyond any encounter a user flies
+# (two UAVs at V_max meet 3 km apart in 100 s).
+FIRST_SIGHT_HORIZON_S = 100.0
+
+
+def first_sight_t_col_s(positions_m: np.ndarray, velocities_mps: np.ndarray,
+                        config: TraceConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """The predicted time to collision (eq. 4, d_col) of each encounter's true states at t = 0,
+    (B,); NaN where the straight paths do not come within d_col."""
+    p, v = np.asarray(positions_m, float), np.asarray(velocities_mps, float)
+    det = detect_batch(p[:, 0], v[:, 0], p[:, 1], v[:, 1], d_col=config.d_col_m,
+                       horizon_s=FIRST_SIGHT_HORIZON_S, config=config,
+                       speed_limit_mps=config.sensed_speed_limit_mps)
+    return np.where(det.collision, det.t_col, np.nan)
+
+
+def flight_horizon_s(t_col_s: np.ndarray, period_s: float,
+                     config: TraceConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """The flight of an encounter first seen at t_col: the data set's horizon rule,
+    max(t_H, t_col + t_H − t_col,DoE) (12 s at t_col ≤ 5 s: the DoE's flight), rounded up to a
+    sensor sample; t_H without a predicted collision."""
+    t = np.where(np.isfinite(t_col_s), t_col_s, 0.0)
+    h = np.maximum(config.horizon_s, t + config.horizon_s - config.t_col_doe_s)
+    return np.ceil(h / period_s - 1e-9) * period_s
+
+
+@dataclass(frozen=True, eq=False)
+class InFlightResult:
+    """B encounters flown with the loop; (B,) arrays unless noted.
+
+    ``events[b]``: the loop's decisions in time order, dicts with ``t_s``, ``uav`` (0, 1),
+    ``event`` ("decide", "switch", "return"), ``strategy``, ``t_col_s``, ``repair_scale``.
+    ``strategies[b]``: per UAV the strategies flown, in order. ``redecisions`` (B,) the
+    changes of a committed maneuver (both UAVs). ``positions_m`` (B, 2, T, 3) on the inner
+    ticks and ``timeline`` (B, 2, S) the strategy code flown at each sample (−1 none) when
+    recorded.
+    """
+
+    t_col_first_s: np.ndarray
+    horizon_s: np.ndarray
+    min_separation_m: np.ndarray
+    energy_J: np.ndarray
+    baseline_energy_J: np.ndarray
+    energy_increase_pct: np.ndarray
+    lost_control: np.ndarray
+    max_speed_mps: np.ndarray
+    events: list[list[dict]]
+    strategies: list[list[list[str]]]
+    redecisions: np.ndarray
+    sample_times_s: np.ndarray
+    positions_m: np.ndarray | None = None
+    timeline: np.ndarray | None = None
+
+    @property
+    def success(self) -> np.ndarray:
+        """Flown separation ≥ d_col and both UAVs in control (SPEC.md §2 "Success")."""
+        return (self.min_separation_m >= DEFAULT_CONFIG.d_col_m) & ~self.lost_control
+
+
+def _lifted(x: np.ndarray) -> np.ndarray:
+    pad = [(0, 0)] * (x.ndim - 1) + [(0, SPACE_DIM - x.shape[-1])]
+    return np.pad(x, pad)
+
+
+def _checked(positions_m: Any, velocities_mps: Any) -> tuple[np.ndarray, np.ndarray]:
+    p, v = np.asarray(positions_m, dtype=float), np.asarray(velocities_mps, dtype=float)
+    if p.ndim != 3 or p.shape[1] != N_UAV or p.shape[2] not in (2, 3) or v.shape != p.shape:
+        raise ValueError(f"positions_m: expected (B, 2, 2|3) states with matching velocities, "
+                         f"got {p.shape} and {v.shape}")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        raise ValueError("positions_m: states must be finite")
+    return p, v
+
+
+def _straight(p0: np.ndarray, v0: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
+    pos = p0[:, None, :] + v0[:, None, :] * t[None, :, None]
+    return pos, np.broadcast_to(v0[:, None, :], pos.shape).copy(), np.zeros_like(pos)
+
+
+def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
+                  sensing: Sensing = EXACT_VIEWS, seed: int = 0,
+                  settings: InFlightSettings = DEFAULT_INFLIGHT_SETTINGS,
+                  policy: DecisionPolicy = ROBUST_POLICY,
+                  config: TraceConfig = DEFAULT_CONFIG, record: bool = False,
+                  on_sample: Callable[[int, int], None] | None = None) -> InFlightResult:
+    """Fly B encounters (B, 2, dim) states at first sight (t = 0) with every UAV running the
+    loop of the module docstring on ``models`` (the learned decision) under ``sensing``.
+
+    The noise of encounter b comes from :func:`~.sensing.noise_rng` (seed, b). ``on_sample``
+    (sample, n_samples) reports progress."""
+    from trace_ocp.sim.flight import energy_increase_pct
+    from trace_ocp.sim.quadrotor.simulator import pair_min_separation
+    from trace_ocp.sim.quadrotor.stepper import Stepper
+
+    p, v = _checked(positions_m, velocities_mps)
+    n_enc, _, dim = p.shape
+    period = settings.sample_period_s(config)
+    per = round(period / config.outer_dt_s)
+    t_first = first_sight_t_col_s(p, v, config)
+    horizon = flight_horizon_s(t_first, period, config)
+    ticks = np.rint(horizon / config.outer_dt_s).astype(int)
+    n_outer = int(ticks.max())
+    t_grid = np.arange(n_outer + 1) * config.outer_dt_s
+    path_p, path_v = _lifted(p).reshape(-1, SPACE_DIM), _lifted(v).reshape(-1, SPACE_DIM)
+    ref = list(_straight(path_p, path_v, t_grid))
+    window = sensing.window(settings.window_samples)
+    machine = LoopMachine(path_p, path_v, dim, compatible_models(models, sensing, settings,
+                                                                 config),
+                          settings, policy, config, window)
+    stepper = Stepper(n_enc * N_UAV, n_outer, config)
+    stepper.start(ref[0][:, 0], ref[1][:, 0], ref[2][:, 0])
+    estimate = WindowEstimate(n_enc * N_UAV, window)
+    partner = np.arange(n_enc * N_UAV) ^ 1
+    rngs = [noise_rng(seed, b) for b in range(n_enc)]
+    n_samples = n_outer // per
+    timeline = np.full((n_enc * N_UAV, n_samples), -1)
+    for j in range(n_samples):
+        k = j * per
+        t = float(t_grid[k])
+        p_true, v_true = stepper.state()
+        noise = np.concatenate([rng.standard_normal((N_UAV, 2, SPACE_DIM)) for rng in rngs])
+        seen_p, seen_v = sensing.observe(p_true[partner], v_true[partner], noise)
+        est_p, est_v = estimate.update(t, seen_p, seen_v)
+        for row, plan in machine.step(t, est_p, est_v, estimate.count).items():
+            _write_plan(ref, row, k, t_grid, plan)
+        timeline[:, j] = machine.code
+        stepper.advance(ref[0][:, k:k + per], ref[1][:, k:k + per], ref[2][:, k:k + per])
+        if on_sample is not None:
+            on_sample(j + 1, n_samples)
+    stepper.finish()
+    return _result(stepper, machine, p, v, t_first, horizon, ticks, t_grid[::per][:n_samples],
+                   timeline, record, config, pair_min_separation, energy_increase_pct)
+
+
+def _write_plan(ref: list[np.ndarray], row: int, k: int, t_grid: np.ndarray,
+                plan: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    """The committed plan's reference (T, 3) each, sampled from tick k on."""
+    n = min(plan[0].shape[0], t_grid.size - k)
+    for out, x in zip(ref, plan, strict=True):
+        out[row, k:k + n] = x[:n]
+
+
+def _result(stepper: Any, machine: LoopMachine, p: np.ndarray, v: np.ndarray,
+            t_first: np.ndarray, horizon: np.ndarray, ticks: np.ndarray,
+            sample_times: np.ndarray, timeline: np.ndarray, record: bool, config: TraceConfig,
+            pair_min_separation: Callable, energy_increase_pct: Callable) -> InFlightResult:
+    from trace_ocp.sim.quadrotor.stepper import Stepper
+
+    n_enc = p.shape[0]
+    per_flight = np.repeat(ticks, N_UAV)
+    energy = stepper.energy_J(per_flight).reshape(n_enc, N_UAV).sum(axis=1)
+    base = Stepper(n_enc * N_UAV, int(ticks.max()), config)
+    t_grid = np.arange(int(ticks.max()) + 1) * config.outer_dt_s
+    path_p, path_v = _lifted(p).reshape(-1, SPACE_DIM), _lifted(v).reshape(-1, SPACE_DIM)
+    straight = _straight(path_p, path_v, t_grid)
+    base.start(*(x[:, 0] for x in straight))
+    base.advance(*(x[:, :-1] for x in straight))
+    base_energy = base.energy_J(per_flight).reshape(n_enc, N_UAV).sum(axis=1)
+    sep = np.empty(n_enc)
+    n_sub = config.inner_per_outer
+    for b in range(n_enc):
+        end = int(ticks[b]) * n_sub + 1
+        sep[b] = pair_min_separation(stepper.positions_m[2 * b:2 * b + 2, :end],
+                                     stepper.velocities_mps[2 * b:2 * b + 2, :end],
+                                     np.array([0]), np.array([1]), config)[0][0]
+    lost = stepper.lost_control.reshape(n_enc, N_UAV).any(axis=1)
+    with np.errstate(invalid="ignore"):
+        increase = energy_increase_pct(energy, base_energy)
+    events, strategies, redecisions = machine.report(n_enc)
+    positions = (stepper.positions_m.reshape(n_enc, N_UAV, *stepper.positions_m.shape[1:])
+                 if record else None)
+    return InFlightResult(t_first, horizon, sep, energy, base_energy, increase, lost,
+                          stepper.max_speed_mps().reshape(n_enc, N_UAV).max(axis=1), events,
+                          strategies, redecisions, sample_times, positions,
+                          timeline.reshape(n_enc, N_UAV, -1) if record else None)
