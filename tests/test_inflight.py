@@ -123,7 +123,8 @@ def test_the_machine_waits_for_act_t_col_then_commits_then_returns():
             decided_at = t
             assert set(plans) == {0, 1}
             assert np.all(machine.mode == MANEUVER)
-            pos, vel, _ = plans[0]
+            kind, pos, _, _ = plans[0]
+            assert kind == "set"
             # The plan starts on the path (continuity of the reference).
             assert np.allclose(pos[0, :2], p[0] + v[0] * t, atol=1e-9)
         if decided_at is not None and np.all(machine.mode == CRUISE):

@@ -319,10 +319,23 @@ class InFlightSettings:
     # window estimate): the two views' plans differ by about that much.
     plan_margin_sigmas: float = 2.0
     repair_factors: tuple[float, ...] = (1.25, 1.5, 2.0, 3.0)
+    # The monitor of a flown plan: the own reference over the next look_ahead_s against the
+    # neighbour's estimate carried at constant velocity; below d_safe − escalate_margin_m on
+    # confirm_samples consecutive samples, the UAV adds a smooth escape bump of the shortfall
+    # (at most escape_max_m) away from the predicted closest point, peaking at the closest
+    # approach but not before escape_rise_s (a 1.5 m bump rising in 1 s asks ~9 m/s², within
+    # the 60° tilt), ending escape_hold_s after the peak.
+    look_ahead_s: float = 3.0
+    escalate_margin_m: float = 0.5
+    escape_max_m: float = 3.0
+    escape_rise_s: float = 1.0
+    escape_hold_s: float = 2.0
 
     def __post_init__(self) -> None:
         _finite_positive(self, ("sensor_rate_hz", "act_t_col_s", "ambiguity_sigmas"))
-        _finite_nonnegative(self, ("plan_margin_m", "plan_margin_sigmas"))
+        _finite_nonnegative(self, ("plan_margin_m", "plan_margin_sigmas", "escalate_margin_m"))
+        _finite_positive(self, ("look_ahead_s", "escape_max_m", "escape_rise_s",
+                                "escape_hold_s"))
         for name in ("window_samples", "confirm_samples", "switch_samples"):
             value = getattr(self, name)
             _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,

@@ -168,16 +168,17 @@ def compatible_models(models: Any, sensing: Sensing, settings: InFlightSettings,
 def planned_separation_m(own_p: np.ndarray, own_v: np.ndarray, other_p: np.ndarray,
                          other_v: np.ndarray, models: Any, policy: DecisionPolicy,
                          config: TraceConfig = DEFAULT_CONFIG
-                         ) -> tuple[DecisionBatch, np.ndarray]:
-    """(this UAV's decisions, the planned separation (m) of each row): the smallest distance
-    over the horizon, at the position-loop ticks, between its own planned reference and the one
-    its view plans for the other (the other's decision from the swapped view: the same
+                         ) -> tuple[DecisionBatch, np.ndarray, np.ndarray, np.ndarray]:
+    """(this UAV's decisions, the planned separation (m) of each row, the other's planned
+    position and velocity (N, T, 3) at the position-loop ticks over the horizon): the
+    separation is the smallest distance between its own planned reference and the one its view
+    plans for the other (the other's decision from the swapped view: the same
     designation-ordered pair, so the same plan the decision holds for it). +inf on rows that
     do not maneuver."""
     mine = decide_batch(own_p, own_v, other_p, other_v, models, config, policy)
     theirs = decide_batch(other_p, other_v, own_p, own_v, models, config, policy)
     t = np.arange(config.n_outer_steps + 1) * config.outer_dt_s
     a, _, _ = mine.reference(t)
-    b, _, _ = theirs.reference(t)
+    b, b_vel, _ = theirs.reference(t)
     gap = np.sqrt(np.sum((a - b) ** 2, axis=-1)).min(axis=1)
-    return mine, np.where(mine.maneuvering, gap, np.inf)
+    return mine, np.where(mine.maneuvering, gap, np.inf), b, b_vel

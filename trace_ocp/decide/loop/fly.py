@@ -134,8 +134,6 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
 
     The noise of encounter b comes from :func:`~.sensing.noise_rng` (seed, b). ``on_sample``
     (sample, n_samples) reports progress."""
-    from trace_ocp.sim.flight import energy_increase_pct
-    from trace_ocp.sim.quadrotor.simulator import pair_min_separation
     from trace_ocp.sim.quadrotor.stepper import Stepper
 
     p, v = _checked(positions_m, velocities_mps)
@@ -159,6 +157,7 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     partner = np.arange(n_enc * N_UAV) ^ 1
     rngs = [noise_rng(seed, b) for b in range(n_enc)]
     n_samples = n_outer // per
+    look = round(settings.look_ahead_s / config.outer_dt_s) + 1
     timeline = np.full((n_enc * N_UAV, n_samples), -1)
     for j in range(n_samples):
         k = j * per
@@ -167,29 +166,42 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
         noise = np.concatenate([rng.standard_normal((N_UAV, 2, SPACE_DIM)) for rng in rngs])
         seen_p, seen_v = sensing.observe(p_true[partner], v_true[partner], noise)
         est_p, est_v = estimate.update(t, seen_p, seen_v)
-        for row, plan in machine.step(t, est_p, est_v, estimate.count).items():
-            _write_plan(ref, row, k, t_grid, plan)
+        ahead = ref[0][:, k:k + look]
+        if ahead.shape[1] < look:
+            ahead = np.concatenate([ahead, np.repeat(ahead[:, -1:], look - ahead.shape[1], 1)],
+                                   axis=1)
+        for row, change in machine.step(t, est_p, est_v, estimate.count, ahead).items():
+            _write_plan(ref, row, k, t_grid, change)
         timeline[:, j] = machine.code
         stepper.advance(ref[0][:, k:k + per], ref[1][:, k:k + per], ref[2][:, k:k + per])
         if on_sample is not None:
             on_sample(j + 1, n_samples)
     stepper.finish()
-    return _result(stepper, machine, p, v, t_first, horizon, ticks, t_grid[::per][:n_samples],
-                   timeline, record, config, pair_min_separation, energy_increase_pct)
+    return _result(stepper, machine.report(n_enc), p, v, t_first, horizon, ticks,
+                   t_grid[::per][:n_samples], timeline, record, config)
 
 
 def _write_plan(ref: list[np.ndarray], row: int, k: int, t_grid: np.ndarray,
-                plan: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
-    """The committed plan's reference (T, 3) each, sampled from tick k on."""
-    n = min(plan[0].shape[0], t_grid.size - k)
-    for out, x in zip(ref, plan, strict=True):
-        out[row, k:k + n] = x[:n]
+                change: tuple) -> None:
+    """A change of the machine from tick k on: a new reference ("set") or an escape bump
+    added to it ("add"), (T, 3) each."""
+    kind, *arrays = change
+    n = min(arrays[0].shape[0], t_grid.size - k)
+    for out, x in zip(ref, arrays, strict=True):
+        if kind == "set":
+            out[row, k:k + n] = x[:n]
+        else:
+            out[row, k:k + n] += x[:n]
 
 
-def _result(stepper: Any, machine: LoopMachine, p: np.ndarray, v: np.ndarray,
-            t_first: np.ndarray, horizon: np.ndarray, ticks: np.ndarray,
-            sample_times: np.ndarray, timeline: np.ndarray, record: bool, config: TraceConfig,
-            pair_min_separation: Callable, energy_increase_pct: Callable) -> InFlightResult:
+def _result(stepper: Any, report: tuple[list, list, np.ndarray], p: np.ndarray,
+            v: np.ndarray, t_first: np.ndarray, horizon: np.ndarray, ticks: np.ndarray,
+            sample_times: np.ndarray, timeline: np.ndarray, record: bool,
+            config: TraceConfig) -> InFlightResult:
+    """The figures of a stepped flight (module docstring): ``report`` the loop's (events,
+    strategies, re-decisions), as :meth:`~.machine.LoopMachine.report` gives them."""
+    from trace_ocp.sim.flight import energy_increase_pct
+    from trace_ocp.sim.quadrotor.simulator import pair_min_separation
     from trace_ocp.sim.quadrotor.stepper import Stepper
 
     n_enc = p.shape[0]
@@ -212,7 +224,7 @@ def _result(stepper: Any, machine: LoopMachine, p: np.ndarray, v: np.ndarray,
     lost = stepper.lost_control.reshape(n_enc, N_UAV).any(axis=1)
     with np.errstate(invalid="ignore"):
         increase = energy_increase_pct(energy, base_energy)
-    events, strategies, redecisions = machine.report(n_enc)
+    events, strategies, redecisions = report
     positions = (stepper.positions_m.reshape(n_enc, N_UAV, *stepper.positions_m.shape[1:])
                  if record else None)
     return InFlightResult(t_first, horizon, sep, energy, base_energy, increase, lost,

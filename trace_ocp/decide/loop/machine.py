@@ -10,14 +10,26 @@ the path, eq. 20; t_d + t_end for BP), and two hysteresis counters. At every sen
   pivot (t_col at d_col, else the time of closest approach: the decision's t3) at most
   ``act_t_col_s``, on ``confirm_samples`` consecutive samples, with a full estimate
   window, or without one when the conflict is closer than ``act_t_col_s`` less the window's
-  duration (a neighbour first seen close is not kept waiting). The decision is the learned one under the compatibility rule, checked and repaired
-  against both planned references (:mod:`~.compat`).
+  duration (a neighbour first seen close is not kept waiting). The decision is the learned
+  one under the compatibility rule, checked and repaired against both planned references
+  (:mod:`~.compat`).
 * MANEUVER, before the maneuver begins (t < t_d + t2), → MANEUVER on another plan (*switch*)
   when the decision from the newer estimates picks another strategy on ``switch_samples``
   consecutive samples (the hysteresis that keeps noise from flipping it). A plan that began is
   flown to its end: its commitment.
 * MANEUVER → CRUISE (*return*) once the plan is back on the path; the reference then is the
   path, and a later conflict is decided anew.
+* *escape* (a re-decision inside a flown plan, and for ``look_ahead_s`` after one): the monitor
+  predicts the neighbour over the next ``look_ahead_s`` — on a plan, as this UAV planned it
+  corrected by the estimate's difference from that plan now (position, and velocity carried
+  forward); else its estimate at constant velocity — against the UAV's own reference; when
+  they come closer than d_safe − ``escalate_margin_m`` on ``confirm_samples`` consecutive
+  samples (the two views' plans did not match, or the pair re-converges after a short
+  maneuver), the UAV adds to its reference a smooth bump (the
+  minimum-snap profile of trace_ocp.maneuvers.bump, 0 → 1 → 0 with zero end derivatives) of
+  the shortfall to d_safe, away from the predicted closest point, peaking there; it keeps its
+  plan and its return. Both UAVs move away from each other, each by the whole shortfall:
+  compatible without agreeing.
 """
 
 from __future__ import annotations
@@ -31,9 +43,11 @@ from trace_ocp.decide.decide import CODE_NAME, NO_MANEUVER, DecisionBatch, Decis
 from trace_ocp.decide.loop.compat import planned_separation_m
 from trace_ocp.encounter import detect_batch
 
-__all__ = ["CRUISE", "MANEUVER", "LoopMachine"]
+__all__ = ["CRUISE", "MANEUVER", "Change", "LoopMachine"]
 
 CRUISE, MANEUVER = 0, 1
+# A change of one UAV's reference: ("set" | "add", pos, vel, acc), (T, 3) each from now on.
+Change = tuple[str, np.ndarray, np.ndarray, np.ndarray]
 
 
 class LoopMachine:
@@ -59,14 +73,24 @@ class LoopMachine:
         self.begins_s = np.full(n, np.inf)
         self.back_s = np.full(n, np.inf)
         self.conflicts = np.zeros(n, dtype=int)
+        self.alarms = np.zeros(n, dtype=int)
+        # The earliest next escape (after the last one's peak) and the end of the last one.
+        self.escape_ready_s = np.full(n, -np.inf)
+        # Per row with a committed plan: (its time, the other's planned position and velocity
+        # (T, 3) from then), the monitor's prediction of the other.
+        self.other_plan: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
+        self.escaped_s = np.full(n, -np.inf)
         self.disagreements = np.zeros(n, dtype=int)
         self.events: list[list[dict]] = [[] for _ in range(n)]
         self.tau_s = np.arange(config.n_outer_steps + 1) * config.outer_dt_s
 
-    def step(self, t_s: float, est_p: np.ndarray, est_v: np.ndarray, count: np.ndarray
-             ) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """One sensor sample at t: the transitions of the module docstring. Returns the rows
-        whose reference changes, with the new reference (pos, vel, acc) (T, 3) from t on."""
+    def step(self, t_s: float, est_p: np.ndarray, est_v: np.ndarray, count: np.ndarray,
+             own_future_m: np.ndarray | None = None) -> dict[int, Change]:
+        """One sensor sample at t: the transitions of the module docstring. ``own_future_m``
+        (F, L, 3): each UAV's reference at the next L position-loop ticks from t (the monitor's
+        look-ahead). Returns the rows whose reference changes: (``"set"``, pos, vel, acc) a new
+        reference from t on, or (``"add"``, pos, vel, acc) an escape bump to add to it, (T, 3)
+        each."""
         d = self.dim
         own_p = self.path_p + self.path_v * t_s
         back = (self.mode == MANEUVER) & (t_s >= self.back_s)
@@ -91,10 +115,16 @@ class LoopMachine:
         trigger = cruise & (self.conflicts >= self.confirm)
         pending = (self.mode == MANEUVER) & (t_s < self.begins_s) & warm & conflict
         rows = np.flatnonzero(trigger | pending)
-        if rows.size == 0:
-            return {}
-        batch, index, scale = self._decide(rows, own_p, est_p, est_v)
-        out = {}
+        out: dict[int, Change] = {}
+        if rows.size:
+            self._decisions(out, rows, t_s, own_p, est_p, est_v)
+        if own_future_m is not None:
+            self._monitor(out, t_s, own_future_m, est_p, est_v, count)
+        return out
+
+    def _decisions(self, out: dict[int, Change], rows: np.ndarray, t_s: float,
+                   own_p: np.ndarray, est_p: np.ndarray, est_v: np.ndarray) -> None:
+        batch, index, scale, theirs = self._decide(rows, own_p, est_p, est_v)
         for i, row in enumerate(rows):
             b, k = batch[i], index[i]
             fresh = int(b.strategy[k])
@@ -108,16 +138,67 @@ class LoopMachine:
                 kind = "switch"
             else:
                 kind = "decide"
-            out[row] = self._commit(row, t_s, b, k, float(b.t3_s[k]), scale[i], kind)
-        return out
+            out[row] = ("set", *self._commit(row, t_s, b, k, float(b.t3_s[k]), scale[i], kind))
+            self.other_plan[row] = (t_s, *theirs[i])
+
+    def _monitor(self, out: dict[int, Change], t_s: float, own_future_m: np.ndarray,
+                 est_p: np.ndarray, est_v: np.ndarray, count: np.ndarray) -> None:
+        """The escape of the module docstring on rows that fly a plan (or just left one)."""
+        from trace_ocp.maneuvers.bump import profile
+
+        st, config = self.settings, self.config
+        n_look = own_future_m.shape[1]
+        tau = np.arange(n_look) * config.outer_dt_s
+        other = est_p[:, None, :] + est_v[:, None, :] * tau[None, :, None]
+        for row, (t0, plan_p, plan_v) in self.other_plan.items():
+            # The other's plan as this UAV planned it, corrected by what it is seen to do.
+            k = round((t_s - t0) / config.outer_dt_s)
+            if self.mode[row] != MANEUVER or k + n_look > plan_p.shape[0]:
+                continue
+            ahead = plan_p[k:k + n_look]
+            other[row] = (ahead + (est_p[row] - plan_p[k])
+                          + (est_v[row] - plan_v[k]) * tau[:, None])
+        gap = own_future_m - other
+        gap[..., 2] = np.where(self.dim == 2, 0.0, gap[..., 2])
+        dist = np.sqrt(np.sum(gap * gap, axis=-1))
+        i = dist.argmin(axis=1)
+        closest = dist[np.arange(dist.shape[0]), i]
+        alarm = (closest < config.d_safe_m - st.escalate_margin_m) & (count >= self.confirm)
+        alarm &= (self.mode == MANEUVER) | (t_s <= self.escaped_s + st.look_ahead_s)
+        self.alarms = np.where(alarm, self.alarms + 1, 0)
+        fire = (self.alarms >= self.confirm) & (t_s >= self.escape_ready_s)
+        for row in np.flatnonzero(fire):
+            if row in out:
+                continue
+            away = gap[row, i[row]].copy()
+            norm = float(np.linalg.norm(away))
+            if norm < 1e-9:  # on top of each other: to the own left
+                away = np.array([-self.path_v[row, 1], self.path_v[row, 0], 0.0])
+                norm = float(np.linalg.norm(away))
+            size = min(config.d_safe_m + st.plan_margin_m - float(closest[row]), st.escape_max_m)
+            t_peak = max(float(tau[i[row]]), st.escape_rise_s)
+            t_end = t_peak + st.escape_hold_s
+            grid = self.tau_s[self.tau_s <= t_end + 1e-9]
+            beta = [profile(grid, 0.0, t_peak, t_end, order=k)[:, None] for k in range(3)]
+            delta = away / norm * size
+            out[row] = ("add", delta * beta[0], delta * beta[1], delta * beta[2])
+            self.escape_ready_s[row] = t_s + t_peak
+            self.escaped_s[row] = t_s + t_end
+            self.back_s[row] = max(self.back_s[row], t_s + t_end) if self.mode[row] == MANEUVER \
+                else self.back_s[row]
+            self.alarms[row] = 0
+            self._event(row, t_s, "escape", None, None, None)
+            self.events[row][-1] |= {"offset_m": round(size, 6), "t_peak_s": t_peak}
 
     def _decide(self, rows: np.ndarray, own_p: np.ndarray, est_p: np.ndarray,
-                est_v: np.ndarray) -> tuple[list[DecisionBatch], list[int], list[float]]:
+                est_v: np.ndarray) -> tuple[list[DecisionBatch], list[int], list[float], list]:
         """Decisions of the rows with the plan check and its repair (module docstring of
-        :mod:`~.compat`): per row, (the batch holding it, its index there, the scale)."""
+        :mod:`~.compat`): per row, (the batch holding it, its index there, the scale, the
+        other's planned position and velocity (T, 3) from now)."""
         d = self.dim
         views = (own_p[rows, :d], self.path_v[rows, :d], est_p[rows, :d], est_v[rows, :d])
-        first, sep = planned_separation_m(*views, self.models, self.policy, self.config)
+        first, sep, other_p, other_v = planned_separation_m(*views, self.models, self.policy,
+                                                            self.config)
         # d_safe, the margin, and the σ of this view's miss at the decision's t_col.
         target = (self.config.d_safe_m + self.settings.plan_margin_m
                   + self.settings.plan_margin_sigmas
@@ -125,17 +206,18 @@ class LoopMachine:
         batch = [first] * rows.size
         index = list(range(rows.size))
         scale = [1.0] * rows.size
+        theirs = [(other_p[i], other_v[i]) for i in range(rows.size)]
         need = np.flatnonzero(first.maneuvering & (sep < target))
         for factor in self.settings.repair_factors:
             if need.size == 0:
                 break
-            fixed, sep_f = planned_separation_m(*(x[need] for x in views),
-                                                self.models.scaled(factor), self.policy,
-                                                self.config)
+            fixed, sep_f, o_p, o_v = planned_separation_m(*(x[need] for x in views),
+                                                          self.models.scaled(factor),
+                                                          self.policy, self.config)
             for j, i in enumerate(need):
-                batch[i], index[i], scale[i] = fixed, j, factor
+                batch[i], index[i], scale[i], theirs[i] = fixed, j, factor, (o_p[j], o_v[j])
             need = need[~(fixed.maneuvering & (sep_f >= target[need]))]
-        return batch, index, scale
+        return batch, index, scale, theirs
 
     def _commit(self, row: int, t_s: float, batch: DecisionBatch, k: int, t_col_s: float,
                 scale: float, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -172,8 +254,9 @@ class LoopMachine:
             for u in range(2):
                 rows = self.events[2 * b + u]
                 merged += [{"uav": u, **e} for e in rows]
-                flown.append([e["strategy"] for e in rows if e["event"] != "return"])
-                redecisions[b] += sum(e["event"] == "switch" for e in rows)
+                flown.append([e.get("strategy", "escape") for e in rows
+                              if e["event"] != "return"])
+                redecisions[b] += sum(e["event"] in ("switch", "escape") for e in rows)
             events.append(sorted(merged, key=lambda e: (e["t_s"], e["uav"])))
             strategies.append(flown)
         return events, strategies, redecisions
