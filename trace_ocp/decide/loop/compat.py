@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -54,7 +55,7 @@ from trace_ocp.decide.decide import DecisionBatch, DecisionPolicy, decide_batch
 from trace_ocp.decide.loop.sensing import Sensing
 from trace_ocp.maneuvers.waypoints import bump_bounds
 
-__all__ = ["CompatibleModels", "compatible_models", "planned_separation_m"]
+__all__ = ["CompatibleModels", "Planned", "compatible_models", "planned_separation_m"]
 
 _SC, _DC, _AC, _BP = (LABEL_CODES.get(s, -9) for s in ("SC", "DC", "AC", "BP"))
 SPLIT_HALF = 0.5
@@ -165,20 +166,30 @@ def compatible_models(models: Any, sensing: Sensing, settings: InFlightSettings,
                             half_split=not sensing.exact, config=config)
 
 
+@dataclass(frozen=True, eq=False)
+class Planned:
+    """Decisions of N rows with their plan check: ``separation_m`` (N,) (+inf on rows that do
+    not maneuver), each row's own reference ``own`` (pos, vel, acc) and the other's planned
+    position and velocity ``other`` (pos, vel), (N, T, 3) at the position-loop ticks over the
+    horizon."""
+
+    batch: DecisionBatch
+    separation_m: np.ndarray
+    own: tuple[np.ndarray, np.ndarray, np.ndarray]
+    other: tuple[np.ndarray, np.ndarray]
+
+
 def planned_separation_m(own_p: np.ndarray, own_v: np.ndarray, other_p: np.ndarray,
                          other_v: np.ndarray, models: Any, policy: DecisionPolicy,
-                         config: TraceConfig = DEFAULT_CONFIG
-                         ) -> tuple[DecisionBatch, np.ndarray, np.ndarray, np.ndarray]:
-    """(this UAV's decisions, the planned separation (m) of each row, the other's planned
-    position and velocity (N, T, 3) at the position-loop ticks over the horizon): the
-    separation is the smallest distance between its own planned reference and the one its view
-    plans for the other (the other's decision from the swapped view: the same
-    designation-ordered pair, so the same plan the decision holds for it). +inf on rows that
-    do not maneuver."""
+                         config: TraceConfig = DEFAULT_CONFIG) -> Planned:
+    """This UAV's decisions and their planned separation: the smallest distance over the
+    horizon between its own planned reference and the one its view plans for the other (the
+    other's decision from the swapped view: the same designation-ordered pair, so the same plan
+    the decision holds for it)."""
     mine = decide_batch(own_p, own_v, other_p, other_v, models, config, policy)
     theirs = decide_batch(other_p, other_v, own_p, own_v, models, config, policy)
     t = np.arange(config.n_outer_steps + 1) * config.outer_dt_s
-    a, _, _ = mine.reference(t)
+    own = mine.reference(t)
     b, b_vel, _ = theirs.reference(t)
-    gap = np.sqrt(np.sum((a - b) ** 2, axis=-1)).min(axis=1)
-    return mine, np.where(mine.maneuvering, gap, np.inf), b, b_vel
+    gap = np.sqrt(np.sum((own[0] - b) ** 2, axis=-1)).min(axis=1)
+    return Planned(mine, np.where(mine.maneuvering, gap, np.inf), own, (b, b_vel))

@@ -40,7 +40,7 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, InFlightSettings, TraceConfig
 from trace_ocp.decide.decide import CODE_NAME, NO_MANEUVER, DecisionBatch, DecisionPolicy
-from trace_ocp.decide.loop.compat import planned_separation_m
+from trace_ocp.decide.loop.compat import Planned, planned_separation_m
 from trace_ocp.encounter import detect_batch
 
 __all__ = ["CRUISE", "MANEUVER", "Change", "LoopMachine"]
@@ -124,9 +124,9 @@ class LoopMachine:
 
     def _decisions(self, out: dict[int, Change], rows: np.ndarray, t_s: float,
                    own_p: np.ndarray, est_p: np.ndarray, est_v: np.ndarray) -> None:
-        batch, index, scale, theirs = self._decide(rows, own_p, est_p, est_v)
-        for i, row in enumerate(rows):
-            b, k = batch[i], index[i]
+        for row, (planned, k, scale) in zip(rows, self._decide(rows, own_p, est_p, est_v),
+                                            strict=True):
+            b = planned.batch
             fresh = int(b.strategy[k])
             if fresh == NO_MANEUVER:
                 continue
@@ -138,8 +138,9 @@ class LoopMachine:
                 kind = "switch"
             else:
                 kind = "decide"
-            out[row] = ("set", *self._commit(row, t_s, b, k, float(b.t3_s[k]), scale[i], kind))
-            self.other_plan[row] = (t_s, *theirs[i])
+            self._commit(row, t_s, b, k, float(b.t3_s[k]), scale, kind)
+            out[row] = ("set", *(x[k] for x in planned.own))
+            self.other_plan[row] = (t_s, *(x[k] for x in planned.other))
 
     def _monitor(self, out: dict[int, Change], t_s: float, own_future_m: np.ndarray,
                  est_p: np.ndarray, est_v: np.ndarray, count: np.ndarray) -> None:
@@ -191,38 +192,32 @@ class LoopMachine:
             self.events[row][-1] |= {"offset_m": round(size, 6), "t_peak_s": t_peak}
 
     def _decide(self, rows: np.ndarray, own_p: np.ndarray, est_p: np.ndarray,
-                est_v: np.ndarray) -> tuple[list[DecisionBatch], list[int], list[float], list]:
+                est_v: np.ndarray) -> list[tuple[Planned, int, float]]:
         """Decisions of the rows with the plan check and its repair (module docstring of
-        :mod:`~.compat`): per row, (the batch holding it, its index there, the scale, the
-        other's planned position and velocity (T, 3) from now)."""
+        :mod:`~.compat`): per row, (the checked decisions holding it, its index there, the
+        repair's scale)."""
         d = self.dim
         views = (own_p[rows, :d], self.path_v[rows, :d], est_p[rows, :d], est_v[rows, :d])
-        first, sep, other_p, other_v = planned_separation_m(*views, self.models, self.policy,
-                                                            self.config)
+        first = planned_separation_m(*views, self.models, self.policy, self.config)
         # d_safe, the margin, and the σ of this view's miss at the decision's t_col.
         target = (self.config.d_safe_m + self.settings.plan_margin_m
                   + self.settings.plan_margin_sigmas
-                  * self.models.miss_sigma_m(np.nan_to_num(first.t3_s)))
-        batch = [first] * rows.size
-        index = list(range(rows.size))
-        scale = [1.0] * rows.size
-        theirs = [(other_p[i], other_v[i]) for i in range(rows.size)]
-        need = np.flatnonzero(first.maneuvering & (sep < target))
+                  * self.models.miss_sigma_m(np.nan_to_num(first.batch.t3_s)))
+        out = [(first, i, 1.0) for i in range(rows.size)]
+        need = np.flatnonzero(first.batch.maneuvering & (first.separation_m < target))
         for factor in self.settings.repair_factors:
             if need.size == 0:
                 break
-            fixed, sep_f, o_p, o_v = planned_separation_m(*(x[need] for x in views),
-                                                          self.models.scaled(factor),
-                                                          self.policy, self.config)
+            fixed = planned_separation_m(*(x[need] for x in views), self.models.scaled(factor),
+                                         self.policy, self.config)
             for j, i in enumerate(need):
-                batch[i], index[i], scale[i], theirs[i] = fixed, j, factor, (o_p[j], o_v[j])
-            need = need[~(fixed.maneuvering & (sep_f >= target[need]))]
-        return batch, index, scale, theirs
+                out[i] = (fixed, j, factor)
+            need = need[~(fixed.batch.maneuvering & (fixed.separation_m >= target[need]))]
+        return out
 
     def _commit(self, row: int, t_s: float, batch: DecisionBatch, k: int, t_col_s: float,
-                scale: float, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                scale: float, kind: str) -> None:
         code = int(batch.strategy[k])
-        pos, vel, acc = (x[k] for x in batch.reference(self.tau_s))
         if batch.bumping[k]:
             back = float(batch.bump_params[k, 1])
         else:
@@ -233,7 +228,6 @@ class LoopMachine:
         self.disagreements[row] = 0
         self._event(row, t_s, kind, code, t_col_s, scale, float(batch.t2_s[k]),
                     float(batch.attribute[k]))
-        return pos, vel, acc
 
     def _event(self, row: int, t_s: float, kind: str, code: int | None, t_col_s: float | None,
                scale: float | None, t2_s: float | None = None,

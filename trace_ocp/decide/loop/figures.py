@@ -1,0 +1,170 @@
+"""The figures of docs/inflight.md: one noisy encounter flown with the decision in flight and
+with ORCA (both trajectories, the separation and each UAV's decision over time), and the
+panel's separations against first-sight time to collision.
+
+    python -m trace_ocp.decide.loop.figures --out docs/inflight [--no-progress]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+
+__all__ = ["encounter_figure", "main", "panel", "panel_figure"]
+
+# The figure's encounter: a 150° approach at 9 and 6 m/s, missing by 0.6 m, first seen at
+# t_col = 7.5 s, under (0.1 m, 0.1 m/s) per-sample noise; seed 0.
+FIGURE_SPEEDS_MPS = (9.0, 6.0)
+FIGURE_HEADING_B_DEG = 150.0
+FIGURE_MISS_M = 0.6
+FIGURE_T_COL_S = 7.5
+FIGURE_SIGMAS = (0.1, 0.1)
+# The panel: the first 64 test encounters of the committed SC/DC/BP data set, each first seen at
+# a t_col drawn uniformly in 2.7–10 s (seed 11), the issue's off-manifold range.
+PANEL_SIZE = 64
+PANEL_T_COL_RANGE_S = (2.7, 10.0)
+PANEL_SEED = 11
+
+
+def figure_encounter() -> tuple[np.ndarray, np.ndarray]:
+    """(1, 2, 2) states of the figure's encounter at first sight."""
+    s_a, s_b = FIGURE_SPEEDS_MPS
+    h = np.radians(FIGURE_HEADING_B_DEG)
+    v = np.array([[s_a, 0.0], [s_b * np.cos(h), s_b * np.sin(h)]])
+    at_col = np.array([[0.0, 0.0], [0.0, FIGURE_MISS_M]])
+    return (at_col - v * FIGURE_T_COL_S)[None], v[None]
+
+
+def panel(data: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(positions (64, 2, 2), velocities, first-sight t_col) of the figure's panel."""
+    from trace_ocp.dataset import load_dataset
+
+    columns, _ = load_dataset(data)
+    rows = np.flatnonzero(np.asarray(columns["split"]) == "test")[:PANEL_SIZE]
+    f = np.asarray(columns["features"])[rows]
+    p = np.stack([f[:, 0:2], f[:, 4:6]], axis=1)
+    v = np.stack([f[:, 2:4], f[:, 6:8]], axis=1)
+    rng = np.random.default_rng(PANEL_SEED)
+    t_col = rng.uniform(*PANEL_T_COL_RANGE_S, p.shape[0])
+    # The DoE's pairs meet at t_col_doe_s; shifted back along their paths they meet at t_col.
+    return p + v * (DEFAULT_CONFIG.t_col_doe_s - t_col)[:, None, None], v, t_col
+
+
+def encounter_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CONFIG) -> dict:
+    """docs/inflight/encounter.png: paths, separation and decisions of one noisy encounter."""
+    from trace_ocp.decide.decide import CODE_NAME
+    from trace_ocp.decide.loop import Sensing, fly_in_flight
+    from trace_ocp.decide.loop.orca_loop import fly_orca_in_flight
+    from trace_ocp.plotting import UAV_COLOURS, figure
+
+    p, v = figure_encounter()
+    sensing = Sensing(*FIGURE_SIGMAS)
+    trace = fly_in_flight(p, v, models, sensing=sensing, seed=0, record=True, config=config)
+    orca = fly_orca_in_flight(p, v, sensing=sensing, seed=0, record=True, config=config)
+    t = np.arange(trace.positions_m.shape[2]) * config.inner_dt_s
+    with figure(out / "encounter.png", flag="--out", figsize=(12, 8), nrows=2, ncols=2) as (
+            fig, ax):
+        for u in range(2):
+            for result, style, name in ((trace, "-", "TRACE in flight"), (orca, ":", "ORCA")):
+                xy = result.positions_m[0, u]
+                ax[0, 0].plot(xy[:, 0], xy[:, 1], style, color=UAV_COLOURS[u],
+                              label=f"UAV {u + 1}, {name}")
+        ax[0, 0].set(xlabel="x (m)", ylabel="y (m)", title="flown paths", aspect="equal")
+        ax[0, 0].legend(fontsize=7)
+        for result, style, name in ((trace, "-", "TRACE"), (orca, ":", "ORCA")):
+            gap = np.linalg.norm(result.positions_m[0, 0] - result.positions_m[0, 1], axis=1)
+            ax[0, 1].plot(t, gap, style, color="k", label=name)
+        ax[0, 1].axhline(config.d_safe_m, color="tab:green", lw=0.8, label="d_safe")
+        ax[0, 1].axhline(config.d_col_m, color="tab:red", lw=0.8, label="d_col")
+        ax[0, 1].set(xlabel="t (s)", ylabel="separation (m)", ylim=(0, 10),
+                     title="separation")
+        ax[0, 1].legend(fontsize=7)
+        names = {-1: "none", **CODE_NAME}
+        codes = sorted(names)
+        for u in range(2):
+            ax[1, 0].step(trace.sample_times_s, trace.timeline[0, u] + 0.08 * u, where="post",
+                          color=UAV_COLOURS[u], label=f"UAV {u + 1}")
+        for e in trace.events[0]:
+            ax[1, 0].annotate(e["event"], (e["t_s"], 3.3 - 0.3 * e["uav"]), fontsize=7,
+                              color=UAV_COLOURS[e["uav"]])
+        ax[1, 0].set(yticks=codes, yticklabels=[names[c] for c in codes], xlabel="t (s)",
+                     title="each UAV's decision at every sensor sample (10 Hz)")
+        ax[1, 0].legend(fontsize=7)
+        for u in range(2):
+            off = trace.positions_m[0, u, :, :2] - (p[0, u] + v[0, u] * t[:, None])
+            ax[1, 1].plot(t, np.linalg.norm(off, axis=1), color=UAV_COLOURS[u],
+                          label=f"UAV {u + 1}")
+        ax[1, 1].set(xlabel="t (s)", ylabel="distance from the mission path and schedule (m)",
+                     title="return to the path")
+        ax[1, 1].legend(fontsize=7)
+        fig.suptitle(f"First seen {FIGURE_T_COL_S} s from collision, sensing noise "
+                     f"{FIGURE_SIGMAS[0]} m / {FIGURE_SIGMAS[1]} m/s per axis, per sample "
+                     f"at 10 Hz: TRACE {trace.min_separation_m[0]:.2f} m, "
+                     f"+{trace.energy_increase_pct[0]:.3f} %; ORCA "
+                     f"{orca.min_separation_m[0]:.2f} m, +{orca.energy_increase_pct[0]:.3f} %")
+        fig.tight_layout()
+    return {"trace": {"min_separation_m": float(trace.min_separation_m[0]),
+                      "energy_increase_pct": float(trace.energy_increase_pct[0]),
+                      "events": trace.events[0]},
+            "orca": {"min_separation_m": float(orca.min_separation_m[0]),
+                     "energy_increase_pct": float(orca.energy_increase_pct[0])}}
+
+
+def panel_figure(out: Path, models: object, data: Path,
+                 config: TraceConfig = DEFAULT_CONFIG) -> dict:
+    """docs/inflight/panel.png: the panel's flown separation against first-sight t_col,
+    exact views and (0.1 m, 0.1 m/s), TRACE in flight and ORCA."""
+    from trace_ocp.decide.loop import Sensing, fly_in_flight
+    from trace_ocp.decide.loop.orca_loop import fly_orca_in_flight
+    from trace_ocp.plotting import figure
+
+    p, v, t_col = panel(data)
+    cases = {"exact views": Sensing(), "(0.1 m, 0.1 m/s)": Sensing(*FIGURE_SIGMAS)}
+    summary = {}
+    with figure(out / "panel.png", flag="--out", figsize=(12, 4.5), ncols=2) as (fig, ax):
+        for a, (name, sensing) in zip(ax, cases.items(), strict=True):
+            trace = fly_in_flight(p, v, models, sensing=sensing, seed=0, config=config)
+            orca = fly_orca_in_flight(p, v, sensing=sensing, seed=0, config=config)
+            a.scatter(t_col, trace.min_separation_m, s=12, label="TRACE in flight")
+            a.scatter(t_col, orca.min_separation_m, s=12, marker="x", label="ORCA")
+            a.axhline(config.d_safe_m, color="tab:green", lw=0.8)
+            a.axhline(config.d_col_m, color="tab:red", lw=0.8)
+            a.set(xlabel="t_col at first sight (s)", ylabel="flown min separation (m)",
+                  title=f"{name}: TRACE median +{np.median(trace.energy_increase_pct):.4f} %, "
+                        f"ORCA +{np.median(orca.energy_increase_pct):.4f} %")
+            a.legend(fontsize=7)
+            summary[name] = {m: {"below_d_col": int(np.sum(r.min_separation_m < config.d_col_m)),
+                                 "safe": int(np.sum(r.min_separation_m
+                                                    >= config.separation_limit_m)),
+                                 "median_energy_increase_pct":
+                                     float(np.median(r.energy_increase_pct))}
+                             for m, r in (("trace", trace), ("orca", orca))}
+        fig.tight_layout()
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    from trace_ocp.cli.inflight import DEFAULT_INFLIGHT_MODELS
+    from trace_ocp.learn import DecisionModels
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True, help="directory for the figures")
+    parser.add_argument("--models", type=Path, default=DEFAULT_INFLIGHT_MODELS)
+    parser.add_argument("--data", type=Path, default=Path("data/trace-doe-4271-seed0-bp.npz"))
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    models = DecisionModels.load(args.models)
+    result = {"encounter": encounter_figure(args.out, models),
+              "panel": panel_figure(args.out, models, args.data)}
+    (args.out / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps({k: v for k, v in result.items() if k == "panel"}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
