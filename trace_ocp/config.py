@@ -310,6 +310,9 @@ class InFlightSettings:
     # A side, a speed order or a designation is trusted when the estimate lies this many
     # standard deviations of the estimate from its tie (the compatibility rule).
     ambiguity_sigmas: float = 3.0
+    # The lateral offset of a bump flown where the side is ambiguous (the other may fly DC):
+    # this times the models', so that the own half share is the whole pair's offset.
+    alone_factor: float = 2.0
     # The plan check: both UAVs' planned references must keep d_safe plus this apart, else the
     # attribute is scaled by the repair factors in turn. 0: with exact views the flown
     # separation of a plan that passes is >= d_safe on the test encounters (tracking adds
@@ -332,7 +335,8 @@ class InFlightSettings:
     escape_hold_s: float = 2.0
 
     def __post_init__(self) -> None:
-        _finite_positive(self, ("sensor_rate_hz", "act_t_col_s", "ambiguity_sigmas"))
+        _finite_positive(self, ("sensor_rate_hz", "act_t_col_s", "ambiguity_sigmas",
+                                "alone_factor"))
         _finite_nonnegative(self, ("plan_margin_m", "plan_margin_sigmas", "escalate_margin_m"))
         _finite_positive(self, ("look_ahead_s", "escape_max_m", "escape_rise_s",
                                 "escape_hold_s"))

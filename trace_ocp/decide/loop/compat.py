@@ -59,9 +59,6 @@ __all__ = ["CompatibleModels", "Planned", "compatible_models", "planned_separati
 
 _SC, _DC, _AC, _BP = (LABEL_CODES.get(s, -9) for s in ("SC", "DC", "AC", "BP"))
 SPLIT_HALF = 0.5
-# The lateral offset of a bump that must do without the other's half: twice the pair's, so that
-# the own half share is the whole (the module docstring).
-ALONE_FACTOR = 2.0
 
 
 class CompatibleModels:
@@ -79,6 +76,7 @@ class CompatibleModels:
 
     def __init__(self, models: Any, *, sigma_position_m: float, sigma_velocity_mps: float,
                  ambiguity_sigmas: float, half_split: bool, scale: float = 1.0,
+                 alone_factor: float = 2.0,
                  config: TraceConfig = DEFAULT_CONFIG,
                  bump_settings: BumpSettings = DEFAULT_BUMP_SETTINGS) -> None:
         self.models = models
@@ -88,6 +86,7 @@ class CompatibleModels:
         self.ambiguity_sigmas = float(ambiguity_sigmas)
         self.half_split = bool(half_split)
         self.scale = float(scale)
+        self.alone_factor = float(alone_factor)
         self.config = config
         self.bump_settings = bump_settings
 
@@ -95,7 +94,8 @@ class CompatibleModels:
         return CompatibleModels(self.models, sigma_position_m=self.sigma_position_m,
                                 sigma_velocity_mps=self.sigma_velocity_mps,
                                 ambiguity_sigmas=self.ambiguity_sigmas,
-                                half_split=self.half_split, scale=scale, config=self.config,
+                                half_split=self.half_split, scale=scale,
+                                alone_factor=self.alone_factor, config=self.config,
                                 bump_settings=self.bump_settings)
 
     def min_speed_gap_mps(self) -> float:
@@ -138,7 +138,8 @@ class CompatibleModels:
         if bp is not None and self.half_split:
             bp[:, 3] = SPLIT_HALF
             _, _, upper = bump_bounds(self.config, self.bump_settings)
-            bp[:, 2] = np.where(alone, np.minimum(ALONE_FACTOR * bp[:, 2], upper[2]), bp[:, 2])
+            bp[:, 2] = np.where(alone, np.minimum(self.alone_factor * bp[:, 2], upper[2]),
+                                bp[:, 2])
             attribute = np.where(alone, bp[:, 2], attribute)
         if self.scale > 1.0:
             # Scaled, and at least scale × a floor step: a predicted φ of 0 grows too.
@@ -163,7 +164,8 @@ def compatible_models(models: Any, sensing: Sensing, settings: InFlightSettings,
     sigma_p, sigma_v = sensing.estimate_sigmas(settings.window_samples)
     return CompatibleModels(models, sigma_position_m=sigma_p, sigma_velocity_mps=sigma_v,
                             ambiguity_sigmas=settings.ambiguity_sigmas,
-                            half_split=not sensing.exact, config=config)
+                            half_split=not sensing.exact, alone_factor=settings.alone_factor,
+                            config=config)
 
 
 @dataclass(frozen=True, eq=False)
