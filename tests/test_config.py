@@ -53,3 +53,37 @@ def test_valid_override_and_gains():
         ControllerGains(max_tilt_deg=95.0)
     with pytest.raises(ValueError, match="gains"):
         TraceConfig(gains=None)  # type: ignore[arg-type]
+
+
+def test_for_t_col_keeps_todays_config_up_to_t_col_doe_and_lengthens_the_horizon_after():
+    import math
+
+    from trace_ocp.config import FIRST_SIGHT_HORIZON_STEP_S
+    from trace_ocp.maneuvers.waypoints import t2_bounds
+
+    c = DEFAULT_CONFIG
+    for t_col in (0.5, 2.5, c.t_col_doe_s, c.t_col_doe_s + 1e-12):
+        assert c.for_t_col(t_col) is c
+    late = c.for_t_col(10.0)
+    assert late.horizon_s == pytest.approx(17.0) and late.n_outer_steps == 340
+    assert late.replace(horizon_s=c.horizon_s) == c  # the horizon is all that changes
+    with pytest.raises(ValueError, match="too late"):
+        t2_bounds(10.0, c)
+    lo, hi = t2_bounds(10.0, late)
+    assert lo < hi == pytest.approx(c.mu * 10.0)
+    # Rounded up to a whole horizon step (whole controller steps), never short of
+    # t_col + (t_H − t_col_doe): five horizons for first sights of 5–10 s.
+    step = FIRST_SIGHT_HORIZON_STEP_S
+    assert c.for_t_col(5.01).horizon_s == pytest.approx(13.0)
+    horizons = set()
+    for t_col in [5.0 + 0.137 * k for k in range(37)]:
+        cfg = c.for_t_col(t_col)
+        assert cfg.horizon_s >= t_col + c.horizon_s - c.t_col_doe_s - 1e-9
+        assert cfg.horizon_s < t_col + c.horizon_s - c.t_col_doe_s + step
+        assert cfg.n_outer_steps % round(step / c.outer_dt_s) == 0
+        t2_bounds(t_col, cfg)
+        horizons.add(cfg.horizon_s)
+    assert len(horizons) == 6  # 12 s (up to 5 s) and 13–17 s
+    for bad in (0.0, -1.0, math.nan, math.inf, True, "5"):
+        with pytest.raises(ValueError, match="t_col_s"):
+            c.for_t_col(bad)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import sys
 from dataclasses import dataclass, field
 from typing import Any
@@ -308,6 +309,23 @@ MAX_LOCAL_WORKERS = 16
 # train --folds: every fold refits every candidate model, so the time grows with K; 20 folds
 # are four times the default's 5 (the default run takes minutes, not seconds).
 MAX_TRAIN_FOLDS = 20
+# The latest first sight a DoE serves (trace_ocp.doe.sample_encounters, campaign
+# --t-col-range, docs/campaign.md): an encounter first seen t_col s before the collision is
+# labelled on a horizon of t_col + (horizon_s − t_col_doe_s) s (TraceConfig.for_t_col), 17 s
+# at 10 s: every flight of the optimizers is 40 % longer than today's 12 s, and a 10 s
+# sight at V_max is 150 m away, the far end of a small UAV's sensing. Not a TraceConfig
+# field, for the reason given at MixedSettings.
+DOE_T_COL_MAX_S = 10.0
+# The horizons of TraceConfig.for_t_col are whole multiples of this (s; itself rounded to whole
+# outer_dt_s steps), not of outer_dt_s: each distinct horizon is another config digest, so
+# another IPOPT NLP to build (15–38 s each, measured on the boundary method's fallbacks) and a
+# ~120 MB solver-cache entry per strategy (trace_ocp.optimize.ocp.cache). On the 0.05 s grid a
+# 5–10 s first sight gave 100 horizons; on 1 s it gives five (13–17 s), for at most 1 s more
+# flight than the grid's. Measured in docs/campaign.md ("First sight").
+FIRST_SIGHT_HORIZON_STEP_S = 1.0
+# Tolerance of a horizon on its time grid, in steps: a horizon within this of a whole number
+# of steps is that number (the floating-point quotient of 12.35 / 0.05 is 246.99999999999997).
+GRID_STEP_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -407,9 +425,10 @@ class TraceConfig:
         _require(self.inner_dt_s <= self.outer_dt_s, "inner_dt_s", "must be <= outer_dt_s")
         for name, dt in (("outer_dt_s", self.outer_dt_s), ("inner_dt_s", self.inner_dt_s)):
             steps = self.horizon_s / dt
-            _require(abs(steps - round(steps)) < 1e-9, name, "must divide horizon_s exactly")
+            _require(abs(steps - round(steps)) < GRID_STEP_TOL, name,
+                     "must divide horizon_s exactly")
         ratio = self.outer_dt_s / self.inner_dt_s
-        _require(abs(ratio - round(ratio)) < 1e-9, "outer_dt_s",
+        _require(abs(ratio - round(ratio)) < GRID_STEP_TOL, "outer_dt_s",
                  "must be an integer multiple of inner_dt_s")
         _require(self.phi_max_deg < 90.0, "phi_max_deg", "must be < 90 deg")
         _require(self.psi_max_deg < 90.0, "psi_max_deg", "must be < 90 deg")
@@ -459,6 +478,38 @@ class TraceConfig:
     @property
     def inner_per_outer(self) -> int:
         return round(self.outer_dt_s / self.inner_dt_s)
+
+    def for_t_col(self, t_col_s: float) -> TraceConfig:
+        """The config of an encounter first seen ``t_col_s`` s before its predicted collision
+        (the DoE's first-sight dimension, campaign ``--t-col-range``, docs/campaign.md).
+
+        Why: a maneuver decided at first sight ends at t4 = 2·t3 − t2 (eq. 12, t3 = t_col) and
+        needs t4 ≤ t5 − t2_min (:func:`trace_ocp.maneuvers.waypoints.t2_bounds`), so with the
+        fixed t5 = ``horizon_s`` = 12 s a collision later than ~6 s has no maneuver window. The
+        rule keeps today's time after the collision, ``horizon_s − t_col_doe_s`` (7 s): the
+        horizon is max(horizon_s, t_col_s + horizon_s − t_col_doe_s), rounded up to a whole
+        number of :data:`FIRST_SIGHT_HORIZON_STEP_S` (1 s, a whole number of ``outer_dt_s``
+        steps, the controller's grid; within :data:`GRID_STEP_TOL` of a step counts as on it;
+        the coarse step bounds the distinct horizons, hence the NLP builds). For t_col_s ≤
+        ``t_col_doe_s`` this is ``self``, unchanged: every label of the fixed-t_col DoE stays
+        valid. At 10 s it is 17 s, where t2 ∈ [3.1, 6] s: beyond t_col ≈ 7 s the earliest
+        start moves up with t4 ≤ t5 − t2_min (t2 ≥ 2·t_col − t5 + t2_min).
+
+        ``t_col_doe_s`` stays: the two :meth:`__post_init__` constraints on it
+        (t2_min < μ·t_col_doe, 2·t_col_doe − t2_min < horizon) only loosen as the horizon
+        grows. The longer horizon changes :meth:`digest`, so each distinct horizon has its own
+        solver cache entries (IPOPT's NLPs are built per horizon).
+        """
+        _require(isinstance(t_col_s, numbers.Real) and not isinstance(t_col_s, bool)
+                 and math.isfinite(t_col_s) and t_col_s > 0, "t_col_s",
+                 f"must be a finite time > 0 s, got {t_col_s!r}")
+        needed_s = float(t_col_s) + self.horizon_s - self.t_col_doe_s
+        steps = math.ceil(needed_s / self.outer_dt_s - GRID_STEP_TOL)
+        if steps <= self.n_outer_steps:
+            return self
+        per_step = max(1, round(FIRST_SIGHT_HORIZON_STEP_S / self.outer_dt_s))
+        steps = -(-steps // per_step) * per_step  # up to a whole horizon step
+        return self.replace(horizon_s=steps * self.outer_dt_s)
 
     def replace(self, **overrides: Any) -> TraceConfig:
         """A validated copy with some fields changed; unknown names raise ``ValueError``."""
