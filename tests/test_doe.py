@@ -312,3 +312,90 @@ def test_full_doe_of_table_3():
     assert len(enc) == 4271 and det.collision.all()
     np.testing.assert_allclose(det.t_col, T_COL, atol=1e-9)
     np.testing.assert_array_equal(designate_batch(enc.p_a, enc.v_a, enc.p_b, enc.v_b).a_index, 0)
+
+
+# ----------------------------------------------------------------------------------------------
+# First sight: the time to collision as a sixth LHS dimension (t_col_range_s)
+# ----------------------------------------------------------------------------------------------
+
+T_RANGE = (2.5, 10.0)
+
+
+@functools.cache
+def ranged_set(seed: int) -> EncounterSet:
+    """The N-encounter DoE of ``seed`` whose t_col spans :data:`T_RANGE`."""
+    return sample_encounters(N, seed=seed, t_col_range_s=T_RANGE)
+
+
+def test_a_fixed_range_is_todays_doe_bit_for_bit():
+    # None is today's DoE (test_table_3_doe_reproduces_the_committed_data_set); (5, 5) is None.
+    fixed = sample_encounters(N, seed=0, t_col_range_s=(T_COL, T_COL))
+    for name in ARRAYS:
+        np.testing.assert_array_equal(getattr(fixed, name), getattr(encounter_set(0), name),
+                                      err_msg=name)
+    for enc in (fixed, encounter_set(0)):
+        assert enc.t_col_s == T_COL and enc.t_col_range_s == (T_COL, T_COL)
+        np.testing.assert_array_equal(enc.row_t_col_s, np.full(N, T_COL))
+
+
+def test_each_row_reaches_d_col_at_its_own_t_col_from_farther():
+    enc = ranged_set(0)
+    t = enc.row_t_col_s
+    det = detect_batch(enc.p_a, enc.v_a, enc.p_b, enc.v_b,
+                       horizon_s=DEFAULT_CONFIG.for_t_col(T_RANGE[1]).horizon_s)
+    assert det.collision.all()
+    np.testing.assert_allclose(det.t_col, t, atol=1e-9, rtol=0)
+    r, w = enc.p_a - enc.p_b, enc.v_a - enc.v_b
+    np.testing.assert_allclose(np.linalg.norm(r + w * t[:, None], axis=1), D_COL, atol=1e-12)
+    # Eqs. 5–6 at each row's own t_col.
+    th = np.deg2rad(enc.theta_col_deg)
+    e = np.stack([np.cos(th), np.sin(th)], axis=1)
+    np.testing.assert_allclose(enc.p_a + enc.v_a * t[:, None], -0.5 * D_COL * e, atol=1e-12)
+    before = t[:, None] * np.linspace(0.0, 1.0 - 1e-4, 1001)[None, :]
+    sep = np.linalg.norm(r[:, None, :] + w[:, None, :] * before[..., None], axis=2)
+    assert np.all(sep > D_COL)
+
+
+def test_the_range_is_respected_and_spread_one_sample_per_stratum():
+    enc = ranged_set(0)
+    lo, hi = T_RANGE
+    u, t = enc.lhs_unit, enc.row_t_col_s
+    assert u.shape == (N, 6) and enc.t_col_range_s == T_RANGE
+    k = np.arange(N)
+    for j in range(6):
+        s = np.sort(u[:, j])
+        assert np.all(s >= k / N) and np.all(s <= (k + 1) / N), f"input {j}"
+    assert np.all((t >= lo) & (t <= hi))
+    np.testing.assert_allclose(t, lo + (hi - lo) * u[:, 5], rtol=0, atol=1e-12)
+    s = np.sort((t - lo) / (hi - lo))
+    assert np.all(s >= k / N - 1e-12) and np.all(s <= (k + 1) / N + 1e-12)
+    with pytest.raises(ValueError, match="t_col_s: the rows' t_col varies"):
+        _ = enc.t_col_s
+    part = enc.subset(np.arange(3, 9))
+    np.testing.assert_array_equal(part.row_t_col_s, t[3:9])
+    assert not np.allclose(ranged_set(0).p_a, sample_encounters(N, 1, t_col_range_s=T_RANGE).p_a)
+
+
+@pytest.mark.parametrize("bad", [
+    (5.0,), (6.0, 5.0), (0.1, 5.0), (-1.0, 5.0), (2.5, 10.5), (math.nan, 5.0),
+    (2.5, math.inf), "2.5 10", (True, 5.0), 7.0,
+])
+def test_a_bad_range_is_refused_by_name(bad):
+    with pytest.raises(ValueError, match="t_col_range_s"):
+        sample_encounters(4, seed=0, t_col_range_s=bad)
+
+
+def test_the_range_limits_are_the_maneuver_window_and_the_documented_maximum():
+    from trace_ocp.config import DOE_T_COL_MAX_S
+    from trace_ocp.doe import check_t_col_range
+
+    assert DOE_T_COL_MAX_S >= 10.0
+    assert check_t_col_range((2.5, DOE_T_COL_MAX_S)) == (2.5, DOE_T_COL_MAX_S)
+    shortest = DEFAULT_CONFIG.t2_min_s / DEFAULT_CONFIG.mu  # μ·t_col = t2_min: no window
+    assert check_t_col_range((shortest * 1.001, 1.0))[0] == shortest * 1.001
+    with pytest.raises(ValueError, match=r"--t-col-range: lo = .* leaves no maneuver window"):
+        check_t_col_range((shortest, 1.0), name="--t-col-range")
+    enc = sample_encounters(8, seed=2, t_col_range_s=(2.5, 2.5))  # a fixed, other t_col
+    assert enc.t_col_s == 2.5 and enc.lhs_unit.shape == (8, 5)
+    det = detect_batch(enc.p_a, enc.v_a, enc.p_b, enc.v_b)
+    np.testing.assert_allclose(det.t_col, 2.5, atol=1e-9)

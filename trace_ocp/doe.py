@@ -4,7 +4,10 @@ Sampling
 --------
 An optimized Latin hypercube over the five Table 1 inputs, in this column order:
 θ_col ∈ [0°, 360°), θ_A ∈ [θ_col − 90°, θ_col + 90°], θ_B ∈ [θ_col + 90°, θ_col + 270°],
-|V_A|, |V_B| ∈ [doe_speed_min_mps, v_max_mps]. It is ``scipy.stats.qmc.LatinHypercube`` with
+|V_A|, |V_B| ∈ [doe_speed_min_mps, v_max_mps]; with a first-sight range
+``t_col_range_s = (lo, hi)``, lo < hi, a sixth column t_col = lo + (hi − lo)·u (the time
+from first sight to the collision, which §3.2 fixes at 5 s and an in-flight UAV meets at any
+value; :func:`check_t_col_range`). It is ``scipy.stats.qmc.LatinHypercube`` with
 ``scramble=True`` (each point uniform inside its cell) and ``optimization="random-cd"``, seeded
 through ``rng=numpy.random.default_rng(seed)``. "random-cd" lowers the centered discrepancy by
 swapping coordinates between points, so every marginal keeps exactly one point per 1/n stratum;
@@ -23,10 +26,10 @@ by name).
 
 Inverse construction (eqs. 5–10)
 --------------------------------
-With ê = (cos θ_col, sin θ_col), the positions at t_col (= ``config.t_col_doe_s``) are
-P_A,col = −(d_col/2) ê and P_B,col = +(d_col/2) ê (eqs. 5–6), so P_AB = P_B − P_A = d_col ê has
-angle θ_col. Velocities follow eqs. 9–10 and the initial positions eqs. 7–8,
-P_0 = P_col − V t_col.
+With ê = (cos θ_col, sin θ_col), the positions at t_col (= ``config.t_col_doe_s``, or each
+row's own t_col with a first-sight range) are P_A,col = −(d_col/2) ê and P_B,col = +(d_col/2) ê
+(eqs. 5–6), so P_AB = P_B − P_A = d_col ê has angle θ_col. Velocities follow eqs. 9–10 and the
+initial positions eqs. 7–8, P_0 = P_col − V t_col.
 
 Reading of the θ ranges (checked, SPEC.md §2). Let τ = t − t_col, r_col = P_A,col − P_B,col =
 −d_col ê and w = V_A − V_B. Then d(t)² − d_col² = τ (|w|² τ + 2 r_col·w), so d(t) > d_col for
@@ -45,7 +48,8 @@ t_col). Equality ê·w = 0 needs both headings on their range boundary:
   at all. Not a collision scenario. From the LHS it cannot occur (its values are in (0, 1], so
   α = −90° and β = 90° are never drawn); through :func:`encounters_from_inputs` it raises.
 Every constructed set is checked with :func:`trace_ocp.encounter.detect_batch`: each pair must be
-outside d_col at t = 0 and be detected with |t_col − t_col_doe| ≤ ``T_COL_CHECK_TOL_S``, which is
+outside d_col at t = 0 and be detected with |t_col − its row's t_col| ≤ ``T_COL_CHECK_TOL_S``
+(on a detection horizon that covers the latest row, :meth:`TraceConfig.for_t_col`), which is
 exactly "reaches d_col at t_col and is farther before". A pair failing it raises, it is never
 dropped. Near-grazing pairs make t_col ill-conditioned (~rounding / closing speed), hence the
 check's tolerance is looser than what the tests measure (~1e-12 s).
@@ -73,9 +77,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.config import DEFAULT_CONFIG, DOE_T_COL_MAX_S, TraceConfig
 from trace_ocp.encounter import approach_angle_deg, designate_batch, detect_batch
 from trace_ocp.jitcache import tolerate_cache_write_errors
+from trace_ocp.maneuvers.waypoints import t2_bounds
 
 # The kernels compile (and write numba's cache) at their first call: a full disk must not
 # turn that cache write into a traceback (trace_ocp.jitcache).
@@ -87,6 +92,7 @@ LHS_OPTIMIZATION = "random-cd"
 # measure ~1e-12 s; this only has to reject a wrong reading, never a near-grazing valid pair.
 T_COL_CHECK_TOL_S = 1e-6
 N_INPUTS = 5  # (θ_col, θ_A, θ_B, |V_A|, |V_B|), Table 1
+T_COL_INPUT = N_INPUTS  # the sixth LHS column, the first-sight t_col, with a t_col range
 # scipy's random-cd settings (scipy.stats.qmc: n_iters, n_nochange); _random_cd reproduces it.
 LHS_CD_MAX_SWAPS = 10_000
 LHS_CD_STALL = 100
@@ -106,7 +112,10 @@ class EncounterSet:
     (0: tangential graze); ``swapped`` marks samples relabelled by the designation rule;
     ``tie_broken`` marks designations decided by the exact-tie rule; ``lhs_unit`` (n, 5) holds
     the inputs in the sampled labelling scaled to the unit cube (for :func:`sample_encounters`,
-    the LHS points themselves). ``seed`` is None for sets built by :func:`encounters_from_inputs`.
+    the LHS points themselves; (n, 6) with a first-sight range, t_col last). ``seed`` is None
+    for sets built by :func:`encounters_from_inputs`. ``row_t_col_s`` (n,) is each pair's time
+    from t1 = 0 to d_col (its first-sight time to collision); ``t_col_range_s`` the (lo, hi)
+    it was drawn from, (t_col, t_col) for the fixed DoE, where :attr:`t_col_s` is that float.
     """
 
     p_a: np.ndarray
@@ -123,8 +132,9 @@ class EncounterSet:
     swapped: np.ndarray
     tie_broken: np.ndarray
     lhs_unit: np.ndarray
+    row_t_col_s: np.ndarray
     seed: int | None
-    t_col_s: float
+    t_col_range_s: tuple[float, float]
     d_col_m: float
 
     def __post_init__(self) -> None:
@@ -133,6 +143,16 @@ class EncounterSet:
 
     def __len__(self) -> int:
         return int(self.p_a.shape[0])
+
+    @property
+    def t_col_s(self) -> float:
+        """The DoE's one t_col (s), for a set without a first-sight range (``lo == hi``);
+        ``ValueError`` when the rows' t_col varies (read :attr:`row_t_col_s` then)."""
+        lo, hi = self.t_col_range_s
+        if lo != hi:
+            raise ValueError(f"t_col_s: the rows' t_col varies over t_col_range_s = "
+                             f"({lo}, {hi}) s; read row_t_col_s")
+        return lo
 
     def model_inputs(self) -> np.ndarray:
         """(n, 8) array (P_A, V_A, P_B, V_B): the 8 model inputs of §3.5.1–3.5.2."""
@@ -147,12 +167,13 @@ class EncounterSet:
         if idx.size and (idx.min() < -len(self) or idx.max() >= len(self)):
             raise ValueError(f"indices: out of range for {len(self)} scenarios")
         parts = {name: np.array(getattr(self, name)[idx]) for name in _ARRAY_FIELDS}
-        return EncounterSet(**parts, seed=self.seed, t_col_s=self.t_col_s, d_col_m=self.d_col_m)
+        return EncounterSet(**parts, seed=self.seed, t_col_range_s=self.t_col_range_s,
+                            d_col_m=self.d_col_m)
 
 
 _ARRAY_FIELDS = ("p_a", "v_a", "p_b", "v_b", "theta_col_deg", "theta_a_deg", "theta_b_deg",
                  "speed_a_mps", "speed_b_mps", "approach_angle_deg", "closing_speed_mps",
-                 "swapped", "tie_broken", "lhs_unit")
+                 "swapped", "tie_broken", "lhs_unit", "row_t_col_s")
 
 
 def _int_arg(name: str, value: object, minimum: int) -> int:
@@ -186,16 +207,59 @@ def _heading(angle_deg: np.ndarray, speed: np.ndarray) -> np.ndarray:
     return speed[:, None] * np.stack([np.cos(rad), np.sin(rad)], axis=1)  # eqs. 9–10
 
 
+def check_t_col_range(t_col_range_s: object, config: TraceConfig = DEFAULT_CONFIG, *,
+                      name: str = "t_col_range_s") -> tuple[float, float]:
+    """The first-sight range (lo, hi) in s, validated (module docstring, "Sampling").
+
+    None is the fixed DoE, (``config.t_col_doe_s``, ``config.t_col_doe_s``), not checked
+    further (the config is). Otherwise two finite numbers with lo ≤ hi ≤
+    :data:`~trace_ocp.config.DOE_T_COL_MAX_S`, and lo must leave a maneuver window of
+    positive length: :func:`trace_ocp.maneuvers.waypoints.t2_bounds` on the horizon of
+    :meth:`TraceConfig.for_t_col`, i.e. μ·lo > t2_min (lo > 0.17 s with Table 2's values).
+    ``ValueError`` naming ``name`` (the CLI passes its flag).
+    """
+    if t_col_range_s is None:
+        return float(config.t_col_doe_s), float(config.t_col_doe_s)
+    if isinstance(t_col_range_s, (str, bytes)) or not hasattr(t_col_range_s, "__len__") \
+            or len(t_col_range_s) != 2:
+        raise ValueError(f"{name}: must be two times (lo, hi) in s, got {t_col_range_s!r}")
+    values = []
+    for x in t_col_range_s:
+        if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(x):
+            raise ValueError(f"{name}: must be two finite times (lo, hi) in s, got "
+                             f"{list(t_col_range_s)!r}")
+        values.append(float(x))
+    lo, hi = values
+    if lo > hi:
+        raise ValueError(f"{name}: lo must be <= hi, got ({lo}, {hi})")
+    if hi > DOE_T_COL_MAX_S:
+        raise ValueError(f"{name}: at most {DOE_T_COL_MAX_S} s (trace_ocp.config."
+                         f"DOE_T_COL_MAX_S), got hi = {hi}")
+    for label, t_col in (("lo", lo), ("hi", hi)):
+        try:
+            t2_lo, t2_hi = t2_bounds(t_col, config.for_t_col(t_col))
+        except ValueError:  # t_col <= 0, or mu * t_col < t2_min
+            t2_lo, t2_hi = 0.0, -1.0
+        if not t2_hi > t2_lo:
+            raise ValueError(f"{name}: {label} = {t_col} s leaves no maneuver window (t2 <= "
+                             f"mu * t_col must exceed t2_min = {config.t2_min_s} s: t_col > "
+                             f"{config.t2_min_s / config.mu:.4g} s)")
+    return lo, hi
+
+
 def _construct(theta_col: np.ndarray, theta_a: np.ndarray, theta_b: np.ndarray,
                speed_a: np.ndarray, speed_b: np.ndarray, lhs_unit: np.ndarray,
-               seed: int | None, config: TraceConfig) -> EncounterSet:
-    """Eqs. 5–10, then the designation relabelling and the self-check (module docstring)."""
-    t_col, d_col = config.t_col_doe_s, config.d_col_m
+               seed: int | None, config: TraceConfig, t_col: np.ndarray,
+               t_col_range_s: tuple[float, float]) -> EncounterSet:
+    """Eqs. 5–10 with each row's ``t_col`` (n,), then the designation relabelling and the
+    self-check (module docstring)."""
+    d_col = config.d_col_m
     rad_col = np.deg2rad(theta_col)
     e = np.stack([np.cos(rad_col), np.sin(rad_col)], axis=1)
     v_a, v_b = _heading(theta_a, speed_a), _heading(theta_b, speed_b)
-    p_a = -0.5 * d_col * e - v_a * t_col  # eqs. 5, 7
-    p_b = 0.5 * d_col * e - v_b * t_col  # eqs. 6, 8
+    p_a = -0.5 * d_col * e - v_a * t_col[:, None]  # eqs. 5, 7
+    p_b = 0.5 * d_col * e - v_b * t_col[:, None]  # eqs. 6, 8
 
     des = designate_batch(p_a, v_a, p_b, v_b)
     sw = des.swapped
@@ -209,14 +273,16 @@ def _construct(theta_col: np.ndarray, theta_a: np.ndarray, theta_b: np.ndarray,
     v_a, v_b = np.where(s, v_b, v_a), np.where(s, v_a, v_b)
     speed_a, speed_b = np.where(sw, speed_b, speed_a), np.where(sw, speed_a, speed_b)
 
-    det = detect_batch(p_a, v_a, p_b, v_b, config=config)
+    # Detected on the horizon of the latest row, so that every row's collision is inside it.
+    horizon_s = config.for_t_col(float(np.max(t_col))).horizon_s
+    det = detect_batch(p_a, v_a, p_b, v_b, config=config, horizon_s=horizon_s)
     outside_at_0 = np.sqrt(np.sum((p_a - p_b) ** 2, axis=1)) > d_col
     ok = det.collision & outside_at_0 & (np.abs(det.t_col - t_col) <= T_COL_CHECK_TOL_S)
     if not np.all(ok):
         i = int(np.flatnonzero(~ok)[0])
         raise ValueError(
             f"theta_a_deg, theta_b_deg, speed_a_mps, speed_b_mps: sample {i} does not close to "
-            f"d_col at t_col = {t_col} s from farther away (detected {det[i]}); within Table 1 "
+            f"d_col at t_col = {t_col[i]} s from farther away (detected {det[i]}); within Table 1 "
             "this happens only on the degenerate boundary w = V_A - V_B ~ 0 (equal headings on "
             "the range boundary and equal speeds), where the separation stays ~ d_col")
     rad_col_d = np.deg2rad(theta_col_d)
@@ -227,7 +293,8 @@ def _construct(theta_col: np.ndarray, theta_a: np.ndarray, theta_b: np.ndarray,
         theta_b_deg=theta_b_d, speed_a_mps=speed_a, speed_b_mps=speed_b,
         approach_angle_deg=np.asarray(approach_angle_deg(v_a, v_b)),
         closing_speed_mps=closing, swapped=sw.copy(), tie_broken=des.tie_broken.copy(),
-        lhs_unit=lhs_unit, seed=seed, t_col_s=float(t_col), d_col_m=float(d_col))
+        lhs_unit=lhs_unit, row_t_col_s=np.array(t_col, dtype=float), seed=seed,
+        t_col_range_s=t_col_range_s, d_col_m=float(d_col))
 
 
 def encounters_from_inputs(theta_col_deg: object, theta_a_deg: object, theta_b_deg: object,
@@ -260,7 +327,9 @@ def encounters_from_inputs(theta_col_deg: object, theta_a_deg: object, theta_b_d
     unit = np.stack([th_col / 360.0, (th_a - th_col + 90.0) / 180.0,
                      (th_b - th_col - 90.0) / 180.0, (s_a - v_lo) / span_v,
                      (s_b - v_lo) / span_v], axis=1)
-    return _construct(th_col, th_a, th_b, s_a, s_b, unit, None, config)
+    t_col = float(config.t_col_doe_s)
+    return _construct(th_col, th_a, th_b, s_a, s_b, unit, None, config,
+                      np.full(th_col.size, t_col), (t_col, t_col))
 
 
 @numba.njit(cache=True)
@@ -342,26 +411,32 @@ def _random_cd(sample: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return sample
 
 
-def optimized_lhs(n: int, seed: int) -> np.ndarray:
-    """The (n, 5) optimized Latin hypercube of :func:`sample_encounters` in the unit cube:
-    ``scipy.stats.qmc.LatinHypercube(5, scramble=True, optimization="random-cd",
+def optimized_lhs(n: int, seed: int, n_inputs: int = N_INPUTS) -> np.ndarray:
+    """The (n, ``n_inputs``) optimized Latin hypercube of :func:`sample_encounters` in the unit
+    cube (5 inputs, or 6 with a first-sight range):
+    ``scipy.stats.qmc.LatinHypercube(n_inputs, scramble=True, optimization="random-cd",
     rng=default_rng(seed)).random(n)``, bit for bit, with the swaps of :func:`_random_cd`."""
     from scipy.stats import qmc
 
-    engine = qmc.LatinHypercube(N_INPUTS, scramble=True, optimization=None,
+    engine = qmc.LatinHypercube(n_inputs, scramble=True, optimization=None,
                                 rng=np.random.default_rng(seed))
     # The engine draws from its own child of the generator (scipy spawns one); the optimizer
     # continues on that child, as scipy's does.
     return _random_cd(engine.random(n), engine.rng)
 
 
-def sample_encounters(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG) -> EncounterSet:
+def sample_encounters(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG, *,
+                      t_col_range_s: tuple[float, float] | None = None) -> EncounterSet:
     """n collision scenarios from an optimized Latin hypercube over Table 1 (§3.2, eqs. 5–10).
 
     Reproducible per ``seed`` (a non-negative integer). The result is in designation order
-    (module docstring); each pair reaches d_col exactly at ``config.t_col_doe_s`` and is farther
-    apart before. Table 3's DoE is ``config.doe_n_train + config.doe_n_test`` = 4271 scenarios
-    (about 1 s of LHS optimization); ``n`` is at most :data:`MAX_ENCOUNTERS`.
+    (module docstring); each pair reaches d_col exactly at its row's t_col
+    (:attr:`EncounterSet.row_t_col_s`) and is farther apart before. ``t_col_range_s``: None
+    or (lo, lo) is the fixed t_col of §3.2 (``config.t_col_doe_s``, or lo), the 5-D LHS bit
+    for bit; (lo, hi) with lo < hi draws t_col as a sixth LHS input
+    (:func:`check_t_col_range`). Table 3's DoE is ``config.doe_n_train + config.doe_n_test``
+    = 4271 scenarios (about 1 s of LHS optimization); ``n`` is at most
+    :data:`MAX_ENCOUNTERS`.
     """
     n = _int_arg("n", n, 1)
     if n > MAX_ENCOUNTERS:
@@ -370,15 +445,18 @@ def sample_encounters(n: int, seed: int, config: TraceConfig = DEFAULT_CONFIG) -
     seed = _int_arg("seed", seed, 0)
     if not isinstance(config, TraceConfig):
         raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
-    u = optimized_lhs(n, seed)
+    lo, hi = check_t_col_range(t_col_range_s, config)
+    u = optimized_lhs(n, seed, N_INPUTS if lo == hi else N_INPUTS + 1)
     v_lo, v_hi = config.doe_speed_min_mps, config.v_max_mps
     theta_col = np.mod(360.0 * u[:, 0], 360.0)
     theta_a = theta_col + (-90.0 + 180.0 * u[:, 1])
     theta_b = theta_col + (90.0 + 180.0 * u[:, 2])
-    # The clip only absorbs rounding of the affine map at u = 1.
+    # The clips only absorb rounding of the affine maps at u = 1.
     speeds = np.clip(v_lo + (v_hi - v_lo) * u[:, 3:5], v_lo, v_hi)
+    t_col = (np.full(n, lo) if lo == hi
+             else np.clip(lo + (hi - lo) * u[:, T_COL_INPUT], lo, hi))
     try:
         return _construct(theta_col, theta_a, theta_b, speeds[:, 0], speeds[:, 1], u, seed,
-                          config)
+                          config, t_col, (lo, hi))
     except ValueError as exc:  # cannot happen for LHS draws (module docstring); never silent
         raise RuntimeError(f"seed {seed}: {exc}") from exc
