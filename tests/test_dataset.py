@@ -196,3 +196,35 @@ def test_bad_strategies_in_provenance_are_refused(committed, tmp_path: Path) -> 
         assert "strateg" in text or "format 1" in text
     with pytest.raises(ValueError, match="strategies"):
         dataset.dataset_columns(("SC", "SC"))
+
+
+# -- format 4: the first-sight t_col of each row ---------------------------------------------------
+
+def test_data_sets_before_format_4_get_their_fixed_t_col(committed) -> None:
+    """The committed files have no t_col_s column: it reads as their config's t_col_doe_s, and
+    their hash (test_committed_dataset_loads_with_its_recorded_hash) is unchanged."""
+    for path in sorted((ROOT / "data").glob("*.npz")):
+        cols, prov = (committed if path == COMMITTED else load_dataset(path))
+        assert not dataset.carries_t_col(prov) and "t_col_s" not in prov.get("columns", [])
+        np.testing.assert_array_equal(cols["t_col_s"], np.full(cols["id"].size, 5.0))
+    assert dataset.fixed_t_col_s({"config": {"t_col_doe_s": 4.0}}) == 4.0
+    assert dataset.fixed_t_col_s({}) == 5.0
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_format_4_round_trip_carries_t_col(committed, tmp_path: Path, suffix: str) -> None:
+    cols, prov = committed
+    n = 12
+    columns = dataset.dataset_columns(("SC", "DC"), with_t_col=True)
+    assert columns == (*DATASET_COLUMNS, "t_col_s")
+    arrays = {c: cols[c][:n] for c in DATASET_COLUMNS} | {"t_col_s": np.linspace(2.5, 10, n)}
+    prov = {**prov, "format_version": dataset.DATASET_FORMAT_VERSION, "n_rows": n,
+            "columns": list(columns), "data_sha256": data_hash(arrays, with_t_col=True)}
+    assert prov["data_sha256"] != data_hash(arrays)  # the column is hashed
+    out = tmp_path / f"d{suffix}"
+    write_dataset(arrays, prov, out)
+    back, _ = load_dataset(out)
+    np.testing.assert_array_equal(back["t_col_s"], arrays["t_col_s"])
+    write_dataset({**arrays, "t_col_s": arrays["t_col_s"] + 1e-9}, prov, tmp_path / f"t{suffix}")
+    with pytest.raises(ValueError, match="does not match its provenance"):
+        load_dataset(tmp_path / f"t{suffix}")

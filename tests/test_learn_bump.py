@@ -96,12 +96,13 @@ def bump_data(tmp_path_factory) -> Path:
                     np.argmax(separation, axis=1))
     arrays["label"] = np.array(BPS)[pick]
     arrays["label_code"] = np.array([LABEL_CODES[s] for s in BPS], dtype=np.int64)[pick]
-    columns = dataset_columns(BPS)
+    arrays["t_col_s"] = cols["t_col_s"][rows]  # the committed DoE's fixed first sight
+    columns = dataset_columns(BPS, with_t_col=True)
     arrays = {c: arrays[c] for c in columns}
     prov = {**prov, "format_version": DATASET_FORMAT_VERSION, "strategies": list(BPS),
             "columns": list(columns), "n_rows": int(rows.size),
             "campaign": {**prov["campaign"], "strategies": list(BPS)},
-            "data_sha256": data_hash(arrays, BPS)}
+            "data_sha256": data_hash(arrays, BPS, with_t_col=True)}
     path = tmp_path_factory.mktemp("bpdata") / "bp.npz"
     write_dataset(arrays, prov, path)
     return path

@@ -18,13 +18,19 @@ One row per encounter, columns in :func:`dataset_columns` order for the campaign
   ``sc_t2_s``, ``sc_delta_v_mps``, ``dc_t2_s``, ``dc_phi_deg``, ``ac_t2_s``, ``ac_psi_deg``;
   the bump's ``bp_t_peak_s``, ``bp_t_end_s``, ``bp_lateral_m``, ``bp_split``), feasibility,
   energy increase in % (+inf for a flight that lost control) and minimum separation, all from
-  the reference simulator; the approach angle.
+  the reference simulator; the approach angle;
+* from format 4, ``t_col_s``: the first-sight time to collision of the encounter, its detected
+  t_col (eqs. 2–4) at t1 = 0, the quantity a UAV computes in flight (the DoE's row t_col to
+  ~1e-12 s; constant for the fixed-t_col DoE of §3.2, varying with the campaign's
+  ``--t-col-range``, whose range the provenance's ``campaign.t_col_range_s`` records).
 
 Version 1 (SC and DC only, no ``strategies`` in the provenance) is read as version 2 with
 strategies SC and DC: its columns are exactly :data:`DATASET_COLUMNS`. Version 3 added the
 bump (BP, :mod:`trace_ocp.maneuvers.bump`); a version-2 data set has the same columns as version 3
 with
-the same strategies.
+the same strategies. Version 4 added ``t_col_s`` (last column); an older data set has none,
+and :func:`load_dataset` fills it with the provenance config's fixed ``t_col_doe_s`` (the one
+t_col its DoE had), so its ``data_sha256`` is that of its own columns, unchanged.
 
 ``.npz``: one array per column, ``features`` (n, 8) in :data:`FEATURE_COLUMNS` order, and
 ``provenance`` (a 1-element str array holding JSON). ``.csv``: a header line and one line per
@@ -46,11 +52,15 @@ from typing import Any
 
 import numpy as np
 
+from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.files import write_files
 
 DATASET_KIND = "trace-ocp dataset"
-DATASET_FORMAT_VERSION = 3
-READABLE_FORMATS = (1, 2, 3)
+DATASET_FORMAT_VERSION = 4
+READABLE_FORMATS = (1, 2, 3, 4)
+# The first format with the per-row first-sight ``t_col_s`` column.
+T_COL_FORMAT = 4
+T_COL_COLUMN = "t_col_s"
 LABEL_CODES = {"SC": 0, "DC": 1, "AC": 2, "BP": 3}
 # The strategies of a data set without a ``strategies`` provenance entry (format 1).
 DEFAULT_STRATEGIES = ("SC", "DC")
@@ -71,9 +81,11 @@ FEATURE_COLUMNS = ("p_a_x_m", "p_a_y_m", "v_a_x_mps", "v_a_y_mps", "p_b_x_m", "p
                    "v_b_x_mps", "v_b_y_mps")
 
 
-def dataset_columns(strategies: Sequence[str] = DEFAULT_STRATEGIES) -> tuple[str, ...]:
+def dataset_columns(strategies: Sequence[str] = DEFAULT_STRATEGIES, *,
+                    with_t_col: bool = False) -> tuple[str, ...]:
     """Export columns in file order (the CSV header; npz keys besides ``features`` and
-    ``provenance``) of a data set labelling ``strategies`` (in :data:`LABEL_CODES` order)."""
+    ``provenance``) of a data set labelling ``strategies`` (in :data:`LABEL_CODES` order);
+    ``with_t_col``: format 4's, ending in :data:`T_COL_COLUMN`."""
     unknown = [s for s in strategies if s not in LABEL_CODES]
     if unknown or not strategies or len(set(strategies)) != len(strategies):
         raise ValueError(f"strategies: must be distinct names of {tuple(LABEL_CODES)}, "
@@ -82,7 +94,8 @@ def dataset_columns(strategies: Sequence[str] = DEFAULT_STRATEGIES) -> tuple[str
     return ("id", "split", "label", "label_code", *FEATURE_COLUMNS,
             *(f"{t}_{c}" for t in tags for c in STRATEGY_PARAMS[t.upper()]),
             *(f"{t}_feasible" for t in tags), *(f"{t}_energy_increase_pct" for t in tags),
-            *(f"{t}_min_separation_m" for t in tags), "approach_angle_deg")
+            *(f"{t}_min_separation_m" for t in tags), "approach_angle_deg",
+            *((T_COL_COLUMN,) if with_t_col else ()))
 
 
 # The columns of an SC/DC data set (format 1's, unchanged).
@@ -99,6 +112,27 @@ def strategies_of(provenance: Mapping[str, Any]) -> tuple[str, ...]:
     if not isinstance(value, list) or not all(isinstance(s, str) for s in value):
         raise ValueError(f"provenance strategies: must be a list of names, got {value!r}")
     return tuple(value)
+
+
+def carries_t_col(provenance: Mapping[str, Any]) -> bool:
+    """Whether a data set of this provenance has the ``t_col_s`` column (format 4 on)."""
+    version = provenance.get("format_version")
+    return isinstance(version, int) and not isinstance(version, bool) and version >= T_COL_FORMAT
+
+
+def provenance_columns(provenance: Mapping[str, Any]) -> tuple[str, ...]:
+    """The columns of a data set of this provenance (its strategies and format)."""
+    return dataset_columns(strategies_of(provenance), with_t_col=carries_t_col(provenance))
+
+
+def fixed_t_col_s(provenance: Mapping[str, Any]) -> float:
+    """The one t_col of a data set from before format 4: its config's ``t_col_doe_s`` (§3.2's
+    DoE had no other), Table 2's when the provenance has no config."""
+    config = provenance.get("config")
+    value = config.get("t_col_doe_s") if isinstance(config, dict) else None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return float(DEFAULT_CONFIG.t_col_doe_s)
+    return float(value)
 
 
 def _is_bool(name: str) -> bool:
@@ -125,12 +159,13 @@ def _column_bytes(name: str, values: np.ndarray) -> bytes:
 
 
 def data_hash(columns: Mapping[str, np.ndarray],
-              strategies: Sequence[str] = DEFAULT_STRATEGIES) -> str:
-    """sha256 of the exported columns (in :func:`dataset_columns` order), format-independent:
-    the npz and the csv export of one database have the same hash (and an SC/DC data set the
-    same as in format 1)."""
+              strategies: Sequence[str] = DEFAULT_STRATEGIES, *,
+              with_t_col: bool = False) -> str:
+    """sha256 of the exported columns (in :func:`dataset_columns` order), file-format
+    independent: the npz and the csv export of one database have the same hash (and an
+    SC/DC data set without ``t_col_s`` the same as in format 1)."""
     digest = hashlib.sha256()
-    for name in dataset_columns(strategies):
+    for name in dataset_columns(strategies, with_t_col=with_t_col):
         digest.update(name.encode() + b"\0" + _column_bytes(name, columns[name]) + b"\0")
     return digest.hexdigest()
 
@@ -166,7 +201,7 @@ def write_dataset(arrays: Mapping[str, np.ndarray], provenance: Mapping[str, Any
     suffix = out.suffix.lower()
     if suffix not in (".npz", ".csv"):
         raise ValueError(f"--out: the suffix must be .npz or .csv, got {out.name!r}")
-    columns = dataset_columns(strategies_of(provenance))
+    columns = provenance_columns(provenance)
     text = json.dumps(dict(provenance), sort_keys=True)
     # Whole files or none (trace_ocp.files): a full disk leaves no truncated .npz or empty .csv.
     if suffix == ".npz":
@@ -198,7 +233,7 @@ def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         if "provenance" not in data.files:
             raise ValueError("missing arrays ['provenance']")
         provenance = _provenance(str(data["provenance"][0]))
-        columns = dataset_columns(strategies_of(provenance))
+        columns = provenance_columns(provenance)
         missing = [c for c in columns if c not in data.files]
         if missing:
             raise ValueError(f"missing arrays {missing[:3]}")
@@ -208,7 +243,7 @@ def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
 
 def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     provenance = _provenance(Path(f"{path}.json").read_text())
-    columns = dataset_columns(strategies_of(provenance))
+    columns = provenance_columns(provenance)
     lines = path.read_text().splitlines()
     if not lines or tuple(lines[0].split(",")) != columns:
         raise ValueError("unexpected csv header")
@@ -237,7 +272,8 @@ def _check_columns(arrays: Mapping[str, np.ndarray], columns: Sequence[str]) -> 
 def load_dataset(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Read an exported data set (npz, or csv + sidecar) and verify it against its provenance
     (``data_sha256``); returns (columns, provenance). ``features`` is (n, 8) in
-    :data:`FEATURE_COLUMNS` order.
+    :data:`FEATURE_COLUMNS` order; ``t_col_s`` is there for every format (before format 4:
+    :func:`fixed_t_col_s`, module docstring).
 
     Anything that is not an intact data set (absent, truncated, garbage, wrong columns, hash
     mismatch) raises ``ValueError`` with one line naming the path.
@@ -249,7 +285,7 @@ def load_dataset(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[s
     try:
         arrays, provenance = _read_npz(path) if suffix == ".npz" else _read_csv(path)
         strategies = strategies_of(provenance)
-        _check_columns(arrays, dataset_columns(strategies))
+        _check_columns(arrays, provenance_columns(provenance))
     except (OSError, KeyError, IndexError, ValueError, EOFError, UnicodeDecodeError,
             zipfile.BadZipFile, zlib.error) as exc:
         # json.JSONDecodeError is a ValueError; a truncated npz raises BadZipFile or EOFError,
@@ -265,8 +301,11 @@ def load_dataset(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[s
                          f", this code reads {', '.join(map(str, READABLE_FORMATS))}")
     if provenance.get("format_version") == 1 and strategies != DEFAULT_STRATEGIES:
         raise ValueError(f"path: {path} is format 1 but names strategies {list(strategies)}")
-    if data_hash(arrays, strategies) != provenance.get("data_sha256"):
+    with_t_col = carries_t_col(provenance)
+    if data_hash(arrays, strategies, with_t_col=with_t_col) != provenance.get("data_sha256"):
         raise ValueError(f"path: {path} does not match its provenance (data_sha256)")
     arrays = dict(arrays)
+    if not with_t_col:
+        arrays[T_COL_COLUMN] = np.full(arrays["id"].shape[0], fixed_t_col_s(provenance))
     arrays["features"] = np.stack([arrays[c] for c in FEATURE_COLUMNS], axis=1)
     return arrays, provenance

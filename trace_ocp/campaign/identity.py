@@ -53,6 +53,16 @@ def config_hash(config: TraceConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def t_col_range_of(meta: dict[str, Any]) -> list[float]:
+    """A campaign's first-sight range [lo, hi] (s) from its ``campaign`` table: the stored
+    ``t_col_range_s``, or for a database from before that key the fixed t_col of its config,
+    [t_col_doe_s, t_col_doe_s] (the only DoE there was)."""
+    if "t_col_range_s" in meta:
+        return list(meta["t_col_range_s"])
+    t_col = (meta.get("config") or {}).get("t_col_doe_s")
+    return [t_col, t_col]
+
+
 def pso_seed(campaign_seed: int, encounter_id: int) -> int:
     """The PSO seed of one encounter: a pure function of (campaign seed, id), never of the
     schedule (numpy SeedSequence, 32-bit)."""

@@ -41,6 +41,7 @@ from trace_ocp.campaign.identity import (  # noqa: F401
     n_test_for,
     pso_seed,
     split_labels,
+    t_col_range_of,
 )
 from trace_ocp.campaign.schema import (  # noqa: F401
     _SCHEMA,
@@ -74,6 +75,7 @@ from trace_ocp.dataset import (  # noqa: F401 (DATASET_COLUMNS: re-exported for 
     FEATURE_COLUMNS,
     LABEL_CODES,
     STRATEGY_PARAMS,
+    T_COL_COLUMN,
     column_array,
     data_hash,
     write_dataset,
@@ -407,7 +409,7 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
         raise CampaignError(f"--db: {store.path} has no finished encounter")
     solver = meta["solver"]
     strategies = tuple(meta.get("strategies", STRATEGIES))
-    columns = dataset_export_columns(strategies)
+    columns = dataset_export_columns(strategies, with_t_col=True)
     enc = store.con.execute("SELECT * FROM encounters WHERE done = 1 ORDER BY id").fetchall()
     # Each strategy's rows of the campaign's solver; the bump's of the solver that serves it.
     man = {(r["encounter_id"], r["strategy"]): r for r in store.con.execute(
@@ -426,6 +428,9 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
         for c in FEATURE_COLUMNS:
             cols[c].append(e[c])
         cols["approach_angle_deg"].append(e["approach_angle_deg"])
+        # The first-sight t_col: the detection the worker labelled the encounter on
+        # (runner.first_sight_config), stored with its result.
+        cols[T_COL_COLUMN].append(e["t_col_s"])
         for strategy, row in rows.items():
             tag = strategy.lower()
             for param in STRATEGY_PARAMS[strategy]:
@@ -442,7 +447,7 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
         "campaign": {k: meta.get(k) for k in ("n", "seed", "solver", "strategies",
                                                "config_hash", "schema_version", "split",
                                                "n_test", "doe_sha256", "created_utc")}
-        | {"timing": meta.get("timing", "paper")},
+        | {"timing": meta.get("timing", "paper"), "t_col_range_s": t_col_range_of(meta)},
         "config": meta.get("config"),
         "code_versions": versions,
         "db_path": str(store.path.resolve()),
@@ -452,7 +457,7 @@ def dataset_columns(store: CampaignStore, *, allow_partial: bool = False
         "strategies": list(strategies),
         "columns": list(columns), "feature_columns": list(FEATURE_COLUMNS),
         "label_codes": {k: v for k, v in LABEL_CODES.items() if k in strategies},
-        "data_sha256": data_hash(arrays, strategies),
+        "data_sha256": data_hash(arrays, strategies, with_t_col=True),
         "exported_utc": utc_now(),
     }
     return arrays, provenance
@@ -462,7 +467,8 @@ def export_dataset(db: str | os.PathLike, out: str | os.PathLike, *,
                    allow_partial: bool = False) -> dict[str, Any]:
     """Write the data set of a campaign database; the suffix of ``out`` picks the format.
 
-    ``.npz``: one array per :data:`DATASET_COLUMNS` entry, ``features`` (n, 8) in
+    ``.npz``: one array per column (:func:`trace_ocp.dataset.dataset_columns` of the
+    campaign's strategies, with ``t_col_s``), ``features`` (n, 8) in
     :data:`FEATURE_COLUMNS` order, and ``provenance`` (a 1-element str array holding JSON).
     ``.csv``: a header line and one line per encounter; the provenance JSON goes to the sidecar
     ``<out>.json``. Returns the provenance.
