@@ -33,6 +33,8 @@ from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.doe import sample_encounters
 from trace_ocp.encounter import angle_bin
 from trace_ocp.labels import Outcome, label
+from trace_ocp.maneuvers.waypoints import t2_bounds
+from trace_ocp.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 N, SEED = 6, 3
@@ -633,3 +635,80 @@ def test_third_option_by_hand():
     last = by[names[3]]
     assert last["feasible_two_pct"] == 0.0 and last["feasible_three_pct"] == 50.0
     assert last["median_increase_two_pct"] is None and last["ac_chosen_pct"] == 50.0
+
+
+# ----------------------------------------------------------------------------------------------
+# First sight: a DoE whose t_col varies (--t-col-range)
+# ----------------------------------------------------------------------------------------------
+
+N_TCOL, T_RANGE = 8, (2.5, 10.0)
+
+
+@pytest.fixture(scope="module")
+def tcol_db(cluster, tmp_path_factory) -> Path:
+    """A small SC/DC campaign whose first sight spans 2.5–10 s (boundary method; seed 0's
+    eight encounters need no IPOPT fallback, whose NLP is built per horizon)."""
+    db = tmp_path_factory.mktemp("tcol") / "tcol.sqlite"
+    result = runner.run_campaign(N_TCOL, 0, db, scheduler=cluster.address, progress=False,
+                                 strategies=["SC", "DC"], t_col_range_s=T_RANGE)
+    assert result["done"] == N_TCOL and result["failed_pending"] == 0
+    return db
+
+
+def test_t_col_range_campaign_exports_each_rows_first_sight(tcol_db, tmp_path):
+    out = tmp_path / "tcol.csv"
+    assert cli.main(["dataset", "--db", str(tcol_db), "--out", str(out)]) == 0
+    cols, prov = load_dataset(out)
+    doe = sample_encounters(N_TCOL, 0, t_col_range_s=T_RANGE)
+    np.testing.assert_array_equal(cols["features"], doe.model_inputs())
+    np.testing.assert_allclose(cols["t_col_s"], doe.row_t_col_s, rtol=0, atol=1e-9)
+    assert doe.row_t_col_s.max() > 8.0 and doe.row_t_col_s.min() < 4.0  # both sides of 5 s
+    assert prov["campaign"]["t_col_range_s"] == list(T_RANGE) and prov["format_version"] == 4
+    with CampaignStore.open(tcol_db) as s:
+        assert s.meta()["t_col_range_s"] == list(T_RANGE)
+    # Each row labelled on its own horizon: the late ones' optima end before their t5.
+    for i in np.flatnonzero(doe.row_t_col_s > 7.0):
+        scenario = Scenario(np.stack([doe.p_a[i], doe.p_b[i]]),
+                            np.stack([doe.v_a[i], doe.v_b[i]]))
+        cfg = runner.first_sight_config(scenario, DEFAULT_CONFIG)
+        assert cfg.horizon_s > DEFAULT_CONFIG.horizon_s
+        for s in ("sc", "dc"):
+            lo, hi = t2_bounds(doe.row_t_col_s[i], cfg)
+            assert lo - 1e-9 <= cols[f"{s}_t2_s"][i] <= hi + 1e-9
+
+
+def test_a_campaign_refuses_another_t_col_range(tcol_db, reference_db, tmp_path, capsys):
+    db = copy_db(tcol_db, tmp_path / "r.sqlite")
+    for other in (None, (2.5, 9.0)):
+        with pytest.raises(CampaignError, match=r"t_col_range_s=\[2.5, 10.0\], not"):
+            runner.run_campaign(N_TCOL, 0, db, progress=False, strategies=["SC", "DC"],
+                                t_col_range_s=other)
+    argv = ["campaign", "--n", str(N_TCOL), "--seed", "0", "--db", str(db), "--no-progress"]
+    assert cli.main(argv) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "t_col_range_s=[2.5, 10.0], not [5.0, 5.0]" in err
+    assert_same_campaign(tcol_db, db)
+    # A database from before the key holds the fixed t_col of its config: a range is refused,
+    # the fixed one (implied or given) resumes it.
+    old = copy_db(reference_db, tmp_path / "old.sqlite")
+    con = sqlite3.connect(old)
+    con.execute("DELETE FROM campaign WHERE key = 't_col_range_s'")
+    con.commit()
+    con.close()
+    with pytest.raises(CampaignError, match=r"t_col_range_s=\[5.0, 5.0\], not \[2.5, 10.0\]"):
+        runner.run_campaign(N, SEED, old, solver="pso", progress=False, t_col_range_s=T_RANGE)
+    for fixed in (None, (5.0, 5.0)):
+        result = runner.run_campaign(N, SEED, old, solver="pso", progress=False,
+                                     t_col_range_s=fixed)
+        assert result["solved"] == 0 and result["done"] == N
+
+
+@pytest.mark.parametrize("values", [["3", "2"], ["0.1", "5"], ["2.5", "11"], ["nan", "5"],
+                                    ["x", "5"], ["5"]])
+def test_bad_t_col_range_is_one_line_naming_the_flag(tmp_path, capsys, values):
+    db = tmp_path / "b.sqlite"
+    argv = ["campaign", "--n", "4", "--db", str(db), "--no-progress", "--t-col-range", *values]
+    assert cli.main(argv) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--t-col-range" in err, err
+    assert not db.exists()

@@ -11,6 +11,13 @@ carry everything they need (states, seed, solver, config), so workers need no da
 shared file system, only the same ``trace_ocp`` source (checked: every result carries the
 worker's :func:`.store.code_version`, and a mismatch stops the run).
 
+First sight. With ``t_col_range_s`` the DoE's rows reach d_col at their own t_col
+(:func:`trace_ocp.doe.sample_encounters`), and each encounter is labelled with
+:func:`first_sight_config`: the campaign's config on the horizon
+:meth:`~trace_ocp.config.TraceConfig.for_t_col` gives its t_col (unchanged up to
+``t_col_doe_s``, so the fixed DoE is labelled as before, bit for bit). The range is an identity
+key; a database from before it has its config's fixed t_col.
+
 Determinism and resume. The PSO seed of encounter i is :func:`.store.pso_seed` (campaign seed,
 i), so a result does not depend on which worker ran it or when. A rerun of the same command
 opens the database, checks that it is the same campaign (:data:`IDENTITY_KEYS` and the code
@@ -54,6 +61,7 @@ from trace_ocp.campaign.identity import (
     design_table,
     pso_seed,
     split_labels,
+    t_col_range_of,
 )
 from trace_ocp.campaign.schema import (
     KIND,
@@ -63,7 +71,8 @@ from trace_ocp.campaign.schema import (
     utc_now,
 )
 from trace_ocp.campaign.store import CampaignStore
-from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
+from trace_ocp.config import DEFAULT_CONFIG, DOE_T_COL_MAX_S, TraceConfig
+from trace_ocp.encounter import detect
 from trace_ocp.maneuvers.waypoints import TIMINGS
 
 SOLVER_CHOICES = ("boundary", "pso", "ipopt")
@@ -73,8 +82,9 @@ SOLVER_CHOICES = ("boundary", "pso", "ipopt")
 DEFAULT_SOLVER = "boundary"
 # Parameters that make a campaign: a database holding other values is refused.
 IDENTITY_KEYS = ("kind", "schema_version", "n", "seed", "solver", "strategies", "timing",
-                 "config_hash")
-# What an identity key means in a database written before the key existed.
+                 "t_col_range_s", "config_hash")
+# What an identity key means in a database written before the key existed (t_col_range_s:
+# identity.t_col_range_of, its config's fixed t_col).
 IDENTITY_DEFAULTS = {"timing": "paper"}
 # Tasks kept in flight per worker thread: enough to hide the scheduling round trip, few enough
 # that a driver kill loses little queued work (queued tasks are simply resubmitted, though).
@@ -95,16 +105,20 @@ DASK_LOGGERS = ("distributed", "distributed.scheduler", "distributed.client",
 
 
 def campaign_params(n: int, seed: int, solver: str, config: TraceConfig,
-                    strategies: tuple[str, ...] = STRATEGIES, timing: str = "paper"
-                    ) -> dict[str, Any]:
-    """The ``campaign`` table of a new database (identity keys and provenance)."""
+                    strategies: tuple[str, ...] = STRATEGIES, timing: str = "paper",
+                    t_col_range_s: tuple[float, float] | None = None) -> dict[str, Any]:
+    """The ``campaign`` table of a new database (identity keys and provenance);
+    ``t_col_range_s`` None is the fixed t_col of ``config``."""
     from importlib.metadata import version
 
     import scipy
 
+    if t_col_range_s is None:
+        t_col_range_s = (config.t_col_doe_s, config.t_col_doe_s)
     return {
         "kind": KIND, "schema_version": SCHEMA_VERSION, "n": n, "seed": seed, "solver": solver,
-        "strategies": list(strategies), "timing": timing, "config_hash": config_hash(config),
+        "strategies": list(strategies), "timing": timing,
+        "t_col_range_s": [float(t) for t in t_col_range_s], "config_hash": config_hash(config),
         "config": config_dict(config), "code_version": code_version(),
         "code_versions": [code_version()], "split": SPLIT_RULE,
         "n_test": int(np.sum(split_labels(n, seed, config) == "test")),
@@ -149,7 +163,8 @@ def check_identity(meta: dict[str, Any], wanted: dict[str, Any], path: Path,
                    allow_code_change: bool) -> None:
     """Refuse a database made with other parameters (one line naming the first difference)."""
     for key in IDENTITY_KEYS:
-        have = meta.get(key, IDENTITY_DEFAULTS.get(key))
+        have = (t_col_range_of(meta) if key == "t_col_range_s"
+                else meta.get(key, IDENTITY_DEFAULTS.get(key)))
         if have != wanted[key]:
             hint = " (another TraceConfig)" if key == "config_hash" else ""
             raise CampaignError(f"--db: {path} holds a campaign with {key}={have!r}, not "
@@ -163,6 +178,19 @@ def check_identity(meta: dict[str, Any], wanted: dict[str, Any], path: Path,
                                 f"--allow-code-change to resume with mixed versions")
 
 
+def first_sight_config(scenario: Any, config: TraceConfig) -> TraceConfig:
+    """The config that labels an encounter first seen at t1 = 0 (module docstring, "First
+    sight"): ``config.for_t_col(t_col)`` of its detected time to collision (eqs. 2–4), on a
+    detection horizon that covers the latest first sight a DoE serves
+    (:data:`~trace_ocp.config.DOE_T_COL_MAX_S`). The detected t_col is the DoE row's to
+    ~1e-12 s (its self-check holds it to 1e-6 s), is the data set's ``t_col_s`` column and is
+    what a UAV computes in flight; ``config`` itself when no collision is ahead."""
+    p, v = scenario.positions_m, scenario.velocities_mps
+    det = detect(p[0], v[0], p[1], v[1], config=config,
+                 horizon_s=config.for_t_col(DOE_T_COL_MAX_S).horizon_s)
+    return config.for_t_col(det.t_col) if det.collision and det.t_col > 0 else config
+
+
 def solve_one(task: dict[str, Any]) -> dict[str, Any]:
     """One encounter's work on a worker: its strategies (SC and DC by default) optimized with
     the task's solver (BP, the bump, by the solver :data:`trace_ocp.dataset.BUMP_SOLVERS`
@@ -171,7 +199,8 @@ def solve_one(task: dict[str, Any]) -> dict[str, Any]:
     flown lifted to a level 3-D one (:func:`trace_ocp.scenario.lifted`), every strategy alike.
 
     ``task``: ``id``, ``p`` and ``v`` ((2, 2) nested lists, A first), ``pso_seed``, ``solver``,
-    ``config`` and optionally ``strategies``. Returns the JSON-ready result plus ``id``,
+    ``config`` (the campaign's; the encounter is labelled with :func:`first_sight_config`)
+    and optionally ``strategies``. Returns the JSON-ready result plus ``id``,
     ``code_version``, ``wall_s`` and ``worker``; an exception becomes ``{"id", "error", ...}``
     so that one bad encounter is recorded instead of ending the campaign.
     """
@@ -187,7 +216,8 @@ def solve_one(task: dict[str, Any]) -> dict[str, Any]:
         strategies = tuple(task.get("strategies", STRATEGIES))
         if "AC" in strategies:
             scenario = lifted(scenario)
-        result = solve_encounter(scenario, strategies, (task["solver"],), task["config"],
+        config = first_sight_config(scenario, task["config"])
+        result = solve_encounter(scenario, strategies, (task["solver"],), config,
                                  seed=int(task["pso_seed"]), with_trajectories=False,
                                  timing=task.get("timing", "paper"))
         if result["roles"] != ["A", "B"]:
@@ -282,15 +312,17 @@ def run_campaign(n: int, seed: int, db: str | os.PathLike, *, solver: str = DEFA
                  config: TraceConfig = DEFAULT_CONFIG, allow_code_change: bool = False,
                  progress: bool = True, max_in_flight: int | None = None,
                  on_result: Callable[[dict], None] | None = None,
-                 strategies: Sequence[str] = STRATEGIES, timing: str = "paper"
-                 ) -> dict[str, Any]:
+                 strategies: Sequence[str] = STRATEGIES, timing: str = "paper",
+                 t_col_range_s: Sequence[float] | None = None) -> dict[str, Any]:
     """Run (or resume) the campaign (module docstring); returns the run's summary.
 
     ``scheduler``: address of an existing Dask scheduler; otherwise a LocalCluster with
     ``workers`` processes (default: the core count), one thread each. ``strategies``: the
     ones labelled (SC and DC; with AC the encounters fly lifted to 3-D). ``timing``: where
     the maneuvers' apex sits (:data:`trace_ocp.maneuvers.waypoints.TIMINGS`; part of the campaign's
-    identity, "paper" for a database that predates it). Raises ``ValueError``
+    identity, "paper" for a database that predates it). ``t_col_range_s``: (lo, hi) s of the
+    DoE's first sight (:func:`trace_ocp.doe.check_t_col_range`; None: the fixed
+    ``config.t_col_doe_s``), part of the identity too. Raises ``ValueError``
     (:class:`CampaignError`) for bad arguments and for a database that is not this campaign.
     """
     _check_args(n, seed, solver, workers)
@@ -299,13 +331,20 @@ def run_campaign(n: int, seed: int, db: str | os.PathLike, *, solver: str = DEFA
         raise ValueError(f"--timing: must be one of {TIMINGS}, got {timing!r}")
     if not isinstance(config, TraceConfig):
         raise ValueError(f"config: must be a TraceConfig, got {type(config).__name__}")
+    from trace_ocp.doe import check_t_col_range
+
+    t_col_range = check_t_col_range(t_col_range_s, config, name="--t-col-range")
     path = Path(db)
-    wanted = campaign_params(int(n), int(seed), solver, config, strategies, timing)
+    wanted = campaign_params(int(n), int(seed), solver, config, strategies, timing,
+                             t_col_range)
 
     def make_design() -> tuple[np.ndarray, np.ndarray, list[int]]:
         from trace_ocp.doe import sample_encounters
 
-        table = design_table(sample_encounters(int(n), int(seed), config))
+        # None stays None: the fixed DoE of a config the range check would not serve.
+        table = design_table(sample_encounters(int(n), int(seed), config,
+                                               t_col_range_s=None if t_col_range_s is None
+                                               else t_col_range))
         return table, split_labels(int(n), int(seed), config), [pso_seed(seed, i)
                                                                  for i in range(int(n))]
 

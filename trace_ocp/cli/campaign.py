@@ -7,8 +7,8 @@ import argparse
 import os
 from pathlib import Path
 
-from trace_ocp.cli.common import add_timing
-from trace_ocp.config import DEFAULT_CONFIG, MAX_LOCAL_WORKERS, TraceConfig
+from trace_ocp.cli.common import add_timing, number
+from trace_ocp.config import DEFAULT_CONFIG, DOE_T_COL_MAX_S, MAX_LOCAL_WORKERS, TraceConfig
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -36,6 +36,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     campaign.add_argument("--solver", default=DEFAULT_SOLVER, choices=SOLVER_CHOICES,
                           type=str.lower)
     add_timing(campaign)
+    campaign.add_argument("--t-col-range", type=number, nargs=2, metavar=("LO", "HI"),
+                          dest="t_col_range_s", help="first sight: each DoE encounter reaches "
+                          "d_col LO to HI s after t1 (an LHS dimension; at most "
+                          f"{DOE_T_COL_MAX_S:g} s; labelled on a horizon long enough for it, "
+                          "docs/campaign.md); default: §3.2's fixed "
+                          f"{DEFAULT_CONFIG.t_col_doe_s:g} s")
     campaign.add_argument("--allow-code-change", action="store_true",
                           help="resume a database written by another trace_ocp code version")
     campaign.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -66,7 +72,8 @@ def run_campaign(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
     result = campaign(args.n, args.seed, args.db, solver=args.solver, scheduler=args.scheduler,
                       workers=args.workers, config=config,
                       allow_code_change=args.allow_code_change, progress=not args.no_progress,
-                      strategies=args.strategies, timing=args.timing)
+                      strategies=args.strategies, timing=args.timing,
+                      t_col_range_s=args.t_col_range_s)
     if result["failed_pending"]:
         raise ValueError(f"campaign: {result['failed_pending']} encounters failed (see the "
                          f"failures table of {args.db}); rerun to retry them")
