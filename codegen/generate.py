@@ -106,8 +106,11 @@ class DecisionSpec:
 
         for slot, kind in self.feature_sets.items():
             if kind not in C_FEATURES:
+                # relative_tcol (learn/features.py) reads the predicted t_col besides the two
+                # states; trace__features takes the states only, so it is not ported.
                 raise ValueError(f"feature_sets: {slot} reads {kind!r}, the C library computes "
-                                 f"{sorted(C_FEATURES)}")
+                                 f"{sorted(C_FEATURES)} only (no feature of t_col); train the "
+                                 "onboard models with train --features paper relative")
             if (FEATURES_VERSION != C_FEATURES_VERSION
                     or tuple(FEATURE_NAMES[kind]) != C_FEATURES[kind][1]):
                 raise ValueError(f"feature_sets: learn/features.py {kind!r} (version "

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from trace_ocp.dataset import load_dataset
-from trace_ocp.encounter import designate_batch
+from trace_ocp.encounter import designate_batch, detect_batch
 from trace_ocp.learn import FEATURE_NAMES, FEATURE_SETS, DecisionModels, pair_features
 from trace_ocp.learn.features import PairFeatures, dataset_pairs
 
@@ -55,9 +55,9 @@ def _rotate(x: np.ndarray, angle: float) -> np.ndarray:
 
 
 def test_shapes_names_and_paper_order(test_pairs) -> None:
-    p, v, _ = test_pairs
+    p, v, t_col = test_pairs
     for kind in FEATURE_SETS:
-        x = pair_features(p, v, kind)
+        x = pair_features(p, v, kind, t_col_s=t_col)
         assert x.shape == (p.shape[0], len(FEATURE_NAMES[kind])) and x.dtype == np.float64
     x = pair_features(p, v, "paper")
     assert np.array_equal(x, np.concatenate([p[:, 0], v[:, 0], p[:, 1], v[:, 1]], axis=1))
@@ -125,7 +125,12 @@ def test_reciprocity_of_features_bit_for_bit(test_pairs, kind: str) -> None:
     for case in cases:
         (pa, va), (pb, vb) = _views(*case)
         assert np.array_equal(pa, pb) and np.array_equal(va, vb)
-        assert np.array_equal(pair_features(pa, va, kind), pair_features(pb, vb, kind))
+        # Both UAVs predict the same t_col from the designated pair (eqs. 2–4); a pair with
+        # no collision ahead (NaN) is given one.
+        t_col = np.nan_to_num(detect_batch(pa[:, 0], va[:, 0], pa[:, 1], va[:, 1]).t_col,
+                              nan=5.0)
+        assert np.array_equal(pair_features(pa, va, kind, t_col_s=t_col),
+                              pair_features(pb, vb, kind, t_col_s=t_col))
 
 
 def test_reciprocity_of_decisions_bit_for_bit(test_pairs) -> None:
@@ -162,11 +167,12 @@ def test_transformer_matches_pair_features_and_fits_a_pipeline(test_pairs) -> No
     from sklearn.linear_model import Ridge
     from sklearn.pipeline import make_pipeline
 
-    p, v, _ = test_pairs
+    p, v, t_col = test_pairs
     x8 = np.concatenate([p[:, 0], v[:, 0], p[:, 1], v[:, 1]], axis=1)
     for kind in FEATURE_SETS:
-        t = PairFeatures(kind).fit(x8)
-        assert np.array_equal(t.transform(x8), pair_features(p, v, kind))
+        x = np.column_stack([x8, t_col]) if kind == "relative_tcol" else x8
+        t = PairFeatures(kind).fit(x)
+        assert np.array_equal(t.transform(x), pair_features(p, v, kind, t_col_s=t_col))
         assert tuple(t.get_feature_names_out()) == FEATURE_NAMES[kind]
     # The closing speed is nonlinear in the 8 inputs but a column of the relative set.
     target = pair_features(p, v, "relative")[:, 7]
@@ -176,3 +182,25 @@ def test_transformer_matches_pair_features_and_fits_a_pipeline(test_pairs) -> No
         PairFeatures("polar").fit(x8)
     with pytest.raises(ValueError, match="8 columns"):
         PairFeatures().fit(x8[:, :5])
+    with pytest.raises(ValueError, match="9 columns"):
+        PairFeatures("relative_tcol").fit(x8)
+
+
+def test_relative_tcol_is_relative_and_the_first_sight_t_col(test_pairs) -> None:
+    from trace_ocp.learn.features import DEFAULT_FEATURE_SETS, FEATURES_VERSION
+
+    p, v, _ = test_pairs
+    t_col = np.linspace(2.5, 10.0, p.shape[0])
+    x = pair_features(p, v, "relative_tcol", t_col_s=t_col)
+    assert FEATURE_NAMES["relative_tcol"] == (*FEATURE_NAMES["relative"], "t_col_s")
+    assert x.shape == (p.shape[0], 14)
+    assert np.array_equal(x[:, :13], pair_features(p, v, "relative"))
+    assert np.array_equal(x[:, 13], t_col)
+    assert np.array_equal(pair_features(p[:3], v[:3], "relative_tcol", t_col_s=4.0)[:, 13],
+                          np.full(3, 4.0))
+    # The committed models' sets and their version are as before.
+    assert DEFAULT_FEATURE_SETS == ("paper", "relative") and FEATURES_VERSION == 1
+    for bad, match in ((None, "need each pair's predicted time"), (t_col[:-1], "shape"),
+                       (-t_col, ">= 0"), (np.full(p.shape[0], np.nan), "finite")):
+        with pytest.raises(ValueError, match=f"t_col_s: .*{match}"):
+            pair_features(p, v, "relative_tcol", t_col_s=bad)

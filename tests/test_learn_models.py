@@ -12,6 +12,7 @@ import pytest
 import sklearn
 
 from trace_ocp.cli import main
+from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import DATASET_COLUMNS, data_hash, load_dataset, write_dataset
 from trace_ocp.learn import DecisionModels
 from trace_ocp.learn.features import dataset_pairs, pair_features
@@ -278,6 +279,50 @@ def test_train_refuses_a_one_strategy_data_set(small_data: Path, tmp_path: Path,
     assert main(["train", "--data", str(path), "--out", str(tmp_path / "m")]) == 2
     err = capsys.readouterr().err
     assert "--data" in err and "strategies" in err and err.count("\n") == 1
+    assert not (tmp_path / "m").exists()
+
+
+def test_train_on_the_first_sight_feature_set(small_data: Path, tmp_path: Path) -> None:
+    """`train --features relative_tcol` end to end on a data set whose t_col varies (the
+    small set's rows with made-up first sights: a pipeline test), and the C generator refuses
+    the set in one line."""
+    from codegen.generate import DecisionSpec
+    from trace_ocp.dataset import DATASET_FORMAT_VERSION, dataset_columns
+
+    cols, prov = load_dataset(small_data)
+    columns = dataset_columns(("SC", "DC"), with_t_col=True)
+    t_col = np.random.default_rng(2).uniform(2.5, 10.0, cols["id"].size)
+    arrays = {c: cols[c] for c in DATASET_COLUMNS} | {"t_col_s": t_col}
+    path = tmp_path / "tcol.npz"
+    write_dataset(arrays, {**prov, "format_version": DATASET_FORMAT_VERSION,
+                           "columns": list(columns),
+                           "data_sha256": data_hash(arrays, with_t_col=True)}, path)
+    out = tmp_path / "m"
+    assert main(["train", "--data", str(path), "--out", str(out), "--quick", "--folds", "3",
+                 "--features", "relative_tcol", "--no-progress"]) == 0
+    models = DecisionModels.load(out)
+    assert set(models.feature_sets.values()) == {"relative_tcol"}
+    p, v = dataset_pairs(cols)
+    feats = models.features(p, v, t_col)["relative_tcol"]
+    assert np.array_equal(feats[:, -1], t_col)
+    late = models.with_config(DEFAULT_CONFIG.for_t_col(10.0))  # a horizon for 10 s sights
+    pred = late.predict(p[:8], v[:8], t_col[:8])
+    for i in range(8):
+        lo, hi = t2_bounds(t_col[i], late.config)
+        assert lo - 1e-12 <= pred.t2_s[i] <= hi + 1e-12
+    with pytest.raises(ValueError, match="t_col_s"):
+        models.predict(p[:2], v[:2], None)
+    with pytest.raises(ValueError, match="relative_tcol"):
+        DecisionSpec.from_models(models, "test")
+
+
+def test_train_cli_refuses_unknown_feature_sets(small_data: Path, tmp_path: Path,
+                                               capsys) -> None:
+    for bad in (["polar"], ["relative", "relative"]):
+        assert main(["train", "--data", str(small_data), "--out", str(tmp_path / "m"),
+                     "--features", *bad]) == 2
+    err = capsys.readouterr().err
+    assert err.count("error: --features:") == 2 and err.count("\n") == 2
     assert not (tmp_path / "m").exists()
 
 

@@ -33,6 +33,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     train.add_argument("--margin-quantile", type=number, default=None,
                        help="safety margin saved with the models: CV-residual quantile in "
                             "[0, 1] (default: trace_ocp.learn.train.DEFAULT_MARGIN_QUANTILE)")
+    train.add_argument("--features", nargs="+", default=None, metavar="SET",
+                       help="feature sets every candidate is tried on "
+                       "(trace_ocp.learn.features.FEATURE_SETS; default: its "
+                       "DEFAULT_FEATURE_SETS, paper relative; relative_tcol is relative and "
+                       "the data set's first-sight t_col_s, docs/learning.md)")
     train.add_argument("--quick", action="store_true",
                        help="two or three candidates per output (a fast check, not for "
                             "release)")
@@ -44,6 +49,7 @@ def run_train(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) ->
     """Train, fly the acceptance panel (trace_ocp.decide.acceptance), then write the set:
     a set that fails the schema or the panel is refused in one line, nothing written."""
     from trace_ocp.decide.acceptance import acceptance_hook
+    from trace_ocp.learn.features import DEFAULT_FEATURE_SETS
     from trace_ocp.learn.train import DEFAULT_MARGIN_QUANTILE
     from trace_ocp.learn.train import run_train as train_models
 
@@ -54,8 +60,9 @@ def run_train(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) ->
     q = DEFAULT_MARGIN_QUANTILE if args.margin_quantile is None else args.margin_quantile
     if not 0.0 <= q <= 1.0:
         raise ValueError(f"--margin-quantile: must be in [0, 1], got {q}")
+    features = DEFAULT_FEATURE_SETS if args.features is None else tuple(args.features)
     return train_models(args.data, args.out, seed=args.seed, folds=args.folds,
-                        quick=args.quick, margin_quantile=q, log=None,
+                        quick=args.quick, margin_quantile=q, feature_sets=features, log=None,
                         progress=not args.no_progress,
                         accept=acceptance_hook(args.out, config))
 

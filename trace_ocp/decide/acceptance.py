@@ -18,6 +18,13 @@ is refused for what it is, not for the collision it would fly. The panel is a sm
 the closed loop, not the evaluation (``python -m trace_ocp evaluate`` flies the whole test
 split): 24 encounters fly in one batch in well under a second once the simulator is compiled.
 
+First sight. A data set whose first sight varies (its ``t_col_s`` column, campaign
+``--t-col-range``) was labelled on the horizon :meth:`TraceConfig.for_t_col` gives each
+encounter; the panel flies in one batch, so it flies on the horizon of the latest first sight
+of the test split, long enough for every panel maneuver to end before it, and the models clip t2
+to that horizon's window (:meth:`trace_ocp.learn.DecisionModels.with_config`). For the
+fixed-t_col DoE that is ``config`` itself.
+
 This module lives in decide/ because learn/ neither imports the decision's flight nor the
 simulator (LAYOUT.md); learn/ takes the check as a callable.
 """
@@ -57,6 +64,17 @@ def acceptance_panel(columns: Mapping[str, np.ndarray], config: TraceConfig = DE
     return table.subset(rows[pick])
 
 
+def panel_config(columns: Mapping[str, np.ndarray], config: TraceConfig = DEFAULT_CONFIG
+                 ) -> TraceConfig:
+    """The config the panel flies on (module docstring, "First sight"): ``config`` on the
+    horizon of the test split's latest ``t_col_s`` (``config`` for columns without one)."""
+    t_col = columns.get("t_col_s")
+    if t_col is None:
+        return config
+    test = np.asarray(t_col, dtype=float)[np.asarray(columns["split"]) == "test"]
+    return config.for_t_col(float(test.max())) if test.size else config
+
+
 def check_acceptance(models: Any, columns: Mapping[str, np.ndarray],
                      config: TraceConfig = DEFAULT_CONFIG, *, n: int = PANEL_SIZE
                      ) -> dict[str, Any]:
@@ -65,7 +83,10 @@ def check_acceptance(models: Any, columns: Mapping[str, np.ndarray],
     separation), ``ValueError`` naming the worst encounter otherwise."""
     models.validate()
     table = acceptance_panel(columns, config, n)
-    loop = closed_loop(table, models, config)
+    fly = panel_config(columns, config)
+    if fly is not config:
+        models = models.with_config(fly)
+    loop = closed_loop(table, models, fly)
     sep = np.asarray(loop.min_separation_m, dtype=float)
     # NaN (a flight that diverged) compares False: it fails like a collision.
     ok = (sep >= config.d_col_m) & ~np.asarray(loop.lost_control, dtype=bool)

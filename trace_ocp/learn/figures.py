@@ -74,7 +74,7 @@ def plot_attributes(models: DecisionModels, cols: dict, path: Path) -> Path:
 
     te = cols["split"] == "test"
     p, v = dataset_pairs(cols)
-    raw = models.raw_outputs(models.features(p[te], v[te]))
+    raw = models.raw_outputs(models.features(p[te], v[te], cols["t_col_s"][te]))
     tg = targets(cols, models.strategies)
     panels = _panels(models)
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 4.2))

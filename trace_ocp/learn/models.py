@@ -212,11 +212,21 @@ class DecisionModels:
         return DecisionModels(self.estimators, self.feature_sets, self.residuals,
                               self.manifest, margin_quantile, self.config)
 
+    def with_config(self, config: TraceConfig) -> DecisionModels:
+        """The same models clipping to the bounds of ``config`` (the one the decision flies
+        with: a first sight's horizon, :meth:`TraceConfig.for_t_col`, has a wider t2 window
+        than 12 s beyond t_col = 6 s and one at all beyond 8.5 s)."""
+        return DecisionModels(self.estimators, self.feature_sets, self.residuals,
+                              self.manifest, self.margin_quantile, config)
+
     # -- prediction ------------------------------------------------------------------------
-    def features(self, positions_m: object, velocities_mps: object) -> dict[str, np.ndarray]:
-        """The feature matrices of every feature set the models read."""
+    def features(self, positions_m: object, velocities_mps: object, t_col_s: object = None
+                 ) -> dict[str, np.ndarray]:
+        """The feature matrices of every feature set the models read; ``t_col_s`` (the
+        predicted collision times, (N,) or scalar) is needed by ``relative_tcol`` only."""
         p, v = _states(positions_m, velocities_mps)
-        return {kind: pair_features(p, v, kind, v_max_mps=self.config.v_max_mps)
+        return {kind: pair_features(p, v, kind, v_max_mps=self.config.v_max_mps,
+                                    t_col_s=t_col_s)
                 for kind in sorted(set(self.feature_sets.values()))}
 
     def raw_outputs(self, feats: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -235,9 +245,10 @@ class DecisionModels:
     def predict(self, positions_m: object, velocities_mps: object, t_col_s: object, *,
                 check_designation: bool = True) -> Prediction:
         """Decide for N designated pairs ((N, 2, dim) states, UAV-A first; a single (2, dim)
-        pair is accepted) with predicted collision times ``t_col_s`` (N,) or scalar."""
+        pair is accepted) with predicted collision times ``t_col_s`` (N,) or scalar (the
+        t2 bounds, and the ``relative_tcol`` features)."""
         p, v = _states(positions_m, velocities_mps)
-        feats = self.features(p, v)
+        feats = self.features(p, v, t_col_s)
         n = p.shape[0]
         if check_designation:
             des = designate_batch(p[:, 0], v[:, 0], p[:, 1], v[:, 1])
@@ -253,7 +264,8 @@ class DecisionModels:
         outputs."""
         t_col = np.broadcast_to(np.asarray(t_col_s, dtype=np.float64), (n,))
         lo_t2, hi_t2, hi_dv = np.empty(n), np.empty(n), np.empty(n)
-        # t2 bounds once per distinct t_col (a batch of DoE encounters shares one).
+        # t2 bounds once per distinct t_col (a batch of DoE encounters shares one), on the
+        # horizon of the config the decision flies (with_config).
         values, inverse = np.unique(t_col, return_inverse=True)
         for k, value in enumerate(values):
             try:

@@ -153,5 +153,5 @@ class OnnxDecision:
                 ) -> Prediction:
         """:meth:`DecisionModels.predict` with the models evaluated by onnxruntime."""
         p, v = _states(positions_m, velocities_mps)
-        raw = self.raw_outputs(self.models.features(p, v))
+        raw = self.raw_outputs(self.models.features(p, v, t_col_s))
         return self.models.finish(raw, v, t_col_s, p.shape[0])

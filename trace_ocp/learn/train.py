@@ -36,6 +36,7 @@ from tqdm import tqdm
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import ATTRIBUTE_COLUMN, LABEL_CODES, load_dataset, strategies_of
 from trace_ocp.learn.features import (
+    DEFAULT_FEATURE_SETS,
     FEATURE_NAMES,
     FEATURE_SETS,
     FEATURES_VERSION,
@@ -117,12 +118,15 @@ def _subset(cols: Mapping[str, np.ndarray], mask: np.ndarray) -> dict[str, np.nd
 
 def train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any], *,
                  seed: int = 0, folds: int = DEFAULT_FOLDS, quick: bool = False,
-                 feature_sets: tuple[str, ...] = FEATURE_SETS,
+                 feature_sets: tuple[str, ...] = DEFAULT_FEATURE_SETS,
                  margin_quantile: float | None = DEFAULT_MARGIN_QUANTILE,
                  progress: bool = True) -> tuple[DecisionModels, dict[str, Any]]:
     """Select and fit the decision models on data-set columns ``cols`` (see the module
-    docstring). ``quick`` uses a two- or three-candidate zoo per output (tests). Returns the
-    models and a report (CV table, selection, test figures)."""
+    docstring). ``quick`` uses a two- or three-candidate zoo per output (tests).
+    ``feature_sets``: the sets every candidate is tried on (:data:`FEATURE_SETS`;
+    ``relative_tcol`` reads the data set's ``t_col_s``). Returns the models and a report (CV
+    table, selection, test figures)."""
+    feature_sets = check_feature_sets(feature_sets)
     with warnings.catch_warnings():
         # L-BFGS and Adam stop at max_iter on some folds (tol 1e-8 is deliberately strict);
         # the CV score, not the warning, says whether that matters.
@@ -130,6 +134,18 @@ def train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any], 
         return _train_models(cols, provenance, seed=seed, folds=folds, quick=quick,
                              feature_sets=feature_sets, margin_quantile=margin_quantile,
                              progress=progress)
+
+
+def check_feature_sets(feature_sets: object, name: str = "feature_sets") -> tuple[str, ...]:
+    """Distinct names of :data:`FEATURE_SETS`, in the order given; ``ValueError`` naming
+    ``name`` (the CLI passes ``--features``)."""
+    if isinstance(feature_sets, str) or not isinstance(feature_sets, (list, tuple)):
+        raise ValueError(f"{name}: must be a list of {FEATURE_SETS}, got {feature_sets!r}")
+    bad = [f for f in feature_sets if f not in FEATURE_SETS]
+    if bad or not feature_sets or len(set(feature_sets)) != len(feature_sets):
+        raise ValueError(f"{name}: must be distinct names of {FEATURE_SETS}, got "
+                         f"{list(feature_sets)}")
+    return tuple(feature_sets)
 
 
 def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any], *,
@@ -151,7 +167,9 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
     if train.sum() < 2 * folds:
         raise ValueError(f"data: {int(train.sum())} training rows, need at least {2 * folds}")
     p, v = dataset_pairs(cols)
-    feats = {k: pair_features(p, v, k) for k in feature_sets}
+    # load_dataset gives every format a t_col_s column; columns built by hand may lack it,
+    # which only a t_col set refuses (pair_features, naming t_col_s).
+    feats = {k: pair_features(p, v, k, t_col_s=cols.get("t_col_s")) for k in feature_sets}
     tg = targets(cols, strategies)
     plan: list[Candidate] = classifier_candidates(feature_sets, quick)
     for name in outputs[1:]:
@@ -327,6 +345,7 @@ def format_summary(manifest: Mapping[str, Any]) -> str:
 def run_train(data: str | os.PathLike, out: str | os.PathLike, *, seed: int = 0,
               folds: int = DEFAULT_FOLDS, quick: bool = False,
               margin_quantile: float | None = DEFAULT_MARGIN_QUANTILE,
+              feature_sets: tuple[str, ...] = DEFAULT_FEATURE_SETS,
               progress: bool = True, log: Callable[[str], None] | None = print,
               accept: Callable[[DecisionModels, Mapping[str, np.ndarray]], Mapping[str, Any]]
               | None = None) -> dict[str, Any]:
@@ -334,11 +353,14 @@ def run_train(data: str | os.PathLike, out: str | os.PathLike, *, seed: int = 0,
     result (output directory, manifest, wall time). ``accept`` (the train CLI passes
     :func:`trace_ocp.decide.acceptance.acceptance_hook`) gets the models and the data set's
     columns before anything is written, raises ``ValueError`` to refuse the set, and returns
-    the record saved as the manifest's ``acceptance``."""
+    the record saved as the manifest's ``acceptance``. ``feature_sets``: as in
+    :func:`train_models` (``train --features``)."""
     t0 = time.perf_counter()
+    feature_sets = check_feature_sets(feature_sets, "--features")
     cols, provenance = load_dataset(data)
     models, report = train_models(cols, provenance, seed=seed, folds=folds, quick=quick,
-                                  margin_quantile=margin_quantile, progress=progress)
+                                  margin_quantile=margin_quantile, progress=progress,
+                                  feature_sets=feature_sets)
     models.manifest["data"]["file"] = Path(data).name
     if accept is not None:
         # learn/ does not fly (LAYOUT.md): the closed-loop check comes from above, as a hook.

@@ -44,6 +44,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import BUMP, STRATEGY_PARAMS
+from trace_ocp.learn.features import INVARIANT_FEATURE_SETS
 from trace_ocp.maneuvers.waypoints import bump_bounds
 
 OUTPUTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
@@ -280,7 +281,8 @@ def classifier_candidates(feature_sets: tuple[str, ...], quick: bool = False
     for fs in feature_sets:
         # On the paper's features L-BFGS runs to any max_iter without a better CV score (83.9 %
         # after 1500 iterations, 2.5 min of the training run): 400 keeps the reference cheap.
-        add("mlp_32x32", "mlp", fs, _mlp_clf("relu", 1500 if fs == "relative" else 400))
+        add("mlp_32x32", "mlp", fs, _mlp_clf("relu", 1500 if fs in INVARIANT_FEATURE_SETS
+                                             else 400))
         add("random_forest_small", "trees", fs, lambda s, f: RandomForestClassifier(
             32, max_leaf_nodes=48, random_state=s, n_jobs=1))
         if quick:
@@ -292,9 +294,9 @@ def classifier_candidates(feature_sets: tuple[str, ...], quick: bool = False
             200, random_state=s, n_jobs=1))
         add("gradient_boosting", "trees", fs, lambda s, f: GradientBoostingClassifier(
             n_estimators=200, max_depth=3, random_state=s))
-        if fs != "relative":
+        if fs not in INVARIANT_FEATURE_SETS:
             continue
-        # tanh and cost-sensitive variants on the invariant set only (training time).
+        # tanh and cost-sensitive variants on the invariant sets only (training time).
         add("mlp_32x32_tanh", "mlp", fs, _mlp_clf("tanh"))
         add("mlp_32x32_costsens", "mlp", fs, _mlp_clf("relu"), weighted=True)
         add("mlp_32x32_tanh_costsens", "mlp", fs, _mlp_clf("tanh"), weighted=True)
@@ -322,7 +324,9 @@ def regressor_candidates(output: str, feature_sets: tuple[str, ...], quick: bool
     bound, and the bump's times and split, whose budget admits small models only) get the
     cheap ones only."""
     out: list[Candidate] = []
-    main = "relative" if "relative" in feature_sets else feature_sets[0]
+    # The set the full list runs on: the t_col set when asked for, else the invariant one.
+    main = next((fs for fs in ("relative_tcol", "relative") if fs in feature_sets),
+                feature_sets[0])
 
     def add(name: str, family: str, fs: str, build: Callable[[int, int], BaseEstimator]
             ) -> None:
