@@ -91,6 +91,13 @@ def test_noise_is_drawn_per_encounter_and_seed():
         Sensing(0.1, -0.1)
 
 
+def test_neighbour_rows_list_the_other_uavs_of_each_encounter():
+    from trace_ocp.decide.loop.fly import neighbour_rows
+
+    assert neighbour_rows(2, 2).tolist() == [[1], [0], [3], [2]]
+    assert neighbour_rows(1, 3).tolist() == [[1, 2], [0, 2], [0, 1]]
+
+
 def test_flight_horizon_follows_the_data_sets_rule():
     t = np.array([2.7, 5.0, 8.0, np.nan])
     assert flight_horizon_s(t, 0.1, C).tolist() == pytest.approx([12.0, 12.0, 15.0, 12.0])

@@ -50,14 +50,22 @@ FIRST_SIGHT_HORIZON_S = 100.0
 
 
 def first_sight_t_col_s(positions_m: np.ndarray, velocities_mps: np.ndarray,
-                        config: TraceConfig = DEFAULT_CONFIG) -> np.ndarray:
+                        config: TraceConfig = DEFAULT_CONFIG, *, latest: bool = False
+                        ) -> np.ndarray:
     """The predicted time to collision (eq. 4, d_col) of each encounter's true states at t = 0,
-    (B,); NaN where the straight paths do not come within d_col."""
+    (B,): of its first conflicting pair (``latest``: its last); NaN where no two straight paths
+    come within d_col."""
     p, v = np.asarray(positions_m, float), np.asarray(velocities_mps, float)
-    det = detect_batch(p[:, 0], v[:, 0], p[:, 1], v[:, 1], d_col=config.d_col_m,
+    n_uav = p.shape[1]
+    first, second = np.triu_indices(n_uav, k=1)
+    det = detect_batch(p[:, first].reshape(-1, p.shape[2]), v[:, first].reshape(-1, p.shape[2]),
+                       p[:, second].reshape(-1, p.shape[2]),
+                       v[:, second].reshape(-1, p.shape[2]), d_col=config.d_col_m,
                        horizon_s=FIRST_SIGHT_HORIZON_S, config=config,
                        speed_limit_mps=config.sensed_speed_limit_mps)
-    return np.where(det.collision, det.t_col, np.nan)
+    t = np.where(det.collision, det.t_col, np.nan).reshape(p.shape[0], -1)
+    # fmax/fmin skip NaN (no pair in conflict) and give NaN only where every pair is.
+    return (np.fmax if latest else np.fmin).reduce(t, axis=1)
 
 
 def flight_horizon_s(t_col_s: np.ndarray, period_s: float,
@@ -110,9 +118,9 @@ def _lifted(x: np.ndarray) -> np.ndarray:
 
 def _checked(positions_m: Any, velocities_mps: Any) -> tuple[np.ndarray, np.ndarray]:
     p, v = np.asarray(positions_m, dtype=float), np.asarray(velocities_mps, dtype=float)
-    if p.ndim != 3 or p.shape[1] != N_UAV or p.shape[2] not in (2, 3) or v.shape != p.shape:
-        raise ValueError(f"positions_m: expected (B, 2, 2|3) states with matching velocities, "
-                         f"got {p.shape} and {v.shape}")
+    if p.ndim != 3 or p.shape[1] < N_UAV or p.shape[2] not in (2, 3) or v.shape != p.shape:
+        raise ValueError(f"positions_m: expected (B, U >= 2, 2|3) states with matching "
+                         f"velocities, got {p.shape} and {v.shape}")
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
         raise ValueError("positions_m: states must be finite")
     return p, v
@@ -137,11 +145,12 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     from trace_ocp.sim.quadrotor.stepper import Stepper
 
     p, v = _checked(positions_m, velocities_mps)
-    n_enc, _, dim = p.shape
+    n_enc, n_uav, dim = p.shape
+    rows, n_nbr = n_enc * n_uav, n_uav - 1
     period = settings.sample_period_s(config)
     per = round(period / config.outer_dt_s)
     t_first = first_sight_t_col_s(p, v, config)
-    horizon = flight_horizon_s(t_first, period, config)
+    horizon = flight_horizon_s(first_sight_t_col_s(p, v, config, latest=True), period, config)
     ticks = np.rint(horizon / config.outer_dt_s).astype(int)
     n_outer = int(ticks.max())
     t_grid = np.arange(n_outer + 1) * config.outer_dt_s
@@ -151,34 +160,46 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     machine = LoopMachine(path_p, path_v, dim, compatible_models(models, sensing, settings,
                                                                  config),
                           settings, policy, config, window)
-    stepper = Stepper(n_enc * N_UAV, n_outer, config)
+    stepper = Stepper(rows, n_outer, config)
     stepper.start(ref[0][:, 0], ref[1][:, 0], ref[2][:, 0])
-    estimate = WindowEstimate(n_enc * N_UAV, window)
-    partner = np.arange(n_enc * N_UAV) ^ 1
+    estimate = WindowEstimate(rows * n_nbr, window)
+    neighbours = neighbour_rows(n_enc, n_uav)
     rngs = [noise_rng(seed, b) for b in range(n_enc)]
     n_samples = n_outer // per
     look = round(settings.look_ahead_s / config.outer_dt_s) + 1
-    timeline = np.full((n_enc * N_UAV, n_samples), -1)
+    timeline = np.full((rows, n_samples), -1)
     for j in range(n_samples):
         k = j * per
         t = float(t_grid[k])
         p_true, v_true = stepper.state()
-        noise = np.concatenate([rng.standard_normal((N_UAV, 2, SPACE_DIM)) for rng in rngs])
-        seen_p, seen_v = sensing.observe(p_true[partner], v_true[partner], noise)
-        est_p, est_v = estimate.update(t, seen_p, seen_v)
+        noise = np.concatenate([rng.standard_normal((n_uav * n_nbr, 2, SPACE_DIM))
+                                for rng in rngs])
+        seen_p, seen_v = sensing.observe(p_true[neighbours].reshape(-1, SPACE_DIM),
+                                         v_true[neighbours].reshape(-1, SPACE_DIM), noise)
+        est_p, est_v = (x.reshape(rows, n_nbr, SPACE_DIM)
+                        for x in estimate.update(t, seen_p, seen_v))
         ahead = ref[0][:, k:k + look]
         if ahead.shape[1] < look:
             ahead = np.concatenate([ahead, np.repeat(ahead[:, -1:], look - ahead.shape[1], 1)],
                                    axis=1)
-        for row, change in machine.step(t, est_p, est_v, estimate.count, ahead).items():
+        count = estimate.count.reshape(rows, n_nbr)
+        for row, change in machine.step(t, est_p, est_v, count, ahead).items():
             _write_plan(ref, row, k, t_grid, change)
         timeline[:, j] = machine.code
         stepper.advance(ref[0][:, k:k + per], ref[1][:, k:k + per], ref[2][:, k:k + per])
         if on_sample is not None:
             on_sample(j + 1, n_samples)
     stepper.finish()
-    return _result(stepper, machine.report(n_enc), p, v, t_first, horizon, ticks,
+    return _result(stepper, machine.report(n_enc, n_uav), p, v, t_first, horizon, ticks,
                    t_grid[::per][:n_samples], timeline, record, config)
+
+
+def neighbour_rows(n_enc: int, n_uav: int) -> np.ndarray:
+    """(B·U, U − 1): the rows of each UAV's neighbours (the other UAVs of its encounter), in
+    UAV order; row b·U + u is UAV u of encounter b."""
+    u = np.arange(n_uav)
+    others = np.stack([np.delete(u, i) for i in u])
+    return (np.arange(n_enc)[:, None, None] * n_uav + others[None]).reshape(-1, n_uav - 1)
 
 
 def _write_plan(ref: list[np.ndarray], row: int, k: int, t_grid: np.ndarray,
@@ -204,30 +225,36 @@ def _result(stepper: Any, report: tuple[list, list, np.ndarray], p: np.ndarray,
     from trace_ocp.sim.quadrotor.simulator import pair_min_separation
     from trace_ocp.sim.quadrotor.stepper import Stepper
 
-    n_enc = p.shape[0]
-    per_flight = np.repeat(ticks, N_UAV)
-    energy = stepper.energy_J(per_flight).reshape(n_enc, N_UAV).sum(axis=1)
-    base = Stepper(n_enc * N_UAV, int(ticks.max()), config)
+    n_enc, n_uav = p.shape[:2]
+    per_flight = np.repeat(ticks, n_uav)
+    energy_uav = stepper.energy_J(per_flight).reshape(n_enc, n_uav)
+    base = Stepper(n_enc * n_uav, int(ticks.max()), config)
     t_grid = np.arange(int(ticks.max()) + 1) * config.outer_dt_s
     path_p, path_v = _lifted(p).reshape(-1, SPACE_DIM), _lifted(v).reshape(-1, SPACE_DIM)
     straight = _straight(path_p, path_v, t_grid)
     base.start(*(x[:, 0] for x in straight))
     base.advance(*(x[:, :-1] for x in straight))
-    base_energy = base.energy_J(per_flight).reshape(n_enc, N_UAV).sum(axis=1)
+    base_uav = base.energy_J(per_flight).reshape(n_enc, n_uav)
+    energy, base_energy = energy_uav.sum(axis=1), base_uav.sum(axis=1)
     sep = np.empty(n_enc)
     n_sub = config.inner_per_outer
+    first, second = np.triu_indices(n_uav, k=1)
     for b in range(n_enc):
         end = int(ticks[b]) * n_sub + 1
-        sep[b] = pair_min_separation(stepper.positions_m[2 * b:2 * b + 2, :end],
-                                     stepper.velocities_mps[2 * b:2 * b + 2, :end],
-                                     np.array([0]), np.array([1]), config)[0][0]
-    lost = stepper.lost_control.reshape(n_enc, N_UAV).any(axis=1)
+        rows = slice(n_uav * b, n_uav * (b + 1))
+        sep[b] = pair_min_separation(stepper.positions_m[rows, :end],
+                                     stepper.velocities_mps[rows, :end], first, second,
+                                     config)[0].min()
+    lost = stepper.lost_control.reshape(n_enc, n_uav).any(axis=1)
     with np.errstate(invalid="ignore"):
-        increase = energy_increase_pct(energy, base_energy)
+        # Two UAVs: the pair's energy against the pair's straight flights (the data set's);
+        # more: the mean over the UAVs of each one's increase (issue "N UAVs in flight").
+        increase = (energy_increase_pct(energy, base_energy) if n_uav == N_UAV
+                    else energy_increase_pct(energy_uav, base_uav).mean(axis=1))
     events, strategies, redecisions = report
-    positions = (stepper.positions_m.reshape(n_enc, N_UAV, *stepper.positions_m.shape[1:])
+    positions = (stepper.positions_m.reshape(n_enc, n_uav, *stepper.positions_m.shape[1:])
                  if record else None)
     return InFlightResult(t_first, horizon, sep, energy, base_energy, increase, lost,
-                          stepper.max_speed_mps().reshape(n_enc, N_UAV).max(axis=1), events,
+                          stepper.max_speed_mps().reshape(n_enc, n_uav).max(axis=1), events,
                           strategies, redecisions, sample_times, positions,
-                          timeline.reshape(n_enc, N_UAV, -1) if record else None)
+                          timeline.reshape(n_enc, n_uav, -1) if record else None)

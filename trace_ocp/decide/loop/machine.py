@@ -19,6 +19,10 @@ the path, eq. 20; t_d + t_end for BP), and two hysteresis counters. At every sen
   flown to its end: its commitment.
 * MANEUVER → CRUISE (*return*) once the plan is back on the path; the reference then is the
   path, and a later conflict is decided anew.
+* With more than one neighbour (K > 1), every neighbour is predicted and the most urgent
+  conflict (the smallest pivot) is the one decided; the monitor watches all neighbours and
+  escapes from the worst. Pairwise decisions are not yet combined into one that resolves
+  every conflict (issue "N UAVs in flight"): ``evaluate --scenarios`` serves two UAVs.
 * *escape* (a re-decision inside a flown plan, and for ``look_ahead_s`` after one): the monitor
   predicts the neighbour over the next ``look_ahead_s`` — on a plan, as this UAV planned it
   corrected by the estimate's difference from that plan now (position, and velocity carried
@@ -51,7 +55,8 @@ Change = tuple[str, np.ndarray, np.ndarray, np.ndarray]
 
 
 class LoopMachine:
-    """The loop state of F UAVs (rows) on mission paths ``path_p`` + ``path_v``·t (F, 3);
+    """The loop state of F UAVs (rows), each with K neighbours, on mission paths ``path_p`` +
+    ``path_v``·t (F, 3);
     decisions in ``dim`` (2: planar, 3) with ``models`` (a
     :class:`~.compat.CompatibleModels`); a decision waits for ``window`` samples of the
     estimate."""
@@ -80,52 +85,66 @@ class LoopMachine:
         # (T, 3) from then), the monitor's prediction of the other.
         self.other_plan: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
         self.escaped_s = np.full(n, -np.inf)
+        # The neighbour each row's plan was decided against (its index among the K).
+        self.partner = np.full(n, -1)
         self.disagreements = np.zeros(n, dtype=int)
         self.events: list[list[dict]] = [[] for _ in range(n)]
         self.tau_s = np.arange(config.n_outer_steps + 1) * config.outer_dt_s
 
     def step(self, t_s: float, est_p: np.ndarray, est_v: np.ndarray, count: np.ndarray,
              own_future_m: np.ndarray | None = None) -> dict[int, Change]:
-        """One sensor sample at t: the transitions of the module docstring. ``own_future_m``
-        (F, L, 3): each UAV's reference at the next L position-loop ticks from t (the monitor's
-        look-ahead). Returns the rows whose reference changes: (``"set"``, pos, vel, acc) a new
-        reference from t on, or (``"add"``, pos, vel, acc) an escape bump to add to it, (T, 3)
-        each."""
+        """One sensor sample at t: the transitions of the module docstring, each UAV (row)
+        against its K neighbours: estimates ``est_p``, ``est_v`` (F, K, 3) from ``count``
+        (F, K) samples. ``own_future_m`` (F, L, 3): each UAV's reference at the next L
+        position-loop ticks from t (the monitor's look-ahead). Returns the rows whose
+        reference changes: (``"set"``, pos, vel, acc) a new reference from t on, or (``"add"``,
+        pos, vel, acc) an escape bump to add to it, (T, 3) each."""
         d = self.dim
+        n, k_nbr = est_p.shape[:2]
         own_p = self.path_p + self.path_v * t_s
         back = (self.mode == MANEUVER) & (t_s >= self.back_s)
         for row in np.flatnonzero(back):
             self._event(row, t_s, "return", None, None, None)
         self.mode[back], self.code[back] = CRUISE, NO_MANEUVER
         self.begins_s[back] = self.back_s[back] = np.inf
-        det = detect_batch(own_p[:, :d], self.path_v[:, :d], est_p[:, :d], est_v[:, :d],
-                           d_col=self.policy.radius_m(self.config),
+        own = np.repeat(own_p[:, :d], k_nbr, axis=0)
+        own_v = np.repeat(self.path_v[:, :d], k_nbr, axis=0)
+        seen_p, seen_v = est_p[..., :d].reshape(-1, d), est_v[..., :d].reshape(-1, d)
+        det = detect_batch(own, own_v, seen_p, seen_v, d_col=self.policy.radius_m(self.config),
                            horizon_s=self.config.horizon_s, config=self.config,
                            speed_limit_mps=self.config.sensed_speed_limit_mps)
         # The pivot the decision will take (DecisionPolicy): t_col at d_col, else t_min.
-        at_d_col = detect_batch(own_p[:, :d], self.path_v[:, :d], est_p[:, :d], est_v[:, :d],
-                                d_col=self.config.d_col_m, horizon_s=self.config.horizon_s,
-                                config=self.config,
+        at_d_col = detect_batch(own, own_v, seen_p, seen_v, d_col=self.config.d_col_m,
+                                horizon_s=self.config.horizon_s, config=self.config,
                                 speed_limit_mps=self.config.sensed_speed_limit_mps)
-        pivot = np.where(at_d_col.collision, at_d_col.t_col, at_d_col.t_min)
+        pivot = np.where(at_d_col.collision, at_d_col.t_col, at_d_col.t_min).reshape(n, k_nbr)
         warm = (count >= self.window) | ((count >= self.confirm) & (pivot <= self.urgent_s))
-        conflict = det.collision & (pivot <= self.settings.act_t_col_s) & warm
+        conflict = (det.collision.reshape(n, k_nbr) & (pivot <= self.settings.act_t_col_s)
+                    & warm)
+        # The most urgent conflict is the one decided (issue "N UAVs in flight": the others
+        # are the monitor's).
+        urgent = np.argmin(np.where(conflict, pivot, np.inf), axis=1)
+        conflict = conflict.any(axis=1)
         cruise = self.mode == CRUISE
         self.conflicts = np.where(cruise & conflict, self.conflicts + 1, 0)
         trigger = cruise & (self.conflicts >= self.confirm)
-        pending = (self.mode == MANEUVER) & (t_s < self.begins_s) & warm & conflict
+        pending = (self.mode == MANEUVER) & (t_s < self.begins_s) & conflict
+        pending &= urgent == self.partner
         rows = np.flatnonzero(trigger | pending)
         out: dict[int, Change] = {}
         if rows.size:
-            self._decisions(out, rows, t_s, own_p, est_p, est_v)
+            j = urgent[rows]
+            self._decisions(out, rows, t_s, own_p, est_p[rows, j], est_v[rows, j], j)
         if own_future_m is not None:
             self._monitor(out, t_s, own_future_m, est_p, est_v, count)
         return out
 
     def _decisions(self, out: dict[int, Change], rows: np.ndarray, t_s: float,
-                   own_p: np.ndarray, est_p: np.ndarray, est_v: np.ndarray) -> None:
-        for row, (planned, k, scale) in zip(rows, self._decide(rows, own_p, est_p, est_v),
-                                            strict=True):
+                   own_p: np.ndarray, est_p: np.ndarray, est_v: np.ndarray,
+                   neighbour: np.ndarray) -> None:
+        """Decide the rows against one neighbour each (its estimates (R, 3), its index)."""
+        decided = self._decide(rows, own_p, est_p, est_v)
+        for i, (row, (planned, k, scale)) in enumerate(zip(rows, decided, strict=True)):
             b = planned.batch
             fresh = int(b.strategy[k])
             if fresh == NO_MANEUVER:
@@ -141,6 +160,7 @@ class LoopMachine:
             self._commit(row, t_s, b, k, float(b.t3_s[k]), scale, kind)
             out[row] = ("set", *(x[k] for x in planned.own))
             self.other_plan[row] = (t_s, *(x[k] for x in planned.other))
+            self.partner[row] = neighbour[i]
 
     def _monitor(self, out: dict[int, Change], t_s: float, own_future_m: np.ndarray,
                  est_p: np.ndarray, est_v: np.ndarray, count: np.ndarray) -> None:
@@ -148,22 +168,26 @@ class LoopMachine:
         from trace_ocp.maneuvers.bump import profile
 
         st, config = self.settings, self.config
+        n = est_p.shape[0]
         n_look = own_future_m.shape[1]
         tau = np.arange(n_look) * config.outer_dt_s
-        other = est_p[:, None, :] + est_v[:, None, :] * tau[None, :, None]
+        other = est_p[:, :, None, :] + est_v[:, :, None, :] * tau[None, None, :, None]
         for row, (t0, plan_p, plan_v) in self.other_plan.items():
-            # The other's plan as this UAV planned it, corrected by what it is seen to do.
+            # The partner's plan as this UAV planned it, corrected by what it is seen to do.
             k = round((t_s - t0) / config.outer_dt_s)
             if self.mode[row] != MANEUVER or k + n_look > plan_p.shape[0]:
                 continue
+            j = self.partner[row]
             ahead = plan_p[k:k + n_look]
-            other[row] = (ahead + (est_p[row] - plan_p[k])
-                          + (est_v[row] - plan_v[k]) * tau[:, None])
-        gap = own_future_m - other
+            other[row, j] = (ahead + (est_p[row, j] - plan_p[k])
+                             + (est_v[row, j] - plan_v[k]) * tau[:, None])
+        gap = own_future_m[:, None] - other
         gap[..., 2] = np.where(self.dim == 2, 0.0, gap[..., 2])
-        dist = np.sqrt(np.sum(gap * gap, axis=-1))
-        i = dist.argmin(axis=1)
-        closest = dist[np.arange(dist.shape[0]), i]
+        dist = np.sqrt(np.sum(gap * gap, axis=-1)).reshape(n, -1)
+        flat = dist.argmin(axis=1)
+        worst, i = np.divmod(flat, n_look)
+        closest = dist[np.arange(n), flat]
+        count = count[np.arange(n), worst]
         alarm = (closest < config.d_safe_m - st.escalate_margin_m) & (count >= self.confirm)
         alarm &= (self.mode == MANEUVER) | (t_s <= self.escaped_s + st.look_ahead_s)
         self.alarms = np.where(alarm, self.alarms + 1, 0)
@@ -171,7 +195,7 @@ class LoopMachine:
         for row in np.flatnonzero(fire):
             if row in out:
                 continue
-            away = gap[row, i[row]].copy()
+            away = gap[row, worst[row], i[row]].copy()
             norm = float(np.linalg.norm(away))
             if norm < 1e-9:  # on top of each other: to the own left
                 away = np.array([-self.path_v[row, 1], self.path_v[row, 0], 0.0])
@@ -197,7 +221,7 @@ class LoopMachine:
         :mod:`~.compat`): per row, (the checked decisions holding it, its index there, the
         repair's scale)."""
         d = self.dim
-        views = (own_p[rows, :d], self.path_v[rows, :d], est_p[rows, :d], est_v[rows, :d])
+        views = (own_p[rows, :d], self.path_v[rows, :d], est_p[:, :d], est_v[:, :d])
         first = planned_separation_m(*views, self.models, self.policy, self.config)
         # d_safe, the margin, and the σ of this view's miss at the decision's t_col.
         target = (self.config.d_safe_m + self.settings.plan_margin_m
@@ -238,15 +262,16 @@ class LoopMachine:
                       "attribute": attribute, "repair_scale": scale}
         self.events[row].append(event)
 
-    def report(self, n_enc: int) -> tuple[list[list[dict]], list[list[list[str]]], np.ndarray]:
+    def report(self, n_enc: int, n_uav: int = 2
+               ) -> tuple[list[list[dict]], list[list[list[str]]], np.ndarray]:
         """(events per encounter with the UAV index, strategies flown per UAV, re-decisions
-        per encounter) for rows 2b, 2b + 1 = encounter b's UAVs."""
+        per encounter) for rows b·U … b·U + U − 1 = encounter b's UAVs."""
         events, strategies = [], []
         redecisions = np.zeros(n_enc, dtype=int)
         for b in range(n_enc):
             merged, flown = [], []
-            for u in range(2):
-                rows = self.events[2 * b + u]
+            for u in range(n_uav):
+                rows = self.events[n_uav * b + u]
                 merged += [{"uav": u, **e} for e in rows]
                 flown.append([e.get("strategy", "escape") for e in rows
                               if e["event"] != "return"])
