@@ -119,13 +119,13 @@ def test_the_machine_waits_for_act_t_col_then_commits_then_returns():
     then both UAVs commit at the same sample, and return to their paths after the maneuver."""
     p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 8.0)
     machine = _machine(p, v, Sensing())
-    count = np.ones(2, dtype=int)
+    count = np.ones((2, 1), dtype=int)
     decided_at = None
     for j in range(200):
         t = 0.1 * j
         other_p = (p + v * t)[::-1]
-        plans = machine.step(t, np.pad(other_p, ((0, 0), (0, 1))),
-                             np.pad(v[::-1], ((0, 0), (0, 1))), count)
+        plans = machine.step(t, np.pad(other_p, ((0, 0), (0, 1)))[:, None],
+                             np.pad(v[::-1], ((0, 0), (0, 1)))[:, None], count)
         if plans and decided_at is None:
             decided_at = t
             assert set(plans) == {0, 1}
@@ -147,10 +147,10 @@ def test_confirmation_hysteresis_ignores_a_single_noisy_conflict():
     """Under noise a conflict must be predicted on confirm_samples consecutive samples."""
     p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 3.0)
     machine = _machine(p, v, Sensing(0.1, 0.1))
-    far = np.array([[500.0, 500.0, 0.0], [-500.0, -500.0, 0.0]])
-    count = np.full(2, S.window_samples)
-    seen = np.pad(p[::-1], ((0, 0), (0, 1)))
-    vel = np.pad(v[::-1], ((0, 0), (0, 1)))
+    far = np.array([[500.0, 500.0, 0.0], [-500.0, -500.0, 0.0]])[:, None]
+    count = np.full((2, 1), S.window_samples)
+    seen = np.pad(p[::-1], ((0, 0), (0, 1)))[:, None]
+    vel = np.pad(v[::-1], ((0, 0), (0, 1)))[:, None]
     assert machine.step(0.0, seen, vel, count) == {}          # conflict 1 of 2
     assert machine.step(0.1, far, vel, count) == {}           # gone: counter reset
     assert machine.step(0.2, seen + 0.1 * 2 * vel, vel, count) == {}

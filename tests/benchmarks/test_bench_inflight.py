@@ -36,9 +36,9 @@ def _machine(models, p, v):
                           compatible_models(models, sensing, DEFAULT_INFLIGHT_SETTINGS),
                           DEFAULT_INFLIGHT_SETTINGS, ROBUST_POLICY, DEFAULT_CONFIG,
                           sensing.window(DEFAULT_INFLIGHT_SETTINGS.window_samples))
-    seen_p = np.pad(p[:, ::-1].reshape(-1, 2), ((0, 0), (0, 1)))
-    seen_v = np.pad(v[:, ::-1].reshape(-1, 2), ((0, 0), (0, 1)))
-    count = np.full(path_p.shape[0], DEFAULT_INFLIGHT_SETTINGS.window_samples)
+    seen_p = np.pad(p[:, ::-1].reshape(-1, 2), ((0, 0), (0, 1)))[:, None]
+    seen_v = np.pad(v[:, ::-1].reshape(-1, 2), ((0, 0), (0, 1)))[:, None]
+    count = np.full((path_p.shape[0], 1), DEFAULT_INFLIGHT_SETTINGS.window_samples)
     return machine, seen_p, seen_v, count
 
 
