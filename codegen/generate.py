@@ -48,6 +48,11 @@ C_FEATURES = {
     "relative": (1, ("r_e_m", "r_n_m", "vb_e_mps", "vb_n_mps", "speed_a_mps", "speed_b_mps",
                      "approach_angle_rad", "closing_speed_mps", "miss_distance_m",
                      "speed_min_mps", "speed_max_mps", "speed_ratio", "sc_headroom_mps")),
+    # relative and the decision's predicted t_col (its pivot t3, passed to trace__features).
+    "relative_tcol": (2, ("r_e_m", "r_n_m", "vb_e_mps", "vb_n_mps", "speed_a_mps",
+                          "speed_b_mps", "approach_angle_rad", "closing_speed_mps",
+                          "miss_distance_m", "speed_min_mps", "speed_max_mps", "speed_ratio",
+                          "sc_headroom_mps", "t_col_s")),
 }
 FEATURE_KINDS = {kind: (cid, len(names)) for kind, (cid, names) in C_FEATURES.items()}
 MODEL_SLOTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
@@ -106,11 +111,8 @@ class DecisionSpec:
 
         for slot, kind in self.feature_sets.items():
             if kind not in C_FEATURES:
-                # relative_tcol (learn/features.py) reads the predicted t_col besides the two
-                # states; trace__features takes the states only, so it is not ported.
                 raise ValueError(f"feature_sets: {slot} reads {kind!r}, the C library computes "
-                                 f"{sorted(C_FEATURES)} only (no feature of t_col); train the "
-                                 "onboard models with train --features paper relative")
+                                 f"{sorted(C_FEATURES)} only")
             if (FEATURES_VERSION != C_FEATURES_VERSION
                     or tuple(FEATURE_NAMES[kind]) != C_FEATURES[kind][1]):
                 raise ValueError(f"feature_sets: learn/features.py {kind!r} (version "

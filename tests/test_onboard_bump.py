@@ -80,6 +80,9 @@ def _synthetic() -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     p, v = dataset_pairs()
     rows = slice(0, N_FIT)
     feats = {k: pair_features(p[rows], v[rows], k) for k in ("paper", "relative")}
+    # relative_tcol with a spread t_col column (the DoE's is 5 s), so that the models weigh it.
+    t_col = np.random.default_rng(3).uniform(2.5, 10.0, p[rows].shape[0])
+    feats["relative_tcol"] = pair_features(p[rows], v[rows], "relative_tcol", t_col_s=t_col)
     rel = dict(zip(FEATURE_NAMES["relative"], feats["relative"].T, strict=True))
     closing, miss = rel["closing_speed_mps"], rel["miss_distance_m"]
     label = d["label_code"][rows].copy()
@@ -132,7 +135,10 @@ def _boosting_set() -> dict:
     return est
 
 
-SETS = {"mlp": _mlp_set, "forest": _forest_set, "boosting": _boosting_set}
+SETS = {"mlp": _mlp_set, "forest": _forest_set, "boosting": _boosting_set, "tcol": _mlp_set}
+# Outputs that read the relative_tcol map in the "tcol" set (the C computes its t_col from the
+# decision's pivot t3, Python from predict's t_col argument).
+TCOL_OUTPUTS = ("strategy", "dc_phi_rad", "bp_lateral_m", "bp_t_peak_s")
 
 
 def _fit(name: str) -> DecisionModels:
@@ -140,6 +146,8 @@ def _fit(name: str) -> DecisionModels:
     estimators = SETS[name]()
     feature_sets = {k: "relative" for k in estimators}
     feature_sets["bp_split"] = "paper"  # both feature maps in one decision
+    if name == "tcol":
+        feature_sets |= dict.fromkeys(TCOL_OUTPUTS, "relative_tcol")
     for out, est in estimators.items():
         est.fit(feats[feature_sets[out]], targets[out])
     rng = np.random.default_rng(7)

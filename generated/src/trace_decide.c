@@ -77,15 +77,15 @@ static int classify(const trace_decision_models *m, const trace_real *x, trace_r
  * models, margins, clipping to the bounds; DecisionModels.bump_params for BP, which has a
  * fixed t2 and bump[] its four parameters) and DecisionPolicy.prefer_dc. */
 static int predict(const trace_decision_models *m, const trace_params *prm,
-                   const trace_real *sa, const trace_real *sb, int dim, trace_real t2_lo,
-                   trace_real t2_hi, int *strategy, trace_real *t2, trace_real *attribute,
-                   trace_real *bump)
+                   const trace_real *sa, const trace_real *sb, int dim, trace_real t3,
+                   trace_real t2_lo, trace_real t2_hi, int *strategy, trace_real *t2,
+                   trace_real *attribute, trace_real *bump)
 {
     const trace_model *all[5 + TRACE_BUMP_N_PARAMS];
     trace_real x[TRACE_N_FEATURE_KINDS][TRACE_MAX_FEATURES], y[2], p_dc = TR(0.0);
     trace_real v_a = speed(sa, dim), v_b = speed(sb, dim);
     const trace_policy *policy = &m->policy;
-    int have[TRACE_N_FEATURE_KINDS] = {0, 0}, k, switch_dc, n_models = 5;
+    int have[TRACE_N_FEATURE_KINDS] = {0, 0, 0}, k, switch_dc, n_models = 5;
     all[0] = m->strategy;
     all[1] = m->sc_t2_s;
     all[2] = m->sc_delta_v_mps;
@@ -99,7 +99,7 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
     for (k = 0; k < n_models; ++k) { /* every feature set in use, as DecisionModels.features */
         int kind = all[k]->feature_kind;
         if (!have[kind]) {
-            int status = trace__features(kind, sa, sb, dim, prm->v_max_mps, x[kind]);
+            int status = trace__features(kind, sa, sb, dim, prm->v_max_mps, t3, x[kind]);
             if (status != TRACE_OK) {
                 return status;
             }
@@ -394,7 +394,8 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     if (!t2_bounds(t3, prm, &t2_lo, &t2_hi)) {
         return TRACE_NO_TIME;
     }
-    status = predict(models, prm, sa, sb, dim, t2_lo, t2_hi, &strategy, &t2, &attribute, bump);
+    status = predict(models, prm, sa, sb, dim, t3, t2_lo, t2_hi, &strategy, &t2, &attribute,
+                     bump);
     if (status != TRACE_OK) {
         memset(out, 0, sizeof(*out));
         out->strategy = TRACE_STRATEGY_NONE;

@@ -12,9 +12,10 @@
  * only. Same operations in the same order as the numpy code, no fused multiply-add.
  * paper (8): p_A, v_A, p_B, v_B. relative (13): B in A's heading frame (r_e, r_n, vb_e, vb_n),
  * s_A, s_B, approach angle, closing speed, miss distance, s_min, s_max, s_min / s_max,
- * min(s_min, V_max - s_max). */
+ * min(s_min, V_max - s_max). relative_tcol (14): relative, then t_col_s (the decision's
+ * predicted time to collision, its pivot t3). */
 int trace__features(int kind, const trace_real *sa, const trace_real *sb, int dim,
-                    trace_real v_max_mps, trace_real *out)
+                    trace_real v_max_mps, trace_real t_col_s, trace_real *out)
 {
     trace_real pax = sa[0], pay = sa[1], vax = sa[dim], vay = sa[dim + 1];
     trace_real pbx = sb[0], pby = sb[1], vbx = sb[dim], vby = sb[dim + 1];
@@ -61,6 +62,9 @@ int trace__features(int kind, const trace_real *sa, const trace_real *sb, int di
         out[10] = s_max;
         out[11] = s_min / s_max; /* s_max >= s_A > 0 */
         out[12] = s_min < v_max_mps - s_max ? s_min : v_max_mps - s_max;
+        if (kind == TRACE_FEATURES_RELATIVE_TCOL) {
+            out[13] = t_col_s;
+        }
         return TRACE_OK;
     }
 }

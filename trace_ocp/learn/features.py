@@ -45,7 +45,7 @@ n̂ = (−ê_y, ê_x) (ê rotated 90° counter-clockwise), r = P_B − P_A, w = 
     For a DoE whose first sight varies (campaign ``--t-col-range``, docs/learning.md): t_col
     is a function of the states (the root of |r + w t| = d_col), but one the models would
     have to learn; with the fixed-t_col DoE of §3.2 it is a constant column. The generated C
-    library does not compute this set (codegen refuses it).
+    library computes it from the decision's pivot t3 (trace__features).
 """
 
 from __future__ import annotations

@@ -221,9 +221,10 @@ void trace__detect(const trace_real *a, const trace_real *b, int dim, const trac
 /* 0 if the first state is UAV-A, 1 if the second is; *tie set when the state order decided. */
 int trace__designate(const trace_real *s1, const trace_real *s2, int dim, int *tie);
 int trace__faster(const trace_real *s1, const trace_real *s2, int dim);
-enum { TRACE_FEATURES_PAPER = 0, TRACE_FEATURES_RELATIVE = 1, TRACE_N_FEATURE_KINDS = 2 };
+enum { TRACE_FEATURES_PAPER = 0, TRACE_FEATURES_RELATIVE = 1, TRACE_FEATURES_RELATIVE_TCOL = 2,
+       TRACE_N_FEATURE_KINDS = 3 };
 int trace__features(int kind, const trace_real *sa, const trace_real *sb, int dim,
-                    trace_real v_max_mps, trace_real *out);
+                    trace_real v_max_mps, trace_real t_col_s, trace_real *out);
 void trace__model_eval(const trace_model *m, const trace_real *x, trace_real *y);
 /* 1 for DC, 0 for SC; *p_dc the classifier's probability of DC (predict_proba). */
 int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_dc);
