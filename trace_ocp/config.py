@@ -293,9 +293,8 @@ class InFlightSettings:
     each UAV senses, predicts and decides at every sensor sample. Not a TraceConfig field, for
     the reason given at :class:`MixedSettings` (no stored result depends on it)."""
 
-    # Sensor samples per second: the loop runs once per sample (a multiple of the position
-    # loop's period, outer_dt_s). 10 Hz is a typical rate of a UAV's neighbour tracking
-    # (ADS-B-like broadcasts, onboard radar or vision tracks).
+    # Sensor samples per second (its period a multiple of outer_dt_s): a typical rate of a
+    # UAV's neighbour tracking (ADS-B-like broadcasts, onboard radar or vision tracks).
     sensor_rate_hz: float = 10.0
     # Act when the predicted time to collision is at most this: the DoE's t_col, where the
     # models are trained densest; a neighbour seen earlier is watched until then (the tau
@@ -323,12 +322,10 @@ class InFlightSettings:
     # window estimate): the two views' plans differ by about that much.
     plan_margin_sigmas: float = 2.0
     repair_factors: tuple[float, ...] = (1.25, 1.5, 2.0, 3.0)
-    # The monitor of a flown plan: the own reference over the next look_ahead_s against the
-    # neighbour's estimate carried at constant velocity; below d_safe − escalate_margin_m on
-    # confirm_samples consecutive samples, the UAV adds a smooth escape bump of the shortfall
-    # (at most escape_max_m) away from the predicted closest point, peaking at the closest
-    # approach but not before escape_rise_s (a 1.5 m bump rising in 1 s asks ~9 m/s², within
-    # the 60° tilt), ending escape_hold_s after the peak.
+    # The monitor (decide/loop/machine.py): the own reference over the next look_ahead_s
+    # against the predicted neighbour; below d_safe − escalate_margin_m, an escape bump of the
+    # shortfall (at most escape_max_m), peaking at the closest approach but not before
+    # escape_rise_s (1.5 m in 1 s asks ~9 m/s², within the 60° tilt), held escape_hold_s.
     look_ahead_s: float = 3.0
     escalate_margin_m: float = 0.5
     escape_max_m: float = 3.0
@@ -337,10 +334,9 @@ class InFlightSettings:
 
     def __post_init__(self) -> None:
         _finite_positive(self, ("sensor_rate_hz", "act_t_col_s", "ambiguity_sigmas",
-                                "alone_factor"))
+                                "alone_factor", "look_ahead_s", "escape_max_m",
+                                "escape_rise_s", "escape_hold_s"))
         _finite_nonnegative(self, ("plan_margin_m", "plan_margin_sigmas", "escalate_margin_m"))
-        _finite_positive(self, ("look_ahead_s", "escape_max_m", "escape_rise_s",
-                                "escape_hold_s"))
         for name in ("window_samples", "confirm_samples", "switch_samples"):
             value = getattr(self, name)
             _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,

@@ -183,17 +183,17 @@ def fly_orca_in_flight(positions_m: Any, velocities_mps: Any, *,
 
     The same flight horizon, sensor rate and estimate window (``settings``), simulator and
     noise draws (:func:`~.sensing.noise_rng` (seed, b)) as :func:`~.fly.fly_in_flight`;
-    ORCA's radius, τ, neighbour distance and return gain from ``orca``. ``events`` are empty,
-    ``strategies`` ["ORCA"] per UAV, ``redecisions`` 0, and the recorded ``timeline`` is
-    :data:`~trace_ocp.decide.decide.NO_MANEUVER` throughout (no strategy of TRACE's family is
-    flown). ``on_sample`` (sample, n_samples) reports progress. Raises ``ImportError`` naming
-    the extra without pyrvo."""
+    ORCA's radius, τ, neighbour distance and return gain from ``orca``. ``events`` empty,
+    ``strategies`` ["ORCA"] per UAV, ``redecisions`` 0, ``timeline`` NO_MANEUVER throughout.
+    ``on_sample`` (sample, n_samples) reports progress. ``ImportError`` without pyrvo."""
     from trace_ocp.sim.quadrotor.stepper import Stepper
 
     rvo = _rvo()
     if not isinstance(orca, OrcaSettings):
         raise ValueError(f"orca: expected OrcaSettings, got {type(orca).__name__}")
     p, v = _checked(positions_m, velocities_mps)
+    if p.shape[1] != N_UAV:
+        raise ValueError(f"positions_m: ORCA's loop flies two UAVs, got {p.shape[1]}")
     n_enc = p.shape[0]
     n_rows = n_enc * N_UAV
     period = settings.sample_period_s(config)
@@ -232,13 +232,8 @@ def fly_orca_in_flight(positions_m: Any, velocities_mps: Any, *,
         _, own_v = own_window.update(t, p_true, v_true)
         own_p = p_true[:, :PLANE_DIM]
         preferred = preferred_velocity(own_p, t, plane_p, plane_v, orca, config)
-        for row, view in enumerate(views):
-            if stepper.lost_control[row]:
-                # No longer flown (the stepper skips it): its reference only stays finite.
-                command[row] = plane_v[row]
-                continue
-            command[row] = view.command(own_p[row], own_v[row], preferred[row], est_p[row],
-                                        est_v[row])
+        _commands(command, views, stepper.lost_control, own_p, own_v, preferred, est_p, est_v,
+                  plane_v)
         seg_p, seg_v, seg_a = lagged_reference(ref_p, ref_v, command, offsets, REFERENCE_LAG_S)
         stepper.advance(*_with_z(seg_p[:, :per], seg_v[:, :per], seg_a[:, :per],
                                  path_p[:, 2], path_v[:, 2], t + offsets[:per]))
@@ -253,6 +248,18 @@ def fly_orca_in_flight(positions_m: Any, velocities_mps: Any, *,
               np.zeros(n_enc, dtype=int))
     return _result(stepper, report, p, v, t_first, horizon, ticks, t_grid[::per][:n_samples],
                    timeline, record, config)
+
+
+def _commands(out: np.ndarray, views: list, lost: np.ndarray, own_p: np.ndarray,
+              own_v: np.ndarray, preferred: np.ndarray, est_p: np.ndarray, est_v: np.ndarray,
+              path_v: np.ndarray) -> None:
+    """Each UAV's ORCA velocity (R, 2) from its own view, into ``out``."""
+    for row, view in enumerate(views):
+        if lost[row]:
+            # No longer flown (the stepper skips it): its reference only stays finite.
+            out[row] = path_v[row]
+            continue
+        out[row] = view.command(own_p[row], own_v[row], preferred[row], est_p[row], est_v[row])
 
 
 def _with_z(pos_m: np.ndarray, vel_mps: np.ndarray, acc_mps2: np.ndarray, z0_m: np.ndarray,
