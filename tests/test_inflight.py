@@ -99,8 +99,9 @@ def test_neighbour_rows_list_the_other_uavs_of_each_encounter():
 
 
 def test_flight_horizon_follows_the_data_sets_rule():
-    t = np.array([2.7, 5.0, 8.0, np.nan])
-    assert flight_horizon_s(t, 0.1, C).tolist() == pytest.approx([12.0, 12.0, 15.0, 12.0])
+    t = np.array([2.7, 5.0, 8.0, 8.2, np.nan])
+    assert flight_horizon_s(t, 0.1, C).tolist() == pytest.approx([12.0, 12.0, 15.0, 16.0,
+                                                                  12.0])
     p, v = meeting([(6.0, 0.0), (5.0, 90.0)], 7.0, miss_m=0.0)
     assert first_sight_t_col_s(p[None], v[None], C)[0] == pytest.approx(
         7.0 - C.d_col_m / np.linalg.norm(v[0] - v[1]), rel=1e-9)

@@ -70,11 +70,11 @@ def first_sight_t_col_s(positions_m: np.ndarray, velocities_mps: np.ndarray,
 
 def flight_horizon_s(t_col_s: np.ndarray, period_s: float,
                      config: TraceConfig = DEFAULT_CONFIG) -> np.ndarray:
-    """The flight of an encounter first seen at t_col: the data set's horizon rule,
-    max(t_H, t_col + t_H − t_col,DoE) (12 s at t_col ≤ 5 s: the DoE's flight), rounded up to a
-    sensor sample; t_H without a predicted collision."""
-    t = np.where(np.isfinite(t_col_s), t_col_s, 0.0)
-    h = np.maximum(config.horizon_s, t + config.horizon_s - config.t_col_doe_s)
+    """The flight of an encounter first seen at t_col: the data set's horizon,
+    :meth:`~trace_ocp.config.TraceConfig.for_t_col` (12 s at t_col ≤ 5 s: the DoE's flight),
+    as a whole number of sensor samples; t_H without a predicted collision."""
+    h = np.array([config.for_t_col(float(t)).horizon_s if np.isfinite(t) and t > 0
+                  else config.horizon_s for t in np.atleast_1d(t_col_s)])
     return np.ceil(h / period_s - 1e-9) * period_s
 
 
