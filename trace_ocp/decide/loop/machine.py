@@ -17,6 +17,8 @@ the path, eq. 20; t_d + t_end for BP), and two hysteresis counters. At every sen
   when the decision from the newer estimates picks another strategy on ``switch_samples``
   consecutive samples (the hysteresis that keeps noise from flipping it). A plan that began is
   flown to its end: its commitment.
+* CRUISE, a conflict confirmed but no maneuver window (too close: eq. 15's μ·t_col < t2_min):
+  the UAV keeps its path and logs *hold* once with the decision's note.
 * MANEUVER → CRUISE (*return*) once the plan is back on the path; the reference then is the
   path, and a later conflict is decided anew.
 * With more than one neighbour (K > 1), every neighbour is predicted and the most urgent
@@ -88,6 +90,7 @@ class LoopMachine:
         # The neighbour each row's plan was decided against (its index among the K).
         self.partner = np.full(n, -1)
         self.disagreements = np.zeros(n, dtype=int)
+        self.held = np.zeros(n, dtype=bool)
         self.events: list[list[dict]] = [[] for _ in range(n)]
         self.tau_s = np.arange(config.n_outer_steps + 1) * config.outer_dt_s
 
@@ -148,6 +151,11 @@ class LoopMachine:
             b = planned.batch
             fresh = int(b.strategy[k])
             if fresh == NO_MANEUVER:
+                if self.mode[row] == CRUISE and not self.held[row]:
+                    # Once: the conflict is there but no maneuver fits (the decision's note).
+                    self._event(row, t_s, "hold", None, None, None)
+                    self.events[row][-1]["note"] = b.notes[k]
+                    self.held[row] = True
                 continue
             if self.mode[row] == MANEUVER:
                 same = fresh == self.code[row]
@@ -274,7 +282,7 @@ class LoopMachine:
                 rows = self.events[n_uav * b + u]
                 merged += [{"uav": u, **e} for e in rows]
                 flown.append([e.get("strategy", "escape") for e in rows
-                              if e["event"] != "return"])
+                              if e["event"] in ("decide", "switch", "escape")])
                 redecisions[b] += sum(e["event"] in ("switch", "escape") for e in rows)
             events.append(sorted(merged, key=lambda e: (e["t_s"], e["uav"])))
             strategies.append(flown)
