@@ -284,8 +284,9 @@ def test_train_refuses_a_one_strategy_data_set(small_data: Path, tmp_path: Path,
 
 def test_train_on_the_first_sight_feature_set(small_data: Path, tmp_path: Path) -> None:
     """`train --features relative_tcol` end to end on a data set whose t_col varies (the
-    small set's rows with made-up first sights: a pipeline test), and the C generator refuses
-    the set in one line."""
+    small set's rows with made-up first sights: a pipeline test), and the C generator takes
+    the set (its feature map in C reads the decision's pivot t3; parity in
+    tests/test_onboard_bump.py)."""
     from codegen.generate import DecisionSpec
     from trace_ocp.dataset import DATASET_FORMAT_VERSION, dataset_columns
 
@@ -312,8 +313,8 @@ def test_train_on_the_first_sight_feature_set(small_data: Path, tmp_path: Path) 
         assert lo - 1e-12 <= pred.t2_s[i] <= hi + 1e-12
     with pytest.raises(ValueError, match="t_col_s"):
         models.predict(p[:2], v[:2], None)
-    with pytest.raises(ValueError, match="relative_tcol"):
-        DecisionSpec.from_models(models, "test")
+    spec = DecisionSpec.from_models(models, "test")
+    assert set(spec.feature_sets.values()) == {"relative_tcol"}
 
 
 def test_train_cli_refuses_unknown_feature_sets(small_data: Path, tmp_path: Path,
