@@ -4,6 +4,9 @@ Independent checks: encounters built here from the closed form of eq. 4 (straigh
 to d_col at exactly t_col), the separation and energy measured by the simulator, the distance
 off the original line at the horizon, the first-order lag against its own derivatives, and the
 noise draws against a fresh generator of :func:`~trace_ocp.decide.loop.sensing.noise_rng`.
+Encounters of more than two UAVs are built here too (evenly spaced headings converging on one
+point), their pairs' distances taken from the recorded track, and the order of the observations
+written out by hand.
 """
 
 import sys
@@ -45,6 +48,13 @@ OFF_PATH_END_M = 0.5
 # Far apart, ORCA's command is the preference (the straight velocity) up to RVO2's single
 # precision: the energy matches the straight flights to 1e-6 % (measured ~1e-8 %).
 FREE_ENERGY_TOL_PCT = 1e-6
+# U UAVs converging on one point: 5 m/s, passing it at 6 s, each 0.3 m off it. The offsets turn
+# by 0.7 rad from UAV to UAV so that no two views are mirror images: the exactly symmetric
+# meeting is ORCA's tie (module docstring of orca_loop), not what these tests are about.
+CONVERGE_SPEED_MPS = 5.0
+CONVERGE_AT_S = 6.0
+CONVERGE_OFFSET_M = 0.3
+OFFSET_TURN_RAD = 0.7
 
 
 def _encounter(speed_a_mps: float, speed_b_mps: float, approach_angle_deg: float,
@@ -71,6 +81,23 @@ COURSES = {"exact head-on": _encounter(4.0, 4.0, 180.0, 0.0),
            "exact 90° crossing": _encounter(5.0, 5.0, 90.0, 0.0)}
 P_COURSE = np.stack([c[0] for c in COURSES.values()])
 V_COURSE = np.stack([c[1] for c in COURSES.values()])
+
+
+def _converging(n_uav: int) -> tuple[np.ndarray, np.ndarray]:
+    """2-D states (U, 2): evenly spaced headings, each UAV CONVERGE_OFFSET_M off the origin at
+    CONVERGE_AT_S."""
+    heading = 2.0 * np.pi * np.arange(n_uav) / n_uav
+    v = CONVERGE_SPEED_MPS * np.column_stack([np.cos(heading), np.sin(heading)])
+    turn = heading + np.pi / 2 + OFFSET_TURN_RAD * np.arange(n_uav)
+    offset = CONVERGE_OFFSET_M * np.column_stack([np.cos(turn), np.sin(turn)])
+    return offset - v * CONVERGE_AT_S, v
+
+
+# A random 4-UAV encounter (mixed_bench.random_encounter, rounded to mm and mm/s) in which UAV 3
+# is squeezed between UAV 0 almost head-on and UAVs 1, 2 crossing: RVO2 commanded it 25 m/s
+# against V_max = 15 m/s and, without the view's clip to V_max, it lost control (measured).
+P_SQUEEZED = np.array([[8.916, -47.552], [18.126, -12.224], [6.833, -25.512], [6.988, 45.012]])
+V_SQUEEZED = np.array([[-1.377, 7.289], [-2.889, 2.092], [-1.188, 4.194], [-1.028, -6.677]])
 
 
 @pytest.fixture(scope="module")
@@ -229,3 +256,95 @@ def test_missing_pyrvo_names_the_extra(monkeypatch):
 def test_bad_orca_settings_raise():
     with pytest.raises(ValueError, match="orca"):
         fly_orca_in_flight(P, V, orca={"time_horizon_s": 5.0})
+
+
+def _pair_min_distance_m(result) -> np.ndarray:
+    """(B, U (U − 1)/2) each pair's smallest distance on the recorded inner ticks."""
+    first, second = np.triu_indices(result.positions_m.shape[1], k=1)
+    gap = result.positions_m[:, first] - result.positions_m[:, second]
+    return np.linalg.norm(gap, axis=-1).min(axis=-1)
+
+
+@pytest.mark.parametrize("n_uav", [3, 4])
+def test_converging_group_keeps_d_safe_costs_little_and_returns(n_uav):
+    p, v = (x[None] for x in _converging(n_uav))
+    t_first = first_sight_t_col_s(p, v)
+    assert np.all((t_first > 0) & (t_first < CONVERGE_AT_S)), t_first
+    r = fly_orca_in_flight(p, v, record=True)
+    # Measured: every pair 3.97 m (the cross pairs of four 5.6 m), +0.09 % (U = 3), +0.16 % (4).
+    assert np.all(r.min_separation_m >= DEFAULT_CONFIG.d_safe_m), r.min_separation_m
+    assert np.all(_pair_min_distance_m(r) >= DEFAULT_CONFIG.d_safe_m), _pair_min_distance_m(r)
+    assert np.all(r.energy_increase_pct > 0.0)
+    assert np.all(r.energy_increase_pct < SMALL_ENERGY_PCT), r.energy_increase_pct
+    assert np.all(_off_path_end_m(r, p, v) < OFF_PATH_END_M)
+    assert not r.lost_control.any()
+    assert np.all(r.max_speed_mps <= DEFAULT_CONFIG.v_max_mps + DEFAULT_CONFIG.tracking_tol_m)
+    assert r.strategies == [[[ORCA_STRATEGY]] * n_uav]
+    assert r.positions_m.shape[:2] == r.timeline.shape[:2] == (1, n_uav)
+    assert np.all(r.timeline == NO_MANEUVER)
+
+
+def test_three_uavs_noise_same_seed_same_bits_other_seed_differs():
+    # Two encounters in one batch: the group and the same group with its UAVs in reverse order.
+    p0, v0 = _converging(3)
+    p, v = np.stack([p0, p0[::-1]]), np.stack([v0, v0[::-1]])
+    first = fly_orca_in_flight(p, v, sensing=NOISY, seed=0, record=True)
+    again = fly_orca_in_flight(p, v, sensing=NOISY, seed=0, record=True)
+    other = fly_orca_in_flight(p, v, sensing=NOISY, seed=1)
+    for name in ("min_separation_m", "energy_J", "energy_increase_pct", "max_speed_mps",
+                 "positions_m"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
+    assert not np.array_equal(first.energy_J, other.energy_J)
+    assert not np.array_equal(first.min_separation_m, other.min_separation_m)
+    # Measured 3.93-3.97 m at +0.11-0.17 % over seeds 0-3.
+    assert np.all(first.min_separation_m >= DEFAULT_CONFIG.d_safe_m), first.min_separation_m
+
+
+def test_three_uavs_see_fly_in_flight_s_noise_in_its_order(monkeypatch):
+    # fly.py's draws: per encounter per sample one (U (U − 1), 2, 3) block, observer-major,
+    # neighbours in UAV order. At the first sample the flown states are the initial ones.
+    p, v = (x[None] for x in _converging(3))
+    made, seen = {}, []
+    observe = Sensing.observe
+
+    def recording_rng(seed, encounter):
+        made[encounter] = noise_rng(seed, encounter)
+        return made[encounter]
+
+    def recording_observe(self, positions_m, velocities_mps, noise):
+        seen.append(observe(self, positions_m, velocities_mps, noise))
+        return seen[-1]
+
+    monkeypatch.setattr(orca_loop, "noise_rng", recording_rng)
+    monkeypatch.setattr(Sensing, "observe", recording_observe)
+    r = fly_orca_in_flight(p, v, sensing=NOISY, seed=7)
+    observed = [1, 2, 0, 2, 0, 1]  # UAV 0 sees 1, 2; UAV 1 sees 0, 2; UAV 2 sees 0, 1
+    block = (len(observed), 2, 3)
+    fresh = noise_rng(7, 0)
+    first = fresh.standard_normal(block)
+    initial_p, initial_v = (np.concatenate([x[0], np.zeros((3, 1))], axis=1)[observed]
+                            for x in (p, v))
+    np.testing.assert_allclose(seen[0][0], initial_p + NOISY.sigma_position_m * first[:, 0],
+                               atol=1e-12)
+    np.testing.assert_allclose(seen[0][1], initial_v + NOISY.sigma_velocity_mps * first[:, 1],
+                               atol=1e-12)
+    # One block per sample: the flight's generator is where a fresh one is after as many.
+    assert len(seen) == r.sample_times_s.size
+    for _ in range(r.sample_times_s.size - 1):
+        fresh.standard_normal(block)
+    assert made[0].standard_normal() == fresh.standard_normal()
+
+
+def test_squeezed_uav_keeps_control_within_v_max():
+    r = fly_orca_in_flight(P_SQUEEZED[None], V_SQUEEZED[None])
+    assert not r.lost_control.any()
+    assert np.all(r.max_speed_mps <= DEFAULT_CONFIG.v_max_mps), r.max_speed_mps
+    assert np.all(r.min_separation_m >= DEFAULT_CONFIG.d_safe_m), r.min_separation_m
+
+
+def test_view_refuses_a_wrong_neighbour_count():
+    period = DEFAULT_INFLIGHT_SETTINGS.sample_period_s(DEFAULT_CONFIG)
+    view = orca_loop.OrcaView(orca_loop._rvo(), period, DEFAULT_SETTINGS, DEFAULT_CONFIG,
+                              n_agents=3)
+    with pytest.raises(ValueError, match="neighbours"):
+        view.command(np.zeros(2), np.zeros(2), np.zeros(2), np.ones((1, 2)), np.ones((1, 2)))

@@ -8,21 +8,22 @@ open loop from exact positions and then flies the smoothed plan, here every UAV 
 every sensor sample from what it sees, exactly as TRACE's loop (:mod:`.fly`) does, so that
 ``evaluate --baselines orca`` can put both in one table with the same seeds and noise.
 
-At every sensor sample t_j = j / rate, for every UAV, in lockstep over the batch:
+Encounters of U ≥ 2 UAVs (every encounter of a batch the same U). At every sensor sample
+t_j = j / rate, for every UAV, in lockstep over the batch:
 
-1. **sense** the neighbour's *flown* state (the simulator's) through :class:`~.sensing.Sensing`
-   with the very draws of :func:`~.fly.fly_in_flight` (``noise_rng(seed, b)``, one
-   ``standard_normal((2, 2, 3))`` per sample per encounter, in the same order) and update the
-   window estimate (:class:`~.sensing.WindowEstimate`);
-2. **ORCA** in the UAV's own view: a two-agent RVO2 simulator holding the UAV's own flown
-   state (exact: it knows itself; its velocity through the same window, "Timing" below) and
-   the neighbour's estimate. The UAV's preferred velocity is the return-to-path preference
-   toward its original straight path and schedule
-   (:func:`~trace_ocp.decide.orca.preferred_velocity`); the neighbour's is its estimated
-   velocity (all the UAV knows of its intent). One RVO2 step gives the UAV's ORCA velocity
-   (the linear program over the neighbour's half-plane, ORCA's reciprocal half of the
-   avoidance); the neighbour's new velocity in that view is discarded, the neighbour decides in
-   its own view;
+1. **sense** its U − 1 neighbours' *flown* states (the simulator's) through
+   :class:`~.sensing.Sensing` with the very draws of :func:`~.fly.fly_in_flight`
+   (``noise_rng(seed, b)``, one ``standard_normal((U (U − 1), 2, 3))`` per sample per encounter,
+   observer-major, neighbours in UAV order, :func:`~.fly.neighbour_rows`) and update the window
+   estimate of every (observer, neighbour) row (:class:`~.sensing.WindowEstimate`);
+2. **ORCA** in the UAV's own view: a U-agent RVO2 simulator holding the UAV's own flown state
+   (exact: it knows itself; its velocity through the same window, "Timing" below) and its
+   neighbours' estimates. The UAV's preferred velocity is the return-to-path preference toward
+   its original straight path and schedule (:func:`~trace_ocp.decide.orca.preferred_velocity`);
+   each neighbour's is its estimated velocity (all the UAV knows of its intent). One RVO2 step
+   gives the UAV's ORCA velocity (the linear program over its neighbours' half-planes, ORCA's
+   reciprocal half of each pair's avoidance); the neighbours' new velocities in that view are
+   discarded, every neighbour decides in its own view;
 3. **reference**: the reference velocity follows the ORCA command with a first-order lag of
    time constant :data:`REFERENCE_LAG_S`, the reference position integrates it and the
    acceleration is the lag's derivative, in closed form at the position-loop ticks up to the
@@ -30,8 +31,10 @@ At every sensor sample t_j = j / rate, for every UAV, in lockstep over the batch
    (:class:`~trace_ocp.sim.quadrotor.stepper.Stepper`).
 
 ORCA is planar (x, y), as in :mod:`trace_ocp.decide.orca`; z is the scenario's straight path
-(0 for 2-D states). Flight horizon, energy (eq. 25 against the straight flights over the same
-horizon) and separation are :mod:`.fly`'s (:func:`~.fly.flight_horizon_s`, ``_result``).
+(0 for 2-D states). Flight horizon (of the encounter's last conflicting pair), energy (eq. 25
+against the straight flights over the same horizon; for U > 2 the mean per-UAV increase) and
+separation (the worst pair's) are :mod:`.fly`'s (:func:`~.fly.flight_horizon_s`, ``_result``).
+For two UAVs the flights are those of the two-UAV loop this generalizes, bit for bit.
 
 Timing. ORCA's reciprocity (each agent takes half of the change u that the pair's relative
 velocity needs, relative to its *current* velocity) holds only when both views hold the pair's
@@ -49,7 +52,12 @@ use W = 1: the own flown state itself.
 The deadlock of the exactly symmetric encounters is ORCA's (docstring of
 :mod:`trace_ocp.decide.orca`): with τ ≥ the time to the meeting RVO2's tie-break sends both
 UAVs to their own right. With exact views the two views are mirror images and break the tie
-alike; under noise the views differ and the noise breaks the symmetry.
+alike; under noise the views differ and the noise breaks the symmetry. U > 2 UAVs converging
+exactly on one point at evenly spaced headings did not break the tie alike (rotated copies
+only up to rounding): the UAVs turned about the point in both senses and weaved, measured at
+5 m/s with exact views 3.0 m at +5.8 % (U = 4) and 3.6 m at +2.6 % (U = 6) with bursts to
+10 m/s; 0.3 m offsets from the point gave every UAV the same sense of turn about it (a
+roundabout), 4.0 m at +0.16 % and +0.42 %.
 """
 
 from __future__ import annotations
@@ -67,7 +75,6 @@ from trace_ocp.config import (
 )
 from trace_ocp.decide.decide import NO_MANEUVER
 from trace_ocp.decide.loop.fly import (
-    N_UAV,
     SPACE_DIM,
     InFlightResult,
     _checked,
@@ -75,6 +82,7 @@ from trace_ocp.decide.loop.fly import (
     _result,
     first_sight_t_col_s,
     flight_horizon_s,
+    neighbour_rows,
 )
 from trace_ocp.decide.loop.sensing import Sensing, WindowEstimate, noise_rng
 from trace_ocp.decide.orca import (
@@ -82,6 +90,7 @@ from trace_ocp.decide.orca import (
     MISSING_EXTRA,
     PLANE_DIM,
     OrcaSettings,
+    _clip_speed,
     preferred_velocity,
 )
 
@@ -101,8 +110,9 @@ ORCA_STRATEGY = "ORCA"
 # ≥ 3.9 m), +0.068 % at 1.5 s (3.8 m, slower return); 1.0 s, the cheapest that keeps the
 # separation, so that the baseline is not handicapped.
 REFERENCE_LAG_S = 1.0
-# Each UAV's view holds two RVO2 agents: the UAV itself and its neighbour.
-OWN_AGENT, NEIGHBOUR_AGENT = 0, 1
+# Each UAV's view holds U RVO2 agents: the UAV itself first, then its U − 1 neighbours in UAV
+# order (the order of fly.neighbour_rows and of the noise draws).
+OWN_AGENT, FIRST_NEIGHBOUR_AGENT = 0, 1
 
 
 def _rvo() -> Any:
@@ -114,42 +124,63 @@ def _rvo() -> Any:
     return pyrvo
 
 
+def _planar(x: np.ndarray) -> tuple[float, float]:
+    """RVO2's 2-D vector from the first two components of a state."""
+    return float(x[0]), float(x[1])
+
+
 class OrcaView:
-    """One UAV's ORCA (van den Berg et al. 2011) over its own view: a two-agent RVO2 simulator
-    whose agent states are set at every sample (RVO2 lets them be set, so the simulator is
-    built once and reused).
+    """One UAV's ORCA (van den Berg et al. 2011) over its own view: an RVO2 simulator of
+    ``n_agents`` agents (the UAV and its neighbours) whose states are set at every sample (RVO2
+    lets them be set, so the simulator is built once and reused).
 
     RVO2's time step is the sensor period: the command is held for one period, and RVO2 uses
-    the step only when the two discs already overlap (it then pushes apart within one step).
+    the step only when two discs already overlap (it then pushes apart within one step).
+
+    The command is clipped to V_max, RVO2's own bound on it: with two or more neighbours the
+    half-planes can leave no velocity within V_max (nearly opposite ones: a UAV squeezed between
+    a neighbour almost head-on and two crossing ones), and RVO2's fallback for that case, after
+    V_max itself for 0.7 s, returned 25 m/s (1 of 30 random 4-UAV encounters), after which that
+    UAV lost control; clipped, it keeps control. Within V_max the command is RVO2's, unchanged.
     """
 
     def __init__(self, rvo: Any, period_s: float, orca: OrcaSettings,
-                 config: TraceConfig) -> None:
+                 config: TraceConfig, n_agents: int = 2) -> None:
+        if n_agents < FIRST_NEIGHBOUR_AGENT + 1:
+            raise ValueError(f"n_agents: a view holds the UAV and >= 1 neighbour, got {n_agents}")
+        self.n_neighbours = n_agents - FIRST_NEIGHBOUR_AGENT
+        self._v_max_mps = config.v_max_mps
         self._sim = rvo.RVOSimulator()
         self._sim.set_time_step(period_s)
         radius = orca.radius_m(config)
-        for _ in range(N_UAV):
-            # max_neighbors = 1: each agent's only neighbour is the other.
-            self._sim.add_agent((0.0, 0.0), orca.neighbor_distance_m, N_UAV - 1,
+        for _ in range(n_agents):
+            # max_neighbors = n_agents − 1: every agent takes every other one within the
+            # neighbour distance into account (OrcaSettings.neighbor_distance_m).
+            self._sim.add_agent((0.0, 0.0), orca.neighbor_distance_m, n_agents - 1,
                                 orca.time_horizon_s, orca.time_horizon_s, radius,
                                 config.v_max_mps, (0.0, 0.0))
 
     def command(self, own_p_m: np.ndarray, own_v_mps: np.ndarray, preferred_mps: np.ndarray,
-                neighbour_p_m: np.ndarray, neighbour_v_mps: np.ndarray) -> np.ndarray:
-        """ORCA's new velocity (2,) of the own agent from planar states (2,) each; the
-        neighbour prefers its current (estimated) velocity."""
+                neighbours_p_m: np.ndarray, neighbours_v_mps: np.ndarray) -> np.ndarray:
+        """ORCA's new velocity (2,) of the own agent from its planar state (2,) and its
+        neighbours' (n_agents − 1, 2+) (only x, y are read); every neighbour prefers its
+        current (estimated) velocity."""
+        if len(neighbours_p_m) != self.n_neighbours:
+            # An agent left out would keep its last state: refuse rather than fly it.
+            raise ValueError(f"neighbours_p_m: expected {self.n_neighbours} neighbours, got "
+                             f"{len(neighbours_p_m)}")
         sim = self._sim
-        sim.set_agent_position(OWN_AGENT, (float(own_p_m[0]), float(own_p_m[1])))
-        sim.set_agent_velocity(OWN_AGENT, (float(own_v_mps[0]), float(own_v_mps[1])))
-        sim.set_agent_pref_velocity(OWN_AGENT, (float(preferred_mps[0]),
-                                                float(preferred_mps[1])))
-        neighbour_v = (float(neighbour_v_mps[0]), float(neighbour_v_mps[1]))
-        sim.set_agent_position(NEIGHBOUR_AGENT, (float(neighbour_p_m[0]),
-                                                 float(neighbour_p_m[1])))
-        sim.set_agent_velocity(NEIGHBOUR_AGENT, neighbour_v)
-        sim.set_agent_pref_velocity(NEIGHBOUR_AGENT, neighbour_v)
+        sim.set_agent_position(OWN_AGENT, _planar(own_p_m))
+        sim.set_agent_velocity(OWN_AGENT, _planar(own_v_mps))
+        sim.set_agent_pref_velocity(OWN_AGENT, _planar(preferred_mps))
+        for agent, (p_m, v_mps) in enumerate(zip(neighbours_p_m, neighbours_v_mps,
+                                                 strict=True), start=FIRST_NEIGHBOUR_AGENT):
+            velocity = _planar(v_mps)
+            sim.set_agent_position(agent, _planar(p_m))
+            sim.set_agent_velocity(agent, velocity)
+            sim.set_agent_pref_velocity(agent, velocity)
         sim.do_step()
-        return np.array(sim.get_agent_velocity(OWN_AGENT).to_tuple())
+        return _clip_speed(np.array(sim.get_agent_velocity(OWN_AGENT).to_tuple()), self._v_max_mps)
 
 
 def lagged_reference(pos_m: np.ndarray, vel_mps: np.ndarray, command_mps: np.ndarray,
@@ -178,8 +209,9 @@ def fly_orca_in_flight(positions_m: Any, velocities_mps: Any, *,
                        orca: OrcaSettings = DEFAULT_SETTINGS,
                        config: TraceConfig = DEFAULT_CONFIG, record: bool = False,
                        on_sample: Callable[[int, int], None] | None = None) -> InFlightResult:
-    """Fly B encounters, (B, 2, 2|3) states at first sight (t = 0), with every UAV running
-    ORCA (van den Berg et al. 2011) as its onboard loop (module docstring) under ``sensing``.
+    """Fly B encounters of U ≥ 2 UAVs, (B, U, 2|3) states at first sight (t = 0), with every
+    UAV running ORCA (van den Berg et al. 2011) as its onboard loop (module docstring) under
+    ``sensing``.
 
     The same flight horizon, sensor rate and estimate window (``settings``), simulator and
     noise draws (:func:`~.sensing.noise_rng` (seed, b)) as :func:`~.fly.fly_in_flight`;
@@ -192,14 +224,13 @@ def fly_orca_in_flight(positions_m: Any, velocities_mps: Any, *,
     if not isinstance(orca, OrcaSettings):
         raise ValueError(f"orca: expected OrcaSettings, got {type(orca).__name__}")
     p, v = _checked(positions_m, velocities_mps)
-    if p.shape[1] != N_UAV:
-        raise ValueError(f"positions_m: ORCA's loop flies two UAVs, got {p.shape[1]}")
-    n_enc = p.shape[0]
-    n_rows = n_enc * N_UAV
+    n_enc, n_uav = p.shape[:2]
+    n_rows = n_enc * n_uav
     period = settings.sample_period_s(config)
     per = round(period / config.outer_dt_s)
     t_first = first_sight_t_col_s(p, v, config)
-    horizon = flight_horizon_s(t_first, period, config)
+    # fly.py's horizon: the last conflicting pair's (the first one's for two UAVs).
+    horizon = flight_horizon_s(first_sight_t_col_s(p, v, config, latest=True), period, config)
     ticks = np.rint(horizon / config.outer_dt_s).astype(int)
     n_outer = int(ticks.max())
     t_grid = np.arange(n_outer + 1) * config.outer_dt_s
@@ -211,24 +242,20 @@ def fly_orca_in_flight(positions_m: Any, velocities_mps: Any, *,
     stepper.start(path_p, path_v, np.zeros_like(path_p))
     # The planar reference state, carried from sample to sample (it starts on the path).
     ref_p, ref_v = plane_p.copy(), plane_v.copy()
-    views = [OrcaView(rvo, period, orca, config) for _ in range(n_rows)]
+    views = [OrcaView(rvo, period, orca, config, n_uav) for _ in range(n_rows)]
     window = sensing.window(settings.window_samples)
-    estimate = WindowEstimate(n_rows, window)
+    estimate = _NeighbourEstimate(sensing, n_enc, n_uav, window, seed)
     own_window = WindowEstimate(n_rows, window)
-    partner = np.arange(n_rows) ^ 1
-    rngs = [noise_rng(seed, b) for b in range(n_enc)]
     n_samples = n_outer // per
     command = np.empty((n_rows, PLANE_DIM))
     for j in range(n_samples):
         k = j * per
         t = float(t_grid[k])
         p_true, v_true = stepper.state()
-        noise = np.concatenate([rng.standard_normal((N_UAV, 2, SPACE_DIM)) for rng in rngs])
-        seen_p, seen_v = sensing.observe(p_true[partner], v_true[partner], noise)
-        est_p, est_v = estimate.update(t, seen_p, seen_v)
-        # The UAV's own velocity in its view goes through the same window as the neighbour's
-        # (without noise: it knows itself): ORCA's reciprocity needs both views to hold the
-        # pair's velocities of the same instant (module docstring, "Timing").
+        est_p, est_v = estimate.update(t, p_true, v_true)
+        # The UAV's own velocity in its view goes through the same window as its neighbours'
+        # (without noise: it knows itself): ORCA's reciprocity needs both views of a pair to
+        # hold the pair's velocities of the same instant (module docstring, "Timing").
         _, own_v = own_window.update(t, p_true, v_true)
         own_p = p_true[:, :PLANE_DIM]
         preferred = preferred_velocity(own_p, t, plane_p, plane_v, orca, config)
@@ -244,16 +271,44 @@ def fly_orca_in_flight(positions_m: Any, velocities_mps: Any, *,
     timeline = np.full((n_rows, n_samples), NO_MANEUVER)
     # ORCA logs no decision (events empty), flies one strategy and commits to nothing.
     report = ([[] for _ in range(n_enc)],
-              [[[ORCA_STRATEGY] for _ in range(N_UAV)] for _ in range(n_enc)],
+              [[[ORCA_STRATEGY] for _ in range(n_uav)] for _ in range(n_enc)],
               np.zeros(n_enc, dtype=int))
     return _result(stepper, report, p, v, t_first, horizon, ticks, t_grid[::per][:n_samples],
                    timeline, record, config)
 
 
-def _commands(out: np.ndarray, views: list, lost: np.ndarray, own_p: np.ndarray,
+class _NeighbourEstimate:
+    """Every UAV's window estimates of its U − 1 neighbours, sensed as :func:`~.fly.fly_in_flight`
+    senses them: the same rows (:func:`~.fly.neighbour_rows`, observer-major, neighbours in UAV
+    order), the same draws in the same order (one ``(U (U − 1), 2, 3)`` block per sample from
+    each encounter's :func:`~.sensing.noise_rng`), one :class:`~.sensing.WindowEstimate` over
+    the B·U·(U − 1) observations. Same seed, same noise for TRACE and ORCA."""
+
+    def __init__(self, sensing: Sensing, n_enc: int, n_uav: int, window: int,
+                 seed: int) -> None:
+        self._sensing = sensing
+        self._neighbours = neighbour_rows(n_enc, n_uav)
+        self._block = (n_uav * (n_uav - 1), 2, SPACE_DIM)
+        self._rngs = [noise_rng(seed, b) for b in range(n_enc)]
+        self._estimate = WindowEstimate(self._neighbours.size, window)
+
+    def update(self, t_s: float, p_true: np.ndarray, v_true: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Sense the flown states (B·U, 3) at ``t_s``: the estimates (B·U, U − 1, 3) each."""
+        noise = np.concatenate([rng.standard_normal(self._block) for rng in self._rngs])
+        seen_p, seen_v = self._sensing.observe(p_true[self._neighbours].reshape(-1, SPACE_DIM),
+                                               v_true[self._neighbours].reshape(-1, SPACE_DIM),
+                                               noise)
+        est_p, est_v = self._estimate.update(t_s, seen_p, seen_v)
+        return (est_p.reshape(*self._neighbours.shape, SPACE_DIM),
+                est_v.reshape(*self._neighbours.shape, SPACE_DIM))
+
+
+def _commands(out: np.ndarray, views: list[OrcaView], lost: np.ndarray, own_p: np.ndarray,
               own_v: np.ndarray, preferred: np.ndarray, est_p: np.ndarray, est_v: np.ndarray,
               path_v: np.ndarray) -> None:
-    """Each UAV's ORCA velocity (R, 2) from its own view, into ``out``."""
+    """Each UAV's ORCA velocity (R, 2) from its own view, into ``out``: own states (R, 2),
+    neighbours' estimates (R, U − 1, 3)."""
     for row, view in enumerate(views):
         if lost[row]:
             # No longer flown (the stepper skips it): its reference only stays finite.
