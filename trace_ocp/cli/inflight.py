@@ -16,9 +16,10 @@ from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_INFLIGHT_SETTINGS, TraceCon
 
 __all__ = ["DEFAULT_INFLIGHT_MODELS", "inflight_text", "run_inflight"]
 
-# The default model set of the decision in flight: SC, DC and the bump, the set that meets the
-# in-flight targets with the lowest energy (docs/inflight.md "Default").
-DEFAULT_INFLIGHT_MODELS = Path(__file__).resolve().parents[1] / "learn" / "models-bp"
+# The default model set of the decision in flight: SC, DC and the bump trained on the
+# first-sight data set (t_col 2.5-10 s), the set that meets the in-flight targets with the
+# lowest energy (docs/inflight.md "Default").
+DEFAULT_INFLIGHT_MODELS = Path(__file__).resolve().parents[1] / "learn" / "models-bp-tcol"
 # Seeds served by one run (each seed flies every scenario once more).
 MAX_SEEDS = 100
 

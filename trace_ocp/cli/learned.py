@@ -105,7 +105,7 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--scenarios", type=Path, help="your own encounters: a JSON list of "
                           "scenarios (or one) in the format of solve --scenario, flown with the "
                           "decision in flight (docs/inflight.md; default models: "
-                          "trace_ocp/learn/models-bp)")
+                          "trace_ocp/learn/models-bp-tcol)")
     evaluate.add_argument("--noise", nargs=2, type=number, metavar=("SIGMA_P", "SIGMA_V"),
                           help="with --scenarios: Gaussian sensing noise per axis, m and m/s, "
                           "drawn per sample at 10 Hz (default 0 0: exact views)")
