@@ -201,10 +201,17 @@ def test_bad_strategies_in_provenance_are_refused(committed, tmp_path: Path) -> 
 # -- format 4: the first-sight t_col of each row ---------------------------------------------------
 
 def test_data_sets_before_format_4_get_their_fixed_t_col(committed) -> None:
-    """The committed files have no t_col_s column: it reads as their config's t_col_doe_s, and
-    their hash (test_committed_dataset_loads_with_its_recorded_hash) is unchanged."""
+    """The committed files of the fixed-t_col DoE have no t_col_s column: it reads as their
+    config's t_col_doe_s, and their hash (test_committed_dataset_loads_with_its_recorded_hash)
+    is unchanged. The first-sight set (*-tcol.npz) carries each row's t_col in its range."""
     for path in sorted((ROOT / "data").glob("*.npz")):
         cols, prov = (committed if path == COMMITTED else load_dataset(path))
+        if path.stem.endswith("-tcol"):
+            assert dataset.carries_t_col(prov)
+            lo, hi = prov["campaign"]["t_col_range_s"]
+            assert (lo, hi) == (2.5, 10.0)
+            assert lo <= cols["t_col_s"].min() < cols["t_col_s"].max() <= hi
+            continue
         assert not dataset.carries_t_col(prov) and "t_col_s" not in prov.get("columns", [])
         np.testing.assert_array_equal(cols["t_col_s"], np.full(cols["id"].size, 5.0))
     assert dataset.fixed_t_col_s({"config": {"t_col_doe_s": 4.0}}) == 4.0
