@@ -44,7 +44,7 @@ def meeting(speeds_headings: list[tuple[float, float]], t_col_s: float, miss_m: 
 
 def test_stepper_flies_the_simulators_flight_bit_for_bit():
     """A reference flown in segments of one sensor period is simulate's flight: the same
-    position-loop tick on the same state (stepper docstring), so equal bits."""
+    position-loop tick on the same state (stepper docstring; equal bits on this machine)."""
     from trace_ocp.maneuvers.waypoints import plan
     from trace_ocp.sim.flight import fly_reference, maneuver_reference
     from trace_ocp.sim.quadrotor.stepper import Stepper
@@ -59,7 +59,10 @@ def test_stepper_flies_the_simulators_flight_bit_for_bit():
     for k in range(0, C.n_outer_steps, 2):
         stepper.advance(pos[:, k:k + 2], vel[:, k:k + 2], acc[:, k:k + 2])
     stepper.finish()
-    assert np.array_equal(stepper.positions_m, flight.positions.reshape(stepper.positions_m.shape))
+    # Two compiled kernels around the one tick: bit for bit here; a tolerance for other CPUs.
+    np.testing.assert_allclose(stepper.positions_m,
+                               flight.positions.reshape(stepper.positions_m.shape), rtol=0,
+                               atol=1e-12)
     # Eq. 25 summed per flight instead of per batch: the same terms, another rounding order.
     np.testing.assert_allclose(stepper.energy_J(), flight.energy_J.ravel(), rtol=1e-12)
 

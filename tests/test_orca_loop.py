@@ -18,7 +18,7 @@ pytest.importorskip("pyrvo", reason="ORCA tests need the optional extra: pip ins
 
 from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_INFLIGHT_SETTINGS
 from trace_ocp.decide.decide import NO_MANEUVER
-from trace_ocp.decide.loop import orca_loop
+from trace_ocp.decide.loop import fly, orca_loop
 from trace_ocp.decide.loop.fly import first_sight_t_col_s
 from trace_ocp.decide.loop.orca_loop import (
     ORCA_STRATEGY,
@@ -205,7 +205,7 @@ def test_noise_draws_are_fly_in_flight_s(monkeypatch):
         made[encounter] = noise_rng(seed, encounter)
         return made[encounter]
 
-    monkeypatch.setattr(orca_loop, "noise_rng", recording)
+    monkeypatch.setattr(fly, "noise_rng", recording)  # the one sensing of both loops
     calls = []
     r = fly_orca_in_flight(P, V, sensing=NOISY, seed=7,
                            on_sample=lambda j, n: calls.append((j, n)))
@@ -315,7 +315,7 @@ def test_three_uavs_see_fly_in_flight_s_noise_in_its_order(monkeypatch):
         seen.append(observe(self, positions_m, velocities_mps, noise))
         return seen[-1]
 
-    monkeypatch.setattr(orca_loop, "noise_rng", recording_rng)
+    monkeypatch.setattr(fly, "noise_rng", recording_rng)
     monkeypatch.setattr(Sensing, "observe", recording_observe)
     r = fly_orca_in_flight(p, v, sensing=NOISY, seed=7)
     observed = [1, 2, 0, 2, 0, 1]  # UAV 0 sees 1, 2; UAV 1 sees 0, 2; UAV 2 sees 0, 1

@@ -131,6 +131,77 @@ def _straight(p0: np.ndarray, v0: np.ndarray, t: np.ndarray) -> tuple[np.ndarray
     return pos, np.broadcast_to(v0[:, None, :], pos.shape).copy(), np.zeros_like(pos)
 
 
+@dataclass(frozen=True, eq=False)
+class FlightGrid:
+    """The time grid of B encounters flown by a loop: the sensor period (s) and its ticks
+    ``per``, each encounter's first-sight t_col (its first conflicting pair) and flight horizon
+    (its last pair's, :func:`flight_horizon_s`) with its outer ticks, the longest flight's
+    ``n_outer`` ticks and times, and the mission paths (B·U, 3) of every UAV."""
+
+    period_s: float
+    per: int
+    t_first_s: np.ndarray
+    horizon_s: np.ndarray
+    ticks: np.ndarray
+    n_outer: int
+    t_grid: np.ndarray
+    path_p: np.ndarray
+    path_v: np.ndarray
+
+    @classmethod
+    def of(cls, p: np.ndarray, v: np.ndarray, settings: InFlightSettings,
+           config: TraceConfig) -> FlightGrid:
+        period = settings.sample_period_s(config)
+        horizon = flight_horizon_s(first_sight_t_col_s(p, v, config, latest=True), period,
+                                   config)
+        ticks = np.rint(horizon / config.outer_dt_s).astype(int)
+        n_outer = int(ticks.max())
+        return cls(period, round(period / config.outer_dt_s), first_sight_t_col_s(p, v, config),
+                   horizon, ticks, n_outer, np.arange(n_outer + 1) * config.outer_dt_s,
+                   _lifted(p).reshape(-1, SPACE_DIM), _lifted(v).reshape(-1, SPACE_DIM))
+
+    @property
+    def n_samples(self) -> int:
+        return self.n_outer // self.per
+
+    @property
+    def sample_times_s(self) -> np.ndarray:
+        return self.t_grid[::self.per][:self.n_samples]
+
+
+class NeighbourEstimate:
+    """Every UAV's window estimates of its U − 1 neighbours, sensed the one way both loops sense
+    (this and :mod:`~.orca_loop`, so that the same seed gives TRACE and ORCA the same noise):
+    the rows of :func:`neighbour_rows` (observer-major, neighbours in UAV order), one
+    ``(U (U − 1), 2, 3)`` block of draws per sample from each encounter's
+    :func:`~.sensing.noise_rng`, one :class:`~.sensing.WindowEstimate` over the B·U·(U − 1)
+    observations."""
+
+    def __init__(self, sensing: Sensing, n_enc: int, n_uav: int, window: int,
+                 seed: int) -> None:
+        self._sensing = sensing
+        self._neighbours = neighbour_rows(n_enc, n_uav)
+        self._block = (n_uav * (n_uav - 1), 2, SPACE_DIM)
+        self._rngs = [noise_rng(seed, b) for b in range(n_enc)]
+        self._estimate = WindowEstimate(self._neighbours.size, window)
+
+    def update(self, t_s: float, p_true: np.ndarray, v_true: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Sense the flown states (B·U, 3) at ``t_s``: the estimates (B·U, U − 1, 3) each."""
+        noise = np.concatenate([rng.standard_normal(self._block) for rng in self._rngs])
+        seen_p, seen_v = self._sensing.observe(p_true[self._neighbours].reshape(-1, SPACE_DIM),
+                                               v_true[self._neighbours].reshape(-1, SPACE_DIM),
+                                               noise)
+        est_p, est_v = self._estimate.update(t_s, seen_p, seen_v)
+        return (est_p.reshape(*self._neighbours.shape, SPACE_DIM),
+                est_v.reshape(*self._neighbours.shape, SPACE_DIM))
+
+    @property
+    def count(self) -> np.ndarray:
+        """(B·U, U − 1): the samples each estimate holds."""
+        return self._estimate.count.reshape(self._neighbours.shape)
+
+
 def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
                   sensing: Sensing = EXACT_VIEWS, seed: int = 0,
                   settings: InFlightSettings = DEFAULT_INFLIGHT_SETTINGS,
@@ -146,52 +217,35 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
 
     p, v = _checked(positions_m, velocities_mps)
     n_enc, n_uav, dim = p.shape
-    rows, n_nbr = n_enc * n_uav, n_uav - 1
-    period = settings.sample_period_s(config)
-    per = round(period / config.outer_dt_s)
-    t_first = first_sight_t_col_s(p, v, config)
-    horizon = flight_horizon_s(first_sight_t_col_s(p, v, config, latest=True), period, config)
-    ticks = np.rint(horizon / config.outer_dt_s).astype(int)
-    n_outer = int(ticks.max())
-    t_grid = np.arange(n_outer + 1) * config.outer_dt_s
-    path_p, path_v = _lifted(p).reshape(-1, SPACE_DIM), _lifted(v).reshape(-1, SPACE_DIM)
-    ref = list(_straight(path_p, path_v, t_grid))
+    grid = FlightGrid.of(p, v, settings, config)
+    rows, per, t_grid = n_enc * n_uav, grid.per, grid.t_grid
+    ref = list(_straight(grid.path_p, grid.path_v, t_grid))
     window = sensing.window(settings.window_samples)
-    machine = LoopMachine(path_p, path_v, dim, compatible_models(models, sensing, settings,
-                                                                 config),
-                          settings, policy, config, window)
-    stepper = Stepper(rows, n_outer, config)
+    machine = LoopMachine(grid.path_p, grid.path_v, dim,
+                          compatible_models(models, sensing, settings, config), settings,
+                          policy, config, window)
+    stepper = Stepper(rows, grid.n_outer, config)
     stepper.start(ref[0][:, 0], ref[1][:, 0], ref[2][:, 0])
-    estimate = WindowEstimate(rows * n_nbr, window)
-    neighbours = neighbour_rows(n_enc, n_uav)
-    rngs = [noise_rng(seed, b) for b in range(n_enc)]
-    n_samples = n_outer // per
+    estimate = NeighbourEstimate(sensing, n_enc, n_uav, window, seed)
+    n_samples = grid.n_samples
     look = round(settings.look_ahead_s / config.outer_dt_s) + 1
     timeline = np.full((rows, n_samples), -1)
     for j in range(n_samples):
         k = j * per
         t = float(t_grid[k])
-        p_true, v_true = stepper.state()
-        noise = np.concatenate([rng.standard_normal((n_uav * n_nbr, 2, SPACE_DIM))
-                                for rng in rngs])
-        seen_p, seen_v = sensing.observe(p_true[neighbours].reshape(-1, SPACE_DIM),
-                                         v_true[neighbours].reshape(-1, SPACE_DIM), noise)
-        est_p, est_v = (x.reshape(rows, n_nbr, SPACE_DIM)
-                        for x in estimate.update(t, seen_p, seen_v))
+        est_p, est_v = estimate.update(t, *stepper.state())
         ahead = ref[0][:, k:k + look]
         if ahead.shape[1] < look:
             ahead = np.concatenate([ahead, np.repeat(ahead[:, -1:], look - ahead.shape[1], 1)],
                                    axis=1)
-        count = estimate.count.reshape(rows, n_nbr)
-        for row, change in machine.step(t, est_p, est_v, count, ahead).items():
+        for row, change in machine.step(t, est_p, est_v, estimate.count, ahead).items():
             _write_plan(ref, row, k, t_grid, change)
         timeline[:, j] = machine.code
         stepper.advance(ref[0][:, k:k + per], ref[1][:, k:k + per], ref[2][:, k:k + per])
         if on_sample is not None:
             on_sample(j + 1, n_samples)
     stepper.finish()
-    return _result(stepper, machine.report(n_enc, n_uav), p, v, t_first, horizon, ticks,
-                   t_grid[::per][:n_samples], timeline, record, config)
+    return _result(stepper, machine.report(n_enc, n_uav), p, v, grid, timeline, record, config)
 
 
 def neighbour_rows(n_enc: int, n_uav: int) -> np.ndarray:
@@ -216,8 +270,7 @@ def _write_plan(ref: list[np.ndarray], row: int, k: int, t_grid: np.ndarray,
 
 
 def _result(stepper: Any, report: tuple[list, list, np.ndarray], p: np.ndarray,
-            v: np.ndarray, t_first: np.ndarray, horizon: np.ndarray, ticks: np.ndarray,
-            sample_times: np.ndarray, timeline: np.ndarray, record: bool,
+            v: np.ndarray, grid: FlightGrid, timeline: np.ndarray, record: bool,
             config: TraceConfig) -> InFlightResult:
     """The figures of a stepped flight (module docstring): ``report`` the loop's (events,
     strategies, re-decisions), as :meth:`~.machine.LoopMachine.report` gives them."""
@@ -226,12 +279,11 @@ def _result(stepper: Any, report: tuple[list, list, np.ndarray], p: np.ndarray,
     from trace_ocp.sim.quadrotor.stepper import Stepper
 
     n_enc, n_uav = p.shape[:2]
+    ticks = grid.ticks
     per_flight = np.repeat(ticks, n_uav)
     energy_uav = stepper.energy_J(per_flight).reshape(n_enc, n_uav)
     base = Stepper(n_enc * n_uav, int(ticks.max()), config)
-    t_grid = np.arange(int(ticks.max()) + 1) * config.outer_dt_s
-    path_p, path_v = _lifted(p).reshape(-1, SPACE_DIM), _lifted(v).reshape(-1, SPACE_DIM)
-    straight = _straight(path_p, path_v, t_grid)
+    straight = _straight(grid.path_p, grid.path_v, grid.t_grid)
     base.start(*(x[:, 0] for x in straight))
     base.advance(*(x[:, :-1] for x in straight))
     base_uav = base.energy_J(per_flight).reshape(n_enc, n_uav)
@@ -254,7 +306,7 @@ def _result(stepper: Any, report: tuple[list, list, np.ndarray], p: np.ndarray,
     events, strategies, redecisions = report
     positions = (stepper.positions_m.reshape(n_enc, n_uav, *stepper.positions_m.shape[1:])
                  if record else None)
-    return InFlightResult(t_first, horizon, sep, energy, base_energy, increase, lost,
-                          stepper.max_speed_mps().reshape(n_enc, n_uav).max(axis=1), events,
-                          strategies, redecisions, sample_times, positions,
+    return InFlightResult(grid.t_first_s, grid.horizon_s, sep, energy, base_energy, increase,
+                          lost, stepper.max_speed_mps().reshape(n_enc, n_uav).max(axis=1),
+                          events, strategies, redecisions, grid.sample_times_s, positions,
                           timeline.reshape(n_enc, n_uav, -1) if record else None)

@@ -13,9 +13,9 @@ t_j = j / rate, for every UAV, in lockstep over the batch:
 
 1. **sense** its U − 1 neighbours' *flown* states (the simulator's) through
    :class:`~.sensing.Sensing` with the very draws of :func:`~.fly.fly_in_flight`
-   (``noise_rng(seed, b)``, one ``standard_normal((U (U − 1), 2, 3))`` per sample per encounter,
-   observer-major, neighbours in UAV order, :func:`~.fly.neighbour_rows`) and update the window
-   estimate of every (observer, neighbour) row (:class:`~.sensing.WindowEstimate`);
+   (:class:`~.fly.NeighbourEstimate`, the one sensing of both loops: ``noise_rng(seed, b)``,
+   one ``standard_normal((U (U − 1), 2, 3))`` per sample per encounter, observer-major,
+   neighbours in UAV order) and update the window estimate of every (observer, neighbour) row;
 2. **ORCA** in the UAV's own view: a U-agent RVO2 simulator holding the UAV's own flown state
    (exact: it knows itself; its velocity through the same window, "Timing" below) and its
    neighbours' estimates. The UAV's preferred velocity is the return-to-path preference toward
@@ -75,16 +75,13 @@ from trace_ocp.config import (
 )
 from trace_ocp.decide.decide import NO_MANEUVER
 from trace_ocp.decide.loop.fly import (
-    SPACE_DIM,
+    FlightGrid,
     InFlightResult,
+    NeighbourEstimate,
     _checked,
-    _lifted,
     _result,
-    first_sight_t_col_s,
-    flight_horizon_s,
-    neighbour_rows,
 )
-from trace_ocp.decide.loop.sensing import Sensing, WindowEstimate, noise_rng
+from trace_ocp.decide.loop.sensing import Sensing, WindowEstimate
 from trace_ocp.decide.orca import (
     DEFAULT_SETTINGS,
     MISSING_EXTRA,
@@ -226,17 +223,11 @@ def fly_orca_in_flight(positions_m: Any, velocities_mps: Any, *,
     p, v = _checked(positions_m, velocities_mps)
     n_enc, n_uav = p.shape[:2]
     n_rows = n_enc * n_uav
-    period = settings.sample_period_s(config)
-    per = round(period / config.outer_dt_s)
-    t_first = first_sight_t_col_s(p, v, config)
-    # fly.py's horizon: the last conflicting pair's (the first one's for two UAVs).
-    horizon = flight_horizon_s(first_sight_t_col_s(p, v, config, latest=True), period, config)
-    ticks = np.rint(horizon / config.outer_dt_s).astype(int)
-    n_outer = int(ticks.max())
-    t_grid = np.arange(n_outer + 1) * config.outer_dt_s
+    grid = FlightGrid.of(p, v, settings, config)
+    period, per, t_grid, n_outer = grid.period_s, grid.per, grid.t_grid, grid.n_outer
     # The position-loop ticks of one sensor period and its end (the next sample).
     offsets = np.arange(per + 1) * config.outer_dt_s
-    path_p, path_v = _lifted(p).reshape(-1, SPACE_DIM), _lifted(v).reshape(-1, SPACE_DIM)
+    path_p, path_v = grid.path_p, grid.path_v
     plane_p, plane_v = path_p[:, :PLANE_DIM], path_v[:, :PLANE_DIM]
     stepper = Stepper(n_rows, n_outer, config)
     stepper.start(path_p, path_v, np.zeros_like(path_p))
@@ -244,9 +235,9 @@ def fly_orca_in_flight(positions_m: Any, velocities_mps: Any, *,
     ref_p, ref_v = plane_p.copy(), plane_v.copy()
     views = [OrcaView(rvo, period, orca, config, n_uav) for _ in range(n_rows)]
     window = sensing.window(settings.window_samples)
-    estimate = _NeighbourEstimate(sensing, n_enc, n_uav, window, seed)
+    estimate = NeighbourEstimate(sensing, n_enc, n_uav, window, seed)
     own_window = WindowEstimate(n_rows, window)
-    n_samples = n_outer // per
+    n_samples = grid.n_samples
     command = np.empty((n_rows, PLANE_DIM))
     for j in range(n_samples):
         k = j * per
@@ -273,35 +264,7 @@ def fly_orca_in_flight(positions_m: Any, velocities_mps: Any, *,
     report = ([[] for _ in range(n_enc)],
               [[[ORCA_STRATEGY] for _ in range(n_uav)] for _ in range(n_enc)],
               np.zeros(n_enc, dtype=int))
-    return _result(stepper, report, p, v, t_first, horizon, ticks, t_grid[::per][:n_samples],
-                   timeline, record, config)
-
-
-class _NeighbourEstimate:
-    """Every UAV's window estimates of its U − 1 neighbours, sensed as :func:`~.fly.fly_in_flight`
-    senses them: the same rows (:func:`~.fly.neighbour_rows`, observer-major, neighbours in UAV
-    order), the same draws in the same order (one ``(U (U − 1), 2, 3)`` block per sample from
-    each encounter's :func:`~.sensing.noise_rng`), one :class:`~.sensing.WindowEstimate` over
-    the B·U·(U − 1) observations. Same seed, same noise for TRACE and ORCA."""
-
-    def __init__(self, sensing: Sensing, n_enc: int, n_uav: int, window: int,
-                 seed: int) -> None:
-        self._sensing = sensing
-        self._neighbours = neighbour_rows(n_enc, n_uav)
-        self._block = (n_uav * (n_uav - 1), 2, SPACE_DIM)
-        self._rngs = [noise_rng(seed, b) for b in range(n_enc)]
-        self._estimate = WindowEstimate(self._neighbours.size, window)
-
-    def update(self, t_s: float, p_true: np.ndarray, v_true: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
-        """Sense the flown states (B·U, 3) at ``t_s``: the estimates (B·U, U − 1, 3) each."""
-        noise = np.concatenate([rng.standard_normal(self._block) for rng in self._rngs])
-        seen_p, seen_v = self._sensing.observe(p_true[self._neighbours].reshape(-1, SPACE_DIM),
-                                               v_true[self._neighbours].reshape(-1, SPACE_DIM),
-                                               noise)
-        est_p, est_v = self._estimate.update(t_s, seen_p, seen_v)
-        return (est_p.reshape(*self._neighbours.shape, SPACE_DIM),
-                est_v.reshape(*self._neighbours.shape, SPACE_DIM))
+    return _result(stepper, report, p, v, grid, timeline, record, config)
 
 
 def _commands(out: np.ndarray, views: list[OrcaView], lost: np.ndarray, own_p: np.ndarray,
