@@ -29,6 +29,13 @@ def _finite_positive(obj: Any, names: tuple[str, ...]) -> None:
         _require(math.isfinite(value) and value > 0, name, f"must be finite and > 0, got {value!r}")
 
 
+def _positive_ints(obj: Any, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
+                 f"must be a positive integer, got {value!r}")
+
+
 def _finite_nonnegative(obj: Any, names: tuple[str, ...]) -> None:
     for name in names:
         value = getattr(obj, name)
@@ -194,12 +201,9 @@ class MixedSettings:
             value = getattr(self, name)
             _require(isinstance(value, int) and not isinstance(value, bool) and value >= 4,
                      name, f"must be an integer >= 4 (a cubic spline's nodes), got {value!r}")
-        for name in ("seed_points", "ipopt_max_iter", "ipopt_acceptable_iter",
-                     "surrogate_stride", "surrogate_newton_iterations", "surrogate_starts",
-                     "surrogate_max_iter"):
-            value = getattr(self, name)
-            _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
-                     f"must be a positive integer, got {value!r}")
+        _positive_ints(self, ("seed_points", "ipopt_max_iter", "ipopt_acceptable_iter",
+                              "surrogate_stride", "surrogate_newton_iterations",
+                              "surrogate_starts", "surrogate_max_iter"))
         _require(isinstance(self.seed, int) and not isinstance(self.seed, bool)
                  and self.seed >= 0, "seed", f"must be a non-negative integer, got {self.seed!r}")
 
@@ -270,11 +274,8 @@ class BumpSettings:
                  f"{self.split_max!r}")
         _require(self.fd_step_unit < 0.1, "fd_step_unit", "must be < 0.1 of the unit box")
         _require(isinstance(self.fd_central, bool), "fd_central", "must be True or False")
-        for name in ("seed_points", "ipopt_starts", "ipopt_max_iter", "ipopt_acceptable_iter",
-                     "oracle_starts", "oracle_max_evals"):
-            value = getattr(self, name)
-            _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
-                     f"must be a positive integer, got {value!r}")
+        _positive_ints(self, ("seed_points", "ipopt_starts", "ipopt_max_iter",
+                              "ipopt_acceptable_iter", "oracle_starts", "oracle_max_evals"))
         _require(isinstance(self.seed, int) and not isinstance(self.seed, bool)
                  and self.seed >= 0, "seed", f"must be a non-negative integer, got {self.seed!r}")
         grid = self.oracle_grid
@@ -337,10 +338,7 @@ class InFlightSettings:
                                 "alone_factor", "look_ahead_s", "escape_max_m",
                                 "escape_rise_s", "escape_hold_s"))
         _finite_nonnegative(self, ("plan_margin_m", "plan_margin_sigmas", "escalate_margin_m"))
-        for name in ("window_samples", "confirm_samples", "switch_samples"):
-            value = getattr(self, name)
-            _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
-                     f"must be a positive integer, got {value!r}")
+        _positive_ints(self, ("window_samples", "confirm_samples", "switch_samples"))
         f = self.repair_factors
         _require(isinstance(f, tuple) and all(isinstance(x, (int, float)) and x > 1.0
                                               and math.isfinite(x) for x in f),
@@ -505,10 +503,7 @@ class TraceConfig:
         _require(self.psi_max_deg < 90.0, "psi_max_deg", "must be < 90 deg")
         _require(self.doe_speed_min_mps < self.v_max_mps, "doe_speed_min_mps",
                  "must be < v_max_mps")
-        for name in ("doe_n_train", "doe_n_test", "pso_particles", "pso_iterations"):
-            value = getattr(self, name)
-            _require(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
-                     f"must be a positive integer, got {value!r}")
+        _positive_ints(self, ("doe_n_train", "doe_n_test", "pso_particles", "pso_iterations"))
         _require(isinstance(self.gains, ControllerGains), "gains",
                  "must be a ControllerGains instance")
         _require(isinstance(self.pso, MdpsoSettings), "pso", "must be an MdpsoSettings instance")
