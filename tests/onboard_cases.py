@@ -1,7 +1,17 @@
-"""Encounters for the onboard C tests: the data set's, seeded random ones, adversarial ties."""
+"""Encounters for the onboard C tests: the data set's, seeded random ones, adversarial ties;
+and the SC/DC library the paper-policy parity tests compare with.
+
+``generated/`` holds the default decision (trace_ocp.learn.persist.DEFAULT_MODEL_DIR with
+trace_ocp.decide.policy.DEFAULT_POLICY; tests/test_onboard_default.py). The SC/DC parity tests
+(tests/test_onboard.py, test_onboard_hypothesis.py) run on a library that codegen generates from
+the SC/DC set trained at t_col = 5 s with the paper's policy, in the session's onboard scratch
+directory: the same fixed C sources, another trace_data.c.
+"""
 
 from __future__ import annotations
 
+import functools
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +19,30 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "trace-doe-4271-seed0.npz"
+
+
+@functools.cache
+def scdc_sources() -> Path:
+    """The C library of trace_ocp/learn/models (SC/DC) with the paper's policy, generated once
+    per process into the onboard cache directory (the session's scratch under pytest)."""
+    from codegen.generate import DecisionSpec, generate
+    from trace_ocp.decide import onboard
+    from trace_ocp.decide.policy import PAPER_POLICY
+    from trace_ocp.learn.models import DecisionModels
+    from trace_ocp.learn.persist import SCDC_MODEL_DIR
+
+    models = DecisionModels.load(SCDC_MODEL_DIR)
+    onboard.cache_dir().mkdir(parents=True, exist_ok=True)
+    out = Path(tempfile.mkdtemp(prefix="scdc-src-", dir=onboard.cache_dir()))
+    generate(DecisionSpec.from_models(models, "trace_ocp/learn/models", PAPER_POLICY), out)
+    return out
+
+
+def scdc_library(precision: str = "double"):
+    """:func:`scdc_sources` built and loaded (``onboard.OnboardLibrary``)."""
+    from trace_ocp.decide import onboard
+
+    return onboard.load(scdc_sources(), precision=precision)
 
 
 def dataset_pairs() -> tuple[np.ndarray, np.ndarray]:

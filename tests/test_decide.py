@@ -35,7 +35,9 @@ from trace_ocp.decide.evaluate import (
     tie_encounters,
     transformed,
 )
+from trace_ocp.decide.policy import DEFAULT_POLICY
 from trace_ocp.learn import DecisionModels
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 from trace_ocp.maneuvers.waypoints import t2_bounds
 from trace_ocp.scenario import BUILTIN
 
@@ -45,7 +47,7 @@ N_TEST = 12  # encounters of the test split used here (the full 425 run in test_
 
 @pytest.fixture(scope="module")
 def models():
-    return DecisionModels.load()
+    return DecisionModels.load(SCDC_MODEL_DIR)
 
 
 @pytest.fixture(scope="module")
@@ -232,7 +234,8 @@ def test_identical_states_are_refused(models):
 def test_cli_decide(tmp_path, capsys):
     out, png = tmp_path / "d.json", tmp_path / "d.png"
     assert main(["decide", "--scenario", _scenario(tmp_path), "--json", str(out),
-                 "--plot", str(png)]) == 0
+                 "--plot", str(png), "--models", str(SCDC_MODEL_DIR), "--policy",
+                 "paper"]) == 0
     text = capsys.readouterr().out
     assert "UAV 1: role" in text and "reciprocal" in text and "executed" in text
     r = json.loads(out.read_text())
@@ -244,6 +247,20 @@ def test_cli_decide(tmp_path, capsys):
         assert ms["times_s"] == uav["times_s"]
     assert r["uavs"][0]["strategy"] == r["uavs"][1]["strategy"] == r["strategy"]
     assert png.stat().st_size > 10_000
+
+
+def test_cli_decide_default(tmp_path, capsys):
+    """The default decision (README "The default decision"): the default set and policy, the
+    bump on this crossing, both UAVs with the same parameters and opposite offsets."""
+    out = tmp_path / "d.json"
+    assert main(["decide", "--scenario", _scenario(tmp_path), "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["policy"] == DEFAULT_POLICY.to_dict() and r["strategy"] == "BP"
+    assert r["reciprocal"] and r["collision_free"]
+    a, b = r["uavs"]
+    assert a["t_peak_s"] == b["t_peak_s"] and a["lateral_m"] == b["lateral_m"]
+    assert np.dot(a["offset_m"], b["offset_m"]) < 0.0  # pushed apart, opposite sides
+    np.testing.assert_array_equal(a["other_offset_m"], b["offset_m"])
 
 
 def _scenario(tmp_path):

@@ -30,6 +30,7 @@ from trace_ocp.decide.evaluate import (
 )
 from trace_ocp.encounter import designate_batch, detect_batch
 from trace_ocp.learn import DecisionModels
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 
 DATA = "data/trace-doe-4271-seed0.npz"
 
@@ -41,7 +42,7 @@ def columns():
 
 @pytest.fixture(scope="module")
 def models():
-    return DecisionModels.load()
+    return DecisionModels.load(SCDC_MODEL_DIR)
 
 
 @pytest.fixture(scope="module")

@@ -27,10 +27,9 @@ S = DEFAULT_INFLIGHT_SETTINGS
 
 @cache
 def bp_models():
-    from trace_ocp.cli.inflight import DEFAULT_INFLIGHT_MODELS
     from trace_ocp.learn import DecisionModels
 
-    return DecisionModels.load(DEFAULT_INFLIGHT_MODELS)
+    return DecisionModels.load()
 
 
 def meeting(speeds_headings: list[tuple[float, float]], t_col_s: float, miss_m: float = 0.5

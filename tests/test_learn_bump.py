@@ -24,6 +24,7 @@ from trace_ocp.dataset import (
 )
 from trace_ocp.learn import DecisionModels, Prediction
 from trace_ocp.learn.features import dataset_pairs
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 from trace_ocp.learn.train import attribute_target, format_cv_table, format_summary, targets
 from trace_ocp.learn.zoo import (
     ACCURACY_RANGE,
@@ -336,7 +337,7 @@ def test_a_bump_box_without_room_is_refused(models: DecisionModels, pairs,
 def test_committed_models_have_no_bump_fields() -> None:
     cols, _ = load_dataset(DATA_2)
     p, v = dataset_pairs(cols)
-    pred = DecisionModels.load().predict(p[:20], v[:20], 5.0)
+    pred = DecisionModels.load(SCDC_MODEL_DIR).predict(p[:20], v[:20], 5.0)
     assert pred.bp_params is None and pred.p_bp is None
 
 

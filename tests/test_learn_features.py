@@ -12,6 +12,7 @@ from trace_ocp.dataset import load_dataset
 from trace_ocp.encounter import designate_batch, detect_batch
 from trace_ocp.learn import FEATURE_NAMES, FEATURE_SETS, DecisionModels, pair_features
 from trace_ocp.learn.features import PairFeatures, dataset_pairs
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data" / "trace-doe-4271-seed0.npz"
@@ -135,7 +136,7 @@ def test_reciprocity_of_features_bit_for_bit(test_pairs, kind: str) -> None:
 
 def test_reciprocity_of_decisions_bit_for_bit(test_pairs) -> None:
     p, v, t_col = test_pairs
-    models = DecisionModels.load()
+    models = DecisionModels.load(SCDC_MODEL_DIR)
     p1, v1, p2, v2 = _adversarial()
     cases = [(p[:, 0], v[:, 0], p[:, 1], v[:, 1], t_col),
              (p1, v1, p2, v2, np.full(p1.shape[0], 4.0))]

@@ -16,6 +16,7 @@ from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.dataset import DATASET_COLUMNS, data_hash, load_dataset, write_dataset
 from trace_ocp.learn import DecisionModels
 from trace_ocp.learn.features import dataset_pairs, pair_features
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 from trace_ocp.learn.selection import CvResult, cross_validate, select, strategy_costs
 from trace_ocp.learn.zoo import BUDGET, OUTPUTS, Candidate, regressor_candidates
 from trace_ocp.maneuvers.waypoints import Strategy, attribute_bounds, t2_bounds
@@ -329,7 +330,7 @@ def test_train_cli_refuses_unknown_feature_sets(small_data: Path, tmp_path: Path
 
 def test_committed_models_meet_the_targets_on_the_test_split() -> None:
     """The committed default models against the data set they were trained on."""
-    models = DecisionModels.load()
+    models = DecisionModels.load(SCDC_MODEL_DIR)
     data = ROOT / "data" / models.manifest["data"].get("file", "")
     if not data.is_file():
         pytest.skip(f"training data set {data.name} not in data/")

@@ -14,6 +14,7 @@ from sklearn.ensemble import GradientBoostingClassifier, RandomForestClassifier
 from trace_ocp.dataset import load_dataset
 from trace_ocp.learn import DecisionModels, pair_features
 from trace_ocp.learn.features import dataset_pairs
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 from trace_ocp.learn.zoo import OUTPUTS, ConstantRegressor, _gp
 
 if TYPE_CHECKING:
@@ -52,7 +53,7 @@ def _to_onnx_bytes(model: object, n_features: int, kind: str) -> bytes:
 def test_committed_models_same_decisions_on_every_test_encounter(data, tmp_path: Path) -> None:
     from trace_ocp.learn.onnx import OnnxDecision, export_onnx
 
-    models = DecisionModels.load()
+    models = DecisionModels.load(SCDC_MODEL_DIR)
     paths = export_onnx(models, tmp_path)
     assert sorted(paths) == sorted(OUTPUTS)
     for twin in (OnnxDecision(models), OnnxDecision(models, tmp_path)):

@@ -27,7 +27,7 @@ from trace_ocp.decide.evaluate import (
 from trace_ocp.encounter import detect_batch
 from trace_ocp.learn import DecisionModels
 from trace_ocp.learn.features import dataset_pairs
-from trace_ocp.learn.persist import manifest_strategies, model_outputs
+from trace_ocp.learn.persist import SCDC_MODEL_DIR, manifest_strategies, model_outputs
 from trace_ocp.learn.selection import (
     confusion,
     strategy_costs,
@@ -156,7 +156,7 @@ def test_two_strategy_costs_equal_the_old_rules() -> None:
 def test_committed_models_decide_as_before() -> None:
     """The committed models (no strategies entry) load as SC/DC and their prediction equals the
     two-strategy rule written out here (strategy pick, margin, clip), bit for bit."""
-    models = DecisionModels.load()
+    models = DecisionModels.load(SCDC_MODEL_DIR)
     assert models.strategies == ("SC", "DC") and models.outputs == OUTPUTS
     assert set(models.margins) == {"sc_delta_v_mps", "dc_phi_rad"}
     cols, _ = load_dataset(DATA_2)
@@ -191,7 +191,7 @@ OLD_DECISIONS = Path(__file__).resolve().parent / "fixtures" / "committed_decisi
 
 def test_committed_models_as_the_old_code() -> None:
     old = np.load(OLD_DECISIONS)
-    models = DecisionModels.load()
+    models = DecisionModels.load(SCDC_MODEL_DIR)
     cols, _ = load_dataset(DATA_2)
     p, v = dataset_pairs(cols)
     test = cols["split"] == "test"
@@ -288,7 +288,7 @@ def test_decision_lifts_to_3d_and_is_reciprocal(models3: DecisionModels, data3) 
 def test_sc_dc_decision_stays_planar() -> None:
     cols, _ = load_dataset(DATA_2)
     table = encounters(cols, "test").subset(np.arange(5))
-    both = decide_both(table.positions_m, table.velocities_mps, DecisionModels.load())
+    both = decide_both(table.positions_m, table.velocities_mps, DecisionModels.load(SCDC_MODEL_DIR))
     assert both.own_positions_m.shape[1] == 2 and np.all(both.strategy != NO_MANEUVER)
 
 
@@ -331,7 +331,7 @@ def test_comparison_closed_loop(models3: DecisionModels, data3) -> None:
     table = encounters(cols, "test").subset(np.arange(40))
     ref = closed_loop(table, DatasetOptimum(table))
     assert np.nanmax(np.abs(ref.energy_increase_pct - table.optimum_energy_increase_pct)) < 1e-9
-    comp = strategy_comparison(table, models3, DecisionModels.load())
+    comp = strategy_comparison(table, models3, DecisionModels.load(SCDC_MODEL_DIR))
     assert set(comp["overall"]) == {"learned", "against", "dataset_optimum"}
     assert comp["strategies"]["learned"] == list(THREE)
     assert sum(b["n"] for b in comp["by_angle"]) == len(table)

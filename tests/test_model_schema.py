@@ -19,14 +19,14 @@ import pytest
 from trace_ocp.cli import main
 from trace_ocp.dataset import DATASET_COLUMNS, data_hash, load_dataset, write_dataset
 from trace_ocp.learn import DecisionModels
-from trace_ocp.learn.persist import DEFAULT_MODEL_DIR, save_models
+from trace_ocp.learn.persist import SCDC_MODEL_DIR, save_models
 from trace_ocp.learn.schema import check_manifest
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data" / "trace-doe-4271-seed0.npz"
-MODELS = DEFAULT_MODEL_DIR
-MODELS_AC = DEFAULT_MODEL_DIR.parent / "models-ac"
-MODELS_BP = DEFAULT_MODEL_DIR.parent / "models-bp"
+MODELS = SCDC_MODEL_DIR
+MODELS_AC = SCDC_MODEL_DIR.parent / "models-ac"
+MODELS_BP = SCDC_MODEL_DIR.parent / "models-bp"
 # A small SC/DC set of the committed format (its first train and test rows): `train --quick
 # --folds 3` on it takes seconds.
 N_TRAIN, N_TEST = 150, 50

@@ -25,6 +25,7 @@ from trace_ocp.decide.evaluate import (
 from trace_ocp.learn import DecisionModels
 from trace_ocp.learn.features import dataset_pairs
 from trace_ocp.learn.onnx import OnnxDecision
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 from trace_ocp.maneuvers.bump import bump_bounds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -123,7 +124,7 @@ def test_one_command_puts_the_bump_sc_dc_and_orca_side_by_side(models_bp, data_b
     cols, _ = data_bp
     table = encounters(cols, "test").subset(np.arange(4))
     comp = baseline_comparison(table, models_bp, baselines=("orca",),
-                               against=DecisionModels.load())
+                               against=DecisionModels.load(SCDC_MODEL_DIR))
     names = ["TRACE (learned)", "data-set optimum", "TRACE SC/DC (learned)", "ORCA"]
     assert list(comp["methods"]) == names
     cases = {(c["case"], c["method"]) for c in comp["symmetric_cases"]}

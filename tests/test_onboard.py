@@ -1,4 +1,6 @@
-"""The generated onboard C library against the Python pipeline (trace_ocp/decide/decide.py).
+"""The onboard C library of the SC/DC set (paper policy, tests/onboard_cases.scdc_sources)
+against the Python pipeline (trace_ocp/decide/decide.py); generated/ itself, the default
+decision, in tests/test_onboard_default.py.
 
 Parity (issue #10): the double build gives the same conflict flag, role and strategy as
 decide.decide_batch and t2, attributes and minimum-snap coefficients within 1e-9 relative; the
@@ -15,12 +17,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from onboard_cases import both_views, dataset_pairs, exact_minimum_snap, random_pairs
+from onboard_cases import (
+    both_views,
+    dataset_pairs,
+    exact_minimum_snap,
+    random_pairs,
+    scdc_library,
+)
 
 from trace_ocp.decide import onboard
 from trace_ocp.decide.decide import NO_MANEUVER, decide_batch
 from trace_ocp.encounter import detect
 from trace_ocp.learn.models import DecisionModels
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 from trace_ocp.minsnap import MinSnapBatch, equilibrate, system_matrix, system_structure
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -30,17 +39,17 @@ RANGE = {"t2_s": 3.0, 0: 5.0, 1: np.deg2rad(30.0)}
 
 @pytest.fixture(scope="module")
 def models() -> DecisionModels:
-    return DecisionModels.load()
+    return DecisionModels.load(SCDC_MODEL_DIR)
 
 
 @pytest.fixture(scope="module")
 def lib() -> onboard.OnboardLibrary:
-    return onboard.load(precision="double")
+    return scdc_library("double")
 
 
 @pytest.fixture(scope="module")
 def lib_float() -> onboard.OnboardLibrary:
-    return onboard.load(precision="float")
+    return scdc_library("float")
 
 
 def _python(models: DecisionModels, views: tuple[np.ndarray, ...]):

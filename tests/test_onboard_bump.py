@@ -26,7 +26,7 @@ import shutil
 
 import numpy as np
 import pytest
-from onboard_cases import both_views, dataset_pairs, random_pairs
+from onboard_cases import both_views, dataset_pairs, random_pairs, scdc_library
 from sklearn.ensemble import GradientBoostingClassifier, RandomForestClassifier
 from sklearn.linear_model import Ridge
 from sklearn.neural_network import MLPClassifier, MLPRegressor
@@ -368,14 +368,28 @@ def test_sc_dc_rows_as_before(bump_case, views, views_3d) -> None:
 
 
 def test_bp_fields_unused_by_sc_dc_library() -> None:
-    """The committed SC/DC library: no bump, the ABI version of the binding."""
-    lib = onboard.load(precision="double")
+    """The SC/DC library (tests/onboard_cases.scdc_sources): no bump, the ABI version of the
+    binding."""
+    lib = scdc_library("double")
     assert not lib.has_bump and lib.abi_version == onboard.ABI_VERSION
     assert BP_OUTPUTS == tuple(f"bp_{n}" for n in PARAM_NAMES)
 
 
-def test_decide_batch_c_refuses_the_bump(bump_case, views) -> None:
-    """decide_batch_c builds waypoint DecisionBatches: a BP row is refused, naming it."""
-    _, lib, _ = bump_case
-    with pytest.raises(ValueError, match=r"row \d+: the C library chose the bump"):
-        onboard.decide_batch_c(*views, library=lib)
+def test_decide_batch_c_carries_the_bump(bump_case, views) -> None:
+    """decide_batch_c (the C behind `decide --backend c`) gives decide_batch's DecisionBatch,
+    bump rows included: the same strategies and roles, and on the bump rows its parameters,
+    own share and both offsets within the attributes' parity tolerance, no waypoints."""
+    models, lib, _ = bump_case
+    c = onboard.decide_batch_c(*views, library=lib)
+    py = decide_batch(*views, models)
+    np.testing.assert_array_equal(c.strategy, py.strategy)
+    np.testing.assert_array_equal(c.own_is_a, py.own_is_a)
+    bp = py.bumping
+    assert bp.sum() >= 20 and np.array_equal(c.bumping, bp)
+    for name in ("bump_params", "bump_share", "bump_offset_m", "other_bump_offset_m",
+                 "t2_s", "attribute", "t3_s"):
+        np.testing.assert_allclose(getattr(c, name)[bp], getattr(py, name)[bp],
+                                   rtol=PARAM_RTOL, atol=1e-12, err_msg=name)
+    assert np.all(np.isnan(c.waypoints_m[bp])) and np.all(np.isnan(c.times_s[bp]))
+    way = py.waypoint_rows
+    np.testing.assert_allclose(c.waypoints_m[way], py.waypoints_m[way], rtol=1e-9, atol=1e-9)

@@ -7,6 +7,7 @@ import json
 import numpy as np
 
 from trace_ocp.cli import main
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 
 
 def _run(tmp_path, *extra: str) -> dict:
@@ -16,24 +17,33 @@ def _run(tmp_path, *extra: str) -> dict:
 
 
 def test_decide_backend_c_matches_python(tmp_path) -> None:
+    """The default decision (the bump on the built-in head-on encounter) through the C and
+    through Python: the same strategy, roles and parameters within 1e-9 relative."""
     py = _run(tmp_path)
     c = _run(tmp_path, "--backend", "c")
     assert c["roles"] == py["roles"] and c["reciprocal"] and c["strategy"] == py["strategy"]
+    assert py["strategy"] == "BP"
     for u_c, u_py in zip(c["uavs"], py["uavs"], strict=True):
         assert u_c["strategy"] == u_py["strategy"]
-        np.testing.assert_allclose(u_c["t2_s"], u_py["t2_s"], rtol=1e-9)
-        key = "phi_rad" if u_c["strategy"] == "DC" else "delta_v_mps"
-        np.testing.assert_allclose(u_c[key], u_py[key], rtol=1e-9)
-        np.testing.assert_allclose(u_c["waypoints_m"], u_py["waypoints_m"], rtol=1e-9,
-                                   atol=1e-9)
-        np.testing.assert_allclose(u_c["other_waypoints_m"], u_py["other_waypoints_m"],
-                                   rtol=1e-9, atol=1e-9)
-        coef_c = np.array(u_c["minimum_snap"]["coefficients"])
-        coef_py = np.array(u_py["minimum_snap"]["coefficients"])
-        assert np.abs(coef_c - coef_py).max() <= 1e-9 * np.abs(coef_py).max()
+        for key in ("t2_s", "t_peak_s", "t_end_s", "lateral_m", "share"):
+            np.testing.assert_allclose(u_c[key], u_py[key], rtol=1e-9, err_msg=key)
+        for key in ("offset_m", "other_offset_m"):
+            np.testing.assert_allclose(u_c[key], u_py[key], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(c["min_separation_m"], py["min_separation_m"], rtol=1e-6)
 
 
+def test_decide_backend_c_paper_scdc(tmp_path) -> None:
+    """A waypoint decision through the C (the SC/DC library of the paper policy is not
+    generated/, so `--policy paper` is refused with --backend c; the Python SC/DC decision of
+    the same encounter still flies)."""
+    py = _run(tmp_path, "--models", str(SCDC_MODEL_DIR), "--policy", "paper")
+    assert py["strategy"] in ("SC", "DC") and py["collision_free"]
+    for uav in py["uavs"]:
+        assert np.isfinite(np.array(uav["waypoints_m"])).all()
+
+
 def test_decide_backend_c_refuses_other_models(capsys) -> None:
-    assert main(["decide", "--backend", "c", "--policy", "robust"]) == 2
+    assert main(["decide", "--backend", "c", "--policy", "paper"]) == 2
+    assert "--backend" in capsys.readouterr().err
+    assert main(["decide", "--backend", "c", "--models", str(SCDC_MODEL_DIR)]) == 2
     assert "--backend" in capsys.readouterr().err

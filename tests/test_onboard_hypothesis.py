@@ -1,5 +1,6 @@
 """Property tests that drive the C library through Python with hypothesis: any input gives a
-valid status and never a crash; valid inputs give the Python pipeline's decision."""
+valid status and never a crash; valid inputs give the Python pipeline's decision. The library
+is the SC/DC set's with the paper policy (tests/onboard_cases.scdc_sources)."""
 
 from __future__ import annotations
 
@@ -7,23 +8,25 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from onboard_cases import scdc_library
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.decide import onboard
 from trace_ocp.decide.decide import NO_MANEUVER, decide_batch
 from trace_ocp.learn.models import DecisionModels
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 
 VALID_STATUS = set(onboard.STATUS)
 
 
 @pytest.fixture(scope="module")
 def lib() -> onboard.OnboardLibrary:
-    return onboard.load(precision="double")
+    return scdc_library("double")
 
 
 @pytest.fixture(scope="module")
 def models() -> DecisionModels:
-    return DecisionModels.load()
+    return DecisionModels.load(SCDC_MODEL_DIR)
 
 
 any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)

@@ -25,6 +25,7 @@ from trace_ocp.decide.evaluate import (
 )
 from trace_ocp.decide.orca import OrcaSettings, fly_orca, orca_plan, symmetric_encounters
 from trace_ocp.learn import DecisionModels
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 
 DATA = "data/trace-doe-4271-seed0.npz"
 
@@ -173,7 +174,7 @@ def test_missing_extra_is_named(monkeypatch):
 
 
 def test_evaluate_side_by_side(table, tmp_path):
-    comp = baseline_comparison(table.subset(np.arange(3)), DecisionModels.load())
+    comp = baseline_comparison(table.subset(np.arange(3)), DecisionModels.load(SCDC_MODEL_DIR))
     assert list(comp["methods"]) == ["TRACE (learned)", "data-set optimum", "ORCA"]
     orca_row = comp["methods"]["ORCA"]
     assert orca_row["n"] == 3 and orca_row["safe_pct"] == 100.0

@@ -16,6 +16,7 @@ from trace_ocp.decide.decide import decide, decide_batch
 from trace_ocp.decide.evaluate import encounters, exact_views
 from trace_ocp.encounter import detect_batch
 from trace_ocp.learn import DecisionModels
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 
 DATA = "data/trace-doe-4271-seed0.npz"
 
@@ -23,7 +24,7 @@ DATA = "data/trace-doe-4271-seed0.npz"
 @pytest.fixture(scope="module")
 def setup():
     table = encounters(load_dataset(DATA)[0], "test")
-    return DecisionModels.load(), table
+    return DecisionModels.load(SCDC_MODEL_DIR), table
 
 
 def test_bench_one_decision(benchmark, setup):

@@ -22,10 +22,9 @@ DATA = "data/trace-doe-4271-seed0-bp.npz"
 
 @pytest.fixture(scope="module")
 def models():
-    from trace_ocp.cli.inflight import DEFAULT_INFLIGHT_MODELS
     from trace_ocp.learn import DecisionModels
 
-    return DecisionModels.load(DEFAULT_INFLIGHT_MODELS)
+    return DecisionModels.load()
 
 
 def _machine(models, p, v):

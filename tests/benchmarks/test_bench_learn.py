@@ -17,6 +17,7 @@ from trace_ocp.dataset import load_dataset
 from trace_ocp.learn import DecisionModels
 from trace_ocp.learn.features import dataset_pairs
 from trace_ocp.learn.onnx import OnnxDecision
+from trace_ocp.learn.persist import SCDC_MODEL_DIR
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "data" / "trace-doe-4271-seed0.npz"
@@ -27,7 +28,7 @@ def setup() -> dict:
     cols, _ = load_dataset(DATA)
     p, v = dataset_pairs(cols)
     te = cols["split"] == "test"
-    models = DecisionModels.load()
+    models = DecisionModels.load(SCDC_MODEL_DIR)
     return {"models": models, "onnx": OnnxDecision(models), "p": p[te], "v": v[te],
             "t_col": np.full(int(te.sum()), 5.0)}
 

@@ -14,12 +14,8 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_INFLIGHT_SETTINGS, TraceConfig
 
-__all__ = ["DEFAULT_INFLIGHT_MODELS", "inflight_text", "run_inflight"]
+__all__ = ["inflight_text", "run_inflight"]
 
-# The default model set of the decision in flight: SC, DC and the bump trained on the
-# first-sight data set (t_col 2.5-10 s), the set that meets the in-flight targets with the
-# lowest energy (docs/inflight.md "Default").
-DEFAULT_INFLIGHT_MODELS = Path(__file__).resolve().parents[1] / "learn" / "models-bp-tcol"
 # Seeds served by one run (each seed flies every scenario once more).
 MAX_SEEDS = 100
 
@@ -61,6 +57,7 @@ def run_inflight(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
 
     from trace_ocp.decide.loop import fly_in_flight
     from trace_ocp.learn import DecisionModels
+    from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
     from trace_ocp.scenario import load_scenarios
 
     sensing, n_seeds, baselines = _checked_args(args)
@@ -73,7 +70,7 @@ def run_inflight(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
             _rvo()
         except ImportError as exc:
             raise ValueError(f"--baselines: {exc}") from None
-    path = args.models if args.models is not None else DEFAULT_INFLIGHT_MODELS
+    path = DEFAULT_MODEL_DIR if args.models is None else args.models
     try:
         models = DecisionModels.load(path)
     except ValueError as exc:

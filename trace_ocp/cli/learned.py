@@ -10,11 +10,13 @@ import numpy as np
 
 from trace_ocp.cli.common import add_io, detection_line, fmt, number, write_plot
 from trace_ocp.config import DEFAULT_CONFIG, MAX_TRAIN_FOLDS, TraceConfig
+from trace_ocp.decide.policy import DEFAULT_POLICY, POLICIES
 from trace_ocp.scenario import BUILTIN, load_scenario
 from trace_ocp.solve.pair import BUMP
 
 # The committed data sets the committed models name (a checkout's data/, not in the wheel).
 DATA_DIR = Path(__file__).resolve().parents[2] / "data"
+DEFAULT_POLICY_NAME = next(k for k, v in POLICIES.items() if v == DEFAULT_POLICY)
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -83,7 +85,7 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
     _add_model_options(decide)
     decide.add_argument("--backend", default="python", choices=["python", "c"], type=str.lower,
                         help="python: decide.py with the models; c: the generated C library "
-                        "(its compiled-in committed models, paper policy; docs/onboard.md)")
+                        "(its compiled-in default models and policy; docs/onboard.md)")
     add_io(decide)
     evaluate = sub.add_parser("evaluate", help="the learned decision on the test split: "
                                                "Tables 5-7, closed loop, reciprocity, margin "
@@ -96,7 +98,8 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--plots", type=Path, help="directory for the PNG figures")
     evaluate.add_argument("--against", type=Path, help="models to compare with in closed loop "
                           "on the same test encounters (default for models with AC or BP: the "
-                          "committed SC/DC models, trace_ocp/learn/models)")
+                          "committed SC/DC set of the same test split, trace_ocp/learn/models "
+                          "or models-tcol)")
     evaluate.add_argument("--baselines", nargs="+", default=[], choices=["orca"],
                           help="also fly these methods on the same test encounters, side by "
                           "side with TRACE (orca: needs the extra '.[orca]'; docs/orca.md)")
@@ -104,8 +107,7 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--json", type=Path, dest="json_out", help="write every figure as JSON")
     evaluate.add_argument("--scenarios", type=Path, help="your own encounters: a JSON list of "
                           "scenarios (or one) in the format of solve --scenario, flown with the "
-                          "decision in flight (docs/inflight.md; default models: "
-                          "trace_ocp/learn/models-bp-tcol)")
+                          "decision in flight (docs/inflight.md)")
     evaluate.add_argument("--noise", nargs=2, type=number, metavar=("SIGMA_P", "SIGMA_V"),
                           help="with --scenarios: Gaussian sensing noise per axis, m and m/s, "
                           "drawn per sample at 10 Hz (default 0 0: exact views)")
@@ -115,13 +117,15 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
 
 def _add_model_options(parser: argparse.ArgumentParser, policy: bool = True) -> None:
     parser.add_argument("--models", type=Path, help="model directory (default: the committed "
-                        "models, trace_ocp/learn/models)")
+                        "default set, trace_ocp/learn/models-bp-tcol; README \"The default "
+                        "decision\")")
     parser.add_argument("--margin-quantile", type=number, help="safety margin as a CV-residual "
                         "quantile in [0, 1], overriding the saved one")
     if policy:
-        parser.add_argument("--policy", default="paper", choices=["paper", "robust"],
-                            type=str.lower, help="paper: the paper's pipeline; robust: maneuver "
-                            "whenever the paths come within d_safe, always DC (docs/learning.md)")
+        parser.add_argument("--policy", default=DEFAULT_POLICY_NAME, choices=sorted(POLICIES),
+                            type=str.lower, help="paper: the paper's pipeline; robust (the "
+                            "default): maneuver whenever the paths come within d_safe, DC "
+                            "where the models choose SC (docs/learning.md)")
 
 
 def _load_models(args: argparse.Namespace, data_sha256: str | None = None):
@@ -139,7 +143,7 @@ def _load_models(args: argparse.Namespace, data_sha256: str | None = None):
 
 def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
     """Both UAVs decide from their own (exact) views; both decisions flown together."""
-    from trace_ocp.decide.decide import PAPER_POLICY, ROBUST_POLICY, decide_batch, fly_decisions
+    from trace_ocp.decide.decide import decide_batch, fly_decisions
     from trace_ocp.decide.evaluate import reciprocity
     from trace_ocp.labels import Outcome
     from trace_ocp.sim.flight import energy_increase_pct, inner_times_s
@@ -149,7 +153,7 @@ def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -
     if scenario.n_uavs != 2:
         raise ValueError(f"uavs: the reciprocal decision takes 2 UAVs, got {scenario.n_uavs}")
     models = _load_models(args)
-    policy = {"paper": PAPER_POLICY, "robust": ROBUST_POLICY}[args.policy]
+    policy = POLICIES[args.policy]
     p, v = scenario.positions_m, scenario.velocities_mps
     if getattr(args, "backend", "python") == "c":
         views = _decide_c(args, p, v, policy, config)
@@ -198,15 +202,16 @@ def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -
 def _decide_c(args: argparse.Namespace, p: np.ndarray, v: np.ndarray, policy: object,
               config: TraceConfig) -> list:
     """``decide --backend c``: both views through the generated C library (docs/onboard.md),
-    which holds the committed models, their saved margin and the paper's policy."""
-    from trace_ocp.decide.decide import PAPER_POLICY
+    which holds the default models, their saved margin and the default policy."""
     from trace_ocp.decide.onboard import decide_batch_c
+    from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
 
-    if args.models is not None or args.margin_quantile is not None or policy != PAPER_POLICY \
+    default = args.models is None or Path(args.models).resolve() == DEFAULT_MODEL_DIR.resolve()
+    if not default or args.margin_quantile is not None or policy != DEFAULT_POLICY \
             or config != DEFAULT_CONFIG:
-        raise ValueError("--backend: c runs the models, margin and policy compiled into "
-                         "generated/ (the committed ones, --policy paper); regenerate it with "
-                         "`python -m codegen --models DIR` for others")
+        raise ValueError(f"--backend: c runs the models, margin and policy compiled into "
+                         f"generated/ (the default ones, --policy {DEFAULT_POLICY_NAME}); "
+                         f"regenerate it with `python -m codegen --models DIR` for others")
     return [decide_batch_c(p[i][None], v[i][None], p[1 - i][None], v[1 - i][None])
             for i in (0, 1)]
 
@@ -292,6 +297,8 @@ def _against_models(args: argparse.Namespace, models, columns: dict):
     path = getattr(args, "against", None)
     if path is None and set(models.strategies) <= set(DEFAULT_STRATEGIES):
         return None
+    if path is None:
+        path = _scdc_of_split(columns)
     try:
         against = DecisionModels.load(path)
     except ValueError as exc:
@@ -310,6 +317,26 @@ def _against_models(args: argparse.Namespace, models, columns: dict):
         raise ValueError(f"--against: the test split of {data} holds other encounters (the "
                          "comparison needs encounters neither model set trained on)")
     return against
+
+
+def _scdc_of_split(columns: dict) -> Path:
+    """The committed SC/DC set trained on a data set with the same test encounters as
+    ``columns`` (the same DoE: at t_col = 5 s, or first sight); the first one otherwise, which
+    :func:`_against_models` then refuses in one line."""
+    from trace_ocp.dataset import load_dataset
+    from trace_ocp.decide.evaluate import encounters, same_encounters
+    from trace_ocp.learn.persist import SCDC_MODEL_DIRS, read_manifest
+
+    test = encounters(columns, "test")
+    for directory in SCDC_MODEL_DIRS:
+        try:
+            name = read_manifest(directory).get("data", {}).get("file")
+            other, _ = load_dataset(DATA_DIR / str(name))
+        except (OSError, ValueError):
+            continue
+        if same_encounters(test, encounters(other, "test")):
+            return directory
+    return SCDC_MODEL_DIRS[0]
 
 
 def evaluate_summary(result: dict) -> str:

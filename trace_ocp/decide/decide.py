@@ -60,7 +60,13 @@ import numpy as np
 from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
 from trace_ocp.dataset import BUMP, LABEL_CODES
 from trace_ocp.decide.bump_rows import BUMP_PARAMS, N_BUMP_PARAMS, bump_plans, bump_prediction
-from trace_ocp.decide.policy import PAPER_POLICY, ROBUST_POLICY, DecisionPolicy
+from trace_ocp.decide.policy import (
+    DEFAULT_POLICY,
+    PAPER_POLICY,
+    POLICIES,
+    ROBUST_POLICY,
+    DecisionPolicy,
+)
 from trace_ocp.encounter import Detection, DetectionBatch, designate_batch, detect_batch
 from trace_ocp.envelope import check_positions, check_velocities
 from trace_ocp.maneuvers.waypoints import ATTRIBUTE_NAME, Strategy, plan, t2_bounds
@@ -73,10 +79,29 @@ if TYPE_CHECKING:
 # The decision's names, with those of the policy (decide/policy.py) and of the bump rows
 # (decide/bump_rows.py) at their historical path trace_ocp.decide.decide.X.
 __all__ = [
-    "BP_CODE", "BUMP_PARAMS", "CODE_NAME", "CODE_STRATEGY", "NO_MANEUVER", "N_BUMP_PARAMS",
-    "N_KNOTS", "PAPER_POLICY", "ROBUST_POLICY", "ROLES", "SPACE_DIM", "Decision",
-    "DecisionBatch", "DecisionModel", "DecisionPolicy", "bump_prediction", "decide",
-    "decide_batch", "decide_both", "decides_in_3d", "fly_decisions",
+    "BP_CODE",
+    "BUMP_PARAMS",
+    "CODE_NAME",
+    "CODE_STRATEGY",
+    "DEFAULT_POLICY",
+    "NO_MANEUVER",
+    "N_BUMP_PARAMS",
+    "N_KNOTS",
+    "PAPER_POLICY",
+    "POLICIES",
+    "ROBUST_POLICY",
+    "ROLES",
+    "SPACE_DIM",
+    "Decision",
+    "DecisionBatch",
+    "DecisionModel",
+    "DecisionPolicy",
+    "bump_prediction",
+    "decide",
+    "decide_batch",
+    "decide_both",
+    "decides_in_3d",
+    "fly_decisions",
 ]
 
 # Strategy code of a UAV that keeps its straight path (no collision, or no maneuver window).

@@ -251,14 +251,12 @@ def decide_batch_c(own_positions_m: object, own_velocities_mps: object,
                    other_positions_m: object, other_velocities_mps: object, *,
                    library: OnboardLibrary | None = None) -> DecisionBatch:
     """:func:`trace_ocp.decide.decide.decide_batch` computed by the C library (its compiled-in
-    models
-    and the paper's policy): the same :class:`~trace_ocp.decide.decide.DecisionBatch`, so the rest
-    of
-    the pipeline (flying, reciprocity checks, JSON) is shared. The other UAV's waypoints come
-    from the C call with the two views swapped (reciprocity makes them what this UAV plans
-    for it). A negative C status raises ``ValueError`` naming the row, and so does a BP
-    decision (a library generated from SC/DC/BP models): the bump is not a waypoint maneuver of
-    ``DecisionBatch``; read it from :meth:`OnboardLibrary.decide_batch`."""
+    models and policy): the same :class:`~trace_ocp.decide.decide.DecisionBatch`, so the rest
+    of the pipeline (flying, reciprocity checks, JSON) is shared. The other UAV's waypoints
+    (and bump offset) come from the C call with the two views swapped (reciprocity makes them
+    what this UAV plans for it). The bump rows (BP) carry the C's parameters, own share and
+    offsets, and no waypoints, as in Python. A negative C status raises ``ValueError`` naming
+    the row."""
     from trace_ocp.config import DEFAULT_CONFIG
     from trace_ocp.decide.decide import NO_MANEUVER, DecisionBatch
     from trace_ocp.encounter import DetectionBatch
@@ -278,17 +276,13 @@ def decide_batch_c(own_positions_m: object, own_velocities_mps: object,
             i = int(bad[0])
             raise ValueError(f"own_positions_m: row {i}: the C decision failed with "
                              f"{STATUS.get(int(res.status[i]), res.status[i])}")
-        bump = np.flatnonzero((res.decisions["decided"] == 1)
-                              & (res.decisions["strategy"] == STRATEGY_BP))
-        if bump.size:
-            raise ValueError(f"own_positions_m: row {int(bump[0])}: the C library chose the "
-                             "bump (BP), which decide_batch_c does not fly; use "
-                             "OnboardLibrary.decide_batch")
     d, o = mine.decisions, theirs.decisions
     n, dim = p_own.shape
     det = d["detection"]
     hit = det["conflict"] == 1
     decided = d["decided"] == 1
+    bump = decided & (d["strategy"] == STRATEGY_BP)
+    waypoint = decided & ~bump
     nan = np.full(n, np.nan)
     notes = []
     for i in range(n):
@@ -304,22 +298,30 @@ def decide_batch_c(own_positions_m: object, own_velocities_mps: object,
                 notes.append("no maneuver window")
             except ValueError as exc:
                 notes.append("no maneuver window: " + str(exc).removeprefix("t_col_s: "))
-    rows = decided[:, None]
+    rows = waypoint[:, None]
     times = np.where(rows, d["knot_times_s"], np.nan)
     trajectories = None
-    if decided.any():
-        trajectories = MinSnapBatch(d["knot_times_s"][decided],
-                                    d["coefficients"][decided][..., :dim],
-                                    d["minsnap_residual"][decided])
+    if waypoint.any():
+        trajectories = MinSnapBatch(d["knot_times_s"][waypoint],
+                                    d["coefficients"][waypoint][..., :dim],
+                                    d["minsnap_residual"][waypoint])
     detection = DetectionBatch(collision=hit, t_col=np.where(hit, det["t_col_s"], np.nan),
                                t_min=det["t_min_s"].astype(np.float64),
                                d_min=det["d_min_m"].astype(np.float64))
+    # The pivot t3: the waypoint rows' third knot (t_col); a bump's third knot is its peak, so
+    # its pivot is the policy's (t_col where eq. 4 sees the collision, else t_min).
+    pivot = np.where(hit, det["t_col_s"], det["t_min_s"]).astype(np.float64)
+    t3 = np.where(waypoint, d["knot_times_s"][:, 2], np.where(bump, pivot, nan))
+    b = bump[:, None]
     return DecisionBatch(
         own_positions_m=p_own, own_velocities_mps=v_own, own_is_a=d["role"] == 0,
-        tie_broken=d["role_tie_broken"] == 1, detection=detection,
-        t3_s=np.where(decided, d["knot_times_s"][:, 2], nan),
+        tie_broken=d["role_tie_broken"] == 1, detection=detection, t3_s=t3,
         strategy=np.where(decided, d["strategy"], NO_MANEUVER),
         t2_s=np.where(decided, d["t2_s"], nan), attribute=np.where(decided, d["attribute"], nan),
         times_s=times, waypoints_m=np.where(rows[..., None], d["waypoints_m"][..., :dim], np.nan),
         other_waypoints_m=np.where(rows[..., None], o["waypoints_m"][..., :dim], np.nan),
-        trajectories=trajectories, notes=tuple(notes))
+        trajectories=trajectories, notes=tuple(notes),
+        bump_params=np.where(b, d["bump_params"], np.nan).astype(np.float64),
+        bump_share=np.where(bump, d["bump_own_share"], np.nan).astype(np.float64),
+        bump_offset_m=np.where(b, d["bump_own_offset_m"], np.nan).astype(np.float64),
+        other_bump_offset_m=np.where(b, o["bump_own_offset_m"], np.nan).astype(np.float64))

@@ -82,3 +82,7 @@ PAPER_POLICY = DecisionPolicy()
 # The decision made robust to each UAV's own view of the other (docs/learning.md "Closed
 # loop"): maneuver whenever the paths come within d_safe, and always DC.
 ROBUST_POLICY = DecisionPolicy(detection_radius_m=DEFAULT_CONFIG.d_safe_m, allow_sc=False)
+# The default of `decide`, the decision in flight and the generated C, with the default model
+# set (trace_ocp.learn.persist.DEFAULT_MODEL_DIR; README "The default decision").
+DEFAULT_POLICY = ROBUST_POLICY
+POLICIES = {"paper": PAPER_POLICY, "robust": ROBUST_POLICY}

@@ -52,10 +52,19 @@ from trace_ocp.learn.schema import (
     model_outputs,
 )
 
-__all__ = ["DEFAULT_MODEL_DIR", "MODEL_FORMAT_VERSION", "MODEL_KIND", "load_models",
-           "manifest_strategies", "model_outputs", "read_manifest", "save_models"]
+__all__ = ["DEFAULT_MODEL_DIR", "MODEL_FORMAT_VERSION", "MODEL_KIND", "SCDC_MODEL_DIR",
+           "SCDC_MODEL_DIRS", "load_models", "manifest_strategies", "model_outputs",
+           "read_manifest", "save_models"]
 
-DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "models"
+# The committed model sets live beside this module (docs/learning.md "The committed sets").
+# The default of `decide`, `evaluate` and the generated C (README "The default decision"):
+# SC, DC and the bump trained on the first-sight data set, the set that meets the in-flight
+# targets with the lowest energy (docs/inflight.md "Default").
+DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "models-bp-tcol"
+# The SC/DC sets (the paper's two strategies): trained at t_col = 5 s, and on the first-sight
+# data set; `evaluate` compares a set with AC or the bump against the one of its test split.
+SCDC_MODEL_DIR = Path(__file__).resolve().parent / "models"
+SCDC_MODEL_DIRS = (SCDC_MODEL_DIR, Path(__file__).resolve().parent / "models-tcol")
 
 
 def _one_line(exc: BaseException) -> str:

@@ -149,12 +149,12 @@ def panel_figure(out: Path, models: object, data: Path,
 
 
 def main(argv: list[str] | None = None) -> int:
-    from trace_ocp.cli.inflight import DEFAULT_INFLIGHT_MODELS
     from trace_ocp.learn import DecisionModels
+    from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="directory for the figures")
-    parser.add_argument("--models", type=Path, default=DEFAULT_INFLIGHT_MODELS)
+    parser.add_argument("--models", type=Path, default=DEFAULT_MODEL_DIR)
     parser.add_argument("--data", type=Path, default=Path("data/trace-doe-4271-seed0-bp.npz"))
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)

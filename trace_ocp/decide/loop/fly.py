@@ -32,7 +32,7 @@ from trace_ocp.config import (
     InFlightSettings,
     TraceConfig,
 )
-from trace_ocp.decide.decide import ROBUST_POLICY, DecisionPolicy
+from trace_ocp.decide.decide import DEFAULT_POLICY, DecisionPolicy
 from trace_ocp.decide.loop.compat import compatible_models
 from trace_ocp.decide.loop.machine import LoopMachine
 from trace_ocp.decide.loop.sensing import Sensing, WindowEstimate, noise_rng
@@ -205,7 +205,7 @@ class NeighbourEstimate:
 def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
                   sensing: Sensing = EXACT_VIEWS, seed: int = 0,
                   settings: InFlightSettings = DEFAULT_INFLIGHT_SETTINGS,
-                  policy: DecisionPolicy = ROBUST_POLICY,
+                  policy: DecisionPolicy = DEFAULT_POLICY,
                   config: TraceConfig = DEFAULT_CONFIG, record: bool = False,
                   on_sample: Callable[[int, int], None] | None = None) -> InFlightResult:
     """Fly B encounters (B, 2, dim) states at first sight (t = 0) with every UAV running the

@@ -1,0 +1,88 @@
+"""generated/ is the default decision: the default model set (SC, DC and the bump trained on
+the first-sight data set, trace_ocp.learn.persist.DEFAULT_MODEL_DIR) with the default policy
+(trace_ocp.decide.policy.DEFAULT_POLICY: maneuver within d_safe, DC where the models choose
+SC), what `decide` runs in Python (README "The default decision").
+
+Against ``decide.decide_batch`` with those models and that policy, on both views of every
+first-sight data-set encounter and of seeded random ones: the same conflict flags, roles and
+strategies; t2 and the attributes within 1e-9 relative, the bump's parameters, share and
+offsets too (the tolerance of tests/test_onboard.py and test_onboard_bump.py); the float build
+the same strategy on the rows it decides. Skipped without a C compiler ($CC, default cc).
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from onboard_cases import both_views, random_pairs
+
+from trace_ocp.decide import onboard
+from trace_ocp.decide.decide import decide_batch
+from trace_ocp.decide.policy import DEFAULT_POLICY
+from trace_ocp.learn.models import DecisionModels
+
+_CC = shlex.split(os.environ.get("CC", "cc"))
+pytestmark = pytest.mark.skipif(not _CC or shutil.which(_CC[0]) is None,
+                                reason="no C compiler ($CC, default cc)")
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "trace-doe-4271-seed0-bp-tcol.npz"
+RTOL = 1e-9  # the attribute parity of tests/test_onboard.py
+
+
+@pytest.fixture(scope="module")
+def models() -> DecisionModels:
+    return DecisionModels.load()
+
+
+@pytest.fixture(scope="module")
+def views() -> tuple[np.ndarray, ...]:
+    d = np.load(DATA)
+    p = np.stack([np.stack([d["p_a_x_m"], d["p_a_y_m"]], 1),
+                  np.stack([d["p_b_x_m"], d["p_b_y_m"]], 1)], 1)
+    v = np.stack([np.stack([d["v_a_x_mps"], d["v_a_y_mps"]], 1),
+                  np.stack([d["v_b_x_mps"], d["v_b_y_mps"]], 1)], 1)
+    rp, rv = random_pairs(1500, seed=21)
+    return both_views(np.concatenate([p, rp]), np.concatenate([v, rv]))
+
+
+def test_generated_holds_the_default(models: DecisionModels) -> None:
+    lib = onboard.load(precision="double")
+    assert lib.has_bump and set(models.strategies) == {"SC", "DC", "BP"}
+    assert lib.dataset_sha256 == models.manifest["data_sha256"]
+    assert lib.feature_kind == ",".join(sorted(set(models.feature_sets.values())))
+
+
+def test_parity_with_python(models: DecisionModels, views: tuple[np.ndarray, ...]) -> None:
+    c = onboard.decide_batch_c(*views)
+    py = decide_batch(*views, models, policy=DEFAULT_POLICY)
+    np.testing.assert_array_equal(c.detection.collision, py.detection.collision)
+    np.testing.assert_array_equal(c.own_is_a, py.own_is_a)
+    np.testing.assert_array_equal(c.strategy, py.strategy)
+    bp, way = py.bumping, py.waypoint_rows
+    # The data set's first sights (t_col 2.5-10 s, d_safe radius) give every kind of row.
+    assert bp.sum() > 4000 and way.sum() > 200 and (~py.maneuvering).sum() > 500
+    rows = py.maneuvering
+    for name in ("t2_s", "attribute", "t3_s"):
+        np.testing.assert_allclose(getattr(c, name)[rows], getattr(py, name)[rows], rtol=RTOL,
+                                   atol=1e-12, err_msg=name)
+    for name in ("bump_params", "bump_share", "bump_offset_m", "other_bump_offset_m"):
+        np.testing.assert_allclose(getattr(c, name)[bp], getattr(py, name)[bp], rtol=RTOL,
+                                   atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(c.waypoints_m[way], py.waypoints_m[way], rtol=RTOL, atol=1e-9)
+    np.testing.assert_allclose(c.other_waypoints_m[way], py.other_waypoints_m[way],
+                               rtol=RTOL, atol=1e-9)
+
+
+def test_float_same_strategies(views: tuple[np.ndarray, ...]) -> None:
+    d64 = onboard.load(precision="double").decide_batch(*views)
+    d32 = onboard.load(precision="float").decide_batch(*views)
+    a, b = d64.decisions, d32.decisions
+    both = (a["decided"] == 1) & (b["decided"] == 1)
+    assert both.sum() > 0.9 * (a["decided"] == 1).sum()
+    same = a["strategy"][both] == b["strategy"][both]
+    assert same.mean() >= 0.999, f"float strategy agreement {same.mean():.5f}"
