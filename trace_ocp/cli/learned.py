@@ -85,7 +85,8 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
     _add_model_options(decide)
     decide.add_argument("--backend", default="python", choices=["python", "c"], type=str.lower,
                         help="python: decide.py with the models; c: the generated C library "
-                        "(its compiled-in default models and policy; docs/onboard.md)")
+                        "(generated/ for the default models and policy, else built for the "
+                        "given ones and cached; docs/onboard.md)")
     add_io(decide)
     evaluate = sub.add_parser("evaluate", help="the learned decision on the test split: "
                                                "Tables 5-7, closed loop, reciprocity, margin "
@@ -156,7 +157,7 @@ def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -
     policy = POLICIES[args.policy]
     p, v = scenario.positions_m, scenario.velocities_mps
     if getattr(args, "backend", "python") == "c":
-        views = _decide_c(args, p, v, policy, config)
+        views = _decide_c(args, models, p, v, policy, config)
     else:
         views = [decide_batch(p[i][None], v[i][None], p[1 - i][None], v[1 - i][None], models,
                               config, policy) for i in (0, 1)]
@@ -199,21 +200,27 @@ def run_decide(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -
     return result
 
 
-def _decide_c(args: argparse.Namespace, p: np.ndarray, v: np.ndarray, policy: object,
+def _decide_c(args: argparse.Namespace, models, p: np.ndarray, v: np.ndarray, policy: object,
               config: TraceConfig) -> list:
-    """``decide --backend c``: both views through the generated C library (docs/onboard.md),
-    which holds the default models, their saved margin and the default policy."""
+    """``decide --backend c``: both views through a generated C library (docs/onboard.md):
+    ``generated/`` for the default set, margin and policy; for any other set, margin or
+    policy the library that codegen generates and builds for it (cached by its sources)."""
     from trace_ocp.decide.onboard import decide_batch_c
     from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
 
+    if config != DEFAULT_CONFIG:
+        raise ValueError("--backend: c holds the default TraceConfig only")
     default = args.models is None or Path(args.models).resolve() == DEFAULT_MODEL_DIR.resolve()
-    if not default or args.margin_quantile is not None or policy != DEFAULT_POLICY \
-            or config != DEFAULT_CONFIG:
-        raise ValueError(f"--backend: c runs the models, margin and policy compiled into "
-                         f"generated/ (the default ones, --policy {DEFAULT_POLICY_NAME}); "
-                         f"regenerate it with `python -m codegen --models DIR` for others")
-    return [decide_batch_c(p[i][None], v[i][None], p[1 - i][None], v[1 - i][None])
-            for i in (0, 1)]
+    library = None
+    if not default or args.margin_quantile is not None or policy != DEFAULT_POLICY:
+        from codegen.library import library_for
+
+        try:
+            library = library_for(models, policy, str(args.models or DEFAULT_MODEL_DIR))
+        except ValueError as exc:
+            raise ValueError(f"--backend: c cannot take these models: {exc}") from None
+    return [decide_batch_c(p[i][None], v[i][None], p[1 - i][None], v[1 - i][None],
+                           library=library) for i in (0, 1)]
 
 
 def decide_summary(result: dict) -> str:
