@@ -1,34 +1,26 @@
-"""scikit-learn estimators → the C model description (trace_internal.h: ``trace_model``).
+"""Model descriptions → the C model description (trace_internal.h: ``trace_model``).
 
-Each exporter reads only the fitted attributes that scikit-learn's own ``predict`` uses and
-prepares them so that the fixed C evaluators (codegen/c/src/trace_models.c) repeat scikit-learn's
-arithmetic: MLP weights as scikit-learn's (in, out) coefs_, tree thresholds rounded down to float32
-(scikit-learn compares float32 inputs with float64 thresholds; for a float32 ``f``,
-``f <= t`` ⇔ ``f <= round_down_f32(t)``), classifier leaf values normalised the way
-``predict_proba`` does, Gaussian-process support vectors divided by the length scales the way the
-kernel does before its distance.
-
-Supported: Pipeline (StandardScaler + one estimator), DummyRegressor/DummyClassifier, plain
-numbers, LinearRegression/Ridge/Lasso/ElasticNet/LogisticRegression, MLPRegressor/MLPClassifier,
-DecisionTree*, RandomForest*, ExtraTrees*, Bagging* (of trees), GradientBoosting*,
-GaussianProcessRegressor (sums of [constant ×] RBF / Matern ν ∈ {0.5, 1.5, 2.5} / DotProduct /
-ConstantKernel, WhiteKernel dropped: it is zero between distinct points). Anything else raises
-``ValueError`` naming the estimator.
+The description itself is the package's (:mod:`trace_ocp.learn.ir`: ``ModelIR``, the arrays a
+model set saves, built from fitted scikit-learn estimators by ``from_estimator``); a loaded
+set's models (:class:`trace_ocp.learn.arrays.ArrayModel`) carry theirs. The fixed C evaluators
+(codegen/c/src/trace_models.c) repeat the same arithmetic as the package's numpy evaluator.
+This module adds what only the C library needs: the values of its enums, its size limits
+(features, hidden units, classes, kernel terms, nodes and leaves of the 16-bit tree indices,
+8-bit feature indices), and the ``class1_is_dc`` flag of an SC/DC classifier. Anything beyond
+them raises ``ValueError`` naming the model.
 
 Classifiers choose SC/DC (binary, ``class1_is_dc``) or, given ``class_codes`` (a decision among
-SC/DC/BP), any of those strategies: the strategy codes of its ``classes_`` are recorded
-(``ModelIR.class_codes``) and a classifier of more than two classes is exported as a softmax
-MLP, a forest / bagging / tree of per-class probabilities, or a multi-class gradient boosting
-whose trees add to one class each (their leaves hold a value for every class, zero but their
-own), all decided by numpy's argmax as scikit-learn's ``predict``.
+SC/DC/BP), any of those strategies: the strategy codes of their classes are recorded
+(``ModelIR.class_codes``), decided by the rules of :mod:`trace_ocp.learn.ir`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
 from typing import Any
 
-import numpy as np
+from trace_ocp.learn.arrays import ArrayModel
+from trace_ocp.learn.ir import ModelIR, from_estimator
 
 # Values of the C enums in trace_internal.h (trace_model_kind, trace_activation,
 # trace_decision_rule, trace_kernel_kind).
@@ -38,347 +30,69 @@ RULE = {"none": 0, "gt_half": 1, "gt_zero": 2, "argmax2": 3, "ge_zero": 4, "argm
         "argmax_logit": 6}
 KERNEL = {"rbf": 0, "matern05": 1, "matern15": 2, "matern25": 3, "dot": 4, "constant": 5}
 # Class codes of the data set (trace_ocp/dataset.py LABEL_CODES): SC 0, DC 1.
-SC_CODES = (0, "SC")
-DC_CODES = (1, "DC")
+SC_DC_CODES = {"SC": 0, "DC": 1}
 MAX_FEATURES = 16  # TRACE_MAX_FEATURES
 MAX_HIDDEN = 128  # TRACE_MAX_HIDDEN
 MAX_KERNEL_TERMS = 4  # TRACE_MAX_KERNEL_TERMS
 MAX_CLASSES = 4  # TRACE_MAX_CLASSES
+MAX_TREE_INDEX = 65535  # uint16_t left / right / leaf rows
+MAX_TREE_FEATURE = 127  # int8_t node feature
 
 
-@dataclass
-class ModelIR:
-    """One exported model: the fields of ``trace_model`` and the arrays behind its pointers."""
+def _check_limits(ir: ModelIR) -> None:
+    """The C library's sizes (module docstring); ``ValueError`` naming the model."""
+    name = ir.name
+    if ir.n_in > MAX_FEATURES:
+        raise ValueError(f"{name}: {ir.n_in} features > {MAX_FEATURES}")
+    if ir.kind == "mlp":
+        for i, layer in enumerate(ir.layers[:-1]):
+            if layer["weights"].shape[1] > MAX_HIDDEN:
+                raise ValueError(f"{name}: layer {i} has {layer['weights'].shape[1]} units > "
+                                 f"{MAX_HIDDEN}")
+    if ir.n_out > MAX_CLASSES:
+        raise ValueError(f"{name}: {ir.n_out} outputs > {MAX_CLASSES}")
+    if ir.kind == "trees":
+        t = ir.trees
+        n_nodes, n_leaves = t["feature"].size, t["values"].size // t["n_values"]
+        if n_nodes > MAX_TREE_INDEX or n_leaves > MAX_TREE_INDEX:
+            raise ValueError(f"{name}: {n_nodes} nodes / {n_leaves} leaves exceed "
+                             f"{MAX_TREE_INDEX}")
+        n_tree_in = t["n_tree_features"] or ir.n_in
+        if t["feature"].max(initial=-1) >= min(n_tree_in, MAX_TREE_FEATURE):
+            raise ValueError(f"{name}: feature index out of range")
+    if ir.kind == "kernel" and not 1 <= len(ir.kernel["terms"]) <= MAX_KERNEL_TERMS:
+        raise ValueError(f"{name}: {len(ir.kernel['terms'])} kernel terms "
+                         f"(1…{MAX_KERNEL_TERMS})")
 
-    name: str
-    source: str  # what it was exported from, for the comment in trace_data.c
-    kind: str
-    n_in: int
-    feature_kind: int = 0
-    n_out: int = 1
-    rule: str = "none"
-    class1_is_dc: int = 1
-    class_codes: list[int] | None = None  # strategy codes of classes_ (a multi-strategy set)
-    in_offset: np.ndarray | None = None
-    in_scale: np.ndarray | None = None
-    out_scale: float = 1.0
-    out_offset: float = 0.0
-    constant: float = 0.0
-    linear_w: np.ndarray | None = None
-    linear_b: float = 0.0
-    layers: list[dict[str, Any]] = field(default_factory=list)
-    trees: dict[str, Any] | None = None
-    kernel: dict[str, Any] | None = None
-
-
-def _name(est: Any) -> str:
-    return type(est).__name__
-
-
-def _class1_is_dc(est: Any) -> int:
-    classes = list(getattr(est, "classes_", []))
-    if len(classes) != 2:
-        raise ValueError(f"{_name(est)}: the strategy classifier must have 2 classes (SC, DC), "
-                         f"got {classes}")
-    norm = [c.item() if isinstance(c, np.generic) else c for c in classes]
-    if norm[0] in SC_CODES and norm[1] in DC_CODES:
-        return 1
-    if norm[0] in DC_CODES and norm[1] in SC_CODES:
-        return 0
-    raise ValueError(f"{_name(est)}: classes {classes} are not SC/DC (0/1)")
-
-
-def class_codes_of(est: Any, allowed: dict[str, int]) -> list[int]:
-    """The strategy codes of a classifier's ``classes_`` (codes or names of ``allowed``)."""
-    classes = list(getattr(est, "classes_", []))
-    names = {code: name for name, code in allowed.items()}
-    out = []
-    for c in classes:
-        c = c.item() if isinstance(c, np.generic) else c
-        if isinstance(c, str) and c in allowed:
-            out.append(allowed[c])
-        elif not isinstance(c, str | bool) and float(c).is_integer() and int(c) in names:
-            out.append(int(c))
-        else:
-            raise ValueError(f"{_name(est)}: class {c!r} is not one of the strategies "
-                             f"{sorted(allowed)} ({sorted(names)})")
-    if not 2 <= len(out) <= MAX_CLASSES or len(set(out)) != len(out):
-        raise ValueError(f"{_name(est)}: the strategy classifier must have 2 to {MAX_CLASSES} "
-                         f"distinct classes, got {classes}")
-    return out
-
-
-def round_down_f32(threshold: np.ndarray) -> np.ndarray:
-    """Largest float32 ≤ each float64 threshold (exact float32 comparison, module docstring)."""
-    t = np.asarray(threshold, dtype=np.float64)
-    f = t.astype(np.float32)
-    above = f.astype(np.float64) > t
-    f[above] = np.nextafter(f[above], np.float32(-np.inf))
-    return f
-
-
-# ----------------------------------------------------------------------------------------------
-# Families
-# ----------------------------------------------------------------------------------------------
-
-def _mlp(est: Any, ir: ModelIR, classifier: bool) -> None:
-    layers = []
-    n = len(est.coefs_)
-    for i, (w, b) in enumerate(zip(est.coefs_, est.intercepts_, strict=True)):
-        act = est.out_activation_ if i == n - 1 else est.activation
-        if act not in ACTIVATION:
-            raise ValueError(f"{_name(est)}: activation {act!r} is not supported")
-        w = np.asarray(w, dtype=np.float64)
-        if w.shape[1] > MAX_HIDDEN and i < n - 1:
-            raise ValueError(f"{_name(est)}: layer {i} has {w.shape[1]} units > {MAX_HIDDEN}")
-        layers.append({"weights": np.ascontiguousarray(w), "bias": np.asarray(b, float),
-                       "activation": act})
-    n_out = layers[-1]["weights"].shape[1]
-    multiclass = classifier and est.out_activation_ == "softmax"
-    if n_out != 1 and not (multiclass and n_out <= MAX_CLASSES):
-        raise ValueError(f"{_name(est)}: only one output (or a softmax over at most "
-                         f"{MAX_CLASSES} classes) is supported")
-    ir.kind = "mlp"
-    ir.layers = layers
-    if multiclass:
-        ir.rule, ir.n_out = "argmax", n_out
-    elif classifier:
-        if est.out_activation_ != "logistic":
-            raise ValueError(f"{_name(est)}: a binary MLP classifier has a logistic output")
-        ir.rule = "gt_half"
-
-
-def _tree_list(est: Any) -> tuple[list[Any], list[np.ndarray] | None, bool, float, Any]:
-    """(trees, feature subsets or None, average, scale, init) of a tree model."""
-    name = _name(est)
-    if name.startswith("DecisionTree"):
-        return [est], None, False, 1.0, None
-    if name.startswith(("RandomForest", "ExtraTrees")):
-        return list(est.estimators_), None, True, 1.0, None
-    if name.startswith("Bagging"):
-        trees = list(est.estimators_)
-        for t in trees:
-            if not _name(t).startswith(("DecisionTree", "ExtraTree")):
-                raise ValueError(f"{name}: only bagged trees are supported, got {_name(t)}")
-        feats = [np.asarray(f, dtype=np.int64) for f in est.estimators_features_]
-        identity = all(f.size == est.n_features_in_
-                       and np.array_equal(f, np.arange(est.n_features_in_)) for f in feats)
-        return trees, None if identity else feats, True, 1.0, None
-    if name.startswith("GradientBoosting"):
-        stages = np.asarray(est.estimators_)
-        if stages.ndim != 2 or not 1 <= stages.shape[1] <= MAX_CLASSES:
-            raise ValueError(f"{name}: only one output (binary or regression) or at most "
-                             f"{MAX_CLASSES} classes are supported")
-        init = est._raw_predict_init(np.zeros((1, est.n_features_in_)))
-        # Stage-major, class-minor: scikit-learn's predict_stages adds them in this order.
-        return (list(stages.ravel()), None, False, float(est.learning_rate),
-                np.asarray(init, dtype=np.float64).ravel())
-    raise ValueError(f"{name}: not a supported tree model")
-
-
-def _trees(est: Any, ir: ModelIR, classifier: bool) -> None:
-    trees, subsets, average, scale, init = _tree_list(est)
-    boosting = _name(est).startswith("GradientBoosting")
-    n_classes = len(getattr(est, "classes_", ())) if classifier else 0
-    if n_classes > MAX_CLASSES:
-        raise ValueError(f"{_name(est)}: {n_classes} classes > {MAX_CLASSES}")
-    boost_classes = n_classes if boosting and n_classes > 2 else 0
-    n_values = boost_classes or (n_classes if classifier and not boosting else 1)
-    starts, feature, threshold, left, right, values = [], [], [], [], [], []
-    node0 = leaf0 = 0
-    for index, tree in enumerate(trees):
-        t = tree.tree_
-        leaf = t.children_left < 0
-        leaf_index = np.cumsum(leaf) - 1 + leaf0
-        starts.append(node0)
-        feature.append(np.where(leaf, -1, t.feature))
-        threshold.append(np.where(leaf, 0.0, t.threshold))
-        left.append(np.where(leaf, leaf_index, t.children_left))
-        right.append(np.where(leaf, 0, t.children_right))
-        v = t.value[leaf]
-        if boost_classes:
-            # Tree (stage, class k) adds to class k only: its leaves are e_k times its value.
-            one = np.zeros((v.shape[0], n_values))
-            one[:, index % boost_classes] = v[:, 0, 0]
-            values.append(one)
-        elif n_values >= 2:
-            # Bagging fits a tree on the classes of its sample only; BaggingClassifier's
-            # predict_proba adds its columns to those classes (their indices in classes_).
-            cols = (np.asarray(tree.classes_, dtype=np.int64) if _name(est).startswith("Bagging")
-                    else np.arange(n_values))
-            if t.n_classes[0] != cols.size or cols.size > n_values or (
-                    not _name(est).startswith("Bagging") and cols.size != n_values):
-                raise ValueError(f"{_name(est)}: a tree saw {t.n_classes[0]} classes, need "
-                                 f"{n_values}")
-            proba = v[:, 0, :cols.size].astype(np.float64)
-            norm = proba.sum(axis=1)
-            norm[norm == 0.0] = 1.0
-            full = np.zeros((v.shape[0], n_values))
-            full[:, cols] = proba / norm[:, None]
-            values.append(full)
-        else:
-            values.append(v[:, 0, :1].astype(np.float64))
-        node0 += t.node_count
-        leaf0 += int(leaf.sum())
-    if node0 > 65535 or leaf0 > 65535:
-        raise ValueError(f"{_name(est)}: {node0} nodes / {leaf0} leaves exceed 65535")
-    feat = np.concatenate(feature)
-    n_tree_in = max(len(s) for s in subsets) if subsets else ir.n_in
-    if feat.max(initial=-1) >= min(n_tree_in, 127):
-        raise ValueError(f"{_name(est)}: feature index out of range")
-    ir.kind = "trees"
-    ir.trees = {
-        "n_trees": len(trees), "n_values": n_values,
-        "tree_start": np.asarray(starts, dtype=np.int64),
-        "feature": feat.astype(np.int64),
-        "threshold": round_down_f32(np.concatenate(threshold)),
-        "left": np.concatenate(left).astype(np.int64),
-        "right": np.concatenate(right).astype(np.int64),
-        "values": np.concatenate(values).reshape(-1),
-        "tree_features": None if subsets is None else np.concatenate(subsets).astype(np.int64),
-        "n_tree_features": 0 if subsets is None else len(subsets[0]),
-        "average": int(average), "scale": scale,
-        "init": None if init is None else np.atleast_1d(np.asarray(init, dtype=np.float64)),
-    }
-    if subsets is not None and len({len(s) for s in subsets}) != 1:
-        raise ValueError(f"{_name(est)}: feature subsets of different sizes")
-    if classifier and n_classes > 2:
-        ir.rule, ir.n_out = ("argmax_logit" if boosting else "argmax"), n_classes
-    elif classifier:
-        ir.rule = "ge_zero" if boosting else "argmax2"
-
-
-def _kernel_terms(kernel: Any, n_in: int) -> list[dict[str, Any]]:
-    from sklearn.gaussian_process import kernels as k
-
-    if isinstance(kernel, k.Sum):
-        return _kernel_terms(kernel.k1, n_in) + _kernel_terms(kernel.k2, n_in)
-    if isinstance(kernel, k.WhiteKernel):
-        return []  # zero between a query and the training points
-    if isinstance(kernel, k.Product):
-        for amp, base in ((kernel.k1, kernel.k2), (kernel.k2, kernel.k1)):
-            if isinstance(amp, k.ConstantKernel):
-                terms = _kernel_terms(base, n_in)
-                if len(terms) != 1:
-                    break
-                terms[0]["amplitude"] = float(amp.constant_value) * terms[0]["amplitude"]
-                return terms
-        raise ValueError(f"kernel: only constant * base products are supported, got {kernel}")
-    if isinstance(kernel, k.ConstantKernel):
-        return [{"kind": "constant", "amplitude": float(kernel.constant_value)}]
-    if isinstance(kernel, k.DotProduct):
-        return [{"kind": "dot", "amplitude": 1.0, "sigma0_sq": float(kernel.sigma_0) ** 2}]
-    if isinstance(kernel, k.RBF | k.Matern):
-        ls = np.broadcast_to(np.asarray(kernel.length_scale, dtype=np.float64), (n_in,)).copy()
-        if isinstance(kernel, k.Matern):
-            kinds = {0.5: "matern05", 1.5: "matern15", 2.5: "matern25", np.inf: "rbf"}
-            if kernel.nu not in kinds:
-                raise ValueError(f"kernel: Matern nu={kernel.nu} is not supported")
-            kind = kinds[kernel.nu]
-        else:
-            kind = "rbf"
-        return [{"kind": kind, "amplitude": 1.0, "length_scale": ls}]
-    raise ValueError(f"kernel: {type(kernel).__name__} is not supported")
-
-
-def _gp(est: Any, ir: ModelIR) -> None:
-    x_train = np.asarray(est.X_train_, dtype=np.float64)
-    terms = _kernel_terms(est.kernel_, ir.n_in)
-    if not 1 <= len(terms) <= MAX_KERNEL_TERMS:
-        raise ValueError(f"{_name(est)}: {len(terms)} kernel terms (1…{MAX_KERNEL_TERMS})")
-    for term in terms:
-        if "length_scale" in term:
-            term["support"] = x_train / term["length_scale"]
-    alpha = np.asarray(est.alpha_, dtype=np.float64)
-    if alpha.ndim == 2:
-        if alpha.shape[1] != 1:
-            raise ValueError(f"{_name(est)}: only one output is supported")
-        alpha = alpha[:, 0]
-    ir.kind = "kernel"
-    ir.kernel = {"terms": terms, "alpha": alpha,
-                 "raw_support": x_train if any(t["kind"] == "dot" for t in terms) else None}
-    ir.out_scale = float(np.ravel(est._y_train_std)[0])
-    ir.out_offset = float(np.ravel(est._y_train_mean)[0])
-
-
-# ----------------------------------------------------------------------------------------------
-# Entry point
-# ----------------------------------------------------------------------------------------------
 
 def export_model(name: str, est: Any, n_in: int, *, classifier: bool,
                  class_codes: dict[str, int] | None = None) -> ModelIR:
-    """The C description of one fitted estimator (or number) reading ``n_in`` features.
+    """The C description of one model reading ``n_in`` features: a loaded
+    :class:`~trace_ocp.learn.arrays.ArrayModel`, a fitted estimator or a number.
 
     ``class_codes`` (classifier of a decision among other strategies than SC/DC: the strategy
-    names and codes it may choose) records the codes of its classes and admits more than two.
+    names and codes it may choose) admits those classes; without it the classifier must know
+    SC and DC, and ``class1_is_dc`` says which of its two classes is DC.
     """
     if n_in > MAX_FEATURES:
         raise ValueError(f"{name}: {n_in} features > {MAX_FEATURES}")
-    if isinstance(est, int | float | np.floating | np.integer) and not isinstance(est, bool):
-        return ModelIR(name, "constant", "constant", n_in, constant=float(est),
-                       rule="gt_half" if classifier else "none")
-    ir = ModelIR(name, _name(est), "constant", n_in)
-    wrappers = []
-    while _name(est) == "SubsetRegressor":  # trace_ocp.learn.zoo: fitted on a row subset
-        wrappers.append(_name(est))
-        est = est.estimator_
-    steps = getattr(est, "steps", None)
-    if steps is not None:
-        *pre, (_, final) = steps
-        if len(pre) > 1:
-            raise ValueError(f"{name}: a Pipeline may hold one scaler before the estimator")
-        for _, scaler in pre:
-            if _name(scaler) != "StandardScaler":
-                raise ValueError(f"{name}: only StandardScaler is supported in a Pipeline, got "
-                                 f"{_name(scaler)}")
-            ir.in_offset = (np.asarray(scaler.mean_, float) if scaler.with_mean
-                            else np.zeros(n_in))
-            ir.in_scale = (np.asarray(scaler.scale_, float) if scaler.with_std
-                           else np.ones(n_in))
-        ir.source = " → ".join(_name(s) for _, s in steps)
-        est = final
-    if wrappers:
-        ir.source = " → ".join([*wrappers, ir.source])
-    fitted_in = getattr(est, "n_features_in_", n_in)
-    if fitted_in != n_in:
-        raise ValueError(f"{name}: {_name(est)} reads {fitted_in} features, expected {n_in}")
-    if classifier and class_codes is None:
-        ir.class1_is_dc = _class1_is_dc(est)
-    elif classifier:
-        ir.class_codes = class_codes_of(est, class_codes)
-        ir.class1_is_dc = int(ir.class_codes == [SC_CODES[0], DC_CODES[0]])
-        if len(ir.class_codes) > 2 and _name(est) not in (
-                "MLPClassifier", "RandomForestClassifier", "ExtraTreesClassifier",
-                "BaggingClassifier", "DecisionTreeClassifier", "GradientBoostingClassifier"):
-            raise ValueError(f"{name}: {_name(est)} with {len(ir.class_codes)} classes is not "
-                             "supported by the C export (MLP, trees, gradient boosting are)")
-    cls = _name(est)
-    if cls == "ConstantRegressor":  # trace_ocp.learn.zoo
-        ir.constant = float(est.constant_)
-    elif cls in ("DummyRegressor", "DummyClassifier"):
-        if classifier:
-            prior = np.asarray(est.class_prior_, dtype=np.float64)
-            ir.constant, ir.rule = float(prior[1] > prior[0]), "gt_half"
-        else:
-            ir.constant = float(np.ravel(est.constant_)[0])
-    elif cls in ("LinearRegression", "Ridge", "Lasso", "ElasticNet", "LogisticRegression",
-                 "SGDRegressor", "HuberRegressor", "QuantileRegressor", "LinearSVR"):
-        coef = np.atleast_2d(np.asarray(est.coef_, dtype=np.float64))
-        if coef.shape[0] != 1:
-            raise ValueError(f"{name}: {cls} with {coef.shape[0]} outputs is not supported")
-        ir.kind, ir.linear_w = "linear", coef[0]
-        ir.linear_b = float(np.ravel(est.intercept_)[0]) if np.size(est.intercept_) else 0.0
-        if classifier:
-            ir.rule = "gt_zero"
-    elif cls in ("MLPRegressor", "MLPClassifier"):
-        _mlp(est, ir, classifier)
-    elif cls.startswith(("DecisionTree", "RandomForest", "ExtraTrees", "Bagging",
-                         "GradientBoosting")) and "Hist" not in cls:
-        _trees(est, ir, classifier)
-    elif cls == "GaussianProcessRegressor":
-        if classifier:
-            raise ValueError(f"{name}: a GaussianProcessRegressor cannot be the classifier")
-        _gp(est, ir)
+    allowed = SC_DC_CODES if class_codes is None else class_codes
+    if isinstance(est, ArrayModel):
+        ir = dataclasses.replace(est.ir, name=name)
+        if ir.n_in != n_in:
+            raise ValueError(f"{name}: the model reads {ir.n_in} features, expected {n_in}")
+        if ir.classifier != classifier:
+            raise ValueError(f"{name}: a {'classifier' if ir.classifier else 'regressor'} "
+                             f"where a {'classifier' if classifier else 'regressor'} belongs")
+        if classifier and any(c not in allowed.values() for c in ir.class_codes):
+            raise ValueError(f"{name}: class codes {ir.class_codes} are not among the "
+                             f"strategies {allowed}")
     else:
-        raise ValueError(f"{name}: {cls} is not supported by the C export")
+        ir = from_estimator(name, est, n_in, classifier=classifier, class_codes=allowed)
+    if classifier:
+        if class_codes is None and len(ir.class_codes) != 2:
+            raise ValueError(f"{name}: the strategy classifier must have 2 classes (SC, DC), "
+                             f"got {ir.class_codes}")
+        ir.class1_is_dc = int(ir.class_codes == [SC_DC_CODES["SC"], SC_DC_CODES["DC"]])
+    _check_limits(ir)
     return ir
