@@ -42,12 +42,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from sklearn.base import BaseEstimator
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.dataset import LABEL_CODES
 from trace_ocp.encounter import designate_batch
+from trace_ocp.learn.arrays import ArrayModel, as_ir
 from trace_ocp.learn.features import FEATURE_NAMES, pair_features
+from trace_ocp.learn.ir import ModelIR
 from trace_ocp.learn.persist import DEFAULT_MODEL_DIR, load_models, save_models
 from trace_ocp.learn.schema import check_contents, manifest_strategies, margin_value
 from trace_ocp.learn.zoo import (
@@ -126,9 +127,13 @@ def _states(positions_m: object, velocities_mps: object) -> tuple[np.ndarray, np
 class DecisionModels:
     """Selected models (``estimators`` per output of :func:`~trace_ocp.learn.zoo.outputs_for`
     of the manifest's strategies; :data:`~trace_ocp.learn.zoo.OUTPUTS` for SC/DC), their
-    feature sets, CV residuals, manifest and the safety margin (module docstring)."""
+    feature sets, CV residuals, manifest and the safety margin (module docstring).
 
-    estimators: Mapping[str, BaseEstimator]
+    A loaded set's models are :class:`~trace_ocp.learn.arrays.ArrayModel` (the saved arrays,
+    evaluated with numpy); fresh from training they may be fitted scikit-learn estimators,
+    which :meth:`as_arrays` turns into what :meth:`save` writes."""
+
+    estimators: Mapping[str, Any]
     feature_sets: Mapping[str, str]
     residuals: Mapping[str, np.ndarray]
     manifest: dict[str, Any]
@@ -172,7 +177,8 @@ class DecisionModels:
              config: TraceConfig = DEFAULT_CONFIG) -> DecisionModels:
         """Load a model directory (None: the committed default). ``margin_quantile`` defaults
         to the saved one; ``data_sha256`` (optional) must match the training data set.
-        Mismatched format, features, data hash or scikit-learn version raise ``ValueError``."""
+        Mismatched format, features, data hash or arrays raise ``ValueError``; nothing is
+        unpickled (:mod:`trace_ocp.learn.persist`)."""
         directory = DEFAULT_MODEL_DIR if directory is None else directory
         estimators, residuals, manifest = load_models(directory, data_sha256=data_sha256)
         v_max = manifest["features"].get("v_max_mps")
@@ -187,25 +193,38 @@ class DecisionModels:
         return cls(estimators, feature_sets, residuals, manifest, q, config)
 
     def validate(self) -> None:
-        """The schema's checks of the unpickled set (:func:`trace_ocp.learn.schema.
+        """The schema's checks of the loaded set (:func:`trace_ocp.learn.schema.
         check_contents`: the classifier knows the strategies, the residuals give the margin);
         ``ValueError`` naming the field."""
         check_contents(self.estimators, self.residuals, self.manifest)
 
+    def irs(self) -> dict[str, ModelIR]:
+        """The array description of every output (:mod:`trace_ocp.learn.ir`): a loaded
+        model's own, a fitted estimator's exported (``ValueError`` naming the output if its
+        family has no array form)."""
+        return {name: as_ir(name, self.estimators[name],
+                            len(FEATURE_NAMES[self.feature_sets[name]]),
+                            classifier=name == "strategy") for name in self.outputs}
+
+    def as_arrays(self) -> DecisionModels:
+        """The same set with every model in its array form (what :meth:`save` writes and
+        :meth:`load` gives back; predictions equal the estimators' to rounding)."""
+        models = {name: ArrayModel(ir) for name, ir in self.irs().items()}
+        return DecisionModels(models, self.feature_sets, self.residuals, self.manifest,
+                              self.margin_quantile, self.config)
+
     def save(self, directory: str | os.PathLike, *, onnx: bool = False) -> None:
-        """Write the set (:func:`trace_ocp.learn.persist.save_models`: schema-checked, every
-        file or none); ``onnx`` also writes each output's ONNX graph (``<output>.onnx``),
-        hashed in the manifest with the pickles."""
+        """Write the set in the array format (:func:`trace_ocp.learn.persist.save_models`:
+        schema-checked, every file or none); ``onnx`` also writes each output's ONNX graph
+        (``<output>.onnx``, built from the arrays), hashed in the manifest with them."""
+        irs = self.irs()
         extra = None
         if onnx:
-            # Lazy: learn.onnx imports this module (and skl2onnx, heavy).
-            from trace_ocp.learn.onnx import to_onnx_bytes
+            # Lazy: learn.onnx imports this module (and onnx, heavy).
+            from trace_ocp.learn.onnx import onnx_bytes
 
-            extra = {f"{name}.onnx": to_onnx_bytes(self.estimators[name],
-                                                   len(FEATURE_NAMES[self.feature_sets[name]]),
-                                                   name) for name in self.outputs}
-        save_models(directory, self.estimators, self.residuals, self.manifest,
-                    extra_files=extra)
+            extra = {f"{name}.onnx": onnx_bytes(ir) for name, ir in irs.items()}
+        save_models(directory, irs, self.residuals, self.manifest, extra_files=extra)
 
     def with_margin(self, margin_quantile: float | None) -> DecisionModels:
         """The same models with another safety margin (no retraining)."""

@@ -3,31 +3,35 @@ and checked on both sides, when :func:`trace_ocp.learn.persist.save_models` writ
 when :func:`trace_ocp.learn.persist.load_models` reads one.
 
 A set that fails any check is refused with one ``ValueError`` line naming the field
-(``margin``, ``features.names``, ``files``, ``outputs.strategy``, …); the caller prefixes the
-directory. The checks, in the order they run:
+(``margin``, ``features.names``, ``files``, ``models.strategy.arrays``, ``outputs.strategy``,
+…); the caller prefixes the directory. The checks, in the order they run:
 
 * **manifest** (:func:`check_manifest`): every field of :data:`REQUIRED_FIELDS` present with
-  its JSON type; ``kind``, ``format_version``, the feature definition (version, names,
-  V_max) and the scikit-learn minor version those of this code; the strategies (``strategies``;
-  absent: SC/DC, the committed two-strategy set) two or more known names; every output of
-  those strategies described (``outputs.<o>.feature_set`` one of ``features.names``); the
-  **margin** present: ``margin.quantile`` null or in [0, 1] and one finite, non-negative value
-  per attribute output (δV, φ; ψ with AC; the bump's lateral offset with BP) – a manifest
-  without its margin would otherwise fly without one; ``files`` a sha256 for every pickle and
-  the residuals (and for any ``.onnx`` written with them), plain file names only.
-* **contents** (:func:`check_contents`), on the unpickled set: every output a fitted
-  estimator reading as many features as its feature set has; the classifier knows two
-  classes or more, all among the strategies, and every strategy the manifest decides among,
-  unless the set's own test confusion shows the data set never labelled it (the committed
-  SC/DC/BP set: SC is never the cheapest there, so its classifier knows DC and BP only –
-  derived, not a manifest field); the residuals of every regressor finite and 1-D, and the
-  saved margin the one the residuals give (:func:`margin_value`) to 1e-9 relative, so a margin
-  edited in the manifest (which would be ignored) is refused rather than silently recomputed.
+  its JSON type; ``kind``, ``format_version`` (a format-1 set, scikit-learn pickles, is refused
+  with the command that converts it) and the feature definition (version, names, V_max) those
+  of this code; the strategies (``strategies``; absent: SC/DC, the committed two-strategy set)
+  two or more known names; every output of those strategies described
+  (``outputs.<o>.feature_set`` one of ``features.names``) and given an array header
+  (``models.<o>``, no header for anything else); the **margin** present: ``margin.quantile``
+  null or in [0, 1] and one finite, non-negative value per attribute output (δV, φ; ψ with AC;
+  the bump's lateral offset with BP) – a manifest without its margin would otherwise fly
+  without one; ``files`` a sha256 for ``models.npz`` and the residuals (and for any ``.onnx``
+  written with them), plain file names only (a ``.pkl`` is not one). ``sklearn_version`` is
+  provenance, not checked: the arrays do not depend on it.
+* **arrays** (:func:`trace_ocp.learn.arrays.unpack`, on the bytes of ``models.npz``): each
+  output's header and arrays agree (kind, rule, activations, layer sizes, dtypes and shapes,
+  tree links, finite values).
+* **contents** (:func:`check_contents`), on the loaded models: every output reads as many
+  features as its feature set has; the classifier knows two classes or more, all among the
+  strategies, and every strategy the manifest decides among, unless the set's own test
+  confusion shows the data set never labelled it (the committed SC/DC/BP set: SC is never the
+  cheapest there, so its classifier knows DC and BP only – derived, not a manifest field); the
+  residuals of every regressor finite and 1-D, and the saved margin the one the residuals give
+  (:func:`margin_value`) to 1e-9 relative, so a margin edited in the manifest (which would be
+  ignored) is refused rather than silently recomputed.
 
-Committed sets predate the schema and are read as committed: ``strategies`` and
-``acceptance`` (the closed-loop panel of :mod:`trace_ocp.decide.acceptance`) are optional, and
-``.onnx`` files are checked only when ``files`` lists them (the committed manifests list the
-pickles and the residuals; a set written by ``train`` lists its graphs too).
+``strategies`` and ``acceptance`` (the closed-loop panel of :mod:`trace_ocp.decide.acceptance`)
+are optional (the committed SC/DC set predates both).
 """
 
 from __future__ import annotations
@@ -38,28 +42,31 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import sklearn
 
 from trace_ocp.dataset import DEFAULT_STRATEGIES, LABEL_CODES
+from trace_ocp.learn.arrays import ARRAYS_FILE
 from trace_ocp.learn.features import FEATURE_NAMES, FEATURES_VERSION
 from trace_ocp.learn.zoo import ATTRIBUTE_OUTPUT, outputs_for
 
 MODEL_KIND = "trace-ocp decision models"
-MODEL_FORMAT_VERSION = 1
+# 2: plain arrays (models.npz) described in the manifest; 1 was one scikit-learn pickle per
+# output (python -m trace_ocp.learn.convert turns a format-1 set into format 2).
+MODEL_FORMAT_VERSION = 2
 RESIDUALS_FILE = "residuals.npz"
 # Every manifest field this code reads, with its JSON type (checked before any value is used).
 REQUIRED_FIELDS: dict[str, type] = {
-    "kind": str, "format_version": int, "sklearn_version": str, "features": dict,
-    "data_sha256": str, "data": dict, "training": dict, "outputs": dict, "margin": dict,
-    "total": dict, "cv_table": list, "files": dict,
+    "kind": str, "format_version": int, "features": dict, "data_sha256": str, "data": dict,
+    "training": dict, "outputs": dict, "models": dict, "margin": dict, "total": dict,
+    "cv_table": list, "files": dict,
 }
-OPTIONAL_FIELDS: dict[str, type] = {"strategies": list, "acceptance": dict}
+OPTIONAL_FIELDS: dict[str, type] = {"strategies": list, "acceptance": dict,
+                                    "sklearn_version": str, "converted": dict}
 # Relative tolerance between the saved margin and the one recomputed from the residuals: the
 # same quantile of the same float64 array (JSON round-trips a float64 exactly), so any
 # difference beyond rounding is an edit.
 MARGIN_RTOL = 1e-9
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
-_FILE_NAME = re.compile(r"^[A-Za-z0-9_]+\.(pkl|npz|onnx)$")
+_FILE_NAME = re.compile(r"^[A-Za-z0-9_]+\.(npz|onnx)$")
 CODE_NAME = {code: name for name, code in LABEL_CODES.items()}
 
 
@@ -73,10 +80,6 @@ def _need(value: object, kind: type | tuple[type, ...], field: str) -> None:
     if not isinstance(value, kind) or (numeric and isinstance(value, bool)):
         name = kind.__name__ if isinstance(kind, type) else "number"
         raise ValueError(f"{field}: must be {name}, got {_type_name(value)} {value!r:.60}")
-
-
-def _minor(version: str) -> tuple[str, ...]:
-    return tuple(version.split(".")[:2])
 
 
 def manifest_strategies(manifest: Mapping[str, Any]) -> tuple[str, ...]:
@@ -97,8 +100,8 @@ def model_outputs(manifest: Mapping[str, Any]) -> tuple[str, ...]:
 
 
 def model_files(manifest: Mapping[str, Any]) -> tuple[str, ...]:
-    """The files a set must hold (one pickle per output and the residuals)."""
-    return (*(f"{o}.pkl" for o in model_outputs(manifest)), RESIDUALS_FILE)
+    """The files a set must hold (the arrays of every output and the residuals)."""
+    return (ARRAYS_FILE, RESIDUALS_FILE)
 
 
 def margin_outputs(strategies: tuple[str, ...]) -> tuple[str, ...]:
@@ -127,17 +130,16 @@ def check_manifest(manifest: object) -> tuple[str, ...]:
         if name in manifest:
             _need(manifest[name], kind, name)
     if manifest["format_version"] != MODEL_FORMAT_VERSION:
+        hint = (" (scikit-learn pickles: convert the set with `python -m "
+                "trace_ocp.learn.convert DIR`)" if manifest["format_version"] == 1 else "")
         raise ValueError(f"format_version: model format {manifest['format_version']!r}, this "
-                         f"code reads {MODEL_FORMAT_VERSION}")
-    saved = manifest["sklearn_version"]
-    if _minor(saved) != _minor(sklearn.__version__):
-        raise ValueError(f"sklearn_version: saved with scikit-learn {saved}, this is "
-                         f"{sklearn.__version__} (retrain with `python -m trace_ocp train`)")
+                         f"code reads {MODEL_FORMAT_VERSION}{hint}")
     if not _SHA256.match(manifest["data_sha256"]):
         raise ValueError(f"data_sha256: must be 64 hex digits, got {manifest['data_sha256']!r}")
     _check_features(manifest["features"])
     strategies = manifest_strategies(manifest)
     _check_outputs(manifest["outputs"], manifest["features"]["names"], strategies)
+    _check_headers(manifest["models"], strategies)
     _check_margin(manifest["margin"], strategies)
     _check_files(manifest["files"], model_files(manifest))
     _check_counts(manifest)
@@ -176,6 +178,21 @@ def _check_outputs(outputs: dict, feature_names: dict, strategies: tuple[str, ..
                              f"{sorted(feature_names)}")
 
 
+def _check_headers(headers: dict, strategies: tuple[str, ...]) -> None:
+    """One array header per output and none for anything else (their contents are checked
+    against the arrays by :func:`trace_ocp.learn.arrays.unpack`)."""
+    outputs = outputs_for(strategies)
+    for name in outputs:
+        if name not in headers:
+            raise ValueError(f"models.{name}: missing (the set decides among "
+                             f"{list(strategies)})")
+        _need(headers[name], dict, f"models.{name}")
+    stray = sorted(set(headers) - set(outputs))
+    if stray:
+        raise ValueError(f"models: {stray} are not outputs of a set deciding among "
+                         f"{list(strategies)}")
+
+
 def _check_margin(margin: dict, strategies: tuple[str, ...]) -> None:
     if "quantile" not in margin:
         raise ValueError("margin.quantile: missing (a set without its margin would fly "
@@ -200,8 +217,8 @@ def _check_files(files: dict, required: tuple[str, ...]) -> None:
             raise ValueError(f"files: {name} is missing from the manifest hash list")
     for name, digest in files.items():
         if not _FILE_NAME.match(name):
-            raise ValueError(f"files: {name!r} is not a model file name (<output>.pkl, "
-                             ".npz or .onnx in the set's directory)")
+            raise ValueError(f"files: {name!r} is not a model file name (models.npz, "
+                             "residuals.npz or <output>.onnx in the set's directory)")
         if not isinstance(digest, str) or not _SHA256.match(digest):
             raise ValueError(f"files: the hash of {name} must be 64 hex digits, got {digest!r}")
 
@@ -218,11 +235,12 @@ def _check_counts(manifest: dict) -> None:
         _need(manifest["data"]["file"], str, "data.file")
 
 
-# -- the unpickled contents --------------------------------------------------------------
+# -- the loaded contents ------------------------------------------------------------------
 
 def check_contents(estimators: Mapping[str, Any], residuals: Mapping[str, np.ndarray],
                    manifest: Mapping[str, Any]) -> None:
-    """The estimators and residuals of a set against its manifest (module docstring)."""
+    """The models (:class:`~trace_ocp.learn.arrays.ArrayModel`, or fitted estimators in
+    memory) and residuals of a set against its manifest (module docstring)."""
     strategies = manifest_strategies(manifest)
     for name in outputs_for(strategies):
         est = estimators.get(name)

@@ -13,7 +13,8 @@
 3. refit of the selected candidate on all its training rows; the out-of-fold residuals of the
    attribute models (δV, φ, ψ, the bump's lateral offset) give the safety margin;
 4. test-split figures of the selected models, a manifest (:mod:`trace_ocp.learn.persist`) and
-   the CV table.
+   the CV table; the selected models are saved as plain arrays (:mod:`trace_ocp.learn.arrays`,
+   no pickles: scikit-learn is needed to train, not to load).
 
 Every random draw is seeded from ``--seed`` (fold split, MLP initialisation, forests, support
 subsets) and every estimator runs on one thread, so a run is reproducible bit for bit.
@@ -29,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import sklearn
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
 from tqdm import tqdm
@@ -203,7 +205,10 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
             residuals[name] = residual
     manifest = _manifest(cols, provenance, strategies, results, summaries, chosen_fs, train,
                          test, seed=seed, folds=folds, quick=quick, feature_sets=feature_sets)
-    models = DecisionModels(estimators, chosen_fs, residuals, manifest, margin_quantile)
+    # From here on the models are their arrays: what the acceptance panel flies is what is
+    # saved and loaded (equal to the estimators' predictions to rounding).
+    models = DecisionModels(estimators, chosen_fs, residuals, manifest,
+                            margin_quantile).as_arrays()
     report = {"manifest": models.manifest,
               "fit_s": {r.candidate.output + ":" + r.candidate.key: r.fit_s
                         for name in outputs for r in results[name]}}
@@ -261,6 +266,8 @@ def _manifest(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
     used = sorted(set(chosen_fs.values()))
     return {
         "strategies": list(strategies),
+        # Provenance: the arrays saved do not depend on it (learn/arrays.py).
+        "sklearn_version": sklearn.__version__,
         "features": {"version": FEATURES_VERSION, "v_max_mps": DEFAULT_CONFIG.v_max_mps,
                      "names": {k: list(FEATURE_NAMES[k]) for k in used}},
         "data_sha256": provenance.get("data_sha256"),
@@ -365,8 +372,9 @@ def run_train(data: str | os.PathLike, out: str | os.PathLike, *, seed: int = 0,
     if accept is not None:
         # learn/ does not fly (LAYOUT.md): the closed-loop check comes from above, as a hook.
         models.manifest["acceptance"] = dict(accept(models, cols))
-    # The ONNX graphs next to the pickles (same directory, <output>.onnx), for onnxruntime
-    # and for anyone who reads the models without scikit-learn; hashed and written with them.
+    # The ONNX graphs next to the arrays (same directory, <output>.onnx, built from them), for
+    # onnxruntime and for anyone who reads the models without Python; hashed and written
+    # with them.
     models.save(out, onnx=True)
     if log is not None:
         log(format_cv_table(models.manifest))
