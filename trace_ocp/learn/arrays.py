@@ -16,7 +16,10 @@ and is saved as
   each tree, node feature (−1: leaf), float32 threshold rounded down, tree-relative children
   (at a leaf, ``left`` is its row of ``values``), leaf values, bagging feature subsets, the
   boosting prior), ``kernel.*`` (dual coefficients, support points divided by each term's
-  length scales, raw support points of a dot-product term).
+  length scales, raw support points of a dot-product term), and ``header``: the header
+  itself as canonical JSON bytes, so that the manifest's copy, which no hash covers, is
+  checked against the one the hashed file was written with (an edited activation or
+  constant is refused, not flown).
 
 The file is read with ``allow_pickle=False`` (numbers only, nothing executes) after its sha256
 has been checked against the manifest (:mod:`trace_ocp.learn.persist`); :func:`unpack` then
@@ -36,6 +39,7 @@ the scaled support points), so its predictions equal scikit-learn's to rounding
 from __future__ import annotations
 
 import io
+import json
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -55,6 +59,8 @@ from trace_ocp.learn.ir import (
 )
 
 ARRAYS_FILE = "models.npz"
+# Each output's header, as canonical JSON bytes, inside the (hashed) arrays file.
+HEADER_KEY = "header"
 _FLOAT, _INT, _F32 = "float64", "int64", "float32"
 _TREE_SCALARS = ("n_trees", "n_values", "n_tree_features", "average")
 
@@ -348,6 +354,7 @@ def pack(irs: Mapping[str, ModelIR]) -> tuple[dict[str, dict[str, Any]], bytes]:
     for name, ir in irs.items():
         headers[name], arrays = to_arrays(ir)
         flat.update({f"{name}.{key}": a for key, a in arrays.items()})
+        flat[f"{name}.{HEADER_KEY}"] = np.frombuffer(_canonical(headers[name]), dtype=np.uint8)
     buffer = io.BytesIO()
     np.savez(buffer, **dict(sorted(flat.items())))
     return headers, buffer.getvalue()
@@ -356,23 +363,34 @@ def pack(irs: Mapping[str, ModelIR]) -> tuple[dict[str, dict[str, Any]], bytes]:
 def unpack(headers: Mapping[str, Any], blob: bytes, outputs: tuple[str, ...]
            ) -> dict[str, ModelIR]:
     """The ModelIR of every output from the manifest's ``models`` and the bytes of
-    ``models.npz`` (read with ``allow_pickle=False``); ``ValueError`` naming the field."""
+    ``models.npz`` (read with ``allow_pickle=False``); ``ValueError`` naming the field (the
+    caller names the file)."""
     try:
         with np.load(io.BytesIO(blob), allow_pickle=False) as data:
             flat = {key: np.asarray(data[key]) for key in data.files}
     except Exception as exc:  # any reading error (zip, header, object array): one line
         text = " ".join(str(exc).split())
-        raise ValueError(f"{ARRAYS_FILE}: does not read ({type(exc).__name__}: {text})"
-                         ) from None
+        raise ValueError(f"does not read ({type(exc).__name__}: {text})") from None
     stray = sorted({key.split(".", 1)[0] for key in flat} - set(outputs))
     if stray:
-        raise ValueError(f"{ARRAYS_FILE}: holds arrays of {stray}, not outputs of the set")
+        raise ValueError(f"holds arrays of {stray}, not outputs of the set")
     irs = {}
     for name in outputs:
         prefix = f"{name}."
         own = {key[len(prefix):]: a for key, a in flat.items() if key.startswith(prefix)}
+        written = own.pop(HEADER_KEY, None)
         irs[name] = from_arrays(name, headers.get(name), own)
+        # The header's scalars (activations, rule, constants) live in the manifest, which no
+        # hash covers: the copy inside the hashed arrays file must be the same.
+        if written is None or written.dtype != np.uint8 \
+                or written.tobytes() != _canonical(headers[name]):
+            raise ValueError(f"models.{name}: the manifest's header is not the one "
+                             f"{ARRAYS_FILE} was written with (edited?)")
     return irs
+
+
+def _canonical(header: Mapping[str, Any]) -> bytes:
+    return json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
 
 
 # ----------------------------------------------------------------------------------------------

@@ -169,7 +169,7 @@ def load_models(directory: str | os.PathLike, *, data_sha256: str | None = None
     try:
         irs = unpack(manifest["models"], blobs[ARRAYS_FILE], model_outputs(manifest))
     except ValueError as exc:
-        raise ValueError(f"models: {directory}: {exc}") from None
+        raise ValueError(f"models: {directory / ARRAYS_FILE}: {exc}") from None
     models = {name: ArrayModel(ir) for name, ir in irs.items()}
     try:
         with np.load(io.BytesIO(blobs[RESIDUALS_FILE]), allow_pickle=False) as data:

@@ -205,10 +205,7 @@ def _train_models(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],
             residuals[name] = residual
     manifest = _manifest(cols, provenance, strategies, results, summaries, chosen_fs, train,
                          test, seed=seed, folds=folds, quick=quick, feature_sets=feature_sets)
-    # From here on the models are their arrays: what the acceptance panel flies is what is
-    # saved and loaded (equal to the estimators' predictions to rounding).
-    models = DecisionModels(estimators, chosen_fs, residuals, manifest,
-                            margin_quantile).as_arrays()
+    models = DecisionModels(estimators, chosen_fs, residuals, manifest, margin_quantile)
     report = {"manifest": models.manifest,
               "fit_s": {r.candidate.output + ":" + r.candidate.key: r.fit_s
                         for name in outputs for r in results[name]}}
@@ -369,6 +366,15 @@ def run_train(data: str | os.PathLike, out: str | os.PathLike, *, seed: int = 0,
                                   margin_quantile=margin_quantile, progress=progress,
                                   feature_sets=feature_sets)
     models.manifest["data"]["file"] = Path(data).name
+    try:
+        # The schema's checks name the field (a one-class classifier: outputs.strategy) before
+        # the export to arrays would refuse it less clearly.
+        models.validate()
+        # From here on the models are their arrays: what the acceptance panel flies is what
+        # is saved and loaded (equal to the estimators' predictions to rounding).
+        models = models.as_arrays()
+    except ValueError as exc:
+        raise ValueError(f"--out: {out} not written: {exc}") from None
     if accept is not None:
         # learn/ does not fly (LAYOUT.md): the closed-loop check comes from above, as a hook.
         models.manifest["acceptance"] = dict(accept(models, cols))
