@@ -3,7 +3,7 @@
  * Models: trace_ocp/learn/models
  * Model format version 2; feature sets relative.
  * Data set sha256 4144ef6a3ab9a33525e3804f30e5969c9c7e42de81f39cdae6731aa622e3b74d
- * Models sha256   84572d54611e3782d007a3582c7be234650212319e761956ef3e606fdc14bf77
+ * Models sha256   1643b10053c7c9285b98aa263db011b42dc9e32c2efddef5d6cd877f5dd72a69
  * Safety margin: quantile 0.98 of the CV residuals (learn/models.py).
  */
 #include "trace_internal.h"
@@ -1443,7 +1443,7 @@ static const trace_model m_dc_phi_rad = {
 const trace_decision_models trace_default_models = {
     2, /* format_version */
     "4144ef6a3ab9a33525e3804f30e5969c9c7e42de81f39cdae6731aa622e3b74d", /* dataset_sha256 */
-    "84572d54611e3782d007a3582c7be234650212319e761956ef3e606fdc14bf77", /* models_sha256 */
+    "1643b10053c7c9285b98aa263db011b42dc9e32c2efddef5d6cd877f5dd72a69", /* models_sha256 */
     "relative", /* feature_kind_name */
     &m_strategy, /* strategy */
     &m_sc_t2_s, /* sc_t2_s */
