@@ -115,8 +115,21 @@ def _set(value, *keys: str):
     (_pop("outputs", "dc_phi_rad"), "outputs.dc_phi_rad"),
     (_set(3, "outputs", "strategy", "feature_set"), "outputs.strategy.feature_set"),
     (_pop("files", "residuals.npz"), "files"),
-    (_set("0" * 63, "files", "strategy.pkl"), "files"),
-    (_set({"../strategy.pkl": "0" * 64}, "files"), "files"),
+    (_set("0" * 63, "files", "models.npz"), "files"),
+    (_set({"../models.npz": "0" * 64}, "files"), "files"),
+    (_pop("files", "models.npz"), "files"),
+    (_pop("models", "strategy"), "models.strategy"),
+    (_set({}, "models"), "models.strategy"),
+    (_set("forest", "models", "strategy", "kind"), "models.strategy.kind"),
+    (_set("argmax", "models", "strategy", "rule"), "models.strategy.class_codes"),
+    (_set([13, 32, 31, 1], "models", "strategy", "layer_sizes"),
+     "models.strategy.arrays"),
+    (_set(["relu", "relu", "identity"], "models", "dc_phi_rad", "activations"),
+     "models.dc_phi_rad"),
+    (_set(0.2, "models", "sc_t2_s", "constant"), "models.sc_t2_s"),
+    (_set([12], "models", "dc_phi_rad", "arrays", "in_offset", "shape"),
+     "models.dc_phi_rad.arrays"),
+    (_set(1, "format_version"), "format_version"),
     (_set(5, "data_sha256"), "data_sha256"),
     (_set("many", "data", "n_rows"), "data.n_rows"),
     (_set(["SC"], "strategies"), "strategies"),
@@ -153,30 +166,30 @@ def test_features_of_the_wrong_type_refused_by_decide(tmp_path: Path, capsys) ->
     _one_line_refusal(capsys, str(directory), "features: must be dict")
 
 
-def test_a_truncated_strategy_file_is_refused_before_it_is_unpickled(tmp_path: Path,
-                                                                    capsys) -> None:
+def test_a_truncated_arrays_file_is_refused_before_it_is_read(tmp_path: Path,
+                                                             capsys) -> None:
     directory = _copy(MODELS, tmp_path)
-    path = directory / "strategy.pkl"
+    path = directory / "models.npz"
     path.write_bytes(path.read_bytes()[:1000])
     assert main(["decide", "--models", str(directory)]) == 2
     _one_line_refusal(capsys, str(path), "manifest hash")
-    # With the manifest's hash made to agree, the unpickler's error is the one line.
-    _rehash(directory, "strategy.pkl")
+    # With the manifest's hash made to agree, numpy's reading error is the one line.
+    _rehash(directory, "models.npz")
     assert main(["decide", "--models", str(directory)]) == 2
-    _one_line_refusal(capsys, str(path), "does not unpickle")
+    _one_line_refusal(capsys, str(path), "does not read")
 
 
-def test_a_truncated_strategy_file_in_a_subprocess_gives_no_traceback(tmp_path: Path) -> None:
+def test_a_truncated_arrays_file_in_a_subprocess_gives_no_traceback(tmp_path: Path) -> None:
     directory = _copy(MODELS, tmp_path)
-    path = directory / "strategy.pkl"
+    path = directory / "models.npz"
     path.write_bytes(path.read_bytes()[:1000])
-    _rehash(directory, "strategy.pkl")
+    _rehash(directory, "models.npz")
     run = subprocess.run([sys.executable, "-m", "trace_ocp", "decide", "--models",
                           str(directory)], cwd=ROOT, capture_output=True, text=True,
                          timeout=300)
     assert run.returncode == 2 and run.stdout == ""
     assert run.stderr.count("\n") == 1 and "Traceback" not in run.stderr
-    assert str(path) in run.stderr and "does not unpickle" in run.stderr
+    assert str(path) in run.stderr and "does not read" in run.stderr
 
 
 def test_damaged_residuals_are_refused(tmp_path: Path) -> None:
@@ -190,9 +203,9 @@ def test_damaged_residuals_are_refused(tmp_path: Path) -> None:
 
 
 def test_a_listed_onnx_graph_is_checked(tmp_path: Path) -> None:
-    """The committed manifests list no graphs; one that does has them hash-checked too."""
+    """The graphs listed in the manifest (every committed set lists them) are hash-checked."""
     directory = _copy(MODELS, tmp_path)
-    _rehash(directory, "strategy.onnx")
+    assert "strategy.onnx" in json.loads((directory / "manifest.json").read_text())["files"]
     DecisionModels.load(directory)
     path = directory / "strategy.onnx"
     path.write_bytes(path.read_bytes()[:100])
@@ -219,8 +232,9 @@ def test_save_refuses_a_one_class_classifier(tmp_path: Path) -> None:
     x = np.zeros((4, 13))
     estimators = {**models.estimators,
                   "strategy": DummyClassifier().fit(x, np.zeros(4, dtype=np.int64))}
-    with pytest.raises(ValueError, match=r"outputs.strategy: the classifier was trained on "
-                                         r"\['SC'\]"):
+    # A one-class classifier has no decision rule: the export to arrays refuses it.
+    with pytest.raises(ValueError, match=r"one not written: .*DummyClassifier: the strategy "
+                                         r"classifier must have 2 or more distinct classes"):
         save_models(tmp_path / "one", estimators, models.residuals, models.manifest)
     assert not (tmp_path / "one").exists()
 
@@ -305,6 +319,7 @@ def test_train_writes_a_set_that_passes_the_panel(small_arrays, tmp_path: Path,
     record = manifest["acceptance"]
     assert 16 <= record["n"] <= 32 and record["min_separation_m"] >= 1.5
     models = DecisionModels.load(out)
-    # The ONNX graphs are written and hashed with the pickles.
-    assert {f"{o}.onnx" for o in models.outputs} <= set(manifest["files"])
+    # The arrays and the ONNX graphs are written and hashed; no pickle.
+    assert {"models.npz", *(f"{o}.onnx" for o in models.outputs)} <= set(manifest["files"])
+    assert not list(out.glob("*.pkl"))
     assert main(["decide", "--models", str(out)]) == 0
