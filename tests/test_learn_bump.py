@@ -205,7 +205,7 @@ def test_trained_bump_models(models: DecisionModels, trained: Path) -> None:
         assert out["model"]["n_params"] <= budget[name][0], name
         assert out["model"]["n_ops"] <= budget[name][1], name
         assert out["budget"] == {"n_params": budget[name][0], "n_ops": budget[name][1]}
-        assert (trained / f"{name}.pkl").is_file() and (trained / f"{name}.onnx").is_file()
+        assert (trained / f"{name}.onnx").is_file() and name in models.manifest["models"]
     assert np.array(models.manifest["outputs"]["strategy"]["test"]["confusion"]).shape == (3, 3)
     for name in BP_OUTPUTS:
         assert models.manifest["outputs"][name]["n_train"] > 0

@@ -149,12 +149,14 @@ def test_margin_raises_attributes_monotonically(trained: Path, pairs) -> None:
 def test_round_trip_is_bit_identical(trained: Path, pairs, tmp_path: Path) -> None:
     p, v, t_col = pairs
     a = DecisionModels.load(trained)
-    a.save(tmp_path / "copy")
+    a.save(tmp_path / "copy", onnx=True)
     b = DecisionModels.load(tmp_path / "copy")
-    # Re-pickling a loaded estimator need not give the same bytes (pickle memo order), so
-    # the file hashes may differ; everything else and every prediction must not.
-    assert {k: v for k, v in b.manifest.items() if k != "files"} == \
-        {k: v for k, v in a.manifest.items() if k != "files"}
+    # Arrays in, the same arrays out: every file (the manifest too) byte for byte.
+    assert sorted(f.name for f in (tmp_path / "copy").iterdir()) == \
+        sorted(f.name for f in trained.iterdir())
+    for f in trained.iterdir():
+        assert (tmp_path / "copy" / f.name).read_bytes() == f.read_bytes(), f.name
+    assert b.manifest == a.manifest
     pa, pb = a.predict(p, v, t_col), b.predict(p, v, t_col)
     for field in ("strategy", "t2_s", "attribute", "p_dc"):
         assert np.array_equal(getattr(pa, field), getattr(pb, field))
@@ -199,8 +201,10 @@ def _edited(trained: Path, tmp_path: Path, edit) -> Path:
     (lambda m: m.update(kind="something else"), "not a trace-ocp model directory"),
     (lambda m: m["features"].update(version=0), "feature definition"),
     (lambda m: m["features"]["names"].update(relative=["x"]), "feature set 'relative'"),
-    (lambda m: m.update(sklearn_version="1.2.0"), "scikit-learn 1.2.0"),
-    (lambda m: m["files"].update({"strategy.pkl": "0" * 64}), "manifest hash"),
+    (lambda m: m.update(format_version=1), "python -m trace_ocp.learn.convert"),
+    (lambda m: m["files"].update({"models.npz": "0" * 64}), "manifest hash"),
+    (lambda m: m["files"].update({"strategy.pkl": "0" * 64}), "'strategy.pkl' is not a model "
+                                                              "file name"),
 ])
 def test_mismatched_manifest_is_refused_in_one_line(trained: Path, tmp_path: Path, edit,
                                                     message: str) -> None:
@@ -219,9 +223,12 @@ def test_other_refusals(trained: Path, tmp_path: Path) -> None:
         DecisionModels.load(tmp_path / "absent")
     broken = tmp_path / "broken"
     shutil.copytree(trained, broken)
-    (broken / "dc_phi_rad.pkl").write_bytes(b"\x80\x05garbage")
+    (broken / "models.npz").write_bytes(b"\x80\x05garbage")
     with pytest.raises(ValueError, match="manifest hash"):
         DecisionModels.load(broken)
+    # Another scikit-learn version is provenance only: the arrays load the same.
+    _edited(trained, tmp_path, lambda m: m.update(sklearn_version="1.2.0"))
+    DecisionModels.load(tmp_path / "edited")
 
 
 # -- training ------------------------------------------------------------------------------
@@ -233,7 +240,9 @@ def test_train_is_reproducible(trained: Path, small_data: Path, tmp_path: Path,
                  "--folds", "3", "--seed", "1"]) == 0
     printed = capsys.readouterr().out
     assert "strategy" in printed and "selected (test split)" in printed
-    for name in [f"{o}.pkl" for o in OUTPUTS] + ["residuals.npz", "manifest.json"]:
+    names = ["models.npz", "residuals.npz", "manifest.json", *(f"{o}.onnx" for o in OUTPUTS)]
+    assert sorted(f.name for f in out.iterdir()) == sorted(names)  # no pickle
+    for name in names:
         assert (out / name).read_bytes() == (trained / name).read_bytes(), name
 
 

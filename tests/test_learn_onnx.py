@@ -1,6 +1,7 @@
-"""ONNX export: onnxruntime gives the same decisions as scikit-learn on every test encounter,
-for the committed models and for each family's precision trap (trees: float32 compare; GP:
-double precision, Matérn-½; constants: the hand-written graph)."""
+"""ONNX export (graphs built from the arrays): onnxruntime gives the same decisions as the
+numpy evaluator on every test encounter, for the committed models and for each family's
+precision trap (trees: the float32 compare inside a double-input graph; GP: double precision,
+Matérn-½; constants). tests/test_arrays.py covers every family and the committed graphs."""
 
 from __future__ import annotations
 
@@ -68,9 +69,13 @@ def test_tree_ensembles_compare_float32_features_like_sklearn(data) -> None:
     for clf in (RandomForestClassifier(20, max_leaf_nodes=64, random_state=0),
                 GradientBoostingClassifier(n_estimators=40, random_state=0)):
         clf.fit(data["x_train"], data["y_train"])
-        sess = _session(_to_onnx_bytes(clf, data["x_test"].shape[1], "trees"))
-        label = sess.run(None, {"X": data["x_test"].astype(np.float32)})[0]
-        assert np.array_equal(label, clf.predict(data["x_test"]))
+        sess = _session(_to_onnx_bytes(clf, data["x_test"].shape[1], "strategy"))
+        # Double input: the graph casts to float32 before comparing, as scikit-learn does;
+        # features just above a float32 threshold (rounded down) must still go right.
+        x = data["x_test"]
+        label, proba = sess.run(None, {"X": x})
+        assert np.array_equal(label, clf.predict(x))
+        np.testing.assert_allclose(proba, clf.predict_proba(x), rtol=0, atol=1e-12)
 
 
 @pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")

@@ -318,7 +318,8 @@ def test_train_three_strategies_quick(data3, tmp_path: Path) -> None:
     assert models.strategies == THREE
     assert sorted(models.manifest["outputs"]) == sorted(outputs_for(THREE))
     assert np.array(models.manifest["outputs"]["strategy"]["test"]["confusion"]).shape == (3, 3)
-    assert (out / "ac_psi_rad.onnx").is_file() and (out / "ac_psi_rad.pkl").is_file()
+    assert (out / "ac_psi_rad.onnx").is_file() and "ac_psi_rad" in models.manifest["models"]
+    assert (out / "models.npz").is_file() and not list(out.glob("*.pkl"))
     assert "ac_psi_rad" in models.manifest["margin"]
 
 
