@@ -233,8 +233,8 @@ def _scaled(est: BaseEstimator) -> Pipeline:
 
 
 def _gp(kernel: str, n_features: int, seed: int, n_support: int) -> SubsetRegressor:
-    # Double precision throughout (ONNX export too); no return_std, no normalize_y (skl2onnx
-    # 1.20.0 crashes on return_std with normalize_y, and the decision needs the mean only).
+    # Double precision throughout (the arrays and the ONNX graphs too); no return_std, no
+    # normalize_y (the decision needs the mean only).
     if kernel == "matern12":
         k = ConstantKernel(1.0) * Matern(length_scale=np.ones(n_features), nu=0.5)
     else:
