@@ -1,5 +1,6 @@
 """Benchmark: the learned decision (features → classifier → attribute models → margin, clip),
-scikit-learn against onnxruntime, for one decision and for the 425 test encounters at once.
+the numpy evaluator of the saved arrays against onnxruntime, for one decision and for the 425
+test encounters at once.
 
 Run with ``python -m pytest tests/benchmarks/test_bench_learn.py --benchmark-enable``; compare
 the groups' rows (same run, same machine). ``raw`` rows time the models alone (features in,
@@ -37,35 +38,35 @@ def _check(a, b) -> None:
 
 
 @pytest.mark.benchmark(group="decision-one")
-@pytest.mark.parametrize("backend", ["sklearn", "onnxruntime"])
+@pytest.mark.parametrize("backend", ["numpy", "onnxruntime"])
 def test_bench_one_decision(benchmark, setup, backend: str) -> None:
-    engine = setup["models"] if backend == "sklearn" else setup["onnx"]
+    engine = setup["models"] if backend == "numpy" else setup["onnx"]
     p, v, t = setup["p"][:1], setup["v"][:1], setup["t_col"][:1]
     out = benchmark(engine.predict, p, v, t)
     _check(out, setup["models"].predict(p, v, t))
 
 
 @pytest.mark.benchmark(group="decision-batch-425")
-@pytest.mark.parametrize("backend", ["sklearn", "onnxruntime"])
+@pytest.mark.parametrize("backend", ["numpy", "onnxruntime"])
 def test_bench_batch_decision(benchmark, setup, backend: str) -> None:
-    engine = setup["models"] if backend == "sklearn" else setup["onnx"]
+    engine = setup["models"] if backend == "numpy" else setup["onnx"]
     out = benchmark(engine.predict, setup["p"], setup["v"], setup["t_col"])
     _check(out, setup["models"].predict(setup["p"], setup["v"], setup["t_col"]))
 
 
 @pytest.mark.benchmark(group="models-raw-one")
-@pytest.mark.parametrize("backend", ["sklearn", "onnxruntime"])
+@pytest.mark.parametrize("backend", ["numpy", "onnxruntime"])
 def test_bench_raw_one(benchmark, setup, backend: str) -> None:
-    engine = setup["models"] if backend == "sklearn" else setup["onnx"]
+    engine = setup["models"] if backend == "numpy" else setup["onnx"]
     feats = setup["models"].features(setup["p"][:1], setup["v"][:1])
     out = benchmark(engine.raw_outputs, feats)
     assert out["strategy"].shape == (1,)
 
 
 @pytest.mark.benchmark(group="models-raw-425")
-@pytest.mark.parametrize("backend", ["sklearn", "onnxruntime"])
+@pytest.mark.parametrize("backend", ["numpy", "onnxruntime"])
 def test_bench_raw_batch(benchmark, setup, backend: str) -> None:
-    engine = setup["models"] if backend == "sklearn" else setup["onnx"]
+    engine = setup["models"] if backend == "numpy" else setup["onnx"]
     feats = setup["models"].features(setup["p"], setup["v"])
     out = benchmark(engine.raw_outputs, feats)
     assert out["strategy"].shape == (setup["p"].shape[0],)
