@@ -52,6 +52,8 @@ from trace_ocp.learn.zoo import classifier_candidates, regressor_candidates
 ROOT = Path(__file__).resolve().parents[1]
 LEARN = DEFAULT_MODEL_DIR.parent
 COMMITTED = sorted(p for p in LEARN.glob("models*") if (p / "manifest.json").is_file())
+# The SC/DC set by name (not DEFAULT_MODEL_DIR, which may point at another set).
+SC_DC = LEARN / "models"
 RTOL = 1e-12
 ONNX_TOL = 1e-9
 KERNEL_ONNX_TOL = 1e-12  # relative to Σ|α| (measured: 4.5e-14 for a Matérn-3/2 GP)
@@ -128,19 +130,20 @@ def test_committed_sets_load_without_unpickling(directory: Path, no_unpickling) 
 
 def test_a_set_of_another_scikit_learn_version_loads(tmp_path: Path) -> None:
     out = tmp_path / "set"
-    shutil.copytree(DEFAULT_MODEL_DIR, out)
+    shutil.copytree(SC_DC, out)
     manifest = json.loads((out / "manifest.json").read_text())
     manifest["sklearn_version"] = "0.24.2"
     (out / "manifest.json").write_text(json.dumps(manifest))
-    a, b = DecisionModels.load(out), DecisionModels.load()
-    x = _rows(manifest)["relative"][:200]
+    a, b = DecisionModels.load(out), DecisionModels.load(SC_DC)
+    feats = _rows(manifest)
     for name in a.outputs:
+        x = feats[a.feature_sets[name]][:200]
         assert np.array_equal(a.estimators[name].predict(x), b.estimators[name].predict(x))
 
 
 def test_a_format_1_set_is_refused_with_the_conversion_command(tmp_path: Path) -> None:
     out = tmp_path / "old"
-    shutil.copytree(DEFAULT_MODEL_DIR, out)
+    shutil.copytree(SC_DC, out)
     manifest = json.loads((out / "manifest.json").read_text())
     (out / "manifest.json").write_text(json.dumps({**manifest, "format_version": 1}))
     with pytest.raises(ValueError, match=r"model format 1, this code reads 2 .*python -m "
@@ -423,13 +426,13 @@ def _format_1_copy(directory: Path, out: Path) -> bool:
 
 def test_convert_reproduces_the_committed_set(tmp_path: Path, capsys) -> None:
     out = tmp_path / "models"
-    if not _format_1_copy(DEFAULT_MODEL_DIR, out):
+    if not _format_1_copy(SC_DC, out):
         pytest.skip("no format-1 pickles of the committed set in the git history")
-    assert convert_main([str(out), "--data", str(ROOT / "data" / "trace-doe-4271-seed0.npz")]
-                        ) == 0
+    # The data set's rows: the manifest's data.file in the repository's data/.
+    assert convert_main([str(out)]) == 0
     assert "largest difference from scikit-learn is 0" in capsys.readouterr().out
     assert not list(out.glob("*.pkl"))
-    for path in DEFAULT_MODEL_DIR.iterdir():
+    for path in SC_DC.iterdir():
         assert (out / path.name).read_bytes() == path.read_bytes(), path.name
     # Converting again is refused: the set is already format 2.
     assert convert_main([str(out)]) == 2
@@ -438,7 +441,7 @@ def test_convert_reproduces_the_committed_set(tmp_path: Path, capsys) -> None:
 
 def test_convert_refuses_a_damaged_pickle_and_changes_nothing(tmp_path: Path, capsys) -> None:
     out = tmp_path / "models"
-    if not _format_1_copy(DEFAULT_MODEL_DIR, out):
+    if not _format_1_copy(SC_DC, out):
         pytest.skip("no format-1 pickles of the committed set in the git history")
     path = out / "dc_phi_rad.pkl"
     path.write_bytes(path.read_bytes()[:100])
