@@ -12,7 +12,7 @@ is accepted only if every panel encounter keeps the executed minimum separation
 ``ValueError`` with one line naming the directory, the worst encounter and its separation,
 and nothing is written.
 
-The schema's checks of the unpickled set (:func:`trace_ocp.learn.schema.check_contents`: the
+The schema's checks of the loaded set (:func:`trace_ocp.learn.schema.check_contents`: the
 classifier knows the strategies, the margin is the residuals') run first, so a one-class set
 is refused for what it is, not for the collision it would fly. The panel is a smoke test of
 the closed loop, not the evaluation (``python -m trace_ocp evaluate`` flies the whole test
