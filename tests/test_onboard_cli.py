@@ -32,18 +32,32 @@ def test_decide_backend_c_matches_python(tmp_path) -> None:
     np.testing.assert_allclose(c["min_separation_m"], py["min_separation_m"], rtol=1e-6)
 
 
-def test_decide_backend_c_paper_scdc(tmp_path) -> None:
-    """A waypoint decision through the C (the SC/DC library of the paper policy is not
-    generated/, so `--policy paper` is refused with --backend c; the Python SC/DC decision of
-    the same encounter still flies)."""
-    py = _run(tmp_path, "--models", str(SCDC_MODEL_DIR), "--policy", "paper")
-    assert py["strategy"] in ("SC", "DC") and py["collision_free"]
-    for uav in py["uavs"]:
-        assert np.isfinite(np.array(uav["waypoints_m"])).all()
+def test_decide_backend_c_any_set(tmp_path) -> None:
+    """`--backend c --models DIR --policy paper`: the SC/DC set's library, generated and built
+    for the call (codegen.library), takes the Python decision's waypoint maneuver within 1e-9;
+    a second call reuses the same sources."""
+    from codegen.library import sources_for
+    from trace_ocp.decide.policy import PAPER_POLICY
+    from trace_ocp.learn.models import DecisionModels
+
+    extra = ("--models", str(SCDC_MODEL_DIR), "--policy", "paper")
+    py = _run(tmp_path, *extra)
+    c = _run(tmp_path, "--backend", "c", *extra)
+    assert py["strategy"] in ("SC", "DC") and c["strategy"] == py["strategy"]
+    assert c["roles"] == py["roles"] and c["reciprocal"]
+    for u_c, u_py in zip(c["uavs"], py["uavs"], strict=True):
+        np.testing.assert_allclose(u_c["t2_s"], u_py["t2_s"], rtol=1e-9)
+        np.testing.assert_allclose(u_c["waypoints_m"], u_py["waypoints_m"], rtol=1e-9,
+                                   atol=1e-9)
+        coef_c = np.array(u_c["minimum_snap"]["coefficients"])
+        coef_py = np.array(u_py["minimum_snap"]["coefficients"])
+        assert np.abs(coef_c - coef_py).max() <= 1e-9 * np.abs(coef_py).max()
+    models = DecisionModels.load(SCDC_MODEL_DIR)
+    first = sources_for(models, PAPER_POLICY, "a")
+    assert sources_for(models, PAPER_POLICY, "a") == first
+    assert (first / "src" / "trace_data.c").is_file()
 
 
-def test_decide_backend_c_refuses_other_models(capsys) -> None:
-    assert main(["decide", "--backend", "c", "--policy", "paper"]) == 2
-    assert "--backend" in capsys.readouterr().err
-    assert main(["decide", "--backend", "c", "--models", str(SCDC_MODEL_DIR)]) == 2
-    assert "--backend" in capsys.readouterr().err
+def test_decide_backend_c_refuses_bad_models(capsys, tmp_path) -> None:
+    assert main(["decide", "--backend", "c", "--models", str(tmp_path / "none")]) == 2
+    assert "--models" in capsys.readouterr().err
