@@ -221,6 +221,24 @@ def test_a_small_closed_loop():
     assert np.all(noisy[0].min_separation_m >= C.d_col_m)
 
 
+def test_altitude_models_fly_at_the_flown_altitude():
+    """A set that can choose AC decides on the flown 3-D states (machine docstring): given
+    the planar views it would lift them to its own level altitude, 10 m above the flight, and
+    climb there (+3 to +26 % energy). Here every flight keeps d_safe at a DC-like cost."""
+    from trace_ocp.learn import DecisionModels
+    from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
+
+    models = DecisionModels.load(DEFAULT_MODEL_DIR.parent / "models-ac")
+    cases = [meeting([(6.0, 0.0), (5.0, 180.0)], 4.0), meeting([(8.0, 0.0), (7.0, 95.0)], 5.0)]
+    p = np.stack([c[0] for c in cases])
+    v = np.stack([c[1] for c in cases])
+    r = fly_in_flight(p, v, models, record=True)
+    assert np.all(r.min_separation_m >= C.d_safe_m - 0.02), r.min_separation_m
+    assert np.all((r.energy_increase_pct > 0) & (r.energy_increase_pct < 1.0)), \
+        r.energy_increase_pct
+    assert np.abs(r.positions_m[..., 2]).max() < 5.0  # an altitude change (2.2 m), not 10 m
+
+
 def _evaluate(tmp_path, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "trace_ocp", "evaluate", "--no-progress",
                            *args], capture_output=True, text=True, cwd=tmp_path)

@@ -45,7 +45,13 @@ from typing import Any
 import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, InFlightSettings, TraceConfig
-from trace_ocp.decide.decide import CODE_NAME, NO_MANEUVER, DecisionBatch, DecisionPolicy
+from trace_ocp.decide.decide import (
+    CODE_NAME,
+    NO_MANEUVER,
+    DecisionBatch,
+    DecisionPolicy,
+    decides_in_3d,
+)
 from trace_ocp.decide.loop.compat import Planned, planned_separation_m
 from trace_ocp.encounter import detect_batch
 
@@ -61,7 +67,9 @@ class LoopMachine:
     ``path_v``·t (F, 3);
     decisions in ``dim`` (2: planar, 3) with ``models`` (a
     :class:`~.compat.CompatibleModels`); a decision waits for ``window`` samples of the
-    estimate."""
+    estimate. Models that can choose AC decide on the flown 3-D states whatever ``dim``:
+    given planar states they would lift them to their own level altitude
+    (:func:`trace_ocp.scenario.lift_states`), not the one the UAVs fly at."""
 
     def __init__(self, path_p: np.ndarray, path_v: np.ndarray, dim: int, models: Any,
                  settings: InFlightSettings, policy: DecisionPolicy,
@@ -73,7 +81,8 @@ class LoopMachine:
         # A full window is awaited unless the conflict is closer than one first seen at
         # act_t_col_s would be once its window is full.
         self.urgent_s = settings.act_t_col_s - (self.window - 1) / settings.sensor_rate_hz
-        self.path_p, self.path_v, self.dim = path_p, path_v, dim
+        self.path_p, self.path_v = path_p, path_v
+        self.dim = 3 if decides_in_3d(models) else dim
         self.models, self.settings, self.policy, self.config = models, settings, policy, config
         self.mode = np.full(n, CRUISE)
         self.code = np.full(n, NO_MANEUVER)
