@@ -146,6 +146,18 @@ def test_the_machine_waits_for_act_t_col_then_commits_then_returns():
     assert [e["event"] for e in machine.events[0]] == ["decide", "return"]
 
 
+def test_a_neighbour_seen_beyond_the_envelope_is_taken_at_its_limit():
+    """An estimate faster than the sensed speed limit (a neighbour mid-maneuver) is decided on
+    at the limit, never refused with a traceback: both UAVs still decide."""
+    p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 4.0)
+    machine = _machine(p, v, Sensing())
+    fast = np.pad(v[::-1], ((0, 0), (0, 1)))
+    fast *= 1.2 * C.sensed_speed_limit_mps / np.linalg.norm(fast, axis=1, keepdims=True)
+    plans = machine.step(0.0, np.pad(p[::-1], ((0, 0), (0, 1)))[:, None], fast[:, None],
+                         np.ones((2, 1), dtype=int))
+    assert set(plans) == {0, 1} and np.all(machine.mode == MANEUVER)
+
+
 def test_confirmation_hysteresis_ignores_a_single_noisy_conflict():
     """Under noise a conflict must be predicted on confirm_samples consecutive samples."""
     p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 3.0)

@@ -113,6 +113,12 @@ class LoopMachine:
         pos, vel, acc) an escape bump to add to it, (T, 3) each."""
         d = self.dim
         n, k_nbr = est_p.shape[:2]
+        # A neighbour seen faster than the sensed envelope (mid-maneuver, or through noise) is
+        # taken at the envelope's limit: the decision refuses faster states
+        # (envelope.check_velocities), and no such speed is flown.
+        speed = np.sqrt(np.sum(est_v * est_v, axis=-1, keepdims=True))
+        limit = self.config.sensed_speed_limit_mps
+        est_v = np.where(speed > limit, est_v * (limit / np.maximum(speed, limit)), est_v)
         own_p = self.path_p + self.path_v * t_s
         back = (self.mode == MANEUVER) & (t_s >= self.back_s)
         for row in np.flatnonzero(back):
