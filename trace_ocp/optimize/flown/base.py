@@ -9,16 +9,19 @@ the memoised values, the finite-difference Jacobian (forward or central; one-sid
 and the other side where a flight lost control) — and :func:`flown_solver` wraps one in a
 ``casadi.Callback`` for IPOPT (limited-memory Hessian). A subclass only says how to fly a batch
 of unit points (:meth:`FlownNlp.fly`).
+
+CasADi (and the OCP package's solver cache) is imported only when a solver is built: the
+mixed maneuver's enumeration needs IPOPT only on encounters where nothing else found a
+flown-feasible maneuver, and importing CasADi with the OCP package costs a ``solve`` process
+0.2–0.4 s (docs/multi-uav.md).
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
-import casadi as ca
 import numpy as np
-
-from trace_ocp.optimize.ocp import cache
 
 
 class FlownNlp:
@@ -83,62 +86,74 @@ class FlownNlp:
         return jac
 
 
-class _Values(ca.Callback):
-    def __init__(self, nlp: FlownNlp, name: str) -> None:
-        ca.Callback.__init__(self)
-        self.nlp = nlp
-        self.construct(f"{name}_values", {"enable_fd": False})
+@lru_cache(maxsize=1)
+def _callbacks() -> tuple[type, type]:
+    """The ``casadi.Callback`` classes of [f; g] and of its Jacobian, defined at first use
+    (module docstring: CasADi is imported only when a solver is built)."""
+    import casadi as ca
 
-    def get_n_in(self) -> int:
-        return 1
+    class _Values(ca.Callback):
+        def __init__(self, nlp: FlownNlp, name: str) -> None:
+            ca.Callback.__init__(self)
+            self.nlp = nlp
+            self.construct(f"{name}_values", {"enable_fd": False})
 
-    def get_n_out(self) -> int:
-        return 1
+        def get_n_in(self) -> int:
+            return 1
 
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(self.nlp.n_x, 1)
+        def get_n_out(self) -> int:
+            return 1
 
-    def get_sparsity_out(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(1 + self.nlp.n_g, 1)
+        def get_sparsity_in(self, i: int) -> ca.Sparsity:
+            return ca.Sparsity.dense(self.nlp.n_x, 1)
 
-    def eval(self, arg: list) -> list:
-        return [ca.DM(self.nlp.values(np.asarray(arg[0]).ravel()))]
+        def get_sparsity_out(self, i: int) -> ca.Sparsity:
+            return ca.Sparsity.dense(1 + self.nlp.n_g, 1)
 
-    def has_jacobian(self) -> bool:
-        return True
+        def eval(self, arg: list) -> list:
+            return [ca.DM(self.nlp.values(np.asarray(arg[0]).ravel()))]
 
-    def get_jacobian(self, name: str, inames: list, onames: list, opts: dict) -> ca.Callback:
-        self._jac = _Jacobian(self.nlp, name, opts)  # kept alive by self
-        return self._jac
+        def has_jacobian(self) -> bool:
+            return True
 
+        def get_jacobian(self, name: str, inames: list, onames: list, opts: dict) -> ca.Callback:
+            self._jac = _Jacobian(self.nlp, name, opts)  # kept alive by self
+            return self._jac
 
-class _Jacobian(ca.Callback):
-    def __init__(self, nlp: FlownNlp, name: str, opts: dict) -> None:
-        ca.Callback.__init__(self)
-        self.nlp = nlp
-        self.construct(name, opts)
+    class _Jacobian(ca.Callback):
+        def __init__(self, nlp: FlownNlp, name: str, opts: dict) -> None:
+            ca.Callback.__init__(self)
+            self.nlp = nlp
+            self.construct(name, opts)
 
-    def get_n_in(self) -> int:
-        return 2
+        def get_n_in(self) -> int:
+            return 2
 
-    def get_n_out(self) -> int:
-        return 1
+        def get_n_out(self) -> int:
+            return 1
 
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(self.nlp.n_x if i == 0 else 1 + self.nlp.n_g, 1)
+        def get_sparsity_in(self, i: int) -> ca.Sparsity:
+            return ca.Sparsity.dense(self.nlp.n_x if i == 0 else 1 + self.nlp.n_g, 1)
 
-    def get_sparsity_out(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(1 + self.nlp.n_g, self.nlp.n_x)
+        def get_sparsity_out(self, i: int) -> ca.Sparsity:
+            return ca.Sparsity.dense(1 + self.nlp.n_g, self.nlp.n_x)
 
-    def eval(self, arg: list) -> list:
-        return [ca.DM(self.nlp.jacobian(np.asarray(arg[0]).ravel()))]
+        def eval(self, arg: list) -> list:
+            return [ca.DM(self.nlp.jacobian(np.asarray(arg[0]).ravel()))]
+
+    return _Values, _Jacobian
 
 
 def flown_solver(name: str, nlp: FlownNlp, ipopt_options: dict[str, Any]
-                 ) -> tuple[ca.Function, Any]:
+                 ) -> tuple[Any, Any]:
     """IPOPT (limited-memory Hessian, bounds honoured exactly) on ``nlp``: min f s.t. g ≥ 0,
     z ∈ [0, 1]^n_x. Returns (solver, callback); keep the callback alive while solving."""
-    values = _Values(nlp, name)
+    import casadi as ca
+
+    from trace_ocp.optimize.ocp import cache
+
+    values_class, _ = _callbacks()
+    values = values_class(nlp, name)
     x = ca.MX.sym("z", nlp.n_x)
     out = values(x)
     solver = cache.nlpsol(name, "ipopt", {"x": x, "f": out[0], "g": out[1:]}, {
