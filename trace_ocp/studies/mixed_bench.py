@@ -5,7 +5,16 @@ in
 ``--sizes`` (default 20 each of 3, 4 and 6 UAVs, seed 0), solves each with both optimizers
 in the same reference simulator, and writes under ``--out`` (default ``docs/multi-uav``):
 ``benchmark.json`` (one row per encounter and solver), ``benchmark.md`` (the table of
-docs/multi-uav.md) and ``benchmark.png`` (energy increase and wall time per encounter).
+docs/multi-uav.md) and ``benchmark.png`` (energy increase and wall time per encounter); any
+other sizes or count write ``benchmark-<sizes>uav-<count>.*`` instead (``--uavs 4 --n 60``:
+``benchmark-4uav-60.*``, issue #23's 4-UAV benchmark).
+
+Wall times: both optimizers on an encounter back to back in this process (the optimizer's
+own ``wall_s``; the process has compiled or loaded every kernel at the first encounter).
+``--cli`` also times the user's path: each encounter written as a scenario file and
+``python -m trace_ocp solve --scenario F --solver ipopt|pso --seed K`` run as a fresh process
+for each solver, back to back, the whole command timed (imports, numba's cache loads, the
+solve and the report included).
 
 Encounters (:func:`random_encounter`): N 2-D UAVs converging on the origin. UAV i has a
 heading uniform in [0°, 360°), a speed uniform in [``speed_min_mps``, ``speed_max_mps``]
@@ -21,8 +30,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +47,7 @@ from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_MIXED_SETTINGS, MixedSettin
 from trace_ocp.files import write_text
 from trace_ocp.maneuvers.mixed import MixedProblem
 from trace_ocp.result import ManeuverResult
+from trace_ocp.scenario import Scenario
 from trace_ocp.sim.mixed import mixed_problem
 
 
@@ -61,6 +74,10 @@ class BenchmarkDesign:
 
 DEFAULT_DESIGN = BenchmarkDesign()
 MATCHED = "mdpso-matched"
+ENUM, MDPSO = "ipopt-enum", "mdpso"
+# solve's --solver names of the two optimizers (trace_ocp.solve.mixed.MIXED_SOLVERS).
+CLI_SOLVERS = {ENUM: "ipopt", MDPSO: "pso"}
+DEFAULT_SIZES, DEFAULT_ENCOUNTERS = (3, 4, 6), 20
 
 
 def random_encounter(n_uavs: int, rng: np.random.Generator,
@@ -103,22 +120,31 @@ def _row(problem: MixedProblem, res: ManeuverResult, n_uavs: int, index: int,
             "flights": res.evaluations, "wall_s": res.wall_s, "status": res.status}
 
 
-def run_benchmark(sizes: tuple[int, ...] = (3, 4, 6), encounters: int = 20, seed: int = 0,
-                  config: TraceConfig = DEFAULT_CONFIG,
+def benchmark_problems(sizes: tuple[int, ...], encounters: int, seed: int = 0,
+                       design: BenchmarkDesign = DEFAULT_DESIGN,
+                       config: TraceConfig = DEFAULT_CONFIG) -> dict[tuple[int, int], MixedProblem]:
+    """The benchmark's encounters by (size, index): one seeded stream per size, so the first
+    20 of ``--n 60`` are the default benchmark's 20 of that size."""
+    rngs = {n: np.random.default_rng([seed, n]) for n in sizes}
+    return {(n, k): random_encounter(n, rngs[n], design, config)
+            for n in sizes for k in range(encounters)}
+
+
+def run_benchmark(sizes: tuple[int, ...] = DEFAULT_SIZES, encounters: int = DEFAULT_ENCOUNTERS,
+                  seed: int = 0, config: TraceConfig = DEFAULT_CONFIG,
                   settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
                   design: BenchmarkDesign = DEFAULT_DESIGN, progress: bool = True,
                   matched: bool = True) -> list[dict]:
-    """Both optimizers on every encounter (module docstring); one row per encounter and
-    solver. MDPSO's seed is the encounter's index. With ``matched``, MDPSO runs a second time
-    with as many iterations as make the enumeration's flight count (solver "mdpso-matched")."""
+    """Both optimizers on every encounter (module docstring), back to back; one row per
+    encounter and solver. MDPSO's seed is the encounter's index. With ``matched``, MDPSO runs
+    a second time with as many iterations as make the enumeration's flight count (solver
+    "mdpso-matched")."""
     from trace_ocp.optimize.flown.mixed import solve_enumeration
     from trace_ocp.optimize.pso.mixed import solve_mdpso
 
     rows: list[dict] = []
-    jobs = [(n, k) for n in sizes for k in range(encounters)]
-    rngs = {n: np.random.default_rng([seed, n]) for n in sizes}
-    problems = {(n, k): random_encounter(n, rngs[n], design, config) for n, k in jobs}
-    for n, k in tqdm(jobs, desc="encounters", disable=not progress):
+    problems = benchmark_problems(sizes, encounters, seed, design, config)
+    for n, k in tqdm(list(problems), desc="encounters", disable=not progress):
         problem = problems[(n, k)]
         enum = solve_enumeration(problem, settings)
         rows.append(_row(problem, enum, n, k, config))
@@ -132,6 +158,35 @@ def run_benchmark(sizes: tuple[int, ...] = (3, 4, 6), encounters: int = 20, seed
                                             iterations=iterations), n, k, config)
             rows.append(row | {"solver": MATCHED})
     return rows
+
+
+def time_commands(problems: dict[tuple[int, int], MixedProblem], rows: list[dict],
+                  progress: bool = True) -> None:
+    """The user's path (module docstring): per encounter, ``python -m trace_ocp solve`` on its
+    scenario file with each optimizer, back to back, as a fresh process; the whole command's
+    wall time goes into the solver's row as ``command_s`` (its seed is MDPSO's in-process
+    one, so both runs solve the same problem with the same seed)."""
+    by_key = {(r["n_uavs"], r["encounter"], r["solver"]): r for r in rows}
+    env = dict(os.environ)
+    # The child imports this checkout's package, wherever the benchmark was started from.
+    root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
+    with tempfile.TemporaryDirectory(prefix="mixed-bench-") as tmp:
+        for (n, k), problem in tqdm(problems.items(), desc="solve commands",
+                                    disable=not progress):
+            scenario = Path(tmp) / f"{n}uav-{k}.json"
+            scenario.write_text(json.dumps(Scenario(problem.positions_m,
+                                                    problem.velocities_mps).to_dict()))
+            for solver, flag in CLI_SOLVERS.items():
+                command = [sys.executable, "-m", "trace_ocp", "solve", "--scenario",
+                           str(scenario), "--solver", flag, "--seed", str(k)]
+                start = time.perf_counter()
+                done = subprocess.run(command, env=env, capture_output=True, text=True,
+                                      check=False)
+                wall = time.perf_counter() - start
+                if done.returncode != 0:
+                    raise RuntimeError(f"{' '.join(command)} failed: {done.stderr.strip()}")
+                by_key[(n, k, solver)]["command_s"] = wall
 
 
 def _pairs(rows: list[dict]) -> dict[tuple[int, int], dict[str, dict]]:
@@ -155,13 +210,15 @@ def summary_table(rows: list[dict], config: TraceConfig = DEFAULT_CONFIG) -> str
     head = ("| UAVs | encounters | feasible enum / MDPSO | energy increase enum: median (max) "
             "% | MDPSO: median (max) % | enum no worse than MDPSO | wall enum: median (max) s "
             "| MDPSO: median (max) s | enum faster | flights enum / MDPSO (median) "
-            "| MDPSO at enum's flights: feasible, median (max) %, enum no worse |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|")
-    lines = [head]
+            "| MDPSO at enum's flights: feasible, median (max) %, enum no worse |")
+    commands = all("command_s" in r for r in rows if r["solver"] in CLI_SOLVERS)
+    if commands:
+        head += " solve command enum / MDPSO: median (max) s | enum command faster |"
+    lines = [head, "|---" * (13 if commands else 11) + "|"]
     for n in [*sizes, None]:
         group = [v for (m, _), v in pairs.items() if n is None or m == n]
-        e = [g["ipopt-enum"] for g in group]
-        p = [g["mdpso"] for g in group]
+        e = [g[ENUM] for g in group]
+        p = [g[MDPSO] for g in group]
 
         def med_max(xs: list[float], spec: str) -> str:
             return f"{statistics.median(xs):{spec}} ({max(xs):{spec}})"
@@ -178,12 +235,24 @@ def summary_table(rows: list[dict], config: TraceConfig = DEFAULT_CONFIG) -> str
             f"{med_max([r['wall_s'] for r in p], '.2f')} | "
             f"{sum(a['wall_s'] < b['wall_s'] for a, b in zip(e, p, strict=True))} / "
             f"{len(group)} | {statistics.median(r['flights'] for r in e):.0f} / "
-            f"{statistics.median(r['flights'] for r in p):.0f} | " + _matched(group, config))
+            f"{statistics.median(r['flights'] for r in p):.0f} | " + _matched(group, config)
+            + (_commands(e, p) if commands else ""))
     return "\n".join(lines)
 
 
+def _commands(e: list[dict], p: list[dict]) -> str:
+    """The user's path columns: median (max) command wall of each, and how often the
+    enumeration's command finished first."""
+    def med_max(rs: list[dict]) -> str:
+        xs = [r["command_s"] for r in rs]
+        return f"{statistics.median(xs):.2f} ({max(xs):.2f})"
+
+    faster = sum(a["command_s"] < b["command_s"] for a, b in zip(e, p, strict=True))
+    return f" {med_max(e)} / {med_max(p)} | {faster} / {len(e)} |"
+
+
 def _matched(group: list[dict[str, dict]], config: TraceConfig) -> str:
-    rows = [(g["ipopt-enum"], g[MATCHED]) for g in group if MATCHED in g]
+    rows = [(g[ENUM], g[MATCHED]) for g in group if MATCHED in g]
     if not rows:
         return "- |"
     feasible = [m["energy_increase_pct"] for _, m in rows if m["feasible"]] or [float("nan")]
@@ -207,14 +276,19 @@ def plot_benchmark(rows: list[dict], path: Path) -> Path:
     markers = {3: "o", 4: "s", 6: "^"}
     for n in sizes:
         group = [v for (m, _), v in sorted(pairs.items()) if m == n]
-        e = np.array([g["ipopt-enum"]["energy_increase_pct"] if g["ipopt-enum"]["feasible"]
+        e = np.array([g[ENUM]["energy_increase_pct"] if g[ENUM]["feasible"]
                       else np.nan for g in group])
-        p = np.array([g["mdpso"]["energy_increase_pct"] if g["mdpso"]["feasible"] else np.nan
+        p = np.array([g[MDPSO]["energy_increase_pct"] if g[MDPSO]["feasible"] else np.nan
                       for g in group])
         ax_e.scatter(p, e, marker=markers.get(n, "x"), label=f"{n} UAVs")
-        te = [g["ipopt-enum"]["wall_s"] for g in group]
-        tp = [g["mdpso"]["wall_s"] for g in group]
-        ax_t.scatter(tp, te, marker=markers.get(n, "x"), label=f"{n} UAVs")
+        te = [g[ENUM]["wall_s"] for g in group]
+        tp = [g[MDPSO]["wall_s"] for g in group]
+        ax_t.scatter(tp, te, marker=markers.get(n, "x"), label=f"{n} UAVs, optimizer")
+        if all("command_s" in g[s] for g in group for s in CLI_SOLVERS):
+            ax_t.scatter([g[MDPSO]["command_s"] for g in group],
+                         [g[ENUM]["command_s"] for g in group], marker=markers.get(n, "x"),
+                         facecolors="none", edgecolors="C3",
+                         label=f"{n} UAVs, solve command")
     for ax, what in ((ax_e, "energy increase (%)"), (ax_t, "wall time (s)")):
         lo, hi = ax.get_xlim()
         lo2, hi2 = ax.get_ylim()
@@ -238,29 +312,45 @@ def plot_benchmark(rows: list[dict], path: Path) -> Path:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m trace_ocp.studies.mixed_bench",
                                      description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[3, 4, 6])
-    parser.add_argument("--encounters", type=int, default=20)
+    parser.add_argument("--sizes", "--uavs", type=int, nargs="+", default=list(DEFAULT_SIZES),
+                        help="UAVs per encounter, one or more sizes")
+    parser.add_argument("--encounters", "--n", type=int, default=DEFAULT_ENCOUNTERS,
+                        help="encounters per size")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("docs/multi-uav"))
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--no-matched", action="store_true",
                         help="skip MDPSO at the enumeration's flight count")
+    parser.add_argument("--cli", action="store_true",
+                        help="also time `python -m trace_ocp solve` per scenario and solver "
+                             "(the user's path, a fresh process each)")
     args = parser.parse_args(argv)
+    sizes = tuple(args.sizes)
+    if any(n < 3 for n in sizes) or args.encounters < 1:
+        parser.error("--sizes: the mixed maneuver takes 3 or more UAVs; --encounters >= 1")
     start = time.perf_counter()
-    rows = run_benchmark(tuple(args.sizes), args.encounters, args.seed,
+    rows = run_benchmark(sizes, args.encounters, args.seed,
                          progress=not args.no_progress, matched=not args.no_matched)
+    if args.cli:
+        time_commands(benchmark_problems(sizes, args.encounters, args.seed), rows,
+                      progress=not args.no_progress)
     wall = time.perf_counter() - start
     args.out.mkdir(parents=True, exist_ok=True)
-    command = ("python -m trace_ocp.studies.mixed_bench --sizes " + " ".join(map(str, args.sizes))
+    command = ("python -m trace_ocp.studies.mixed_bench --sizes " + " ".join(map(str, sizes))
                + f" --encounters {args.encounters} --seed {args.seed}"
-               + (" --no-matched" if args.no_matched else ""))
-    write_text(args.out / "benchmark.json",
-               json.dumps({"command": command, "wall_s": wall, "rows": rows}, indent=1),
+               + (" --no-matched" if args.no_matched else "") + (" --cli" if args.cli else ""))
+    stem = ("benchmark" if (sizes, args.encounters) == (DEFAULT_SIZES, DEFAULT_ENCOUNTERS)
+            else f"benchmark-{'-'.join(map(str, sizes))}uav-{args.encounters}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    write_text(args.out / f"{stem}.json",
+               json.dumps({"command": command, "wall_s": wall, "load_average_1min": load,
+                           "cpus": os.cpu_count(), "rows": rows}, indent=1),
                flag="--out")
     table = summary_table(rows)
-    write_text(args.out / "benchmark.md",
-               f"Made by `{command}` in {wall:.0f} s.\n\n{table}\n", flag="--out")
-    plot_benchmark(rows, args.out / "benchmark.png")
+    write_text(args.out / f"{stem}.md",
+               f"Made by `{command}` in {wall:.0f} s (load average {load:.1f} at the end, "
+               f"{os.cpu_count()} CPUs).\n\n{table}\n", flag="--out")
+    plot_benchmark(rows, args.out / f"{stem}.png")
     print(table)
     print(f"{len(_pairs(rows))} encounters in {wall:.0f} s; written to {args.out}")
     return 0
@@ -269,4 +359,5 @@ def main(argv: list[str] | None = None) -> int:
 if __name__ == "__main__":
     sys.exit(main())
 
-__all__ = ["BenchmarkDesign", "random_encounter", "run_benchmark", "summary_table"]
+__all__ = ["BenchmarkDesign", "benchmark_problems", "random_encounter", "run_benchmark",
+           "summary_table", "time_commands"]
