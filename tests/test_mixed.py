@@ -4,6 +4,8 @@ the enumeration against a dense grid, UAV-order invariance, MDPSO, solve and the
 
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -20,7 +22,8 @@ from trace_ocp.scenario import BUILTIN, Scenario
 from trace_ocp.sim.mixed import evaluate, fly_plans, mixed_problem, outcomes_of_flight
 from trace_ocp.sim.quadrotor.simulator import pair_min_separation
 from trace_ocp.solve.pair import solve_encounter
-from trace_ocp.studies.mixed_bench import no_worse, random_encounter
+from trace_ocp.studies.mixed_bench import main as bench_main
+from trace_ocp.studies.mixed_bench import no_worse, random_encounter, summary_table
 
 C = DEFAULT_CONFIG
 SC, DC = 0, 1
@@ -272,6 +275,53 @@ def test_paper_4uav_case_meets_its_targets(four):
                      "max_speed_mps": res.max_speed_mps},
                     {"energy_J": pso.energy_J, "min_separation_m": pso.min_separation_m,
                      "max_speed_mps": pso.max_speed_mps})
+
+
+def _short_head_on():
+    """A head-on pair 0.30 s from d_col (so t2 ≤ μ·t_col = 0.18 s) and a straight third UAV:
+    no maneuver reaches d_safe, so the enumeration goes on to its flown restarts (step 5)."""
+    return (np.array([[-2.25, 0.1], [2.25, -0.1], [1.0, -12.0]]),
+            np.array([[5.0, 0.0], [-5.0, 0.0], [0.0, 3.0]]))
+
+
+def test_flown_energy_nlp_skipped_from_infeasible_points_loses_no_separation():
+    """Step 5 runs the flown energy NLP only where the flown feasibility phase became
+    feasible (flown_energy_from_infeasible=False). Against the full step on an encounter that
+    no maneuver makes feasible: NLPs were skipped, and the smallest separation is the same
+    within 1e-6 m (measured: 1.1e-8 m less)."""
+    problem = mixed_problem(*_short_head_on())
+    fast = solve_enumeration(problem)
+    full = solve_enumeration(problem, MixedSettings(flown_energy_from_infeasible=True))
+    assert not fast.feasible() and not full.feasible()
+    assert fast.details["restarts"] < full.details["restarts"]
+    assert fast.min_separation_m >= full.min_separation_m - 1e-6
+    with pytest.raises(ValueError, match="flown_energy_from_infeasible"):
+        MixedSettings(flown_energy_from_infeasible=1)
+
+
+def test_enumeration_imports_no_casadi():
+    """The solve process of an encounter the surrogate solves needs no CasADi: the flown
+    IPOPT base imports it when it builds a solver (0.2-0.4 s a process)."""
+    code = ("import sys, trace_ocp.optimize.flown.mixed, trace_ocp.solve.mixed; "
+            "print('casadi' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_benchmark_command_names_its_outputs_and_times_commands(tmp_path):
+    """--uavs/--n write benchmark-<sizes>uav-<n>.*; the table gains the solve-command columns
+    when every row has its command time."""
+    assert bench_main(["--uavs", "3", "--n", "1", "--no-matched", "--no-progress",
+                       "--out", str(tmp_path)]) == 0
+    for ext in ("md", "json", "png"):
+        assert (tmp_path / f"benchmark-3uav-1.{ext}").stat().st_size > 0
+    rows = json.loads((tmp_path / "benchmark-3uav-1.json").read_text())["rows"]
+    assert "solve command" not in summary_table(rows)
+    for r, seconds in zip(rows, (1.0, 2.0), strict=True):
+        r["command_s"] = seconds
+    table = summary_table(rows)
+    assert "solve command" in table and "| 1.00 (1.00) / 2.00 (2.00) | 1 / 1 |" in table
 
 
 def test_mdpso_is_seeded_bounded_and_counts_flights(three):
