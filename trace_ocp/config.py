@@ -174,12 +174,6 @@ class MixedSettings:
     # The flown feasibility phase (ocp.mixed.SeparationNlp) of those combinations, before the
     # flown energy NLP: at most this many IPOPT iterations.
     separation_max_iter: int = 60
-    # The flown energy NLP after that phase, also where the phase ended infeasible (True: the
-    # behaviour before issue #23). From an infeasible point it minimizes the energy subject to
-    # rows it cannot meet; on the 5 of 60 random 4-UAV encounters that reach this step it
-    # never lowered the violation the phase had reached, and took 40 % of the step
-    # (docs/multi-uav.md).
-    flown_energy_from_infeasible: bool = False
     # MDPSO's discrete diversity preservation (trace_ocp.optimize.pso.mixed): the largest
     # probability per iteration of re-drawing a particle's strategy bit at zero diversity.
     discrete_diversity_gain: float = 0.1
@@ -193,8 +187,7 @@ class MixedSettings:
         _require(self.fd_step_unit < 0.1, "fd_step_unit", "must be < 0.1 of the unit box")
         _require(self.discrete_diversity_gain <= 1.0, "discrete_diversity_gain",
                  "is a probability: must be <= 1")
-        for name in ("fd_central", "flown_energy_from_infeasible"):
-            _require(isinstance(getattr(self, name), bool), name, "must be True or False")
+        _require(isinstance(self.fd_central, bool), "fd_central", "must be True or False")
         _finite_nonnegative(self, ("polish_step_tol",))
         for name in ("polish_combinations", "polish_rounds", "infeasible_restarts",
                      "separation_max_iter",

@@ -445,17 +445,10 @@ def _feasibility_restarts(e: _Enumeration) -> None:
 def _flown_restarts(e: _Enumeration) -> None:
     """Step 5, still nothing flown-feasible (the surrogate can be far off when a UAV has
     almost no time to maneuver): the flown feasibility phase, then IPOPT on the flown NLP,
-    from the best flown points of the infeasible_restarts least-violating combinations. The
-    flown energy NLP runs only where the feasibility phase reached a flown-feasible point
-    (unless ``flown_energy_from_infeasible``): from an infeasible one it minimizes the energy
-    subject to rows it cannot meet, and the violation, which ranks infeasible outcomes, is
-    what the feasibility phase maximizes directly."""
+    from the best flown points of the infeasible_restarts least-violating combinations."""
     order = sorted(range(len(e.combos)), key=lambda k: e.best_key[k])
     for k in order[:e.settings.infeasible_restarts]:
         for solve in (solve_combination_separation, solve_combination):
-            if (solve is solve_combination and e.best_key[k][0] > 0.0
-                    and not e.settings.flown_energy_from_infeasible):
-                continue
             res = solve(e.problem, e.combos[k], e.best_z[k], e.settings)
             e.restarts += 1
             e.flights += res.flights
