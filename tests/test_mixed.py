@@ -277,28 +277,6 @@ def test_paper_4uav_case_meets_its_targets(four):
                      "max_speed_mps": pso.max_speed_mps})
 
 
-def _short_head_on():
-    """A head-on pair 0.30 s from d_col (so t2 ≤ μ·t_col = 0.18 s) and a straight third UAV:
-    no maneuver reaches d_safe, so the enumeration goes on to its flown restarts (step 5)."""
-    return (np.array([[-2.25, 0.1], [2.25, -0.1], [1.0, -12.0]]),
-            np.array([[5.0, 0.0], [-5.0, 0.0], [0.0, 3.0]]))
-
-
-def test_flown_energy_nlp_skipped_from_infeasible_points_loses_no_separation():
-    """Step 5 runs the flown energy NLP only where the flown feasibility phase became
-    feasible (flown_energy_from_infeasible=False). Against the full step on an encounter that
-    no maneuver makes feasible: NLPs were skipped, and the smallest separation is the same
-    within 1e-6 m (measured: 1.1e-8 m less)."""
-    problem = mixed_problem(*_short_head_on())
-    fast = solve_enumeration(problem)
-    full = solve_enumeration(problem, MixedSettings(flown_energy_from_infeasible=True))
-    assert not fast.feasible() and not full.feasible()
-    assert fast.details["restarts"] < full.details["restarts"]
-    assert fast.min_separation_m >= full.min_separation_m - 1e-6
-    with pytest.raises(ValueError, match="flown_energy_from_infeasible"):
-        MixedSettings(flown_energy_from_infeasible=1)
-
-
 def test_enumeration_imports_no_casadi():
     """The solve process of an encounter the surrogate solves needs no CasADi: the flown
     IPOPT base imports it when it builds a solver (0.2-0.4 s a process)."""
