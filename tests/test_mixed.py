@@ -4,8 +4,11 @@ the enumeration against a dense grid, UAV-order invariance, MDPSO, solve and the
 
 import json
 import math
+import os
+import pickle
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -406,3 +409,80 @@ def test_flown_feasibility_phase_rows_and_result(three):
     assert labels.violation(again.energy_J[0].sum(), again.min_separation_m[0],
                             again.max_speed_mps[0].max()) == res.violation
     assert res.violation == 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Reproducibility: the same encounter gives the same bits whatever ran before it
+# ---------------------------------------------------------------------------------------------
+def _short_head_on():
+    """A head-on pair 0.30 s from d_col (so t2 ≤ μ·t_col = 0.18 s) and a straight third UAV:
+    no maneuver reaches d_safe, so the enumeration goes through every step, the flown IPOPT
+    restarts (step 5) included, where state carried between calls would show first."""
+    return (np.array([[-2.25, 0.1], [2.25, -0.1], [1.0, -12.0]]),
+            np.array([[5.0, 0.0], [-5.0, 0.0], [0.0, 3.0]]))
+
+
+# Solves the short head-on in a new process and pickles the whole result (recorded flight
+# included), so that the parent compares every field with the same code as its own result.
+FRESH_SOLVE = """
+import pickle, sys
+import numpy as np
+from trace_ocp.optimize.flown.mixed import solve_enumeration
+from trace_ocp.sim.mixed import mixed_problem
+p, v = (np.array(x) for x in {states!r})
+with open(sys.argv[1], "wb") as out:
+    pickle.dump(solve_enumeration(mixed_problem(p, v)), out)
+"""
+
+
+def _solve_in_fresh_process(tmp_path, env_extra=None):
+    out = tmp_path / "fresh.pkl"
+    states = tuple(x.tolist() for x in _short_head_on())
+    root = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, **(env_extra or {}),
+           "PYTHONPATH": os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])}
+    done = subprocess.run([sys.executable, "-c", FRESH_SOLVE.format(states=states), str(out)],
+                          env=env, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr
+    with out.open("rb") as f:
+        return pickle.load(f)  # written by this test a moment ago
+
+
+def _bits(res):
+    """Every figure of an enumeration result but its wall time: the reported fields, the
+    per-combination table and the recorded flight, floats as their bytes."""
+    fields = {k: v for k, v in res.to_dict().items() if k not in ("wall_s", "build_s")}
+    arrays = {name: np.asarray(getattr(res, name), dtype=float).tobytes()
+              for name in ("energy_J", "min_separation_m", "max_speed_mps", "uav_energy_J",
+                           "uav_max_speed_mps", "pair_separation_m")}
+    flight = {name: np.asarray(getattr(res.flight, name)).tobytes()
+              for name in ("positions", "velocities", "energy_J", "max_speed_mps")}
+    return json.dumps(fields, sort_keys=True), arrays, flight
+
+
+@pytest.fixture(scope="module")
+def short_solved():
+    return solve_enumeration(mixed_problem(*_short_head_on()))
+
+
+def test_enumeration_result_does_not_depend_on_what_the_process_ran_before(
+        short_solved, three, tmp_path):
+    """docs/multi-uav.md, "Reproducibility": the short head-on solved, another encounter
+    solved, the short head-on solved again, in one process, and in a fresh process: the same
+    bits every time (the project's rule for the same call twice)."""
+    assert not short_solved.feasible()  # so the flown IPOPT restarts (step 5) ran
+    solve_enumeration(three)
+    again = solve_enumeration(mixed_problem(*_short_head_on()))
+    assert _bits(again) == _bits(short_solved)
+    assert _bits(_solve_in_fresh_process(tmp_path)) == _bits(short_solved)
+
+
+@pytest.mark.slow
+def test_enumeration_result_does_not_depend_on_numbas_cache(short_solved, tmp_path):
+    """The fresh process compiles every kernel into an empty numba cache (the first `solve`
+    after an install) and still gives this process's bits. With fastmath kernels (before
+    b026ae1) a fresh compilation rounded differently from a cached one; the enumeration's
+    restarts carried that into other results (docs/multi-uav.md, "Reproducibility")."""
+    cold = _solve_in_fresh_process(tmp_path, {"NUMBA_CACHE_DIR": str(tmp_path / "numba")})
+    assert any((tmp_path / "numba").rglob("*.nbi")), "the fresh process did not compile"
+    assert _bits(cold) == _bits(short_solved)
