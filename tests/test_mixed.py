@@ -25,8 +25,13 @@ from trace_ocp.scenario import BUILTIN, Scenario
 from trace_ocp.sim.mixed import evaluate, fly_plans, mixed_problem, outcomes_of_flight
 from trace_ocp.sim.quadrotor.simulator import pair_min_separation
 from trace_ocp.solve.pair import solve_encounter
+from trace_ocp.studies.mixed_bench import (
+    benchmark_problems,
+    no_worse,
+    random_encounter,
+    summary_table,
+)
 from trace_ocp.studies.mixed_bench import main as bench_main
-from trace_ocp.studies.mixed_bench import no_worse, random_encounter, summary_table
 
 C = DEFAULT_CONFIG
 SC, DC = 0, 1
@@ -303,6 +308,20 @@ def test_benchmark_command_names_its_outputs_and_times_commands(tmp_path):
         r["command_s"] = seconds
     table = summary_table(rows)
     assert "solve command" in table and "| 1.00 (1.00) / 2.00 (2.00) | 1 / 1 |" in table
+
+
+def test_benchmark_only_reruns_one_row_of_the_same_draws(tmp_path, capsys):
+    """--only K solves encounter K of the full run's draws, alone (-only-K in the names);
+    an index outside --n is refused naming the flag."""
+    assert bench_main(["--uavs", "3", "--n", "2", "--only", "1", "--no-matched",
+                       "--no-progress", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "benchmark-3uav-2-only-1.json").read_text())["rows"]
+    assert {(r["encounter"], r["solver"]) for r in rows} == {(1, "ipopt-enum"), (1, "mdpso")}
+    full = benchmark_problems((3,), 2)[(3, 1)]
+    assert rows[0]["baseline_energy_J"] == full.baseline_energy_J
+    with pytest.raises(SystemExit):
+        bench_main(["--uavs", "3", "--n", "2", "--only", "2", "--out", str(tmp_path)])
+    assert "--only" in capsys.readouterr().err
 
 
 def test_mdpso_is_seeded_bounded_and_counts_flights(three):

@@ -7,7 +7,9 @@ in the same reference simulator, and writes under ``--out`` (default ``docs/mult
 ``benchmark.json`` (one row per encounter and solver), ``benchmark.md`` (the table of
 docs/multi-uav.md) and ``benchmark.png`` (energy increase and wall time per encounter); any
 other sizes or count write ``benchmark-<sizes>uav-<count>.*`` instead (``--uavs 4 --n 60``:
-``benchmark-4uav-60.*``, issue #23's 4-UAV benchmark).
+``benchmark-4uav-60.*``, issue #23's 4-UAV benchmark). ``--only K ...`` solves only those
+encounter indices of each size (``-only-K`` in the file names): the same draws, so encounter K
+is the full run's K, for rerunning one row without the rest.
 
 Wall times: both optimizers on an encounter back to back in this process (the optimizer's
 own ``wall_s``; the process has compiled or loaded every kernel at the first encounter).
@@ -134,16 +136,16 @@ def run_benchmark(sizes: tuple[int, ...] = DEFAULT_SIZES, encounters: int = DEFA
                   seed: int = 0, config: TraceConfig = DEFAULT_CONFIG,
                   settings: MixedSettings = DEFAULT_MIXED_SETTINGS,
                   design: BenchmarkDesign = DEFAULT_DESIGN, progress: bool = True,
-                  matched: bool = True) -> list[dict]:
+                  matched: bool = True, only: tuple[int, ...] | None = None) -> list[dict]:
     """Both optimizers on every encounter (module docstring), back to back; one row per
     encounter and solver. MDPSO's seed is the encounter's index. With ``matched``, MDPSO runs
     a second time with as many iterations as make the enumeration's flight count (solver
-    "mdpso-matched")."""
+    "mdpso-matched"). ``only``: just those encounter indices of each size (the same draws)."""
     from trace_ocp.optimize.flown.mixed import solve_enumeration
     from trace_ocp.optimize.pso.mixed import solve_mdpso
 
     rows: list[dict] = []
-    problems = benchmark_problems(sizes, encounters, seed, design, config)
+    problems = select(benchmark_problems(sizes, encounters, seed, design, config), only)
     for n, k in tqdm(list(problems), desc="encounters", disable=not progress):
         problem = problems[(n, k)]
         enum = solve_enumeration(problem, settings)
@@ -158,6 +160,14 @@ def run_benchmark(sizes: tuple[int, ...] = DEFAULT_SIZES, encounters: int = DEFA
                                             iterations=iterations), n, k, config)
             rows.append(row | {"solver": MATCHED})
     return rows
+
+
+def select(problems: dict[tuple[int, int], MixedProblem], only: tuple[int, ...] | None
+           ) -> dict[tuple[int, int], MixedProblem]:
+    """The encounters whose index is in ``only`` (all for None). Every encounter is still
+    drawn, because each is redrawn from its size's one stream until it qualifies."""
+    return problems if only is None else {key: p for key, p in problems.items()
+                                          if key[1] in only}
 
 
 def time_commands(problems: dict[tuple[int, int], MixedProblem], rows: list[dict],
@@ -324,23 +334,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cli", action="store_true",
                         help="also time `python -m trace_ocp solve` per scenario and solver "
                              "(the user's path, a fresh process each)")
+    parser.add_argument("--only", type=int, nargs="+", metavar="K",
+                        help="solve only these encounter indices of each size (the same "
+                             "draws as the full run)")
     args = parser.parse_args(argv)
     sizes = tuple(args.sizes)
     if any(n < 3 for n in sizes) or args.encounters < 1:
         parser.error("--sizes: the mixed maneuver takes 3 or more UAVs; --encounters >= 1")
+    only = None if args.only is None else tuple(sorted(set(args.only)))
+    if only is not None and not all(0 <= k < args.encounters for k in only):
+        parser.error(f"--only: encounter indices must lie in [0, {args.encounters - 1}], "
+                     f"got {args.only}")
     start = time.perf_counter()
     rows = run_benchmark(sizes, args.encounters, args.seed,
-                         progress=not args.no_progress, matched=not args.no_matched)
+                         progress=not args.no_progress, matched=not args.no_matched, only=only)
     if args.cli:
-        time_commands(benchmark_problems(sizes, args.encounters, args.seed), rows,
-                      progress=not args.no_progress)
+        time_commands(select(benchmark_problems(sizes, args.encounters, args.seed), only),
+                      rows, progress=not args.no_progress)
     wall = time.perf_counter() - start
     args.out.mkdir(parents=True, exist_ok=True)
     command = ("python -m trace_ocp.studies.mixed_bench --sizes " + " ".join(map(str, sizes))
                + f" --encounters {args.encounters} --seed {args.seed}"
-               + (" --no-matched" if args.no_matched else "") + (" --cli" if args.cli else ""))
-    stem = ("benchmark" if (sizes, args.encounters) == (DEFAULT_SIZES, DEFAULT_ENCOUNTERS)
-            else f"benchmark-{'-'.join(map(str, sizes))}uav-{args.encounters}")
+               + (" --no-matched" if args.no_matched else "") + (" --cli" if args.cli else "")
+               + ("" if only is None else " --only " + " ".join(map(str, only))))
+    stem = ("benchmark" if (sizes, args.encounters, only) == (DEFAULT_SIZES, DEFAULT_ENCOUNTERS,
+                                                               None)
+            else f"benchmark-{'-'.join(map(str, sizes))}uav-{args.encounters}"
+            + ("" if only is None else "-only-" + "-".join(map(str, only))))
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     write_text(args.out / f"{stem}.json",
                json.dumps({"command": command, "wall_s": wall, "load_average_1min": load,
@@ -360,4 +380,4 @@ if __name__ == "__main__":
     sys.exit(main())
 
 __all__ = ["BenchmarkDesign", "benchmark_problems", "random_encounter", "run_benchmark",
-           "summary_table", "time_commands"]
+           "select", "summary_table", "time_commands"]
