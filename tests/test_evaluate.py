@@ -204,3 +204,11 @@ def test_cli_evaluate(tmp_path, capsys):
     assert main(["evaluate", "--json", str(out), "--no-progress"]) == 0
     assert "Tables 5-6" in capsys.readouterr().out
     assert json.loads(out.read_text())["closed_loop"]["n"] == 425
+
+
+def test_test_split_refuses_a_first_sight_data_set(capsys):
+    """The default set's data set varies the first sight: the test-split evaluation (one
+    horizon) refuses it in one line naming --data and pointing to --scenarios."""
+    assert main(["evaluate", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--data" in err and "--scenarios" in err
