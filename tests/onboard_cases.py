@@ -11,7 +11,6 @@ directory: the same fixed C sources, another trace_data.c.
 from __future__ import annotations
 
 import functools
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -24,18 +23,15 @@ DATA = Path(__file__).resolve().parent.parent / "data" / "trace-doe-4271-seed0.n
 @functools.cache
 def scdc_sources() -> Path:
     """The C library of trace_ocp/learn/models (SC/DC) with the paper's policy, generated once
-    per process into the onboard cache directory (the session's scratch under pytest)."""
-    from codegen.generate import DecisionSpec, generate
-    from trace_ocp.decide import onboard
+    per process into the onboard cache directory (the session's scratch under pytest) by
+    codegen.library, the path of `decide --backend c --models DIR`."""
+    from codegen.library import sources_for
     from trace_ocp.decide.policy import PAPER_POLICY
     from trace_ocp.learn.models import DecisionModels
     from trace_ocp.learn.persist import SCDC_MODEL_DIR
 
-    models = DecisionModels.load(SCDC_MODEL_DIR)
-    onboard.cache_dir().mkdir(parents=True, exist_ok=True)
-    out = Path(tempfile.mkdtemp(prefix="scdc-src-", dir=onboard.cache_dir()))
-    generate(DecisionSpec.from_models(models, "trace_ocp/learn/models", PAPER_POLICY), out)
-    return out
+    return sources_for(DecisionModels.load(SCDC_MODEL_DIR), PAPER_POLICY,
+                       "trace_ocp/learn/models")
 
 
 def scdc_library(precision: str = "double"):
@@ -45,14 +41,12 @@ def scdc_library(precision: str = "double"):
     return onboard.load(scdc_sources(), precision=precision)
 
 
-def dataset_pairs() -> tuple[np.ndarray, np.ndarray]:
-    """(N, 2, 2) positions and velocities of the committed data set's encounters."""
-    d = np.load(DATA)
-    p = np.stack([np.stack([d["p_a_x_m"], d["p_a_y_m"]], 1),
-                  np.stack([d["p_b_x_m"], d["p_b_y_m"]], 1)], 1)
-    v = np.stack([np.stack([d["v_a_x_mps"], d["v_a_y_mps"]], 1),
-                  np.stack([d["v_b_x_mps"], d["v_b_y_mps"]], 1)], 1)
-    return p, v
+def dataset_pairs(path: Path = DATA) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2, 2) positions and velocities of a committed data set's encounters (default: the
+    t_col = 5 s SC/DC set)."""
+    from trace_ocp.learn.features import dataset_pairs as pairs
+
+    return pairs(np.load(path))
 
 
 def random_pairs(n: int, seed: int, dim: int = 2) -> tuple[np.ndarray, np.ndarray]:

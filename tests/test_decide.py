@@ -258,6 +258,7 @@ def test_cli_decide_default(tmp_path, capsys):
     assert r["policy"] == DEFAULT_POLICY.to_dict() and r["strategy"] == "BP"
     assert r["reciprocal"] and r["collision_free"]
     a, b = r["uavs"]
+    # Reciprocity is bit for bit (the same designation-ordered pair in both views).
     assert a["t_peak_s"] == b["t_peak_s"] and a["lateral_m"] == b["lateral_m"]
     assert np.dot(a["offset_m"], b["offset_m"]) < 0.0  # pushed apart, opposite sides
     np.testing.assert_array_equal(a["other_offset_m"], b["offset_m"])

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from onboard_cases import both_views, random_pairs
+from onboard_cases import both_views, dataset_pairs, random_pairs
 
 from trace_ocp.decide import onboard
 from trace_ocp.decide.decide import decide_batch
@@ -41,11 +41,7 @@ def models() -> DecisionModels:
 
 @pytest.fixture(scope="module")
 def views() -> tuple[np.ndarray, ...]:
-    d = np.load(DATA)
-    p = np.stack([np.stack([d["p_a_x_m"], d["p_a_y_m"]], 1),
-                  np.stack([d["p_b_x_m"], d["p_b_y_m"]], 1)], 1)
-    v = np.stack([np.stack([d["v_a_x_mps"], d["v_a_y_mps"]], 1),
-                  np.stack([d["v_b_x_mps"], d["v_b_y_mps"]], 1)], 1)
+    p, v = dataset_pairs(DATA)
     rp, rv = random_pairs(1500, seed=21)
     return both_views(np.concatenate([p, rp]), np.concatenate([v, rv]))
 

@@ -10,13 +10,12 @@ import numpy as np
 
 from trace_ocp.cli.common import add_io, detection_line, fmt, number, write_plot
 from trace_ocp.config import DEFAULT_CONFIG, MAX_TRAIN_FOLDS, TraceConfig
-from trace_ocp.decide.policy import DEFAULT_POLICY, POLICIES
+from trace_ocp.decide.policy import DEFAULT_POLICY, DEFAULT_POLICY_NAME, POLICIES
 from trace_ocp.scenario import BUILTIN, load_scenario
 from trace_ocp.solve.pair import BUMP
 
 # The committed data sets the committed models name (a checkout's data/, not in the wheel).
 DATA_DIR = Path(__file__).resolve().parents[2] / "data"
-DEFAULT_POLICY_NAME = next(k for k, v in POLICIES.items() if v == DEFAULT_POLICY)
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:

@@ -86,3 +86,4 @@ ROBUST_POLICY = DecisionPolicy(detection_radius_m=DEFAULT_CONFIG.d_safe_m, allow
 # set (trace_ocp.learn.persist.DEFAULT_MODEL_DIR; README "The default decision").
 DEFAULT_POLICY = ROBUST_POLICY
 POLICIES = {"paper": PAPER_POLICY, "robust": ROBUST_POLICY}
+DEFAULT_POLICY_NAME = next(k for k, v in POLICIES.items() if v == DEFAULT_POLICY)
