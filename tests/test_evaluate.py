@@ -181,7 +181,8 @@ def test_cli_evaluate_bad_input(capsys, tmp_path):
 def test_full_evaluation(columns, models, tmp_path):
     """The whole evaluation on the 425 test encounters (≈ 30 s)."""
     cols, prov = columns
-    result = run_evaluation(models, cols, prov, plots=tmp_path, progress=False)
+    # The split in flight: tests/test_evaluate_first_sight.py.
+    result = run_evaluation(models, cols, prov, plots=tmp_path, progress=False, in_flight=False)
     json.dumps(result)
     assert result["closed_loop"]["n"] == 425
     for name, rec in result["reciprocity"].items():
@@ -201,14 +202,8 @@ def test_full_evaluation(columns, models, tmp_path):
 @pytest.mark.slow
 def test_cli_evaluate(tmp_path, capsys):
     out = tmp_path / "e.json"
-    assert main(["evaluate", "--json", str(out), "--no-progress"]) == 0
+    # The SC/DC set at t_col = 5 s (the default set: tests/test_evaluate_first_sight.py).
+    assert main(["evaluate", "--models", str(SCDC_MODEL_DIR), "--json", str(out),
+                 "--no-progress"]) == 0
     assert "Tables 5-6" in capsys.readouterr().out
     assert json.loads(out.read_text())["closed_loop"]["n"] == 425
-
-
-def test_test_split_refuses_a_first_sight_data_set(capsys):
-    """The default set's data set varies the first sight: the test-split evaluation (one
-    horizon) refuses it in one line naming --data and pointing to --scenarios."""
-    assert main(["evaluate", "--no-progress"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "--data" in err and "--scenarios" in err

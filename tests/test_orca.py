@@ -148,7 +148,7 @@ def test_bad_settings_name_the_field(field, value):
 
 
 @pytest.mark.parametrize("field, value", [("waypoint_interval_s", 0.07),
-                                          ("waypoint_interval_s", 5.0),
+                                          ("waypoint_interval_s", 13.0),
                                           ("stall_duration_s", 0.01)])
 def test_settings_off_the_time_grid_name_the_field(field, value):
     p, v = symmetric_encounters()["exact head-on"]

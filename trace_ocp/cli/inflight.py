@@ -104,20 +104,10 @@ def _record(result: Any, b: int, *, events: bool) -> dict:
 
 
 def _summary(records: list[dict], config: TraceConfig) -> dict:
-    sep = np.array([r["min_separation_m"] for r in records])
-    inc = np.array([r["energy_increase_pct"] for r in records])
-    lost = np.array([r["lost_control"] for r in records])
-    finite = np.isfinite(inc)
-    return {"n": len(records),
-            "below_d_col": int(np.count_nonzero((sep < config.d_col_m) | lost)),
-            "success_pct": 100.0 * float(np.mean((sep >= config.d_col_m) & ~lost)),
-            "safe_pct": 100.0 * float(np.mean((sep >= config.separation_limit_m) & ~lost)),
-            "min_separation_m": float(sep.min()),
-            "median_energy_increase_pct": float(np.median(inc[finite])) if finite.any()
-            else None,
-            "p90_energy_increase_pct": float(np.percentile(inc[finite], 90)) if finite.any()
-            else None,
-            "redecisions": int(sum(r.get("redecisions", 0) for r in records))}
+    from trace_ocp.decide.loop.fly import flight_summary
+
+    return flight_summary(*(np.array([r.get(k, 0) for r in records]) for k in (
+        "min_separation_m", "energy_increase_pct", "lost_control", "redecisions")), config)
 
 
 def _report(args: argparse.Namespace, models_path: Path, scenarios: list, seeds: list[int],

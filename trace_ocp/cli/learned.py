@@ -284,16 +284,6 @@ def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
                          f"(data_sha256 {str(provenance.get('data_sha256'))[:12]} vs "
                          f"{str(models.manifest.get('data_sha256'))[:12]})")
     against = _against_models(args, models, columns)
-    # The test split is flown with one decision at first sight on one horizon, and scored
-    # against optima labelled on each encounter's own (TraceConfig.for_t_col): a first-sight
-    # data set does not fit it. Its encounters are flown in flight (`--scenarios`).
-    t_col = columns.get("t_col_s")
-    if t_col is not None and np.ptp(np.asarray(t_col, dtype=float)) > 0.0:
-        raise ValueError(f"--data: {data} varies the first sight (t_col "
-                         f"{np.min(t_col):.2f}-{np.max(t_col):.2f} s), which the test-split "
-                         "evaluation does not fly yet; evaluate its encounters with "
-                         "--scenarios (docs/inflight.md), or give --models of a t_col = 5 s "
-                         "set (trace_ocp/learn/models, models-ac, models-bp)")
     result = run_evaluation(models, columns, provenance | {"file": str(data)}, config,
                             plots=args.plots, seeds=tuple(args.seed + k for k in range(3)),
                             progress=not args.no_progress, baselines=tuple(args.baselines),

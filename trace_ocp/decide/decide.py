@@ -350,11 +350,52 @@ class DecisionBatch:
                                                      self.bump_offset_m[i], beta)
         return pos, vel, acc
 
+    def take(self, rows: np.ndarray) -> DecisionBatch:
+        """The decisions of ``rows`` (integer indices, any order), trajectories following."""
+        rows = np.asarray(rows, dtype=np.intp)
+        trajectories = None
+        if self.trajectories is not None:
+            k = (np.cumsum(self.waypoint_rows) - 1)[rows[self.waypoint_rows[rows]]]
+            if k.size:
+                t = self.trajectories
+                trajectories = MinSnapBatch(t.times[k], t.coefficients[k], t.residuals[k])
+        d = self.detection
+        return DecisionBatch(
+            self.own_positions_m[rows], self.own_velocities_mps[rows], self.own_is_a[rows],
+            self.tie_broken[rows],
+            DetectionBatch(d.collision[rows], d.t_col[rows], d.t_min[rows], d.d_min[rows]),
+            self.t3_s[rows], self.strategy[rows], self.t2_s[rows], self.attribute[rows],
+            self.times_s[rows], self.waypoints_m[rows], self.other_waypoints_m[rows],
+            trajectories, tuple(self.notes[i] for i in rows), self.bump_params[rows],
+            self.bump_share[rows], self.bump_offset_m[rows], self.other_bump_offset_m[rows])
 
 
+def concat_decisions(batches: list[DecisionBatch]) -> DecisionBatch:
+    """The decisions of ``batches`` one after the other (one state dimension: all planar or
+    all 3-D), e.g. groups decided on their own horizons and merged."""
+    if not batches:
+        raise ValueError("batches: nothing to concatenate")
+    dims = {b.own_positions_m.shape[-1] for b in batches}
+    if len(dims) != 1:
+        raise ValueError(f"batches: mixed state dimensions {sorted(dims)}")
 
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(b, name) for b in batches])
 
+    def det(name: str) -> np.ndarray:
+        return np.concatenate([getattr(b.detection, name) for b in batches])
 
+    trajs = [b.trajectories for b in batches if b.trajectories is not None]
+    trajectories = (MinSnapBatch(*(np.concatenate([getattr(t, k) for t in trajs])
+                                   for k in ("times", "coefficients", "residuals")))
+                    if trajs else None)
+    return DecisionBatch(
+        cat("own_positions_m"), cat("own_velocities_mps"), cat("own_is_a"), cat("tie_broken"),
+        DetectionBatch(det("collision"), det("t_col"), det("t_min"), det("d_min")),
+        cat("t3_s"), cat("strategy"), cat("t2_s"), cat("attribute"), cat("times_s"),
+        cat("waypoints_m"), cat("other_waypoints_m"), trajectories,
+        tuple(n for b in batches for n in b.notes), cat("bump_params"), cat("bump_share"),
+        cat("bump_offset_m"), cat("other_bump_offset_m"))
 
 
 def decides_in_3d(models: object) -> bool:

@@ -25,11 +25,12 @@ the new velocity (the linear program of ORCA) and moves every agent by it. ORCA'
 sequence is piecewise constant, so its path has a kink at every step; the vehicle cannot follow
 a kink. The path is therefore smoothed by the project's minimum snap (eqs. 22–23,
 :mod:`trace_ocp.minsnap`) through waypoints sampled from it every
-``OrcaSettings.waypoint_interval_s``, starting with the original velocity and ending with ORCA's
-last one, and that reference is flown by the same cascaded PID and 6-DoF model as TRACE's
-maneuvers (:func:`trace_ocp.sim.flight.fly_reference`), with the rotor energy of eqs. 24–25, against
-the straight flights (:func:`trace_ocp.sim.flight.energy_increase_pct`) and the feasibility rule of
-:mod:`trace_ocp.labels`.
+``OrcaSettings.waypoint_interval_s`` (and at the horizon: a shorter last segment where the
+horizon is not a whole number of intervals), starting with the original velocity and ending
+with ORCA's last one, and that reference is flown by the same cascaded PID and 6-DoF model as
+TRACE's maneuvers (:func:`trace_ocp.sim.flight.fly_reference`), with the rotor energy of
+eqs. 24–25, against the straight flights (:func:`trace_ocp.sim.flight.energy_increase_pct`)
+and the feasibility rule of :mod:`trace_ocp.labels`.
 
 Deadlock. In an exactly symmetric encounter (head-on on one line, or a crossing at equal
 speeds where each sees the other straight along the relative velocity) the relative velocity is
@@ -142,10 +143,9 @@ class OrcaSettings:
             if abs(ticks - round(ticks)) > 1e-9 or round(ticks) < 1:
                 raise ValueError(f"{name}: must be a positive multiple of outer_dt_s "
                                  f"({config.outer_dt_s} s), got {getattr(self, name)!r}")
-        n = config.horizon_s / self.waypoint_interval_s
-        if abs(n - round(n)) > 1e-9:
-            raise ValueError(f"waypoint_interval_s: must divide horizon_s ({config.horizon_s} s),"
-                             f" got {self.waypoint_interval_s!r}")
+        if self.waypoint_interval_s > config.horizon_s:
+            raise ValueError(f"waypoint_interval_s: must be at most horizon_s "
+                             f"({config.horizon_s} s), got {self.waypoint_interval_s!r}")
 
     def radius_m(self, config: TraceConfig = DEFAULT_CONFIG) -> float:
         """ORCA's agent radius: half of d_safe plus the margin."""
@@ -262,8 +262,13 @@ def smoothed_reference(plans: list[OrcaPlan], config: TraceConfig = DEFAULT_CONF
     if any(p.positions_m.shape[0] != n_uav for p in plans):
         raise ValueError("plans: every encounter must have the same number of UAVs")
     t = outer_times_s(config)
-    knots = t[::step]
-    way = np.stack([p.positions_m[:, ::step] for p in plans]).reshape(-1, knots.size, PLANE_DIM)
+    # Every step from t = 0, and the horizon itself: a horizon that is not a whole number of
+    # intervals (a first sight's, TraceConfig.for_t_col: 13, 15, 17 s) ends on a shorter segment.
+    ticks = np.arange(0, t.size, step)
+    if ticks[-1] != t.size - 1:
+        ticks = np.append(ticks, t.size - 1)
+    knots = t[ticks]
+    way = np.stack([p.positions_m[:, ticks] for p in plans]).reshape(-1, knots.size, PLANE_DIM)
     v_start = np.stack([p.velocities_mps[:, 0] for p in plans]).reshape(-1, PLANE_DIM)
     v_end = np.stack([p.velocities_mps[:, -1] for p in plans]).reshape(-1, PLANE_DIM)
     traj = minimum_snap_batch(np.broadcast_to(knots, (way.shape[0], knots.size)), way,

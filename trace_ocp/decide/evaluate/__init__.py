@@ -25,14 +25,22 @@ What is measured (the paper's §5.3–5.4, Tables 5–7 and Fig. 18, and beyond)
   Gaussian noise (σ per axis, seeded); how often the two decide differently, and the closed loop
   under that.
 * **Safety margin**: the closed loop against the models' margin parameter.
+* **Horizons**: a data set whose first sight varies (its ``t_col_s``) was labelled on each
+  encounter's own horizon (:meth:`trace_ocp.config.TraceConfig.for_t_col`); everything above
+  decides and flies each encounter on that horizon, in one batch per horizon.
+* **In flight**: the same encounters flown with the onboard loop (docs/inflight.md) at the
+  sensor rate, exact and with each noise level (σ position m, σ velocity m/s per axis, drawn
+  per sample), with ORCA's loop beside it under ``--baselines orca``.
 
 The package, by role (each module imports only those above it):
 
 * :mod:`.tables` – the test encounters of a data set, its optimum as a decision;
+* :mod:`.horizons` – each encounter on its first sight's horizon: groups, merged results;
 * :mod:`.accuracy` – Tables 5–7;
 * :mod:`.views` – what each UAV sees, both decisions, reciprocity and agreement;
 * :mod:`.closed_loop` – the flown outcome, its summary against the targets, the failures;
 * :mod:`.studies` – the safety-margin sweep and the noise study;
+* :mod:`.inflight` – the test split flown with the onboard loop;
 * :mod:`.comparison` – three strategies against two;
 * :mod:`.baselines` – ORCA next to TRACE;
 * :mod:`.report`, :mod:`.figures` – the console report and the plots;

@@ -10,6 +10,7 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.dataset import DEFAULT_STRATEGIES
 from trace_ocp.decide.decide import bump_prediction
+from trace_ocp.decide.evaluate.horizons import on_horizon, per_horizon
 from trace_ocp.decide.evaluate.tables import BP, BP_PARAM_NAMES, Encounters
 
 # The paper's numbers (Tables 5 and 6, §5.4); Table 7's entries are not in the converted text.
@@ -55,8 +56,6 @@ def accuracy_tables(table: Encounters, models: Any,
     from trace_ocp.learn.zoo import ATTRIBUTE_OUTPUT
 
     p, v = table.positions_m, table.velocities_mps
-    det = detect_batch(p[:, 0], v[:, 0], p[:, 1], v[:, 1], d_col=config.d_col_m,
-                       horizon_s=config.horizon_s)
     strategies = tuple(getattr(models, "strategies", DEFAULT_STRATEGIES))
     if "AC" in strategies:
         from trace_ocp.scenario import lift_states
@@ -66,7 +65,15 @@ def accuracy_tables(table: Encounters, models: Any,
     if missing:
         raise ValueError(f"models: choose {missing}, which the data set does not label "
                          f"(its strategies: {list(table.strategies)})")
-    pred = models.with_margin(None).predict(p, v, det.t_col)
+    plain = models.with_margin(None)
+
+    def predict(rows: np.ndarray, cfg: TraceConfig) -> Any:
+        det = detect_batch(p[rows, 0], v[rows, 0], p[rows, 1], v[rows, 1], d_col=cfg.d_col_m,
+                           horizon_s=cfg.horizon_s)
+        return on_horizon(plain, config, cfg).predict(p[rows], v[rows], det.t_col)
+
+    # Each encounter on its first sight's horizon (the bounds its optimum was labelled in).
+    pred = per_horizon(table.t_col_s, len(table), config, predict)
     waypoint = tuple(s for s in strategies if s != BP)
     target = {f"{s.lower()}_t2_s": table.t2_s[s] for s in waypoint}
     target |= {ATTRIBUTE_OUTPUT[s]: table.attribute[s] for s in waypoint}

@@ -12,6 +12,7 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 from trace_ocp.dataset import DEFAULT_STRATEGIES
 from trace_ocp.decide.decide import fly_decisions
+from trace_ocp.decide.evaluate.horizons import on_horizon, per_horizon
 from trace_ocp.decide.evaluate.tables import DatasetOptimum, Encounters
 from trace_ocp.decide.evaluate.views import decide_views, exact_views
 
@@ -41,36 +42,45 @@ class MethodFlight:
 
 
 def fly_decision_model(positions_m: np.ndarray, velocities_mps: np.ndarray, models: Any,
-                       config: TraceConfig = DEFAULT_CONFIG) -> MethodFlight:
+                       config: TraceConfig = DEFAULT_CONFIG, t_col_s: np.ndarray | None = None
+                       ) -> MethodFlight:
     """Both UAVs decide from exact views and fly their decisions, recorded so that the end of
     each path is known (the closed loop of :func:`closed_loop`, plus the distance off the path
-    at the horizon)."""
+    at the horizon); each encounter on its first sight's horizon (``t_col_s``,
+    :mod:`~trace_ocp.decide.evaluate.horizons`)."""
     from trace_ocp.decide.orca import off_path_m
     from trace_ocp.sim.flight import energy_increase_pct
 
-    first, second = decide_views(positions_m, velocities_mps,
-                                 exact_views(positions_m, velocities_mps), models, config)
-    flight, base = fly_decisions(first, second, config, record=True)
-    with np.errstate(invalid="ignore"):
-        increase = energy_increase_pct(flight.energy_J.sum(axis=1), base.energy_J.sum(axis=1))
-    dim = positions_m.shape[-1]
-    line, sched = off_path_m(flight.positions[:, :, -1, :dim], positions_m, velocities_mps,
-                             config.horizon_s)
-    return MethodFlight(increase, flight.min_separation_m.copy(),
-                        flight.max_speed_mps.max(axis=1), flight.lost_control.any(axis=1),
-                        line.max(axis=1), sched.max(axis=1),
-                        np.zeros(positions_m.shape[0], dtype=bool))
+    def fly(rows: np.ndarray, cfg: TraceConfig) -> MethodFlight:
+        p, v = positions_m[rows], velocities_mps[rows]
+        first, second = decide_views(p, v, exact_views(p, v), on_horizon(models, config, cfg),
+                                     cfg)
+        flight, base = fly_decisions(first, second, cfg, record=True)
+        with np.errstate(invalid="ignore"):
+            increase = energy_increase_pct(flight.energy_J.sum(axis=1),
+                                           base.energy_J.sum(axis=1))
+        line, sched = off_path_m(flight.positions[:, :, -1, :p.shape[-1]], p, v, cfg.horizon_s)
+        return MethodFlight(increase, flight.min_separation_m.copy(),
+                            flight.max_speed_mps.max(axis=1), flight.lost_control.any(axis=1),
+                            line.max(axis=1), sched.max(axis=1), np.zeros(rows.size, dtype=bool))
+
+    return per_horizon(t_col_s, positions_m.shape[0], config, fly)
 
 
 def fly_orca_method(positions_m: np.ndarray, velocities_mps: np.ndarray,
-                    config: TraceConfig = DEFAULT_CONFIG, settings: Any = None) -> MethodFlight:
-    """ORCA (:mod:`trace_ocp.decide.orca`) flown on the same encounters."""
+                    config: TraceConfig = DEFAULT_CONFIG, settings: Any = None,
+                    t_col_s: np.ndarray | None = None) -> MethodFlight:
+    """ORCA (:mod:`trace_ocp.decide.orca`) flown on the same encounters, each on its first
+    sight's horizon (``t_col_s``)."""
     from trace_ocp.decide.orca import DEFAULT_SETTINGS, fly_orca
 
-    f = fly_orca(positions_m, velocities_mps, config,
-                 DEFAULT_SETTINGS if settings is None else settings)
-    return MethodFlight(f.energy_increase_pct, f.min_separation_m, f.max_speed_mps,
-                        f.lost_control, f.off_path_m, f.off_schedule_m, f.deadlocked)
+    def fly(rows: np.ndarray, cfg: TraceConfig) -> MethodFlight:
+        f = fly_orca(positions_m[rows], velocities_mps[rows], cfg,
+                     DEFAULT_SETTINGS if settings is None else settings)
+        return MethodFlight(f.energy_increase_pct, f.min_separation_m, f.max_speed_mps,
+                            f.lost_control, f.off_path_m, f.off_schedule_m, f.deadlocked)
+
+    return per_horizon(t_col_s, positions_m.shape[0], config, fly)
 
 
 def _method_row(m: MethodFlight, rows: np.ndarray, config: TraceConfig) -> dict[str, Any]:
@@ -166,13 +176,14 @@ def baseline_comparison(table: Encounters, models: Any, config: TraceConfig = DE
     decision (e.g. the SC/DC one beside the bump's) and each baseline flown on the same
     encounters: overall and per 30° approach-angle range, plus the exact symmetric cases."""
     check_baselines(baselines)
-    p, v = table.positions_m, table.velocities_mps
-    methods = {"TRACE (learned)": fly_decision_model(p, v, models, config),
-               "data-set optimum": fly_decision_model(p, v, DatasetOptimum(table), config)}
+    p, v, t_col = table.positions_m, table.velocities_mps, table.t_col_s
+    methods = {"TRACE (learned)": fly_decision_model(p, v, models, config, t_col),
+               "data-set optimum": fly_decision_model(p, v, DatasetOptimum(table), config,
+                                                      t_col)}
     if against is not None:
-        methods[_against_name(against)] = fly_decision_model(p, v, against, config)
+        methods[_against_name(against)] = fly_decision_model(p, v, against, config, t_col)
     if "orca" in baselines:
-        methods["ORCA"] = fly_orca_method(p, v, config, orca_settings)
+        methods["ORCA"] = fly_orca_method(p, v, config, orca_settings, t_col)
     bins = comparison_bins(table.approach_angle_deg)
     edges = COMPARISON_ANGLE_EDGES_DEG
     everything = np.ones(len(table), dtype=bool)

@@ -17,8 +17,9 @@ from trace_ocp.decide.decide import (
     DecisionModel,
     fly_decisions,
 )
+from trace_ocp.decide.evaluate.horizons import on_horizon, per_horizon
 from trace_ocp.decide.evaluate.tables import Encounters
-from trace_ocp.decide.evaluate.views import decide_views, noisy_views
+from trace_ocp.decide.evaluate.views import Views, decide_views, noisy_views
 from trace_ocp.encounter import ANGLE_EDGES_DEG, angle_bin
 
 # §5.4: 20 of the 425 test encounters failed (min separation < 1.5 m).
@@ -55,19 +56,28 @@ class ClosedLoop:
 def closed_loop(table: Encounters, models: DecisionModel, config: TraceConfig = DEFAULT_CONFIG,
                 *, sigma_position_m: float = 0.0, sigma_velocity_mps: float = 0.0,
                 seed: int = 0, policy: Any = None) -> ClosedLoop:
-    """Decide (each UAV from its own, possibly noisy, view) and fly all encounters at once."""
+    """Decide (each UAV from its own, possibly noisy, view) and fly the encounters, in one
+    batch per horizon (each on its first sight's, :mod:`~trace_ocp.decide.evaluate.horizons`;
+    the noise is drawn once for the whole table, so the grouping does not change it)."""
     from trace_ocp.sim.flight import energy_increase_pct
 
-    views = noisy_views(table.positions_m, table.velocities_mps, sigma_position_m,
-                        sigma_velocity_mps, seed)
-    first, second = decide_views(table.positions_m, table.velocities_mps, views, models, config,
-                                 policy)
-    flight, base = fly_decisions(first, second, config)
-    energy = flight.energy_J.sum(axis=1)
-    with np.errstate(invalid="ignore"):
-        increase = energy_increase_pct(energy, base.energy_J.sum(axis=1))
-    return ClosedLoop(table, first, second, flight.min_separation_m.copy(), increase,
-                      flight.lost_control.any(axis=1), flight.max_speed_mps.max(axis=1))
+    p, v = table.positions_m, table.velocities_mps
+    views = noisy_views(p, v, sigma_position_m, sigma_velocity_mps, seed)
+
+    def fly(rows: np.ndarray, cfg: TraceConfig) -> dict[str, Any]:
+        seen = Views(views.other_positions_m[rows], views.other_velocities_mps[rows])
+        first, second = decide_views(p[rows], v[rows], seen, on_horizon(models, config, cfg),
+                                     cfg, policy)
+        flight, base = fly_decisions(first, second, cfg)
+        with np.errstate(invalid="ignore"):
+            increase = energy_increase_pct(flight.energy_J.sum(axis=1),
+                                           base.energy_J.sum(axis=1))
+        return {"first": first, "second": second,
+                "min_separation_m": flight.min_separation_m.copy(), "energy_increase_pct": increase,
+                "lost_control": flight.lost_control.any(axis=1),
+                "max_speed_mps": flight.max_speed_mps.max(axis=1)}
+
+    return ClosedLoop(table, **per_horizon(table.t_col_s, len(table), config, fly))
 
 
 def _decided_name(first: DecisionBatch, second: DecisionBatch, i: int) -> str:

@@ -1,5 +1,6 @@
 """The evaluation's figures (``evaluate --plots DIR``): Fig. 18 extended, the safety-margin
-trade-off, the noise study, the baselines and the three-against-two comparison. Each draws
+trade-off, the noise study, the split in flight, the baselines and the three-against-two
+comparison. Each draws
 into :func:`trace_ocp.plotting.figure`, which writes the PNG whole and closes the figure."""
 
 from __future__ import annotations
@@ -131,6 +132,43 @@ def plot_noise(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
         handles, labels = axes[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8)
         fig.tight_layout(rect=(0, 0.1, 1, 1))
+    return Path(path)
+
+
+def plot_in_flight(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
+    """The test split in flight (:func:`~trace_ocp.decide.evaluate.inflight.in_flight_study`):
+    the ≥ d_safe rate, the smallest separation and the median energy increase per sensing
+    (σ position m, σ velocity m/s), per method."""
+    from trace_ocp.plotting import figure
+
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    levels = list(dict.fromkeys((r["sensing"]["sigma_position_m"],
+                                 r["sensing"]["sigma_velocity_mps"]) for r in rows))
+    panels = (("safe_pct", "flights >= d_safe (3.0 m), %"),
+              ("min_separation_m", "smallest separation, m (d_col 1.5 m dashed)"),
+              ("median_energy_increase_pct", "median energy increase, %"))
+    with figure(path, flag=PLOTS_FLAG, dpi=FIGURE_DPI, ncols=3, figsize=(15, 4.6)) as (fig, axes):
+        width = 0.8 / len(methods)
+        x = np.arange(len(levels))
+        for k, name in enumerate(methods):
+            mine = [next(r for r in rows if r["method"] == name
+                         and (r["sensing"]["sigma_position_m"],
+                              r["sensing"]["sigma_velocity_mps"]) == lv) for lv in levels]
+            for ax, (key, _) in zip(axes, panels, strict=True):
+                ax.bar(x + k * width, [np.nan if r[key] is None else r[key] for r in mine],
+                       width, label=name.upper() if name == "orca" else "TRACE")
+        axes[1].axhline(DEFAULT_CONFIG.d_col_m, color="k", ls="--", lw=1)
+        rate = rows[0]["sensing"]["rate_hz"]
+        for ax, (_, title) in zip(axes, panels, strict=True):
+            ax.set_xticks(x + width * (len(methods) - 1) / 2,
+                          [f"sigma {lv[0]:g} m, {lv[1]:g} m/s" for lv in levels], fontsize=8)
+            ax.set_title(title, fontsize=10)
+            ax.grid(True, axis="y", alpha=0.3)
+        axes[0].set_ylim(min(r["safe_pct"] for r in rows) - 2, 100.5)
+        axes[0].legend(fontsize=8)
+        fig.suptitle(f"the test split in flight: the loop at {rate:g} Hz from first sight, noise "
+                     "per axis drawn per sample", fontsize=10)
+        fig.tight_layout()
     return Path(path)
 
 

@@ -74,6 +74,8 @@ def evaluation_text(result: dict[str, Any]) -> str:
                      f"{r['strategy_disagree_pct']:6.2f} "
                      f"{r['failures_maneuver_or_strategy_differ']:5.1f} / "
                      f"{r['failures_same_strategy']:5.1f}")
+    if "in_flight" in result:
+        lines.extend(in_flight_text(result["in_flight"]))
     if "baselines" in result:
         lines.extend(baselines_text(result["baselines"]))
     if "comparison" in result:
@@ -81,6 +83,29 @@ def evaluation_text(result: dict[str, Any]) -> str:
     for p in result.get("plots", []):
         lines.append(f"plot: {p}")
     return "\n".join(lines)
+
+
+def in_flight_text(rows: list[dict[str, Any]]) -> list[str]:
+    """Console lines of :func:`in_flight_study`."""
+    rate = rows[0]["sensing"]["rate_hz"] if rows else None
+    lines = [f"in flight, the loop at {_f(rate, 'g')} Hz from first sight (noise per axis, drawn "
+             "per sample): flights below 1.5 m, >= 3.0 m %, min separation, median / p90 dE %, "
+             "re-decisions",
+             f"{'':8}{'sigma m, m/s':>14}{'seeds':>6}{'flights':>8}{'< 1.5 m':>8}"
+             f"{'>=3.0 m %':>10}{'min m':>7}{'median dE %':>12}{'p90 dE %':>9}{'redec.':>7}"]
+    for r in rows:
+        s = r["sensing"]
+        lines.append(f"{r['method']:8}{s['sigma_position_m']:7.1f},{s['sigma_velocity_mps']:6.1f}"
+                     f"{r['seeds']:6d}{r['n']:8d}{r['below_d_col']:8d}{r['safe_pct']:10.2f}"
+                     f"{r['min_separation_m']:7.3f}"
+                     f"{_f(r['median_energy_increase_pct'], '12.4f')}"
+                     f"{_f(r['p90_energy_increase_pct'], '9.4f')}{r['redecisions']:7d}")
+        for f in r["failures"]:
+            flown = " / ".join("+".join(u) or "none" for u in f["strategies"])
+            lines.append(f"  below 1.5 m: id {f['id']} seed {f['seed']}, first sight "
+                         f"{f['t_col_first_s']:.2f} s, {f['min_separation_m']:.3f} m, flew "
+                         f"{flown}")
+    return lines
 
 
 def comparison_text(comparison: dict[str, Any]) -> list[str]:

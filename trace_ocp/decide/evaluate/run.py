@@ -26,9 +26,11 @@ from trace_ocp.decide.evaluate.figures import (
     plot_baselines,
     plot_closed_loop,
     plot_comparison,
+    plot_in_flight,
     plot_margin_tradeoff,
     plot_noise,
 )
+from trace_ocp.decide.evaluate.inflight import in_flight_steps, in_flight_study
 from trace_ocp.decide.evaluate.studies import (
     MARGIN_SWEEP,
     NOISE_LEVELS,
@@ -44,23 +46,29 @@ from trace_ocp.decide.evaluate.views import reciprocity_report
 def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict[str, Any],
                    config: TraceConfig = DEFAULT_CONFIG, *, plots: str | Path | None = None,
                    seeds: Sequence[int] = NOISE_SEEDS, progress: bool = True,
-                   baselines: Sequence[str] = (), against: Any = None) -> dict[str, Any]:
-    """Everything of ``python -m trace_ocp evaluate`` on the test split; JSON-ready.
-    ``baselines`` (e.g. ``("orca",)``) adds :func:`baseline_comparison` on the same split;
-    ``against`` (other models, e.g. the SC/DC ones) adds :func:`strategy_comparison`."""
+                   baselines: Sequence[str] = (), against: Any = None,
+                   in_flight: bool = True) -> dict[str, Any]:
+    """Everything of ``python -m trace_ocp evaluate`` on the test split; JSON-ready. Each
+    encounter is decided and flown on its first sight's horizon
+    (:mod:`~trace_ocp.decide.evaluate.horizons`). ``baselines`` (e.g. ``("orca",)``) adds
+    :func:`baseline_comparison` on the same split (and ORCA's rows in flight);
+    ``against`` (other models, e.g. the SC/DC ones) adds :func:`strategy_comparison`;
+    ``in_flight`` the split flown with the onboard loop (:func:`in_flight_study`)."""
     from tqdm import tqdm
 
     table = encounters(columns, "test")
     check_baselines(baselines)
     n_steps = (5 if baselines else 4) + (1 if against is not None else 0) + len(MARGIN_SWEEP) \
-        + len(noise_policies()) * (1 + len(NOISE_LEVELS) * len(seeds))
+        + len(noise_policies()) * (1 + len(NOISE_LEVELS) * len(seeds)) \
+        + (in_flight_steps(seeds, baselines=baselines) if in_flight else 0)
     bar = tqdm(total=n_steps, desc="evaluate", unit="step", disable=not progress)
     tables = accuracy_tables(table, models, config)
     bar.update(1)
     loop = closed_loop(table, models, config)
     reference = closed_loop(table, DatasetOptimum(table), config)
     bar.update(1)
-    recip = reciprocity_report(table.positions_m, table.velocities_mps, models, config)
+    recip = reciprocity_report(table.positions_m, table.velocities_mps, models, config,
+                               t_col_s=table.t_col_s)
     bar.update(1)
     sweep = margin_sweep(table, models, config, progress=bar)
     noise = noise_study(table, models, config, seeds, progress=bar)
@@ -81,6 +89,9 @@ def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict
         "margin_sweep": sweep,
         "noise": noise,
     }
+    if in_flight:
+        result["in_flight"] = in_flight_study(table, models, config, seeds,
+                                              baselines=baselines, progress=bar)
     if baselines:
         result["baselines"] = baseline_comparison(table, models, config, baselines,
                                                   against=against)
@@ -98,14 +109,17 @@ def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict
 def write_plots(result: dict[str, Any], loop: ClosedLoop, reference: ClosedLoop,
                 plots: str | Path, config: TraceConfig = DEFAULT_CONFIG) -> list[str]:
     """The evaluation's figures in the directory ``plots`` (created): the closed loop, the
-    margin trade-off and the noise study, and the baselines and the comparison when
-    ``result`` holds them. Returns their paths; ``ValueError`` naming ``--plots``."""
+    margin trade-off and the noise study, and the split in flight, the baselines and the
+    comparison when ``result`` holds them. Returns their paths; ``ValueError`` naming
+    ``--plots``."""
     out = Path(plots)
     try:
         out.mkdir(parents=True, exist_ok=True)
         paths = [plot_closed_loop(loop, reference, out / "closed_loop.png", config),
                  plot_margin_tradeoff(result["margin_sweep"], out / "margin_tradeoff.png"),
                  plot_noise(result["noise"], out / "noise.png")]
+        if "in_flight" in result:
+            paths.append(plot_in_flight(result["in_flight"], out / "in_flight.png"))
         if "baselines" in result:
             paths.append(plot_baselines(result["baselines"], out / "baselines.png"))
         if "comparison" in result:

@@ -27,7 +27,11 @@ class Encounters:
 
     The bump (BP among ``strategies``): ``bump_params`` (N, 4) its optimum
     (:data:`BP_PARAM_NAMES`, NaN where the data set has none); its ``t2_s`` entry is the
-    bump's fixed start, its ``attribute`` entry the lateral offset (m). None without BP."""
+    bump's fixed start, its ``attribute`` entry the lateral offset (m). None without BP.
+
+    ``t_col_s`` (N,): the time to collision at first sight of a data set whose first sight
+    varies (its column of that name), which sets each encounter's horizon
+    (:mod:`trace_ocp.decide.evaluate.horizons`); None for a data set without the column."""
 
     ids: np.ndarray
     positions_m: np.ndarray
@@ -40,8 +44,12 @@ class Encounters:
     approach_angle_deg: np.ndarray
     strategies: tuple[str, ...] = DEFAULT_STRATEGIES
     bump_params: np.ndarray | None = None
+    t_col_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        if self.t_col_s is not None and np.shape(self.t_col_s) != (len(self),):
+            raise ValueError(f"t_col_s: expected shape {(len(self),)}, got "
+                             f"{np.shape(self.t_col_s)}")
         has_bp = BP in self.strategies
         if has_bp != (self.bump_params is not None):
             raise ValueError("bump_params: needed exactly when BP is among the strategies "
@@ -73,7 +81,8 @@ class Encounters:
                           {k: v[rows] for k, v in self.feasible.items()},
                           {k: v[rows] for k, v in self.energy_increase_pct.items()},
                           self.approach_angle_deg[rows], self.strategies,
-                          None if self.bump_params is None else self.bump_params[rows])
+                          None if self.bump_params is None else self.bump_params[rows],
+                          None if self.t_col_s is None else self.t_col_s[rows])
 
 
 def encounters(columns: dict[str, np.ndarray], split: str = "test",
@@ -106,7 +115,9 @@ def encounters(columns: dict[str, np.ndarray], split: str = "test",
         energy_increase_pct={s: columns[f"{s.lower()}_energy_increase_pct"][rows]
                              for s in strategies},
         approach_angle_deg=columns["approach_angle_deg"][rows], strategies=strategies,
-        bump_params=bump_params)
+        bump_params=bump_params,
+        t_col_s=(np.asarray(columns["t_col_s"], dtype=float)[rows] if "t_col_s" in columns
+                 else None))
 
 
 @dataclass(frozen=True)

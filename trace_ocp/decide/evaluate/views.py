@@ -17,6 +17,7 @@ from trace_ocp.decide.decide import (
     DecisionModel,
     decide_batch,
 )
+from trace_ocp.decide.evaluate.horizons import on_horizon, per_horizon
 from trace_ocp.decide.evaluate.tables import BP_PARAM_NAMES
 
 
@@ -202,10 +203,12 @@ def tie_encounters() -> tuple[np.ndarray, np.ndarray]:
 
 def reciprocity_report(positions_m: np.ndarray, velocities_mps: np.ndarray, models: DecisionModel,
                        config: TraceConfig = DEFAULT_CONFIG, policy: Any = None,
-                       seed: int = 0) -> dict[str, Any]:
+                       seed: int = 0, t_col_s: np.ndarray | None = None) -> dict[str, Any]:
     """Reciprocity (bit for bit) of the encounters as given and of their swapped, rotated,
     rotated-by-90° and mirrored copies, and of :func:`tie_encounters`: the % of encounters
-    that pass every check, per set, and the failing checks."""
+    that pass every check, per set, and the failing checks. ``t_col_s`` (N,): the
+    encounters' first sights, each decided on its horizon
+    (:mod:`~trace_ocp.decide.evaluate.horizons`; the copies keep it, the ties collide at 5 s)."""
     policy = PAPER_POLICY if policy is None else policy
     sets = {"as given": (positions_m, velocities_mps)}
     for kind in ("swapped", "rotated", "rotated90", "mirrored"):
@@ -213,10 +216,16 @@ def reciprocity_report(positions_m: np.ndarray, velocities_mps: np.ndarray, mode
     sets["ties"] = tie_encounters()
     out = {}
     for name, (p, v) in sets.items():
-        first, second = decide_views(p, v, exact_views(p, v), models, config, policy)
-        checks = reciprocity(first, second)
+        def check(rows: np.ndarray, cfg: TraceConfig, p: np.ndarray = p, v: np.ndarray = v
+                  ) -> dict[str, Any]:
+            first, second = decide_views(p[rows], v[rows], exact_views(p[rows], v[rows]),
+                                         on_horizon(models, config, cfg), cfg, policy)
+            return {"maneuvering": first.maneuvering, **reciprocity(first, second)}
+
+        checks = per_horizon(None if name == "ties" else t_col_s, p.shape[0], config, check)
+        maneuvering = checks.pop("maneuvering")
         out[name] = {"n": int(p.shape[0]), "pass_pct": 100.0 * float(checks["all"].mean()),
-                     "maneuvering": int(first.maneuvering.sum()),
+                     "maneuvering": int(maneuvering.sum()),
                      "failed_checks": {k: int((~c).sum()) for k, c in checks.items()
                                        if k != "all" and not c.all()}}
     return out

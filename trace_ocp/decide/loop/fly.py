@@ -111,6 +111,28 @@ class InFlightResult:
         return (self.min_separation_m >= DEFAULT_CONFIG.d_col_m) & ~self.lost_control
 
 
+def flight_summary(min_separation_m: np.ndarray, energy_increase_pct: np.ndarray,
+                   lost_control: np.ndarray, redecisions: np.ndarray,
+                   config: TraceConfig = DEFAULT_CONFIG) -> dict[str, Any]:
+    """The figures of N flights (in flight, any method), JSON-ready: how many below d_col (or
+    out of control), success (≥ d_col) and ≥ d_safe rates, the smallest separation, the energy
+    increase (median, p90, over the finite ones) and the re-decisions."""
+    sep = np.asarray(min_separation_m, dtype=float)
+    inc = np.asarray(energy_increase_pct, dtype=float)
+    lost = np.asarray(lost_control, dtype=bool)
+    finite = np.isfinite(inc)
+    return {"n": int(sep.size),
+            "below_d_col": int(np.count_nonzero(~(sep >= config.d_col_m) | lost)),
+            "success_pct": 100.0 * float(np.mean((sep >= config.d_col_m) & ~lost)),
+            "safe_pct": 100.0 * float(np.mean((sep >= config.separation_limit_m) & ~lost)),
+            "min_separation_m": float(sep.min()),
+            "median_energy_increase_pct": float(np.median(inc[finite])) if finite.any()
+            else None,
+            "p90_energy_increase_pct": float(np.percentile(inc[finite], 90)) if finite.any()
+            else None,
+            "redecisions": int(np.sum(redecisions))}
+
+
 def _lifted(x: np.ndarray) -> np.ndarray:
     pad = [(0, 0)] * (x.ndim - 1) + [(0, SPACE_DIM - x.shape[-1])]
     return np.pad(x, pad)
