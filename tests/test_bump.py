@@ -118,7 +118,7 @@ def test_miss_rule_pushes_the_relative_path_apart(problem: bump.BumpProblem) -> 
     assert np.all(np.diff(sep) > 0.9)  # about a metre of separation per metre of offset
 
 
-@pytest.mark.parametrize("direction", ["miss", "left"])
+@pytest.mark.parametrize("direction", ["miss", "left", "dc"])
 @pytest.mark.parametrize("case", ["doe", "head_on", "parallel"])
 def test_swapping_the_uavs_gives_the_same_maneuver(case: str, direction: str) -> None:
     if case == "doe":
@@ -142,6 +142,24 @@ def test_swapping_the_uavs_gives_the_same_maneuver(case: str, direction: str) ->
     # The simulator's between-sample separation refinement works on r = p_0 − p_1, whose
     # sign flips with the order: equal to rounding, not bit for bit (the maneuver is).
     np.testing.assert_allclose(f1.min_separation_m, f2.min_separation_m, rtol=1e-14)
+
+
+def test_dc_direction_is_the_left_of_the_relative_velocity_on_either_side() -> None:
+    """"dc" pushes r = p_A − p_B along left(v_A − v_B) whatever the miss, "miss" along the
+    side of the miss: the same on one side, opposite on the other."""
+    sides = set()
+    for miss in (1.0, -1.0):
+        p = np.array([[-20.0, miss], [20.0, 0.0]])
+        v = np.array([[5.0, 0.0], [-5.0, 0.0]])
+        a, dirs = bump.offset_directions(bump.lift_planar(p), bump.lift_planar(v), "dc")
+        _, along_miss = bump.offset_directions(bump.lift_planar(p), bump.lift_planar(v))
+        w = v[a] - v[1 - a]
+        np.testing.assert_array_equal(dirs[a, :2], np.array([-w[1], w[0]]) / np.hypot(*w))
+        np.testing.assert_array_equal(dirs[1 - a], -dirs[a])
+        on_dc_side = bool(dirs[a, :2] @ (p[a] - p[1 - a]) > 0)
+        sides.add(on_dc_side)
+        np.testing.assert_array_equal(along_miss, dirs if on_dc_side else -dirs)
+    assert sides == {True, False}
 
 
 def test_flight_returns_to_path_and_schedule(problem: bump.BumpProblem) -> None:

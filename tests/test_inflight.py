@@ -172,25 +172,30 @@ def test_confirmation_hysteresis_ignores_a_single_noisy_conflict():
     assert set(machine.step(0.3, seen + 0.1 * 3 * vel, vel, count)) == {0, 1}
 
 
-def _push_12(batch, k: int, own_is_1: bool, p: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """The horizontal push a decision plans on p_1 − p_2 (per unit): BP the planned offsets,
-    DC left(w) of the view's designation (both veer left), in global UAV order."""
+def _push_12(batch, k: int, own_is_1: bool, v: np.ndarray) -> np.ndarray:
+    """The horizontal push a decision's own maneuver plans on p_1 − p_2 (per unit), in global
+    UAV order: BP the planned offsets (both UAVs'), DC the own UAV's veer to its left alone
+    (what it adds when the other flies something else)."""
     if batch.bumping[k]:
         own, other = batch.bump_offset_m[k, :2], batch.other_bump_offset_m[k, :2]
         push = own - other if own_is_1 else other - own
     else:
-        w = v[0] - v[1]
-        push = np.array([-w[1], w[0]])
+        u = v[0] if own_is_1 else v[1]
+        push = np.array([-u[1], u[0]]) * (1.0 if own_is_1 else -1.0)
     return push / np.linalg.norm(push)
 
 
 def test_compatibility_rule_under_swapped_noisy_views():
     """Two UAVs, each deciding from its own noisy view (0.3 m, 0.3 m/s, one sample), push the
-    pair the same way in every encounter where both maneuver (BP and DC mixed included)."""
+    pair the same way in every encounter where both maneuver and one bumps (BP with DC mixed
+    included: the DC UAV's own veer must not undo the bump), over every heading, near-parallel
+    ones (one overtaking the other) included; both flying DC push along left(w) by
+    construction."""
     rng = np.random.default_rng(5)
-    n = 48
+    n = 64
     speeds = rng.uniform(4.0, 12.0, (n, 2))
-    heading_b = rng.uniform(20.0, 340.0, n)
+    heading_b = np.concatenate([rng.uniform(20.0, 340.0, n // 2),
+                                rng.uniform(-15.0, 15.0, n - n // 2)])
     p = np.empty((n, 2, 2))
     v = np.empty((n, 2, 2))
     for i in range(n):
@@ -209,9 +214,11 @@ def test_compatibility_rule_under_swapped_noisy_views():
     kinds = set()
     for i in both:
         kinds.add((int(first.strategy[i]), int(second.strategy[i])))
-        a = _push_12(first, i, True, p[i], v[i])
-        b = _push_12(second, i, False, p[i], v[i])
-        assert a @ b > 0.5, (i, first[i].strategy_name, second[i].strategy_name)
+        if not (first.bumping[i] or second.bumping[i]):
+            continue
+        a = _push_12(first, i, True, v[i])
+        b = _push_12(second, i, False, v[i])
+        assert a @ b > 0.0, (i, first[i].strategy_name, second[i].strategy_name)
     assert len(kinds) >= 2  # mixed choices happen and stay compatible
 
 

@@ -212,10 +212,12 @@ DEFAULT_MIXED_SETTINGS = MixedSettings()
 
 
 # Offset directions of the bump family (trace_ocp.maneuvers.bump): "miss" pushes the pair apart
-# along
-# the horizontal normal of the relative velocity that widens the predicted miss (A by +σ, B by
-# −(1−σ) of it); "left" moves each UAV to its own left, as DC's "both veer left".
-BUMP_DIRECTIONS = ("miss", "left")
+# along the horizontal normal of the relative velocity that widens the predicted miss (A by +σ, B
+# by −(1−σ) of it); "left" moves each UAV to its own left, as DC's "both veer left"; "dc" pushes
+# the pair along the left normal of the relative velocity whatever the miss, the way DC flown by
+# both pushes it (the in-flight compatibility rule's bump where the side of the miss is in doubt,
+# trace_ocp.decide.loop.compat).
+BUMP_DIRECTIONS = ("miss", "left", "dc")
 
 
 @dataclass(frozen=True)

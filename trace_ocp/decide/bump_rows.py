@@ -6,6 +6,7 @@ docs/maneuvers.md).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -70,11 +71,17 @@ def bump_plans(pred: Any, bp: np.ndarray, positions_m: np.ndarray, velocities_mp
     """The bump rows ``bp`` (mask over the M predicted rows) of one batch: (the start t2 (s),
     parameters (K, 4), own shares (K,), own Δ (K, 3), the other's Δ (K, 3)) for the K rows'
     designation-ordered pairs ``positions_m``, ``velocities_mps`` (K, 2, dim) and roles
-    ``own_is_a`` (K,)."""
+    ``own_is_a`` (K,). Rows that the prediction's ``bp_dc_side`` flags push along DC's side
+    (BumpSettings.direction "dc"), the others along ``settings``' direction."""
     t_start, x = checked_bump_params(pred, bp, config, settings)
     share = np.empty(x.shape[0])
     own, other = np.empty((x.shape[0], 3)), np.empty((x.shape[0], 3))
+    dc_side = getattr(pred, "bp_dc_side", None)
+    dc_side = (np.zeros(x.shape[0], dtype=bool) if dc_side is None
+               else np.asarray(dc_side, dtype=bool)[bp])
+    along_dc = dataclasses.replace(settings, direction="dc")
     for k, xk in enumerate(x):
         share[k], own[k], other[k] = bump_offsets(positions_m[k], velocities_mps[k],
-                                                  bool(own_is_a[k]), xk, settings)
+                                                  bool(own_is_a[k]), xk,
+                                                  along_dc if dc_side[k] else settings)
     return t_start, x, share, own, other

@@ -89,6 +89,10 @@ class Prediction:
     p_ac: np.ndarray | None = None
     bp_params: np.ndarray | None = None
     p_bp: np.ndarray | None = None
+    # Rows whose bump pushes the pair along DC's side ("dc" of BumpSettings.direction) instead
+    # of the miss's: set by the in-flight compatibility rule (trace_ocp.decide.loop.compat),
+    # None from the models (the miss rule on every row).
+    bp_dc_side: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.strategy.shape[0])

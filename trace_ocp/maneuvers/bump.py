@@ -33,7 +33,9 @@ of the predicted miss (the component of r = p_A − p_B normal to w): Δ_A = +σ
 Δ_B = −(1 − σ)·a·n̂, so the relative path r(t) + w·t moves by a·β(t)·n̂, straight away from the
 other UAV at every time (the separation grows monotonically with a). Exact ties (zero miss:
 n̂ = the left normal of w; zero horizontal relative velocity: n̂ = A's left) are broken in
-designation order. With ``"left"`` each UAV moves to its own left (DC's "both veer left"). Both
+designation order. With ``"left"`` each UAV moves to its own left (DC's "both veer left"). With
+``"dc"`` n̂ is the left normal of w whatever the miss: the side DC flown by both pushes r to (the
+in-flight compatibility rule, :mod:`trace_ocp.decide.loop.compat`). Both
 UAVs evaluate the same floating-point operations on the same (A, B) pair, so either UAV's view
 gives the same maneuver bit for bit (tested by swapping the UAVs).
 
@@ -182,8 +184,8 @@ def offset_directions(positions_m: np.ndarray, velocities_mps: np.ndarray,
     if direction == "left":
         dirs[a], dirs[b] = _left(v[a]), _left(v[b])
         return a, dirs
-    if direction != "miss":
-        raise ValueError(f"direction: must be 'miss' or 'left', got {direction!r}")
+    if direction not in ("miss", "dc"):
+        raise ValueError(f"direction: must be 'miss', 'left' or 'dc', got {direction!r}")
     w = np.array([v[a, 0] - v[b, 0], v[a, 1] - v[b, 1], 0.0])
     r = np.array([p[a, 0] - p[b, 0], p[a, 1] - p[b, 1], 0.0])
     w2 = w[0] * w[0] + w[1] * w[1]
@@ -194,7 +196,7 @@ def offset_directions(positions_m: np.ndarray, velocities_mps: np.ndarray,
         normal = _left(w)
         miss = r[0] * normal[0] + r[1] * normal[1]
         # The side of the predicted miss; an exact zero miss (head-on) takes w's left.
-        n = -normal if miss < 0.0 else normal
+        n = -normal if miss < 0.0 and direction == "miss" else normal
     dirs[a], dirs[b] = n, -n
     return a, dirs
 

@@ -22,6 +22,17 @@ maneuvers fight. What each family's choice depends on, and the rule that keeps i
   within ``ambiguity_sigmas`` σ of zero the other may see it on the other side and fly DC,
   whose push is weak at small approach angles (|w| small): the bump is then flown as if alone,
   its half share of twice the offset being the pair's whole offset.
+* **Overtaking** (:meth:`CompatibleModels.bumps_for_dc`): DC pushes r along +left(w) only when
+  both UAVs fly it. Flown by one UAV alone, beside the other's bump, A's veer moves r along
+  left(V_A), whose component on left(w) has the sign of V_A·w, and B's along −left(V_B), sign
+  −V_B·w. For near-parallel headings (one UAV overtaking the other) one of them is ≤ 0: the
+  slower UAV's veer pushes the pair together and undoes the other's bump (measured: 1.09 m on
+  one of 1 275 noisy flights of the first-sight test split). There, under noise, every SC, DC
+  or BP choice becomes BP along DC's side, +left(w) whatever the miss (BumpSettings direction
+  "dc", the prediction's ``bp_dc_side``): both UAVs' choices then push the same way, and where
+  the view's miss is on the other side the bump crosses it (flown as if alone, and the plan
+  check repairs its size). The test on V_A·w and V_B·w is invariant to the designation, so two
+  views that swap the roles agree.
 
 Exact views keep the models' choices (thresholds 0, the learned σ): both UAVs then compute the
 same decision from the same pair.
@@ -122,8 +133,16 @@ class CompatibleModels:
         to_dc = (codes == _SC) & (np.abs(speeds[:, 0] - speeds[:, 1])
                                   < self.min_speed_gap_mps())
         alone = np.zeros(codes.shape, dtype=bool)
+        along_dc = np.zeros(codes.shape, dtype=bool)
         if self.half_split:
-            to_dc |= (codes == _BP) & ~(side > 0.0)
+            bp_first = self.bumps_for_dc(v)
+            if pred.bp_params is not None:
+                # Every family that could fly DC (SC does under the robust policy) or BP.
+                along_dc = bp_first & ((codes == _BP) & ~(side > 0.0) | (codes == _DC)
+                                       | (codes == _SC))
+                codes = np.where(along_dc, _BP, codes)
+                to_dc &= ~along_dc
+            to_dc |= (codes == _BP) & ~(side > 0.0) & ~along_dc
             closing = np.sqrt(np.sum(w * w, axis=-1))
             with np.errstate(invalid="ignore", divide="ignore"):
                 miss = np.where(closing > 0.0, side / closing, 0.0)
@@ -154,8 +173,19 @@ class CompatibleModels:
                 bp[:, 2] = np.minimum(np.maximum(bp[:, 2] * self.scale,
                                                  bp[:, 2] + grow * self.floor_m), upper[2])
                 attribute = np.where(codes == _BP, bp[:, 2], attribute)
+        # (decide_batch sets a bump row's t2 and attribute from its parameters.)
         return dataclasses.replace(pred, strategy=codes, t2_s=t2, attribute=attribute,
-                                   bp_params=bp)
+                                   bp_params=bp, bp_dc_side=along_dc)
+
+    @staticmethod
+    def bumps_for_dc(velocities_mps: np.ndarray) -> np.ndarray:
+        """Pairs (N, 2, 2) where DC flown by one UAV alone pushes the pair together (module
+        docstring, "overtaking"): A's veer moves r = P_A − P_B along left(w) by the sign of
+        V_A·w, B's by that of −V_B·w; where either is ≤ 0 (near-parallel headings, the slower
+        UAV's veer) the pair flies BP along DC's side instead of DC."""
+        v = np.asarray(velocities_mps, dtype=float)[..., :2]
+        w = v[:, 0] - v[:, 1]
+        return ~(np.minimum(np.sum(v[:, 0] * w, axis=-1), -np.sum(v[:, 1] * w, axis=-1)) > 0.0)
 
 
 def compatible_models(models: Any, sensing: Sensing, settings: InFlightSettings,
