@@ -11,6 +11,7 @@ swapping own and other gives the complementary role and the same decision bit fo
 from __future__ import annotations
 
 import ctypes
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -18,16 +19,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 from onboard_cases import (
+    FLOAT_PATH_ABS_M,
+    FLOAT_PATH_REL,
+    INFLIGHT_T_COL_S,
+    assert_float_matches_double,
     both_views,
     dataset_pairs,
     exact_minimum_snap,
+    inflight_pairs,
     random_pairs,
     scdc_library,
+    tie_pairs,
 )
 
+from codegen.generate import RESIDUAL_TOL_DOUBLE, RESIDUAL_TOL_FLOAT
+from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.decide import onboard
 from trace_ocp.decide.decide import NO_MANEUVER, decide_batch
-from trace_ocp.encounter import detect
+from trace_ocp.encounter import TIE_REL_TOL, detect
 from trace_ocp.learn.models import DecisionModels
 from trace_ocp.learn.persist import SCDC_MODEL_DIR
 from trace_ocp.minsnap import MinSnapBatch, equilibrate, system_matrix, system_structure
@@ -147,7 +156,7 @@ def test_reciprocity_bit_for_bit(lib: onboard.OnboardLibrary, lib_float: onboard
         second = library.decide_batch(p[:, 1], v[:, 1], p[:, 0], v[:, 0])
         a, b = first.decisions, second.decisions
         np.testing.assert_array_equal(first.status, second.status)
-        ok = first.status >= 0  # (the float build refuses extreme duration spreads)
+        ok = first.status >= 0
         assert ok.mean() > 0.8
         np.testing.assert_array_equal(a["role"][ok] + b["role"][ok], np.ones(int(ok.sum())))
         for field in ("decided", "strategy", "t2_s", "attribute"):
@@ -158,38 +167,86 @@ def test_reciprocity_bit_for_bit(lib: onboard.OnboardLibrary, lib_float: onboard
         assert np.mean(a["decided"]) > 0.2
 
 
+# The residual limits the library compiles in (codegen/generate.py), as ctypes arguments.
+RESIDUAL_TOL = {"double": ctypes.c_double(RESIDUAL_TOL_DOUBLE),
+                "float": ctypes.c_float(RESIDUAL_TOL_FLOAT)}
+
+
 def test_float_build(lib: onboard.OnboardLibrary, lib_float: onboard.OnboardLibrary) -> None:
     p, v = dataset_pairs()
     rp, rv = random_pairs(3000, seed=7)
     views = both_views(np.concatenate([p, rp]), np.concatenate([v, rv]))
+    n = assert_float_matches_double(lib.decide_batch(*views), lib_float.decide_batch(*views),
+                                    views)
+    assert n > 10000
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_float_in_flight_and_ties(lib: onboard.OnboardLibrary,
+                                  lib_float: onboard.OnboardLibrary, models: DecisionModels,
+                                  dim: int) -> None:
+    """First sights at any t_col of the in-flight range (the float build refused t_col below
+    ~2.85 s before) and ties a few ulps off (equal speeds, headings, zero misses): the float
+    build makes every discrete choice of the double one, and the double one is the Python's."""
+    p, v = inflight_pairs(3000, seed=40 + dim, dim=dim)
+    tp, tv = tie_pairs(1500, seed=50 + dim, dim=dim)
+    views = both_views(np.concatenate([p, tp]), np.concatenate([v, tv]))
     d64 = lib.decide_batch(*views)
-    d32 = lib_float.decide_batch(*views)
-    both = (d64.decisions["decided"] == 1) & (d32.decisions["decided"] == 1)
-    assert both.mean() > 0.6
-    # The float build refuses only segment-duration spreads beyond its limit (trace_minsnap.c).
-    refused = (d64.decisions["decided"] == 1) & (d32.status == -7)
-    h = np.diff(d64.decisions["knot_times_s"][refused], axis=1)
-    assert np.all(h.max(axis=1) > 63.9 * h.min(axis=1))
-    assert np.all(d32.status[(d64.decisions["decided"] == 1) & ~refused] >= 0)
-    same = d64.decisions["strategy"][both] == d32.decisions["strategy"][both]
-    assert same.mean() >= 0.999, f"float strategy agreement {same.mean():.5f}"
-    a64, a32 = d64.decisions[both][same], d32.decisions[both][same]
-    assert np.max(np.abs(a64["t2_s"] - a32["t2_s"])) <= 1e-3 * RANGE["t2_s"]
-    for code in (0, 1):
-        k = a64["strategy"] == code
-        err = np.max(np.abs(a64["attribute"][k] - a32["attribute"][k]))
-        assert err <= 1e-3 * RANGE[code], f"strategy {code}: attribute error {err:.3g}"
-    # The float trajectory flies within 1 mm of the double one (the minimum-snap solve in
-    # float solves for the deviation from the straight path, trace_minsnap.c).
-    # Rows where the two builds see an exact speed tie differently fly opposite SC signs; the
-    # rest must fly the same path.
-    same_sign = np.sign(a64["own_attribute"]) == np.sign(a32["own_attribute"])
-    assert same_sign.mean() > 0.999
-    t = np.linspace(0.0, 12.0, 121)
-    paths = [MinSnapBatch(x["knot_times_s"].astype(float), x["coefficients"].astype(float),
-                          np.zeros(len(x))).evaluate(t, (0,))[0]
-             for x in (a64[same_sign], a32[same_sign])]
-    assert np.max(np.linalg.norm(paths[0] - paths[1], axis=-1)) < 5e-3
+    assert np.all(d64.status >= 0)
+    assert assert_float_matches_double(d64, lib_float.decide_batch(*views), views) > 5000
+    _assert_parity(lib, models, both_views(tp, tv))
+
+
+def test_float_minimum_snap_whole_range(lib: onboard.OnboardLibrary,
+                                        lib_float: onboard.OnboardLibrary) -> None:
+    """trace__minsnap on the knots of every maneuver window of t_col 0.6-10 s (t2 from
+    t2_min to mu t_col): the float solve succeeds wherever the double one does (it refused
+    segment-duration spreads beyond 64 before) and flies within the tolerance above."""
+    rng = np.random.default_rng(9)
+    cfg = DEFAULT_CONFIG
+    checked = 0
+    for t_col in np.linspace(*INFLIGHT_T_COL_S, 40):
+        lo = max(cfg.t2_min_s, 2 * t_col - (cfg.horizon_s - cfg.t2_min_s))
+        for t2 in np.linspace(lo, cfg.mu * t_col, 5):
+            times = np.array([0.0, t2, t_col, 2 * t_col - t2, cfg.horizon_s])
+            if not np.all(np.diff(times) > 0):
+                continue
+            p1, v1 = rng.uniform(-50, 50, 3), rng.uniform(-8, 8, 3)
+            # P3 off the line (eq. 20), given as the deviation from the line (line_dev) as
+            # trace_decide.c gives it: rounded float waypoints alone would deviate by their
+            # rounding, which the interpolant amplifies (docs/onboard.md).
+            line_dev = np.zeros((5, 3))
+            line_dev[2] = rng.uniform(-2.0, 2.0, 3)
+            way = p1 + v1 * times[:, None] + line_dev
+            out = {}
+            for library in (lib, lib_float):
+                real = library.real
+                coef = np.zeros((4, 8, 3), dtype=real)
+                resid = np.zeros(1, dtype=real)
+                args = [np.ascontiguousarray(x, dtype=real)
+                        for x in (times, way, v1, line_dev)]
+                status = library.raw().trace__minsnap(
+                    ctypes.c_void_p(args[0].ctypes.data), ctypes.c_void_p(args[1].ctypes.data),
+                    ctypes.c_void_p(args[3].ctypes.data), 3, ctypes.c_void_p(args[2].ctypes.data),
+                    ctypes.c_void_p(args[2].ctypes.data), RESIDUAL_TOL[library.precision],
+                    ctypes.c_void_p(coef.ctypes.data), ctypes.c_void_p(resid.ctypes.data))
+                assert status == 0, (library.precision, t_col, t2)
+                out[library.precision] = coef.astype(float)
+            t = np.linspace(0.0, cfg.horizon_s, 241)
+            pd, pf = (MinSnapBatch(times[None], out[k][None], np.zeros(1)).evaluate(t, (0,))[0][0]
+                      for k in ("double", "float"))
+            excursion = np.linalg.norm(pd - (p1 + v1 * t[:, None]), axis=-1).max()
+            err = np.linalg.norm(pd - pf, axis=-1).max()
+            assert err <= FLOAT_PATH_ABS_M + FLOAT_PATH_REL * excursion, (t_col, t2, err)
+            checked += 1
+    assert checked > 150
+
+
+def test_tie_tolerance_is_pythons() -> None:
+    """The C's TRACE_TIE_REL_TOL is encounter.TIE_REL_TOL (the tie rule both apply)."""
+    header = (ROOT / "codegen" / "c" / "src" / "trace_internal.h").read_text()
+    match = re.search(r"#define TRACE_TIE_REL_TOL TR\(([^)]+)\)", header)
+    assert match is not None and float(match.group(1)) == TIE_REL_TOL
 
 
 def test_coefficients_solve_eq23(lib: onboard.OnboardLibrary) -> None:

@@ -7,7 +7,7 @@ Against ``decide.decide_batch`` with those models and that policy, on both views
 first-sight data-set encounter and of seeded random ones: the same conflict flags, roles and
 strategies; t2 and the attributes within 1e-9 relative, the bump's parameters, share and
 offsets too (the tolerance of tests/test_onboard.py and test_onboard_bump.py); the float build
-the same strategy on the rows it decides. Skipped without a C compiler ($CC, default cc).
+every discrete choice of the double build. Skipped without a C compiler ($CC, default cc).
 """
 
 from __future__ import annotations
@@ -19,7 +19,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from onboard_cases import both_views, dataset_pairs, random_pairs
+from onboard_cases import (
+    assert_float_matches_double,
+    both_views,
+    dataset_pairs,
+    inflight_pairs,
+    random_pairs,
+    tie_pairs,
+)
 
 from trace_ocp.decide import onboard
 from trace_ocp.decide.decide import decide_batch
@@ -74,11 +81,16 @@ def test_parity_with_python(models: DecisionModels, views: tuple[np.ndarray, ...
                                rtol=RTOL, atol=1e-9)
 
 
-def test_float_same_strategies(views: tuple[np.ndarray, ...]) -> None:
+def test_float_same_choices(views: tuple[np.ndarray, ...]) -> None:
+    """The float build makes every discrete choice of the double one (status, role, strategy,
+    the bump's side, ...; onboard_cases.assert_float_matches_double), also on first sights at
+    any t_col of the in-flight range and on constructed ties."""
     d64 = onboard.load(precision="double").decide_batch(*views)
     d32 = onboard.load(precision="float").decide_batch(*views)
-    a, b = d64.decisions, d32.decisions
-    both = (a["decided"] == 1) & (b["decided"] == 1)
-    assert both.sum() > 0.9 * (a["decided"] == 1).sum()
-    same = a["strategy"][both] == b["strategy"][both]
-    assert same.mean() >= 0.999, f"float strategy agreement {same.mean():.5f}"
+    assert assert_float_matches_double(d64, d32, views) > 4000
+    for dim in (2, 3):
+        p, v = inflight_pairs(2000, seed=60 + dim, dim=dim)
+        tp, tv = tie_pairs(1000, seed=70 + dim, dim=dim)
+        more = both_views(np.concatenate([p, tp]), np.concatenate([v, tv]))
+        assert_float_matches_double(onboard.load(precision="double").decide_batch(*more),
+                                    onboard.load(precision="float").decide_batch(*more), more)

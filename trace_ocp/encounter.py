@@ -35,15 +35,20 @@ horizontal: 3-D velocities are projected on the x–y plane. The decision is the
 horizontal cross product v_B × v_A, evaluated as the comparison of the two products
 v_Bx·v_Ay and v_By·v_Ax, so swapping the two UAVs flips the answer exactly, bit for bit.
 
-Ties are the pairs where that cross product is exactly zero: equal headings (neither is rotated
-by (0°, 180°] from the other), exactly opposite headings (each sees the other at +180°), and a
-zero horizontal velocity (heading undefined, e.g. purely vertical flight). They are broken by
-the lexicographic order of the state tuples (x, y[, z], v_x, v_y[, v_z]): the UAV with the smaller
-tuple is UAV-A. Both UAVs compute this identically from the unordered pair. Two identical states
-cannot be told apart and raise ``ValueError``.
+Ties are the pairs where that cross product is zero up to rounding: equal headings (neither is
+rotated by (0°, 180°] from the other), exactly opposite headings (each sees the other at +180°),
+and a zero horizontal velocity (heading undefined, e.g. purely vertical flight). "Up to
+rounding" is :func:`near`: the two products differ by at most :data:`TIE_REL_TOL` of their
+magnitudes, so that headings made equal or opposite by arithmetic (a velocity scaled by 1.5, a
+rotated copy) are ties whatever the last bits, in double and in the generated C's float build
+alike (docs/onboard.md, "Float and double"). Ties are broken by the lexicographic order of the
+state tuples (x, y[, z], v_x, v_y[, v_z]), compared the same way: the first component in which
+the two states are not :func:`near` decides, the smaller one's UAV is UAV-A; when every
+component is near, the first one that differs at all. Both UAVs compute this identically from
+the unordered pair. Two identical states cannot be told apart and raise ``ValueError``.
 
 For SC (eqs. 11–12) the faster UAV speeds up first; :func:`faster_uav` compares full speeds |V|
-and breaks exact ties by the same lexicographic rule (smaller tuple = "faster").
+and breaks ties (speeds :func:`near`) by the same lexicographic rule (smaller tuple = "faster").
 """
 
 from __future__ import annotations
@@ -59,6 +64,15 @@ from trace_ocp.envelope import check_positions, check_velocities
 # this fraction above d_col counts as a collision. Numerical, not physical: it only absorbs the
 # rounding of pairs constructed to touch d_col exactly (the DoE). Candidate for TraceConfig.
 DETECTION_REL_TOL = 1e-9
+
+# Relative tolerance of a tie (:func:`near`): two products, speeds or state components closer
+# than this fraction of their magnitudes count as equal. It must exceed the rounding of those
+# quantities in single precision (a few 1e-7 relative: the generated C's float build rounds
+# the states to float, docs/onboard.md) by a wide margin, so that an equality made by
+# arithmetic (equal speeds by scaling, opposite headings by negation) is a tie in both
+# precisions; 2^-16 ~ 1.5e-5 (0.15 mm/s at 10 m/s, 1.5e-5 rad of heading, far below any
+# sensing), a power of two so that the band is the same number in float and double.
+TIE_REL_TOL = 2.0**-16
 
 _DIMS = (2, 3)
 
@@ -274,7 +288,7 @@ class Designation:
     """Which of the two given UAVs is UAV-A (index 0 or 1)."""
 
     a_index: int
-    tie_broken: bool  # True when the heading rule was undecided and the state order decided
+    tie_broken: bool  # True when the heading rule tied (near) and the state order decided
 
     @property
     def b_index(self) -> int:
@@ -309,7 +323,7 @@ class FasterChoice:
     """Which of the two given UAVs is the faster one for SC (index 0 or 1)."""
 
     faster_index: int
-    tie_broken: bool  # True when the speeds are exactly equal and the state order decided
+    tie_broken: bool  # True when the speeds tie (near) and the state order decided
 
     @property
     def slower_index(self) -> int:
@@ -334,9 +348,18 @@ class FasterChoiceBatch:
 _PAIR_NAMES = ("p_1", "v_1", "p_2", "v_2")
 
 
+def near(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Tie test of the designation, the faster UAV and the bump's side: |a − b| ≤
+    TIE_REL_TOL·(|a| + |b|), elementwise (the generated C's ``trace__near``, the same
+    operations). Symmetric in (a, b) bit for bit; 0 and 0 are near, 0 and anything else not."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return np.abs(a - b) <= TIE_REL_TOL * (np.abs(a) + np.abs(b))
+
+
 def _lexicographic_first(p_1: np.ndarray, v_1: np.ndarray, p_2: np.ndarray,
                          v_2: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """0 where (p_1, v_1) < (p_2, v_2) lexicographically, else 1, on the selected rows."""
+    """0 where (p_1, v_1) < (p_2, v_2) lexicographically, else 1, on the selected rows: the
+    first component that is not :func:`near` decides, else the first that differs at all."""
     k1 = np.concatenate([p_1[rows], v_1[rows]], axis=1)
     k2 = np.concatenate([p_2[rows], v_2[rows]], axis=1)
     differ = k1 != k2
@@ -345,20 +368,22 @@ def _lexicographic_first(p_1: np.ndarray, v_1: np.ndarray, p_2: np.ndarray,
         i = int(np.flatnonzero(rows)[np.flatnonzero(same)[0]])
         raise ValueError(f"p_2, v_2: identical to p_1, v_1 (pair {i}); the two UAVs cannot be "
                          "told apart")
-    first = np.argmax(differ, axis=1)
+    apart = ~near(k1, k2)
+    first = np.where(apart.any(axis=1), np.argmax(apart, axis=1), np.argmax(differ, axis=1))
     idx = np.arange(k1.shape[0])
     return np.where(k1[idx, first] < k2[idx, first], 0, 1)
 
 
 def designate_batch(p_1: object, v_1: object, p_2: object, v_2: object) -> DesignationBatch:
     """UAV-A of n pairs: the one whose horizontal heading is rotated counter-clockwise by
-    (0°, 180°] from the other's (§3.3.2); exact ties broken by state order (module docstring)."""
+    (0°, 180°] from the other's (§3.3.2); ties (:func:`near`) broken by state order (module
+    docstring)."""
     p_1, v_1, p_2, v_2 = _four(p_1, v_1, p_2, v_2, True, _PAIR_NAMES)
     # sign of (v_2 × v_1)_z, as a comparison of products: exactly antisymmetric in (1, 2).
     lhs = v_2[:, 0] * v_1[:, 1]
     rhs = v_2[:, 1] * v_1[:, 0]
     a_index = np.where(lhs > rhs, 0, 1)
-    tie = lhs == rhs
+    tie = near(lhs, rhs)
     if np.any(tie):
         a_index[tie] = _lexicographic_first(p_1, v_1, p_2, v_2, tie)
     return DesignationBatch(a_index=a_index, tie_broken=tie)
@@ -371,11 +396,11 @@ def designate(p_1: object, v_1: object, p_2: object, v_2: object) -> Designation
 
 
 def faster_uav_batch(p_1: object, v_1: object, p_2: object, v_2: object) -> FasterChoiceBatch:
-    """The faster UAV of n pairs (full speed |V|), exact ties broken by state order."""
+    """The faster UAV of n pairs (full speed |V|), ties (:func:`near`) broken by state order."""
     p_1, v_1, p_2, v_2 = _four(p_1, v_1, p_2, v_2, True, _PAIR_NAMES)
     s_1, s_2 = _norm(v_1), _norm(v_2)
     faster = np.where(s_1 > s_2, 0, 1)
-    tie = s_1 == s_2
+    tie = near(s_1, s_2)
     if np.any(tie):
         faster[tie] = _lexicographic_first(p_1, v_1, p_2, v_2, tie)
     return FasterChoiceBatch(faster_index=faster, tie_broken=tie)

@@ -214,6 +214,14 @@ extern const trace_decision_models trace_default_models;
 
 /* ---- internal functions ------------------------------------------------------------------ */
 
+/* encounter.TIE_REL_TOL: two products, speeds or state components closer than this fraction
+ * of their magnitudes are a tie (trace__near). It exceeds the single-precision rounding of
+ * those quantities (a few 1e-7) by a wide margin, so that the float build breaks the same ties
+ * as the double build and the Python (docs/onboard.md, "Float and double"). */
+#define TRACE_TIE_REL_TOL TR(1.52587890625e-05) /* 2^-16, exact in both precisions */
+
+/* encounter.near: |a - b| <= TRACE_TIE_REL_TOL (|a| + |b|); symmetric in (a, b). */
+int trace__near(trace_real a, trace_real b);
 int trace__check_states(const trace_real *a, const trace_real *b, size_t state_len,
                         const trace_params *prm, int *dim);
 void trace__detect(const trace_real *a, const trace_real *b, int dim, const trace_params *prm,
@@ -231,8 +239,12 @@ int trace__model_class(const trace_model *m, const trace_real *x, trace_real *p_
 /* The class index (classes_ order, predict) and proba[0 .. n_classes - 1] (predict_proba); a
  * binary classifier has 2 classes, a multi-class one n_out. */
 int trace__model_class_index(const trace_model *m, const trace_real *x, trace_real *proba);
-int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim,
-                   const trace_real *v_start, const trace_real *v_end, trace_real residual_tol,
+/* The own minimum-snap coefficients through the five waypoints (trace_minsnap.c); line_dev:
+ * NULL, or the waypoints' deviations from the line waypoints[0] + v_start t_i as the caller
+ * constructed them (TRACE_MAX_DIM per waypoint), which the solve then takes as its data. */
+int trace__minsnap(const trace_real *times, const trace_real *waypoints,
+                   const trace_real *line_dev, int dim, const trace_real *v_start,
+                   const trace_real *v_end, trace_real residual_tol,
                    trace_real *coefficients, trace_real *residual);
 
 #endif /* TRACE_INTERNAL_H */

@@ -31,11 +31,13 @@ unordered pair. UAV-A is :func:`trace_ocp.encounter.designate`'s. With the defau
 ``"miss"``, n̂ is the horizontal unit normal of the relative velocity w = v_A − v_B on the side
 of the predicted miss (the component of r = p_A − p_B normal to w): Δ_A = +σ·a·n̂,
 Δ_B = −(1 − σ)·a·n̂, so the relative path r(t) + w·t moves by a·β(t)·n̂, straight away from the
-other UAV at every time (the separation grows monotonically with a). Exact ties (zero miss:
-n̂ = the left normal of w; zero horizontal relative velocity: n̂ = A's left) are broken in
-designation order. With ``"left"`` each UAV moves to its own left (DC's "both veer left"). Both
-UAVs evaluate the same floating-point operations on the same (A, B) pair, so either UAV's view
-gives the same maneuver bit for bit (tested by swapping the UAVs).
+other UAV at every time (the separation grows monotonically with a). Ties, up to
+:func:`trace_ocp.encounter.near` (zero miss, w × r within TIE_REL_TOL of its eight products
+of the states: n̂ = the left normal of w; zero horizontal relative velocity, v_A and v_B near
+in x and y: n̂ = A's left), are broken in designation order, the same in double and in the
+generated C's float build. With ``"left"`` each UAV moves to its own left (DC's "both veer
+left"). Both UAVs evaluate the same floating-point operations on the same (A, B) pair, so
+either UAV's view gives the same maneuver bit for bit (tested by swapping the UAVs).
 
 Flight (:mod:`trace_ocp.sim.bump`, not here: this module is numpy geometry): the reference is
 sampled at the position-loop ticks and flown by :func:`trace_ocp.sim.quadrotor.simulate` (the
@@ -54,7 +56,7 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
 from trace_ocp.dataset import BUMP, STRATEGY_PARAMS
-from trace_ocp.encounter import designate
+from trace_ocp.encounter import TIE_REL_TOL, designate, near
 from trace_ocp.envelope import check_distinct
 from trace_ocp.maneuvers.reference import SPACE_DIM, Reference, outer_times_s
 from trace_ocp.maneuvers.waypoints import (
@@ -168,6 +170,21 @@ def _left(v: np.ndarray) -> np.ndarray:
     return n / norm if norm > 0.0 else n
 
 
+def _zero_miss(p: np.ndarray, v: np.ndarray, a: int, b: int) -> bool:
+    """True when the horizontal w × r (w = v_A − v_B, r = p_A − p_B) is zero up to a tie: its
+    eight products of the states, |Σ| ≤ TIE_REL_TOL·Σ|·| (encounter.near's tolerance). Expanded
+    in the states rather than formed from the differences, whose cancellation (a miss of 0 at
+    r_y = 0.02 m between positions of tens of metres) would be ~1e-4 relative in single
+    precision: this is what the generated C's float build can tell apart (docs/onboard.md)."""
+    pos = ((v[a, 0] * p[a, 1] + v[b, 0] * p[b, 1]) + v[a, 1] * p[b, 0]) + v[b, 1] * p[a, 0]
+    neg = ((v[a, 0] * p[b, 1] + v[b, 0] * p[a, 1]) + v[a, 1] * p[a, 0]) + v[b, 1] * p[b, 0]
+    size = (((abs(v[a, 0] * p[a, 1]) + abs(v[b, 0] * p[b, 1])) + abs(v[a, 1] * p[b, 0]))
+            + abs(v[b, 1] * p[a, 0]))
+    size = (((size + abs(v[a, 0] * p[b, 1])) + abs(v[b, 0] * p[a, 1])) + abs(v[a, 1] * p[a, 0])
+            + abs(v[b, 1] * p[b, 0]))
+    return bool(abs(pos - neg) <= TIE_REL_TOL * size)
+
+
 def offset_directions(positions_m: np.ndarray, velocities_mps: np.ndarray,
                       direction: str = DEFAULT_BUMP_SETTINGS.direction
                       ) -> tuple[int, np.ndarray]:
@@ -186,15 +203,15 @@ def offset_directions(positions_m: np.ndarray, velocities_mps: np.ndarray,
         raise ValueError(f"direction: must be 'miss' or 'left', got {direction!r}")
     w = np.array([v[a, 0] - v[b, 0], v[a, 1] - v[b, 1], 0.0])
     r = np.array([p[a, 0] - p[b, 0], p[a, 1] - p[b, 1], 0.0])
-    w2 = w[0] * w[0] + w[1] * w[1]
-    if w2 == 0.0:
-        # No horizontal relative motion: any normal is as good; A's left, B the opposite.
+    if near(v[a, 0], v[b, 0]) and near(v[a, 1], v[b, 1]):
+        # No horizontal relative motion (up to a tie, encounter.near): any normal is as good;
+        # A's left, B the opposite.
         n = _left(v[a])
     else:
         normal = _left(w)
         miss = r[0] * normal[0] + r[1] * normal[1]
-        # The side of the predicted miss; an exact zero miss (head-on) takes w's left.
-        n = -normal if miss < 0.0 else normal
+        # The side of the predicted miss; a zero miss (head-on, _zero_miss) takes w's left.
+        n = -normal if miss < 0.0 and not _zero_miss(p, v, a, b) else normal
     dirs[a], dirs[b] = n, -n
     return a, dirs
 

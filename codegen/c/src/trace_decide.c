@@ -222,6 +222,22 @@ static void left_normal(trace_real x, trace_real y, trace_real *n)
     }
 }
 
+/* bump._zero_miss: the horizontal w x r (w = v_A - v_B, r = p_A - p_B) is zero up to a tie,
+ * |sum| <= TRACE_TIE_REL_TOL sum |.| of its eight products of the states. Expanded in the
+ * states, not formed from the differences, whose cancellation in float (r_y = 0.02 m between
+ * positions of tens of metres) would leave ~1e-4 relative, beyond the tie band. */
+static int zero_miss(const trace_real *pa, const trace_real *pb, const trace_real *va,
+                     const trace_real *vb)
+{
+    trace_real pos = ((va[0] * pa[1] + vb[0] * pb[1]) + va[1] * pb[0]) + vb[1] * pa[0];
+    trace_real neg = ((va[0] * pb[1] + vb[0] * pa[1]) + va[1] * pa[0]) + vb[1] * pb[0];
+    trace_real size = ((T_FABS(va[0] * pa[1]) + T_FABS(vb[0] * pb[1])) + T_FABS(va[1] * pb[0]))
+                      + T_FABS(vb[1] * pa[0]);
+    size = (((size + T_FABS(va[0] * pb[1])) + T_FABS(vb[0] * pa[1])) + T_FABS(va[1] * pa[0]))
+           + T_FABS(vb[1] * pb[0]);
+    return T_FABS(pos - neg) <= TRACE_TIE_REL_TOL * size;
+}
+
 /* bump.offset_directions for the own UAV: its unit offset direction (horizontal) and share of
  * the lateral offset. As the Python, the roles come from the designation of the horizontal
  * states, and the arithmetic runs on that (A, B) pair, so both UAVs compute the same n. Two
@@ -261,13 +277,15 @@ static void bump_direction(const trace_bump_models *b, const trace_real *own,
     } else {
         trace_real wx = va[0] - vb[0], wy = va[1] - vb[1];
         trace_real rx = pa[0] - pb[0], ry = pa[1] - pb[1];
-        if (wx * wx + wy * wy == TR(0.0)) {
+        if (trace__near(va[0], vb[0]) && trace__near(va[1], vb[1])) {
             left_normal(va[0], va[1], n); /* no horizontal relative motion: A's left */
         } else {
             trace_real miss;
+            int head_on = zero_miss(pa, pb, va, vb);
             left_normal(wx, wy, n);
             miss = rx * n[0] + ry * n[1];
-            if (miss < TR(0.0)) { /* the side of the predicted miss; zero miss: w's left */
+            if (miss < TR(0.0) && !head_on) { /* the side of the predicted miss; zero miss:
+                                                * w's left */
                 n[0] = -n[0];
                 n[1] = -n[1];
             }
@@ -342,6 +360,34 @@ static void maneuver_velocity(int strategy, trace_real signed_attribute, const t
     }
 }
 
+#ifdef TRACE_FLOAT
+/* v23 - v of maneuver_velocity without forming the difference, for the float build's
+ * deviation of P3 from the straight line (trace__minsnap's line_dev): the subtraction of two
+ * rounded waypoints leaves ~1e-6 m of P3's position in its deviation, which the interpolant of
+ * a short encounter amplifies up to 1e5-fold (docs/onboard.md, "The minimum-snap solve"). SC:
+ * v dV / |v|; DC: (-v_y, v_x) tan(phi), and in 3-D v_z (1 / cos(phi) - 1) =
+ * v_z 2 sin^2(phi / 2) / cos(phi). */
+static void maneuver_velocity_change(int strategy, trace_real signed_attribute,
+                                     const trace_real *v, int dim, trace_real *dv)
+{
+    int k;
+    if (strategy == TRACE_STRATEGY_SC) {
+        trace_real f = signed_attribute / speed(v - dim, dim);
+        for (k = 0; k < dim; ++k) {
+            dv[k] = v[k] * f;
+        }
+    } else {
+        trace_real c = T_COS(signed_attribute), tn = T_SIN(signed_attribute) / c;
+        trace_real sh = T_SIN(TR(0.5) * signed_attribute);
+        dv[0] = -v[1] * tn;
+        dv[1] = v[0] * tn;
+        if (dim == 3) {
+            dv[2] = v[2] * (TR(2.0) * sh * sh) / c;
+        }
+    }
+}
+#endif
+
 int trace_decide(const trace_real *own_state, const trace_real *other_state, size_t state_len,
                  trace_decision *out, size_t out_size)
 {
@@ -353,6 +399,10 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     int dim = 0, status, a_index, tie = 0, strategy = TRACE_STRATEGY_NONE, k, trigger;
     trace_real t2 = TR(0.0), attribute = TR(0.0), signed_attribute, t3;
     trace_real bump[TRACE_BUMP_N_PARAMS] = {0, 0, 0, 0};
+    const trace_real *deviation = NULL; /* double: the waypoints as given (trace_minsnap.c) */
+#ifdef TRACE_FLOAT
+    trace_real line_dev[TRACE_N_SEGMENTS + 1][TRACE_MAX_DIM], dv[TRACE_MAX_DIM] = {0, 0, 0};
+#endif
     if (out == NULL) {
         return TRACE_ERR_NULL;
     }
@@ -429,7 +479,8 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
         return TRACE_OK;
     }
     if (strategy == TRACE_STRATEGY_SC) {
-        /* The faster UAV speeds up first (eqs. 11-12); exact ties by the state order. */
+        /* The faster UAV speeds up first (eqs. 11-12); ties (trace__near) by the state
+         * order. */
         int own_faster = trace__faster(sa, sb, dim) == a_index;
         signed_attribute = own_faster ? attribute : -attribute;
     } else {
@@ -451,7 +502,16 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
         out->waypoints_m[3][k] = p1 + v1 * (t[3] - TR(0.0));
         out->waypoints_m[4][k] = p1 + v1 * (t[4] - TR(0.0));
     }
-    status = trace__minsnap(t, &out->waypoints_m[0][0], dim, own + dim, own + dim,
+#ifdef TRACE_FLOAT
+    /* Only P3 leaves the straight line (eq. 20), by (v23 - v)(t3 - t2). */
+    memset(line_dev, 0, sizeof(line_dev));
+    maneuver_velocity_change(strategy, signed_attribute, own + dim, dim, dv);
+    for (k = 0; k < dim; ++k) {
+        line_dev[2][k] = dv[k] * (t[2] - t[1]);
+    }
+    deviation = &line_dev[0][0];
+#endif
+    status = trace__minsnap(t, &out->waypoints_m[0][0], deviation, dim, own + dim, own + dim,
                             prm->residual_tol, &out->coefficients[0][0][0],
                             &out->minsnap_residual);
     if (status != TRACE_OK) {

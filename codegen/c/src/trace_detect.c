@@ -1,8 +1,8 @@
 /*
  * trace_detect.c - input checks, closed-form detection (eqs. 2-4) and A/B designation.
  *
- * A line-by-line port of trace_ocp/encounter.py (detect, designate, faster_uav): the same
- * operations in the same order, so that the double build reproduces the Python results bit for
+ * A line-by-line port of trace_ocp/encounter.py (detect, designate, faster_uav, near): the
+ * same operations in the same order, so that the double build reproduces the Python results bit for
  * bit on the same libm, and swapping the two UAVs gives the mirrored result exactly.
  */
 #include "trace_internal.h"
@@ -118,11 +118,22 @@ void trace__detect(const trace_real *a, const trace_real *b, int dim, const trac
     }
 }
 
-/* 0 if state s1 comes first in the lexicographic order of (p, v), else 1; the states are
+int trace__near(trace_real a, trace_real b)
+{
+    return T_FABS(a - b) <= TRACE_TIE_REL_TOL * (T_FABS(a) + T_FABS(b));
+}
+
+/* 0 if state s1 comes first in the lexicographic order of (p, v), else 1: the first component
+ * that is not near (trace__near) decides, else the first that differs at all; the states are
  * never identical here (positions differ: trace__check_states). */
 static int lexicographic_first(const trace_real *s1, const trace_real *s2, int dim)
 {
     int k;
+    for (k = 0; k < 2 * dim; ++k) {
+        if (!trace__near(s1[k], s2[k])) {
+            return s1[k] < s2[k] ? 0 : 1;
+        }
+    }
     for (k = 0; k < 2 * dim; ++k) {
         if (s1[k] != s2[k]) {
             return s1[k] < s2[k] ? 0 : 1;
@@ -134,10 +145,11 @@ static int lexicographic_first(const trace_real *s1, const trace_real *s2, int d
 int trace__designate(const trace_real *s1, const trace_real *s2, int dim, int *tie)
 {
     /* Sign of the horizontal (v_2 x v_1)_z as a comparison of two products: swapping the
-     * UAVs swaps the products, so the answer flips exactly. */
+     * UAVs swaps the products, so the answer flips exactly; products that are near
+     * (equal or opposite headings up to rounding, in either precision) are a tie. */
     trace_real lhs = s2[dim] * s1[dim + 1];
     trace_real rhs = s2[dim + 1] * s1[dim];
-    *tie = lhs == rhs;
+    *tie = trace__near(lhs, rhs);
     if (*tie) {
         return lexicographic_first(s1, s2, dim);
     }
@@ -148,7 +160,7 @@ int trace__faster(const trace_real *s1, const trace_real *s2, int dim)
 {
     trace_real sp1 = T_SQRT(sq_norm(s1 + dim, dim));
     trace_real sp2 = T_SQRT(sq_norm(s2 + dim, dim));
-    if (sp1 == sp2) {
+    if (trace__near(sp1, sp2)) {
         return lexicographic_first(s1, s2, dim);
     }
     return sp1 > sp2 ? 0 : 1;

@@ -47,18 +47,6 @@
 #define ND TRACE_MAX_DIM
 #define NA 4 /* axes in the working arrays: three and a zero one (whole SIMD registers) */
 
-#ifdef TRACE_FLOAT
-/* Longest / shortest segment duration the float solve accepts. Measured against the double
- * build on 5064 random decisions: below a ratio of 64 the float trajectory stays within 0.25 mm
- * of the double one (the data set's t_col = 5 s gives 49), between 64 and 100 within 7 mm,
- * beyond it reaches decimetres (single precision cannot hold the data's h^-7 sensitivity);
- * the call returns TRACE_ERR_NUMERIC above 64 (t_col below ~1.5 s or above ~8.4 s; the double
- * build has no such limit). */
-#define TRACE_MAX_DURATION_RATIO 64.0f
-#else
-#define TRACE_MAX_DURATION_RATIO 1e300
-#endif
-
 /* K, the snap cost int_0^1 q''''(tau)^2 dtau = X^T K X of one segment in the Hermite data X
  * above, by blocks: the start derivatives (L), the end derivatives (R), and the coupling of
  * each with q(1) - q(0) (K's q(0) column is minus its q(1) column). */
@@ -71,12 +59,27 @@ static const trace_real K_LR[3][3] = {
 static const trace_real K_LY[3] = {-50400, -20160, -5040};
 static const trace_real K_RY[3] = {-50400, 20160, -5040};
 
-/* de[i] = (w_{i+1} - w_i) - h_i v_start per segment (unused axes zero). */
+/* de[i] = (w_{i+1} - w_i) - h_i v_start per segment (unused axes zero). Given the caller's
+ * deviations of the waypoints from the line (line_dev, TRACE_MAX_DIM per waypoint), from
+ * those: de[i] = line_dev_{i+1} - line_dev_i. */
+static void given_deviations(const trace_real *line_dev, trace_real de[NSEG][NA])
+{
+    int i, d;
+    for (i = 0; i < NSEG; ++i) {
+        for (d = 0; d < NA; ++d) {
+            de[i][d] = d < ND ? line_dev[(i + 1) * ND + d] - line_dev[i * ND + d] : TR(0.0);
+        }
+    }
+}
+
 #ifdef TRACE_FLOAT
-/* Float: relative to the line as the float waypoints of eq. 20 are computed (w_0 + v t_k,
- * t_0 = 0), so that P2, P4 and P5 deviate by exactly 0 and only P3 deviates. Solving the float
- * data exactly would turn the rounding of P2 (~1e-6 m, 0.1 s after P1) into decimetres of
- * excursion; the double build sees that rounding at ~1e-15 m. */
+/* Float without line_dev: relative to the line as the float waypoints of eq. 20 are computed
+ * (w_0 + v t_k, t_0 = 0), so that P2, P4 and P5 deviate by exactly 0 and only P3 deviates.
+ * Solving the float data exactly would turn the rounding of P2 (~1e-6 m, 0.1 s after P1) into
+ * decimetres of excursion; the double build sees that rounding at ~1e-15 m. P3's own deviation
+ * still carries the rounding of its position (~1e-6 m at tens of metres), which the short
+ * encounters amplify by up to 1e5: trace_decide.c passes P3's deviation computed from the
+ * maneuver velocity instead (line_dev). */
 static void deviations(const trace_real *times, const trace_real *w, const trace_real *h,
                        const trace_real *v0, trace_real de[NSEG][NA])
 {
@@ -185,8 +188,9 @@ static void sub_mul3(trace_real m[3][3], int transposed, trace_real x[3][NA],
     }
 }
 
-int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim,
-                   const trace_real *v_start, const trace_real *v_end, trace_real residual_tol,
+int trace__minsnap(const trace_real *times, const trace_real *waypoints,
+                   const trace_real *line_dev, int dim, const trace_real *v_start,
+                   const trace_real *v_end, trace_real residual_tol,
                    trace_real *coefficients, trace_real *residual)
 {
     /* Segment i runs from knot i to knot i + 1; knots 1, 2, 3 (t2, t3, t4) carry the
@@ -198,7 +202,7 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim
      * complements S_b; x[b] = S_b^-1 e[b]; w: the forward substitution; u: the unknowns. */
     trace_real a[3][3][3], e[2][3][3], g[3][3][NA], x[2][3][NA], sf[3][3][3], sd[3][3];
     trace_real w[3][3][NA], u[3][3][NA], de[NSEG][NA], v0[NA], b_end[NA];
-    trace_real h_min, h_max, resid = TR(0.0), m_norm = TR(0.0), u_max = TR(0.0);
+    trace_real h_min, resid = TR(0.0), m_norm = TR(0.0), u_max = TR(0.0);
     trace_real g_max = TR(0.0), scale;
     int i, b, n, m, k, d;
     for (i = 0; i < NSEG; ++i) {
@@ -207,13 +211,9 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim
             return TRACE_ERR_NUMERIC;
         }
     }
-    h_min = h_max = h[0];
+    h_min = h[0];
     for (i = 1; i < NSEG; ++i) {
         h_min = h[i] < h_min ? h[i] : h_min;
-        h_max = h[i] > h_max ? h[i] : h_max;
-    }
-    if (!(h_max <= TRACE_MAX_DURATION_RATIO * h_min)) {
-        return TRACE_ERR_NUMERIC;
     }
     for (i = 0; i < NSEG; ++i) {
         trace_real r = h_min / h[i], r2 = r * r, sl, sr, rl, rr;
@@ -234,7 +234,11 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim
         v0[d] = d < dim ? v_start[d] : TR(0.0);
         b_end[d] = d < dim ? h[NSEG - 1] * (v_end[d] - v_start[d]) : TR(0.0);
     }
-    deviations(times, waypoints, h, v0, de);
+    if (line_dev != NULL) {
+        given_deviations(line_dev, de);
+    } else {
+        deviations(times, waypoints, h, v0, de);
+    }
     /* Knot b + 1 ends segment b and starts segment b + 1. */
     for (b = 0; b < 3; ++b) {
         for (n = 0; n < 3; ++n) {
