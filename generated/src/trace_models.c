@@ -143,62 +143,101 @@ static trace_real tanh_pick(trace_real x, trace_real small, trace_real large)
     return ax < TR(0.625) ? small : (x < TR(0.0) ? -large : large);
 }
 
-/* out = tanh(acc + bias), TRACE_TANH_CHUNK outputs at a time in three loops (the large
+/* The MLP's loops over a layer's outputs run by blocks of TRACE_MLP_BLOCK outputs with a loop
+ * of that fixed trip count inside, so that GCC's -O2 vectorizes them as -O3 does: -O2
+ * vectorizes only loops that need no scalar remainder (its "very cheap" cost model), and the
+ * loops over n outputs stayed scalar there, the ReLU and the tanh's choice data-dependent
+ * branches (-O2 took 2.2 times -O3's time per decision; docs/onboard.md). Sixteen outputs are
+ * four 128-bit vectors of floats, eight of doubles. For the activations, a layer's outputs are
+ * padded with zeros to whole blocks (TRACE_MAX_HIDDEN is a multiple of the block); the sums
+ * take the outputs beyond the blocks one by one (mlp_layer). */
+#define TRACE_MLP_BLOCK 16
+/* C99 has no static_assert: an array of negative size if the padding could overflow. */
+typedef char trace_mlp_block_divides_max_hidden[TRACE_MAX_HIDDEN % TRACE_MLP_BLOCK == 0 ? 1
+                                                                                         : -1];
+
+/* x[0 .. n) = tanh(x), n a multiple of TRACE_MLP_BLOCK: per block three loops (the large
  * branch, the small branch, the choice), each of which the compiler vectorizes: in one loop it
  * would turn the choice between two divisions into branches. */
-#define TRACE_TANH_CHUNK 16
-static void tanh_layer(const trace_real *acc, const trace_real *bias, int n, trace_real *out)
+static void tanh_blocks(trace_real *x, int n)
 {
-    trace_real x[TRACE_TANH_CHUNK], small[TRACE_TANH_CHUNK], large[TRACE_TANH_CHUNK];
-    int c0, i, m;
-    for (c0 = 0; c0 < n; c0 += TRACE_TANH_CHUNK) {
-        m = n - c0 < TRACE_TANH_CHUNK ? n - c0 : TRACE_TANH_CHUNK;
-        for (i = 0; i < m; ++i) {
-            x[i] = acc[c0 + i] + bias[c0 + i];
-            large[i] = tanh_large(T_FABS(x[i]));
+    trace_real small[TRACE_MLP_BLOCK], large[TRACE_MLP_BLOCK];
+    int c0, i;
+    for (c0 = 0; c0 < n; c0 += TRACE_MLP_BLOCK) {
+        trace_real *xb = x + c0;
+        for (i = 0; i < TRACE_MLP_BLOCK; ++i) {
+            large[i] = tanh_large(T_FABS(xb[i]));
         }
-        for (i = 0; i < m; ++i) {
-            small[i] = tanh_small(x[i]);
+        for (i = 0; i < TRACE_MLP_BLOCK; ++i) {
+            small[i] = tanh_small(xb[i]);
         }
-        for (i = 0; i < m; ++i) {
-            out[c0 + i] = tanh_pick(x[i], small[i], large[i]);
+        for (i = 0; i < TRACE_MLP_BLOCK; ++i) {
+            xb[i] = tanh_pick(xb[i], small[i], large[i]);
         }
     }
 }
 
-/* One activation other than tanh (tanh_layer does whole layers). */
-static trace_real activate(int activation, trace_real x)
+/* x[0 .. n) = max(x, 0) as x > 0 ? x : 0 (NaN and -0 give +0), n a multiple of the block. */
+static void relu_blocks(trace_real *x, int n)
 {
-    switch (activation) {
-    case TRACE_ACT_RELU:
-        return x > TR(0.0) ? x : TR(0.0);
-    case TRACE_ACT_LOGISTIC:
-        /* scipy.special.expit, written so that exp never overflows. */
-        if (x >= TR(0.0)) {
-            return TR(1.0) / (TR(1.0) + T_EXP(-x));
-        } else {
-            trace_real e = T_EXP(x);
-            return e / (TR(1.0) + e);
+    int c0, i;
+    for (c0 = 0; c0 < n; c0 += TRACE_MLP_BLOCK) {
+        trace_real *xb = x + c0;
+        for (i = 0; i < TRACE_MLP_BLOCK; ++i) {
+            xb[i] = xb[i] > TR(0.0) ? xb[i] : TR(0.0);
         }
-    default:
-        return x;
     }
 }
+
+/* The logistic function (scipy.special.expit), written so that exp never overflows. */
+static trace_real expit(trace_real x)
+{
+    if (x >= TR(0.0)) {
+        return TR(1.0) / (TR(1.0) + T_EXP(-x));
+    } else {
+        trace_real e = T_EXP(x);
+        return e / (TR(1.0) + e);
+    }
+}
+
+/* Fewer outputs than a block (the 3-unit layers, the output layers) are dot products, one
+ * output at a time. */
+
+/* One pass over the outputs for a group of inputs: the blocks, then the outputs beyond them one
+ * by one, each output updated by TERM(i) (its next terms in input order). */
+#define TRACE_MLP_PASS(TERM)                                                  \
+    do {                                                                      \
+        for (i0 = 0; i0 < n_blocks; i0 += TRACE_MLP_BLOCK) {                  \
+            for (i = i0; i < i0 + TRACE_MLP_BLOCK; ++i) {                     \
+                TERM(i);                                                      \
+            }                                                                 \
+        }                                                                     \
+        for (i = n_blocks; i < n_out; ++i) {                                  \
+            TERM(i);                                                          \
+        }                                                                     \
+    } while (0)
+#define TRACE_MAC8(i)                                                                   \
+    acc[i] = (((((((acc[i] + a0 * w0[i]) + a1 * w1[i]) + a2 * w2[i]) + a3 * w3[i])     \
+                + a4 * w4[i]) + a5 * w5[i]) + a6 * w6[i]) + a7 * w7[i]
+#define TRACE_MAC1(i) acc[i] += a0 * w0[i]
 
 /* acc = in . W for one dense layer, W stored n_in x n_out (scikit-learn's coefs_); every
- * output sums its terms in input order. Eight inputs per pass over the outputs (then four,
- * then one): the compiler vectorizes the loop over the outputs, and each accumulator is loaded
- * and stored once per eight terms. */
-static void mlp_layer(const trace_real *in, const trace_real *weights, int n_in, int n_out,
-                      trace_real *acc)
+ * output sums its terms in input order from 0. Eight inputs per pass over the outputs, then
+ * one, so that each sum is loaded and stored once per eight terms; each pass runs over blocks
+ * of TRACE_MLP_BLOCK outputs (above), then single outputs. */
+static void mlp_layer(const trace_real *restrict in, const trace_real *restrict weights,
+                      int n_in, int n_out, trace_real *restrict acc)
 {
-    int i, j = 0;
-    if (n_out == 1) { /* the output layer: a dot product */
-        trace_real s = TR(0.0);
-        for (; j < n_in; ++j) {
-            s += in[j] * weights[j];
+    const int n_blocks = n_out - n_out % TRACE_MLP_BLOCK;
+    int i, i0, j = 0;
+    if (n_out < TRACE_MLP_BLOCK) {
+        for (i = 0; i < n_out; ++i) {
+            trace_real s = TR(0.0);
+            for (j = 0; j < n_in; ++j) {
+                s += in[j] * weights[(size_t)j * (size_t)n_out + (size_t)i];
+            }
+            acc[i] = s;
         }
-        acc[0] = s;
         return;
     }
     for (i = 0; i < n_out; ++i) {
@@ -210,24 +249,11 @@ static void mlp_layer(const trace_real *in, const trace_real *weights, int n_in,
         const trace_real *w0 = weights + (size_t)j * (size_t)n_out, *w1 = w0 + n_out;
         const trace_real *w2 = w1 + n_out, *w3 = w2 + n_out, *w4 = w3 + n_out;
         const trace_real *w5 = w4 + n_out, *w6 = w5 + n_out, *w7 = w6 + n_out;
-        for (i = 0; i < n_out; ++i) {
-            acc[i] = (((((((acc[i] + a0 * w0[i]) + a1 * w1[i]) + a2 * w2[i]) + a3 * w3[i])
-                        + a4 * w4[i]) + a5 * w5[i]) + a6 * w6[i]) + a7 * w7[i];
-        }
-    }
-    for (; j + 4 <= n_in; j += 4) {
-        const trace_real a0 = in[j], a1 = in[j + 1], a2 = in[j + 2], a3 = in[j + 3];
-        const trace_real *w0 = weights + (size_t)j * (size_t)n_out, *w1 = w0 + n_out;
-        const trace_real *w2 = w1 + n_out, *w3 = w2 + n_out;
-        for (i = 0; i < n_out; ++i) {
-            acc[i] = (((acc[i] + a0 * w0[i]) + a1 * w1[i]) + a2 * w2[i]) + a3 * w3[i];
-        }
+        TRACE_MLP_PASS(TRACE_MAC8);
     }
     for (; j < n_in; ++j) {
         const trace_real a0 = in[j], *w0 = weights + (size_t)j * (size_t)n_out;
-        for (i = 0; i < n_out; ++i) {
-            acc[i] += a0 * w0[i];
-        }
+        TRACE_MLP_PASS(TRACE_MAC1);
     }
 }
 
@@ -250,31 +276,27 @@ static void softmax(trace_real *x, int n)
     }
 }
 
-/* out = activation(acc + bias), one loop per activation (the ReLU loop vectorizes). */
-static void mlp_activate(int activation, const trace_real *acc, const trace_real *bias, int n,
-                         trace_real *out)
+/* x = activation(x) over a layer's n outputs, padded to n_padded (a multiple of the block)
+ * for the activations that run by blocks. */
+static void mlp_activate(int activation, trace_real *x, int n, int n_padded)
 {
     int i;
     switch (activation) {
     case TRACE_ACT_RELU:
-        for (i = 0; i < n; ++i) {
-            trace_real x = acc[i] + bias[i];
-            out[i] = x > TR(0.0) ? x : TR(0.0);
-        }
+        relu_blocks(x, n_padded);
         break;
     case TRACE_ACT_TANH:
-        tanh_layer(acc, bias, n, out);
+        tanh_blocks(x, n_padded);
         break;
     case TRACE_ACT_SOFTMAX:
-        for (i = 0; i < n; ++i) {
-            out[i] = acc[i] + bias[i];
-        }
-        softmax(out, n);
+        softmax(x, n);
         break;
-    default:
+    case TRACE_ACT_LOGISTIC:
         for (i = 0; i < n; ++i) {
-            out[i] = activate(activation, acc[i] + bias[i]);
+            x[i] = expit(x[i]);
         }
+        break;
+    default: /* TRACE_ACT_IDENTITY */
         break;
     }
 }
@@ -284,13 +306,24 @@ static void mlp_eval(const trace_mlp *net, const trace_real *x, trace_real *y)
     /* A layer's input is no longer needed once its sums are in acc: one buffer suffices. */
     trace_real buf[TRACE_MAX_HIDDEN], acc[TRACE_MAX_HIDDEN];
     const trace_real *in = x;
-    int l;
+    int l, i, n = 0;
     for (l = 0; l < net->n_layers; ++l) {
         const trace_layer *layer = &net->layers[l];
-        trace_real *out = l == net->n_layers - 1 ? y : buf;
-        mlp_layer(in, layer->weights, layer->n_in, layer->n_out, acc);
-        mlp_activate(layer->activation, acc, layer->bias, layer->n_out, out);
-        in = out;
+        int n_padded;
+        n = layer->n_out;
+        n_padded = (n + TRACE_MLP_BLOCK - 1) / TRACE_MLP_BLOCK * TRACE_MLP_BLOCK;
+        mlp_layer(in, layer->weights, layer->n_in, n, acc);
+        for (i = 0; i < n; ++i) {
+            buf[i] = acc[i] + layer->bias[i];
+        }
+        for (; i < n_padded; ++i) {
+            buf[i] = TR(0.0); /* the padding: tanh(0) and max(0, 0) are 0 */
+        }
+        mlp_activate(layer->activation, buf, n, n_padded);
+        in = buf;
+    }
+    for (i = 0; i < n; ++i) {
+        y[i] = buf[i];
     }
 }
 
@@ -435,11 +468,6 @@ void trace__model_eval(const trace_model *m, const trace_real *x_raw, trace_real
     if (m->rule == TRACE_RULE_NONE) {
         y[0] = y[0] * m->out_scale + m->out_offset;
     }
-}
-
-static trace_real expit(trace_real x)
-{
-    return activate(TRACE_ACT_LOGISTIC, x);
 }
 
 /* numpy's argmax: the first largest of n values. */
