@@ -57,6 +57,27 @@ def reals(name: str, values: np.ndarray, comment: str) -> str:
     return array("trace_real", name, (real(v) for v in np.ravel(values)), comment)
 
 
+class ArrayPool:
+    """The ``trace_real`` arrays written so far, by their values: an array with the values of
+    one already written is not written again, its users point at the first (the models fitted
+    on the same rows share their input standardisation; 84 values of the default set)."""
+
+    def __init__(self) -> None:
+        self._names: dict[tuple[str, ...], str] = {}
+
+    def reals(self, name: str, values: np.ndarray, comment: str, out: list[str]) -> str:
+        """Append the array ``name`` to ``out`` unless its values are already written; returns
+        the name to point at."""
+        items = tuple(real(v) for v in np.ravel(values))
+        first = self._names.get(items)
+        if first is not None:
+            out.append(f"/* {name}: {comment}, the values of {first} */\n")
+            return first
+        self._names[items] = name
+        out.append(array("trace_real", name, items, comment))
+        return name
+
+
 def ints(ctype: str, name: str, values: np.ndarray, comment: str) -> str:
     return array(ctype, name, (str(int(v)) for v in np.ravel(values)), comment)
 
@@ -72,16 +93,16 @@ def _ptr(name: str | None) -> str:
     return name if name is not None else "NULL"
 
 
-def _mlp(ir: ModelIR, p: str, out: list[str]) -> str:
+def _mlp(ir: ModelIR, p: str, out: list[str], pool: ArrayPool) -> str:
     """The layers of an MLP into ``out``; returns the address of its ``trace_mlp``."""
     layer_items = []
     for i, layer in enumerate(ir.layers):
         w, b = layer["weights"], layer["bias"]
-        out.append(reals(f"{p}_w{i}", w, f"layer {i} weights ({w.shape[0]} x {w.shape[1]}, "
-                                          "row = input)"))
-        out.append(reals(f"{p}_b{i}", b, f"layer {i} biases ({b.size})"))
+        wn = pool.reals(f"{p}_w{i}", w, f"layer {i} weights ({w.shape[0]} x {w.shape[1]}, "
+                                         "row = input)", out)
+        bn = pool.reals(f"{p}_b{i}", b, f"layer {i} biases ({b.size})", out)
         layer_items.append(f"    {{{w.shape[0]}, {w.shape[1]}, "
-                           f"{ACTIVATION[layer['activation']]}, {p}_w{i}, {p}_b{i}}}, "
+                           f"{ACTIVATION[layer['activation']]}, {wn}, {bn}}}, "
                            f"/* layer {i}: n_in, n_out, {layer['activation']}, weights, "
                            "biases */")
     out.append(f"/* layers of {ir.name} */\nstatic const trace_layer {p}_layers"
@@ -155,20 +176,22 @@ def _kernel(ir: ModelIR, p: str, out: list[str]) -> str:
     return f"&{p}_kernel"
 
 
-def model(ir: ModelIR) -> tuple[str, str]:
-    """C text for one model and the name of its ``trace_model`` object."""
+def model(ir: ModelIR, pool: ArrayPool | None = None) -> tuple[str, str]:
+    """C text for one model and the name of its ``trace_model`` object; ``pool``: the arrays of
+    the models written before (one per data file), whose values are not written again."""
+    pool = ArrayPool() if pool is None else pool
     p = f"m_{ir.name}"
     out: list[str] = []
     mlp = trees = kernel = in_off = in_sc = lin_w = None
     if ir.in_offset is not None:
-        in_off, in_sc = f"{p}_in_offset", f"{p}_in_scale"
-        out.append(reals(in_off, ir.in_offset, "input standardisation: mean (StandardScaler)"))
-        out.append(reals(in_sc, ir.in_scale, "input standardisation: scale (StandardScaler)"))
+        in_off = pool.reals(f"{p}_in_offset", ir.in_offset,
+                            "input standardisation: mean (StandardScaler)", out)
+        in_sc = pool.reals(f"{p}_in_scale", ir.in_scale,
+                           "input standardisation: scale (StandardScaler)", out)
     if ir.kind == "linear":
-        lin_w = f"{p}_w"
-        out.append(reals(lin_w, ir.linear_w, f"linear weights ({ir.n_in})"))
+        lin_w = pool.reals(f"{p}_w", ir.linear_w, f"linear weights ({ir.n_in})", out)
     elif ir.kind == "mlp":
-        mlp = _mlp(ir, p, out)
+        mlp = _mlp(ir, p, out, pool)
     elif ir.kind == "trees":
         trees = _trees(ir, p, out)
     elif ir.kind == "kernel":

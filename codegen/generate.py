@@ -11,6 +11,10 @@ Layout (TinyMPC's shape, STYLE.md):
 Only ``trace_data.c`` depends on the models; it carries the model format version, the data set's
 hash and the models' hash, and no timestamp, so the directory regenerates byte for byte.
 
+A policy that never flies SC (``allow_sc`` False, the default robust policy) leaves SC's two
+regressors out (NULL pointers); arrays with the same values (the input standardisation of the
+models fitted on the same rows) are written once.
+
 Models of a decision among SC/DC/BP (the manifest's ``strategies``) add the bump's four
 regressors, its lateral margin, box, fixed start and direction rule and the strategy codes of
 the classifier's classes (``trace_bump_models``); SC/DC models leave that pointer NULL.
@@ -27,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from codegen.emit import ints, model, real, struct
+from codegen.emit import ArrayPool, ints, model, real, struct
 from codegen.export import ModelIR, export_model
 from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
 from trace_ocp.encounter import DETECTION_REL_TOL
@@ -56,6 +60,10 @@ C_FEATURES = {
 }
 FEATURE_KINDS = {kind: (cid, len(names)) for kind, (cid, names) in C_FEATURES.items()}
 MODEL_SLOTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
+# SC's regressors: left out of the data (NULL in trace_decision_models) for a policy that never
+# flies SC (DecisionPolicy.allow_sc False, the robust policy: 1.9 kB of the default set's
+# 23.4 kB on a Cortex-M4).
+SC_REGRESSOR_SLOTS = ("sc_t2_s", "sc_delta_v_mps")
 # The bump's regressors (learn.zoo.BP_OUTPUTS, bump.PARAM_NAMES order: trace_bump_models.params)
 # and the strategy sets the C decides among (trace.h enum trace_strategy: the data set's codes).
 BP_SLOTS = ("bp_t_peak_s", "bp_t_end_s", "bp_lateral_m", "bp_split")
@@ -98,6 +106,18 @@ class DecisionSpec:
     def slots(self) -> tuple[str, ...]:
         """The models of the decision: :data:`MODEL_SLOTS`, with BP also :data:`BP_SLOTS`."""
         return MODEL_SLOTS + (BP_SLOTS if "BP" in self.strategies else ())
+
+    @property
+    def flies_sc(self) -> bool:
+        """Whether the compiled-in policy can fly SC (``allow_sc``; the paper's policy does)."""
+        return bool((self.policy or {}).get("allow_sc", True))
+
+    @property
+    def emitted_slots(self) -> tuple[str, ...]:
+        """The models written into the C data: :attr:`slots` without the SC regressors
+        (:data:`SC_REGRESSOR_SLOTS`) when the policy never flies SC. The classifier keeps its
+        SC class (a policy that turns SC into DC still needs to know when SC was chosen)."""
+        return tuple(s for s in self.slots if self.flies_sc or s not in SC_REGRESSOR_SLOTS)
 
     def __post_init__(self) -> None:
         self.strategies = tuple(self.strategies)
@@ -142,7 +162,7 @@ class DecisionSpec:
 def export_spec(spec: DecisionSpec) -> list[ModelIR]:
     irs = []
     codes = None if spec.strategies == SC_DC else {s: STRATEGY_CODES[s] for s in spec.strategies}
-    for slot in spec.slots:
+    for slot in spec.emitted_slots:
         kind_id, n_in = FEATURE_KINDS[spec.feature_sets[slot]]
         ir = export_model(slot, spec.models[slot], n_in, classifier=slot == "strategy",
                           class_codes=codes if slot == "strategy" else None)
@@ -245,8 +265,9 @@ def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG,
         params_c(config),
     ]
     names = {}
+    pool = ArrayPool()
     for ir in irs:
-        text, name = model(ir)
+        text, name = model(ir, pool)
         lines += [text]
         names[ir.name] = name
     bump = "NULL"
@@ -259,7 +280,8 @@ def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG,
         ("dataset_sha256", f'"{spec.dataset_sha256}"'),
         ("models_sha256", f'"{spec.models_sha256}"'),
         ("feature_kind_name", f'"{",".join(kinds)}"'),
-        *[(slot, f"&{names[slot]}") for slot in MODEL_SLOTS],
+        *[(slot if slot in names else f"{slot} (NULL: the policy never flies SC)",
+           f"&{names[slot]}" if slot in names else "NULL") for slot in MODEL_SLOTS],
         ("sc_delta_v_margin_mps", real(spec.sc_delta_v_margin_mps)),
         ("dc_phi_margin_rad", real(spec.dc_phi_margin_rad)),
         ("policy (decide.DecisionPolicy)", policy_c(spec.policy, config)),

@@ -13,6 +13,7 @@ every discrete choice of the double build. Skipped without a C compiler ($CC, de
 from __future__ import annotations
 
 import os
+import re
 import shlex
 import shutil
 from pathlib import Path
@@ -28,9 +29,10 @@ from onboard_cases import (
     tie_pairs,
 )
 
+from codegen.generate import SC_REGRESSOR_SLOTS, DecisionSpec, data_c
 from trace_ocp.decide import onboard
 from trace_ocp.decide.decide import decide_batch
-from trace_ocp.decide.policy import DEFAULT_POLICY
+from trace_ocp.decide.policy import DEFAULT_POLICY, PAPER_POLICY
 from trace_ocp.learn.models import DecisionModels
 
 _CC = shlex.split(os.environ.get("CC", "cc"))
@@ -58,6 +60,20 @@ def test_generated_holds_the_default(models: DecisionModels) -> None:
     assert lib.has_bump and set(models.strategies) == {"SC", "DC", "BP"}
     assert lib.dataset_sha256 == models.manifest["data_sha256"]
     assert lib.feature_kind == ",".join(sorted(set(models.feature_sets.values())))
+
+
+def test_data_leaves_out_what_the_policy_never_reads(models: DecisionModels) -> None:
+    """The default policy never flies SC: SC's regressors are not in the data (NULL), the
+    paper's policy keeps them; no two real arrays of the data hold the same values."""
+    robust = data_c(DecisionSpec.from_models(models, "default", DEFAULT_POLICY))
+    paper = data_c(DecisionSpec.from_models(models, "paper", PAPER_POLICY))
+    assert not DEFAULT_POLICY.allow_sc and PAPER_POLICY.allow_sc
+    for slot in SC_REGRESSOR_SLOTS:
+        assert f"m_{slot}" not in robust and f"NULL, /* {slot} (NULL:" in robust
+        assert f"&m_{slot}, /* {slot} */" in paper
+    for text in (robust, paper):
+        arrays = re.findall(r"static const trace_real \w+\[\d+\] = \{(.*?)\};", text, re.S)
+        assert len(arrays) == len(set(arrays))
 
 
 def test_parity_with_python(models: DecisionModels, views: tuple[np.ndarray, ...]) -> None:

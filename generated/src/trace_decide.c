@@ -97,7 +97,7 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
         }
     }
     for (k = 0; k < n_models; ++k) { /* every feature set in use, as DecisionModels.features */
-        int kind = all[k]->feature_kind;
+        int kind = all[k] != NULL ? all[k]->feature_kind : m->strategy->feature_kind;
         if (!have[kind]) {
             int status = trace__features(kind, sa, sb, dim, prm->v_max_mps, t3, x[kind]);
             if (status != TRACE_OK) {
@@ -107,7 +107,9 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
         }
     }
     *strategy = classify(m, x[m->strategy->feature_kind], &p_dc);
-    switch_dc = !policy->allow_sc;
+    /* Without SC's regressors (left out of the data when the policy never flies SC) SC is
+     * flown as DC too. */
+    switch_dc = !policy->allow_sc || m->sc_t2_s == NULL || m->sc_delta_v_mps == NULL;
     if (policy->sc_min_speed_gap_mps > TR(0.0)) {
         switch_dc = switch_dc || T_FABS(v_a - v_b) < policy->sc_min_speed_gap_mps;
     }

@@ -199,8 +199,8 @@ typedef struct {
     const char *models_sha256;
     const char *feature_kind_name; /* feature sets read, e.g. "relative" */
     const trace_model *strategy;   /* classifier: SC or DC */
-    const trace_model *sc_t2_s;
-    const trace_model *sc_delta_v_mps;
+    const trace_model *sc_t2_s;    /* SC's regressors: NULL when the policy never flies SC */
+    const trace_model *sc_delta_v_mps; /* (allow_sc 0: codegen/generate.py leaves them out) */
     const trace_model *dc_t2_s;
     const trace_model *dc_phi_rad;
     trace_real sc_delta_v_margin_mps; /* safety margins added before clipping */
