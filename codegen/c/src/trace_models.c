@@ -200,9 +200,6 @@ static trace_real expit(trace_real x)
     }
 }
 
-/* Fewer outputs than a block (the 3-unit layers, the output layers) are dot products, one
- * output at a time. */
-
 /* One pass over the outputs for a group of inputs: the blocks, then the outputs beyond them one
  * by one, each output updated by TERM(i) (its next terms in input order). */
 #define TRACE_MLP_PASS(TERM)                                                  \
@@ -224,7 +221,8 @@ static trace_real expit(trace_real x)
 /* acc = in . W for one dense layer, W stored n_in x n_out (scikit-learn's coefs_); every
  * output sums its terms in input order from 0. Eight inputs per pass over the outputs, then
  * one, so that each sum is loaded and stored once per eight terms; each pass runs over blocks
- * of TRACE_MLP_BLOCK outputs (above), then single outputs. */
+ * of TRACE_MLP_BLOCK outputs (above), then single outputs. A layer narrower than a block (the
+ * 3-unit layers, the output layers) is a dot product per output. */
 static void mlp_layer(const trace_real *restrict in, const trace_real *restrict weights,
                       int n_in, int n_out, trace_real *restrict acc)
 {
@@ -301,6 +299,22 @@ static void mlp_activate(int activation, trace_real *x, int n, int n_padded)
     }
 }
 
+/* out = acc + bias over n outputs, by blocks (above), then one by one. */
+static void add_bias(const trace_real *restrict acc, const trace_real *restrict bias, int n,
+                     trace_real *restrict out)
+{
+    const int n_blocks = n - n % TRACE_MLP_BLOCK;
+    int i, i0;
+    for (i0 = 0; i0 < n_blocks; i0 += TRACE_MLP_BLOCK) {
+        for (i = i0; i < i0 + TRACE_MLP_BLOCK; ++i) {
+            out[i] = acc[i] + bias[i];
+        }
+    }
+    for (i = n_blocks; i < n; ++i) {
+        out[i] = acc[i] + bias[i];
+    }
+}
+
 static void mlp_eval(const trace_mlp *net, const trace_real *x, trace_real *y)
 {
     /* A layer's input is no longer needed once its sums are in acc: one buffer suffices. */
@@ -313,10 +327,8 @@ static void mlp_eval(const trace_mlp *net, const trace_real *x, trace_real *y)
         n = layer->n_out;
         n_padded = (n + TRACE_MLP_BLOCK - 1) / TRACE_MLP_BLOCK * TRACE_MLP_BLOCK;
         mlp_layer(in, layer->weights, layer->n_in, n, acc);
-        for (i = 0; i < n; ++i) {
-            buf[i] = acc[i] + layer->bias[i];
-        }
-        for (; i < n_padded; ++i) {
+        add_bias(acc, layer->bias, n, buf);
+        for (i = n; i < n_padded; ++i) {
             buf[i] = TR(0.0); /* the padding: tanh(0) and max(0, 0) are 0 */
         }
         mlp_activate(layer->activation, buf, n, n_padded);
@@ -437,10 +449,13 @@ void trace__model_eval(const trace_model *m, const trace_real *x_raw, trace_real
 {
     trace_real x[TRACE_MAX_FEATURES];
     int j;
-    for (j = 0; j < m->n_in; ++j) {
-        x[j] = x_raw[j];
-        if (m->in_offset != NULL) {
-            x[j] = (x[j] - m->in_offset[j]) / m->in_scale[j];
+    if (m->in_offset != NULL) {
+        for (j = 0; j < m->n_in; ++j) {
+            x[j] = (x_raw[j] - m->in_offset[j]) / m->in_scale[j];
+        }
+    } else {
+        for (j = 0; j < m->n_in; ++j) {
+            x[j] = x_raw[j];
         }
     }
     switch (m->kind) {
