@@ -61,7 +61,7 @@ C_FEATURES = {
 FEATURE_KINDS = {kind: (cid, len(names)) for kind, (cid, names) in C_FEATURES.items()}
 MODEL_SLOTS = ("strategy", "sc_t2_s", "sc_delta_v_mps", "dc_t2_s", "dc_phi_rad")
 # SC's regressors: left out of the data (NULL in trace_decision_models) for a policy that never
-# flies SC (DecisionPolicy.allow_sc False, the robust policy: 1.9 kB of the default set's
+# flies SC (DecisionPolicy.allow_sc False, the robust policy: 2.0 kB of the default set's
 # 23.4 kB on a Cortex-M4).
 SC_REGRESSOR_SLOTS = ("sc_t2_s", "sc_delta_v_mps")
 # The bump's regressors (learn.zoo.BP_OUTPUTS, bump.PARAM_NAMES order: trace_bump_models.params)
