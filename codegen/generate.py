@@ -36,7 +36,8 @@ C_DIR = Path(__file__).resolve().parent / "c"
 # Files copied verbatim from codegen/c into generated/ (relative paths, sorted).
 FIXED_FILES = ("CMakeLists.txt", "Makefile", "examples/main.c", "include/trace.h",
                "src/trace_decide.c", "src/trace_detect.c", "src/trace_internal.h",
-               "src/trace_minsnap.c", "src/trace_models.c")
+               "src/trace_minsnap.c", "src/trace_models.c", "src/trace_compat.c",
+               "src/trace_loop.c")
 DATA_FILE = "src/trace_data.c"
 # Feature maps that trace_models.c (trace__features) implements: C id and the feature names of
 # learn/features.py version FEATURES_VERSION they were ported from. The generator refuses a

@@ -7,7 +7,7 @@ option(TRACE_FLOAT "single precision (float) build" OFF)
 
 add_library(trace STATIC
     src/trace_decide.c src/trace_detect.c src/trace_minsnap.c src/trace_models.c
-    src/trace_data.c)
+    src/trace_data.c src/trace_compat.c src/trace_loop.c)
 target_include_directories(trace PUBLIC include PRIVATE src)
 set_target_properties(trace PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
 target_compile_options(trace PRIVATE -Wall -Wextra -pedantic -ffp-contract=off)

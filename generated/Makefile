@@ -17,7 +17,7 @@ DEFS =
 endif
 ALL_CFLAGS = $(WARN) -ffp-contract=off $(DEFS) -Iinclude -Isrc $(CFLAGS)
 SRCS = src/trace_decide.c src/trace_detect.c src/trace_minsnap.c src/trace_models.c \
-       src/trace_data.c
+       src/trace_data.c src/trace_compat.c src/trace_loop.c
 OBJS = $(SRCS:src/%.c=$(BUILD)/%.o)
 
 all: lib example

@@ -61,7 +61,7 @@ READ_ONLY = (".rodata", ".data.rel.ro")
 
 def test_no_mutable_globals_no_heap(build: Path) -> None:
     objs = sorted(build.glob("*.o"))
-    assert len(objs) == 5
+    assert len(objs) == len(list((GENERATED_DIR / "src").glob("*.c")))
     defined = {name for obj in objs for kind, name in _symbols(obj) if kind != "U"}
     for obj in objs:
         for kind, name in _symbols(obj):

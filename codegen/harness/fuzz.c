@@ -15,6 +15,14 @@
  *
  * The strategies come from the library's models: build against a directory generated from
  * SC/DC/BP models (`python -m codegen --models DIR --out OUT`) to fuzz the BP decision too.
+ *
+ * The loop in flight (trace_loop.c): the two states are also two mission paths, each UAV's
+ * loop stepped LOOP_SAMPLES times at 10 Hz seeing the other on its reference, exactly or with
+ * noise from the bytes after the states (and, by a selector bit, noisy settings or a NaN
+ * observation). Invariants: every status in the enum, a refused step leaves the state as it
+ * was, outputs in range, references finite; with exact views both UAVs take their first
+ * decision at the same sample with the same strategy, t2 and attribute bit for bit (both see
+ * the same pair).
  */
 #include <float.h>
 #include <math.h>
@@ -102,6 +110,124 @@ static trace_real to_real(double x)
     return (trace_real)x;
 }
 
+/* Samples per loop run: past a decision and its plan check, short enough to fuzz fast. */
+#define LOOP_SAMPLES 6
+#define LOOP_RATE_HZ 10.0
+
+static void check_loop_output(int status, const trace_loop_output *o)
+{
+    check(status == TRACE_OK || status == TRACE_ERR_NONFINITE);
+    if (status != TRACE_OK) {
+        return;
+    }
+    check(o->events >= 0 && o->events < 32);
+    check(o->mode == TRACE_LOOP_CRUISE || o->mode == TRACE_LOOP_MANEUVER);
+    check(o->status >= TRACE_ERR_SETTINGS && o->status <= TRACE_NO_TIME);
+    check(o->mode == TRACE_LOOP_MANEUVER ? o->strategy == TRACE_STRATEGY_SC
+          || o->strategy == TRACE_STRATEGY_DC || o->strategy == TRACE_STRATEGY_BP
+          : o->strategy == TRACE_STRATEGY_NONE);
+    check(o->count >= 1 && o->count <= TRACE_LOOP_MAX_WINDOW);
+    if (o->events & (TRACE_EVENT_DECIDE | TRACE_EVENT_SWITCH)) {
+        check(o->reference_changed && isfinite(o->t2_s) && isfinite(o->attribute)
+              && o->repair_scale >= 1);
+    }
+    if (o->events & TRACE_EVENT_ESCAPE) {
+        check(o->reference_changed && isfinite(o->escape_offset_m)
+              && o->escape_t_peak_s > 0);
+    }
+}
+
+static void check_reference(const trace_loop_state *s, trace_real t)
+{
+    trace_real pos[3], vel[3], acc[3];
+    int k;
+    check(trace_loop_reference(s, t, 1, pos, vel, acc) == TRACE_OK);
+    for (k = 0; k < 3; ++k) {
+        check(isfinite(pos[k]) && isfinite(vel[k]) && isfinite(acc[k]));
+    }
+}
+
+/* Two loops on the paths own and other, each seeing the other's reference (module comment). */
+static void fuzz_loop(uint8_t sel, const trace_real *own, const trace_real *other,
+                      size_t state_len, const uint8_t *noise, size_t n_noise)
+{
+    trace_loop_settings settings;
+    trace_loop_state loops[2], before;
+    trace_loop_output out[2];
+    const trace_real *paths[2];
+    trace_real first_t2[2] = {0, 0}, first_attr[2] = {0, 0};
+    int status[2], first_at[2] = {-1, -1}, first_strategy[2] = {0, 0}, u, j, k, refused = 0;
+    size_t used = 0;
+    paths[0] = own;
+    paths[1] = other;
+    trace_loop_default_settings(&settings);
+    if (sel & 16) {
+        settings.sigma_position_m = (trace_real)0.1;
+        settings.sigma_velocity_mps = (trace_real)0.1;
+    }
+    if (sel & 32) { /* a setting from the bytes: any value, checked by trace_loop_init */
+        settings.window_samples = n_noise > 0 ? (int)noise[0] - 100 : 0;
+        settings.look_ahead_s = n_noise > 1 ? (trace_real)noise[1] : (trace_real)0;
+    }
+    for (u = 0; u < 2; ++u) {
+        status[u] = trace_loop_init(&loops[u], sizeof loops[u], &settings, paths[u], state_len);
+        check(status[u] <= TRACE_OK && status[u] >= TRACE_ERR_SETTINGS);
+        check(status[u] != TRACE_ERR_BUFFER && status[u] != TRACE_ERR_NULL);
+        if (status[u] != TRACE_OK) {
+            return;
+        }
+    }
+    check(trace_loop_init(&loops[0], sizeof loops[0] - 1, &settings, own, state_len)
+          == TRACE_ERR_BUFFER);
+    check(trace_loop_init(&loops[0], sizeof loops[0], &settings, own, state_len) == TRACE_OK);
+    for (j = 0; j < LOOP_SAMPLES; ++j) {
+        trace_real t = (trace_real)((double)j / LOOP_RATE_HZ), obs[2][6], acc[3];
+        for (u = 0; u < 2; ++u) {
+            check(trace_loop_reference(&loops[1 - u], t, 1, obs[u], obs[u] + 3, acc)
+                  == TRACE_OK);
+            for (k = 0; k < 6 && (sel & 16); ++k) { /* noise: the bytes as small offsets */
+                obs[u][k] += (trace_real)((int)(used < n_noise ? noise[used++] : 0) - 128)
+                    / (trace_real)640;
+            }
+        }
+        if ((sel & 64) && j == LOOP_SAMPLES / 2) { /* a refused step changes nothing */
+            trace_real bad[6];
+            memcpy(bad, obs[0], sizeof bad);
+            bad[j % 6] = (trace_real)NAN;
+            before = loops[0];
+            check(trace_loop_step(&loops[0], t, bad, &out[0]) == TRACE_ERR_NONFINITE);
+            check(memcmp(&before, &loops[0], sizeof before) == 0);
+        }
+        for (u = 0; u < 2; ++u) {
+            int st = trace_loop_step(&loops[u], t, obs[u], &out[u]);
+            check_loop_output(st, &out[u]);
+            if (st != TRACE_OK) {
+                continue;
+            }
+            check_reference(&loops[u], t);
+            /* Each UAV solves its own trajectory: one solve may fail alone (see above). */
+            refused = refused || out[u].status < 0;
+            if (first_at[u] < 0 && (out[u].events & TRACE_EVENT_DECIDE)) {
+                first_at[u] = j;
+                first_strategy[u] = out[u].strategy;
+                first_t2[u] = out[u].t2_s;
+                first_attr[u] = out[u].attribute;
+            }
+        }
+    }
+    if (!(sel & 16) && !refused) { /* exact views: the same pair, the same first decision */
+        check(first_at[0] == first_at[1]);
+        if (first_at[0] >= 0) {
+            check(first_strategy[0] == first_strategy[1]);
+            check(memcmp(&first_t2[0], &first_t2[1], sizeof first_t2[0]) == 0);
+            check(memcmp(&first_attr[0], &first_attr[1], sizeof first_attr[0]) == 0);
+        }
+    }
+    check(trace_loop_step(NULL, 0, own, &out[0]) == TRACE_ERR_NULL);
+    check(trace_loop_step_batch(loops, 2, 0, NULL, out, 2) == TRACE_ERR_NULL);
+    check(trace_loop_step_batch(loops, 2, 0, own, out, 1) == TRACE_ERR_BUFFER);
+}
+
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     trace_real own[6] = {0, 0, 0, 0, 0, 0}, other[6] = {0, 0, 0, 0, 0, 0};
@@ -171,6 +297,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     (void)trace_detect(own, other, state_len, &det);
     (void)trace_detect(NULL, other, state_len, &det);
     (void)trace_decide(own, NULL, state_len, &d1, sizeof d1);
+    fuzz_loop(sel, own, other, state_len, data + 1 + n_raw * sizeof(double),
+              size - 1 - n_raw * sizeof(double));
     if (state_len <= 6) {
         memcpy(batch_own, own, sizeof own);
         memcpy(batch_own + 6, other, sizeof other);

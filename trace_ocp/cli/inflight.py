@@ -78,11 +78,12 @@ def run_inflight(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
     seeds = [args.seed + k for k in range(n_seeds)]
     flights = {"trace": []} | {name: [] for name in baselines}
     settings = DEFAULT_INFLIGHT_SETTINGS
+    backend = getattr(args, "backend", None) or "python"
     with tqdm(total=len(seeds) * len(flights), desc="evaluate in flight", unit="run",
               disable=args.no_progress) as bar:
         for seed in seeds:
-            flights["trace"].append(fly_in_flight(p, v, models, sensing=sensing, seed=seed,
-                                                  settings=settings, config=config))
+            flights["trace"].append(_fly(fly_in_flight, p, v, models, sensing, seed, settings,
+                                         config, backend))
             bar.update()
             if "orca" in baselines:
                 from trace_ocp.decide.loop.orca_loop import fly_orca_in_flight
@@ -91,6 +92,20 @@ def run_inflight(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
                                                           settings=settings, config=config))
                 bar.update()
     return _report(args, path, scenarios, seeds, sensing, settings, flights, config)
+
+
+def _fly(fly_in_flight: Any, p: np.ndarray, v: np.ndarray, models: Any, sensing: Any,
+         seed: int, settings: Any, config: TraceConfig, backend: str) -> Any:
+    """One seed's flights with the loop of ``backend``; a set or config the C cannot take is
+    one line naming --backend."""
+    if backend == "python":
+        return fly_in_flight(p, v, models, sensing=sensing, seed=seed, settings=settings,
+                             config=config)
+    try:
+        return fly_in_flight(p, v, models, sensing=sensing, seed=seed, settings=settings,
+                             config=config, backend=backend)
+    except ValueError as exc:
+        raise ValueError(f"--backend: c cannot fly these models: {exc}") from None
 
 
 def _record(result: Any, b: int, *, events: bool) -> dict:
@@ -128,6 +143,7 @@ def _report(args: argparse.Namespace, models_path: Path, scenarios: list, seeds:
                     per_method[name].append(other)
             encounters.append(record)
     return {"mode": "in-flight", "scenarios": str(args.scenarios), "models": str(models_path),
+            "backend": getattr(args, "backend", None) or "python",
             "sensing": sensing.to_dict(settings.sensor_rate_hz), "seeds": seeds,
             "settings": {"act_t_col_s": settings.act_t_col_s,
                          "window_samples": settings.window_samples,
@@ -149,7 +165,8 @@ def inflight_text(result: dict) -> str:
     s = result["sensing"]
     lines = [f"in flight: {len(result['encounters'])} flights ({len(result['seeds'])} seeds), "
              f"sensing sigma {s['sigma_position_m']} m, {s['sigma_velocity_mps']} m/s at "
-             f"{s['rate_hz']} Hz, models {result['models']}",
+             f"{s['rate_hz']} Hz, models {result['models']}"
+             + (", the loop in C" if result.get("backend") == "c" else ""),
              f"{'method':8} {'n':>5} {'<d_col':>7} {'>=d_safe %':>11} {'min sep m':>10} "
              f"{'median +E %':>12} {'p90 +E %':>9} {'re-decisions':>13}"]
     for name, m in result["summary"].items():

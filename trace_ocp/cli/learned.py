@@ -111,6 +111,10 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--noise", nargs=2, type=number, metavar=("SIGMA_P", "SIGMA_V"),
                           help="with --scenarios: Gaussian sensing noise per axis, m and m/s, "
                           "drawn per sample at 10 Hz (default 0 0: exact views)")
+    evaluate.add_argument("--backend", choices=["python", "c"], type=str.lower,
+                          help="with --scenarios: who runs the loop, python (the default) or "
+                          "c: the generated C library of the models and policy "
+                          "(docs/onboard.md \"In flight\")")
     evaluate.add_argument("--seeds", type=int, help="with --scenarios: noise seeds per scenario "
                           "(default 1; from --seed on)")
 
@@ -261,7 +265,7 @@ def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
         from trace_ocp.cli.inflight import run_inflight
 
         return run_inflight(args, config)
-    for flag in ("noise", "seeds"):
+    for flag in ("noise", "seeds", "backend"):
         if getattr(args, flag, None) is not None:
             raise ValueError(f"--{flag}: only with --scenarios")
 

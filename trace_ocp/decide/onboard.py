@@ -40,7 +40,7 @@ ABI_VERSION = 2  # TRACE_ABI_VERSION: the layout below
 # Status codes of trace.h (enum trace_status).
 STATUS = {0: "TRACE_OK", 1: "TRACE_NO_TIME", -1: "TRACE_ERR_NULL", -2: "TRACE_ERR_BUFFER",
           -3: "TRACE_ERR_DIM", -4: "TRACE_ERR_NONFINITE", -5: "TRACE_ERR_SPEED",
-          -6: "TRACE_ERR_COINCIDENT", -7: "TRACE_ERR_NUMERIC"}
+          -6: "TRACE_ERR_COINCIDENT", -7: "TRACE_ERR_NUMERIC", -8: "TRACE_ERR_SETTINGS"}
 STATUS_OK, STATUS_NO_TIME = 0, 1
 # enum trace_strategy (= the data set's LABEL_CODES; AC is not decided onboard).
 STRATEGY_NONE, STRATEGY_SC, STRATEGY_DC, STRATEGY_BP = -1, 0, 1, 3

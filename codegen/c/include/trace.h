@@ -51,8 +51,9 @@ enum trace_status {
                                   speed (a hovering UAV has no path to return to) and, with
                                   the relative features, a UAV-A without horizontal heading */
     TRACE_ERR_COINCIDENT = -6, /* the two UAVs are at the same position */
-    TRACE_ERR_NUMERIC = -7     /* the minimum-snap solve failed its residual check; float
+    TRACE_ERR_NUMERIC = -7,    /* the minimum-snap solve failed its residual check; float
                                   build: also segment durations more than 64 times apart */
+    TRACE_ERR_SETTINGS = -8    /* trace_loop_init: a setting out of its range (trace_loop.c) */
 };
 
 enum trace_role { TRACE_ROLE_A = 0, TRACE_ROLE_B = 1 };
@@ -156,6 +157,159 @@ const char *trace_dataset_sha256(void);  /* hash of the data set the models were
 const char *trace_models_sha256(void);   /* hash of the committed model files */
 const char *trace_feature_kind(void);    /* feature definition the models read */
 const char *trace_status_name(int status); /* "TRACE_OK", ... ("unknown" otherwise) */
+
+/* ---- The decision in flight (trace_loop.c; docs/onboard.md "In flight") --------------------
+ *
+ * The per-sample loop of trace_ocp/decide/loop (docs/inflight.md) for one UAV against one
+ * neighbour. At every sensor sample trace_loop_step takes the neighbour's observed state,
+ * forms the window estimate (a constant-velocity fit over the last W samples), predicts the
+ * conflict of the own mission path (eq. 4 with the policy's radius) and runs the state machine:
+ * CRUISE -> MANEUVER (decide, confirmed on confirm_samples samples), another plan before the
+ * maneuver begins (switch, on switch_samples samples), hold (no maneuver window), the monitor's
+ * escape bump, MANEUVER -> CRUISE (return). A decision is trace_decide's under the
+ * compatibility rule of noisy views, checked against both planned references and repaired
+ * (the plan check). trace_loop_reference gives the UAV's reference at any time: its mission
+ * path, its committed plan and its escapes, to be written into the position controller's
+ * reference. AC is not decided by the C library (a set that can choose AC is not generated).
+ *
+ * The caller owns the state: a plain struct of fixed size without pointers (it may be copied
+ * or stored); the library keeps nothing. Times are the caller's clock (s) on which the mission
+ * path is p0 + v0 t; in the float build keep it mission-relative (its resolution falls with
+ * its size). The loop decides against one neighbour. */
+
+#define TRACE_LOOP_MAX_WINDOW 16  /* largest window_samples */
+#define TRACE_LOOP_MAX_REPAIRS 8  /* most repair factors */
+#define TRACE_LOOP_MAX_ESCAPES 4  /* escapes that may overlap: 1 + escape_hold_s / escape_rise_s */
+#define TRACE_LOOP_MAX_LOOK 128   /* longest look-ahead, ticks: look_ahead_s / tick_s + 1 */
+#define TRACE_LOOP_OBS_LEN 6      /* an observation {p_x, p_y, p_z, v_x, v_y, v_z} */
+
+/* The loop's settings: InFlightSettings (trace_ocp/config.py), the sensor's noise, the
+ * TraceConfig values the loop reads and the repair's floors (compat.CompatibleModels).
+ * trace_loop_default_settings writes the defaults (exact views). */
+typedef struct {
+    trace_real sensor_rate_hz;       /* samples per second: the rate of trace_loop_step */
+    trace_real tick_s;               /* position-loop period (outer_dt_s): the time grid of the
+                                        plan check, of the monitor and of the references */
+    trace_real d_safe_m;             /* the separation plans keep (TraceConfig.d_safe_m) */
+    trace_real sensed_speed_limit_mps; /* a neighbour seen faster is taken at this speed */
+    trace_real sigma_position_m;     /* the sensor's noise per axis (m); 0 and 0: exact views */
+    trace_real sigma_velocity_mps;   /* ... (m/s) */
+    int window_samples;              /* the estimate's window under noise (exact views: 1) */
+    int confirm_samples;             /* samples confirming a conflict or an alarm (exact: 1) */
+    int switch_samples;              /* samples agreeing on another strategy before a switch */
+    trace_real act_t_col_s;          /* act when the conflict's pivot is at most this */
+    trace_real ambiguity_sigmas;     /* the compatibility rule's threshold, in sigma */
+    trace_real alone_factor;         /* a bump flown as if alone: this times its offset */
+    trace_real plan_margin_m;        /* the plan check keeps d_safe + this ... */
+    trace_real plan_margin_sigmas;   /* ... + this many sigma of the view's miss */
+    int n_repair_factors;            /* the repair scales the attribute by these in turn */
+    trace_real repair_factors[TRACE_LOOP_MAX_REPAIRS];
+    trace_real repair_floor_rad;     /* a repair by s grows phi by at least (s - 1) this ... */
+    trace_real repair_floor_m;       /* ... and the bump's offset by (s - 1) this */
+    trace_real look_ahead_s;         /* the monitor's prediction */
+    trace_real escalate_margin_m;    /* it escapes below d_safe - this ... */
+    trace_real escape_max_m;         /* ... by at most this */
+    trace_real escape_rise_s;        /* an escape peaks at least this late ... */
+    trace_real escape_hold_s;        /* ... and ends this after its peak */
+    trace_real reference_end_s;      /* the monitor reads the own reference at no later time
+                                        (the end of the flight; a huge value: none) */
+} trace_loop_settings;
+
+enum trace_loop_mode { TRACE_LOOP_CRUISE = 0, TRACE_LOOP_MANEUVER = 1 };
+
+/* What a step did: bits of trace_loop_output.events. */
+enum trace_loop_event {
+    TRACE_EVENT_RETURN = 1,  /* the plan is back on the path: CRUISE */
+    TRACE_EVENT_DECIDE = 2,  /* CRUISE -> MANEUVER: a new plan from now on */
+    TRACE_EVENT_SWITCH = 4,  /* another plan, before the maneuver began */
+    TRACE_EVENT_HOLD = 8,    /* a confirmed conflict without a maneuver window (once) */
+    TRACE_EVENT_ESCAPE = 16  /* an escape bump added to the reference from now on */
+};
+
+/* A plan: the own (or the neighbour's planned) reference of a trace_decision, decided at
+ * t0_s; decided 0: the straight path of state[] from t0_s. */
+typedef struct {
+    trace_real t0_s;
+    int decided, strategy;
+    trace_real state[2 * TRACE_MAX_DIM];  /* {p, v} at t0_s (dim components each) */
+    trace_real knot_times_s[TRACE_N_KNOTS]; /* relative to t0_s */
+    trace_real coefficients[TRACE_N_SEGMENTS][TRACE_N_COEF][TRACE_MAX_DIM];
+} trace_loop_plan;
+
+/* An escape: delta_m beta(t - t0_s), beta rising to 1 at t_peak_s and back to 0 at t_end_s. */
+typedef struct {
+    trace_real t0_s, t_peak_s, t_end_s;
+    trace_real delta_m[TRACE_MAX_DIM];
+} trace_loop_escape;
+
+/* One UAV's loop. Read it freely; change it through trace_loop_init and trace_loop_step. */
+typedef struct {
+    trace_loop_settings settings;
+    int dim;                           /* 2 or 3: the decisions' dimension */
+    trace_real path[2 * TRACE_MAX_DIM]; /* the mission path {p0, v0} (dim components each) */
+    int window, confirm, n_look, n_plan; /* from the settings (exact views: window 1) */
+    /* the window estimate: a ring of the last samples, the newest at index newest */
+    int count, newest;
+    trace_real sample_t[TRACE_LOOP_MAX_WINDOW];
+    trace_real sample_p[TRACE_LOOP_MAX_WINDOW][TRACE_MAX_DIM];
+    trace_real sample_v[TRACE_LOOP_MAX_WINDOW][TRACE_MAX_DIM];
+    /* the state machine (trace_ocp/decide/loop/machine.py) */
+    int mode;                          /* trace_loop_mode */
+    int strategy;                      /* the plan's trace_strategy; NONE in CRUISE */
+    int conflicts, alarms, disagreements, held;
+    trace_real begins_s, back_s;       /* the maneuver begins; the plan is back on the path */
+    trace_real escape_ready_s, escaped_s; /* the next escape no earlier; the last one's end */
+    trace_loop_plan own, other;        /* the committed plan and the neighbour's, as planned */
+    int n_escapes;
+    trace_loop_escape escapes[TRACE_LOOP_MAX_ESCAPES];
+} trace_loop_state;
+
+/* One step's result. */
+typedef struct {
+    int events;              /* trace_loop_event bits */
+    int status;              /* of the step's decision: TRACE_OK, TRACE_NO_TIME (hold), or
+                                the decision's error (the state keeps its plan) */
+    int mode, strategy;      /* after the step */
+    int reference_changed;   /* 1: the reference changes from t_s on (decide, switch, escape) */
+    int conflict;            /* a conflict within the radius, its pivot <= act_t_col_s, warm */
+    int count;               /* samples in the estimate */
+    trace_real estimate[TRACE_LOOP_OBS_LEN]; /* the window estimate {p, v} (speed-limited) */
+    trace_real pivot_s;      /* the conflict's pivot: t_col at d_col, else t_min */
+    trace_real t_col_s, t2_s, attribute, repair_scale; /* decide, switch: the plan's pivot
+                                (t3), start t2 and attribute; hold: the pivot t3 */
+    trace_real escape_offset_m, escape_t_peak_s; /* escape: its size and peak time (after
+                                t_s) */
+} trace_loop_output;
+
+/* The defaults (InFlightSettings(), DEFAULT_CONFIG; exact views): set the sigma for a sensor. */
+void trace_loop_default_settings(trace_loop_settings *settings);
+
+/* Start a loop on the mission path path_state {p0, v0} (state_len 4: 2-D, 6: 3-D) at the
+ * caller's t = 0. state_size is sizeof(trace_loop_state) as the caller sees it. Errors: NULL,
+ * BUFFER, DIM, NONFINITE, SPEED (zero or above V_max), SETTINGS (a setting out of range). */
+int trace_loop_init(trace_loop_state *state, size_t state_size,
+                    const trace_loop_settings *settings, const trace_real *path_state,
+                    size_t state_len);
+
+/* One sensor sample at t_s (increasing): the neighbour observed at observed[] {p, v} in 3-D
+ * (a planar loop reads z only in the speed; pass 0). Returns TRACE_OK, or NULL / NONFINITE
+ * without touching the state. out->status holds the decision's own status. */
+int trace_loop_step(trace_loop_state *state, trace_real t_s, const trace_real *observed,
+                    trace_loop_output *out);
+
+/* The own reference at n ticks t_s + i tick_s (i < n): position, velocity, acceleration,
+ * 3 components each (z = 0 in 2-D) into pos[3 i ...], vel, acc. */
+int trace_loop_reference(const trace_loop_state *state, trace_real t_s, size_t n,
+                         trace_real *pos, trace_real *vel, trace_real *acc);
+
+/* n loops stepped at one time (for bindings): observed n x 6, out[n]; returns NULL or BUFFER
+ * without stepping, else the number of loops whose step failed. */
+int trace_loop_step_batch(trace_loop_state *states, size_t n, trace_real t_s,
+                          const trace_real *observed, trace_loop_output *out, size_t out_len);
+
+size_t trace_loop_state_size(void);    /* sizeof(trace_loop_state) */
+size_t trace_loop_output_size(void);   /* sizeof(trace_loop_output) */
+size_t trace_loop_settings_size(void); /* sizeof(trace_loop_settings) */
 
 #ifdef __cplusplus
 }

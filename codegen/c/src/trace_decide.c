@@ -75,10 +75,12 @@ static int classify(const trace_decision_models *m, const trace_real *x, trace_r
 
 /* The learned decision on the designated pair: learn.DecisionModels.predict (features, the
  * models, margins, clipping to the bounds; DecisionModels.bump_params for BP, which has a
- * fixed t2 and bump[] its four parameters) and DecisionPolicy.prefer_dc. */
+ * fixed t2 and bump[] its four parameters), the in-flight rule (rule, NULL: none;
+ * trace_compat.c) and DecisionPolicy.prefer_dc. */
 static int predict(const trace_decision_models *m, const trace_params *prm,
                    const trace_real *sa, const trace_real *sb, int dim, trace_real t3,
-                   trace_real t2_lo, trace_real t2_hi, int *strategy, trace_real *t2,
+                   trace_real t2_lo, trace_real t2_hi, const trace_compat *rule,
+                   trace_compat_flags *flags, int *strategy, trace_real *t2,
                    trace_real *attribute, trace_real *bump)
 {
     const trace_model *all[5 + TRACE_BUMP_N_PARAMS];
@@ -107,6 +109,10 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
         }
     }
     *strategy = classify(m, x[m->strategy->feature_kind], &p_dc);
+    if (rule != NULL) {
+        *strategy = trace__compat_strategy(rule, sa, sb, dim, t3, *strategy, m->bump != NULL,
+                                           flags);
+    }
     switch_dc = !policy->allow_sc;
     if (policy->sc_min_speed_gap_mps > TR(0.0)) {
         switch_dc = switch_dc || T_FABS(v_a - v_b) < policy->sc_min_speed_gap_mps;
@@ -130,6 +136,9 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
         *t2 = y[0];
         trace__model_eval(m->dc_phi_rad, x[m->dc_phi_rad->feature_kind], y);
         *attribute = clip(y[0] + m->dc_phi_margin_rad, TR(0.0), prm->phi_max_rad);
+        if (rule != NULL) {
+            trace__compat_attributes(rule, prm, m->bump, *strategy, flags, attribute, bump);
+        }
     } else if (*strategy == TRACE_STRATEGY_BP && m->bump != NULL) {
         const trace_bump_models *b = m->bump;
         for (k = 0; k < TRACE_BUMP_N_PARAMS; ++k) {
@@ -141,6 +150,9 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
         }
         *t2 = b->t2_s; /* fixed: not clipped to t2_bounds (DecisionModels.finish) */
         *attribute = bump[BUMP_LATERAL];
+        if (rule != NULL) {
+            trace__compat_attributes(rule, prm, b, *strategy, flags, attribute, bump);
+        }
         return TRACE_OK;
     } else {
         return TRACE_ERR_NUMERIC; /* a class code the library cannot fly (not generated) */
@@ -229,9 +241,9 @@ static void left_normal(trace_real x, trace_real y, trace_real *n)
  * horizontal motion) have no horizontal order: there the decision's designation of the full
  * states (own_is_a_3d) decides; bump.offset_directions refuses that pair (encounter.designate:
  * "the two UAVs cannot be told apart"), the fuzzer found it. */
-static void bump_direction(const trace_bump_models *b, const trace_real *own,
-                           const trace_real *other, int dim, int own_is_a_3d, trace_real split,
-                           trace_real *direction, trace_real *share)
+static void bump_direction(int rule, const trace_real *own, const trace_real *other, int dim,
+                           int own_is_a_3d, trace_real split, trace_real *direction,
+                           trace_real *share)
 {
     trace_real own_h[4], other_h[4], n[2];
     const trace_real *pa, *pb, *va, *vb;
@@ -255,7 +267,7 @@ static void bump_direction(const trace_bump_models *b, const trace_real *own,
     vb = pb + 2;
     *share = own_is_a ? split : TR(1.0) - split;
     direction[0] = direction[1] = direction[2] = TR(0.0);
-    if (b->direction == TRACE_BUMP_LEFT) {
+    if (rule == TRACE_BUMP_LEFT) {
         left_normal(own_h[2], own_h[3], direction);
         return;
     } else {
@@ -267,7 +279,9 @@ static void bump_direction(const trace_bump_models *b, const trace_real *own,
             trace_real miss;
             left_normal(wx, wy, n);
             miss = rx * n[0] + ry * n[1];
-            if (miss < TR(0.0)) { /* the side of the predicted miss; zero miss: w's left */
+            /* The side of the predicted miss ("miss"; zero miss: w's left), or w's left
+             * whatever the miss ("dc"). */
+            if (miss < TR(0.0) && rule == TRACE_BUMP_MISS) {
                 n[0] = -n[0];
                 n[1] = -n[1];
             }
@@ -345,6 +359,13 @@ static void maneuver_velocity(int strategy, trace_real signed_attribute, const t
 int trace_decide(const trace_real *own_state, const trace_real *other_state, size_t state_len,
                  trace_decision *out, size_t out_size)
 {
+    return trace__decide_with(own_state, other_state, state_len, NULL, out, out_size, NULL);
+}
+
+int trace__decide_with(const trace_real *own_state, const trace_real *other_state,
+                       size_t state_len, const trace_compat *rule, trace_decision *out,
+                       size_t out_size, trace_compat_flags *flags)
+{
     const trace_params *prm = &trace_default_params;
     const trace_decision_models *models = &trace_default_models;
     const trace_real *sa, *sb, *own;
@@ -353,6 +374,11 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     int dim = 0, status, a_index, tie = 0, strategy = TRACE_STRATEGY_NONE, k, trigger;
     trace_real t2 = TR(0.0), attribute = TR(0.0), signed_attribute, t3;
     trace_real bump[TRACE_BUMP_N_PARAMS] = {0, 0, 0, 0};
+    trace_params sensed = *prm;
+    trace_compat_flags applied = {0, 0};
+    if (flags != NULL) {
+        *flags = applied;
+    }
     if (out == NULL) {
         return TRACE_ERR_NULL;
     }
@@ -361,7 +387,10 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     }
     memset(out, 0, sizeof(*out));
     out->strategy = TRACE_STRATEGY_NONE;
-    status = trace__check_states(own_state, other_state, state_len, prm, &dim);
+    if (rule != NULL) {
+        sensed.v_max_mps = rule->speed_limit_mps; /* a sensed state: its own speed limit */
+    }
+    status = trace__check_states(own_state, other_state, state_len, &sensed, &dim);
     if (status == TRACE_OK && (speed(own_state, dim) == TR(0.0)
                                || speed(other_state, dim) == TR(0.0))) {
         status = TRACE_ERR_SPEED; /* a hovering UAV has no path to return to */
@@ -394,8 +423,11 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     if (!t2_bounds(t3, prm, &t2_lo, &t2_hi)) {
         return TRACE_NO_TIME;
     }
-    status = predict(models, prm, sa, sb, dim, t3, t2_lo, t2_hi, &strategy, &t2, &attribute,
-                     bump);
+    status = predict(models, prm, sa, sb, dim, t3, t2_lo, t2_hi, rule, &applied, &strategy, &t2,
+                     &attribute, bump);
+    if (flags != NULL) {
+        *flags = applied;
+    }
     if (status != TRACE_OK) {
         memset(out, 0, sizeof(*out));
         out->strategy = TRACE_STRATEGY_NONE;
@@ -404,8 +436,8 @@ int trace_decide(const trace_real *own_state, const trace_real *other_state, siz
     own = own_state;
     if (strategy == TRACE_STRATEGY_BP) {
         trace_real share, direction[TRACE_MAX_DIM];
-        bump_direction(models->bump, own_state, other_state, dim, a_index == 0,
-                       bump[BUMP_SPLIT], direction, &share);
+        bump_direction(applied.along_dc ? TRACE_BUMP_DC : models->bump->direction, own_state,
+                       other_state, dim, a_index == 0, bump[BUMP_SPLIT], direction, &share);
         for (k = 0; k < TRACE_MAX_DIM; ++k) { /* bump.offsets_m: share * lateral * direction */
             out->bump_own_direction[k] = direction[k];
             out->bump_own_offset_m[k] = (share * bump[BUMP_LATERAL]) * direction[k];
@@ -508,6 +540,7 @@ const char *trace_status_name(int status)
     case TRACE_ERR_SPEED: return "TRACE_ERR_SPEED";
     case TRACE_ERR_COINCIDENT: return "TRACE_ERR_COINCIDENT";
     case TRACE_ERR_NUMERIC: return "TRACE_ERR_NUMERIC";
+    case TRACE_ERR_SETTINGS: return "TRACE_ERR_SETTINGS";
     default: return "unknown";
     }
 }

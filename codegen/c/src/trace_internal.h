@@ -174,7 +174,9 @@ typedef struct {
 enum trace_bump_direction {
     TRACE_BUMP_MISS = 0,           /* "miss": +-n, n the horizontal unit normal of v_A - v_B on
                                       the side of the predicted miss */
-    TRACE_BUMP_LEFT = 1            /* "left": each UAV to its own left */
+    TRACE_BUMP_LEFT = 1,           /* "left": each UAV to its own left */
+    TRACE_BUMP_DC = 2              /* "dc": +n, the left normal of v_A - v_B whatever the miss
+                                      (DC's side; the in-flight rule, trace_compat.c) */
 };
 
 /* The bump (BP, trace_ocp/bump.py) of a decision among SC/DC/BP: its four regressors in
@@ -234,5 +236,47 @@ int trace__model_class_index(const trace_model *m, const trace_real *x, trace_re
 int trace__minsnap(const trace_real *times, const trace_real *waypoints, int dim,
                    const trace_real *v_start, const trace_real *v_end, trace_real residual_tol,
                    trace_real *coefficients, trace_real *residual);
+
+/* ---- the decision in flight (trace_compat.c, trace_loop.c) -------------------------------- */
+
+/* The compatibility rule around the models under noise and the plan check's repair scale
+ * (trace_ocp/decide/loop/compat.py: CompatibleModels). trace__decide_with(..., NULL, ...) is
+ * trace_decide. */
+typedef struct {
+    trace_real sigma_position_m;   /* sigma of the estimate per axis (the sensor's / sqrt(W)) */
+    trace_real sigma_velocity_mps;
+    trace_real ambiguity_sigmas;   /* a side or speed order is trusted beyond this many sigma */
+    trace_real alone_factor;       /* the bump flown as if alone: this times its offset */
+    trace_real scale;              /* the repair: attributes scaled by this (1: none) ... */
+    trace_real floor_rad;          /* ... and grown by at least (scale - 1) times these */
+    trace_real floor_m;
+    trace_real speed_limit_mps;    /* the largest speed accepted in a state (a sensed one) */
+    int half_split;                /* 1 under noise: the rule applies, the bump's split is 1/2 */
+} trace_compat;
+
+/* What the rule did to one decision (trace__compat_strategy). */
+typedef struct {
+    int along_dc;                  /* BP along DC's side (TRACE_BUMP_DC): the overtaking rule */
+    int alone;                     /* BP flown as if alone (alone_factor times the offset) */
+} trace_compat_flags;
+
+/* The strategy under the rule (CompatibleModels.predict, before the policy) of the classifier's
+ * strategy on the designation-ordered pair sa, sb with pivot t3; has_bump: the models can
+ * choose BP. */
+int trace__compat_strategy(const trace_compat *rule, const trace_real *sa,
+                           const trace_real *sb, int dim, trace_real t3, int strategy,
+                           int has_bump, trace_compat_flags *flags);
+/* The attributes under the rule: DC's phi (*attribute) or BP's parameters bump[] (split,
+ * alone, scale; *attribute its lateral offset), after the models' margins and clipping. */
+void trace__compat_attributes(const trace_compat *rule, const trace_params *prm,
+                              const trace_bump_models *bump_models, int strategy,
+                              const trace_compat_flags *flags, trace_real *attribute,
+                              trace_real *bump);
+/* trace_decide with the rule (NULL: none); the flags it applied in *flags if not NULL. */
+int trace__decide_with(const trace_real *own_state, const trace_real *other_state,
+                       size_t state_len, const trace_compat *rule, trace_decision *out,
+                       size_t out_size, trace_compat_flags *flags);
+/* The septic smoothstep s(tau) (bump.smoothstep7) or its first or second derivative. */
+trace_real trace__smoothstep7(trace_real tau, int order);
 
 #endif /* TRACE_INTERNAL_H */

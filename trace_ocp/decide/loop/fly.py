@@ -47,6 +47,9 @@ EXACT_VIEWS = Sensing()
 # How far ahead the first sight looks for a collision (s): beyond any encounter a user flies
 # (two UAVs at V_max meet 3 km apart in 100 s).
 FIRST_SIGHT_HORIZON_S = 100.0
+# Who runs the loop: the Python machine, or the generated C (double or float build;
+# decide/loop/c_machine.py, docs/onboard.md "In flight").
+BACKENDS = ("python", "c", "c-float")
 
 
 def first_sight_t_col_s(positions_m: np.ndarray, velocities_mps: np.ndarray,
@@ -229,12 +232,15 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
                   settings: InFlightSettings = DEFAULT_INFLIGHT_SETTINGS,
                   policy: DecisionPolicy = DEFAULT_POLICY,
                   config: TraceConfig = DEFAULT_CONFIG, record: bool = False,
-                  on_sample: Callable[[int, int], None] | None = None) -> InFlightResult:
+                  on_sample: Callable[[int, int], None] | None = None,
+                  backend: str = "python") -> InFlightResult:
     """Fly B encounters (B, 2, dim) states at first sight (t = 0) with every UAV running the
     loop of the module docstring on ``models`` (the learned decision) under ``sensing``.
 
     The noise of encounter b comes from :func:`~.sensing.noise_rng` (seed, b). ``on_sample``
-    (sample, n_samples) reports progress."""
+    (sample, n_samples) reports progress. ``backend`` (:data:`BACKENDS`): the loop in Python,
+    or in the generated C library of ``models`` and ``policy`` ("c", "c-float": its float
+    build; two UAVs per encounter, no AC)."""
     from trace_ocp.sim.quadrotor.stepper import Stepper
 
     p, v = _checked(positions_m, velocities_mps)
@@ -243,9 +249,8 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     rows, per, t_grid = n_enc * n_uav, grid.per, grid.t_grid
     ref = list(_straight(grid.path_p, grid.path_v, t_grid))
     window = sensing.window(settings.window_samples)
-    machine = LoopMachine(grid.path_p, grid.path_v, dim,
-                          compatible_models(models, sensing, settings, config), settings,
-                          policy, config, window)
+    machine, window = _machine(backend, grid, dim, models, sensing, settings, policy, config,
+                               window, n_uav)
     stepper = Stepper(rows, grid.n_outer, config)
     stepper.start(ref[0][:, 0], ref[1][:, 0], ref[2][:, 0])
     estimate = NeighbourEstimate(sensing, n_enc, n_uav, window, seed)
@@ -268,6 +273,28 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
             on_sample(j + 1, n_samples)
     stepper.finish()
     return _result(stepper, machine.report(n_enc, n_uav), p, v, grid, timeline, record, config)
+
+
+def _machine(backend: str, grid: FlightGrid, dim: int, models: Any, sensing: Sensing,
+             settings: InFlightSettings, policy: DecisionPolicy, config: TraceConfig,
+             window: int, n_uav: int) -> tuple[Any, int]:
+    """The loop's machine of ``backend`` and the window of the estimate fly_in_flight forms:
+    the Python machine's, or 1 for the C, which forms its own from the raw samples."""
+    if backend == "python":
+        return LoopMachine(grid.path_p, grid.path_v, dim,
+                           compatible_models(models, sensing, settings, config), settings,
+                           policy, config, window), window
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: must be one of {BACKENDS}, got {backend!r}")
+    if n_uav != N_UAV:
+        raise ValueError(f"backend: the C loop decides against one neighbour (two UAVs per "
+                         f"encounter), got {n_uav}")
+    from trace_ocp.decide.loop.c_machine import OnboardLoopMachine
+
+    precision = "float" if backend == "c-float" else "double"
+    return OnboardLoopMachine(grid.path_p, grid.path_v, dim, models, sensing, settings, policy,
+                              config, end_s=float(grid.t_grid[-1]), n_ticks=grid.t_grid.size,
+                              precision=precision), 1
 
 
 def neighbour_rows(n_enc: int, n_uav: int) -> np.ndarray:

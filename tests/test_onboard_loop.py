@@ -1,0 +1,348 @@
+"""The decision in flight through the generated C (``trace_loop.c``, trace_ocp/decide/loop/
+c_machine.py; docs/onboard.md "In flight"): the closed loop through C against the Python loop
+on the off-manifold panel of docs/inflight.md (first sight 2.7–10 s), exact and under
+(0.1, 0.1) noise, for SC/DC/BP and SC/DC sets and both policies; the float build; the state
+machine's transitions, the settings and the status codes through the C API."""
+
+from __future__ import annotations
+
+import ctypes
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_INFLIGHT_SETTINGS
+from trace_ocp.decide.decide import PAPER_POLICY, ROBUST_POLICY
+from trace_ocp.decide.loop import Sensing, fly_in_flight
+from trace_ocp.decide.loop.compat import CompatibleModels
+from trace_ocp.decide.onboard import load
+from trace_ocp.decide.onboard_loop import (
+    EVENT_BITS,
+    NO_END_S,
+    LoopStates,
+    loop_settings,
+    settings_dtype,
+)
+
+C = DEFAULT_CONFIG
+S = DEFAULT_INFLIGHT_SETTINGS
+ROOT = Path(__file__).resolve().parents[1]
+PANEL_DATA = ROOT / "data" / "trace-doe-4271-seed0-bp.npz"
+EVENT = dict(EVENT_BITS)
+# C against Python, double build: the issue's target on the flown minimum separation (measured
+# 1.2e-14 m exact, 1.1e-11 m under (0.1, 0.1): the same branches, numpy's and the C's rounding
+# of the same sums); the logged decision values the same to 1e-9.
+SEPARATION_TOL_M = 1e-6
+VALUE_TOL = 1e-9
+# Float build against double Python: single-precision decisions move the flown separation by
+# up to 8e-6 m on the panel (measured); the logged values by ~3e-6 relative.
+FLOAT_SEPARATION_TOL_M = 1e-4
+FLOAT_VALUE_TOL = 1e-4
+# The energy increase (percentage points): 1e-12 measured in double, 2.5e-6 in float.
+ENERGY_TOL_PCT = 1e-6
+FLOAT_ENERGY_TOL_PCT = 1e-4
+
+
+@cache
+def default_models():
+    from trace_ocp.learn import DecisionModels
+
+    return DecisionModels.load()
+
+
+@cache
+def scdc_models():
+    from trace_ocp.learn import DecisionModels
+    from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
+
+    return DecisionModels.load(DEFAULT_MODEL_DIR.parent / "models")
+
+
+@cache
+def panel(n: int) -> tuple[np.ndarray, np.ndarray]:
+    from trace_ocp.decide.loop.figures import panel as figure_panel
+
+    p, v, _ = figure_panel(PANEL_DATA)
+    return p[:n], v[:n]
+
+
+def _same_events(a: list[dict], b: list[dict], tol: float) -> bool:
+    """The same events in the same order, numbers within ``tol`` (relative above 1)."""
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b, strict=True):
+        if x.keys() != y.keys():
+            return False
+        for key, value in x.items():
+            if isinstance(value, float):
+                if not abs(value - y[key]) <= tol * max(1.0, abs(value)):
+                    return False
+            elif value != y[key]:
+                return False
+    return True
+
+
+def _compare(models, policy, sensing: Sensing, n: int, backend: str = "c",
+             separation_tol: float = SEPARATION_TOL_M, value_tol: float = VALUE_TOL,
+             energy_tol: float = ENERGY_TOL_PCT) -> dict:
+    p, v = panel(n)
+    py = fly_in_flight(p, v, models, sensing=sensing, seed=0, policy=policy)
+    cc = fly_in_flight(p, v, models, sensing=sensing, seed=0, policy=policy, backend=backend)
+    gap = np.abs(py.min_separation_m - cc.min_separation_m)
+    assert gap.max() <= separation_tol, (gap.max(), int(gap.argmax()))
+    assert cc.strategies == py.strategies
+    assert np.array_equal(cc.success, py.success)
+    assert np.array_equal(cc.lost_control, py.lost_control)
+    assert np.array_equal(cc.redecisions, py.redecisions)
+    bad = [b for b in range(n) if not _same_events(py.events[b], cc.events[b], value_tol)]
+    assert not bad, (bad[0], py.events[bad[0]], cc.events[bad[0]])
+    np.testing.assert_allclose(cc.energy_increase_pct, py.energy_increase_pct, rtol=0,
+                               atol=energy_tol)
+    kinds = [e["event"] for ev in py.events for e in ev]
+    return {k: kinds.count(k) for k in set(kinds)}
+
+
+def test_default_set_through_c_is_the_python_loop_exact_views():
+    """The 64 panel encounters, exact views: the same flights (separation within 1e-6 m),
+    strategies, failures and events."""
+    kinds = _compare(default_models(), ROBUST_POLICY, Sensing(), 64)
+    assert kinds["decide"] == 128
+
+
+def test_default_set_through_c_is_the_python_loop_under_noise():
+    """The same under (0.1 m, 0.1 m/s): the window estimate, the confirmation, the
+    compatibility rule's half split and 'alone' offsets, and the escapes (2 on this seed)."""
+    kinds = _compare(default_models(), ROBUST_POLICY, Sensing(0.1, 0.1), 64)
+    assert kinds.get("escape", 0) >= 1
+
+
+@pytest.mark.parametrize("policy", [PAPER_POLICY, ROBUST_POLICY], ids=["paper", "robust"])
+def test_scdc_set_through_c_is_the_python_loop(policy):
+    """The SC/DC set (SC flown under the paper policy; the speed-gap rule under noise), in the
+    library codegen generates for it and the policy."""
+    _compare(scdc_models(), policy, Sensing(0.1, 0.1), 24)
+
+
+def test_float_build_flies_the_same_loop():
+    """The float build: the same strategies, events and failures; separations within 1e-4 m
+    (single-precision decisions)."""
+    _compare(default_models(), ROBUST_POLICY, Sensing(), 32, backend="c-float",
+             separation_tol=FLOAT_SEPARATION_TOL_M, value_tol=FLOAT_VALUE_TOL,
+             energy_tol=FLOAT_ENERGY_TOL_PCT)
+
+
+def test_backend_refusals():
+    from trace_ocp.learn import DecisionModels
+    from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
+
+    p, v = panel(1)
+    with pytest.raises(ValueError, match="backend"):
+        fly_in_flight(p, v, default_models(), backend="fortran")
+    with pytest.raises(ValueError, match="AC"):
+        fly_in_flight(p, v, DecisionModels.load(DEFAULT_MODEL_DIR.parent / "models-ac"),
+                      backend="c")
+
+
+# ---- the C API --------------------------------------------------------------------------------
+
+
+def _meeting(speeds_headings: list[tuple[float, float]], t_col_s: float, miss_m: float = 0.5
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Two UAVs meeting (miss_m apart across UAV 1's heading) at t_col_s: (2, 2) states."""
+    v = np.array([[s * np.cos(np.radians(h)), s * np.sin(np.radians(h))]
+                  for s, h in speeds_headings])
+    at = np.array([[0.0, 0.0], [-miss_m * v[0, 1], miss_m * v[0, 0]] / np.linalg.norm(v[0])])
+    return at - v * t_col_s, v
+
+
+def _lifted(x: np.ndarray) -> np.ndarray:
+    return np.pad(x, ((0, 0), (0, 3 - x.shape[1])))
+
+
+EXACT = Sensing()
+
+
+def _loops(p: np.ndarray, v: np.ndarray, sensing: Sensing = EXACT) -> LoopStates:
+    return LoopStates(load(), p, v, loop_settings(S, sensing.sigma_position_m,
+                                                  sensing.sigma_velocity_mps))
+
+
+def _events(out: np.void) -> list[str]:
+    return [kind for kind, bit in EVENT_BITS if int(out["events"]) & bit]
+
+
+def test_default_settings_are_the_python_loops():
+    lib = load().raw()
+    lib.trace_loop_default_settings.argtypes = [ctypes.c_void_p]
+    c = np.zeros((), dtype=settings_dtype("double"))
+    lib.trace_loop_default_settings(c.ctypes.data)
+    py = loop_settings(S, 0.0, 0.0, reference_end_s=NO_END_S)
+    for name in py.dtype.names:
+        np.testing.assert_allclose(c[name], py[name], rtol=1e-15, err_msg=name)
+    assert float(c["repair_floor_rad"]) == CompatibleModels.floor_rad
+
+
+def test_the_c_machine_waits_then_commits_then_returns():
+    """First seen 8 s from collision: watched until t_col <= act_t_col_s, both commit at the
+    same sample, the reference starts on the path, and both return after the maneuver. Each
+    sees the other on its reference (a closed loop of perfect tracking)."""
+    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 8.0)
+    loops = _loops(p, v)
+    seen = {0: [], 1: []}
+    decided_at = None
+    for j in range(200):
+        t = 0.1 * j
+        ref = [loops.reference(row, t, 1) for row in (1, 0)]
+        out = loops.step(t, np.concatenate([r[0] for r in ref]),
+                         np.concatenate([r[1] for r in ref]))
+        for row in (0, 1):
+            seen[row] += _events(out[row])
+        if decided_at is None and out["reference_changed"].any():
+            decided_at = t
+            assert np.all(out["reference_changed"] == 1) and np.all(out["mode"] == 1)
+            pos, _, _ = loops.reference(0, t, 1)
+            np.testing.assert_allclose(pos[0, :2], p[0] + v[0] * t, atol=1e-9)
+        if decided_at is not None and np.all(out["mode"] == 0):
+            break
+    assert decided_at is not None
+    t_col_then = 8.0 - decided_at - C.d_col_m / np.linalg.norm(v[0] - v[1])
+    assert t_col_then <= S.act_t_col_s and decided_at > 8.0 - S.act_t_col_s - 0.5
+    assert seen[0] == seen[1] == ["decide", "return"]
+
+
+def test_the_c_machine_confirms_under_noise():
+    """Under noise a conflict must be predicted on confirm_samples consecutive samples; an
+    urgent one (closer than act_t_col_s less the window) does not wait for a full window."""
+    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 3.0)
+    loops = _loops(p, v, Sensing(0.1, 0.1))
+    vel, seen = _lifted(v[::-1]), _lifted(p[::-1])
+    # Counted once the estimate holds confirm_samples samples, decided confirm_samples later.
+    for j in range(S.confirm_samples + 1):
+        out = loops.step(0.1 * j, seen + 0.1 * j * vel, vel)
+        assert bool(out["reference_changed"].all()) == (j == S.confirm_samples), j
+    assert np.all(out["count"] == S.confirm_samples + 1)
+    assert S.confirm_samples + 1 < S.window_samples
+
+
+def test_the_c_machine_holds_without_a_window():
+    """A neighbour first seen inside the shortest maneuver (mu t_col < t2_min): hold, logged
+    once, the path kept."""
+    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 0.12)
+    loops = _loops(p, v)
+    kinds = []
+    for j in range(3):
+        t = 0.1 * j
+        out = loops.step(t, _lifted((p + v * t)[::-1]), _lifted(v[::-1]))
+        kinds += _events(out[0])
+        assert out["mode"][0] == 0 and out["reference_changed"][0] == 0
+    assert kinds == ["hold"]
+    pos, _, _ = loops.reference(0, 0.3, 1)
+    np.testing.assert_allclose(pos[0, :2], p[0] + v[0] * 0.3, atol=1e-12)
+
+
+def test_the_c_monitor_escapes_from_a_neighbour_that_keeps_its_course():
+    """A neighbour that does not fly its planned half of the maneuver (it keeps its straight
+    course) comes too close to the own plan: the monitor adds an escape bump, and the return
+    waits for its end."""
+    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 4.0, miss_m=0.0)
+    loops = _loops(p[:1], v[:1])
+    kinds, back = [], None
+    for j in range(120):
+        t = 0.1 * j
+        out = loops.step(t, _lifted((p[1] + v[1] * t)[None]), _lifted(v[1][None]))
+        kinds += _events(out[0])
+        if out["events"][0] & EVENT["escape"]:
+            assert 0.0 < out["escape_offset_m"][0] <= S.escape_max_m
+            assert out["escape_t_peak_s"][0] >= S.escape_rise_s
+            back = t + out["escape_t_peak_s"][0] + S.escape_hold_s
+        if out["events"][0] & EVENT["return"]:
+            assert back is not None and t >= back - 1e-9
+    assert kinds[0] == "decide" and "escape" in kinds
+
+
+def test_a_state_is_a_plain_struct_and_bad_input_leaves_it_untouched():
+    """Copies of a state step alike (no pointers inside); a non-finite observation is refused
+    without a change; bad settings are TRACE_ERR_SETTINGS."""
+    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 4.5)
+    loops = _loops(p, v, Sensing(0.1, 0.1))
+    for j in range(3):
+        loops.step(0.1 * j, _lifted(p[::-1] + 0.1 * j * v[::-1]), _lifted(v[::-1]))
+    lib = load().raw()
+    size = loops.state_size
+    copy = (ctypes.c_uint8 * size).from_buffer_copy(loops.state_bytes(0))
+    before = loops.state_bytes(0)
+    with pytest.raises(ValueError, match="non-finite"):
+        loops.step(0.3, np.full((2, 3), np.nan), _lifted(v[::-1]))
+    assert loops.state_bytes(0) == before
+    out = np.zeros(1, dtype=loops.out_dtype)
+    obs = np.concatenate([_lifted(p[::-1] + 0.3 * v[::-1]), _lifted(v[::-1])], axis=1)
+    lib.trace_loop_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p,
+                                    ctypes.c_void_p]
+    assert lib.trace_loop_step(ctypes.addressof(copy), 0.3, obs[0].ctypes.data,
+                               out.ctypes.data) == 0
+    again = loops.step(0.3, obs[:, :3], obs[:, 3:])
+    assert bytes(copy) == loops.state_bytes(0)
+    assert out[0].tobytes() == again[0].tobytes()
+    bad = loop_settings(S, 0.1, 0.1)
+    bad["window_samples"] = 99
+    with pytest.raises(ValueError, match="TRACE_ERR_SETTINGS"):
+        LoopStates(load(), p, v, bad)
+    assert lib.trace_loop_step(None, 0.0, obs[0].ctypes.data, out.ctypes.data) == -1
+
+
+# ---- evaluate --scenarios --backend c ---------------------------------------------------------
+
+
+def _evaluate(tmp_path: Path, *args: str):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "trace_ocp", "evaluate", "--no-progress",
+                           *args], capture_output=True, text=True, cwd=tmp_path)
+
+
+def _scenarios(tmp_path: Path) -> Path:
+    import json
+
+    cases = [_meeting([(6.0, 0.0), (5.0, 180.0)], 4.0), _meeting([(8.0, 0.0), (7.0, 95.0)], 6.0)]
+    file = tmp_path / "mine.json"
+    file.write_text(json.dumps([{"uavs": [{"position": p.tolist(), "velocity": w.tolist()}
+                                          for p, w in zip(*c, strict=True)]} for c in cases]))
+    return file
+
+
+def test_evaluate_scenarios_backend_c_flies_the_python_loop(tmp_path):
+    import json
+
+    file = _scenarios(tmp_path)
+    results = {}
+    for backend in ("python", "c"):
+        out = tmp_path / f"{backend}.json"
+        run = _evaluate(tmp_path, "--scenarios", str(file), "--noise", "0.1", "0.1",
+                        "--backend", backend, "--json", str(out))
+        assert run.returncode == 0, run.stderr
+        results[backend] = json.loads(out.read_text())
+    py, cc = results["python"], results["c"]
+    assert cc["backend"] == "c" and py["backend"] == "python"
+    assert set(cc) == set(py) and set(cc["summary"]["trace"]) == set(py["summary"]["trace"])
+    for a, b in zip(py["encounters"], cc["encounters"], strict=True):
+        assert set(a) == set(b)
+        assert abs(a["min_separation_m"] - b["min_separation_m"]) <= SEPARATION_TOL_M
+        assert a["strategies"] == b["strategies"] and a["success"] == b["success"]
+        assert [e["event"] for e in a["events"]] == [e["event"] for e in b["events"]]
+
+
+@pytest.mark.parametrize("args", [["--backend", "fortran"], ["--backend", "c", "--models", "AC"],
+                                  ["--backend", "c", "--no-scenarios"]])
+def test_evaluate_backend_refusals(tmp_path, args):
+    from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
+
+    file = _scenarios(tmp_path)
+    args = [str(DEFAULT_MODEL_DIR.parent / "models-ac") if a == "AC" else a for a in args]
+    head = [] if "--no-scenarios" in args else ["--scenarios", str(file)]
+    run = _evaluate(tmp_path, *head, *[a for a in args if a != "--no-scenarios"])
+    assert run.returncode == 2, run.stderr
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--backend" in lines[0], run.stderr
