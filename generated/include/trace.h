@@ -180,7 +180,6 @@ const char *trace_status_name(int status); /* "TRACE_OK", ... ("unknown" otherwi
 #define TRACE_LOOP_MAX_WINDOW 16  /* largest window_samples */
 #define TRACE_LOOP_MAX_REPAIRS 8  /* most repair factors */
 #define TRACE_LOOP_MAX_ESCAPES 4  /* escapes that may overlap: 1 + escape_hold_s / escape_rise_s */
-#define TRACE_LOOP_MAX_LOOK 128   /* longest look-ahead, ticks: look_ahead_s / tick_s + 1 */
 #define TRACE_LOOP_OBS_LEN 6      /* an observation {p_x, p_y, p_z, v_x, v_y, v_z} */
 
 /* The loop's settings: InFlightSettings (trace_ocp/config.py), the sensor's noise, the

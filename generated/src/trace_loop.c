@@ -117,11 +117,11 @@ static int check_settings(const trace_loop_settings *s, const trace_params *prm)
             return TRACE_ERR_SETTINGS;
         }
     }
-    /* The look-ahead and the plan's horizon in ticks within the fixed sizes; the escapes that
-     * can overlap (one per rise) within TRACE_LOOP_MAX_ESCAPES; an escape ends within a
-     * plan's horizon (a new plan replaces the reference and its escapes). */
+    /* Tick counts that fit an int; the escapes that can overlap (one per rise) within
+     * TRACE_LOOP_MAX_ESCAPES; an escape ends within a plan's horizon (a new plan replaces the
+     * reference and its escapes). */
     ticks = s->look_ahead_s / s->tick_s;
-    if (!(ticks + TR(1.0) <= TR(TRACE_LOOP_MAX_LOOK))
+    if (!(ticks < TR(1e6))
         || !(s->escape_hold_s <= s->escape_rise_s * TR(TRACE_LOOP_MAX_ESCAPES - 1))
         || !(s->look_ahead_s + s->escape_hold_s <= prm->horizon_s)
         || !(prm->horizon_s / s->tick_s < TR(1e6))) {
@@ -463,21 +463,23 @@ static int checked_decision(const trace_loop_state *s, const trace_real *own,
     return status;
 }
 
-/* LoopMachine._decisions for one UAV: commit, switch, or hold. Returns 1 on a new plan. */
+/* LoopMachine._decisions for one UAV: commit, switch, or hold. Returns 1 on a new plan, then
+ * in *fresh: the caller installs it after the monitor, which reads the reference as it stood
+ * before the step. */
 static int decisions(trace_loop_state *s, trace_real t, const trace_real *own_p,
-                     const trace_real *est, trace_loop_output *out)
+                     const trace_real *est, trace_loop_output *out, trace_loop_plan *fresh)
 {
     trace_real own[2 * TRACE_MAX_DIM], other[2 * TRACE_MAX_DIM], scale;
-    trace_loop_plan mine, theirs;
+    trace_loop_plan theirs;
     trace_decision d;
-    int d_dim = s->dim, k, fresh, event;
+    int d_dim = s->dim, k, strategy, event;
     for (k = 0; k < d_dim; ++k) {
         own[k] = own_p[k];
         own[d_dim + k] = s->path[TRACE_MAX_DIM + k];
         other[k] = est[k];
         other[d_dim + k] = est[TRACE_MAX_DIM + k];
     }
-    out->status = checked_decision(s, own, other, t, &d, &mine, &theirs, &scale);
+    out->status = checked_decision(s, own, other, t, &d, fresh, &theirs, &scale);
     if (out->status < 0) {
         return 0; /* refused (the Python raises): the state keeps its plan */
     }
@@ -490,9 +492,9 @@ static int decisions(trace_loop_state *s, trace_real t, const trace_real *own_p,
         }
         return 0;
     }
-    fresh = d.strategy;
+    strategy = d.strategy;
     if (s->mode == TRACE_LOOP_MANEUVER) {
-        s->disagreements = fresh == s->strategy ? 0 : s->disagreements + 1;
+        s->disagreements = strategy == s->strategy ? 0 : s->disagreements + 1;
         if (s->disagreements < s->settings.switch_samples) {
             return 0;
         }
@@ -501,13 +503,13 @@ static int decisions(trace_loop_state *s, trace_real t, const trace_real *own_p,
         event = TRACE_EVENT_DECIDE;
     }
     s->mode = TRACE_LOOP_MANEUVER;
-    s->strategy = fresh;
+    s->strategy = strategy;
     s->begins_s = t + d.t2_s;
-    s->back_s = t + (fresh == TRACE_STRATEGY_BP ? d.bump_params[BUMP_T_END] : d.knot_times_s[3]);
+    /* back on the path: t4 (P4 lies on it, eq. 20), the bump's end */
+    s->back_s = t + (strategy == TRACE_STRATEGY_BP ? d.bump_params[BUMP_T_END]
+                                                   : d.knot_times_s[3]);
     s->disagreements = 0;
-    s->own = mine;
     s->other = theirs;
-    s->n_escapes = 0; /* the new reference replaces the old one and its escapes */
     out->events |= event;
     out->reference_changed = 1;
     out->t_col_s = decision_pivot(&d);
@@ -535,8 +537,8 @@ static void add_escape(trace_loop_state *s, const trace_loop_escape *x)
     s->escapes[s->n_escapes++] = *x;
 }
 
-static void monitor(trace_loop_state *s, trace_real t, const trace_real (*future)[3],
-                    const trace_real *est, int decided_now, trace_loop_output *out)
+static void monitor(trace_loop_state *s, trace_real t, const trace_real *est, int decided_now,
+                    trace_loop_output *out)
 {
     const trace_loop_settings *st = &s->settings;
     trace_real base_p[3], base_v[3], closest = TR(HUGE_VAL), gap_best[3] = {0, 0, 0};
@@ -561,6 +563,9 @@ static void monitor(trace_loop_state *s, trace_real t, const trace_real (*future
     }
     for (i = 0; i < s->n_look; ++i) {
         trace_real tau = (trace_real)i * st->tick_s, other[3], gap[3], q = TR(0.0);
+        trace_real own[3], own_v[3], own_a[3];
+        /* The own reference ahead, read no later than its end. */
+        own_reference(s, min_real(t + tau, st->reference_end_s), own, own_v, own_a);
         if (on_plan) {
             trace_real v[3], a[3];
             plan_reference(&s->other, s->dim, (trace_real)(k0 + i) * st->tick_s, other, v, a);
@@ -573,7 +578,7 @@ static void monitor(trace_loop_state *s, trace_real t, const trace_real (*future
             }
         }
         for (k = 0; k < TRACE_MAX_DIM; ++k) {
-            gap[k] = future[i][k] - other[k];
+            gap[k] = own[k] - other[k];
         }
         if (s->dim == 2) {
             gap[2] = TR(0.0);
@@ -631,11 +636,12 @@ int trace_loop_step(trace_loop_state *state, trace_real t_s, const trace_real *o
 {
     trace_loop_state *s = state;
     const trace_params *prm = &trace_default_params;
-    trace_real future[TRACE_LOOP_MAX_LOOK][3], est[TRACE_LOOP_OBS_LEN], own_p[TRACE_MAX_DIM];
+    trace_real est[TRACE_LOOP_OBS_LEN], own_p[TRACE_MAX_DIM];
+    trace_loop_plan fresh;
     trace_real a[2 * TRACE_MAX_DIM], b[2 * TRACE_MAX_DIM];
     trace_params at_radius = *prm;
     trace_detection det, at_d_col;
-    int i, k, d, conflict, warm, decided_now = 0;
+    int k, d, conflict, warm, decided_now = 0;
     if (s == NULL || observed == NULL || out == NULL) {
         return TRACE_ERR_NULL;
     }
@@ -650,12 +656,8 @@ int trace_loop_step(trace_loop_state *state, trace_real t_s, const trace_real *o
         }
     }
     d = s->dim;
-    /* 1. The own reference over the look-ahead, before this step changes it. */
-    for (i = 0; i < s->n_look; ++i) {
-        trace_real t = t_s + (trace_real)i * s->settings.tick_s, v[3], acc[3];
-        own_reference(s, min_real(t, s->settings.reference_end_s), future[i], v, acc);
-    }
-    /* 2. The estimate. */
+    /* 1. (The own reference ahead is read by the monitor before a new plan replaces it.)
+     * 2. The estimate. */
     estimate(s, t_s, observed, est);
     for (k = 0; k < d; ++k) {
         own_p[k] = s->path[k] + s->path[TRACE_MAX_DIM + k] * t_s;
@@ -690,10 +692,14 @@ int trace_loop_step(trace_loop_state *state, trace_real t_s, const trace_real *o
     /* 5. Decide (CRUISE, confirmed) or re-decide (before the maneuver begins). */
     if ((s->mode == TRACE_LOOP_CRUISE && s->conflicts >= s->confirm)
         || (s->mode == TRACE_LOOP_MANEUVER && t_s < s->begins_s && conflict)) {
-        decided_now = decisions(s, t_s, own_p, est, out);
+        decided_now = decisions(s, t_s, own_p, est, out, &fresh);
     }
-    /* 6. The monitor. */
-    monitor(s, t_s, (const trace_real (*)[3])future, est, decided_now, out);
+    /* 6. The monitor, then the new plan replaces the reference and its escapes. */
+    monitor(s, t_s, est, decided_now, out);
+    if (decided_now) {
+        s->own = fresh;
+        s->n_escapes = 0;
+    }
     out->mode = s->mode;
     out->strategy = s->strategy;
     out->conflict = conflict;
