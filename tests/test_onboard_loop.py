@@ -226,6 +226,39 @@ def test_the_c_machine_confirms_under_noise():
     assert S.confirm_samples + 1 < S.window_samples
 
 
+def test_the_c_machine_switches_before_the_maneuver_begins_as_the_python_one():
+    """A plan committed from one view changes when newer views pick another strategy before
+    the maneuver begins (here DC, then the neighbour seen 6 m to the other side: BP; with
+    switch_samples 1, since the DC plan begins one sample later): the C and the Python
+    machines fed the same observations log the same decide and switch."""
+    import dataclasses
+
+    from trace_ocp.decide.loop.compat import compatible_models
+    from trace_ocp.decide.loop.machine import LoopMachine
+    from trace_ocp.decide.loop.sensing import WindowEstimate
+
+    settings = dataclasses.replace(S, switch_samples=1)
+    sensing = Sensing(0.1, 0.1)
+    p, v = _meeting([(6.0, 0.0), (5.0, 150.0)], 4.0, miss_m=0.5)
+    loops = LoopStates(load(), p[:1], v[:1], loop_settings(settings, 0.1, 0.1))
+    machine = LoopMachine(_lifted(p[:1]), _lifted(v[:1]), 2,
+                          compatible_models(default_models(), sensing, settings), settings,
+                          ROBUST_POLICY, C, settings.window_samples)
+    estimate = WindowEstimate(1, settings.window_samples)
+    kinds = []
+    for j in range(5):
+        t = 0.1 * j
+        q, w = _meeting([(6.0, 0.0), (5.0, 150.0)], 4.0, miss_m=-6.0 if j >= 3 else 0.5)
+        seen_p, seen_v = _lifted(q[1:] + w[1:] * t), _lifted(w[1:])
+        out = loops.step(t, seen_p, seen_v)
+        est_p, est_v = estimate.update(t, seen_p, seen_v)
+        machine.step(t, est_p[:, None], est_v[:, None], estimate.count[:, None])
+        kinds += _events(out[0])
+        assert int(out["strategy"][0]) == int(machine.code[0]), t
+    assert kinds == [e["event"] for e in machine.events[0]] == ["decide", "switch"]
+    assert [e["strategy"] for e in machine.events[0]] == ["DC", "BP"]
+
+
 def test_the_c_machine_holds_without_a_window():
     """A neighbour first seen inside the shortest maneuver (mu t_col < t2_min): hold, logged
     once, the path kept."""

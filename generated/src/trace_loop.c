@@ -219,19 +219,25 @@ static void escape_profile(trace_real t, trace_real t_peak, trace_real t_end, tr
 }
 
 /* A plan's reference at tau = t - t0 (3 components each, z = 0 in 2-D): the polynomial of its
- * segment, the straight path of its state outside [0, t_H] or when it is not decided. */
+ * segment, the straight path of its state outside [0, t_H] or when it is not decided. vel and
+ * acc NULL: the position alone (the plan check and the monitor). */
 static void plan_reference(const trace_loop_plan *plan, int dim, trace_real tau,
                            trace_real *pos, trace_real *vel, trace_real *acc)
 {
     const trace_real *t = plan->knot_times_s;
-    int i, j, k;
+    int i, j, k, derivatives = vel != NULL && acc != NULL;
     for (k = 0; k < TRACE_MAX_DIM; ++k) {
-        pos[k] = vel[k] = acc[k] = TR(0.0);
+        pos[k] = TR(0.0);
+        if (derivatives) {
+            vel[k] = acc[k] = TR(0.0);
+        }
     }
     if (!plan->decided || tau < TR(0.0) || tau > t[TRACE_N_KNOTS - 1] + TIME_TOL_S) {
         for (k = 0; k < dim; ++k) {
             pos[k] = plan->state[k] + plan->state[dim + k] * tau;
-            vel[k] = plan->state[dim + k];
+            if (derivatives) {
+                vel[k] = plan->state[dim + k];
+            }
         }
         return;
     }
@@ -246,6 +252,13 @@ static void plan_reference(const trace_loop_plan *plan, int dim, trace_real tau,
                                    : TR(0.0);
         for (k = 0; k < dim; ++k) {
             trace_real p = TR(0.0), v = TR(0.0), a = TR(0.0);
+            if (!derivatives) {
+                for (j = TRACE_N_COEF - 1; j >= 0; --j) { /* Horner */
+                    p = p * x + plan->coefficients[i][j][k];
+                }
+                pos[k] = p;
+                continue;
+            }
             for (j = TRACE_N_COEF - 1; j >= 0; --j) { /* Horner, with both derivatives */
                 a = a * x + TR(2.0) * v;
                 v = v * x + p;
@@ -266,17 +279,14 @@ static void own_reference(const trace_loop_state *s, trace_real t, trace_real *p
     int e, k;
     if (s->own.decided) {
         plan_reference(&s->own, s->dim, t - s->own.t0_s, pos, vel, acc);
-    } else {
-        trace_loop_plan path;
-        path.decided = 0;
-        for (k = 0; k < 2 * TRACE_MAX_DIM; ++k) {
-            path.state[k] = TR(0.0);
+    } else { /* the mission path */
+        for (k = 0; k < TRACE_MAX_DIM; ++k) {
+            pos[k] = s->path[k] + s->path[TRACE_MAX_DIM + k] * t;
+            if (vel != NULL && acc != NULL) {
+                vel[k] = s->path[TRACE_MAX_DIM + k];
+                acc[k] = TR(0.0);
+            }
         }
-        for (k = 0; k < s->dim; ++k) {
-            path.state[k] = s->path[k];
-            path.state[s->dim + k] = s->path[TRACE_MAX_DIM + k];
-        }
-        plan_reference(&path, s->dim, t, pos, vel, acc);
     }
     for (e = 0; e < s->n_escapes; ++e) {
         const trace_loop_escape *x = &s->escapes[e];
@@ -284,8 +294,10 @@ static void own_reference(const trace_loop_state *s, trace_real t, trace_real *p
         escape_profile(t - x->t0_s, x->t_peak_s, x->t_end_s, beta);
         for (k = 0; k < TRACE_MAX_DIM; ++k) {
             pos[k] += x->delta_m[k] * beta[0];
-            vel[k] += x->delta_m[k] * beta[1];
-            acc[k] += x->delta_m[k] * beta[2];
+            if (vel != NULL && acc != NULL) {
+                vel[k] += x->delta_m[k] * beta[1];
+                acc[k] += x->delta_m[k] * beta[2];
+            }
         }
     }
 }
@@ -387,9 +399,9 @@ static trace_real planned_separation(const trace_loop_plan *mine, const trace_lo
     trace_real best = TR(HUGE_VAL);
     int j, k;
     for (j = 0; j < n_plan; ++j) {
-        trace_real tau = (trace_real)j * tick, a[3], b[3], va[3], vb[3], aa[3], ab[3], q;
-        plan_reference(mine, dim, tau, a, va, aa);
-        plan_reference(theirs, dim, tau, b, vb, ab);
+        trace_real tau = (trace_real)j * tick, a[3], b[3], q;
+        plan_reference(mine, dim, tau, a, NULL, NULL);
+        plan_reference(theirs, dim, tau, b, NULL, NULL);
         q = TR(0.0);
         for (k = 0; k < TRACE_MAX_DIM; ++k) {
             q += (a[k] - b[k]) * (a[k] - b[k]);
@@ -563,12 +575,12 @@ static void monitor(trace_loop_state *s, trace_real t, const trace_real *est, in
     }
     for (i = 0; i < s->n_look; ++i) {
         trace_real tau = (trace_real)i * st->tick_s, other[3], gap[3], q = TR(0.0);
-        trace_real own[3], own_v[3], own_a[3];
+        trace_real own[3];
         /* The own reference ahead, read no later than its end. */
-        own_reference(s, min_real(t + tau, st->reference_end_s), own, own_v, own_a);
+        own_reference(s, min_real(t + tau, st->reference_end_s), own, NULL, NULL);
         if (on_plan) {
-            trace_real v[3], a[3];
-            plan_reference(&s->other, s->dim, (trace_real)(k0 + i) * st->tick_s, other, v, a);
+            plan_reference(&s->other, s->dim, (trace_real)(k0 + i) * st->tick_s, other, NULL,
+                           NULL);
             for (k = 0; k < TRACE_MAX_DIM; ++k) {
                 other[k] = other[k] + base_p[k] + base_v[k] * tau;
             }
