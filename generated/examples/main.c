@@ -3,8 +3,12 @@
  *
  * Build and run (from generated/):  make example && ./build/example
  * Each UAV calls trace_decide with its own state first; the decisions agree (same strategy,
- * t2 and attribute) and the roles are complementary, without any message exchanged.
+ * t2 and attribute) and the roles are complementary, without any message exchanged. Then the
+ * same UAVs in flight: each runs its loop (trace_loop_step) at 10 Hz on what it sees of the
+ * other, here the other's reference (perfect tracking, exact views), and tracks its own
+ * reference (trace_loop_reference), which keeps them d_safe apart.
  */
+#include <math.h>
 #include <stdio.h>
 
 #include "trace.h"
@@ -47,6 +51,63 @@ static void print_decision(const char *who, int status, const trace_decision *d)
            (double)d->coefficients[1][7][0], (double)d->minsnap_residual);
 }
 
+/* Both loops from t = 0 to FLIGHT_S: the events, and the closest approach of the references. */
+#define FLIGHT_S 15.0f
+#define RATE_HZ 10.0f
+
+static int fly_in_flight(const trace_real *uav1, const trace_real *uav2)
+{
+    trace_loop_settings settings;
+    trace_loop_state loops[2];
+    trace_loop_output out;
+    const trace_real *paths[2];
+    trace_real closest_sq = (trace_real)1e30f, pos[2][3], vel[2][3], acc[3];
+    int u, j, k, n = (int)(FLIGHT_S * RATE_HZ);
+    paths[0] = uav1;
+    paths[1] = uav2;
+    trace_loop_default_settings(&settings); /* exact views; set the sigma for a sensor */
+    for (u = 0; u < 2; ++u) {
+        if (trace_loop_init(&loops[u], sizeof loops[u], &settings, paths[u], 4) != TRACE_OK) {
+            return 1;
+        }
+    }
+    for (j = 0; j <= n; ++j) {
+        trace_real t = (trace_real)j / RATE_HZ, dist = 0; /* horizontal, squared */
+        for (u = 0; u < 2; ++u) { /* what each sees: the other where it flies now */
+            trace_loop_reference(&loops[u], t, 1, pos[u], vel[u], acc);
+        }
+        for (u = 0; u < 2; ++u) {
+            trace_real seen[6];
+            for (k = 0; k < 3; ++k) {
+                seen[k] = pos[1 - u][k];
+                seen[3 + k] = vel[1 - u][k];
+            }
+            if (trace_loop_step(&loops[u], t, seen, &out) != TRACE_OK) {
+                return 1;
+            }
+            if (out.events & (TRACE_EVENT_DECIDE | TRACE_EVENT_SWITCH)) {
+                printf("in flight: UAV %d at t %.1f s decides %s (t_col %.3f s, attribute "
+                       "%.4f, repair scale %.2f)\n", u + 1, (double)t,
+                       strategy_name(out.strategy), (double)out.t_col_s,
+                       (double)out.attribute, (double)out.repair_scale);
+            }
+            if (out.events & TRACE_EVENT_ESCAPE) {
+                printf("in flight: UAV %d at t %.1f s escapes by %.3f m\n", u + 1, (double)t,
+                       (double)out.escape_offset_m);
+            }
+            if (out.events & TRACE_EVENT_RETURN) {
+                printf("in flight: UAV %d at t %.1f s is back on its path\n", u + 1, (double)t);
+            }
+        }
+        for (k = 0; k < 2; ++k) {
+            dist += (pos[0][k] - pos[1][k]) * (pos[0][k] - pos[1][k]);
+        }
+        closest_sq = dist < closest_sq ? dist : closest_sq;
+    }
+    printf("in flight: closest approach of the references %.3f m\n", sqrt((double)closest_sq));
+    return 0;
+}
+
 int main(void)
 {
     /* {p_x, p_y, v_x, v_y}: 40 m apart, closing at 8 m/s, 0.5 m lateral offset. */
@@ -73,5 +134,5 @@ int main(void)
         return 1;
     }
     printf("reciprocal: yes\n");
-    return 0;
+    return fly_in_flight(uav1, uav2);
 }
