@@ -3,21 +3,21 @@
  * WindowEstimate, machine.py LoopMachine, compat.py planned_separation_m; docs/inflight.md).
  *
  * At every sensor sample (trace_loop_step):
- *   1. the own reference over the monitor's look-ahead, as it stands before the step;
- *   2. the window estimate of the neighbour, its speed limited to the sensed envelope;
- *   3. return: a plan back on the path ends (MANEUVER -> CRUISE);
- *   4. eq. 4 from the own mission path against the estimate, within the policy's radius, and
+ *   1. the window estimate of the neighbour, its speed limited to the sensed envelope;
+ *   2. return: a plan back on the path ends (MANEUVER -> CRUISE);
+ *   3. eq. 4 from the own mission path against the estimate, within the policy's radius, and
  *      the pivot (t_col at d_col, else t_min); the conflict counts when the pivot is at most
  *      act_t_col_s and the window is full (or the conflict urgent);
- *   5. a decision on confirm_samples consecutive conflicts in CRUISE, or on every conflict
+ *   4. a decision on confirm_samples consecutive conflicts in CRUISE, or on every conflict
  *      before a committed maneuver begins (a switch needs switch_samples disagreements):
  *      trace_decide under the compatibility rule (trace_compat.c), with the plan check: the
  *      own plan and the one it plans for the neighbour (its decision from the swapped view)
  *      must stay d_safe + plan_margin_m + plan_margin_sigmas sigma_miss apart over the
  *      horizon, else the attribute is scaled by the repair factors in turn;
- *   6. the monitor: the neighbour predicted on its planned reference corrected by the
- *      estimate (or at constant velocity), against the own reference of step 1; closer than
- *      d_safe - escalate_margin_m on confirm samples, an escape bump of the shortfall.
+ *   5. the monitor: the neighbour predicted on its planned reference corrected by the
+ *      estimate (or at constant velocity), against the own reference as it stood before the
+ *      step (a new plan of step 4 is installed after it); closer than d_safe -
+ *      escalate_margin_m on confirm_samples samples, an escape bump of the shortfall.
  * The arithmetic follows the Python's order, so that the double build flies the same loop.
  */
 #include <string.h>
@@ -668,20 +668,19 @@ int trace_loop_step(trace_loop_state *state, trace_real t_s, const trace_real *o
         }
     }
     d = s->dim;
-    /* 1. (The own reference ahead is read by the monitor before a new plan replaces it.)
-     * 2. The estimate. */
+    /* 1. The estimate. */
     estimate(s, t_s, observed, est);
     for (k = 0; k < d; ++k) {
         own_p[k] = s->path[k] + s->path[TRACE_MAX_DIM + k] * t_s;
     }
-    /* 3. Return. */
+    /* 2. Return. */
     if (s->mode == TRACE_LOOP_MANEUVER && t_s >= s->back_s) {
         out->events |= TRACE_EVENT_RETURN;
         s->mode = TRACE_LOOP_CRUISE;
         s->strategy = TRACE_STRATEGY_NONE;
         s->begins_s = s->back_s = TR(HUGE_VAL);
     }
-    /* 4. The conflict of the own path against the estimate. */
+    /* 3. The conflict of the own path against the estimate. */
     for (k = 0; k < d; ++k) {
         a[k] = own_p[k];
         a[d + k] = s->path[TRACE_MAX_DIM + k];
@@ -701,12 +700,12 @@ int trace_loop_step(trace_loop_state *state, trace_real t_s, const trace_real *o
                                    - (trace_real)(s->window - 1) / s->settings.sensor_rate_hz);
     conflict = det.conflict && out->pivot_s <= s->settings.act_t_col_s && warm;
     s->conflicts = s->mode == TRACE_LOOP_CRUISE && conflict ? s->conflicts + 1 : 0;
-    /* 5. Decide (CRUISE, confirmed) or re-decide (before the maneuver begins). */
+    /* 4. Decide (CRUISE, confirmed) or re-decide (before the maneuver begins). */
     if ((s->mode == TRACE_LOOP_CRUISE && s->conflicts >= s->confirm)
         || (s->mode == TRACE_LOOP_MANEUVER && t_s < s->begins_s && conflict)) {
         decided_now = decisions(s, t_s, own_p, est, out, &fresh);
     }
-    /* 6. The monitor, then the new plan replaces the reference and its escapes. */
+    /* 5. The monitor, then the new plan replaces the reference and its escapes. */
     monitor(s, t_s, est, decided_now, out);
     if (decided_now) {
         s->own = fresh;

@@ -14,6 +14,7 @@ the Python loop's parameters; :func:`loop_library` picks the library of a model 
 from __future__ import annotations
 
 import ctypes
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -108,15 +109,23 @@ def loop_library(models: Any, policy: Any, source: str = "in flight",
 
 
 def _is_default_set(models: Any, directory: Any) -> bool:
-    """True when ``models`` carry the default set's files (their manifest's model hash)."""
-    from trace_ocp.learn import DecisionModels
-
+    """True when ``models`` are the default set's (its manifest: the files' hashes) with its
+    saved margin."""
     manifest = getattr(models, "manifest", None)
     if not isinstance(manifest, dict):
         return False
-    default = DecisionModels.load(directory)
-    return (manifest == default.manifest
-            and getattr(models, "margin_quantile", None) == default.margin_quantile)
+    default_manifest, default_margin = _identity(str(directory))
+    return (manifest == default_manifest
+            and getattr(models, "margin_quantile", None) == default_margin)
+
+
+@lru_cache(maxsize=4)
+def _identity(directory: str) -> tuple[dict, Any]:
+    """(manifest, margin quantile) of the set saved in ``directory``, read once."""
+    from trace_ocp.learn import DecisionModels
+
+    models = DecisionModels.load(directory)
+    return models.manifest, models.margin_quantile
 
 
 class LoopStates:
