@@ -118,11 +118,14 @@ def test_default_set_through_c_is_the_python_loop_under_noise():
     assert kinds.get("escape", 0) >= 1
 
 
-@pytest.mark.parametrize("policy", [PAPER_POLICY, ROBUST_POLICY], ids=["paper", "robust"])
-def test_scdc_set_through_c_is_the_python_loop(policy):
-    """The SC/DC set (SC flown under the paper policy; the speed-gap rule under noise), in the
-    library codegen generates for it and the policy."""
-    _compare(scdc_models(), policy, Sensing(0.1, 0.1), 24)
+@pytest.mark.parametrize("models, policy", [(scdc_models, PAPER_POLICY),
+                                            (scdc_models, ROBUST_POLICY),
+                                            (default_models, PAPER_POLICY)],
+                         ids=["scdc-paper", "scdc-robust", "default-paper"])
+def test_other_sets_and_policies_through_c_are_the_python_loop(models, policy):
+    """The SC/DC set (SC flown under the paper policy; the speed-gap rule under noise) and the
+    default set under the paper policy, each in the library codegen generates for it."""
+    _compare(models(), policy, Sensing(0.1, 0.1), 24)
 
 
 def test_float_build_flies_the_same_loop():
@@ -210,6 +213,19 @@ def test_the_c_machine_waits_then_commits_then_returns():
     t_col_then = 8.0 - decided_at - C.d_col_m / np.linalg.norm(v[0] - v[1])
     assert t_col_then <= S.act_t_col_s and decided_at > 8.0 - S.act_t_col_s - 0.5
     assert seen[0] == seen[1] == ["decide", "return"]
+
+
+def test_a_neighbour_seen_beyond_the_envelope_is_taken_at_its_limit():
+    """An observation faster than the sensed speed limit (a neighbour mid-maneuver) is decided
+    on at the limit: both UAVs still decide, and the estimate is at the limit."""
+    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 4.0)
+    loops = _loops(p, v)
+    fast = _lifted(v[::-1])
+    fast *= 1.2 * C.sensed_speed_limit_mps / np.linalg.norm(fast, axis=1, keepdims=True)
+    out = loops.step(0.0, _lifted(p[::-1]), fast)
+    assert np.all(out["reference_changed"] == 1) and np.all(out["mode"] == 1)
+    np.testing.assert_allclose(np.linalg.norm(out["estimate"][:, 3:], axis=1),
+                               C.sensed_speed_limit_mps, rtol=1e-12)
 
 
 def test_the_c_machine_confirms_under_noise():
