@@ -31,18 +31,23 @@ S = DEFAULT_INFLIGHT_SETTINGS
 ROOT = Path(__file__).resolve().parents[1]
 PANEL_DATA = ROOT / "data" / "trace-doe-4271-seed0-bp.npz"
 EVENT = dict(EVENT_BITS)
+EXACT = Sensing()
 # C against Python, double build: the issue's target on the flown minimum separation (measured
 # 1.2e-14 m exact, 1.1e-11 m under (0.1, 0.1): the same branches, numpy's and the C's rounding
 # of the same sums); the logged decision values the same to 1e-9.
 SEPARATION_TOL_M = 1e-6
 VALUE_TOL = 1e-9
 # Float build against double Python: single-precision decisions move the flown separation by
-# up to 8e-6 m on the panel (measured); the logged values by ~3e-6 relative.
-FLOAT_SEPARATION_TOL_M = 1e-4
+# up to 7.8e-6 m on the panel with exact views and 7.8e-5 m under (0.1, 0.1) (measured, seeds
+# 0-2); the logged values by ~3e-6 relative. Tolerance 1 mm.
+FLOAT_SEPARATION_TOL_M = 1e-3
 FLOAT_VALUE_TOL = 1e-4
 # The energy increase (percentage points): 1e-12 measured in double, 2.5e-6 in float.
 ENERGY_TOL_PCT = 1e-6
 FLOAT_ENERGY_TOL_PCT = 1e-4
+# Panel flights (of 64, seed 2) where the float build refused a decision (measured: 0 exact,
+# 2 under (0.1, 0.1)).
+FLOAT_REFUSED_MAX = 4
 
 
 @cache
@@ -86,22 +91,28 @@ def _same_events(a: list[dict], b: list[dict], tol: float) -> bool:
 
 def _compare(models, policy, sensing: Sensing, n: int, backend: str = "c",
              separation_tol: float = SEPARATION_TOL_M, value_tol: float = VALUE_TOL,
-             energy_tol: float = ENERGY_TOL_PCT) -> dict:
+             energy_tol: float = ENERGY_TOL_PCT, seed: int = 0) -> dict:
+    """The panel's first n encounters through Python and through C: every flight the same
+    (or, with ``backend`` c-float, every flight where the C refused no decision)."""
     p, v = panel(n)
-    py = fly_in_flight(p, v, models, sensing=sensing, seed=0, policy=policy)
-    cc = fly_in_flight(p, v, models, sensing=sensing, seed=0, policy=policy, backend=backend)
-    gap = np.abs(py.min_separation_m - cc.min_separation_m)
-    assert gap.max() <= separation_tol, (gap.max(), int(gap.argmax()))
-    assert cc.strategies == py.strategies
-    assert np.array_equal(cc.success, py.success)
-    assert np.array_equal(cc.lost_control, py.lost_control)
-    assert np.array_equal(cc.redecisions, py.redecisions)
-    bad = [b for b in range(n) if not _same_events(py.events[b], cc.events[b], value_tol)]
+    py = fly_in_flight(p, v, models, sensing=sensing, seed=seed, policy=policy)
+    cc = fly_in_flight(p, v, models, sensing=sensing, seed=seed, policy=policy, backend=backend)
+    refused = np.array([any(e["event"] == "refused" for e in ev) for ev in cc.events])
+    assert backend == "c-float" or not refused.any()
+    ok = ~refused
+    gap = np.abs(py.min_separation_m - cc.min_separation_m)[ok]
+    assert gap.max() <= separation_tol, (gap.max(), int(np.flatnonzero(ok)[gap.argmax()]))
+    assert [s for s, k in zip(cc.strategies, ok, strict=True) if k] == \
+        [s for s, k in zip(py.strategies, ok, strict=True) if k]
+    for name in ("success", "lost_control", "redecisions"):
+        assert np.array_equal(getattr(cc, name)[ok], getattr(py, name)[ok]), name
+    bad = [b for b in np.flatnonzero(ok)
+           if not _same_events(py.events[b], cc.events[b], value_tol)]
     assert not bad, (bad[0], py.events[bad[0]], cc.events[bad[0]])
-    np.testing.assert_allclose(cc.energy_increase_pct, py.energy_increase_pct, rtol=0,
+    np.testing.assert_allclose(cc.energy_increase_pct[ok], py.energy_increase_pct[ok], rtol=0,
                                atol=energy_tol)
     kinds = [e["event"] for ev in py.events for e in ev]
-    return {k: kinds.count(k) for k in set(kinds)}
+    return {k: kinds.count(k) for k in set(kinds)} | {"refused": int(refused.sum())}
 
 
 def test_default_set_through_c_is_the_python_loop_exact_views():
@@ -128,12 +139,16 @@ def test_other_sets_and_policies_through_c_are_the_python_loop(models, policy):
     _compare(models(), policy, Sensing(0.1, 0.1), 24)
 
 
-def test_float_build_flies_the_same_loop():
-    """The float build: the same strategies, events and failures; separations within 1e-4 m
-    (single-precision decisions)."""
-    _compare(default_models(), ROBUST_POLICY, Sensing(), 32, backend="c-float",
-             separation_tol=FLOAT_SEPARATION_TOL_M, value_tol=FLOAT_VALUE_TOL,
-             energy_tol=FLOAT_ENERGY_TOL_PCT)
+@pytest.mark.parametrize("sensing", [EXACT, Sensing(0.1, 0.1)], ids=["exact", "noisy"])
+def test_float_build_flies_the_same_loop(sensing):
+    """The float build: the same strategies, events and failures, separations within 1 mm
+    (single-precision decisions), on every flight where it refused no decision (its minimum
+    snap refuses some DC plans at first sights below ~2.85 s: a refused event, the plan kept;
+    a few of the panel's noisy flights)."""
+    kinds = _compare(default_models(), ROBUST_POLICY, sensing, 64, backend="c-float",
+                     separation_tol=FLOAT_SEPARATION_TOL_M, value_tol=FLOAT_VALUE_TOL,
+                     energy_tol=FLOAT_ENERGY_TOL_PCT, seed=2)
+    assert kinds["refused"] <= FLOAT_REFUSED_MAX
 
 
 def test_backend_refusals():
@@ -162,9 +177,6 @@ def _meeting(speeds_headings: list[tuple[float, float]], t_col_s: float, miss_m:
 
 def _lifted(x: np.ndarray) -> np.ndarray:
     return np.pad(x, ((0, 0), (0, 3 - x.shape[1])))
-
-
-EXACT = Sensing()
 
 
 def _loops(p: np.ndarray, v: np.ndarray, sensing: Sensing = EXACT) -> LoopStates:

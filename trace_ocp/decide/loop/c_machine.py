@@ -9,7 +9,9 @@ stepper's reference as the Python machine's "set" is. The simulator, the sensing
 stepping stay in Python.
 
 Two UAVs per encounter (the C loop decides against one neighbour); a model set that can choose
-AC is refused (the C library does not decide AC).
+AC is refused (the C library does not decide AC). A decision the C refuses (a negative status:
+the float build's minimum snap at the shortest first sights, say) keeps the UAV's plan and is
+logged once per plan as a ``refused`` event with the status' name (the Python loop has none).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from trace_ocp.config import DEFAULT_CONFIG, InFlightSettings, TraceConfig
 from trace_ocp.decide.decide import CODE_NAME, NO_MANEUVER, DecisionPolicy, decides_in_3d
 from trace_ocp.decide.loop.machine import Change, LoopMachine
 from trace_ocp.decide.loop.sensing import Sensing
-from trace_ocp.decide.onboard import STATUS_NO_TIME
+from trace_ocp.decide.onboard import STATUS, STATUS_NO_TIME
 from trace_ocp.decide.onboard_loop import (
     EVENT_BITS,
     LoopStates,
@@ -65,6 +67,8 @@ class OnboardLoopMachine:
         n = path_p.shape[0]
         self.code = np.full(n, NO_MANEUVER)
         self.events: list[list[dict]] = [[] for _ in range(n)]
+        # Rows whose refused decision is logged (until their next plan).
+        self._refused = np.zeros(n, dtype=bool)
 
     def step(self, t_s: float, est_p: np.ndarray, est_v: np.ndarray, count: np.ndarray,
              own_future_m: np.ndarray | None = None) -> dict[int, Change]:
@@ -79,6 +83,11 @@ class OnboardLoopMachine:
         changes: dict[int, Change] = {}
         for row in np.flatnonzero(out["events"]):
             self._log(int(row), t_s, out[row])
+        for row in np.flatnonzero((out["status"] < 0) & ~self._refused):
+            self.events[row].append({"t_s": round(t_s, TIME_DIGITS), "event": "refused",
+                                     "status": STATUS.get(int(out["status"][row]),
+                                                          str(out["status"][row]))})
+        self._refused = (self._refused | (out["status"] < 0)) & (out["reference_changed"] == 0)
         for row in np.flatnonzero(out["reference_changed"]):
             changes[int(row)] = ("set", *self.states.reference(int(row), t_s,
                                                                self.n_ticks - k))
