@@ -38,16 +38,17 @@ EXACT = Sensing()
 SEPARATION_TOL_M = 1e-6
 VALUE_TOL = 1e-9
 # Float build against double Python: single-precision decisions move the flown separation by
-# up to 7.8e-6 m on the panel with exact views and 7.8e-5 m under (0.1, 0.1) (measured, seeds
+# up to 7.8e-6 m on the panel with exact views and 9.1e-5 m under (0.1, 0.1) (measured, seeds
 # 0-2); the logged values by ~3e-6 relative. Tolerance 1 mm.
 FLOAT_SEPARATION_TOL_M = 1e-3
 FLOAT_VALUE_TOL = 1e-4
 # The energy increase (percentage points): 1e-12 measured in double, 2.5e-6 in float.
 ENERGY_TOL_PCT = 1e-6
 FLOAT_ENERGY_TOL_PCT = 1e-4
-# Panel flights (of 64, seed 2) where the float build refused a decision (measured: 0 exact,
-# 2 under (0.1, 0.1)).
-FLOAT_REFUSED_MAX = 4
+# Panel flights (of 64, seed 2) where the float build refused a decision: none since its
+# minimum snap takes every maneuver window (2 under (0.1, 0.1) before, at first sights below
+# ~2.85 s).
+FLOAT_REFUSED_MAX = 0
 
 
 @cache
@@ -142,9 +143,8 @@ def test_other_sets_and_policies_through_c_are_the_python_loop(models, policy):
 @pytest.mark.parametrize("sensing", [EXACT, Sensing(0.1, 0.1)], ids=["exact", "noisy"])
 def test_float_build_flies_the_same_loop(sensing):
     """The float build: the same strategies, events and failures, separations within 1 mm
-    (single-precision decisions), on every flight where it refused no decision (its minimum
-    snap refuses some DC plans at first sights below ~2.85 s: a refused event, the plan kept;
-    a few of the panel's noisy flights)."""
+    (single-precision decisions); a decision it refused would be a 'refused' event (the plan
+    kept) and leave its flight out of the comparison: none on the panel."""
     kinds = _compare(default_models(), ROBUST_POLICY, sensing, 64, backend="c-float",
                      separation_tol=FLOAT_SEPARATION_TOL_M, value_tol=FLOAT_VALUE_TOL,
                      energy_tol=FLOAT_ENERGY_TOL_PCT, seed=2)
