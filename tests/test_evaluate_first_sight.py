@@ -152,6 +152,19 @@ def test_in_flight_study_rows(table, models):
     assert "in flight" in "\n".join(in_flight_text(rows))
 
 
+def test_in_flight_study_through_the_c(table, models):
+    """`evaluate --backend c`: the split's in-flight rows flown by the generated C loop are
+    the Python loop's (min separation within 1e-6 m, the same failures and re-decisions)."""
+    few = table.subset(np.arange(6))
+    kw = {"seeds": (3,), "levels": ((0.1, 0.1),)}
+    py = in_flight_study(few, models, **kw)
+    cc = in_flight_study(few, models, backend="c", **kw)
+    assert [r["backend"] for r in cc] == ["c", "c"] and py[0]["backend"] == "python"
+    for a, b in zip(py, cc, strict=True):
+        assert abs(a["min_separation_m"] - b["min_separation_m"]) <= 1e-6
+        assert (a["below_d_col"], a["redecisions"]) == (b["below_d_col"], b["redecisions"])
+
+
 @pytest.mark.slow
 def test_cli_evaluate_default_set(tmp_path, capsys):
     out = tmp_path / "e.json"

@@ -112,9 +112,9 @@ def _add_decide_evaluate(sub: argparse._SubParsersAction) -> None:
                           help="with --scenarios: Gaussian sensing noise per axis, m and m/s, "
                           "drawn per sample at 10 Hz (default 0 0: exact views)")
     evaluate.add_argument("--backend", choices=["python", "c"], type=str.lower,
-                          help="with --scenarios: who runs the loop, python (the default) or "
-                          "c: the generated C library of the models and policy "
-                          "(docs/onboard.md \"In flight\")")
+                          help="who runs the loop in flight (--scenarios, and the test split's "
+                          "in-flight rows), python (the default) or c: the generated C library "
+                          "of the models and policy (docs/onboard.md \"In flight\")")
     evaluate.add_argument("--seeds", type=int, help="with --scenarios: noise seeds per scenario "
                           "(default 1; from --seed on)")
 
@@ -265,7 +265,7 @@ def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
         from trace_ocp.cli.inflight import run_inflight
 
         return run_inflight(args, config)
-    for flag in ("noise", "seeds", "backend"):
+    for flag in ("noise", "seeds"):
         if getattr(args, flag, None) is not None:
             raise ValueError(f"--{flag}: only with --scenarios")
 
@@ -291,7 +291,7 @@ def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
     result = run_evaluation(models, columns, provenance | {"file": str(data)}, config,
                             plots=args.plots, seeds=tuple(args.seed + k for k in range(3)),
                             progress=not args.no_progress, baselines=tuple(args.baselines),
-                            against=against)
+                            against=against, backend=getattr(args, "backend", None) or "python")
     return result
 
 

@@ -21,14 +21,16 @@ TRACE, ORCA = "trace", "orca"
 def in_flight_study(table: Encounters, models: Any, config: TraceConfig = DEFAULT_CONFIG,
                     seeds: Sequence[int] = NOISE_SEEDS,
                     levels: Sequence[tuple[float, float]] = NOISE_LEVELS,
-                    baselines: Sequence[str] = (), progress: Any = None
-                    ) -> list[dict[str, Any]]:
+                    baselines: Sequence[str] = (), progress: Any = None,
+                    backend: str = "python") -> list[dict[str, Any]]:
     """One row per method and sensing (exact views once, each of ``levels`` (σ position m,
     σ velocity m/s) with every seed; the noise drawn per sample, independent per observer, at
     the sensor rate of :data:`~trace_ocp.config.DEFAULT_INFLIGHT_SETTINGS`): the summary of
     all its flights (:func:`~trace_ocp.decide.loop.fly.flight_summary`) and the smallest
     success rate of one seed, and every flight below d_col (or out of control): its
-    encounter id, seed, first sight, separation, the strategies flown per UAV."""
+    encounter id, seed, first sight, separation, the strategies flown per UAV. ``backend``
+    runs TRACE's loop (:data:`~trace_ocp.decide.loop.fly.BACKENDS`: 'python', or the
+    generated C library 'c'); a set the C cannot take is ``ValueError`` naming --backend."""
     from trace_ocp.decide.loop import Sensing, fly_in_flight
     from trace_ocp.decide.loop.fly import flight_summary
 
@@ -41,9 +43,15 @@ def in_flight_study(table: Encounters, models: Any, config: TraceConfig = DEFAUL
             flights, failures = [], []
             for seed in (seeds if level != (0.0, 0.0) else seeds[:1]):
                 if method == TRACE:
-                    f = fly_in_flight(table.positions_m, table.velocities_mps, models,
-                                      sensing=sensing, seed=seed, settings=settings,
-                                      config=config)
+                    try:
+                        f = fly_in_flight(table.positions_m, table.velocities_mps, models,
+                                          sensing=sensing, seed=seed, settings=settings,
+                                          config=config, backend=backend)
+                    except ValueError as exc:
+                        if backend == "python":
+                            raise
+                        raise ValueError(f"--backend: {backend} cannot fly these models: "
+                                         f"{exc}") from None
                 else:
                     from trace_ocp.decide.loop.orca_loop import fly_orca_in_flight
 
@@ -64,6 +72,7 @@ def in_flight_study(table: Encounters, models: Any, config: TraceConfig = DEFAUL
                                        for k in ("min_separation_m", "energy_increase_pct",
                                                  "lost_control", "redecisions")), config)
             rows.append({"method": method, "sensing": sensing.to_dict(settings.sensor_rate_hz),
+                         "backend": backend if method == TRACE else "python",
                          "seeds": len(flights), **summary,
                          "min_success_pct": min(100.0 * float(np.mean(f.success))
                                                 for f in flights),

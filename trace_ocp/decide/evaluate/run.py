@@ -47,13 +47,14 @@ def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict
                    config: TraceConfig = DEFAULT_CONFIG, *, plots: str | Path | None = None,
                    seeds: Sequence[int] = NOISE_SEEDS, progress: bool = True,
                    baselines: Sequence[str] = (), against: Any = None,
-                   in_flight: bool = True) -> dict[str, Any]:
+                   in_flight: bool = True, backend: str = "python") -> dict[str, Any]:
     """Everything of ``python -m trace_ocp evaluate`` on the test split; JSON-ready. Each
     encounter is decided and flown on its first sight's horizon
     (:mod:`~trace_ocp.decide.evaluate.horizons`). ``baselines`` (e.g. ``("orca",)``) adds
     :func:`baseline_comparison` on the same split (and ORCA's rows in flight);
     ``against`` (other models, e.g. the SC/DC ones) adds :func:`strategy_comparison`;
-    ``in_flight`` the split flown with the onboard loop (:func:`in_flight_study`)."""
+    ``in_flight`` the split flown with the onboard loop (:func:`in_flight_study`), run by
+    ``backend`` ('python', or 'c': the generated C library of the models and policy)."""
     from tqdm import tqdm
 
     table = encounters(columns, "test")
@@ -91,7 +92,8 @@ def run_evaluation(models: Any, columns: dict[str, np.ndarray], provenance: dict
     }
     if in_flight:
         result["in_flight"] = in_flight_study(table, models, config, seeds,
-                                              baselines=baselines, progress=bar)
+                                              baselines=baselines, progress=bar,
+                                              backend=backend)
     if baselines:
         result["baselines"] = baseline_comparison(table, models, config, baselines,
                                                   against=against)
