@@ -396,7 +396,7 @@ def test_evaluate_scenarios_backend_c_flies_the_python_loop(tmp_path):
 
 
 @pytest.mark.parametrize("args", [["--backend", "fortran"], ["--backend", "c", "--models", "AC"],
-                                  ["--backend", "c", "--no-scenarios"]])
+                                  ["--backend", "c", "--models", "AC", "--no-scenarios"]])
 def test_evaluate_backend_refusals(tmp_path, args):
     from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
 

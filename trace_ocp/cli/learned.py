@@ -272,6 +272,14 @@ def run_evaluate(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
     if args.seed < 0:
         raise ValueError(f"--seed: must be >= 0, got {args.seed}")
     models = _load_models(args)
+    if getattr(args, "backend", None) == "c":
+        from trace_ocp.decide.loop.c_machine import check_serves
+
+        # Before the one-shot sections run: the C flies the in-flight rows only.
+        try:
+            check_serves(models, config)
+        except ValueError as exc:
+            raise ValueError(f"--backend: c cannot fly these models: {exc}") from None
     data = args.data
     if data is None:
         name = models.manifest.get("data", {}).get("file")

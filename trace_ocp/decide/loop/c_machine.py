@@ -38,6 +38,16 @@ __all__ = ["OnboardLoopMachine"]
 TIME_DIGITS, OFFSET_DIGITS = 9, 6
 
 
+def check_serves(models: Any, config: TraceConfig = DEFAULT_CONFIG) -> None:
+    """``ValueError`` unless the C loop can fly ``models`` with ``config``: it decides SC, DC
+    and BP (not AC) on the default TraceConfig."""
+    if decides_in_3d(models):
+        raise ValueError("models: the C library does not decide AC (a set that can choose "
+                         "AC flies with the Python backend)")
+    if config != DEFAULT_CONFIG:
+        raise ValueError("config: the C library holds the default TraceConfig only")
+
+
 class OnboardLoopMachine:
     """The loops of F UAVs (rows) on mission paths ``path_p`` + ``path_v``·t (F, 3), each against
     one neighbour, in the C library of ``models`` and ``policy`` (``precision`` 'double' or
@@ -52,11 +62,7 @@ class OnboardLoopMachine:
                  sensing: Sensing, settings: InFlightSettings, policy: DecisionPolicy,
                  config: TraceConfig = DEFAULT_CONFIG, *, end_s: float, n_ticks: int,
                  precision: str = "double") -> None:
-        if decides_in_3d(models):
-            raise ValueError("models: the C library does not decide AC (a set that can choose "
-                             "AC flies with the Python backend)")
-        if config != DEFAULT_CONFIG:
-            raise ValueError("config: the C library holds the default TraceConfig only")
+        check_serves(models, config)
         library = loop_library(models, policy, precision=precision)
         self.config = config
         self.n_ticks = int(n_ticks)
