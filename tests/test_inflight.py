@@ -286,7 +286,7 @@ def test_evaluate_scenarios_contract(tmp_path):
 @pytest.mark.parametrize("args, names", [
     (["--scenarios", "missing.json"], "--scenarios"),
     (["--scenarios", "bad.json"], "[0].uavs[1].velocity"),
-    (["--scenarios", "three.json"], "[0].uavs"),
+    (["--scenarios", "mixed.json"], "--scenarios"),
     (["--scenarios", "one.json", "--noise", "-1", "0"], "--noise"),
     (["--scenarios", "one.json", "--seeds", "0"], "--seeds"),
     (["--noise", "0.1", "0.1"], "--noise"),
@@ -297,8 +297,9 @@ def test_evaluate_scenarios_refusals(tmp_path, args, names):
     (tmp_path / "one.json").write_text(json.dumps({"uavs": [uav, other]}))
     (tmp_path / "bad.json").write_text(json.dumps([{"uavs": [uav, {"position": [1, 2],
                                                                    "velocity": "fast"}]}]))
-    (tmp_path / "three.json").write_text(json.dumps([{"uavs": [uav, other, {
-        "position": [0.0, 30.0], "velocity": [0.0, -4.0]}]}]))
+    (tmp_path / "mixed.json").write_text(json.dumps([{"uavs": [uav, other]}, {"uavs": [
+        {"position": [-20.0, 0.0, 5.0], "velocity": [4.0, 0.0, 0.0]},
+        {"position": [20.0, 0.0, 5.0], "velocity": [-4.0, 0.0, 0.0]}]}]))
     run = _evaluate(tmp_path, *args)
     assert run.returncode == 2
     lines = run.stderr.strip().splitlines()

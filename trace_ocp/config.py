@@ -325,6 +325,29 @@ class InFlightSettings:
     # window estimate): the two views' plans differ by about that much.
     plan_margin_sigmas: float = 2.0
     repair_factors: tuple[float, ...] = (1.25, 1.5, 2.0, 3.0)
+    # More than two UAVs (decide/loop/joint.py): a conflict whose pivot is at most this joins
+    # the cluster decided when one of its pairs triggers at act_t_col_s: the first-sight data
+    # set's range of t_col (2.5–10 s), where the models are trained.
+    cluster_t_col_s: float = 10.0
+    # ... and one within this joins it too, planned by its UAVs' own bumps (no learned
+    # proposal beyond cluster_t_col_s) and checked: within the joint plan's horizon (17 s at
+    # cluster_t_col_s) less an escape's rise and hold (3 s), where a bump can still act.
+    link_t_col_s: float = 14.0
+    # The joint plan's gains on the pairwise proposals (decide/loop/joint.py): bounds, the
+    # cutting-plane rounds and the quadratic program's iterations per round, and the weight
+    # of a metre² of separation short of the target against the proposals' effort (m²/s³).
+    # ... whose planned pairs keep d_safe plus this (and plan_margin_sigmas σ) apart: the
+    # gains solve to the margin exactly, and the flown pairs come out a few cm closer.
+    cluster_margin_m: float = 0.25
+    gain_min: float = 1.0
+    gain_max: float = 3.0
+    # Each member's own bumps across and along its path (the joint plan's repair where the
+    # pairwise proposals cannot clear a pair): at most this, either side (m).
+    free_max_m: float = 4.0
+    free_accel_max_mps2: float = 2.0
+    gain_rounds: int = 6
+    gain_iterations: int = 100
+    gain_slack_weight: float = 1.0e4
     # The monitor (decide/loop/machine.py): the own reference over the next look_ahead_s
     # against the predicted neighbour; below d_safe − escalate_margin_m, an escape bump of the
     # shortfall (at most escape_max_m), peaking at the closest approach but not before
@@ -336,7 +359,9 @@ class InFlightSettings:
     escape_hold_s: float = 2.0
 
     def __post_init__(self) -> None:
-        _finite_positive(self, ("sensor_rate_hz", "act_t_col_s", "ambiguity_sigmas",
+        _finite_positive(self, ("sensor_rate_hz", "act_t_col_s", "cluster_t_col_s",
+                                "link_t_col_s",
+                                "ambiguity_sigmas",
                                 "alone_factor", "look_ahead_s", "escape_max_m",
                                 "escape_rise_s", "escape_hold_s"))
         _finite_nonnegative(self, ("plan_margin_m", "plan_margin_sigmas", "escalate_margin_m"))

@@ -1,8 +1,10 @@
 """``evaluate --scenarios FILE``: the decision in flight on a user's own encounters
 (docs/inflight.md). Each scenario is flown once per seed with every UAV running the onboard
 loop at the sensor rate under the given sensing; with ``--baselines orca`` ORCA flies the same
-scenarios under the same sensing, seeds and noise. One record per scenario and seed in
-``encounters``; the summary per method."""
+scenarios under the same sensing, seeds and noise. Scenarios of any number of UAVs (≥ 2), one
+batch per number; for more than two a record's ``min_separation_m`` is its worst pair's and
+``energy_increase_pct`` the mean over its UAVs (docs/inflight.md "N UAVs"). One record per
+scenario and seed in ``encounters``; the summary per method."""
 
 from __future__ import annotations
 
@@ -39,16 +41,19 @@ def _checked_args(args: argparse.Namespace) -> tuple[Any, int, tuple[str, ...]]:
     return sensing, seeds, tuple(args.baselines)
 
 
-def _pairs(scenarios: list) -> tuple[np.ndarray, np.ndarray]:
+def _groups(scenarios: list) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The scenarios by their number of UAVs (one batch each, in order of first appearance):
+    (their indices in the file, positions (B, U, dim), velocities)."""
     dims = {s.dim for s in scenarios}
-    for i, s in enumerate(scenarios):
-        if s.n_uavs != 2:
-            raise ValueError(f"--scenarios: [{i}].uavs: the decision in flight serves two UAVs "
-                             f"per encounter, got {s.n_uavs}")
     if len(dims) != 1:
         raise ValueError("--scenarios: all scenarios must have the same dimension (2 or 3)")
-    return (np.stack([s.positions_m for s in scenarios]),
-            np.stack([s.velocities_mps for s in scenarios]))
+    sizes = list(dict.fromkeys(s.n_uavs for s in scenarios))
+    out = []
+    for size in sizes:
+        rows = np.array([i for i, s in enumerate(scenarios) if s.n_uavs == size])
+        out.append((rows, np.stack([scenarios[i].positions_m for i in rows]),
+                    np.stack([scenarios[i].velocities_mps for i in rows])))
+    return out
 
 
 def run_inflight(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
@@ -62,7 +67,7 @@ def run_inflight(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
 
     sensing, n_seeds, baselines = _checked_args(args)
     scenarios = load_scenarios(args.scenarios, config)
-    p, v = _pairs(scenarios)
+    groups = _groups(scenarios)
     if "orca" in baselines:
         from trace_ocp.decide.orca import _rvo
 
@@ -79,18 +84,26 @@ def run_inflight(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG)
     flights = {"trace": []} | {name: [] for name in baselines}
     settings = DEFAULT_INFLIGHT_SETTINGS
     backend = getattr(args, "backend", None) or "python"
-    with tqdm(total=len(seeds) * len(flights), desc="evaluate in flight", unit="run",
-              disable=args.no_progress) as bar:
+    with tqdm(total=len(seeds) * len(flights) * len(groups), desc="evaluate in flight",
+              unit="run", disable=args.no_progress) as bar:
         for seed in seeds:
-            flights["trace"].append(_fly(fly_in_flight, p, v, models, sensing, seed, settings,
-                                         config, backend))
-            bar.update()
-            if "orca" in baselines:
-                from trace_ocp.decide.loop.orca_loop import fly_orca_in_flight
-
-                flights["orca"].append(fly_orca_in_flight(p, v, sensing=sensing, seed=seed,
-                                                          settings=settings, config=config))
+            # Per method, per scenario in file order: (its group's flights, its row there).
+            runs: dict[str, list] = {name: [None] * len(scenarios) for name in flights}
+            for rows, p, v in groups:
+                flown = {"trace": _fly(fly_in_flight, p, v, models, sensing, seed, settings,
+                                       config, backend)}
                 bar.update()
+                if "orca" in baselines:
+                    from trace_ocp.decide.loop.orca_loop import fly_orca_in_flight
+
+                    flown["orca"] = fly_orca_in_flight(p, v, sensing=sensing, seed=seed,
+                                                       settings=settings, config=config)
+                    bar.update()
+                for name, result in flown.items():
+                    for k, b in enumerate(rows):
+                        runs[name][b] = (result, k)
+            for name in flights:
+                flights[name].append(runs[name])
     return _report(args, path, scenarios, seeds, sensing, settings, flights, config)
 
 
@@ -129,16 +142,16 @@ def _report(args: argparse.Namespace, models_path: Path, scenarios: list, seeds:
             sensing: Any, settings: Any, flights: dict, config: TraceConfig) -> dict:
     encounters, per_method = [], {name: [] for name in flights}
     for k, seed in enumerate(seeds):
-        trace = flights["trace"][k]
         for b in range(len(scenarios)):
+            trace, row = flights["trace"][k][b]
             record = {"scenario": b, "seed": seed,
-                      "t_col_first_s": _finite(trace.t_col_first_s[b]),
-                      "horizon_s": float(trace.horizon_s[b]),
-                      **_record(trace, b, events=True)}
+                      "t_col_first_s": _finite(trace.t_col_first_s[row]),
+                      "horizon_s": float(trace.horizon_s[row]),
+                      **_record(trace, row, events=True)}
             per_method["trace"].append(record)
             for name in flights:
                 if name != "trace":
-                    other = _record(flights[name][k], b, events=False)
+                    other = _record(*flights[name][k][b], events=False)
                     record[name] = other
                     per_method[name].append(other)
             encounters.append(record)

@@ -1,8 +1,9 @@
 """The figures of docs/inflight.md: one noisy encounter flown with the decision in flight and
-with ORCA (both trajectories, the separation and each UAV's decision over time), and the
-panel's separations against first-sight time to collision.
+with ORCA (both trajectories, the separation and each UAV's decision over time), the panel's
+separations against first-sight time to collision, and one encounter of six UAVs flown with
+the joint decision and with ORCA.
 
-    python -m trace_ocp.decide.loop.figures --out docs/inflight [--no-progress]
+    python -m trace_ocp.decide.loop.figures --out docs/inflight [--only two|n]
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 
-__all__ = ["encounter_figure", "main", "panel", "panel_figure"]
+__all__ = ["encounter_figure", "main", "n_uav_encounter", "n_uav_figure", "panel",
+           "panel_figure"]
 
 # The figure's encounter: a 150° approach at 9 and 6 m/s, missing by 0.6 m, first seen at
 # t_col = 7.5 s, under (0.1 m, 0.1 m/s) per-sample noise; seed 0.
@@ -29,6 +31,13 @@ FIGURE_SIGMAS = (0.1, 0.1)
 PANEL_SIZE = 64
 PANEL_T_COL_RANGE_S = (2.7, 10.0)
 PANEL_SEED = 11
+# The N-UAV figure: a random encounter of the issue's kind (mixed_bench.random_encounter: every
+# UAV in conflict, the paths within 1 m of a point passed 5–8 s after first sight), exact
+# views.
+N_FIGURE_UAVS = 6
+N_FIGURE_SEED = 106
+N_FIGURE_DESIGN = {"speed_min_mps": 2.0, "speed_max_mps": 8.0, "offset_max_m": 1.0,
+                   "pass_time_s": 6.5, "pass_spread_s": 1.5}
 
 
 def figure_encounter() -> tuple[np.ndarray, np.ndarray]:
@@ -115,6 +124,86 @@ def encounter_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CO
                      "energy_increase_pct": float(orca.energy_increase_pct[0])}}
 
 
+def n_uav_encounter(config: TraceConfig = DEFAULT_CONFIG) -> tuple[np.ndarray, np.ndarray]:
+    """(1, N, 2) states of the N-UAV figure's encounter: the issue's random draw
+    (trace_ocp.studies.mixed_bench.random_encounter) of :data:`N_FIGURE_UAVS` UAVs."""
+    from trace_ocp.studies.mixed_bench import BenchmarkDesign, random_encounter
+
+    rng = np.random.default_rng(N_FIGURE_SEED)
+    e = random_encounter(N_FIGURE_UAVS, rng, BenchmarkDesign(**N_FIGURE_DESIGN), config)
+    return e.positions_m[None], e.velocities_mps[None]
+
+
+def n_uav_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CONFIG) -> dict:
+    """docs/inflight/n-uavs.png: one encounter of N UAVs flown with the joint decision and
+    with ORCA (exact views): paths, the worst pair's separation, each UAV's decisions over
+    time and its distance from its mission path."""
+    from trace_ocp.decide.loop import fly_in_flight
+    from trace_ocp.decide.loop.orca_loop import fly_orca_in_flight
+    from trace_ocp.plotting import figure
+
+    p, v = n_uav_encounter(config)
+    n = p.shape[1]
+    trace = fly_in_flight(p, v, models, record=True, config=config)
+    orca = fly_orca_in_flight(p, v, record=True, config=config)
+    t = np.arange(trace.positions_m.shape[2]) * config.inner_dt_s
+    colours = [f"C{u}" for u in range(n)]
+    first, second = np.triu_indices(n, k=1)
+    with figure(out / "n-uavs.png", flag="--out", figsize=(12, 9), nrows=2, ncols=2) as (
+            fig, ax):
+        for u in range(n):
+            straight = p[0, u] + v[0, u] * t[:, None]
+            ax[0, 0].plot(straight[:, 0], straight[:, 1], color=colours[u], lw=0.5, alpha=0.4)
+            for result, style in ((trace, "-"), (orca, ":")):
+                xy = result.positions_m[0, u]
+                ax[0, 0].plot(xy[:, 0], xy[:, 1], style, color=colours[u],
+                              label=f"UAV {u}" if style == "-" else None)
+        ax[0, 0].set(xlabel="x (m)", ylabel="y (m)", aspect="equal",
+                     title="flown paths (TRACE solid, ORCA dotted, mission paths faint)")
+        ax[0, 0].legend(fontsize=7)
+        for result, style, name in ((trace, "-", "TRACE"), (orca, ":", "ORCA")):
+            pos = result.positions_m[0]
+            gap = np.linalg.norm(pos[first] - pos[second], axis=-1).min(axis=0)
+            ax[0, 1].plot(t, gap, style, color="k", label=name)
+        ax[0, 1].axhline(config.d_safe_m, color="tab:green", lw=0.8, label="d_safe")
+        ax[0, 1].axhline(config.d_col_m, color="tab:red", lw=0.8, label="d_col")
+        ax[0, 1].set(xlabel="t (s)", ylabel="separation of the closest pair (m)", ylim=(0, 12),
+                     title="worst pair")
+        ax[0, 1].legend(fontsize=7)
+        period = trace.sample_times_s[1] - trace.sample_times_s[0]
+        for u in range(n):
+            on = trace.timeline[0, u] >= 0
+            starts = np.flatnonzero(on & ~np.concatenate([[False], on[:-1]]))
+            ends = np.flatnonzero(on & ~np.concatenate([on[1:], [False]]))
+            ax[1, 0].broken_barh([(trace.sample_times_s[a], (b - a + 1) * period)
+                                  for a, b in zip(starts, ends, strict=True)],
+                                 (u - 0.3, 0.6), color=colours[u], alpha=0.5)
+        for e in trace.events[0]:
+            if e["event"] in ("decide", "switch", "escape"):
+                label = e.get("strategy", e["event"]) if e["event"] != "escape" else "escape"
+                ax[1, 0].annotate(label, (e["t_s"], e["uav"] + 0.35), fontsize=6)
+        ax[1, 0].set(yticks=range(n), yticklabels=[f"UAV {u}" for u in range(n)],
+                     xlabel="t (s)", xlim=(0, float(trace.horizon_s[0])),
+                     title="each UAV's plan (bars: on a maneuver; labels: the pairwise "
+                           "proposals it flies)")
+        for u in range(n):
+            off = trace.positions_m[0, u, :, :2] - (p[0, u] + v[0, u] * t[:, None])
+            ax[1, 1].plot(t, np.linalg.norm(off, axis=1), color=colours[u], label=f"UAV {u}")
+        ax[1, 1].set(xlabel="t (s)", ylabel="distance from the mission path and schedule (m)",
+                     title="return to the path (TRACE)")
+        ax[1, 1].legend(fontsize=7)
+        fig.suptitle(f"{n} UAVs, exact views: TRACE in flight (joint decision) "
+                     f"{trace.min_separation_m[0]:.2f} m, "
+                     f"+{trace.energy_increase_pct[0]:.3f} % (mean over the UAVs); ORCA "
+                     f"{orca.min_separation_m[0]:.2f} m, +{orca.energy_increase_pct[0]:.3f} %")
+        fig.tight_layout()
+    return {"trace": {"min_separation_m": float(trace.min_separation_m[0]),
+                      "energy_increase_pct": float(trace.energy_increase_pct[0]),
+                      "events": trace.events[0]},
+            "orca": {"min_separation_m": float(orca.min_separation_m[0]),
+                     "energy_increase_pct": float(orca.energy_increase_pct[0])}}
+
+
 def panel_figure(out: Path, models: object, data: Path,
                  config: TraceConfig = DEFAULT_CONFIG) -> dict:
     """docs/inflight/panel.png: the panel's flown separation against first-sight t_col,
@@ -156,13 +245,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="directory for the figures")
     parser.add_argument("--models", type=Path, default=DEFAULT_MODEL_DIR)
     parser.add_argument("--data", type=Path, default=Path("data/trace-doe-4271-seed0-bp.npz"))
+    parser.add_argument("--only", choices=("two", "n"), default=None,
+                        help="the two-UAV figures (encounter, panel) or the N-UAV one alone")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     models = DecisionModels.load(args.models)
-    result = {"encounter": encounter_figure(args.out, models),
-              "panel": panel_figure(args.out, models, args.data)}
-    (args.out / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
-    print(json.dumps({k: v for k, v in result.items() if k == "panel"}, indent=1))
+    result = {}
+    if args.only != "n":
+        result |= {"encounter": encounter_figure(args.out, models),
+                   "panel": panel_figure(args.out, models, args.data)}
+        (args.out / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
+    if args.only != "two":
+        n_result = n_uav_figure(args.out, models)
+        (args.out / "n-uavs.json").write_text(json.dumps(n_result, indent=1) + "\n")
+        result["n_uavs"] = {k: {m: x for m, x in r.items() if m != "events"}
+                            for k, r in n_result.items()}
+    print(json.dumps({k: v for k, v in result.items() if k in ("panel", "n_uavs")}, indent=1))
     return 0
 
 

@@ -33,6 +33,7 @@ from trace_ocp.config import (
     TraceConfig,
 )
 from trace_ocp.decide.decide import DEFAULT_POLICY, DecisionPolicy
+from trace_ocp.decide.loop.cluster import ClusterMachine
 from trace_ocp.decide.loop.compat import compatible_models
 from trace_ocp.decide.loop.machine import LoopMachine
 from trace_ocp.decide.loop.sensing import Sensing, WindowEstimate, noise_rng
@@ -233,14 +234,20 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
                   policy: DecisionPolicy = DEFAULT_POLICY,
                   config: TraceConfig = DEFAULT_CONFIG, record: bool = False,
                   on_sample: Callable[[int, int], None] | None = None,
-                  backend: str = "python") -> InFlightResult:
-    """Fly B encounters (B, 2, dim) states at first sight (t = 0) with every UAV running the
-    loop of the module docstring on ``models`` (the learned decision) under ``sensing``.
+                  backend: str = "python",
+                  shared_replicas: bool | None = None) -> InFlightResult:
+    """Fly B encounters (B, U, dim) states at first sight (t = 0) with every UAV running the
+    loop of the module docstring on ``models`` (the learned decision) under ``sensing``: two
+    UAVs with :class:`~.machine.LoopMachine`, more with the joint decision of a conflict
+    cluster (:class:`~.cluster.ClusterMachine`, docs/inflight.md "N UAVs").
 
     The noise of encounter b comes from :func:`~.sensing.noise_rng` (seed, b). ``on_sample``
     (sample, n_samples) reports progress. ``backend`` (:data:`BACKENDS`): the loop in Python,
     or in the generated C library of ``models`` and ``policy`` ("c", "c-float": its float
-    build; two UAVs per encounter, no AC)."""
+    build; two UAVs per encounter, no AC). ``shared_replicas`` (U > 2): every UAV computes the
+    cluster's decisions from its own views, one replica per UAV (False); with exact views all
+    views, hence all replicas, are equal and one per encounter is computed (None, the default:
+    shared exactly when the views are exact; the two give the same flights bit for bit)."""
     from trace_ocp.sim.quadrotor.stepper import Stepper
 
     p, v = _checked(positions_m, velocities_mps)
@@ -250,7 +257,7 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     ref = list(_straight(grid.path_p, grid.path_v, t_grid))
     window = sensing.window(settings.window_samples)
     machine, window = _machine(backend, grid, dim, models, sensing, settings, policy, config,
-                               window, n_uav)
+                               window, n_enc, n_uav, shared_replicas)
     stepper = Stepper(rows, grid.n_outer, config)
     stepper.start(ref[0][:, 0], ref[1][:, 0], ref[2][:, 0])
     estimate = NeighbourEstimate(sensing, n_enc, n_uav, window, seed)
@@ -260,12 +267,16 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     for j in range(n_samples):
         k = j * per
         t = float(t_grid[k])
-        est_p, est_v = estimate.update(t, *stepper.state())
+        state = stepper.state()
+        est_p, est_v = estimate.update(t, *state)
+        # The joint decision among more than two UAVs also takes each UAV's own flown state.
+        own = {} if n_uav == N_UAV else {"own_state": state}
         ahead = ref[0][:, k:k + look]
         if ahead.shape[1] < look:
             ahead = np.concatenate([ahead, np.repeat(ahead[:, -1:], look - ahead.shape[1], 1)],
                                    axis=1)
-        for row, change in machine.step(t, est_p, est_v, estimate.count, ahead).items():
+        for row, change in machine.step(t, est_p, est_v, estimate.count, ahead,
+                                        **own).items():
             _write_plan(ref, row, k, t_grid, change)
         timeline[:, j] = machine.code
         stepper.advance(ref[0][:, k:k + per], ref[1][:, k:k + per], ref[2][:, k:k + per])
@@ -277,13 +288,19 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
 
 def _machine(backend: str, grid: FlightGrid, dim: int, models: Any, sensing: Sensing,
              settings: InFlightSettings, policy: DecisionPolicy, config: TraceConfig,
-             window: int, n_uav: int) -> tuple[Any, int]:
+             window: int, n_enc: int, n_uav: int, shared_replicas: bool | None
+             ) -> tuple[Any, int]:
     """The loop's machine of ``backend`` and the window of the estimate fly_in_flight forms:
-    the Python machine's, or 1 for the C, which forms its own from the raw samples."""
+    the Python machine's (two UAVs: the pairwise one; more: the joint decision's), or 1 for
+    the C, which forms its own from the raw samples."""
     if backend == "python":
-        return LoopMachine(grid.path_p, grid.path_v, dim,
-                           compatible_models(models, sensing, settings, config), settings,
-                           policy, config, window), window
+        compatible = compatible_models(models, sensing, settings, config)
+        if n_uav == N_UAV:
+            return LoopMachine(grid.path_p, grid.path_v, dim, compatible, settings, policy,
+                               config, window), window
+        shared = sensing.exact if shared_replicas is None else shared_replicas
+        return ClusterMachine(n_enc, n_uav, grid.path_p, grid.path_v, dim, compatible,
+                              settings, policy, config, window, shared=shared), window
     if backend not in BACKENDS:
         raise ValueError(f"backend: must be one of {BACKENDS}, got {backend!r}")
     if n_uav != N_UAV:

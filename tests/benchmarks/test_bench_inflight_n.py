@@ -1,0 +1,50 @@
+"""Benchmarks of the decision in flight among N UAVs (docs/inflight.md "N UAVs"): the issue's
+30 random encounters per N = 3, 4, 6 (conflicts among several pairs first seen 5–8 s before
+them, exact views) flown with the joint decision and with ORCA, timed, with the issue's
+targets checked. Run with ``python -m pytest tests/benchmarks/test_bench_inflight_n.py
+--benchmark-enable -n 0`` (about 2 minutes on 2 cores)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from trace_ocp.config import DEFAULT_CONFIG
+from trace_ocp.decide.loop import fly_in_flight
+from trace_ocp.studies.mixed_bench import BenchmarkDesign, random_encounter
+
+pytestmark = pytest.mark.benchmark(group="inflight-n")
+DESIGN = BenchmarkDesign(speed_min_mps=2.0, speed_max_mps=8.0, offset_max_m=1.0,
+                         pass_time_s=6.5, pass_spread_s=1.5)
+ENCOUNTERS = 30
+# The encounters of size N are drawn from the generator seeded 100 + N.
+SEED_BASE = 100
+
+
+@pytest.fixture(scope="module")
+def models():
+    from trace_ocp.learn import DecisionModels
+
+    return DecisionModels.load()
+
+
+def _encounters(n_uavs: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(SEED_BASE + n_uavs)
+    drawn = [random_encounter(n_uavs, rng, DESIGN) for _ in range(ENCOUNTERS)]
+    return (np.stack([e.positions_m for e in drawn]),
+            np.stack([e.velocities_mps for e in drawn]))
+
+
+@pytest.mark.parametrize("n_uavs", [3, 4, 6])
+def test_bench_n_uavs_in_flight(benchmark, models, n_uavs):
+    """Every pair ≥ 1.5 m in ≥ 29 of 30 encounters, ≥ 3 m in ≥ 27 (the issue's targets), and
+    the median energy increase at most ORCA's on the same encounters."""
+    from trace_ocp.decide.loop.orca_loop import fly_orca_in_flight
+
+    p, v = _encounters(n_uavs)
+    result = benchmark.pedantic(fly_in_flight, args=(p, v, models), rounds=1, iterations=1)
+    sep = result.min_separation_m
+    assert np.sum(sep >= DEFAULT_CONFIG.d_col_m) >= ENCOUNTERS - 1, sep
+    assert np.sum(sep >= DEFAULT_CONFIG.separation_limit_m) >= ENCOUNTERS - 3, sep
+    orca = fly_orca_in_flight(p, v)
+    assert np.median(result.energy_increase_pct) <= np.median(orca.energy_increase_pct)
