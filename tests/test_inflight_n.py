@@ -12,6 +12,7 @@ import sys
 from functools import cache
 
 import numpy as np
+import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_INFLIGHT_SETTINGS
 from trace_ocp.decide.decide import ROBUST_POLICY
@@ -154,3 +155,13 @@ def test_evaluate_scenarios_with_any_number_of_uavs(tmp_path):
         assert record["energy_increase_pct"] == float(flown.energy_increase_pct[0])
         assert {"strategies", "redecisions", "events", "success"} <= set(record)
     assert len(records[0]["strategies"]) == 3
+
+
+def test_the_joint_settings_are_checked():
+    import dataclasses
+
+    for change, name in (({"cluster_t_col_s": 4.0}, "cluster_t_col_s"),
+                         ({"gain_min": 4.0}, "gain_min"), ({"gain_rounds": 0}, "gain_rounds"),
+                         ({"cluster_margin_sigmas": -1.0}, "cluster_margin_sigmas")):
+        with pytest.raises(ValueError, match=name):
+            dataclasses.replace(S, **change)

@@ -333,20 +333,29 @@ class InFlightSettings:
     # proposal beyond cluster_t_col_s) and checked: within the joint plan's horizon (17 s at
     # cluster_t_col_s) less an escape's rise and hold (3 s), where a bump can still act.
     link_t_col_s: float = 14.0
-    # The joint plan's gains on the pairwise proposals (decide/loop/joint.py): bounds, the
-    # cutting-plane rounds and the quadratic program's iterations per round, and the weight
-    # of a metre² of separation short of the target against the proposals' effort (m²/s³).
-    # ... whose planned pairs keep d_safe plus this (and plan_margin_sigmas σ) apart: the
-    # gains solve to the margin exactly, and the flown pairs come out a few cm closer.
+    # The joint plan (decide/loop/joint.py): its planned pairs keep d_safe plus this (and
+    # plan_margin_sigmas σ) apart; the gains solve to it exactly, and the flown pairs come
+    # out a few cm closer (0: 12 of 30 random 3-UAV encounters flew 2.99-3.0 m).
     cluster_margin_m: float = 0.25
+    # ... plus this many σ of a view's predicted miss (plan_margin_sigmas' σ): under noise two
+    # views may solve for different gains, beyond the pairwise plans' difference.
+    cluster_margin_sigmas: float = 4.0
+    # The gains on the learned pairwise proposals: at least the proposal (a pair alone needs
+    # it whole), at most the pairwise repair's largest factor.
     gain_min: float = 1.0
     gain_max: float = 3.0
-    # Each member's own bumps across and along its path (the joint plan's repair where the
-    # pairwise proposals cannot clear a pair): at most this, either side (m).
+    # Each member's own bumps across and along its path (where the proposals cannot clear a
+    # pair): at most this far (m) and this peak acceleration (m/s², well within the 60° tilt's
+    # 17 m/s²).
     free_max_m: float = 4.0
     free_accel_max_mps2: float = 2.0
+    # The gains' cutting-plane rounds and the quadratic program's iterations per round; a
+    # planned pair within gain_tolerance_m of its target counts as cleared (SLSQP's
+    # tolerance); the weight of a m² of separation short of the target against the
+    # displacements' effort (m²/s³): far above any effort a maneuver within the bounds takes.
     gain_rounds: int = 6
     gain_iterations: int = 100
+    gain_tolerance_m: float = 0.01
     gain_slack_weight: float = 1.0e4
     # The monitor (decide/loop/machine.py): the own reference over the next look_ahead_s
     # against the predicted neighbour; below d_safe − escalate_margin_m, an escape bump of the
@@ -360,12 +369,20 @@ class InFlightSettings:
 
     def __post_init__(self) -> None:
         _finite_positive(self, ("sensor_rate_hz", "act_t_col_s", "cluster_t_col_s",
-                                "link_t_col_s",
-                                "ambiguity_sigmas",
-                                "alone_factor", "look_ahead_s", "escape_max_m",
-                                "escape_rise_s", "escape_hold_s"))
-        _finite_nonnegative(self, ("plan_margin_m", "plan_margin_sigmas", "escalate_margin_m"))
-        _positive_ints(self, ("window_samples", "confirm_samples", "switch_samples"))
+                                "link_t_col_s", "ambiguity_sigmas", "alone_factor",
+                                "look_ahead_s", "escape_max_m", "escape_rise_s",
+                                "escape_hold_s", "gain_min", "gain_max", "free_max_m",
+                                "free_accel_max_mps2", "gain_slack_weight"))
+        _finite_nonnegative(self, ("plan_margin_m", "plan_margin_sigmas", "escalate_margin_m",
+                                   "cluster_margin_m", "cluster_margin_sigmas",
+                                   "gain_tolerance_m"))
+        _positive_ints(self, ("window_samples", "confirm_samples", "switch_samples",
+                              "gain_rounds", "gain_iterations"))
+        _require(self.act_t_col_s <= self.cluster_t_col_s <= self.link_t_col_s,
+                 "cluster_t_col_s", f"need act_t_col_s <= cluster_t_col_s <= link_t_col_s, got "
+                 f"{self.act_t_col_s}, {self.cluster_t_col_s}, {self.link_t_col_s}")
+        _require(self.gain_min <= self.gain_max, "gain_min",
+                 f"must be <= gain_max ({self.gain_max}), got {self.gain_min}")
         f = self.repair_factors
         _require(isinstance(f, tuple) and all(isinstance(x, (int, float)) and x > 1.0
                                               and math.isfinite(x) for x in f),

@@ -164,7 +164,12 @@ def _report(args: argparse.Namespace, models_path: Path, scenarios: list, seeds:
                          "switch_samples": settings.switch_samples,
                          "ambiguity_sigmas": settings.ambiguity_sigmas,
                          "plan_margin_m": settings.plan_margin_m,
-                         "plan_margin_sigmas": settings.plan_margin_sigmas},
+                         "plan_margin_sigmas": settings.plan_margin_sigmas,
+                         # The joint decision of more than two UAVs (decide/loop/joint.py).
+                         "cluster_t_col_s": settings.cluster_t_col_s,
+                         "link_t_col_s": settings.link_t_col_s,
+                         "cluster_margin_m": settings.cluster_margin_m,
+                         "cluster_margin_sigmas": settings.cluster_margin_sigmas},
             "summary": {name: _summary(rows, config) for name, rows in per_method.items()},
             "encounters": encounters}
 

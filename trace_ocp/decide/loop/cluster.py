@@ -3,27 +3,31 @@
 conflict cluster (:mod:`~.joint`).
 
 Each UAV holds a *replica* of the whole encounter's decisions as its own views give them: for
-every UAV it sees, the plan it computed for it (its reference over the horizon, when it begins
-and when it is back on its path) and the clusters those plans belong to. At every sensor
-sample, from its views (its own flown state exactly, the neighbours' estimates), it:
+every UAV it sees, the plan it computed for it (its positions over the joint grid, when it
+begins and when it is back on its path) and the clusters those plans belong to. At every
+sensor sample, from its views (its own flown state exactly, the neighbours' estimates), it:
 
 * drops the plans that are back on their paths (*return* for its own);
-* builds the conflict graph of the UAVs free to decide (cruising, or in a cluster none of whose
-  plans began) and counts each pair's triggers on consecutive samples (``confirm_samples``;
-  1 with exact views);
-* plans every cluster (a connected component of the graph) that holds a confirmed trigger or
-  a pending plan, with the joint rule of :mod:`~.joint`, against the UAVs already on a plan
-  that began (their plans as this replica holds them) and the cruising outsiders;
+* builds the conflict graph (:func:`~.joint.conflict_graph`, and
+  :func:`~.joint.planned_conflicts` for the pairs with a UAV on a plan that began) and counts
+  each pair's triggers on consecutive samples (``confirm_samples``; 1 with exact views);
+* plans every cluster that holds a confirmed trigger or a pending plan, with the joint rule,
+  against the UAVs on a plan that began outside it (their plans as this replica holds them)
+  and the cruising outsiders;
 * commits a cluster with a confirmed trigger and no pending plan (*decide*); replaces a pending
   cluster's plan when a new pair triggers in it, or when the joint choice (its edges and their
   strategies) differs from the committed one on ``switch_samples`` consecutive samples
-  (*switch*, the hysteresis); a committed cluster whose first plan began is flown to its end;
-* flies its own row of its replica: its mission path plus its own displacement.
+  (*switch*, the hysteresis); members left out return to their paths;
+* a cluster whose first plan began is flown to its end (its commitment). A pair with a UAV on
+  such a plan that triggers is planned *on top* of those plans (*switch*, ``stacked``): their
+  UAVs add their own bumps, none is withdrawn; once per pair: a cluster answers for the pairs
+  it planned and cleared (a stacked one for all it planned), and those do not trigger again;
+* flies its own row of its replica: its mission path plus its own displacement (``set``; a
+  stacked bump is added, ``add``).
 
 The monitor is the pairwise loop's (escape bump of the shortfall), with every neighbour
 predicted on the plan this replica holds for it, corrected by what it is seen to do, and at
-constant velocity when none; a cruising UAV escapes too when the threat flies a committed plan
-(no cluster decision covers a UAV that cannot re-plan).
+constant velocity when none; a cruising UAV escapes too when the threat flies a committed plan.
 
 With exact views every UAV's views are the same (each sees the others' flown states, and its
 own, exactly), so all replicas are equal: they are computed once per encounter (``shared``),
@@ -70,9 +74,14 @@ class _Plan:
 
 @dataclass
 class _Cluster:
+    """A committed joint plan in a replica: its members, its joint choice (edges and their
+    strategies), when its first maneuver begins, the pairs it planned (edges and links) and
+    the hysteresis counter."""
+
     members: tuple[int, ...]
     choice: tuple
     begins_s: float
+    pairs: frozenset = frozenset()
     disagreements: int = 0
 
 
@@ -154,12 +163,10 @@ class ClusterMachine(LoopMachine):
         self.mode[back], self.code[back] = CRUISE, NO_MANEUVER
         self.begins_s[back] = self.back_s[back] = np.inf
         requests, owners = [], []
-        views = {}
         for r, rep in enumerate(self.replicas):
             for u in [u for u, plan in rep.plans.items() if t_s >= plan.back_s]:
                 rep.drop(u)
             p, v, c = self._view(rep, p_true, v_true, est_p, est_v, count)
-            views[r] = (p, v)
             committed = rep.committed(t_s)
             graph = conflict_graph(p, v, ~committed, c, self.window, self.dim, self.settings,
                                    self.policy, self.config)
@@ -168,7 +175,7 @@ class ClusterMachine(LoopMachine):
                 planned[u] = self._ahead(rep.plans[int(u)], t_s, p[u])
             stacked = planned_conflicts(planned, committed, c, self.window, self.tau_s,
                                         self.dim, self.settings, self.policy, self.config)
-            trigger = graph.trigger | stacked.trigger
+            trigger = graph.trigger | (stacked.trigger & ~self._covered(rep, graph.pairs))
             rep.counters = np.where(trigger, rep.counters + 1, 0)
             confirmed = (rep.counters >= self.confirm) & trigger
             links = graph.link | stacked.link
@@ -192,11 +199,23 @@ class ClusterMachine(LoopMachine):
                 owners.append((r, pending, graph.pairs[confirmed & within]))
         if requests:
             plans = plan_clusters(requests, self.models, self.dim, self.settings, self.policy,
-                                  self.config)
+                                  self.config, exact=self.window == 1)
             for plan, (r, pending, fired) in zip(plans, owners, strict=True):
                 self._apply(out, t_s, self.replicas[r], plan, pending, fired)
         if own_future_m is not None:
             self._monitor_all(out, t_s, own_future_m, est_p, est_v, count)
+        return out
+
+    @staticmethod
+    def _covered(rep: _Replica, pairs: np.ndarray) -> np.ndarray:
+        """(P,) the pairs whose two UAVs fly plans of one cluster that answers for that pair
+        (:meth:`_commit`): no plan is stacked for them (its commitment; the monitor
+        remains)."""
+        out = np.zeros(pairs.shape[0], dtype=bool)
+        for q, (a, b) in enumerate(pairs.tolist()):
+            pa, pb = rep.plans.get(a), rep.plans.get(b)
+            if pa is not None and pb is not None and pa.cluster == pb.cluster:
+                out[q] = (a, b) in rep.clusters[pa.cluster].pairs
         return out
 
     def _ahead(self, plan: _Plan, t_s: float, seen_m: np.ndarray) -> np.ndarray:
@@ -291,7 +310,11 @@ class ClusterMachine(LoopMachine):
             if u in rep.observers:
                 self._fly(out, t_s, rep.enc * self.n_uav + u, plan, mine, t2, back, kind)
         if np.isfinite(begins):
-            rep.clusters[cid] = _Cluster(req.members, plan.choice(), begins)
+            # The pairs it answers for: those it planned and cleared; a plan stacked on plans
+            # that began answers for all it planned (it is not stacked on again).
+            planned = {tuple(e) for e in np.concatenate([req.edges, req.links]).tolist()}
+            rep.clusters[cid] = _Cluster(req.members, plan.choice(), begins, frozenset(
+                planned if req.base else planned & plan.cleared))
 
     def _stack(self, out: dict[int, Change], t_s: float, row: int, plan: JointPlan,
                back_s: float) -> None:

@@ -2,30 +2,40 @@
 
 Every UAV evaluates this rule from its own views of all the UAVs it sees (its own flown state
 exactly, the others' estimates), and computes with it the maneuvers of *every* UAV of the
-cluster, its own and its neighbours'. The rule takes no argument naming who evaluates it:
-equal views give bit-identical joint plans in every UAV (tested), and the UAVs' indices (their
-broadcast identities, which every UAV knows alike) fix every order in it.
+cluster, its own and its neighbours'. The rule takes no argument naming who evaluates it, and
+each cluster is planned on its own (:func:`plan_clusters`): equal views give bit-identical
+joint plans in every UAV (tested); the UAVs' indices (their broadcast identities, which every
+UAV knows alike) fix every order in it.
 
-1. **The conflict graph** (:func:`conflict_graph`): eq. 4 on every pair of UAVs that are free to
-   decide (cruising, or on a plan that has not begun), within the policy's detection radius;
-   an *edge* where the pair's pivot (t_col at d_col, else the closest approach: the decision's
-   t3) is at most ``cluster_t_col_s``, a *trigger* where it is at most ``act_t_col_s``. The
-   cluster is a connected component of the edges (:func:`components`).
-2. **Pairwise proposals.** Each edge (i, j) is decided as a pair by the learned decision under
-   the compatibility rule (:mod:`~.compat`), i's decision from (i, j) and j's from (j, i): the
-   same designation-ordered pair, so the complementary halves of one pairwise maneuver.
-3. **Combination by superposition.** Every maneuver is a displacement from the straight path
-   that starts and ends at zero (the waypoints P1, P5 and the bump's β lie on the path): UAV
-   u flies its straight path plus the sum of its displacements over its edges,
-   δ_u(τ) = Σ_{(u, j)} (ref_u^{(u, j)}(τ) − p_u − v_u τ). Each pair keeps its own timing.
-4. **The plan check** over every pair the cluster touches: member against member, against a
-   UAV on a plan that has begun (its plan as this UAV holds it) and against a cruising UAV
-   outside the cluster (its straight path): at least d_safe + ``plan_margin_m`` +
-   ``plan_margin_sigmas`` σ_miss(τ) apart over the horizon. A failing pair that is an edge has
-   its attribute scaled by the next repair factor (the pairwise plan check's scaling,
-   :meth:`~.compat.CompatibleModels.scaled`); a failing pair that is not an edge (the maneuvers
-   brought it together, or one UAV is not free) scales every edge of its member(s). Repeated
-   until the joint plan is clear or no factor is left (the monitor's escape then remains).
+1. **The conflict graph** (:func:`conflict_graph`): eq. 4 on every pair of UAVs free to decide
+   (cruising, or in a cluster none of whose plans began), within the policy's detection
+   radius: an *edge* where the pair's pivot (t_col at d_col, else the closest approach: the
+   decision's t3) is at most ``cluster_t_col_s``, a *trigger* where it is at most
+   ``act_t_col_s`` (with the pairwise loop's estimate window), a *link* where it is at most
+   ``link_t_col_s``. Pairs with a UAV on a plan that began are predicted on that plan, sampled
+   (:func:`planned_conflicts`), and are links. A cluster is a connected component
+   (:func:`components`).
+2. **Pairwise proposals** (:func:`_proposals`). Each edge (i, j) is decided as a pair by the
+   learned decision under the compatibility rule (:mod:`~.compat`), i's half from (i, j) and
+   j's from (j, i): the same designation-ordered pair, so the complementary halves of one
+   pairwise maneuver; on the pair's own first-sight horizon (TraceConfig.for_t_col).
+3. **Superposition.** Every maneuver is a displacement from the straight path that starts and
+   ends at zero (the waypoints P1, P5 and the bump's β lie on the path): UAV u flies its
+   straight path (or, on a plan that began, that plan) plus g_e times each of its edges'
+   displacements, plus a_u,across and a_u,along times its own bumps of 1 m across and along its
+   path (:func:`plateau`: up at its earliest pivot, held to its latest, :func:`_free_basis`).
+   Each pair keeps its own timing.
+4. **Gains** (:func:`_gains`): the least Σ c_k g_k² (c_k the displacement's acceleration
+   effort ∫|p̈|², for the energy) that keeps every pair the cluster touches — member against
+   member, against a UAV on a plan that began (its plan as this UAV holds it), against a
+   cruising UAV outside the cluster (its straight path) — d_safe + ``cluster_margin_m`` +
+   ``cluster_margin_sigmas`` σ_miss(τ) apart over the plan's grid (:func:`plan_grid_s`): cutting
+   planes on each pair's gap at its closest approach and a small quadratic program per round
+   (:func:`_solve_cuts`). Edges' gains lie in [``gain_min``, ``gain_max``] (the learned
+   proposal is the least a pair takes alone), own bumps within ``free_max_m`` and
+   ``free_accel_max_mps2``; under noise the own bumps go only to the UAV's left (two views then
+   differ in how far, not which way). A pair that cannot be cleared pays
+   ``gain_slack_weight`` per m² short, and the monitor's escape remains.
 """
 
 from __future__ import annotations
@@ -40,7 +50,8 @@ from trace_ocp.decide.decide import NO_MANEUVER, DecisionPolicy, decide_batch
 from trace_ocp.decide.loop.compat import CompatibleModels
 from trace_ocp.encounter import detect_batch
 
-__all__ = ["ClusterRequest", "JointPlan", "components", "conflict_graph", "plan_clusters"]
+__all__ = ["ClusterRequest", "ConflictGraph", "JointPlan", "components", "conflict_graph",
+           "plan_clusters", "plan_grid_s", "planned_conflicts", "plateau"]
 
 SPACE_DIM = 3
 
@@ -83,10 +94,13 @@ def conflict_graph(positions_m: np.ndarray, velocities_mps: np.ndarray, free: np
     confirm = 1 if window == 1 else settings.confirm_samples
     urgent_s = settings.act_t_col_s - (window - 1) / settings.sensor_rate_hz
     warm = (held >= window) | ((held >= confirm) & (pivot <= urgent_s))
-    ok = det.collision & free[first] & free[second] & warm
+    # A pair joins a cluster on any estimate (a neighbour seen for fewer samples than the
+    # window, with a conflict beyond the urgent one, must still be planned with it); only the
+    # trigger waits for the window.
+    ok = det.collision & free[first] & free[second] & (held >= confirm)
     edge = ok & (pivot <= settings.cluster_t_col_s)
     return ConflictGraph(np.column_stack([first, second]), pivot, edge,
-                         edge & (pivot <= settings.act_t_col_s),
+                         edge & warm & (pivot <= settings.act_t_col_s),
                          ok & ~edge & (pivot <= settings.link_t_col_s),
                          det.collision & (pivot > settings.link_t_col_s))
 
@@ -165,10 +179,12 @@ class ClusterRequest:
 @dataclass(frozen=True, eq=False)
 class JointPlan:
     """A cluster's joint plan: per UAV (N rows, zero off the members) the displacement from its
-    straight path ``delta`` (pos, vel, acc) (N, T, 3); per edge (E,) the strategy code, the
-    pivot and the repair scale, and per edge and direction (E, 2: i's half, j's half) the
-    maneuver's start t2 and its return time (s from now), the attribute; ``separation_m`` the
-    smallest planned separation over the checked pairs, ``clear`` whether the check passed."""
+    straight path ``delta`` (pos, vel, acc) (N, T, 3); per edge (E,) the strategy code and the
+    gain on its proposal (``scale``), and per edge and direction (E, 2: i's half, j's half)
+    the maneuver's start t2 and its return time (s from now), the attribute; ``separation_m`` the
+    smallest planned separation over the checked pairs, ``clear`` whether the check passed
+    (``cleared`` the pairs (a, b) that passed); ``free_m`` (N, 2) each UAV's own bumps
+    (across, along; m) and ``free_times_s`` (N, 2) their peak and end."""
 
     request: ClusterRequest
     delta: tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -181,6 +197,7 @@ class JointPlan:
     clear: bool
     free_m: np.ndarray
     free_times_s: np.ndarray
+    cleared: frozenset = frozenset()
 
     def maneuvers(self, u: int) -> bool:
         """Whether UAV u flies a displacement: an edge's proposal or its own bump."""
@@ -239,12 +256,12 @@ def _proposals(req: ClusterRequest, models: Any, dim: int, policy: DecisionPolic
 
 def _on_config(models: Any, base: TraceConfig, config: TraceConfig) -> Any:
     """The compatible models (:class:`~.compat.CompatibleModels`) clipping to the bounds of
-    ``config`` (a pair's longer horizon) when it is not ``base``."""
-    from trace_ocp.decide.evaluate.horizons import on_horizon
-
+    ``config`` (a pair's longer horizon) when it is not ``base``: the learned models'
+    ``with_config``, as the test split's horizons use it (decide/evaluate/horizons.py)."""
     if config is base:
         return models
-    return CompatibleModels(on_horizon(models.models, base, config),
+    with_config = getattr(models.models, "with_config", None)
+    return CompatibleModels(models.models if with_config is None else with_config(config),
                             sigma_position_m=models.sigma_position_m,
                             sigma_velocity_mps=models.sigma_velocity_mps,
                             ambiguity_sigmas=models.ambiguity_sigmas,
@@ -406,14 +423,15 @@ def _free_basis(req: ClusterRequest, back_s: np.ndarray, tau_s: np.ndarray,
 
 def plan_clusters(requests: list[ClusterRequest], models: object, dim: int,
                   settings: InFlightSettings, policy: DecisionPolicy,
-                  config: TraceConfig = DEFAULT_CONFIG) -> list[JointPlan]:
+                  config: TraceConfig = DEFAULT_CONFIG, *, exact: bool = True
+                  ) -> list[JointPlan]:
     """The joint plans of ``requests`` (steps 2–4 of the module docstring), each on its own:
     its edges' proposals, then its gains."""
     tau = plan_grid_s(settings, config)
 
     def target(tau_s: float) -> float:
         return (config.d_safe_m + settings.cluster_margin_m
-                + settings.plan_margin_sigmas * float(models.miss_sigma_m(tau_s)))
+                + settings.cluster_margin_sigmas * float(models.miss_sigma_m(tau_s)))
 
     # One cluster's proposals per call: a batch's numerics (the models' matrix products) may
     # round its rows differently with its size, and a cluster's plan must not depend on what
@@ -437,10 +455,15 @@ def plan_clusters(requests: list[ClusterRequest], models: object, dim: int,
         rel = basis[0][:, pairs[:, 0]] - basis[0][:, pairs[:, 1]]
         # The acceleration effort of each displacement: energy grows with it.
         cost = np.sum(basis[2] ** 2, axis=(1, 2, 3)) * config.outer_dt_s
-        active = cost > 0.0
         lower = np.concatenate([np.full(n_edge, settings.gain_min), -largest])
         upper = np.concatenate([np.full(n_edge, settings.gain_max), largest])
+        if not exact:
+            # Views that differ solve for different own bumps; each UAV only ever moves to its
+            # own left (as DC veers), so that two views differ in how far, not which way.
+            lower[n_edge:] = 0.0
+            upper[n_edge + 1::2] = 0.0
         start = np.concatenate([np.ones(n_edge), np.zeros(free.shape[1])])
+        active = (cost > 0.0) & (upper > lower)
         gain = np.zeros(basis.shape[1])
         gain[active], smallest = _gains(rel[active], base, cost[active], tau, target,
                                         settings, lower[active], upper[active],
@@ -451,12 +474,16 @@ def plan_clusters(requests: list[ClusterRequest], models: object, dim: int,
         free_at = np.zeros((n, 2))
         free_at[list(req.members)] = free_times
         gain = gain[:n_edge]
-        clear = bool(np.all(smallest >= config.d_safe_m + settings.cluster_margin_m - 1e-9))
+        # Within the quadratic program's tolerance of the target.
+        ok = smallest >= config.d_safe_m + settings.cluster_margin_m - settings.gain_tolerance_m
+        clear = bool(np.all(ok))
+        cleared = frozenset(tuple(q) for q in pairs[ok].tolist())
         rows = decided[r]
         plans.append(JointPlan(
             req, delta, np.array([row[0] for row in rows], dtype=int), gain,
             np.array([row[1] for row in rows]).reshape(-1, 2),
             np.array([row[2] for row in rows]).reshape(-1, 2),
             np.array([row[3] for row in rows]).reshape(-1, 2),
-            float(smallest.min()) if smallest.size else np.inf, clear, free_m, free_at))
+            float(smallest.min()) if smallest.size else np.inf, clear, free_m, free_at,
+            cleared))
     return plans

@@ -23,8 +23,9 @@ the path, eq. 20; t_d + t_end for BP), and two hysteresis counters. At every sen
   path, and a later conflict is decided anew.
 * With more than one neighbour (K > 1), every neighbour is predicted and the most urgent
   conflict (the smallest pivot) is the one decided; the monitor watches all neighbours and
-  escapes from the worst. Pairwise decisions are not yet combined into one that resolves
-  every conflict (issue "N UAVs in flight"): ``evaluate --scenarios`` serves two UAVs.
+  escapes from the worst. :func:`~.fly.fly_in_flight` flies more than two UAVs with the joint
+  decision of a conflict cluster instead (:mod:`~.cluster`, :mod:`~.joint`), which resolves
+  every conflict of a UAV with one plan.
 * *escape* (a re-decision inside a flown plan, and for ``look_ahead_s`` after one): the monitor
   predicts the neighbour over the next ``look_ahead_s`` — on a plan, as this UAV planned it
   corrected by the estimate's difference from that plan now (position, and velocity carried
@@ -139,8 +140,8 @@ class LoopMachine:
         warm = (count >= self.window) | ((count >= self.confirm) & (pivot <= self.urgent_s))
         conflict = (det.collision.reshape(n, k_nbr) & (pivot <= self.settings.act_t_col_s)
                     & warm)
-        # The most urgent conflict is the one decided (issue "N UAVs in flight": the others
-        # are the monitor's).
+        # The most urgent conflict is the one decided (the others are the monitor's; the
+        # joint decision of cluster.py resolves them all).
         urgent = np.argmin(np.where(conflict, pivot, np.inf), axis=1)
         conflict = conflict.any(axis=1)
         cruise = self.mode == CRUISE
