@@ -1,5 +1,7 @@
-"""The decision in flight, flown: B encounters of two UAVs, each running its onboard loop at the
-sensor rate inside the reference simulator (docs/inflight.md).
+"""The decision in flight, flown: B encounters of U ≥ 2 UAVs, each running its onboard loop at
+the sensor rate inside the reference simulator (docs/inflight.md; more than two UAVs decide
+with the joint decision of their conflict cluster, :mod:`~.cluster`, docs/inflight.md "N
+UAVs").
 
 At every sensor sample t_j = j / rate, for every UAV, in lockstep over the batch:
 
@@ -8,7 +10,8 @@ At every sensor sample t_j = j / rate, for every UAV, in lockstep over the batch
 2. **predict** the conflict of its own path (the straight mission path and schedule of eq. 2,
    which every maneuver returns to: P4, P5 of eq. 20 lie on it) against the estimate, eq. 4
    with the policy's detection radius;
-3. **decide** (:mod:`~.machine`): commit to a maneuver, keep it, change it, or return;
+3. **decide** (:mod:`~.machine`; :mod:`~.cluster` for U > 2): commit to a maneuver, keep it,
+   change it, or return;
 4. the UAV's reference from t_j on is the committed plan, and the simulator flies the
    position-loop ticks up to the next sample (:class:`~trace_ocp.sim.quadrotor.stepper.Stepper`).
 
@@ -86,12 +89,14 @@ def flight_horizon_s(t_col_s: np.ndarray, period_s: float,
 class InFlightResult:
     """B encounters flown with the loop; (B,) arrays unless noted.
 
-    ``events[b]``: the loop's decisions in time order, dicts with ``t_s``, ``uav`` (0, 1),
-    ``event`` ("decide", "switch", "return"), ``strategy``, ``t_col_s``, ``repair_scale``.
+    ``events[b]``: the loop's decisions in time order, dicts with ``t_s``, ``uav`` (0 … U − 1),
+    ``event`` ("decide", "switch", "escape", "hold", "return"), ``strategy``, ``t_col_s``,
+    ``repair_scale`` (with more than two UAVs also the cluster's, :mod:`~.cluster`).
     ``strategies[b]``: per UAV the strategies flown, in order. ``redecisions`` (B,) the
-    changes of a committed maneuver (both UAVs). ``positions_m`` (B, 2, T, 3) on the inner
-    ticks and ``timeline`` (B, 2, S) the strategy code flown at each sample (−1 none) when
-    recorded.
+    changes of a committed maneuver (every UAV's). ``min_separation_m`` the worst pair's;
+    ``energy_increase_pct`` eq. 25 of the pair, or with more than two UAVs the mean over the
+    UAVs of each one's. ``positions_m`` (B, U, T, 3) on the inner ticks and ``timeline``
+    (B, U, S) the strategy code flown at each sample (−1 none) when recorded.
     """
 
     t_col_first_s: np.ndarray
