@@ -26,6 +26,7 @@ from trace_ocp.learn import DecisionModels
 from trace_ocp.learn.features import dataset_pairs
 from trace_ocp.learn.onnx import OnnxDecision
 from trace_ocp.learn.persist import SCDC_MODEL_DIR
+from trace_ocp.maneuvers import bump
 from trace_ocp.maneuvers.bump import bump_bounds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,6 +37,8 @@ BP = LABEL_CODES["BP"]
 N_LOOP = 60  # test encounters flown in closed loop here (evaluate flies all 425)
 # The family's promise (docs/maneuvers.md): back on the original path and schedule by t_end.
 OFF_PATH_TOL_M = 0.05
+# The other side of a millimetre miss (the zero-miss tie band): pp of energy increase.
+ZERO_MISS_COST_TOL_PP = 1e-4
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +113,13 @@ def test_closed_loop_returns_to_the_path(models_bp: DecisionModels, data_bp) -> 
     assert bumped.mean() > 0.9
     assert np.all(flown.off_schedule_m[bumped] <= OFF_PATH_TOL_M)
     ref = closed_loop(table, DatasetOptimum(table))
-    assert np.nanmax(np.abs(ref.energy_increase_pct - table.optimum_energy_increase_pct)) < 1e-9
+    gap = np.abs(ref.energy_increase_pct - table.optimum_energy_increase_pct)
+    # A pair within the bump's zero-miss tie band (a miss of millimetres, encounter.near) now
+    # bumps along w's left where it was labelled on its miss's side: the same cost to 1e-4 pp.
+    tie = np.array([bump._zero_miss(bump.lift_planar(p), bump.lift_planar(v), 0, 1)
+                    for p, v in zip(table.positions_m, table.velocities_mps, strict=True)])
+    assert np.nanmax(np.where(tie, 0.0, gap)) < 1e-9
+    assert np.all(gap[tie] < ZERO_MISS_COST_TOL_PP)
 
 
 def test_one_command_puts_the_bump_sc_dc_and_orca_side_by_side(models_bp, data_bp) -> None:
