@@ -20,7 +20,7 @@ from trace_ocp.envelope import check_states
 
 # A scenario of a few UAVs is a few hundred bytes; a larger file is not a scenario.
 MAX_FILE_BYTES = 1 << 20
-# A list of scenarios (evaluate --scenarios): up to 10 000 two-UAV encounters, ~200 B each.
+# A list of scenarios (evaluate --scenarios): up to 10 000 encounters, ~200 B each with two UAVs.
 MAX_SCENARIOS = 10_000
 MAX_LIST_FILE_BYTES = 8 << 20
 UAV_KEYS = frozenset({"position", "velocity"})
