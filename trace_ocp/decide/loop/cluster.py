@@ -370,9 +370,7 @@ class ClusterMachine(LoopMachine):
                      est_p: np.ndarray, est_v: np.ndarray, count: np.ndarray) -> None:
         """The pairwise monitor (:meth:`~.machine.LoopMachine._monitor`) with every neighbour
         on the plan this row's replica holds for it (module docstring)."""
-        from trace_ocp.maneuvers.bump import profile
-
-        st, config = self.settings, self.config
+        config = self.config
         n = est_p.shape[0]
         n_look = own_future_m.shape[1]
         tau = np.arange(n_look) * config.outer_dt_s
@@ -393,37 +391,4 @@ class ClusterMachine(LoopMachine):
                 other[row, j] = (ahead + (est_p[row, j] - plan.pos[k])
                                  + (est_v[row, j] - plan.vel[k]) * tau[:, None])
                 threat_committed[row, j] = committed[u]
-        gap = own_future_m[:, None] - other
-        gap[..., 2] = np.where(self.dim == 2, 0.0, gap[..., 2])
-        dist = np.sqrt(np.sum(gap * gap, axis=-1)).reshape(n, -1)
-        flat = dist.argmin(axis=1)
-        worst, i = np.divmod(flat, n_look)
-        closest = dist[np.arange(n), flat]
-        seen = count[np.arange(n), worst]
-        alarm = (closest < config.d_safe_m - st.escalate_margin_m) & (seen >= self.confirm)
-        alarm &= ((self.mode == MANEUVER) | (t_s <= self.escaped_s + st.look_ahead_s)
-                  | threat_committed[np.arange(n), worst])
-        self.alarms = np.where(alarm, self.alarms + 1, 0)
-        fire = (self.alarms >= self.confirm) & (t_s >= self.escape_ready_s)
-        for row in np.flatnonzero(fire):
-            if row in out:
-                continue
-            away = gap[row, worst[row], i[row]].copy()
-            norm = float(np.linalg.norm(away))
-            if norm < 1e-9:  # on top of each other: to the own left
-                away = np.array([-self.path_v[row, 1], self.path_v[row, 0], 0.0])
-                norm = float(np.linalg.norm(away))
-            size = min(config.d_safe_m + st.plan_margin_m - float(closest[row]), st.escape_max_m)
-            t_peak = max(float(tau[i[row]]), st.escape_rise_s)
-            t_end = t_peak + st.escape_hold_s
-            grid = self.tau_s[self.tau_s <= t_end + 1e-9]
-            beta = [profile(grid, 0.0, t_peak, t_end, order=k)[:, None] for k in range(3)]
-            delta = away / norm * size
-            out[row] = ("add", delta * beta[0], delta * beta[1], delta * beta[2])
-            self.escape_ready_s[row] = t_s + t_peak
-            self.escaped_s[row] = t_s + t_end
-            if self.mode[row] == MANEUVER:
-                self.back_s[row] = max(self.back_s[row], t_s + t_end)
-            self.alarms[row] = 0
-            self._event(row, t_s, "escape", None, None, None)
-            self.events[row][-1] |= {"offset_m": round(size, 6), "t_peak_s": t_peak}
+        self._escape(out, t_s, own_future_m[:, None] - other, count, tau, threat_committed)

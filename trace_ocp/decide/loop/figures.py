@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -104,24 +105,14 @@ def encounter_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CO
         ax[1, 0].set(yticks=codes, yticklabels=[names[c] for c in codes], xlabel="t (s)",
                      title="each UAV's decision at every sensor sample (10 Hz)")
         ax[1, 0].legend(fontsize=7)
-        for u in range(2):
-            off = trace.positions_m[0, u, :, :2] - (p[0, u] + v[0, u] * t[:, None])
-            ax[1, 1].plot(t, np.linalg.norm(off, axis=1), color=UAV_COLOURS[u],
-                          label=f"UAV {u + 1}")
-        ax[1, 1].set(xlabel="t (s)", ylabel="distance from the mission path and schedule (m)",
-                     title="return to the path")
-        ax[1, 1].legend(fontsize=7)
+        _plot_return(ax[1, 1], trace, p, v, t, UAV_COLOURS, "return to the path", first=1)
         fig.suptitle(f"First seen {FIGURE_T_COL_S} s from collision, sensing noise "
                      f"{FIGURE_SIGMAS[0]} m / {FIGURE_SIGMAS[1]} m/s per axis, per sample "
                      f"at 10 Hz: TRACE {trace.min_separation_m[0]:.2f} m, "
                      f"+{trace.energy_increase_pct[0]:.3f} %; ORCA "
                      f"{orca.min_separation_m[0]:.2f} m, +{orca.energy_increase_pct[0]:.3f} %")
         fig.tight_layout()
-    return {"trace": {"min_separation_m": float(trace.min_separation_m[0]),
-                      "energy_increase_pct": float(trace.energy_increase_pct[0]),
-                      "events": trace.events[0]},
-            "orca": {"min_separation_m": float(orca.min_separation_m[0]),
-                     "energy_increase_pct": float(orca.energy_increase_pct[0])}}
+    return _flight_summary(trace, orca)
 
 
 def n_uav_encounter(config: TraceConfig = DEFAULT_CONFIG) -> tuple[np.ndarray, np.ndarray]:
@@ -186,17 +177,28 @@ def n_uav_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CONFIG
                      xlabel="t (s)", xlim=(0, float(trace.horizon_s[0])),
                      title="each UAV's plan (bars: on a maneuver; labels: the pairwise "
                            "proposals it flies)")
-        for u in range(n):
-            off = trace.positions_m[0, u, :, :2] - (p[0, u] + v[0, u] * t[:, None])
-            ax[1, 1].plot(t, np.linalg.norm(off, axis=1), color=colours[u], label=f"UAV {u}")
-        ax[1, 1].set(xlabel="t (s)", ylabel="distance from the mission path and schedule (m)",
-                     title="return to the path (TRACE)")
-        ax[1, 1].legend(fontsize=7)
+        _plot_return(ax[1, 1], trace, p, v, t, colours, "return to the path (TRACE)", first=0)
         fig.suptitle(f"{n} UAVs, exact views: TRACE in flight (joint decision) "
                      f"{trace.min_separation_m[0]:.2f} m, "
                      f"+{trace.energy_increase_pct[0]:.3f} % (mean over the UAVs); ORCA "
                      f"{orca.min_separation_m[0]:.2f} m, +{orca.energy_increase_pct[0]:.3f} %")
         fig.tight_layout()
+    return _flight_summary(trace, orca)
+
+
+def _plot_return(ax: Any, trace: Any, p: np.ndarray, v: np.ndarray, t: np.ndarray,
+                 colours: Any, title: str, first: int) -> None:
+    """Each UAV's distance from its mission path and schedule over time (UAVs numbered from
+    ``first``)."""
+    for u in range(trace.positions_m.shape[1]):
+        off = trace.positions_m[0, u, :, :2] - (p[0, u] + v[0, u] * t[:, None])
+        ax.plot(t, np.linalg.norm(off, axis=1), color=colours[u], label=f"UAV {u + first}")
+    ax.set(xlabel="t (s)", ylabel="distance from the mission path and schedule (m)", title=title)
+    ax.legend(fontsize=7)
+
+
+def _flight_summary(trace: Any, orca: Any) -> dict:
+    """The figure's flight in summary.json: TRACE's separation, energy and events, ORCA's."""
     return {"trace": {"min_separation_m": float(trace.min_separation_m[0]),
                       "energy_increase_pct": float(trace.energy_increase_pct[0]),
                       "events": trace.events[0]},

@@ -189,10 +189,7 @@ class LoopMachine:
     def _monitor(self, out: dict[int, Change], t_s: float, own_future_m: np.ndarray,
                  est_p: np.ndarray, est_v: np.ndarray, count: np.ndarray) -> None:
         """The escape of the module docstring on rows that fly a plan (or just left one)."""
-        from trace_ocp.maneuvers.bump import profile
-
-        st, config = self.settings, self.config
-        n = est_p.shape[0]
+        config = self.config
         n_look = own_future_m.shape[1]
         tau = np.arange(n_look) * config.outer_dt_s
         other = est_p[:, :, None, :] + est_v[:, :, None, :] * tau[None, None, :, None]
@@ -205,15 +202,29 @@ class LoopMachine:
             ahead = plan_p[k:k + n_look]
             other[row, j] = (ahead + (est_p[row, j] - plan_p[k])
                              + (est_v[row, j] - plan_v[k]) * tau[:, None])
-        gap = own_future_m[:, None] - other
+        self._escape(out, t_s, own_future_m[:, None] - other, count, tau)
+
+    def _escape(self, out: dict[int, Change], t_s: float, gap: np.ndarray, count: np.ndarray,
+                tau: np.ndarray, also_alarms: np.ndarray | None = None) -> None:
+        """The escapes of the monitor (module docstring) from ``gap`` (F, K, L, 3), each row's
+        own look-ahead minus each neighbour's predicted one at the look-ahead times ``tau``
+        (L,), with ``count`` (F, K) samples per neighbour; ``also_alarms`` (F, K): neighbours
+        that alarm outside a plan too (the joint decision's committed ones)."""
+        from trace_ocp.maneuvers.bump import profile
+
+        st, config = self.settings, self.config
+        n, n_look = gap.shape[0], gap.shape[2]
         gap[..., 2] = np.where(self.dim == 2, 0.0, gap[..., 2])
         dist = np.sqrt(np.sum(gap * gap, axis=-1)).reshape(n, -1)
         flat = dist.argmin(axis=1)
         worst, i = np.divmod(flat, n_look)
         closest = dist[np.arange(n), flat]
-        count = count[np.arange(n), worst]
-        alarm = (closest < config.d_safe_m - st.escalate_margin_m) & (count >= self.confirm)
-        alarm &= (self.mode == MANEUVER) | (t_s <= self.escaped_s + st.look_ahead_s)
+        seen = count[np.arange(n), worst]
+        alarm = (closest < config.d_safe_m - st.escalate_margin_m) & (seen >= self.confirm)
+        active = (self.mode == MANEUVER) | (t_s <= self.escaped_s + st.look_ahead_s)
+        if also_alarms is not None:
+            active |= also_alarms[np.arange(n), worst]
+        alarm &= active
         self.alarms = np.where(alarm, self.alarms + 1, 0)
         fire = (self.alarms >= self.confirm) & (t_s >= self.escape_ready_s)
         for row in np.flatnonzero(fire):
@@ -233,8 +244,8 @@ class LoopMachine:
             out[row] = ("add", delta * beta[0], delta * beta[1], delta * beta[2])
             self.escape_ready_s[row] = t_s + t_peak
             self.escaped_s[row] = t_s + t_end
-            self.back_s[row] = max(self.back_s[row], t_s + t_end) if self.mode[row] == MANEUVER \
-                else self.back_s[row]
+            if self.mode[row] == MANEUVER:
+                self.back_s[row] = max(self.back_s[row], t_s + t_end)
             self.alarms[row] = 0
             self._event(row, t_s, "escape", None, None, None)
             self.events[row][-1] |= {"offset_m": round(size, 6), "t_peak_s": t_peak}
