@@ -4,8 +4,10 @@ decision, in tests/test_onboard_default.py.
 
 Parity (issue #10): the double build gives the same conflict flag, role and strategy as
 decide.decide_batch and t2, attributes and minimum-snap coefficients within 1e-9 relative; the
-float build the same strategy on >= 99.9 % and attributes within 1e-3 of their range;
-swapping own and other gives the complementary role and the same decision bit for bit.
+float build the same discrete choices as double (role, strategy, SC side, bump side: the tie
+rule encounter.near, docs/onboard.md "Float and double") and paths within 1e-4 m + 1e-3 of
+their swing; swapping own and other gives the complementary role and the same decision bit for
+bit.
 """
 
 from __future__ import annotations
