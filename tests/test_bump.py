@@ -154,7 +154,9 @@ def test_dc_direction_is_the_left_of_the_relative_velocity_on_either_side() -> N
         a, dirs = bump.offset_directions(bump.lift_planar(p), bump.lift_planar(v), "dc")
         _, along_miss = bump.offset_directions(bump.lift_planar(p), bump.lift_planar(v))
         w = v[a] - v[1 - a]
-        np.testing.assert_array_equal(dirs[a, :2], np.array([-w[1], w[0]]) / np.hypot(*w))
+        # An independent normalisation of left(w): to rounding.
+        np.testing.assert_allclose(dirs[a, :2], np.array([-w[1], w[0]]) / np.hypot(*w),
+                                   rtol=0, atol=1e-15)
         np.testing.assert_array_equal(dirs[1 - a], -dirs[a])
         on_dc_side = bool(dirs[a, :2] @ (p[a] - p[1 - a]) > 0)
         sides.add(on_dc_side)

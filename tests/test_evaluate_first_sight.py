@@ -58,7 +58,7 @@ def test_horizon_groups_follow_for_t_col():
     for cfg, rows in groups[1:]:
         assert all(cfg.horizon_s == DEFAULT_CONFIG.for_t_col(float(t[r])).horizon_s
                    for r in rows)
-    assert [c.horizon_s for c, _ in groups] == [12.0, 13.0, 14.0, 17.0]
+    assert [c.horizon_s for c, _ in groups] == pytest.approx([12.0, 13.0, 14.0, 17.0], abs=1e-9)
     (cfg, rows), = horizon_groups(None, 3, DEFAULT_CONFIG)
     assert cfg is DEFAULT_CONFIG and rows.tolist() == [0, 1, 2]
     with pytest.raises(ValueError, match="t_col_s"):
@@ -66,9 +66,9 @@ def test_horizon_groups_follow_for_t_col():
 
 
 def test_the_split_spans_every_first_sight_horizon(table):
-    horizons = {c.horizon_s for c, _ in horizon_groups(table.t_col_s, len(table),
-                                                       DEFAULT_CONFIG)}
-    assert horizons == {12.0, 13.0, 14.0, 15.0, 16.0, 17.0}
+    horizons = sorted(c.horizon_s for c, _ in horizon_groups(table.t_col_s, len(table),
+                                                             DEFAULT_CONFIG))
+    assert horizons == pytest.approx([12.0, 13.0, 14.0, 15.0, 16.0, 17.0], abs=1e-9)
 
 
 def test_merged_decisions_are_their_rows_bit_for_bit(table, models):

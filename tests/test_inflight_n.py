@@ -20,13 +20,10 @@ from trace_ocp.decide.loop import Sensing, fly_in_flight
 from trace_ocp.decide.loop.cluster import ClusterMachine
 from trace_ocp.decide.loop.compat import compatible_models
 from trace_ocp.decide.loop.joint import components, conflict_graph, plateau
-from trace_ocp.studies.mixed_bench import BenchmarkDesign, random_encounter
+from trace_ocp.studies.mixed_bench import random_states
 
 C = DEFAULT_CONFIG
 S = DEFAULT_INFLIGHT_SETTINGS
-# The issue's encounters: conflicts among several pairs, first seen 5–8 s before them.
-DESIGN = BenchmarkDesign(speed_min_mps=2.0, speed_max_mps=8.0, offset_max_m=1.0,
-                         pass_time_s=6.5, pass_spread_s=1.5)
 
 
 @cache
@@ -37,10 +34,8 @@ def bp_models():
 
 
 def encounters(n_uavs: int, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    drawn = [random_encounter(n_uavs, rng, DESIGN) for _ in range(count)]
-    return (np.stack([e.positions_m for e in drawn]),
-            np.stack([e.velocities_mps for e in drawn]))
+    """The issue's encounters: conflicts among several pairs, first seen 5–8 s before them."""
+    return random_states(n_uavs, count, seed)
 
 
 def test_components_are_sorted_and_leave_singletons_out():

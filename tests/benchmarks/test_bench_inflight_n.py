@@ -11,11 +11,9 @@ import pytest
 
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.decide.loop import fly_in_flight
-from trace_ocp.studies.mixed_bench import BenchmarkDesign, random_encounter
+from trace_ocp.studies.mixed_bench import random_states
 
 pytestmark = pytest.mark.benchmark(group="inflight-n")
-DESIGN = BenchmarkDesign(speed_min_mps=2.0, speed_max_mps=8.0, offset_max_m=1.0,
-                         pass_time_s=6.5, pass_spread_s=1.5)
 ENCOUNTERS = 30
 # The encounters of size N are drawn from the generator seeded 100 + N.
 SEED_BASE = 100
@@ -29,10 +27,7 @@ def models():
 
 
 def _encounters(n_uavs: int) -> tuple[np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(SEED_BASE + n_uavs)
-    drawn = [random_encounter(n_uavs, rng, DESIGN) for _ in range(ENCOUNTERS)]
-    return (np.stack([e.positions_m for e in drawn]),
-            np.stack([e.velocities_mps for e in drawn]))
+    return random_states(n_uavs, ENCOUNTERS, SEED_BASE + n_uavs)
 
 
 @pytest.mark.parametrize("n_uavs", [3, 4, 6])

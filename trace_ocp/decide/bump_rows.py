@@ -79,7 +79,7 @@ def bump_plans(pred: Any, bp: np.ndarray, positions_m: np.ndarray, velocities_mp
     dc_side = getattr(pred, "bp_dc_side", None)
     dc_side = (np.zeros(x.shape[0], dtype=bool) if dc_side is None
                else np.asarray(dc_side, dtype=bool)[bp])
-    along_dc = dataclasses.replace(settings, direction="dc")
+    along_dc = dataclasses.replace(settings, direction="dc") if dc_side.any() else settings
     for k, xk in enumerate(x):
         share[k], own[k], other[k] = bump_offsets(positions_m[k], velocities_mps[k],
                                                   bool(own_is_a[k]), xk,

@@ -75,6 +75,11 @@ class BenchmarkDesign:
 
 
 DEFAULT_DESIGN = BenchmarkDesign()
+# The encounters of the decision in flight among N UAVs (issue "N UAVs in flight",
+# docs/inflight.md "N UAVs"): faster UAVs, conflicts among several pairs passed 5–8 s after
+# first sight.
+INFLIGHT_DESIGN = BenchmarkDesign(speed_min_mps=2.0, speed_max_mps=8.0, offset_max_m=1.0,
+                                  pass_time_s=6.5, pass_spread_s=1.5)
 MATCHED = "mdpso-matched"
 ENUM, MDPSO = "ipopt-enum", "mdpso"
 # solve's --solver names of the two optimizers (trace_ocp.solve.mixed.MIXED_SOLVERS).
@@ -106,6 +111,17 @@ def random_encounter(n_uavs: int, rng: np.random.Generator,
             return problem
     raise ValueError(f"max_draws: no encounter with every UAV in conflict in "
                      f"{design.max_draws} draws")
+
+
+def random_states(n_uavs: int, count: int, seed: int,
+                  design: BenchmarkDesign = INFLIGHT_DESIGN,
+                  config: TraceConfig = DEFAULT_CONFIG) -> tuple[np.ndarray, np.ndarray]:
+    """(count, N, 2) positions and velocities of ``count`` :func:`random_encounter` draws from
+    the generator seeded ``seed``."""
+    rng = np.random.default_rng(seed)
+    drawn = [random_encounter(n_uavs, rng, design, config) for _ in range(count)]
+    return (np.stack([e.positions_m for e in drawn]),
+            np.stack([e.velocities_mps for e in drawn]))
 
 
 def _row(problem: MixedProblem, res: ManeuverResult, n_uavs: int, index: int,

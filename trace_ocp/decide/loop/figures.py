@@ -37,8 +37,6 @@ PANEL_SEED = 11
 # views.
 N_FIGURE_UAVS = 6
 N_FIGURE_SEED = 106
-N_FIGURE_DESIGN = {"speed_min_mps": 2.0, "speed_max_mps": 8.0, "offset_max_m": 1.0,
-                   "pass_time_s": 6.5, "pass_spread_s": 1.5}
 
 
 def figure_encounter() -> tuple[np.ndarray, np.ndarray]:
@@ -118,11 +116,9 @@ def encounter_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CO
 def n_uav_encounter(config: TraceConfig = DEFAULT_CONFIG) -> tuple[np.ndarray, np.ndarray]:
     """(1, N, 2) states of the N-UAV figure's encounter: the issue's random draw
     (trace_ocp.studies.mixed_bench.random_encounter) of :data:`N_FIGURE_UAVS` UAVs."""
-    from trace_ocp.studies.mixed_bench import BenchmarkDesign, random_encounter
+    from trace_ocp.studies.mixed_bench import random_states
 
-    rng = np.random.default_rng(N_FIGURE_SEED)
-    e = random_encounter(N_FIGURE_UAVS, rng, BenchmarkDesign(**N_FIGURE_DESIGN), config)
-    return e.positions_m[None], e.velocities_mps[None]
+    return random_states(N_FIGURE_UAVS, 1, N_FIGURE_SEED, config=config)
 
 
 def n_uav_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CONFIG) -> dict:
