@@ -18,6 +18,13 @@ models fitted on the same rows) are written once.
 Models of a decision among SC/DC/BP (the manifest's ``strategies``) add the bump's four
 regressors, its lateral margin, box, fixed start and direction rule and the strategy codes of
 the classifier's classes (``trace_bump_models``); SC/DC models leave that pointer NULL.
+
+Models of a decision among SC/DC/AC add AC's two regressors, ψ's margin and bound (eq. 28), the
+level altitude of a lifted planar state and the classifier's strategy codes
+(``trace_ac_models``), and set the one generated line of the copied ``trace_internal.h``,
+:data:`AC_MACRO`, to 1: the fixed sources compile their AC code only then, so a library whose
+models never choose AC (the default set) carries none of it and its ``generated/`` is the
+verbatim copies and ``trace_data.c`` as before.
 """
 
 from __future__ import annotations
@@ -68,8 +75,16 @@ SC_REGRESSOR_SLOTS = ("sc_t2_s", "sc_delta_v_mps")
 # The bump's regressors (learn.zoo.BP_OUTPUTS, bump.PARAM_NAMES order: trace_bump_models.params)
 # and the strategy sets the C decides among (trace.h enum trace_strategy: the data set's codes).
 BP_SLOTS = ("bp_t_peak_s", "bp_t_end_s", "bp_lateral_m", "bp_split")
-SC_DC, SC_DC_BP = ("SC", "DC"), ("SC", "DC", "BP")
-STRATEGY_CODES = {"SC": 0, "DC": 1, "BP": 3}
+# AC's regressors (learn.zoo.STRATEGY_OUTPUTS["AC"]: trace_ac_models' order).
+AC_SLOTS = ("ac_t2_s", "ac_psi_rad")
+SC_DC, SC_DC_BP, SC_DC_AC = ("SC", "DC"), ("SC", "DC", "BP"), ("SC", "DC", "AC")
+STRATEGY_SETS = (SC_DC, SC_DC_BP, SC_DC_AC)
+STRATEGY_CODES = {"SC": 0, "DC": 1, "AC": 2, "BP": 3}
+AC_MARGIN_SLOT = "ac_psi_rad"  # the one AC output a margin raises (learn/models.py)
+# The line of codegen/c/src/trace_internal.h that the generator sets for a set that can choose
+# AC (its value 1 compiles the fixed sources' AC code in); every other byte is copied.
+INTERNAL_HEADER = "src/trace_internal.h"
+AC_MACRO = "#define TRACE_HAS_AC 0"
 BUMP_DIRECTIONS = {"miss": 0, "left": 1}  # enum trace_bump_direction
 BUMP_MARGIN_SLOT = "bp_lateral_m"  # the one bump output a margin raises (learn/models.py)
 # Relative residual accepted from the scaled minimum-snap solve: minsnap.RESIDUAL_TOL (~5e6
@@ -102,11 +117,19 @@ class DecisionSpec:
     notes: list[str] = field(default_factory=list)
     strategies: tuple[str, ...] = SC_DC
     bp_lateral_margin_m: float = 0.0
+    ac_psi_margin_rad: float = 0.0
 
     @property
     def slots(self) -> tuple[str, ...]:
-        """The models of the decision: :data:`MODEL_SLOTS`, with BP also :data:`BP_SLOTS`."""
-        return MODEL_SLOTS + (BP_SLOTS if "BP" in self.strategies else ())
+        """The models of the decision: :data:`MODEL_SLOTS`, with BP also :data:`BP_SLOTS`,
+        with AC also :data:`AC_SLOTS`."""
+        return (MODEL_SLOTS + (BP_SLOTS if "BP" in self.strategies else ())
+                + (AC_SLOTS if "AC" in self.strategies else ()))
+
+    @property
+    def has_ac(self) -> bool:
+        """Whether the models can choose AC (the C compiles its AC code: :data:`AC_MACRO`)."""
+        return "AC" in self.strategies
 
     @property
     def flies_sc(self) -> bool:
@@ -122,9 +145,10 @@ class DecisionSpec:
 
     def __post_init__(self) -> None:
         self.strategies = tuple(self.strategies)
-        if self.strategies not in (SC_DC, SC_DC_BP):
-            raise ValueError(f"strategies: the C library decides among {list(SC_DC)} or "
-                             f"{list(SC_DC_BP)}, got {list(self.strategies)}")
+        if self.strategies not in STRATEGY_SETS:
+            raise ValueError(f"strategies: the C library decides among "
+                             f"{' or '.join(str(list(s)) for s in STRATEGY_SETS)}, got "
+                             f"{list(self.strategies)}")
         missing = [s for s in self.slots if s not in self.models or s not in self.feature_sets]
         if missing:
             raise ValueError(f"models: missing {missing}")
@@ -157,7 +181,8 @@ class DecisionSpec:
                    notes=[f"Safety margin: quantile {manifest['margin']['quantile']} of the CV "
                           "residuals (learn/models.py)."],
                    strategies=tuple(models.strategies),
-                   bp_lateral_margin_m=float(models.margins.get(BUMP_MARGIN_SLOT, 0.0)))
+                   bp_lateral_margin_m=float(models.margins.get(BUMP_MARGIN_SLOT, 0.0)),
+                   ac_psi_margin_rad=float(models.margins.get(AC_MARGIN_SLOT, 0.0)))
 
 
 def export_spec(spec: DecisionSpec) -> list[ModelIR]:
@@ -239,6 +264,26 @@ def bump_c(spec: DecisionSpec, names: dict[str, str], class_codes: list[int],
     return text, "bump_models"
 
 
+def ac_c(spec: DecisionSpec, names: dict[str, str], class_codes: list[int],
+         config: TraceConfig) -> tuple[str, str]:
+    """C text of AC's ``trace_ac_models`` and its name: the two regressors, ψ's margin and
+    bound (eq. 28, DecisionModels.finish), the level altitude of a lifted planar state
+    (scenario.lift_states) and the classifier's strategy codes."""
+    from trace_ocp.scenario import LEVEL_ALTITUDE_M
+
+    codes = "ac_class_codes"
+    text = ints("int8_t", codes, np.asarray(class_codes),
+                "strategy codes of the classifier's classes (classes_ order)")
+    text += "\n" + struct("trace_ac_models", "ac_models", [
+        ("ac_t2_s", f"&{names['ac_t2_s']}"), ("ac_psi_rad", f"&{names['ac_psi_rad']}"),
+        ("psi_margin_rad (the safety margin)", real(spec.ac_psi_margin_rad)),
+        ("psi_max_rad (np.deg2rad(psi_max_deg), eq. 28)", real(np.deg2rad(config.psi_max_deg))),
+        ("level_altitude_m (scenario.LEVEL_ALTITUDE_M)", real(LEVEL_ALTITUDE_M)),
+        ("n_classes", str(len(class_codes))), ("class_codes", codes)],
+        comment="the altitude change (AC): waypoints.ac_velocity, learn.DecisionModels.finish")
+    return text, "ac_models"
+
+
 def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG,
            bump_settings: BumpSettings = DEFAULT_BUMP_SETTINGS) -> str:
     """The text of trace_data.c."""
@@ -276,6 +321,11 @@ def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG,
         text, bump = bump_c(spec, names, irs[0].class_codes or [], config, bump_settings)
         lines.append(text)
         bump = f"&{bump}"
+    ac: list[tuple[str, str]] = []
+    if spec.has_ac:
+        text, name = ac_c(spec, names, irs[0].class_codes or [], config)
+        lines.append(text)
+        ac = [("ac (TRACE_HAS_AC)", f"&{name}")]
     lines.append(struct("trace_decision_models", "trace_default_models", [
         ("format_version", str(int(spec.format_version))),
         ("dataset_sha256", f'"{spec.dataset_sha256}"'),
@@ -287,6 +337,7 @@ def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG,
         ("dc_phi_margin_rad", real(spec.dc_phi_margin_rad)),
         ("policy (decide.DecisionPolicy)", policy_c(spec.policy, config)),
         ("bump (NULL: SC/DC only)", bump),
+        *ac,
     ], static=False, comment="the decision: the five models, margins and policy"))
     return "\n".join(lines)
 
@@ -303,7 +354,13 @@ def generate(spec: DecisionSpec, out_dir: str | Path,
     for rel in FIXED_FILES:
         dst = out / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(C_DIR / rel, dst)
+        if rel == INTERNAL_HEADER and spec.has_ac:
+            text = (C_DIR / rel).read_text(encoding="utf-8")
+            if text.count(AC_MACRO) != 1:
+                raise ValueError(f"{C_DIR / rel}: must hold the line {AC_MACRO!r} once")
+            dst.write_text(text.replace(AC_MACRO, AC_MACRO[:-1] + "1"), encoding="utf-8")
+        else:
+            shutil.copyfile(C_DIR / rel, dst)
         written.append(dst)
     dst = out / DATA_FILE
     dst.write_text(data_c(spec, config, bump_settings), encoding="utf-8")

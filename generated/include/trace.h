@@ -4,8 +4,9 @@
  * One call takes the own UAV's state and the other UAV's state and returns the whole decision
  * of the TRACE pipeline (paper Fig. 3): closed-form detection (eqs. 2-4), the A/B designation
  * with its deterministic tie-break (paper 3.3.2, SPEC.md 2), the learned strategy (SC or DC;
- * with models trained on SC/DC/BP data also BP, the minimum-snap lateral bump of
- * trace_ocp/bump.py) and its attributes, clipped to their bounds (eqs. 15, 19; the bump's box),
+ * with models trained on SC/DC/AC data also AC, the altitude change of eqs. 26-28; with models
+ * trained on SC/DC/BP data also BP, the minimum-snap lateral bump of trace_ocp/bump.py) and its
+ * attributes, clipped to their bounds (eqs. 15, 19, 28; the bump's box),
  * the own waypoints (eq. 20) and the own polynomial coefficients (minimum snap, eqs. 22-23; for
  * BP the exact piecewise polynomial of the bump), ready to fly.
  *
@@ -19,7 +20,9 @@
  *
  * Units: SI throughout (m, m/s, s, rad). States are arrays {p_x, p_y, v_x, v_y} (2-D,
  * state_len 4) or {p_x, p_y, p_z, v_x, v_y, v_z} (3-D, state_len 6), at the decision time
- * t1 = 0. Both states of a call must have the same dimension.
+ * t1 = 0. Both states of a call must have the same dimension. A library whose models can
+ * choose AC decides in 3-D: it lifts 2-D states to level 3-D ones (z the level altitude of
+ * trace_ocp.scenario.lift_states, no vertical speed), and its decisions have dim 3.
  */
 #ifndef TRACE_H
 #define TRACE_H
@@ -48,8 +51,10 @@ enum trace_status {
     TRACE_ERR_DIM = -3,        /* state_len is not 4 (2-D) or 6 (3-D) */
     TRACE_ERR_NONFINITE = -4,  /* a state component is NaN or infinite */
     TRACE_ERR_SPEED = -5,      /* a speed is above V_max; trace_decide also refuses a zero
-                                  speed (a hovering UAV has no path to return to) and, with
-                                  the relative features, a UAV-A without horizontal heading */
+                                  speed (a hovering UAV has no path to return to), with the
+                                  relative features a UAV-A without horizontal heading, and
+                                  AC where a UAV flies vertically (no vertical plane to tilt
+                                  in, waypoints.ac_velocity) */
     TRACE_ERR_COINCIDENT = -6, /* the two UAVs are at the same position */
     TRACE_ERR_NUMERIC = -7,    /* the minimum-snap solve failed its residual check; float
                                   build: also segment durations more than 64 times apart */
@@ -58,15 +63,16 @@ enum trace_status {
 
 enum trace_role { TRACE_ROLE_A = 0, TRACE_ROLE_B = 1 };
 
-/* The data set's LABEL_CODES (trace_ocp/dataset.py); AC (2) is not decided onboard. */
+/* The data set's LABEL_CODES (trace_ocp/dataset.py). */
 enum trace_strategy {
     TRACE_STRATEGY_NONE = -1, TRACE_STRATEGY_SC = 0, TRACE_STRATEGY_DC = 1,
-    TRACE_STRATEGY_BP = 3
+    TRACE_STRATEGY_AC = 2, TRACE_STRATEGY_BP = 3
 };
 
 /* Version of the binary interface: the layout of trace_decision and the meaning of its fields.
- * 2: the bump fields at the end of trace_decision and TRACE_STRATEGY_BP. */
-#define TRACE_ABI_VERSION 2
+ * 2: the bump fields at the end of trace_decision and TRACE_STRATEGY_BP. 3: TRACE_STRATEGY_AC,
+ * and a library that can choose AC returns 3-D decisions for 2-D states (the same layout). */
+#define TRACE_ABI_VERSION 3
 
 #define TRACE_N_KNOTS 5     /* t1 ... t5 (eq. 20) */
 #define TRACE_N_SEGMENTS 4  /* polynomial segments between the knots (eq. 22) */
@@ -93,13 +99,14 @@ typedef struct {
     int role_tie_broken;/* 1: headings tied exactly, the state order decided the role */
     int decided;        /* 1: a maneuver was planned (status TRACE_OK and a conflict) */
     int strategy;       /* trace_strategy */
-    trace_real t2_s;    /* maneuver start, clipped to its bounds (eqs. 15, 19); BP: the bump's
-                           fixed start (config.t2_min_s) */
+    trace_real t2_s;    /* maneuver start, clipped to its bounds (eqs. 15, 19, 28); BP: the
+                           bump's fixed start (config.t2_min_s) */
     trace_real attribute; /* unsigned attribute, clipped: delta_V (m/s) for SC, phi (rad) DC,
-                             the relative lateral offset lateral_m (m) for BP */
+                             psi (rad) AC, the relative lateral offset lateral_m (m) for BP */
     trace_real own_attribute; /* the attribute as applied to the own UAV: SC +delta_V for the
                                  faster UAV and -delta_V for the slower one; DC +phi (both
-                                 veer left); BP the own share of the lateral offset,
+                                 veer left); AC +psi for UAV-A (climbs), -psi for UAV-B
+                                 (descends); BP the own share of the lateral offset,
                                  bump_own_share * lateral_m (m) */
     trace_real knot_times_s[TRACE_N_KNOTS];            /* 0, t2, t_col, 2 t_col - t2, t_H;
                                                           BP: 0, t2, t_peak, t_end, t_H (the last
@@ -107,7 +114,7 @@ typedef struct {
     trace_real waypoints_m[TRACE_N_KNOTS][TRACE_MAX_DIM]; /* own P1...P5 (BP: the own reference
                                                              at the knots); unused axis 0 */
     /* Own polynomials (eq. 22): on segment i, with tau = (t - t_i) / (t_{i+1} - t_i) in [0, 1],
-     * axis d is sum_j coefficients[i][j][d] * tau^j. Unused axis 0. SC, DC: the minimum-snap
+     * axis d is sum_j coefficients[i][j][d] * tau^j. Unused axis 0. SC, DC, AC: the minimum-snap
      * interpolant of the waypoints. BP: p + v t + Delta beta(t) exactly (linear on [0, t2] and
      * [t_end, t_H], plus Delta s(tau) on the rise and Delta s(1 - tau) on the fall). */
     trace_real coefficients[TRACE_N_SEGMENTS][TRACE_N_COEF][TRACE_MAX_DIM];
@@ -170,7 +177,9 @@ const char *trace_status_name(int status); /* "TRACE_OK", ... ("unknown" otherwi
  * compatibility rule of noisy views, checked against both planned references and repaired
  * (the plan check). trace_loop_reference gives the UAV's reference at any time: its mission
  * path, its committed plan and its escapes, to be written into the position controller's
- * reference. AC is not decided by the C library (a set that can choose AC is not generated).
+ * reference. A library that can choose AC decides in 3-D: its loops need 3-D mission paths
+ * (trace_loop_init refuses a 2-D one with TRACE_ERR_DIM), as the Python machine decides on the
+ * flown 3-D states.
  *
  * The caller owns the state: a plain struct of fixed size without pointers (it may be copied
  * or stored); the library keeps nothing. Times are the caller's clock (s) on which the mission
@@ -285,7 +294,8 @@ void trace_loop_default_settings(trace_loop_settings *settings);
 
 /* Start a loop on the mission path path_state {p0, v0} (state_len 4: 2-D, 6: 3-D) at the
  * caller's t = 0. state_size is sizeof(trace_loop_state) as the caller sees it. Errors: NULL,
- * BUFFER, DIM, NONFINITE, SPEED (zero or above V_max), SETTINGS (a setting out of range). */
+ * BUFFER, DIM (also a 2-D path in a library that can choose AC), NONFINITE, SPEED (zero or
+ * above V_max), SETTINGS (a setting out of range). */
 int trace_loop_init(trace_loop_state *state, size_t state_size,
                     const trace_loop_settings *settings, const trace_real *path_state,
                     size_t state_len);

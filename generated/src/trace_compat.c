@@ -14,8 +14,9 @@
  *   overtaking: where V_A . w or -V_B . w is <= 0, every SC, DC or BP choice becomes BP along
  *        DC's side (+left(w) whatever the miss: TRACE_BUMP_DC), flown as if alone where the
  *        view's miss is not clearly on that side;
- *   repair (scale > 1, the plan check): SC becomes DC, and phi and the bump's offset a become
- *        min(max(s a, a + (s - 1) floor), bound).
+ *   repair (scale > 1, the plan check): SC becomes DC, and phi, psi (AC) and the bump's offset
+ *        a become min(max(s a, a + (s - 1) floor), bound).
+ * AC is kept as the models choose it (its sides are the roles: A climbs, B descends).
  *
  * Exact views (half_split 0, sigma 0) keep the models' choices: both UAVs then compute the
  * same decision from the same pair. The arithmetic follows the Python's order, so the double
@@ -89,6 +90,15 @@ void trace__compat_attributes(const trace_compat *rule, const trace_params *prm,
         }
         return;
     }
+#if TRACE_HAS_AC
+    if (strategy == TRACE_STRATEGY_AC) {
+        if (rule->scale > TR(1.0)) { /* psi by the angle's floor, within eq. 28 */
+            *attribute = repaired(*attribute, rule->scale, rule->floor_rad,
+                                  trace_default_models.ac->psi_max_rad);
+        }
+        return;
+    }
+#endif
     if (strategy != TRACE_STRATEGY_BP || bump_models == NULL) {
         return;
     }

@@ -147,6 +147,13 @@ int trace_loop_init(trace_loop_state *state, size_t state_size,
     if (state_len != 4 && state_len != 6) {
         return TRACE_ERR_DIM;
     }
+#if TRACE_HAS_AC
+    if (state_len != 6) {
+        /* The decisions are 3-D (AC climbs and descends): the loop flies a 3-D path, as the
+         * Python machine decides on the flown 3-D states of a planar flight. */
+        return TRACE_ERR_DIM;
+    }
+#endif
     d = (int)(state_len / 2);
     for (k = 0; k < (int)state_len; ++k) {
         if (!T_ISFINITE(path_state[k])) {

@@ -36,14 +36,14 @@ _CHECKOUT_DIR, _WHEEL_DIR = (Path(__file__).resolve().parents[k] / "generated" f
 GENERATED_DIR = _WHEEL_DIR if _WHEEL_DIR.is_dir() and not _CHECKOUT_DIR.is_dir() else _CHECKOUT_DIR
 N_KNOTS, N_SEGMENTS, N_COEF, MAX_DIM = 5, 4, 8, 3  # trace.h
 BUMP_N_PARAMS = 4  # TRACE_BUMP_N_PARAMS: t_peak_s, t_end_s, lateral_m, split (bump.PARAM_NAMES)
-ABI_VERSION = 2  # TRACE_ABI_VERSION: the layout below
+ABI_VERSION = 3  # TRACE_ABI_VERSION: the layout below (3: AC decided)
 # Status codes of trace.h (enum trace_status).
 STATUS = {0: "TRACE_OK", 1: "TRACE_NO_TIME", -1: "TRACE_ERR_NULL", -2: "TRACE_ERR_BUFFER",
           -3: "TRACE_ERR_DIM", -4: "TRACE_ERR_NONFINITE", -5: "TRACE_ERR_SPEED",
           -6: "TRACE_ERR_COINCIDENT", -7: "TRACE_ERR_NUMERIC", -8: "TRACE_ERR_SETTINGS"}
 STATUS_OK, STATUS_NO_TIME = 0, 1
-# enum trace_strategy (= the data set's LABEL_CODES; AC is not decided onboard).
-STRATEGY_NONE, STRATEGY_SC, STRATEGY_DC, STRATEGY_BP = -1, 0, 1, 3
+# enum trace_strategy (= the data set's LABEL_CODES).
+STRATEGY_NONE, STRATEGY_SC, STRATEGY_DC, STRATEGY_AC, STRATEGY_BP = -1, 0, 1, 2, 3
 # -O3 without fast-math or fused multiply-add: IEEE arithmetic in source order, so the double
 # build repeats numpy's arithmetic.
 CFLAGS = ("-O3", "-std=c99", "-ffp-contract=off", "-fPIC", "-shared")
@@ -123,7 +123,7 @@ def build(source_dir: str | Path = GENERATED_DIR, precision: str = "double") -> 
 @dataclass(frozen=True, eq=False)
 class OnboardResult:
     """The C decisions of N rows: ``status`` (N,) and ``decisions`` (N,) structured array
-    (fields of ``trace_decision``: ``detection``, ``role`` 0 = A, ``strategy`` −1/0/1/3, ``t2_s``,
+    (fields of ``trace_decision``: ``detection``, ``role`` 0 = A, ``strategy`` −1/0/1/2/3, ``t2_s``,
     ``attribute``, ``knot_times_s``, ``waypoints_m``, ``coefficients``; for BP ``bump_params``,
     ``bump_own_share``, ``bump_own_direction``, ``bump_own_offset_m`` …)."""
 
@@ -255,13 +255,15 @@ def decide_batch_c(own_positions_m: object, own_velocities_mps: object,
     of the pipeline (flying, reciprocity checks, JSON) is shared. The other UAV's waypoints
     (and bump offset) come from the C call with the two views swapped (reciprocity makes them
     what this UAV plans for it). The bump rows (BP) carry the C's parameters, own share and
-    offsets, and no waypoints, as in Python. A negative C status raises ``ValueError`` naming
-    the row."""
+    offsets, and no waypoints, as in Python. A library that can choose AC decides planar views
+    on the lifted 3-D states (as ``decide_batch`` with AC models): the batch is 3-D then. A
+    negative C status raises ``ValueError`` naming the row."""
     from trace_ocp.config import DEFAULT_CONFIG
     from trace_ocp.decide.decide import NO_MANEUVER, DecisionBatch
     from trace_ocp.encounter import DetectionBatch
     from trace_ocp.maneuvers.waypoints import t2_bounds
     from trace_ocp.minsnap import MinSnapBatch
+    from trace_ocp.scenario import lift_states
 
     lib = load() if library is None else library
     p_own = np.asarray(own_positions_m, dtype=np.float64)
@@ -277,6 +279,9 @@ def decide_batch_c(own_positions_m: object, own_velocities_mps: object,
             raise ValueError(f"own_positions_m: row {i}: the C decision failed with "
                              f"{STATUS.get(int(res.status[i]), res.status[i])}")
     d, o = mine.decisions, theirs.decisions
+    if p_own.shape[1] == 2 and np.any(d["dim"] == 3):
+        # The C lifted the planar views (an AC library): the batch holds the states it decided.
+        p_own, v_own = lift_states(p_own, v_own)
     n, dim = p_own.shape
     det = d["detection"]
     hit = det["conflict"] == 1

@@ -6,7 +6,10 @@
  * -> the own minimum-snap coefficients. With models that can choose the bump (BP,
  * trace_ocp/bump.py) the BP decision instead gives the bump's four parameters, the offset
  * directions and shares (bump.offset_directions) and the own reference p + v t + Delta beta(t)
- * written exactly as the piecewise polynomial of the other strategies. Everything after the
+ * written exactly as the piecewise polynomial of the other strategies. With models that can
+ * choose AC (TRACE_HAS_AC) the decision is made in 3-D (planar states lifted as
+ * scenario.lift_states lifts them) and AC tilts both UAVs' velocity in its vertical plane,
+ * UAV-A up and UAV-B down (eqs. 26-28, waypoints.ac_velocity). Everything after the
  * designation is computed from the designation-ordered pair (UAV-A first), which both UAVs
  * form identically from the unordered pair of states: that makes the decision reciprocal bit
  * for bit.
@@ -53,24 +56,35 @@ static trace_real speed(const trace_real *s, int dim)
 }
 
 /* The classifier's strategy code and its probability of DC: SC/DC models by their binary
- * rule; with the bump by the strategy codes of the classifier's classes. */
+ * rule; with AC or the bump by the strategy codes of the classifier's classes. */
 static int classify(const trace_decision_models *m, const trace_real *x, trace_real *p_dc)
 {
     trace_real proba[TRACE_MAX_CLASSES];
+#if TRACE_HAS_AC
+    const int n_classes = m->ac->n_classes;
+    const int8_t *codes = m->ac->class_codes;
+#else
     const trace_bump_models *bump = m->bump;
+    int n_classes;
+    const int8_t *codes;
+#endif
     int index, k;
+#if !TRACE_HAS_AC
     if (bump == NULL) {
         return trace__model_class(m->strategy, x, p_dc) ? TRACE_STRATEGY_DC
                                                          : TRACE_STRATEGY_SC;
     }
+    n_classes = bump->n_classes;
+    codes = bump->class_codes;
+#endif
     index = trace__model_class_index(m->strategy, x, proba);
     *p_dc = TR(0.0); /* learn.models.class_probabilities: 0 for a class never seen */
-    for (k = 0; k < bump->n_classes; ++k) {
-        if (bump->class_codes[k] == TRACE_STRATEGY_DC) {
+    for (k = 0; k < n_classes; ++k) {
+        if (codes[k] == TRACE_STRATEGY_DC) {
             *p_dc = proba[k];
         }
     }
-    return bump->class_codes[index];
+    return codes[index];
 }
 
 /* The learned decision on the designated pair: learn.DecisionModels.predict (features, the
@@ -83,7 +97,7 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
                    trace_compat_flags *flags, int *strategy, trace_real *t2,
                    trace_real *attribute, trace_real *bump)
 {
-    const trace_model *all[5 + TRACE_BUMP_N_PARAMS];
+    const trace_model *all[5 + TRACE_BUMP_N_PARAMS + 2 * TRACE_HAS_AC];
     trace_real x[TRACE_N_FEATURE_KINDS][TRACE_MAX_FEATURES], y[2], p_dc = TR(0.0);
     trace_real v_a = speed(sa, dim), v_b = speed(sb, dim);
     const trace_policy *policy = &m->policy;
@@ -98,6 +112,10 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
             all[n_models++] = m->bump->params[k];
         }
     }
+#if TRACE_HAS_AC
+    all[n_models++] = m->ac->ac_t2_s;
+    all[n_models++] = m->ac->ac_psi_rad;
+#endif
     for (k = 0; k < n_models; ++k) { /* every feature set in use, as DecisionModels.features */
         int kind = all[k] != NULL ? all[k]->feature_kind : m->strategy->feature_kind;
         if (!have[kind]) {
@@ -156,6 +174,17 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
             trace__compat_attributes(rule, prm, b, *strategy, flags, attribute, bump);
         }
         return TRACE_OK;
+#if TRACE_HAS_AC
+    } else if (*strategy == TRACE_STRATEGY_AC) {
+        const trace_ac_models *ac = m->ac;
+        trace__model_eval(ac->ac_t2_s, x[ac->ac_t2_s->feature_kind], y);
+        *t2 = y[0];
+        trace__model_eval(ac->ac_psi_rad, x[ac->ac_psi_rad->feature_kind], y);
+        *attribute = clip(y[0] + ac->psi_margin_rad, TR(0.0), ac->psi_max_rad); /* eq. 28 */
+        if (rule != NULL) {
+            trace__compat_attributes(rule, prm, m->bump, *strategy, flags, attribute, bump);
+        }
+#endif
     } else {
         return TRACE_ERR_NUMERIC; /* a class code the library cannot fly (not generated) */
     }
@@ -375,6 +404,59 @@ static void maneuver_velocity(int strategy, trace_real signed_attribute, const t
     }
 }
 
+#if TRACE_HAS_AC
+/* waypoints.ac_velocity: the average velocity of AC on [t2, t3], V1 tilted by psi (> 0 climbs)
+ * about the horizontal axis k = (V1 x z) / |V1 x z| (Rodrigues: V1 c + (k x V1) s +
+ * k (k . V1)(1 - c)), then / cos(psi); the compass direction is unchanged. In the Python's
+ * order of operations (numpy's cross and norm), so that the double build gives its waypoints.
+ * k[] receives the axis (the float build's velocity change reuses it). */
+static void ac_velocity(trace_real psi, const trace_real *v, trace_real *k, trace_real *v23)
+{
+    trace_real h = T_SQRT(v[1] * v[1] + v[0] * v[0]); /* |V1 x z| */
+    trace_real c = T_COS(psi), s = T_SIN(psi), kv, cross[3];
+    int i;
+    k[0] = v[1] / h;
+    k[1] = -v[0] / h;
+    k[2] = TR(0.0);
+    kv = (k[0] * v[0] + k[1] * v[1]) + k[2] * v[2];
+    cross[0] = k[1] * v[2] - k[2] * v[1];
+    cross[1] = k[2] * v[0] - k[0] * v[2];
+    cross[2] = k[0] * v[1] - k[1] * v[0];
+    for (i = 0; i < 3; ++i) {
+        v23[i] = ((v[i] * c + cross[i] * s) + (k[i] * kv) * (TR(1.0) - c)) / c;
+    }
+}
+
+/* waypoints.ac_velocity's refusal: AC needs a vertical plane, so neither UAV may fly (nearly)
+ * vertically, |V1 x z| <= 1e-12 |V1|. Both UAVs test both states: the same status for both. */
+static int ac_vertical(const trace_real *sa, const trace_real *sb)
+{
+    const trace_real *v[2];
+    int u;
+    v[0] = sa + 3;
+    v[1] = sb + 3;
+    for (u = 0; u < 2; ++u) {
+        trace_real h = T_SQRT(v[u][1] * v[u][1] + v[u][0] * v[u][0]);
+        if (h <= TR(1e-12) * speed(v[u] - 3, 3)) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* scenario.lift_states: a planar state {p_x, p_y, v_x, v_y} as the level 3-D one {p_x, p_y,
+ * z, v_x, v_y, 0}, z the models' level altitude. */
+static void lift(const trace_real *planar, trace_real z, trace_real *out)
+{
+    out[0] = planar[0];
+    out[1] = planar[1];
+    out[2] = z;
+    out[3] = planar[2];
+    out[4] = planar[3];
+    out[5] = TR(0.0);
+}
+#endif
+
 #ifdef TRACE_FLOAT
 /* v23 - v of maneuver_velocity without forming the difference, for the float build's
  * deviation of P3 from the straight line (trace__minsnap's line_dev): the subtraction of two
@@ -401,6 +483,20 @@ static void maneuver_velocity_change(int strategy, trace_real signed_attribute,
         }
     }
 }
+
+#if TRACE_HAS_AC
+/* v23 - v of ac_velocity without the difference: (k x V1) tan(psi) + k (k . V1) 2 sin^2(psi /
+ * 2) / cos(psi), k its axis (k . V1 is 0 but for rounding). */
+static void ac_velocity_change(trace_real psi, const trace_real *v, const trace_real *k,
+                               trace_real *dv)
+{
+    trace_real c = T_COS(psi), tn = T_SIN(psi) / c, sh = T_SIN(TR(0.5) * psi);
+    trace_real kv = (k[0] * v[0] + k[1] * v[1]) + k[2] * v[2], versine = TR(2.0) * sh * sh / c;
+    dv[0] = (k[1] * v[2] - k[2] * v[1]) * tn + k[0] * kv * versine;
+    dv[1] = (k[2] * v[0] - k[0] * v[2]) * tn + k[1] * kv * versine;
+    dv[2] = (k[0] * v[1] - k[1] * v[0]) * tn + k[2] * kv * versine;
+}
+#endif
 #endif
 
 int trace_decide(const trace_real *own_state, const trace_real *other_state, size_t state_len,
@@ -427,6 +523,10 @@ int trace__decide_with(const trace_real *own_state, const trace_real *other_stat
 #endif
     trace_params sensed = *prm;
     trace_compat_flags applied = {0, 0};
+#if TRACE_HAS_AC
+    trace_real own_lifted[2 * TRACE_MAX_DIM], other_lifted[2 * TRACE_MAX_DIM];
+    trace_real ac_axis[TRACE_MAX_DIM] = {0, 0, 0};
+#endif
     if (flags != NULL) {
         *flags = applied;
     }
@@ -449,6 +549,15 @@ int trace__decide_with(const trace_real *own_state, const trace_real *other_stat
     if (status != TRACE_OK) {
         return status;
     }
+#if TRACE_HAS_AC
+    if (dim == 2) { /* AC needs the third axis: decide on the lifted pair (decide_batch) */
+        lift(own_state, models->ac->level_altitude_m, own_lifted);
+        lift(other_state, models->ac->level_altitude_m, other_lifted);
+        own_state = own_lifted;
+        other_state = other_lifted;
+        dim = 3;
+    }
+#endif
     out->dim = dim;
     a_index = trace__designate(own_state, other_state, dim, &tie);
     out->role = a_index == 0 ? TRACE_ROLE_A : TRACE_ROLE_B;
@@ -516,6 +625,15 @@ int trace__decide_with(const trace_real *own_state, const trace_real *other_stat
          * order. */
         int own_faster = trace__faster(sa, sb, dim) == a_index;
         signed_attribute = own_faster ? attribute : -attribute;
+#if TRACE_HAS_AC
+    } else if (strategy == TRACE_STRATEGY_AC) {
+        if (ac_vertical(sa, sb)) {
+            memset(out, 0, sizeof(*out));
+            out->strategy = TRACE_STRATEGY_NONE;
+            return TRACE_ERR_SPEED;
+        }
+        signed_attribute = a_index == 0 ? attribute : -attribute; /* A climbs, B descends */
+#endif
     } else {
         signed_attribute = attribute; /* both veer left */
     }
@@ -525,7 +643,15 @@ int trace__decide_with(const trace_real *own_state, const trace_real *other_stat
     t[2] = t3;
     t[3] = TR(2.0) * t[2] - t2;
     t[4] = prm->horizon_s;
+#if TRACE_HAS_AC
+    if (strategy == TRACE_STRATEGY_AC) {
+        ac_velocity(signed_attribute, own + dim, ac_axis, v23);
+    } else {
+        maneuver_velocity(strategy, signed_attribute, own + dim, dim, v23);
+    }
+#else
     maneuver_velocity(strategy, signed_attribute, own + dim, dim, v23);
+#endif
     for (k = 0; k < dim; ++k) { /* eq. 20; t1 = 0 */
         trace_real p1 = own[k], v1 = own[dim + k];
         trace_real p2 = p1 + v1 * (t[1] - TR(0.0));
@@ -538,7 +664,15 @@ int trace__decide_with(const trace_real *own_state, const trace_real *other_stat
 #ifdef TRACE_FLOAT
     /* Only P3 leaves the straight line (eq. 20), by (v23 - v)(t3 - t2). */
     memset(line_dev, 0, sizeof(line_dev));
+#if TRACE_HAS_AC
+    if (strategy == TRACE_STRATEGY_AC) {
+        ac_velocity_change(signed_attribute, own + dim, ac_axis, dv);
+    } else {
+        maneuver_velocity_change(strategy, signed_attribute, own + dim, dim, dv);
+    }
+#else
     maneuver_velocity_change(strategy, signed_attribute, own + dim, dim, dv);
+#endif
     for (k = 0; k < dim; ++k) {
         line_dev[2][k] = dv[k] * (t[2] - t[1]);
     }

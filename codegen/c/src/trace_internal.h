@@ -13,6 +13,13 @@
 
 #include "trace.h"
 
+/* 1 when the compiled-in models can choose AC (altitude change, paper eqs. 26-28): the AC code
+ * of trace_decide.c, trace_compat.c and trace_loop.c is compiled only then, so that a library
+ * whose models never choose AC carries none of it. The generator writes this one line of the
+ * copy in generated/src (codegen/generate.py: AC_MACRO); every other byte of this file is
+ * copied verbatim. */
+#define TRACE_HAS_AC 0
+
 /* Literals and libm calls in the precision of trace_real, so that the float build never
  * promotes to double (a float build on a Cortex-M4 has no double FPU). */
 #define TR(x) ((trace_real)(x))
@@ -194,6 +201,20 @@ typedef struct {
     const int8_t *class_codes;     /* ... as trace_strategy codes, in its classes_ order */
 } trace_bump_models;
 
+/* The altitude change (AC, paper eqs. 26-28) of a decision among SC/DC/AC: its two regressors,
+ * what DecisionModels.finish adds to psi (the safety margin) and its bound (eq. 28), the level
+ * altitude a planar call is lifted to (scenario.lift_states: AC needs the third axis), and the
+ * strategy codes of the classifier's classes. */
+typedef struct {
+    const trace_model *ac_t2_s;
+    const trace_model *ac_psi_rad;
+    trace_real psi_margin_rad;     /* added to the raw psi before clipping */
+    trace_real psi_max_rad;        /* AC bound (eq. 28): np.deg2rad(config.psi_max_deg) */
+    trace_real level_altitude_m;   /* z of a lifted planar state (vertical speed 0) */
+    int n_classes;                 /* the classifier's classes ... */
+    const int8_t *class_codes;     /* ... as trace_strategy codes, in its classes_ order */
+} trace_ac_models;
+
 /* The decision's models and how they are wired (trace_data.c). */
 typedef struct {
     int format_version;
@@ -209,6 +230,9 @@ typedef struct {
     trace_real dc_phi_margin_rad;
     trace_policy policy;
     const trace_bump_models *bump; /* the BP strategy; NULL: the classifier chooses SC or DC */
+#if TRACE_HAS_AC
+    const trace_ac_models *ac;     /* the AC strategy (only in a library that can choose it) */
+#endif
 } trace_decision_models;
 
 extern const trace_params trace_default_params;
