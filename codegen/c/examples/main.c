@@ -6,7 +6,9 @@
  * t2 and attribute) and the roles are complementary, without any message exchanged. Then the
  * same UAVs in flight: each runs its loop (trace_loop_step) at 10 Hz on what it sees of the
  * other, here the other's reference (perfect tracking, exact views), and tracks its own
- * reference (trace_loop_reference), which keeps them d_safe apart.
+ * reference (trace_loop_reference), which keeps them d_safe apart. The loops fly the planar
+ * states as 3-D paths at one altitude, which every library takes (one whose models can choose
+ * AC decides in 3-D and needs them).
  */
 #include <math.h>
 #include <stdio.h>
@@ -18,6 +20,7 @@ static const char *strategy_name(int strategy)
     switch (strategy) {
     case TRACE_STRATEGY_SC: return "SC";
     case TRACE_STRATEGY_DC: return "DC";
+    case TRACE_STRATEGY_AC: return "AC";
     case TRACE_STRATEGY_BP: return "BP";
     default: return "none";
     }
@@ -36,8 +39,12 @@ static void print_decision(const char *who, int status, const trace_decision *d)
            d->role == TRACE_ROLE_A ? 'A' : 'B', strategy_name(d->strategy),
            (double)d->t2_s, (double)d->attribute, (double)d->own_attribute);
     for (i = 0; i < TRACE_N_KNOTS; ++i) {
-        printf("  t %6.3f s  waypoint (%8.3f, %8.3f)\n", (double)d->knot_times_s[i],
+        printf("  t %6.3f s  waypoint (%8.3f, %8.3f", (double)d->knot_times_s[i],
                (double)d->waypoints_m[i][0], (double)d->waypoints_m[i][1]);
+        if (d->dim == 3) { /* a library that can choose AC decides in 3-D */
+            printf(", %8.3f", (double)d->waypoints_m[i][2]);
+        }
+        printf(")\n");
     }
     if (d->strategy == TRACE_STRATEGY_BP) {
         printf("  bump: t_peak %.3f s, t_end %.3f s, lateral %.4f m, split %.4f; own share "
@@ -60,19 +67,26 @@ static int fly_in_flight(const trace_real *uav1, const trace_real *uav2)
     trace_loop_settings settings;
     trace_loop_state loops[2];
     trace_loop_output out;
-    const trace_real *paths[2];
+    trace_real paths[2][6];
     trace_real closest_sq = (trace_real)1e30f, pos[2][3], vel[2][3], acc[3];
     int u, j, k, n = (int)(FLIGHT_S * RATE_HZ);
-    paths[0] = uav1;
-    paths[1] = uav2;
+    for (u = 0; u < 2; ++u) { /* {p_x, p_y, z, v_x, v_y, 0}: the planar state at z = 0 */
+        const trace_real *planar = u == 0 ? uav1 : uav2;
+        paths[u][0] = planar[0];
+        paths[u][1] = planar[1];
+        paths[u][2] = 0.0f;
+        paths[u][3] = planar[2];
+        paths[u][4] = planar[3];
+        paths[u][5] = 0.0f;
+    }
     trace_loop_default_settings(&settings); /* exact views; set the sigma for a sensor */
     for (u = 0; u < 2; ++u) {
-        if (trace_loop_init(&loops[u], sizeof loops[u], &settings, paths[u], 4) != TRACE_OK) {
+        if (trace_loop_init(&loops[u], sizeof loops[u], &settings, paths[u], 6) != TRACE_OK) {
             return 1;
         }
     }
     for (j = 0; j <= n; ++j) {
-        trace_real t = (trace_real)j / RATE_HZ, dist = 0; /* horizontal, squared */
+        trace_real t = (trace_real)j / RATE_HZ, dist = 0; /* squared */
         for (u = 0; u < 2; ++u) { /* what each sees: the other where it flies now */
             trace_loop_reference(&loops[u], t, 1, pos[u], vel[u], acc);
         }
@@ -99,7 +113,7 @@ static int fly_in_flight(const trace_real *uav1, const trace_real *uav2)
                 printf("in flight: UAV %d at t %.1f s is back on its path\n", u + 1, (double)t);
             }
         }
-        for (k = 0; k < 2; ++k) {
+        for (k = 0; k < 3; ++k) {
             dist += (pos[0][k] - pos[1][k]) * (pos[0][k] - pos[1][k]);
         }
         closest_sq = dist < closest_sq ? dist : closest_sq;

@@ -2,11 +2,13 @@
 # Cross-compile the float build for a Cortex-M4 (Debian's gcc-arm-none-eabi), print code and
 # data sizes, and run the example on QEMU's mps2-an386 board (Cortex-M4 with FPU) through
 # semihosting. Needs: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm
-#   bash codegen/harness/cortex-m4/run.sh [BUILD_DIR]
+#   bash codegen/harness/cortex-m4/run.sh [BUILD_DIR [GENERATED_DIR]]
+# GENERATED_DIR: another generated library (python -m codegen --models DIR --out GENERATED_DIR);
+# default generated/.
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
-gen="$here/../../../generated"
 out=${1:-$(mktemp -d)}
+gen=$(cd "${2:-$here/../../../generated}" && pwd)
 flags="-Os -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard"
 make -s -C "$gen" PRECISION=float CC=arm-none-eabi-gcc AR=arm-none-eabi-ar CFLAGS="$flags" \
   BUILD="$out/lib" lib
