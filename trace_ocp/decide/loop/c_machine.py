@@ -8,8 +8,9 @@ sampled from the C's ``trace_loop_reference`` over the rest of the flight, writt
 stepper's reference as the Python machine's "set" is. The simulator, the sensing noise and the
 stepping stay in Python.
 
-Two UAVs per encounter (the C loop decides against one neighbour); a model set that can choose
-AC is refused (the C library does not decide AC). A decision the C refuses (a negative status:
+Two UAVs per encounter (the C loop decides against one neighbour). A model set that can choose
+AC decides on the flown 3-D states whatever the encounters' dimension, as the Python machine
+does: its C loops fly the 3-D mission paths. A decision the C refuses (a negative status:
 the float build's minimum snap at the shortest first sights, say) keeps the UAV's plan and is
 logged once per plan as a ``refused`` event with the status' name (the Python loop has none).
 """
@@ -39,11 +40,10 @@ TIME_DIGITS, OFFSET_DIGITS = 9, 6
 
 
 def check_serves(models: Any, config: TraceConfig = DEFAULT_CONFIG) -> None:
-    """``ValueError`` unless the C loop can fly ``models`` with ``config``: it decides SC, DC
-    and BP (not AC) on the default TraceConfig."""
-    if decides_in_3d(models):
-        raise ValueError("models: the C library does not decide AC (a set that can choose "
-                         "AC flies with the Python backend)")
+    """``ValueError`` unless the C loop can fly ``models`` with ``config``: it decides every
+    strategy set the generator takes (SC/DC, SC/DC/AC, SC/DC/BP; ``codegen.generate.
+    DecisionSpec`` refuses the others when the library is generated) on the default
+    TraceConfig only."""
     if config != DEFAULT_CONFIG:
         raise ValueError("config: the C library holds the default TraceConfig only")
 
@@ -51,7 +51,8 @@ def check_serves(models: Any, config: TraceConfig = DEFAULT_CONFIG) -> None:
 class OnboardLoopMachine:
     """The loops of F UAVs (rows) on mission paths ``path_p`` + ``path_v``·t (F, 3), each against
     one neighbour, in the C library of ``models`` and ``policy`` (``precision`` 'double' or
-    'float'); decisions in ``dim`` (2: planar, 3). ``end_s``: the last time of the flight's
+    'float'); decisions in ``dim`` (2: planar, 3; 3 for models that can choose AC, as
+    :class:`~.machine.LoopMachine`). ``end_s``: the last time of the flight's
     reference (the monitor reads it no later, as the Python machine reads its reference
     array). ``step`` takes the raw observations (a window-1 estimate)."""
 
@@ -66,6 +67,7 @@ class OnboardLoopMachine:
         library = loop_library(models, policy, precision=precision)
         self.config = config
         self.n_ticks = int(n_ticks)
+        dim = 3 if decides_in_3d(models) else dim
         self.states = LoopStates(library, path_p[:, :dim], path_v[:, :dim],
                                  loop_settings(settings, sensing.sigma_position_m,
                                                sensing.sigma_velocity_mps, precision, config,
