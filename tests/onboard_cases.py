@@ -18,6 +18,7 @@ import numpy as np
 from trace_ocp.config import DEFAULT_CONFIG
 from trace_ocp.decide import onboard
 from trace_ocp.minsnap import MinSnapBatch
+from trace_ocp.scenario import lift_states
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "trace-doe-4271-seed0.npz"
 
@@ -217,8 +218,9 @@ def exact_minimum_snap(times_s: np.ndarray, waypoints_m: np.ndarray,
     return out.reshape(4, 8, -1)
 
 
-# SPEC.md §2 accuracy ranges: 3 s for t2, 5 m/s for δV (strategy 0), 30° for φ (1).
-FLOAT_RANGE = {"t2_s": 3.0, 0: 5.0, 1: np.deg2rad(30.0)}
+# SPEC.md §2 accuracy ranges: 3 s for t2, 5 m/s for δV (strategy 0), 30° for φ (1), and ψ's
+# own 30° (AC, 2; learn.zoo.ACCURACY_RANGE).
+FLOAT_RANGE = {"t2_s": 3.0, 0: 5.0, 1: np.deg2rad(30.0), 2: np.deg2rad(30.0)}
 # Float against double (docs/onboard.md, "Float and double"): the float path flies within
 # FLOAT_PATH_ABS_M + FLOAT_PATH_REL x E of the double one, E the double path's largest
 # excursion from the straight line (the minimum-snap interpolant of a first sight at
@@ -252,7 +254,7 @@ def assert_float_matches_double(d64: onboard.OnboardResult, d32: onboard.Onboard
     rows = a["decided"] == 1
     t2_err = np.max(np.abs(a["t2_s"][rows] - b["t2_s"][rows]), initial=0.0)
     assert t2_err <= 1e-3 * FLOAT_RANGE["t2_s"]
-    for code in (0, 1):
+    for code in (0, 1, 2):
         k = rows & (a["strategy"] == code)
         err = np.max(np.abs(a["attribute"][k] - b["attribute"][k]), initial=0.0)
         assert err <= 1e-3 * FLOAT_RANGE[code], f"strategy {code}: attribute error {err:.3g}"
@@ -260,8 +262,11 @@ def assert_float_matches_double(d64: onboard.OnboardResult, d32: onboard.Onboard
     if way.any():
         t = np.linspace(0.0, 12.0, 241)
         p64, p32 = _paths(a[way], t), _paths(b[way], t)
-        dim = views[0].shape[1]
-        line = views[0][way][:, None] + views[1][way][:, None] * t[None, :, None]
+        p0, v0 = views[0][way], views[1][way]
+        if p0.shape[1] == 2 and np.any(a["dim"][way] == 3):
+            p0, v0 = lift_states(p0, v0)  # an AC library decides the lifted states
+        dim = p0.shape[1]
+        line = p0[:, None] + v0[:, None] * t[None, :, None]
         excursion = np.linalg.norm(p64[..., :dim] - line, axis=-1).max(axis=1)
         err = np.linalg.norm(p64 - p32, axis=-1).max(axis=1)
         bad = err > FLOAT_PATH_ABS_M + FLOAT_PATH_REL * excursion
