@@ -61,3 +61,26 @@ def test_decide_backend_c_any_set(tmp_path) -> None:
 def test_decide_backend_c_refuses_bad_models(capsys, tmp_path) -> None:
     assert main(["decide", "--backend", "c", "--models", str(tmp_path / "none")]) == 2
     assert "--models" in capsys.readouterr().err
+
+
+def test_decide_backend_c_ac_set(tmp_path) -> None:
+    """`--backend c --models models-ac-tcol`: the SC/DC/AC set's library (generated and built
+    for the call) decides AC on the built-in head-on encounter as Python does, on the lifted
+    3-D states: A climbs, B descends; ψ, t2 and the 3-D waypoints within 1e-9, the flown
+    separation within 1e-6 m."""
+    from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
+
+    extra = ("--models", str(DEFAULT_MODEL_DIR.parent / "models-ac-tcol"))
+    py = _run(tmp_path, *extra)
+    c = _run(tmp_path, "--backend", "c", *extra)
+    assert py["strategy"] == "AC" and c["strategy"] == "AC"
+    assert c["roles"] == py["roles"] and c["reciprocal"]
+    for u_c, u_py in zip(c["uavs"], py["uavs"], strict=True):
+        for key in ("t2_s", "psi_rad"):
+            np.testing.assert_allclose(u_c[key], u_py[key], rtol=1e-9, err_msg=key)
+        np.testing.assert_allclose(u_c["waypoints_m"], u_py["waypoints_m"], rtol=1e-9,
+                                   atol=1e-9)
+        assert np.shape(u_c["waypoints_m"]) == (5, 3)
+    for role, u in zip(c["roles"], c["uavs"], strict=True):  # P3 above P2 for A only
+        assert (u["waypoints_m"][2][2] > u["waypoints_m"][1][2]) == (role == "A")
+    np.testing.assert_allclose(c["min_separation_m"], py["min_separation_m"], atol=1e-6)

@@ -1,8 +1,8 @@
 """The decision in flight through the generated C (``trace_loop.c``, trace_ocp/decide/loop/
 c_machine.py; docs/onboard.md "In flight"): the closed loop through C against the Python loop
 on the off-manifold panel of docs/inflight.md (first sight 2.7–10 s), exact and under
-(0.1, 0.1) noise, for SC/DC/BP and SC/DC sets and both policies; the float build; the state
-machine's transitions, the settings and the status codes through the C API."""
+(0.1, 0.1) noise, for SC/DC/BP, SC/DC and SC/DC/AC sets and both policies; the float build; the
+state machine's transitions, the settings and the status codes through the C API."""
 
 from __future__ import annotations
 
@@ -56,6 +56,16 @@ def default_models():
     from trace_ocp.learn import DecisionModels
 
     return DecisionModels.load()
+
+
+@cache
+def ac_models():
+    """The SC/DC/AC set of the first-sight data set (its loops decide on the flown 3-D
+    states)."""
+    from trace_ocp.learn import DecisionModels
+    from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
+
+    return DecisionModels.load(DEFAULT_MODEL_DIR.parent / "models-ac-tcol")
 
 
 @cache
@@ -141,6 +151,29 @@ def test_other_sets_and_policies_through_c_are_the_python_loop(models, policy):
 
 
 @pytest.mark.parametrize("sensing", [EXACT, Sensing(0.1, 0.1)], ids=["exact", "noisy"])
+def test_ac_set_through_c_is_the_python_loop(sensing):
+    """The SC/DC/AC set with the default policy on 16 panel encounters: the C loops fly the 3-D
+    mission paths and decide AC as the Python machine does on the flown 3-D states (the same
+    flights within 1e-6 m, strategies, events and failures; measured 1e-12 m exact, 6e-11 m
+    under (0.1, 0.1) on the 64 encounters and seeds 0-2). The float build within 1 mm."""
+    kinds = _compare(ac_models(), ROBUST_POLICY, sensing, 16)
+    assert kinds["decide"] == 32
+    _compare(ac_models(), ROBUST_POLICY, sensing, 16, backend="c-float",
+             separation_tol=FLOAT_SEPARATION_TOL_M, value_tol=FLOAT_VALUE_TOL,
+             energy_tol=FLOAT_ENERGY_TOL_PCT)
+
+
+def test_ac_set_flies_ac():
+    """The panel's first 16 encounters under the AC set: most UAVs climb or descend (AC), as
+    designated (A up, B down)."""
+    p, v = panel(16)
+    flown = fly_in_flight(p, v, ac_models(), backend="c")
+    ac = sum(s == ["AC"] for enc in flown.strategies for s in enc)
+    assert ac >= 24
+    assert np.all(flown.success)
+
+
+@pytest.mark.parametrize("sensing", [EXACT, Sensing(0.1, 0.1)], ids=["exact", "noisy"])
 def test_float_build_flies_the_same_loop(sensing):
     """The float build: the same strategies, events and failures, separations within 1 mm
     (single-precision decisions); a decision it refused would be a 'refused' event (the plan
@@ -158,9 +191,23 @@ def test_backend_refusals():
     p, v = panel(1)
     with pytest.raises(ValueError, match="backend"):
         fly_in_flight(p, v, default_models(), backend="fortran")
-    with pytest.raises(ValueError, match="AC"):
-        fly_in_flight(p, v, DecisionModels.load(DEFAULT_MODEL_DIR.parent / "models-ac"),
+    three = (np.concatenate([p, p[:, :1] + 40.0], axis=1),
+             np.concatenate([v, v[:, :1]], axis=1))
+    with pytest.raises(ValueError, match="one neighbour"):
+        fly_in_flight(*three, DecisionModels.load(DEFAULT_MODEL_DIR.parent / "models-ac"),
                       backend="c")
+
+
+def test_an_ac_library_loop_needs_a_3d_path():
+    """An AC library's loops decide in 3-D: trace_loop_init refuses a planar path (one line,
+    TRACE_ERR_DIM); a 3-D path starts."""
+    from trace_ocp.decide.onboard_loop import loop_library
+
+    lib = loop_library(ac_models(), ROBUST_POLICY)
+    settings = loop_settings(S, 0.0, 0.0, "double", C, NO_END_S)
+    with pytest.raises(ValueError, match="TRACE_ERR_DIM"):
+        LoopStates(lib, np.zeros((1, 2)), np.array([[5.0, 0.0]]), settings)
+    LoopStates(lib, np.zeros((1, 3)), np.array([[5.0, 0.0, 0.0]]), settings)
 
 
 # ---- the C API --------------------------------------------------------------------------------
@@ -364,25 +411,35 @@ def _evaluate(tmp_path: Path, *args: str):
                            *args], capture_output=True, text=True, cwd=tmp_path)
 
 
-def _scenarios(tmp_path: Path) -> Path:
+def _scenarios(tmp_path: Path, third_uav: bool = False) -> Path:
+    """Two head-on and crossing encounters; ``third_uav``: each with a third UAV far away."""
     import json
 
     cases = [_meeting([(6.0, 0.0), (5.0, 180.0)], 4.0), _meeting([(8.0, 0.0), (7.0, 95.0)], 6.0)]
+    if third_uav:
+        cases = [(np.concatenate([p, p[:1] + 60.0]), np.concatenate([w, w[:1]]))
+                 for p, w in cases]
     file = tmp_path / "mine.json"
     file.write_text(json.dumps([{"uavs": [{"position": p.tolist(), "velocity": w.tolist()}
                                           for p, w in zip(*c, strict=True)]} for c in cases]))
     return file
 
 
-def test_evaluate_scenarios_backend_c_flies_the_python_loop(tmp_path):
+@pytest.mark.parametrize("models", [None, "models-ac-tcol"], ids=["default", "ac"])
+def test_evaluate_scenarios_backend_c_flies_the_python_loop(tmp_path, models):
+    """`evaluate --scenarios --backend c` (the default set; the SC/DC/AC set, whose library
+    codegen generates for the call) flies the Python loop's flights."""
     import json
 
+    from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
+
     file = _scenarios(tmp_path)
+    extra = [] if models is None else ["--models", str(DEFAULT_MODEL_DIR.parent / models)]
     results = {}
     for backend in ("python", "c"):
         out = tmp_path / f"{backend}.json"
         run = _evaluate(tmp_path, "--scenarios", str(file), "--noise", "0.1", "0.1",
-                        "--backend", backend, "--json", str(out))
+                        "--backend", backend, "--json", str(out), *extra)
         assert run.returncode == 0, run.stderr
         results[backend] = json.loads(out.read_text())
     py, cc = results["python"], results["c"]
@@ -395,15 +452,18 @@ def test_evaluate_scenarios_backend_c_flies_the_python_loop(tmp_path):
         assert [e["event"] for e in a["events"]] == [e["event"] for e in b["events"]]
 
 
-@pytest.mark.parametrize("args", [["--backend", "fortran"], ["--backend", "c", "--models", "AC"],
-                                  ["--backend", "c", "--models", "AC", "--no-scenarios"]])
+@pytest.mark.parametrize("args", [["--backend", "fortran"], ["--backend", "c", "--three-uavs"],
+                                  ["--backend", "c", "--models", "AC", "--three-uavs"]])
 def test_evaluate_backend_refusals(tmp_path, args):
+    """What the C still refuses, in one line naming --backend: an unknown backend, and
+    encounters of more than two UAVs (the C loop decides against one neighbour), with any set
+    (an AC set is served: test_evaluate_scenarios_backend_c_flies_the_python_loop)."""
     from trace_ocp.learn.persist import DEFAULT_MODEL_DIR
 
-    file = _scenarios(tmp_path)
+    file = _scenarios(tmp_path, third_uav="--three-uavs" in args)
     args = [str(DEFAULT_MODEL_DIR.parent / "models-ac") if a == "AC" else a for a in args]
-    head = [] if "--no-scenarios" in args else ["--scenarios", str(file)]
-    run = _evaluate(tmp_path, *head, *[a for a in args if a != "--no-scenarios"])
+    run = _evaluate(tmp_path, "--scenarios", str(file),
+                    *[a for a in args if a != "--three-uavs"])
     assert run.returncode == 2, run.stderr
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and "--backend" in lines[0], run.stderr
