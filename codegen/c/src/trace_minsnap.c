@@ -173,9 +173,11 @@ static void solve3(trace_real l[3][3], const trace_real dinv[3], trace_real x[3]
     }
 }
 
-/* y <- y - m^T x (transposed) or y - m x: a 3 x 3 block times NA columns. */
-static void sub_mul3(trace_real m[3][3], int transposed, trace_real x[3][NA],
-                     trace_real y[3][NA])
+/* y <- y - m^T x (transposed) or y - m x: a 3 x 3 block times NA columns. x and y never
+ * overlap (restrict): GCC's -O2 then runs the NA columns as one vector without a run-time
+ * alias check, in the same order of operations per column. */
+static void sub_mul3(trace_real m[3][3], int transposed, trace_real x[restrict 3][NA],
+                     trace_real y[restrict 3][NA])
 {
     int n, k, d;
     for (n = 0; n < 3; ++n) {
