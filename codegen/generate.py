@@ -8,8 +8,10 @@ Layout (TinyMPC's shape, STYLE.md):
     generated/examples/main.c         an example (copied)
     generated/CMakeLists.txt, Makefile   build a static library (copied)
 
-Only ``trace_data.c`` depends on the models; it carries the model format version, the data set's
-hash and the models' hash, and no timestamp, so the directory regenerates byte for byte.
+Only ``trace_data.c`` depends on the models (and the one :data:`AC_MACRO` line of
+``trace_internal.h`` on whether they can choose AC); it carries the model format version, the
+data set's hash and the models' hash, and no timestamp, so the directory regenerates byte for
+byte.
 
 A policy that never flies SC (``allow_sc`` False, the default robust policy) leaves SC's two
 regressors out (NULL pointers); arrays with the same values (the input standardisation of the
@@ -44,7 +46,8 @@ from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings
 from trace_ocp.encounter import DETECTION_REL_TOL
 
 C_DIR = Path(__file__).resolve().parent / "c"
-# Files copied verbatim from codegen/c into generated/ (relative paths, sorted).
+# Files copied from codegen/c into generated/ (relative paths, sorted): verbatim, but for the
+# AC_MACRO line of INTERNAL_HEADER in a library that can choose AC.
 FIXED_FILES = ("CMakeLists.txt", "Makefile", "examples/main.c", "include/trace.h",
                "src/trace_decide.c", "src/trace_detect.c", "src/trace_internal.h",
                "src/trace_minsnap.c", "src/trace_models.c", "src/trace_compat.c",

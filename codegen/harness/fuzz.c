@@ -11,18 +11,21 @@
  * decision that is not reciprocal (swapping the UAVs must give the same status, unless one of
  * the two own-trajectory solves fails its check, and then the complementary role and the same
  * strategy, t2 and attribute bit for bit; for the bump BP also the same four parameters, the
- * opposite offset direction and the shares sigma and 1 - sigma).
+ * opposite offset direction and the shares sigma and 1 - sigma; for the altitude change AC
+ * 3-D decisions and the opposite signed psi, A climbing and B descending).
  *
  * The strategies come from the library's models: build against a directory generated from
- * SC/DC/BP models (`python -m codegen --models DIR --out OUT`) to fuzz the BP decision too.
+ * SC/DC/BP models (`python -m codegen --models DIR --out OUT`) to fuzz the BP decision too, or
+ * from SC/DC/AC models (e.g. trace_ocp/learn/models-ac-tcol) for AC.
  *
  * The loop in flight (trace_loop.c): the two states are also two mission paths, each UAV's
  * loop stepped LOOP_SAMPLES times at 10 Hz seeing the other on its reference, exactly or with
  * noise from the bytes after the states (and, by a selector bit, noisy settings or a NaN
- * observation). Invariants: every status in the enum, a refused step leaves the state as it
- * was, outputs in range, references finite; with exact views both UAVs take their first
- * decision at the same sample with the same strategy, t2 and attribute bit for bit (both see
- * the same pair).
+ * observation; a library that can choose AC refuses planar paths, and its loops then fly
+ * the states lifted to z = 0). Invariants: every status in the enum, a refused step leaves
+ * the state as it was, outputs in range, references finite; with exact views both UAVs take
+ * their first decision at the same sample with the same strategy, t2 and attribute bit for
+ * bit (both see the same pair).
  */
 #include <float.h>
 #include <math.h>
@@ -63,7 +66,12 @@ static void check_decision(int status, const trace_decision *d)
     }
     check(status == TRACE_OK);
     check(d->strategy == TRACE_STRATEGY_SC || d->strategy == TRACE_STRATEGY_DC
-          || d->strategy == TRACE_STRATEGY_BP);
+          || d->strategy == TRACE_STRATEGY_AC || d->strategy == TRACE_STRATEGY_BP);
+    check(d->dim == 2 || d->dim == 3);
+    if (d->strategy == TRACE_STRATEGY_AC) { /* 3-D, +psi for A, -psi for B (eq. 28) */
+        check(d->dim == 3);
+        check(d->own_attribute == (d->role == TRACE_ROLE_A ? d->attribute : -d->attribute));
+    }
     check(isfinite(d->t2_s) && d->t2_s > 0 && isfinite(d->attribute) && d->attribute >= 0);
     for (i = 0; i + 1 < TRACE_N_KNOTS; ++i) {
         /* The bump's last segment is empty when it ends at the horizon. */
@@ -124,7 +132,8 @@ static void check_loop_output(int status, const trace_loop_output *o)
     check(o->mode == TRACE_LOOP_CRUISE || o->mode == TRACE_LOOP_MANEUVER);
     check(o->status >= TRACE_ERR_SETTINGS && o->status <= TRACE_NO_TIME);
     check(o->mode == TRACE_LOOP_MANEUVER ? o->strategy == TRACE_STRATEGY_SC
-          || o->strategy == TRACE_STRATEGY_DC || o->strategy == TRACE_STRATEGY_BP
+          || o->strategy == TRACE_STRATEGY_DC || o->strategy == TRACE_STRATEGY_AC
+          || o->strategy == TRACE_STRATEGY_BP
           : o->strategy == TRACE_STRATEGY_NONE);
     check(o->count >= 1 && o->count <= TRACE_LOOP_MAX_WINDOW);
     if (o->events & (TRACE_EVENT_DECIDE | TRACE_EVENT_SWITCH)) {
@@ -155,7 +164,7 @@ static void fuzz_loop(uint8_t sel, const trace_real *own, const trace_real *othe
     trace_loop_state loops[2], before;
     trace_loop_output out[2];
     const trace_real *paths[2];
-    trace_real first_t2[2] = {0, 0}, first_attr[2] = {0, 0};
+    trace_real lifted[2][6], first_t2[2] = {0, 0}, first_attr[2] = {0, 0};
     int status[2], first_at[2] = {-1, -1}, first_strategy[2] = {0, 0}, u, j, k, refused = 0;
     size_t used = 0;
     paths[0] = own;
@@ -168,6 +177,21 @@ static void fuzz_loop(uint8_t sel, const trace_real *own, const trace_real *othe
     if (sel & 32) { /* a setting from the bytes: any value, checked by trace_loop_init */
         settings.window_samples = n_noise > 0 ? (int)noise[0] - 100 : 0;
         settings.look_ahead_s = n_noise > 1 ? (trace_real)noise[1] : (trace_real)0;
+    }
+    if (state_len == 4
+        && trace_loop_init(&loops[0], sizeof loops[0], &settings, own, 4) == TRACE_ERR_DIM) {
+        /* An AC library's loops fly 3-D paths: the planar states at z = 0. */
+        for (u = 0; u < 2; ++u) {
+            lifted[u][0] = paths[u][0];
+            lifted[u][1] = paths[u][1];
+            lifted[u][2] = 0;
+            lifted[u][3] = paths[u][2];
+            lifted[u][4] = paths[u][3];
+            lifted[u][5] = 0;
+            paths[u] = lifted[u];
+        }
+        own = lifted[0];
+        state_len = 6;
     }
     for (u = 0; u < 2; ++u) {
         status[u] = trace_loop_init(&loops[u], sizeof loops[u], &settings, paths[u], state_len);
@@ -291,6 +315,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                 }
                 check((d1.bump_own_share == sigma && d2.bump_own_share == rest)
                       || (d1.bump_own_share == rest && d2.bump_own_share == sigma));
+            }
+            if (d1.decided && d1.strategy == TRACE_STRATEGY_AC) {
+                check(d1.own_attribute == -d2.own_attribute && d1.dim == d2.dim);
             }
         }
     }
