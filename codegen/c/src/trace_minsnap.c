@@ -157,8 +157,9 @@ static int ldl3(trace_real s[3][3], trace_real l[3][3], trace_real dinv[3])
     return 1;
 }
 
-/* x <- S^-1 x for the NA columns of x, with S's factors from ldl3. */
-static void solve3(trace_real l[3][3], const trace_real dinv[3], trace_real x[3][NA])
+/* x <- S^-1 x for the NA columns of x, with S's factors from ldl3 (x overlaps neither:
+ * restrict lets -O2 run the columns as vectors). */
+static void solve3(trace_real l[3][3], const trace_real dinv[3], trace_real x[restrict 3][NA])
 {
     int d;
     for (d = 0; d < NA; ++d) {
@@ -303,12 +304,14 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
                 u[b][n][d] = w[b][n][d];
             }
         }
-        for (n = 0; n < 3 && b < 2; ++n) {
-            for (k = 0; k < 3; ++k) {
-                for (d = 0; d < NA; ++d) {
-                    u[b][n][d] -= x[b][n][k] * u[b + 1][k][d];
+        if (b < 2) {
+            trace_real xb[3][3];
+            for (n = 0; n < 3; ++n) {
+                for (k = 0; k < 3; ++k) {
+                    xb[n][k] = x[b][n][k];
                 }
             }
+            sub_mul3(xb, 0, u[b + 1], u[b]);
         }
     }
     /* Relative residual |H u - g| / (|H| |u| + |g|) (infinity norms), as minsnap._solve. */
