@@ -380,44 +380,26 @@ static void bump_trajectory(const trace_real *own, int dim, const trace_real *of
     }
 }
 
-/* maneuvers.sc_velocity / dc_velocity: the average velocity on [t2, t3] of one UAV. */
-static void maneuver_velocity(int strategy, trace_real signed_attribute, const trace_real *v,
-                              int dim, trace_real *v23)
-{
-    int k;
-    if (strategy == TRACE_STRATEGY_SC) {
-        trace_real sp = speed(v - dim, dim); /* speed() reads s[dim...] */
-        trace_real f = (sp + signed_attribute) / sp;
-        for (k = 0; k < dim; ++k) {
-            v23[k] = v[k] * f;
-        }
-    } else {
-        /* Rotation about the vertical axis (Rodrigues in 3-D, whose z row reduces to
-         * v_z c + v_z (1 - c)), then / cos(phi): eq. 16. */
-        trace_real c = T_COS(signed_attribute), s = T_SIN(signed_attribute);
-        trace_real cd = T_COS(signed_attribute);
-        v23[0] = (v[0] * c - v[1] * s) / cd;
-        v23[1] = (v[1] * c + v[0] * s) / cd;
-        if (dim == 3) {
-            v23[2] = (v[2] * c + v[2] * (TR(1.0) - c)) / cd;
-        }
-    }
-}
-
 #if TRACE_HAS_AC
-/* waypoints.ac_velocity: the average velocity of AC on [t2, t3], V1 tilted by psi (> 0 climbs)
- * about the horizontal axis k = (V1 x z) / |V1 x z| (Rodrigues: V1 c + (k x V1) s +
- * k (k . V1)(1 - c)), then / cos(psi); the compass direction is unchanged. In the Python's
- * order of operations (numpy's cross and norm), so that the double build gives its waypoints.
- * k[] receives the axis (the float build's velocity change reuses it). */
-static void ac_velocity(trace_real psi, const trace_real *v, trace_real *k, trace_real *v23)
+/* AC's tilt axis k = (V1 x z) / |V1 x z|: horizontal, to the right of V1 (numpy's cross and
+ * norm, as waypoints.ac_velocity forms it). */
+static void ac_axis(const trace_real *v, trace_real *k)
 {
-    trace_real h = T_SQRT(v[1] * v[1] + v[0] * v[0]); /* |V1 x z| */
-    trace_real c = T_COS(psi), s = T_SIN(psi), kv, cross[3];
-    int i;
+    trace_real h = T_SQRT(v[1] * v[1] + v[0] * v[0]);
     k[0] = v[1] / h;
     k[1] = -v[0] / h;
     k[2] = TR(0.0);
+}
+
+/* waypoints.ac_velocity: the average velocity of AC on [t2, t3], V1 tilted by psi (> 0 climbs)
+ * about k (Rodrigues: V1 c + (k x V1) s + k (k . V1)(1 - c)), then / cos(psi); the compass
+ * direction is unchanged. In the Python's order of operations, so that the double build gives
+ * its waypoints. */
+static void ac_velocity(trace_real psi, const trace_real *v, trace_real *v23)
+{
+    trace_real c = T_COS(psi), s = T_SIN(psi), k[3], kv, cross[3];
+    int i;
+    ac_axis(v, k);
     kv = (k[0] * v[0] + k[1] * v[1]) + k[2] * v[2];
     cross[0] = k[1] * v[2] - k[2] * v[1];
     cross[1] = k[2] * v[0] - k[0] * v[2];
@@ -431,13 +413,10 @@ static void ac_velocity(trace_real psi, const trace_real *v, trace_real *k, trac
  * vertically, |V1 x z| <= 1e-12 |V1|. Both UAVs test both states: the same status for both. */
 static int ac_vertical(const trace_real *sa, const trace_real *sb)
 {
-    const trace_real *v[2];
     int u;
-    v[0] = sa + 3;
-    v[1] = sb + 3;
     for (u = 0; u < 2; ++u) {
-        trace_real h = T_SQRT(v[u][1] * v[u][1] + v[u][0] * v[u][0]);
-        if (h <= TR(1e-12) * speed(v[u] - 3, 3)) {
+        const trace_real *s = u == 0 ? sa : sb, *v = s + 3;
+        if (T_SQRT(v[1] * v[1] + v[0] * v[0]) <= TR(1e-12) * speed(s, 3)) {
             return 1;
         }
     }
@@ -457,7 +436,51 @@ static void lift(const trace_real *planar, trace_real z, trace_real *out)
 }
 #endif
 
+/* waypoints.sc_velocity / dc_velocity / ac_velocity: the average velocity on [t2, t3] of one
+ * UAV. */
+static void maneuver_velocity(int strategy, trace_real signed_attribute, const trace_real *v,
+                              int dim, trace_real *v23)
+{
+    int k;
+    if (strategy == TRACE_STRATEGY_SC) {
+        trace_real sp = speed(v - dim, dim); /* speed() reads s[dim...] */
+        trace_real f = (sp + signed_attribute) / sp;
+        for (k = 0; k < dim; ++k) {
+            v23[k] = v[k] * f;
+        }
+#if TRACE_HAS_AC
+    } else if (strategy == TRACE_STRATEGY_AC) {
+        ac_velocity(signed_attribute, v, v23);
+#endif
+    } else {
+        /* Rotation about the vertical axis (Rodrigues in 3-D, whose z row reduces to
+         * v_z c + v_z (1 - c)), then / cos(phi): eq. 16. */
+        trace_real c = T_COS(signed_attribute), s = T_SIN(signed_attribute);
+        trace_real cd = T_COS(signed_attribute);
+        v23[0] = (v[0] * c - v[1] * s) / cd;
+        v23[1] = (v[1] * c + v[0] * s) / cd;
+        if (dim == 3) {
+            v23[2] = (v[2] * c + v[2] * (TR(1.0) - c)) / cd;
+        }
+    }
+}
+
 #ifdef TRACE_FLOAT
+#if TRACE_HAS_AC
+/* v23 - v of ac_velocity without the difference: (k x V1) tan(psi) + k (k . V1) 2 sin^2(psi /
+ * 2) / cos(psi), k its axis (k . V1 is 0 but for rounding). */
+static void ac_velocity_change(trace_real psi, const trace_real *v, trace_real *dv)
+{
+    trace_real c = T_COS(psi), tn = T_SIN(psi) / c, sh = T_SIN(TR(0.5) * psi), k[3], kv;
+    trace_real versine = TR(2.0) * sh * sh / c;
+    ac_axis(v, k);
+    kv = (k[0] * v[0] + k[1] * v[1]) + k[2] * v[2];
+    dv[0] = (k[1] * v[2] - k[2] * v[1]) * tn + k[0] * kv * versine;
+    dv[1] = (k[2] * v[0] - k[0] * v[2]) * tn + k[1] * kv * versine;
+    dv[2] = (k[0] * v[1] - k[1] * v[0]) * tn + k[2] * kv * versine;
+}
+#endif
+
 /* v23 - v of maneuver_velocity without forming the difference, for the float build's
  * deviation of P3 from the straight line (trace__minsnap's line_dev): the subtraction of two
  * rounded waypoints leaves ~1e-6 m of P3's position in its deviation, which the interpolant of
@@ -473,6 +496,10 @@ static void maneuver_velocity_change(int strategy, trace_real signed_attribute,
         for (k = 0; k < dim; ++k) {
             dv[k] = v[k] * f;
         }
+#if TRACE_HAS_AC
+    } else if (strategy == TRACE_STRATEGY_AC) {
+        ac_velocity_change(signed_attribute, v, dv);
+#endif
     } else {
         trace_real c = T_COS(signed_attribute), tn = T_SIN(signed_attribute) / c;
         trace_real sh = T_SIN(TR(0.5) * signed_attribute);
@@ -483,20 +510,6 @@ static void maneuver_velocity_change(int strategy, trace_real signed_attribute,
         }
     }
 }
-
-#if TRACE_HAS_AC
-/* v23 - v of ac_velocity without the difference: (k x V1) tan(psi) + k (k . V1) 2 sin^2(psi /
- * 2) / cos(psi), k its axis (k . V1 is 0 but for rounding). */
-static void ac_velocity_change(trace_real psi, const trace_real *v, const trace_real *k,
-                               trace_real *dv)
-{
-    trace_real c = T_COS(psi), tn = T_SIN(psi) / c, sh = T_SIN(TR(0.5) * psi);
-    trace_real kv = (k[0] * v[0] + k[1] * v[1]) + k[2] * v[2], versine = TR(2.0) * sh * sh / c;
-    dv[0] = (k[1] * v[2] - k[2] * v[1]) * tn + k[0] * kv * versine;
-    dv[1] = (k[2] * v[0] - k[0] * v[2]) * tn + k[1] * kv * versine;
-    dv[2] = (k[0] * v[1] - k[1] * v[0]) * tn + k[2] * kv * versine;
-}
-#endif
 #endif
 
 int trace_decide(const trace_real *own_state, const trace_real *other_state, size_t state_len,
@@ -525,7 +538,6 @@ int trace__decide_with(const trace_real *own_state, const trace_real *other_stat
     trace_compat_flags applied = {0, 0};
 #if TRACE_HAS_AC
     trace_real own_lifted[2 * TRACE_MAX_DIM], other_lifted[2 * TRACE_MAX_DIM];
-    trace_real ac_axis[TRACE_MAX_DIM] = {0, 0, 0};
 #endif
     if (flags != NULL) {
         *flags = applied;
@@ -643,15 +655,7 @@ int trace__decide_with(const trace_real *own_state, const trace_real *other_stat
     t[2] = t3;
     t[3] = TR(2.0) * t[2] - t2;
     t[4] = prm->horizon_s;
-#if TRACE_HAS_AC
-    if (strategy == TRACE_STRATEGY_AC) {
-        ac_velocity(signed_attribute, own + dim, ac_axis, v23);
-    } else {
-        maneuver_velocity(strategy, signed_attribute, own + dim, dim, v23);
-    }
-#else
     maneuver_velocity(strategy, signed_attribute, own + dim, dim, v23);
-#endif
     for (k = 0; k < dim; ++k) { /* eq. 20; t1 = 0 */
         trace_real p1 = own[k], v1 = own[dim + k];
         trace_real p2 = p1 + v1 * (t[1] - TR(0.0));
@@ -664,15 +668,7 @@ int trace__decide_with(const trace_real *own_state, const trace_real *other_stat
 #ifdef TRACE_FLOAT
     /* Only P3 leaves the straight line (eq. 20), by (v23 - v)(t3 - t2). */
     memset(line_dev, 0, sizeof(line_dev));
-#if TRACE_HAS_AC
-    if (strategy == TRACE_STRATEGY_AC) {
-        ac_velocity_change(signed_attribute, own + dim, ac_axis, dv);
-    } else {
-        maneuver_velocity_change(strategy, signed_attribute, own + dim, dim, dv);
-    }
-#else
     maneuver_velocity_change(strategy, signed_attribute, own + dim, dim, dv);
-#endif
     for (k = 0; k < dim; ++k) {
         line_dev[2][k] = dv[k] * (t[2] - t[1]);
     }
