@@ -179,3 +179,13 @@ def test_vertical_flight_is_refused() -> None:
     with pytest.raises(ValueError, match="vertical flight"):
         decide_batch(p[:1, 0], p[:1, 1], p[:1, 2], p[:1, 3], _models("models-ac-tcol"),
                      policy=DEFAULT_POLICY)
+
+
+def test_strategy_sets_the_c_does_not_decide_are_refused() -> None:
+    """SC/DC/AC/BP (AC and the bump in one set) is not generated: one line naming the sets the
+    C decides among."""
+    import dataclasses
+
+    spec = DecisionSpec.from_models(_models("models-ac-tcol"), "ac", DEFAULT_POLICY)
+    with pytest.raises(ValueError, match="the C library decides among"):
+        dataclasses.replace(spec, strategies=("SC", "DC", "AC", "BP"))
