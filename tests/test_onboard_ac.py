@@ -185,7 +185,13 @@ def test_strategy_sets_the_c_does_not_decide_are_refused() -> None:
     """SC/DC/AC/BP (AC and the bump in one set) is not generated: one line naming the sets the
     C decides among."""
     import dataclasses
+    from types import SimpleNamespace
+
+    from trace_ocp.decide.loop.c_machine import check_serves
 
     spec = DecisionSpec.from_models(_models("models-ac-tcol"), "ac", DEFAULT_POLICY)
     with pytest.raises(ValueError, match="the C library decides among"):
         dataclasses.replace(spec, strategies=("SC", "DC", "AC", "BP"))
+    check_serves(_models("models-ac-tcol"))  # the in-flight C serves AC sets ...
+    with pytest.raises(ValueError, match="not SC/DC/AC/BP"):  # ... and refuses the rest early
+        check_serves(SimpleNamespace(strategies=("SC", "DC", "AC", "BP")))

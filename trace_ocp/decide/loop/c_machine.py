@@ -40,10 +40,17 @@ TIME_DIGITS, OFFSET_DIGITS = 9, 6
 
 
 def check_serves(models: Any, config: TraceConfig = DEFAULT_CONFIG) -> None:
-    """``ValueError`` unless the C loop can fly ``models`` with ``config``: it decides every
-    strategy set the generator takes (SC/DC, SC/DC/AC, SC/DC/BP; ``codegen.generate.
-    DecisionSpec`` refuses the others when the library is generated) on the default
-    TraceConfig only."""
+    """``ValueError`` unless the C loop can fly ``models`` with ``config``: the strategy sets
+    the generator takes (``codegen.generate.STRATEGY_SETS``: SC/DC, SC/DC/BP, SC/DC/AC), on
+    the default TraceConfig only. Checked before anything is flown, so that ``evaluate
+    --backend c`` refuses in one line before its one-shot sections."""
+    from codegen.generate import STRATEGY_SETS
+
+    strategies = tuple(getattr(models, "strategies", ("SC", "DC")))
+    if strategies not in STRATEGY_SETS:
+        raise ValueError(f"models: the C library decides among "
+                         f"{' or '.join('/'.join(s) for s in STRATEGY_SETS)}, not "
+                         f"{'/'.join(strategies)}")
     if config != DEFAULT_CONFIG:
         raise ValueError("config: the C library holds the default TraceConfig only")
 
