@@ -3,7 +3,10 @@
 The text depends only on the models, the config and the provenance strings, never on the time
 or the machine, so regenerating gives the same bytes (CI checks it). Floating-point values are
 written as the shortest decimal that reads back as the same double (``repr``); float32 tree
-thresholds as the shortest decimal that reads back as the same float32, with an ``f`` suffix.
+thresholds as the shortest decimal that reads back as the same float32, with an ``f`` suffix;
+the MLP weights of a half-precision set (every MLP layer's weights float16,
+:func:`half_weights`) as their IEEE binary16 bit patterns, ``TRACE_HALF(0x3c00)``
+(trace_internal.h: the patterns with ``-DTRACE_HALF_WEIGHTS``, their exact values otherwise).
 """
 
 from __future__ import annotations
@@ -93,13 +96,33 @@ def _ptr(name: str | None) -> str:
     return name if name is not None else "NULL"
 
 
-def _mlp(ir: ModelIR, p: str, out: list[str], pool: ArrayPool) -> str:
-    """The layers of an MLP into ``out``; returns the address of its ``trace_mlp``."""
+def half_weights(irs: Iterable[ModelIR]) -> bool:
+    """Whether the models have MLPs and every MLP layer's weights are float16 (a set rounded
+    by ``python -m trace_ocp half``): then their weights are written as binary16 patterns."""
+    layers = [layer for ir in irs if ir.kind == "mlp" for layer in ir.layers]
+    return bool(layers) and all(np.asarray(layer["weights"]).dtype == np.float16
+                                for layer in layers)
+
+
+def halves(name: str, values: np.ndarray, comment: str) -> str:
+    """A ``trace_weight`` array of float16 values as ``TRACE_HALF(bit pattern)``."""
+    bits = np.ravel(np.asarray(values, dtype=np.float16)).view(np.uint16)
+    return array("trace_weight", name, (f"TRACE_HALF(0x{int(b):04x})" for b in bits),
+                 comment + ", IEEE half bit patterns")
+
+
+def _mlp(ir: ModelIR, p: str, out: list[str], pool: ArrayPool, half: bool = False) -> str:
+    """The layers of an MLP into ``out``; returns the address of its ``trace_mlp``. ``half``:
+    its weights (float16) as binary16 patterns (:func:`half_weights`)."""
     layer_items = []
     for i, layer in enumerate(ir.layers):
         w, b = layer["weights"], layer["bias"]
-        wn = pool.reals(f"{p}_w{i}", w, f"layer {i} weights ({w.shape[0]} x {w.shape[1]}, "
-                                         "row = input)", out)
+        comment = f"layer {i} weights ({w.shape[0]} x {w.shape[1]}, row = input)"
+        if half:
+            wn = f"{p}_w{i}"
+            out.append(halves(wn, w, comment))
+        else:
+            wn = pool.reals(f"{p}_w{i}", w, comment, out)
         bn = pool.reals(f"{p}_b{i}", b, f"layer {i} biases ({b.size})", out)
         layer_items.append(f"    {{{w.shape[0]}, {w.shape[1]}, "
                            f"{ACTIVATION[layer['activation']]}, {wn}, {bn}}}, "
@@ -176,9 +199,11 @@ def _kernel(ir: ModelIR, p: str, out: list[str]) -> str:
     return f"&{p}_kernel"
 
 
-def model(ir: ModelIR, pool: ArrayPool | None = None) -> tuple[str, str]:
+def model(ir: ModelIR, pool: ArrayPool | None = None, half: bool = False) -> tuple[str, str]:
     """C text for one model and the name of its ``trace_model`` object; ``pool``: the arrays of
-    the models written before (one per data file), whose values are not written again."""
+    the models written before (one per data file), whose values are not written again;
+    ``half``: MLP weights as binary16 patterns (:func:`half_weights` of the data file's
+    models)."""
     pool = ArrayPool() if pool is None else pool
     p = f"m_{ir.name}"
     out: list[str] = []
@@ -191,7 +216,7 @@ def model(ir: ModelIR, pool: ArrayPool | None = None) -> tuple[str, str]:
     if ir.kind == "linear":
         lin_w = pool.reals(f"{p}_w", ir.linear_w, f"linear weights ({ir.n_in})", out)
     elif ir.kind == "mlp":
-        mlp = _mlp(ir, p, out, pool)
+        mlp = _mlp(ir, p, out, pool, half)
     elif ir.kind == "trees":
         trees = _trees(ir, p, out)
     elif ir.kind == "kernel":

@@ -13,7 +13,9 @@ hash and the models' hash, and no timestamp, so the directory regenerates byte f
 
 A policy that never flies SC (``allow_sc`` False, the default robust policy) leaves SC's two
 regressors out (NULL pointers); arrays with the same values (the input standardisation of the
-models fitted on the same rows) are written once.
+models fitted on the same rows) are written once. The MLP weights of a half-precision set are
+written as binary16 patterns (``codegen/emit.py``; ``-DTRACE_HALF_WEIGHTS`` stores them in two
+bytes each), those of any other set as ``trace_real`` with an ``#error`` for that build.
 
 Models of a decision among SC/DC/BP (the manifest's ``strategies``) add the bump's four
 regressors, its lateral margin, box, fixed start and direction rule and the strategy codes of
@@ -31,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from codegen.emit import ArrayPool, ints, model, real, struct
+from codegen.emit import ArrayPool, half_weights, ints, model, real, struct
 from codegen.export import ModelIR, export_model
 from trace_ocp.config import DEFAULT_BUMP_SETTINGS, DEFAULT_CONFIG, BumpSettings, TraceConfig
 from trace_ocp.encounter import DETECTION_REL_TOL
@@ -263,12 +265,20 @@ def data_c(spec: DecisionSpec, config: TraceConfig = DEFAULT_CONFIG,
         f"#define TRACE_RESIDUAL_TOL {real(RESIDUAL_TOL_DOUBLE)}",
         "#endif",
         "",
-        params_c(config),
     ]
+    half = half_weights(irs)
+    if not half and any(ir.kind == "mlp" for ir in irs):
+        # The half storage needs binary16 weights (`python -m trace_ocp half`): a build asking
+        # for it on other weights stops here rather than compile mistyped arrays.
+        lines += ["#ifdef TRACE_HALF_WEIGHTS",
+                  '#error "TRACE_HALF_WEIGHTS needs IEEE half MLP weights (python -m trace_ocp '
+                  'half)"',
+                  "#endif", ""]
+    lines.append(params_c(config))
     names = {}
     pool = ArrayPool()
     for ir in irs:
-        text, name = model(ir, pool)
+        text, name = model(ir, pool, half)
         lines += [text]
         names[ir.name] = name
     bump = "NULL"

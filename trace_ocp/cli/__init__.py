@@ -1,9 +1,9 @@
-"""Command line: ``python -m trace_ocp fly|solve|campaign|dataset|train|decide|evaluate …``.
+"""Command line: ``python -m trace_ocp fly|solve|campaign|dataset|train|half|decide|evaluate``.
 
 Bad input of any kind ends with one line on stderr naming the problem and exit status 2.
 One module per family of subcommands: :mod:`.encounter` (fly, solve), :mod:`.campaign`
-(campaign, dataset), :mod:`.learned` (train, decide, evaluate), on :mod:`.common`; this module
-parses, dispatches, writes ``--json`` and turns every refusal, signal and failed standard
+(campaign, dataset), :mod:`.learned` (train, half, decide, evaluate), on :mod:`.common`; this
+module parses, dispatches, writes ``--json`` and turns every refusal, signal and failed standard
 stream into one line (README "Command line"):
 
 * Ctrl-C (SIGINT) at any moment from the import of this module on, the seconds of the
@@ -39,9 +39,9 @@ from typing import Any, TextIO
 __all__ = ["EXIT_INTERRUPTED", "EXIT_TERMINATED", "EXIT_USAGE", "MANEUVER_FLAGS",
            "NEGATIVE_NUMBER", "SOLVER_CHOICES", "STRATEGY_CHOICES", "Terminated",
            "build_parser", "campaign_summary", "dataset_summary", "decide_summary",
-           "evaluate_summary", "fly_summary", "json_safe", "main", "run_campaign",
-           "run_dataset", "run_decide", "run_evaluate", "run_fly", "run_solve", "run_train",
-           "solve_summary", "train_summary"]
+           "evaluate_summary", "fly_summary", "half_summary", "json_safe", "main",
+           "run_campaign", "run_dataset", "run_decide", "run_evaluate", "run_fly", "run_half",
+           "run_solve", "run_train", "solve_summary", "train_summary"]
 
 # Names re-exported from the subcommand modules, imported on first use (PEP 562) so that
 # importing this module (``python -m trace_ocp`` does, before main) is quick.
@@ -54,6 +54,7 @@ _EXPORTS = {
     "run_dataset": "campaign",
     "decide_summary": "learned", "evaluate_summary": "learned", "run_decide": "learned",
     "run_evaluate": "learned", "run_train": "learned", "train_summary": "learned",
+    "run_half": "learned", "half_summary": "learned",
 }
 # Each subcommand's (run, summary) by name, looked up in this module when it runs, so that a
 # test's monkeypatch of ``cli.run_fly`` is the one called.
@@ -61,6 +62,7 @@ COMMANDS = {"fly": ("run_fly", "fly_summary"), "solve": ("run_solve", "solve_sum
             "campaign": ("run_campaign", "campaign_summary"),
             "dataset": ("run_dataset", "dataset_summary"),
             "train": ("run_train", "train_summary"),
+            "half": ("run_half", "half_summary"),
             "decide": ("run_decide", "decide_summary"),
             "evaluate": ("run_evaluate", "evaluate_summary")}
 

@@ -19,9 +19,45 @@ DATA_DIR = Path(__file__).resolve().parents[2] / "data"
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
-    """The ``train``, ``decide`` and ``evaluate`` subcommands."""
+    """The ``train``, ``half``, ``decide`` and ``evaluate`` subcommands."""
     _add_train(sub)
+    _add_half(sub)
     _add_decide_evaluate(sub)
+
+
+def _add_half(sub: argparse._SubParsersAction) -> None:
+    half = sub.add_parser("half", help="round a model set's MLP weights to IEEE half precision "
+                                       "(2 bytes each onboard), fly its acceptance panel and "
+                                       "write it (docs/onboard.md)")
+    half.add_argument("--models", type=Path, required=True, help="model directory to round")
+    half.add_argument("--out", type=Path, required=True, help="model directory to write (may "
+                      "be --models itself)")
+    half.add_argument("--data", type=Path, default=None, help="data set of the test figures "
+                      "and the panel (default: the manifest's data.file in data/)")
+    half.add_argument("--json", type=Path, dest="json_out", help="write the record as JSON")
+
+
+def run_half(args: argparse.Namespace, config: TraceConfig = DEFAULT_CONFIG) -> dict:
+    """Round, fly the acceptance panel (trace_ocp.decide.acceptance), then write the set
+    (trace_ocp.learn.convert.round_half): a set that fails the panel is refused in one line,
+    nothing written."""
+    from trace_ocp.decide.acceptance import acceptance_hook
+    from trace_ocp.learn.convert import round_half
+
+    record = round_half(args.models, args.out, data=args.data,
+                        accept=acceptance_hook(args.out, config))
+    return {"out": str(args.out), "half": record}
+
+
+def half_summary(result: dict) -> str:
+    record = result["half"]
+    test = record["test"]
+    moved = ", ".join(f"{k} {v:.3g}" for k, v in test["max_abs_regression_change"].items())
+    return (f"half: {len(record['rounded'])} weight arrays rounded to IEEE half, largest "
+            f"change {max(record['max_abs_weight_change'].values()):.3g}; on the "
+            f"{test['rows']} test rows {test['strategy_choices_differ']} classifier choices "
+            f"differ, regressions move by at most {moved}; acceptance panel passed; "
+            f"models {result['out']}")
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:

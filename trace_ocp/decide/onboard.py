@@ -87,19 +87,23 @@ def _sources(source_dir: Path) -> list[Path]:
     return srcs
 
 
-def build(source_dir: str | Path = GENERATED_DIR, precision: str = "double") -> Path:
-    """Compile the library into the cache (if not there yet) and return the shared object."""
+def build(source_dir: str | Path = GENERATED_DIR, precision: str = "double", *,
+          half_weights: bool = False) -> Path:
+    """Compile the library into the cache (if not there yet) and return the shared object;
+    ``half_weights``: with ``-DTRACE_HALF_WEIGHTS`` (the MLP weights of a half-precision set
+    stored as binary16 patterns, docs/onboard.md; the same decisions)."""
     if precision not in PRECISIONS:
         raise ValueError(f"precision: must be one of {PRECISIONS}, got {precision!r}")
     src_dir = Path(source_dir).resolve()
     srcs = _sources(src_dir)
     cc = shlex.split(os.environ.get("CC", "cc"))
-    flags = [*CFLAGS, *(["-DTRACE_FLOAT"] if precision == "float" else [])]
+    flags = [*CFLAGS, *(["-DTRACE_FLOAT"] if precision == "float" else []),
+             *(["-DTRACE_HALF_WEIGHTS"] if half_weights else [])]
     key = hashlib.sha256()
     for p in [*srcs, *sorted((src_dir / "src").glob("*.h")), src_dir / "include" / "trace.h"]:
         key.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
     key.update(" ".join([*cc, *flags]).encode())
-    out = cache_dir() / f"libtrace-{precision}-{key.hexdigest()[:16]}.so"
+    out = cache_dir() / f"libtrace-{precision}{'-half' * half_weights}-{key.hexdigest()[:16]}.so"
     if out.is_file():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -237,14 +241,16 @@ class OnboardLibrary:
 
 
 @lru_cache(maxsize=8)
-def _load(source_dir: Path, precision: str) -> OnboardLibrary:
-    return OnboardLibrary(build(source_dir, precision), precision)
+def _load(source_dir: Path, precision: str, half_weights: bool) -> OnboardLibrary:
+    return OnboardLibrary(build(source_dir, precision, half_weights=half_weights), precision)
 
 
-def load(source_dir: str | Path = GENERATED_DIR, precision: str = "double") -> OnboardLibrary:
+def load(source_dir: str | Path = GENERATED_DIR, precision: str = "double", *,
+         half_weights: bool = False) -> OnboardLibrary:
     """Build (if needed, cached) and load the C library of ``source_dir`` (default: the
-    committed ``generated/``) in ``precision`` 'double' or 'float'."""
-    return _load(Path(source_dir).resolve(), precision)
+    committed ``generated/``) in ``precision`` 'double' or 'float'; ``half_weights``: as
+    :func:`build`."""
+    return _load(Path(source_dir).resolve(), precision, half_weights)
 
 
 def decide_batch_c(own_positions_m: object, own_velocities_mps: object,

@@ -12,14 +12,14 @@ and is saved as
   ``arrays``: the name, dtype and shape of every array it reads;
 * its **arrays** in the set's one ``models.npz`` under ``<output>.<name>``: ``in_offset`` /
   ``in_scale`` (the StandardScaler's mean and scale), ``linear_w``, ``layer<i>.weights``
-  (n_in × n_out, scikit-learn's ``coefs_``) and ``layer<i>.bias``, ``trees.*`` (first node of
-  each tree, node feature (−1: leaf), float32 threshold rounded down, tree-relative children
-  (at a leaf, ``left`` is its row of ``values``), leaf values, bagging feature subsets, the
-  boosting prior), ``kernel.*`` (dual coefficients, support points divided by each term's
-  length scales, raw support points of a dot-product term), and ``header``: the header
-  itself as canonical JSON bytes, so that the manifest's copy, which no hash covers, is
-  checked against the one the hashed file was written with (an edited activation or
-  constant is refused, not flown).
+  (n_in × n_out, scikit-learn's ``coefs_``) and ``layer<i>.bias`` (float64, or float16: IEEE
+  half values, :data:`HALF`), ``trees.*`` (first node of each tree, node feature (−1: leaf),
+  float32 threshold rounded down, tree-relative children (at a leaf, ``left`` is its row of
+  ``values``), leaf values, bagging feature subsets, the boosting prior), ``kernel.*`` (dual
+  coefficients, support points divided by each term's length scales, raw support points of a
+  dot-product term), and ``header``: the header itself as canonical JSON bytes, so that the
+  manifest's copy, which no hash covers, is checked against the one the hashed file was
+  written with (an edited activation or constant is refused, not flown).
 
 The file is read with ``allow_pickle=False`` (numbers only, nothing executes) after its sha256
 has been checked against the manifest (:mod:`trace_ocp.learn.persist`); :func:`unpack` then
@@ -34,6 +34,13 @@ value that is not finite.
 the scaled support points), so its predictions equal scikit-learn's to rounding
 (tests/test_arrays.py measures it); it offers the ``predict`` / ``predict_proba`` /
 ``classes_`` / ``n_features_in_`` that the decision code reads from an estimator.
+
+Half-precision MLPs. A set may store an MLP layer's weights or biases as float16 (the
+``half`` command rounds a set's MLP weights: :func:`trace_ocp.learn.convert.round_half`), so
+that the onboard C stores them in 2 bytes (docs/onboard.md). Every float16 value is exact in
+float32 and float64: the IR keeps the float16 arrays (their dtype is how the set is saved
+again), and :class:`ArrayModel` computes in float64 on their exact float64 values, as it
+does for any set, so Python, the C double and the C float builds all read the same numbers.
 """
 
 from __future__ import annotations
@@ -62,6 +69,8 @@ ARRAYS_FILE = "models.npz"
 # Each output's header, as canonical JSON bytes, inside the (hashed) arrays file.
 HEADER_KEY = "header"
 _FLOAT, _INT, _F32 = "float64", "int64", "float32"
+# The dtype of IEEE half-precision MLP arrays (module docstring, "Half-precision MLPs").
+HALF = "float16"
 _TREE_SCALARS = ("n_trees", "n_values", "n_tree_features", "average")
 
 
@@ -91,8 +100,8 @@ def to_arrays(ir: ModelIR) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         header["layer_sizes"] = [int(ir.layers[0]["weights"].shape[0]),
                                  *(int(layer["weights"].shape[1]) for layer in ir.layers)]
         for i, layer in enumerate(ir.layers):
-            arrays[f"layer{i}.weights"] = np.asarray(layer["weights"], dtype=np.float64)
-            arrays[f"layer{i}.bias"] = np.asarray(layer["bias"], dtype=np.float64)
+            arrays[f"layer{i}.weights"] = _mlp_array(layer["weights"])
+            arrays[f"layer{i}.bias"] = _mlp_array(layer["bias"])
     elif ir.kind == "trees":
         t = ir.trees
         header["trees"] = {k: int(t[k]) for k in _TREE_SCALARS} | {"scale": float(t["scale"])}
@@ -120,6 +129,13 @@ def to_arrays(ir: ModelIR) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     header["arrays"] = {key: {"dtype": str(a.dtype), "shape": list(a.shape)}
                         for key, a in sorted(arrays.items())}
     return header, arrays
+
+
+def _mlp_array(a: np.ndarray) -> np.ndarray:
+    """An MLP array as saved: float16 stays float16 (a half-precision set), anything else
+    float64."""
+    a = np.asarray(a)
+    return a if a.dtype == np.float16 else np.asarray(a, dtype=np.float64)
 
 
 def _need(cond: bool, field: str, message: str) -> None:
@@ -175,8 +191,12 @@ def _expected_arrays(header: Mapping[str, Any], field: str) -> dict[str, tuple[s
               f"{sizes[-1]} outputs, the model {header['n_out']}")
         _need("softmax" not in acts[:-1], f"{field}.activations", "softmax in a hidden layer")
         for i in range(len(acts)):
-            out[f"layer{i}.weights"] = (_FLOAT, (sizes[i], sizes[i + 1]))
-            out[f"layer{i}.bias"] = (_FLOAT, (sizes[i + 1],))
+            for key, shape in ((f"layer{i}.weights", (sizes[i], sizes[i + 1])),
+                               (f"layer{i}.bias", (sizes[i + 1],))):
+                # float64, or IEEE half (module docstring): the header says which.
+                dtype = described.get(key, {}).get("dtype") if isinstance(
+                    described.get(key), dict) else None
+                out[key] = (HALF if dtype == HALF else _FLOAT, shape)
     elif kind == "trees":
         t = header.get("trees")
         _need(isinstance(t, dict), f"{field}.trees", "must be an object")
@@ -405,6 +425,11 @@ class ArrayModel:
     def __init__(self, ir: ModelIR) -> None:
         self.ir = ir
         self.n_features_in_ = int(ir.n_in)
+        # float64 copies of the layers, exact for float16 ones: a half-precision set is
+        # computed as any other, in float64 (module docstring).
+        self._layers = [{**layer, "weights": np.asarray(layer["weights"], dtype=np.float64),
+                         "bias": np.asarray(layer["bias"], dtype=np.float64)}
+                        for layer in ir.layers]
         if ir.classifier:
             self.classes_ = np.asarray(ir.class_codes, dtype=np.int64)
         if ir.kind == "trees":
@@ -433,7 +458,7 @@ class ArrayModel:
         if ir.kind == "linear":
             return (x @ ir.linear_w + ir.linear_b)[:, None]
         if ir.kind == "mlp":
-            return _mlp_eval(ir.layers, x)
+            return _mlp_eval(self._layers, x)
         if ir.kind == "trees":
             return _trees_eval(ir.trees, self._walk, x)
         return _kernel_eval(ir.kernel, x)[:, None]

@@ -14,11 +14,25 @@ bit for bit on the committed sets). Only then it writes the set
 rebuilt from the arrays, the manifest with its ``models`` headers and a ``converted`` record of
 the check) and deletes the pickles. Anything refused leaves the directory as it was, with one
 line naming the directory and the reason (exit status 2).
+
+:func:`round_half` (``python -m trace_ocp half --models DIR --out DIR``, which passes the
+acceptance panel of :mod:`trace_ocp.decide.acceptance`) rounds the weights of a set's MLPs to
+IEEE half precision (binary16, round to nearest even) so that the onboard C stores them in two
+bytes each (docs/onboard.md "Half-precision weights"); the biases, the input standardisation
+and every other model stay float64. The rounded set is a set like any other: its arrays are
+the half values (``models.npz`` stores them as float16, :mod:`trace_ocp.learn.arrays`), and
+Python, the C double and the C float builds compute on exactly those values. It is written
+only if its acceptance panel passes, with the test figures of ``outputs`` measured again on the
+rounded models, the ONNX graphs rebuilt from its arrays, and a ``half`` record: the source
+set (directory name, sha256 of its ``models.npz`` and manifest), the arrays rounded, the
+largest change of a weight, and on the data set's test split how many classifier choices
+differ from the source set and by how much each regression moves.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import io
 import json
@@ -26,14 +40,14 @@ import os
 import pickle
 import sys
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from trace_ocp.dataset import load_dataset
-from trace_ocp.learn.arrays import ArrayModel
+from trace_ocp.learn.arrays import ARRAYS_FILE, ArrayModel
 from trace_ocp.learn.features import FEATURE_NAMES, dataset_pairs, pair_features
 from trace_ocp.learn.ir import ModelIR, from_estimator
 from trace_ocp.learn.onnx import onnx_bytes
@@ -118,8 +132,10 @@ def parity(estimators: Mapping[str, Any], irs: Mapping[str, ModelIR],
     return out
 
 
-def _features(manifest: Mapping[str, Any], data: Path | None) -> tuple[dict[str, np.ndarray],
-                                                                       dict[str, Any]]:
+def _features(manifest: Mapping[str, Any], data: Path | None
+              ) -> tuple[dict[str, np.ndarray], dict[str, Any], dict[str, np.ndarray]]:
+    """(features of every feature set on every row, the check's record, the columns) of the
+    data set the manifest names (or ``data``)."""
     name = (manifest.get("data") or {}).get("file")
     path = data if data is not None else (DATA_DIR / name if name else None)
     if path is None or not Path(path).is_file():
@@ -130,7 +146,7 @@ def _features(manifest: Mapping[str, Any], data: Path | None) -> tuple[dict[str,
                                  t_col_s=cols.get("t_col_s"))
              for kind in manifest["features"]["names"]}
     return feats, {"data_file": Path(path).name, "data_sha256": prov.get("data_sha256"),
-                   "rows": int(p.shape[0])}
+                   "rows": int(p.shape[0])}, cols
 
 
 def convert(directory: str | os.PathLike, data: str | os.PathLike | None = None
@@ -145,7 +161,7 @@ def convert(directory: str | os.PathLike, data: str | os.PathLike | None = None
         feature_sets = {o: manifest["outputs"][o]["feature_set"] for o in estimators}
         irs = {o: from_estimator(o, est, len(FEATURE_NAMES[feature_sets[o]]),
                                  classifier=o == "strategy") for o, est in estimators.items()}
-        feats, rows = _features(manifest, None if data is None else Path(data))
+        feats, rows, _ = _features(manifest, None if data is None else Path(data))
         record = {"from_format_version": 1, "by_sklearn_version": sklearn.__version__,
                   "parity_rtol": PARITY_RTOL, "check": rows,
                   "parity": parity(estimators, irs, feats, feature_sets)}
@@ -159,6 +175,90 @@ def convert(directory: str | os.PathLike, data: str | os.PathLike | None = None
                 extra_files={f"{o}.onnx": onnx_bytes(ir) for o, ir in irs.items()})
     for name in pickles:
         (directory / name).unlink(missing_ok=True)
+    return record
+
+
+def _half_layers(name: str, ir: ModelIR) -> tuple[ModelIR, list[str], float]:
+    """An MLP's IR with its layer weights rounded to IEEE half (float16 arrays), the names of
+    the arrays rounded and the largest absolute change; ``ValueError`` for weights already
+    half or beyond the half range (|w| > 65504 would round to infinity)."""
+    layers, names, change = [], [], 0.0
+    for i, layer in enumerate(ir.layers):
+        w = np.asarray(layer["weights"])
+        if w.dtype == np.float16:
+            raise ValueError(f"models.{name}.layer{i}.weights: already IEEE half")
+        with np.errstate(over="ignore"):
+            h = w.astype(np.float16)
+        if not np.all(np.isfinite(h)):
+            raise ValueError(f"models.{name}.layer{i}.weights: beyond the IEEE half range "
+                             "(|w| > 65504)")
+        change = max(change, float(np.max(np.abs(h.astype(np.float64) - w))))
+        layers.append({**layer, "weights": h})
+        names.append(f"{name}.layer{i}.weights")
+    return dataclasses.replace(ir, layers=layers), names, change
+
+
+def round_half(directory: str | os.PathLike, out: str | os.PathLike, *,
+               data: str | os.PathLike | None = None,
+               accept: Callable[[Any, Mapping[str, np.ndarray]], Mapping[str, Any]]
+               | None = None) -> dict[str, Any]:
+    """Write to ``out`` (``directory`` itself is allowed) the set of ``directory`` with its
+    MLP weights rounded to IEEE half (module docstring); returns the ``half`` record.
+    ``accept`` (the CLI passes :func:`trace_ocp.decide.acceptance.acceptance_hook`) gets the
+    rounded models and the data set's columns, raises ``ValueError`` to refuse them and
+    returns the manifest's new ``acceptance``; without it the source's ``acceptance`` is
+    dropped (it flew other weights). ``ValueError`` naming the directory: nothing written."""
+    from trace_ocp.learn.models import DecisionModels
+    from trace_ocp.learn.train import held_out_figures, targets
+
+    directory = Path(directory)
+    try:
+        source = DecisionModels.load(directory)
+        irs, rounded, change = source.irs(), [], {}
+        for name, ir in irs.items():
+            if ir.kind == "mlp":
+                irs[name], names, change[name] = _half_layers(name, ir)
+                rounded += names
+        if not rounded:
+            raise ValueError("models: no MLP weights to round")
+        manifest = {k: v for k, v in source.manifest.items() if k != "acceptance"}
+        manifest["outputs"] = {k: dict(v) for k, v in manifest["outputs"].items()}
+        half = DecisionModels({n: ArrayModel(ir) for n, ir in irs.items()},
+                              source.feature_sets, source.residuals, manifest,
+                              source.margin_quantile, source.config)
+        feats, rows, cols = _features(manifest, None if data is None else Path(data))
+        test = np.asarray(cols["split"]) == "test"
+        tg = targets(cols, half.strategies)
+        moved: dict[str, float] = {}
+        for name in half.outputs:
+            x = feats[half.feature_sets[name]]
+            a, b = half.estimators[name], source.estimators[name]
+            if name == "strategy":
+                differ = int(np.sum(a.predict(x[test]) != b.predict(x[test])))
+            elif name in change:
+                moved[name] = float(np.max(np.abs(a.predict(x[test]) - b.predict(x[test])),
+                                           initial=0.0))
+            # The test figures of the manifest describe the models it holds: the rounded ones.
+            half.manifest["outputs"][name].update(held_out_figures(
+                name, a, x, tg[name], test, cols, half.strategies))
+        digest = {n: hashlib.sha256((directory / n).read_bytes()).hexdigest()
+                  for n in (ARRAYS_FILE, "manifest.json")}
+        record = {"from": {"set": directory.name, "models_npz_sha256": digest[ARRAYS_FILE],
+                           "manifest_sha256": digest["manifest.json"]},
+                  "rounding": "MLP layer weights to IEEE 754 binary16, round to nearest even "
+                              "(numpy astype float16); biases and the rest float64",
+                  "rounded": rounded, "max_abs_weight_change": change,
+                  "test": {"rows": int(test.sum()), "data_file": rows["data_file"],
+                           "strategy_choices_differ": differ,
+                           "max_abs_regression_change": moved}}
+        half.manifest["half"] = record
+        if accept is not None:
+            # learn/ does not fly (LAYOUT.md): the closed-loop check comes from above.
+            half.manifest["acceptance"] = dict(accept(half, cols))
+    except (ValueError, KeyError, TypeError, OSError) as exc:
+        text = " ".join(str(exc).split())
+        raise ValueError(f"half: {directory}: {text}") from None
+    half.save(out, onnx=True)
     return record
 
 

@@ -31,7 +31,10 @@ A set that fails any check is refused with one ``ValueError`` line naming the fi
   ignored) is refused rather than silently recomputed.
 
 ``strategies`` and ``acceptance`` (the closed-loop panel of :mod:`trace_ocp.decide.acceptance`)
-are optional (the committed SC/DC set predates both).
+are optional (the committed SC/DC set predates both). So are ``converted`` (a format-1 set
+converted by :func:`trace_ocp.learn.convert.convert`) and ``half`` (MLP weights rounded to
+IEEE half by :func:`trace_ocp.learn.convert.round_half`: from which set, what changed),
+provenance only.
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ REQUIRED_FIELDS: dict[str, type] = {
     "cv_table": list, "files": dict,
 }
 OPTIONAL_FIELDS: dict[str, type] = {"strategies": list, "acceptance": dict,
-                                    "sklearn_version": str, "converted": dict}
+                                    "sklearn_version": str, "converted": dict, "half": dict}
 # Relative tolerance between the saved margin and the one recomputed from the residuals: the
 # same quantile of the same float64 array (JSON round-trips a float64 exactly), so any
 # difference beyond rounding is an edit.

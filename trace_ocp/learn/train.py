@@ -235,20 +235,34 @@ def _select_output(name: str, results: list[CvResult], feats: Mapping[str, np.nd
     residual = None
     if name != "strategy":
         residual = y[rows_tr] - best.oof
-        rows_te = rows & test
-        if rows_te.any():
-            pred = est.predict(feats[best.candidate.feature_set][rows_te])
-            summary["test_accuracy_pct"] = spec_accuracy(name, y[rows_te], pred)
-            summary["n_test"] = int(rows_te.sum())
     else:
         summary.update({k: v for k, v in best.extra.items()})
-        if test.any():
-            pred = est.predict(feats[best.candidate.feature_set][test])
-            summary["test"] = strategy_costs(np.asarray(pred, dtype=np.int64),
-                                             _subset(cols, test), strategies)
-            summary["test"]["confusion"] = confusion(pred, cols["label_code"][test],
-                                                     strategies)
+    summary.update(held_out_figures(name, est, feats[best.candidate.feature_set], target,
+                                    test, cols, strategies))
     return est, residual, summary
+
+
+def held_out_figures(name: str, est: Any, x: np.ndarray, target: tuple[np.ndarray, np.ndarray],
+                 test: np.ndarray, cols: Mapping[str, np.ndarray], strategies: tuple[str, ...]
+                 ) -> dict[str, Any]:
+    """The manifest summary's test figures of output ``name`` (``x``: its features on every
+    row): a regressor's ``test_accuracy_pct`` and ``n_test`` on its test rows, the
+    classifier's ``test`` costs and confusion; empty without test rows. Also what
+    :func:`trace_ocp.learn.convert.round_half` measures again on the rounded models."""
+    y, rows = target
+    if name != "strategy":
+        rows_te = rows & test
+        if not rows_te.any():
+            return {}
+        pred = est.predict(x[rows_te])
+        return {"test_accuracy_pct": spec_accuracy(name, y[rows_te], pred),
+                "n_test": int(rows_te.sum())}
+    if not test.any():
+        return {}
+    pred = est.predict(x[test])
+    figures = strategy_costs(np.asarray(pred, dtype=np.int64), _subset(cols, test), strategies)
+    figures["confusion"] = confusion(pred, cols["label_code"][test], strategies)
+    return {"test": figures}
 
 
 def _manifest(cols: Mapping[str, np.ndarray], provenance: Mapping[str, Any],

@@ -1,16 +1,18 @@
 #!/usr/bin/env bash
-# Cross-compile the float build for a Cortex-M4 (Debian's gcc-arm-none-eabi), print code and
+# Cross-compile the float build for a Cortex-M4 (Debian's gcc-arm-none-eabi), its MLP weights
+# stored as IEEE half patterns (WEIGHTS=half; WEIGHTS=real for float arrays), print code and
 # data sizes, and run the example on QEMU's mps2-an386 board (Cortex-M4 with FPU) through
 # semihosting. Needs: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm
-#   bash codegen/harness/cortex-m4/run.sh [BUILD_DIR]
+#   [WEIGHTS=real] bash codegen/harness/cortex-m4/run.sh [BUILD_DIR]
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 gen="$here/../../../generated"
 out=${1:-$(mktemp -d)}
+weights=${WEIGHTS:-half}
 flags="-Os -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard"
-make -s -C "$gen" PRECISION=float CC=arm-none-eabi-gcc AR=arm-none-eabi-ar CFLAGS="$flags" \
-  BUILD="$out/lib" lib
-echo "object            code  rodata (bytes; -Os, float)"
+make -s -C "$gen" PRECISION=float WEIGHTS="$weights" CC=arm-none-eabi-gcc AR=arm-none-eabi-ar \
+  CFLAGS="$flags" BUILD="$out/lib" lib
+echo "object            code  rodata (bytes; -Os, float, $weights weights)"
 for o in "$out"/lib/*.o; do
   arm-none-eabi-size -A "$o" | awk -v f="$(basename "$o")" \
     '/^\.text/{t+=$2} /^\.rodata/{r+=$2} END{printf "%-16s %6d  %6d\n", f, t, r}'
