@@ -1,11 +1,14 @@
 # Plain Makefile: the static library, the example, and a float build.
 #   make                 build/libtrace.a (double) and build/example
 #   make PRECISION=float build/libtrace.a with -DTRACE_FLOAT (float everywhere)
+#   make WEIGHTS=half    MLP weights stored as IEEE half patterns, 2 bytes each (-DTRACE_HALF_WEIGHTS;
+#                        a set rounded by `python -m trace_ocp half` only; the same decisions)
 #   make CC=arm-none-eabi-gcc CFLAGS="-Os -mcpu=cortex-m4 -mfpu=fpv4-sp-d16 -mfloat-abi=hard" \
-#        PRECISION=float lib    cross-compile for a Cortex-M4 (docs/onboard.md)
+#        PRECISION=float WEIGHTS=half lib    cross-compile for a Cortex-M4 (docs/onboard.md)
 CC ?= cc
 AR ?= ar
 PRECISION ?= double
+WEIGHTS ?= real
 BUILD ?= build
 CFLAGS ?= -O3
 WARN = -std=c99 -Wall -Wextra -Werror -pedantic
@@ -14,6 +17,9 @@ DEFS = -DTRACE_FLOAT
 WARN += -Wdouble-promotion
 else
 DEFS =
+endif
+ifeq ($(WEIGHTS),half)
+DEFS += -DTRACE_HALF_WEIGHTS
 endif
 ALL_CFLAGS = $(WARN) -ffp-contract=off $(DEFS) -Iinclude -Isrc $(CFLAGS)
 SRCS = src/trace_decide.c src/trace_detect.c src/trace_minsnap.c src/trace_models.c \

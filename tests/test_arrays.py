@@ -184,7 +184,9 @@ def _pickled(directory: Path) -> tuple[dict, dict] | None:
 @pytest.mark.parametrize("directory", COMMITTED, ids=lambda p: p.name)
 def test_committed_sets_predict_as_their_pickles(directory: Path) -> None:
     """On every row of the set's data set: the same choices, probabilities and regressions
-    (RTOL) as the scikit-learn estimators the set was converted from."""
+    (RTOL) as the scikit-learn estimators the set was converted from; for a set whose MLP
+    weights were then rounded to IEEE half (``python -m trace_ocp half``, the manifest's
+    ``half``), as those estimators' arrays with their MLP weights rounded to nearest half."""
     old = _pickled(directory)
     if old is None:
         pytest.skip("no format-1 pickles of this set in the git history (or another "
@@ -193,12 +195,28 @@ def test_committed_sets_predict_as_their_pickles(directory: Path) -> None:
     models = DecisionModels.load(directory)
     assert set(estimators) == set(models.outputs)
     assert models.manifest["converted"]["from_format_version"] == 1
+    half = "half" in models.manifest
     feats = _rows(models.manifest)
     for name in models.outputs:
         x = feats[models.feature_sets[name]]
-        _assert_same(models.estimators[name], estimators[name], x, name == "strategy")
-    kept = {k: v for k, v in old_manifest.items() if k not in ("files", "format_version")}
+        reference = estimators[name]
+        if half:
+            ir = from_estimator(name, reference, x.shape[1], classifier=name == "strategy")
+            ir.layers = [{**layer, "weights": layer["weights"].astype(np.float16)}
+                         for layer in ir.layers]
+            reference = ArrayModel(ir)
+        _assert_same(models.estimators[name], reference, x, name == "strategy")
+    # The half command measures the test figures and flies the panel again on its weights.
+    measured = ("outputs", "acceptance") if half else ()
+    kept = {k: v for k, v in old_manifest.items()
+            if k not in ("files", "format_version", *measured)}
     assert {k: models.manifest[k] for k in kept} == kept  # the rest of the manifest as it was
+    if half:
+        figures = ("test", "test_accuracy_pct", "n_test")
+        assert ({o: {k: v for k, v in s.items() if k not in figures}
+                 for o, s in models.manifest["outputs"].items()}
+                == {o: {k: v for k, v in s.items() if k not in figures}
+                    for o, s in old_manifest["outputs"].items()})
 
 
 # -- every family: the zoo's candidates and the export's families, fitted here ----------------

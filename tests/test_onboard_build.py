@@ -28,14 +28,17 @@ def _tool(name: str) -> str:
     return path
 
 
-@pytest.fixture(scope="module", params=["double", "float"])
+@pytest.fixture(scope="module", params=["double", "float", "float-half"])
 def build(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The library and the example built by the Makefile: double, float, and float with the
+    MLP weights stored as IEEE half patterns (WEIGHTS=half, the Cortex-M4 build)."""
     make = _tool("make")
     _tool("cc")
+    precision, _, weights = request.param.partition("-")
     src = tmp_path_factory.mktemp(f"gen-{request.param}") / "generated"
     shutil.copytree(GENERATED_DIR, src)
-    proc = subprocess.run([make, "-s", f"PRECISION={request.param}", "all"], cwd=src,
-                          capture_output=True, text=True, check=False)
+    proc = subprocess.run([make, "-s", f"PRECISION={precision}", f"WEIGHTS={weights or 'real'}",
+                           "all"], cwd=src, capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr  # -std=c99 -Wall -Wextra -Werror -pedantic
     example = subprocess.run([str(src / "build" / "example")], capture_output=True, text=True,
                              check=False)
@@ -124,3 +127,28 @@ def test_mlp_tanh_matches_libm(precision: str, tmp_path: Path) -> None:
     assert np.max(np.abs(mine - ref) / ulp) <= 1.5
     assert np.max(np.abs(mine.astype(np.longdouble) - libm) / ulp) <= 2.0
     np.testing.assert_array_equal(np.signbit(mine), np.signbit(libm))  # also of zeros
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_half_conversions_exact(precision: str, tmp_path: Path) -> None:
+    """Both binary16 conversions of the MLP weights (trace_internal.h TRACE_HALF_CONSTANT, the
+    initialisers' compile-time values; trace_models.c half_value, the conversion on use of
+    -DTRACE_HALF_WEIGHTS) give numpy's float16 value bit for bit on every finite pattern
+    (subnormals and -0 included). Infinity and NaN are never written (finite weights only)."""
+    exe, out = tmp_path / "half_check", tmp_path / "out.bin"
+    subprocess.run([_tool("cc"), "-O2", "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra",
+                    "-Werror", "-pedantic", "-DTRACE_HALF_WEIGHTS",
+                    *(["-DTRACE_FLOAT", "-Wdouble-promotion"] if precision == "float" else []),
+                    f"-I{GENERATED_DIR / 'include'}", f"-I{GENERATED_DIR / 'src'}",
+                    str(HARNESS_DIR / "half_check.c"), "-lm", "-o", str(exe)], check=True)
+    subprocess.run([str(exe), str(out)], check=True)
+    raw = np.fromfile(out, dtype=np.uint8)
+    on_use = raw[:65536 * 4].view(np.float32)
+    constant = raw[65536 * 4:].view(np.float64)
+    half = np.arange(65536, dtype=np.uint32).astype(np.uint16).view(np.float16)
+    finite = np.isfinite(half)
+    assert finite.sum() == 65536 - 2 * 1024  # the exponent-31 patterns: +-inf and NaN
+    np.testing.assert_array_equal(on_use[finite].view(np.uint32),
+                                  half[finite].astype(np.float32).view(np.uint32))
+    np.testing.assert_array_equal(constant[finite].view(np.uint64),
+                                  half[finite].astype(np.float64).view(np.uint64))

@@ -110,3 +110,27 @@ def test_float_same_choices(views: tuple[np.ndarray, ...]) -> None:
         more = both_views(np.concatenate([p, tp]), np.concatenate([v, tv]))
         assert_float_matches_double(onboard.load(precision="double").decide_batch(*more),
                                     onboard.load(precision="float").decide_batch(*more), more)
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_half_weights_build_decides_bit_for_bit(precision: str,
+                                                views: tuple[np.ndarray, ...]) -> None:
+    """The default set's MLP weights are IEEE half values: the build that stores their 16-bit
+    patterns and converts them on use (-DTRACE_HALF_WEIGHTS, the Cortex-M4 build) and the one
+    whose initialisers hold their values give the same bytes for every decision."""
+    real = onboard.load(precision=precision).decide_batch(*views)
+    half = onboard.load(precision=precision, half_weights=True).decide_batch(*views)
+    np.testing.assert_array_equal(half.status, real.status)
+    assert half.decisions.tobytes() == real.decisions.tobytes()
+    assert (real.decisions["strategy"] == onboard.STRATEGY_BP).sum() > 4000
+
+
+def test_half_weights_need_a_half_set() -> None:
+    """A set whose MLP weights are not all half values keeps trace_real arrays, and its data
+    file stops a build with -DTRACE_HALF_WEIGHTS (#error) instead of compiling it."""
+    scdc = DecisionModels.load(Path(__file__).resolve().parents[1] / "trace_ocp" / "learn"
+                               / "models")
+    text = data_c(DecisionSpec.from_models(scdc, "models", PAPER_POLICY))
+    assert "#ifdef TRACE_HALF_WEIGHTS\n#error" in text and "TRACE_HALF(0x" not in text
+    default = data_c(DecisionSpec.from_models(DecisionModels.load(), "default", DEFAULT_POLICY))
+    assert "#error" not in default and "static const trace_weight m_strategy_w0" in default

@@ -80,9 +80,37 @@ enum trace_decision_rule {
                                      boosting); probabilities by softmax */
 };
 
+/* MLP weights stored as IEEE half values (docs/onboard.md "Half-precision weights"). A set
+ * whose MLP weights are all binary16 values (`python -m trace_ocp half`) has them written in
+ * trace_data.c as TRACE_HALF(bit pattern). Built with -DTRACE_HALF_WEIGHTS the arrays hold the
+ * 16-bit patterns (2 bytes a weight: the Cortex-M4 build) and the MLP converts each weight as
+ * it reads it (trace_models.c); otherwise TRACE_HALF computes the value at compile time and the
+ * weights are trace_real as any other set's, read as they are (no cost on a host). The values
+ * are the same either way, exactly (every binary16 value is a float and a double), so both
+ * builds decide bit for bit alike. A set with other weights has trace_real arrays and refuses
+ * -DTRACE_HALF_WEIGHTS (an #error in its trace_data.c). */
+/* The value of a finite binary16 pattern as an arithmetic constant expression, exact in double:
+ * sign * (mantissa | implicit bit of a normal number) * 2^(max(exponent, 1) - 25). */
+#define TRACE_HALF_EXPONENT(bits) (((bits) >> 10) & 31)
+#define TRACE_HALF_POW2(e)                                                                   \
+    (((e) & 1 ? 2.0 : 1.0) * ((e) & 2 ? 4.0 : 1.0) * ((e) & 4 ? 16.0 : 1.0)                  \
+     * ((e) & 8 ? 256.0 : 1.0) * ((e) & 16 ? 65536.0 : 1.0))
+#define TRACE_HALF_CONSTANT(bits)                                                            \
+    (((bits) & 0x8000 ? -1.0 : 1.0)                                                          \
+     * (double)(((bits) & 1023) | (TRACE_HALF_EXPONENT(bits) ? 1024 : 0))                     \
+     * TRACE_HALF_POW2(TRACE_HALF_EXPONENT(bits) ? TRACE_HALF_EXPONENT(bits) : 1)             \
+     * 2.98023223876953125e-8 /* 2^-25 */)
+#ifdef TRACE_HALF_WEIGHTS
+typedef uint16_t trace_weight;
+#define TRACE_HALF(bits) (bits)
+#else
+typedef trace_real trace_weight;
+#define TRACE_HALF(bits) ((trace_real)TRACE_HALF_CONSTANT(bits))
+#endif
+
 typedef struct {
     int n_in, n_out, activation;   /* activation applied to this layer's output */
-    const trace_real *weights;     /* n_in x n_out, row-major (scikit-learn's coefs_) */
+    const trace_weight *weights;   /* n_in x n_out, row-major (scikit-learn's coefs_) */
     const trace_real *bias;        /* n_out */
 } trace_layer;
 

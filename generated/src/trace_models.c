@@ -200,6 +200,27 @@ static trace_real expit(trace_real x)
     }
 }
 
+#ifdef TRACE_HALF_WEIGHTS
+/* The value of a binary16 pattern (trace_internal.h, TRACE_HALF_WEIGHTS), exactly: (mantissa |
+ * implicit bit) * 2^(max(e, 1) - 25), an integer below 2^11 converted exactly times a power of
+ * two in [2^-24, 2^5] built from its exponent bits, so the product is exact, no subnormal float
+ * appears (a flush-to-zero FPU converts the half subnormals exactly too), and -0 keeps its
+ * sign. The patterns of infinity and NaN (e = 31) give finite values: the generator writes
+ * finite weights only. */
+static float half_value(uint16_t bits)
+{
+    const uint32_t e = ((uint32_t)bits >> 10) & 31u, m = (uint32_t)bits & 1023u;
+    const uint32_t scale_bits = ((e != 0u ? e : 1u) + 102u) << 23; /* 127 - 25 = 102 */
+    float scale, magnitude;
+    memcpy(&scale, &scale_bits, sizeof scale);
+    magnitude = (float)(int32_t)(e != 0u ? m | 1024u : m) * scale;
+    return (bits & 0x8000u) != 0u ? -magnitude : magnitude;
+}
+#define TRACE_WEIGHT(w) ((trace_real)half_value(w))
+#else
+#define TRACE_WEIGHT(w) (w)
+#endif
+
 /* One pass over the outputs for a group of inputs: the blocks, then the outputs beyond them one
  * by one, each output updated by TERM(i) (its next terms in input order). */
 #define TRACE_MLP_PASS(TERM)                                                  \
@@ -214,16 +235,19 @@ static trace_real expit(trace_real x)
         }                                                                     \
     } while (0)
 #define TRACE_MAC8(i)                                                                   \
-    acc[i] = (((((((acc[i] + a0 * w0[i]) + a1 * w1[i]) + a2 * w2[i]) + a3 * w3[i])     \
-                + a4 * w4[i]) + a5 * w5[i]) + a6 * w6[i]) + a7 * w7[i]
-#define TRACE_MAC1(i) acc[i] += a0 * w0[i]
+    acc[i] = (((((((acc[i] + a0 * TRACE_WEIGHT(w0[i])) + a1 * TRACE_WEIGHT(w1[i]))          \
+                 + a2 * TRACE_WEIGHT(w2[i])) + a3 * TRACE_WEIGHT(w3[i]))                    \
+               + a4 * TRACE_WEIGHT(w4[i])) + a5 * TRACE_WEIGHT(w5[i]))                      \
+             + a6 * TRACE_WEIGHT(w6[i])) + a7 * TRACE_WEIGHT(w7[i])
+#define TRACE_MAC1(i) acc[i] += a0 * TRACE_WEIGHT(w0[i])
 
 /* acc = in . W for one dense layer, W stored n_in x n_out (scikit-learn's coefs_); every
  * output sums its terms in input order from 0. Eight inputs per pass over the outputs, then
  * one, so that each sum is loaded and stored once per eight terms; each pass runs over blocks
  * of TRACE_MLP_BLOCK outputs (above), then single outputs. A layer narrower than a block (the
- * 3-unit layers, the output layers) is a dot product per output. */
-static void mlp_layer(const trace_real *restrict in, const trace_real *restrict weights,
+ * 3-unit layers, the output layers) is a dot product per output. A weight is read through
+ * TRACE_WEIGHT: as it is, or converted from its half pattern (TRACE_HALF_WEIGHTS). */
+static void mlp_layer(const trace_real *restrict in, const trace_weight *restrict weights,
                       int n_in, int n_out, trace_real *restrict acc)
 {
     const int n_blocks = n_out - n_out % TRACE_MLP_BLOCK;
@@ -232,7 +256,7 @@ static void mlp_layer(const trace_real *restrict in, const trace_real *restrict 
         for (i = 0; i < n_out; ++i) {
             trace_real s = TR(0.0);
             for (j = 0; j < n_in; ++j) {
-                s += in[j] * weights[(size_t)j * (size_t)n_out + (size_t)i];
+                s += in[j] * TRACE_WEIGHT(weights[(size_t)j * (size_t)n_out + (size_t)i]);
             }
             acc[i] = s;
         }
@@ -244,13 +268,14 @@ static void mlp_layer(const trace_real *restrict in, const trace_real *restrict 
     for (; j + 8 <= n_in; j += 8) {
         const trace_real a0 = in[j], a1 = in[j + 1], a2 = in[j + 2], a3 = in[j + 3];
         const trace_real a4 = in[j + 4], a5 = in[j + 5], a6 = in[j + 6], a7 = in[j + 7];
-        const trace_real *w0 = weights + (size_t)j * (size_t)n_out, *w1 = w0 + n_out;
-        const trace_real *w2 = w1 + n_out, *w3 = w2 + n_out, *w4 = w3 + n_out;
-        const trace_real *w5 = w4 + n_out, *w6 = w5 + n_out, *w7 = w6 + n_out;
+        const trace_weight *w0 = weights + (size_t)j * (size_t)n_out, *w1 = w0 + n_out;
+        const trace_weight *w2 = w1 + n_out, *w3 = w2 + n_out, *w4 = w3 + n_out;
+        const trace_weight *w5 = w4 + n_out, *w6 = w5 + n_out, *w7 = w6 + n_out;
         TRACE_MLP_PASS(TRACE_MAC8);
     }
     for (; j < n_in; ++j) {
-        const trace_real a0 = in[j], *w0 = weights + (size_t)j * (size_t)n_out;
+        const trace_real a0 = in[j];
+        const trace_weight *w0 = weights + (size_t)j * (size_t)n_out;
         TRACE_MLP_PASS(TRACE_MAC1);
     }
 }
