@@ -9,7 +9,8 @@ One run, three groups (compare within a group; pytest-benchmark prints the ratio
   twin of the models (learn/onnx.py), and with the scikit-learn models;
 * ``onboard-batch``: both UAVs of the 425 test encounters (850 decisions) in one call each;
 * ``onboard-c-harness``: the C harness (codegen/harness/bench.c) timing >= 100 000 single
-  calls of trace_decide in C, without Python, built at -O2 and -O3 in double and float: its
+  calls of trace_decide in C, without Python, built at -O2 and -O3 in double and float, with
+  the MLP weights as values and as half patterns converted on use (-DTRACE_HALF_WEIGHTS): its
   median and 99th percentile are in the benchmark's extra_info (``--benchmark-json``) and
   printed.
 
@@ -117,10 +118,13 @@ def test_bench_batch_sklearn(benchmark, setup):
 
 
 @pytest.mark.benchmark(group="onboard-c-harness")
+@pytest.mark.parametrize("weights", ["real", "half"])
 @pytest.mark.parametrize("opt", ["-O2", "-O3"])
 @pytest.mark.parametrize("precision", ["double", "float"])
-def test_bench_c_harness(benchmark, setup, tmp_path, precision, opt):
-    """The C harness: >= 100 000 timed calls of trace_decide, median and p99 (extra_info)."""
+def test_bench_c_harness(benchmark, setup, tmp_path, precision, opt, weights):
+    """The C harness: >= 100 000 timed calls of trace_decide, median and p99 (extra_info);
+    ``weights`` half: the MLP weights stored as binary16 patterns and converted on use
+    (-DTRACE_HALF_WEIGHTS, the Cortex-M4 build; docs/onboard.md "Half-precision weights")."""
     _, _, lib, views = setup
     own = lib.states(views[0], views[1], "own")
     other = lib.states(views[2], views[3], "other")
@@ -131,7 +135,8 @@ def test_bench_c_harness(benchmark, setup, tmp_path, precision, opt):
         np.concatenate([own, other], axis=1).astype(real).tofile(fh)
     exe = tmp_path / "bench"
     gen = onboard.GENERATED_DIR
-    defs = ["-DTRACE_FLOAT"] if precision == "float" else []
+    defs = [*(["-DTRACE_FLOAT"] if precision == "float" else []),
+            *(["-DTRACE_HALF_WEIGHTS"] if weights == "half" else [])]
     subprocess.run(["cc", opt, *onboard.CFLAGS[1:3], *defs, f"-I{gen / 'include'}",
                     f"-I{gen / 'src'}", str(HARNESS),
                     *map(str, sorted((gen / "src").glob("*.c"))), "-lm", "-o", str(exe)],
@@ -144,5 +149,5 @@ def test_bench_c_harness(benchmark, setup, tmp_path, precision, opt):
 
     figures = benchmark.pedantic(run, rounds=1, iterations=1)
     benchmark.extra_info.update(figures)
-    print(f"\nC harness {precision} {opt}: {figures}")
+    print(f"\nC harness {precision} {opt} {weights} weights: {figures}")
     assert figures["calls"] == HARNESS_CALLS and figures["decided"] > 0
