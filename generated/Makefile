@@ -1,8 +1,9 @@
 # Plain Makefile: the static library, the example, and a float build.
 #   make                 build/libtrace.a (double) and build/example
 #   make PRECISION=float build/libtrace.a with -DTRACE_FLOAT (float everywhere)
-#   make WEIGHTS=half    MLP weights stored as IEEE half patterns, 2 bytes each (-DTRACE_HALF_WEIGHTS;
-#                        a set rounded by `python -m trace_ocp half` only; the same decisions)
+#   make WEIGHTS=half    MLP weights stored as IEEE half patterns, 2 bytes each
+#                        (-DTRACE_HALF_WEIGHTS; a set rounded by `python -m trace_ocp half` only;
+#                        the same decisions)
 #   make CC=arm-none-eabi-gcc CFLAGS="-Os -mcpu=cortex-m4 -mfpu=fpv4-sp-d16 -mfloat-abi=hard" \
 #        PRECISION=float WEIGHTS=half lib    cross-compile for a Cortex-M4 (docs/onboard.md)
 CC ?= cc
