@@ -40,13 +40,14 @@
  * multiply-adds (-ffp-contract=off, no -ffast-math); otherwise the results stay close but lose
  * that last digit.
  */
+#include <string.h>
+
 #include "trace_internal.h"
 
 #define NSEG TRACE_N_SEGMENTS
 #define NC TRACE_N_COEF
 #define ND TRACE_MAX_DIM
 #define NA 4 /* axes in the working arrays: three and a zero one (whole SIMD registers) */
-typedef char trace_nd_is_three[ND == 3 ? 1 : -1]; /* the output loops below write 3 axes */
 
 /* One value per axis: the three axes and a zero lane (NA), so that every step below runs the
  * axes as one SIMD register of floats (two of doubles) at -O2: a loop over the lanes has the
@@ -77,8 +78,11 @@ static void given_deviations(const trace_real *line_dev, trace_real de[NSEG][NA]
 {
     int i, d;
     for (i = 0; i < NSEG; ++i) {
-        for (d = 0; d < NA; ++d) {
-            de[i][d] = d < ND ? line_dev[(i + 1) * ND + d] - line_dev[i * ND + d] : TR(0.0);
+        for (d = 0; d < ND; ++d) {
+            de[i][d] = line_dev[(i + 1) * ND + d] - line_dev[i * ND + d];
+        }
+        for (d = ND; d < NA; ++d) {
+            de[i][d] = TR(0.0);
         }
     }
 }
@@ -210,14 +214,14 @@ static void copy3(lanes x[restrict 3], lanes y[restrict 3])
     }
 }
 
-/* The largest of |x| over three rows into top (lane by lane: the lanes are combined at the
- * end). A NaN never compares greater, so it is skipped as minsnap._solve's scan skips it. */
-static void abs_max3(lanes x[restrict 3], lanes top)
+/* top <- the largest |x| lane by lane over n rows of x (the lanes are combined at the end by
+ * lane_max): the comparisons of a scalar scan, so a NaN, never larger, is passed over. */
+static void abs_max_rows(lanes *restrict x, int n, lanes top)
 {
-    int n, d;
-    for (n = 0; n < 3; ++n) {
+    int k, d;
+    for (k = 0; k < n; ++k) {
         for (d = 0; d < NA; ++d) {
-            trace_real v = T_FABS(x[n][d]);
+            trace_real v = T_FABS(x[k][d]);
             top[d] = v > top[d] ? v : top[d];
         }
     }
@@ -248,7 +252,7 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
      * b + 1, et[b] its transpose; g: minus the gradient at zero unknowns; sf, sd: the factors
      * of the Schur complements S_b; x[b] = S_b^-1 e[b]; u: the forward substitution, then in
      * place the unknowns. The lanes of g, x, u are the axes; those of a, e, et the columns. */
-    lanes a[3][3], e[2][3], et[2][3], g[3][3], x[2][3], u[3][3], de[NSEG], v0, b_end;
+    lanes a[3][3], e[2][3], et[2][3], g[3][3], x[2][3], u[3][3], r[3][3], de[NSEG], v0, b_end;
     lanes top_r = {0, 0, 0, 0}, top_u = {0, 0, 0, 0}, top_g = {0, 0, 0, 0};
     lanes row_sums = {0, 0, 0, 0}, zero[3] = {{0, 0, 0, 0}, {0, 0, 0, 0}, {0, 0, 0, 0}};
     trace_real sf[3][3][3], sd[3][3];
@@ -346,7 +350,7 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
     for (b = 0; b < 3; ++b) {
         /* the missing neighbours of the first and last block rows as zero blocks (adding +0
          * to a sum of absolute values changes nothing) */
-        lanes r[3], sums = {0, 0, 0, 0}, *left = b > 0 ? e[b - 1] : zero, *right;
+        lanes sums = {0, 0, 0, 0}, *left = b > 0 ? e[b - 1] : zero, *right;
         right = b < 2 ? et[b] : zero;
         for (k = 0; k < 3; ++k) {
             for (d = 0; d < NA; ++d) {
@@ -358,18 +362,18 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
         for (d = 0; d < NA; ++d) {
             row_sums[d] = sums[d] > row_sums[d] ? sums[d] : row_sums[d];
         }
-        copy3(g[b], r);
-        mul_sub(a[b], u[b], r);
+        copy3(g[b], r[b]);
+        mul_sub(a[b], u[b], r[b]);
         if (b > 0) {
-            mul_sub(et[b - 1], u[b - 1], r);
+            mul_sub(et[b - 1], u[b - 1], r[b]);
         }
         if (b < 2) {
-            mul_sub(e[b], u[b + 1], r);
+            mul_sub(e[b], u[b + 1], r[b]);
         }
-        abs_max3(r, top_r);
-        abs_max3(u[b], top_u);
-        abs_max3(g[b], top_g);
     }
+    abs_max_rows(r[0], 9, top_r);
+    abs_max_rows(u[0], 9, top_u);
+    abs_max_rows(g[0], 9, top_g);
     m_norm = lane_max(row_sums);
     resid = lane_max(top_r);
     u_max = lane_max(top_u);
@@ -413,14 +417,9 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
             o[7][d] = TR(-20.0) * q + TR(10.0) * a1 + TR(4.0) * a2 + a3 + TR(10.0) * b1
                       - TR(4.0) * b2 + b3;
         }
-        o[0][0] = waypoints[i * ND];
-        o[0][1] = waypoints[i * ND + 1];
-        o[0][2] = waypoints[i * ND + 2];
-        for (k = 0; k < NC; ++k) {
-            trace_real *out = coefficients + (size_t)((i * NC + k) * ND);
-            out[0] = o[k][0];
-            out[1] = o[k][1];
-            out[2] = o[k][2];
+        memcpy(o[0], waypoints + i * ND, ND * sizeof(trace_real));
+        for (k = 0; k < NC; ++k) { /* constant-size copies: a few moves each */
+            memcpy(coefficients + (size_t)((i * NC + k) * ND), o[k], ND * sizeof(trace_real));
         }
     }
     return TRACE_OK;
