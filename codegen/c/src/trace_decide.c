@@ -118,13 +118,23 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
 #endif
     for (k = 0; k < n_models; ++k) { /* every feature set in use, as DecisionModels.features */
         int kind = all[k] != NULL ? all[k]->feature_kind : m->strategy->feature_kind;
-        if (!have[kind]) {
+        int twin = kind == TRACE_FEATURES_RELATIVE ? TRACE_FEATURES_RELATIVE_TCOL
+                   : kind == TRACE_FEATURES_RELATIVE_TCOL ? TRACE_FEATURES_RELATIVE : kind;
+        if (have[kind]) {
+            continue;
+        }
+        if (twin != kind && have[twin]) {
+            /* relative and relative_tcol share their first 13 features (the atan2 and square
+             * roots of trace__features once: the SC/DC/AC sets use both sets) */
+            memcpy(x[kind], x[twin], TRACE_N_RELATIVE_FEATURES * sizeof(trace_real));
+            x[kind][TRACE_N_RELATIVE_FEATURES] = t3;
+        } else {
             int status = trace__features(kind, sa, sb, dim, prm->v_max_mps, t3, x[kind]);
             if (status != TRACE_OK) {
                 return status;
             }
-            have[kind] = 1;
         }
+        have[kind] = 1;
     }
     *strategy = classify(m, x[m->strategy->feature_kind], &p_dc);
     if (rule != NULL) {

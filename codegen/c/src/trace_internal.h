@@ -257,6 +257,8 @@ int trace__designate(const trace_real *s1, const trace_real *s2, int dim, int *t
 int trace__faster(const trace_real *s1, const trace_real *s2, int dim);
 enum { TRACE_FEATURES_PAPER = 0, TRACE_FEATURES_RELATIVE = 1, TRACE_FEATURES_RELATIVE_TCOL = 2,
        TRACE_N_FEATURE_KINDS = 3 };
+/* relative has 13 features; relative_tcol is the same 13 (the same operations), then t_col */
+enum { TRACE_N_RELATIVE_FEATURES = 13 };
 int trace__features(int kind, const trace_real *sa, const trace_real *sb, int dim,
                     trace_real v_max_mps, trace_real t_col_s, trace_real *out);
 void trace__model_eval(const trace_model *m, const trace_real *x, trace_real *y);
