@@ -148,7 +148,7 @@ static void deviations(const trace_real *times, const trace_real *w, const trace
 
 /* LDL^T of a symmetric 3 x 3 block (its lower triangle): l[1][0], l[2][0], l[2][1] and the
  * inverse pivots; 0 unless every pivot is positive (and finite). */
-static int ldl3(lanes s[3], trace_real l[3][3], trace_real dinv[3])
+static inline int ldl3(lanes s[3], trace_real l[3][3], trace_real dinv[3])
 {
     trace_real d0 = s[0][0], d1, d2, a21;
     if (!(d0 > TR(0.0))) {
@@ -174,7 +174,7 @@ static int ldl3(lanes s[3], trace_real l[3][3], trace_real dinv[3])
 
 /* x <- S^-1 x for the NA columns of x, with S's factors from ldl3 (x overlaps neither:
  * restrict lets -O2 run the columns as vectors). */
-static void solve3(trace_real l[3][3], const trace_real dinv[3], lanes x[restrict 3])
+static inline void solve3(trace_real l[3][3], const trace_real dinv[3], lanes x[restrict 3])
 {
     int d;
     for (d = 0; d < NA; ++d) {
@@ -193,7 +193,7 @@ static void solve3(trace_real l[3][3], const trace_real dinv[3], lanes x[restric
  * three terms in column order. One loop over the lanes with the whole block inside: -O2 runs
  * it as straight-line vector code (the loops over rows and columns of a 3 x 3 block it would
  * neither unroll nor vectorize). x and y never overlap (restrict). */
-static void mul_sub(lanes m[restrict 3], lanes x[restrict 3], lanes y[restrict 3])
+static inline void mul_sub(lanes m[restrict 3], lanes x[restrict 3], lanes y[restrict 3])
 {
     int d;
     for (d = 0; d < NA; ++d) {
@@ -204,7 +204,7 @@ static void mul_sub(lanes m[restrict 3], lanes x[restrict 3], lanes y[restrict 3
 }
 
 /* y = x, three rows. */
-static void copy3(lanes x[restrict 3], lanes y[restrict 3])
+static inline void copy3(lanes x[restrict 3], lanes y[restrict 3])
 {
     int n, d;
     for (n = 0; n < 3; ++n) {
