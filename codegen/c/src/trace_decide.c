@@ -592,11 +592,8 @@ int trace__decide_with(const trace_real *own_state, const trace_real *other_stat
     if (models->policy.detection_radius_m > prm->d_col_m) {
         /* DecisionPolicy.detection_radius_m: maneuver when the paths come within the radius;
          * t3 is t_col where they come within d_col, else the time of closest approach. */
-        trace_params wide = *prm;
-        trace_detection near_miss;
-        wide.d_col_m = models->policy.detection_radius_m;
-        trace__detect(sa, sb, dim, &wide, &near_miss);
-        trigger = near_miss.conflict;
+        trigger = trace__within(sa, sb, dim, models->policy.detection_radius_m, prm,
+                                &out->detection);
         t3 = out->detection.conflict ? out->detection.t_col_s : out->detection.t_min_s;
     }
     if (!trigger) {

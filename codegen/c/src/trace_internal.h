@@ -252,6 +252,10 @@ int trace__check_states(const trace_real *a, const trace_real *b, size_t state_l
                         const trace_params *prm, int *dim);
 void trace__detect(const trace_real *a, const trace_real *b, int dim, const trace_params *prm,
                    trace_detection *out);
+/* trace__detect(a, b, dim, prm with d_col_m = radius_m)'s conflict, given det from
+ * trace__detect(a, b, dim, prm) (the same closest approach). */
+int trace__within(const trace_real *a, const trace_real *b, int dim, trace_real radius_m,
+                  const trace_params *prm, const trace_detection *det);
 /* 0 if the first state is UAV-A, 1 if the second is; *tie set when the state order decided. */
 int trace__designate(const trace_real *s1, const trace_real *s2, int dim, int *tie);
 int trace__faster(const trace_real *s1, const trace_real *s2, int dim);
