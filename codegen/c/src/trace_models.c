@@ -229,21 +229,10 @@ static void mlp_layer(const trace_real *restrict in, const trace_real *restrict 
     const int n_blocks = n_out - n_out % TRACE_MLP_BLOCK;
     int i, i0, j = 0;
     if (n_out < TRACE_MLP_BLOCK) {
-        /* four terms per step through a running pointer down the column: the loop and index
-         * arithmetic per term were most of its instructions (callgrind, -O2 float: 1 400 per
-         * AC decision, ~8 per term; now 1 040) */
-        const size_t stride = (size_t)n_out;
         for (i = 0; i < n_out; ++i) {
-            const trace_real *w = weights + i;
             trace_real s = TR(0.0);
-            for (j = 0; j + 4 <= n_in; j += 4, w += 4 * stride) {
-                s += in[j] * w[0];
-                s += in[j + 1] * w[stride];
-                s += in[j + 2] * w[2 * stride];
-                s += in[j + 3] * w[3 * stride];
-            }
-            for (; j < n_in; ++j, w += stride) {
-                s += in[j] * w[0];
+            for (j = 0; j < n_in; ++j) {
+                s += in[j] * weights[(size_t)j * (size_t)n_out + (size_t)i];
             }
             acc[i] = s;
         }
