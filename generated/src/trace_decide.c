@@ -118,13 +118,23 @@ static int predict(const trace_decision_models *m, const trace_params *prm,
 #endif
     for (k = 0; k < n_models; ++k) { /* every feature set in use, as DecisionModels.features */
         int kind = all[k] != NULL ? all[k]->feature_kind : m->strategy->feature_kind;
-        if (!have[kind]) {
+        int twin = kind == TRACE_FEATURES_RELATIVE ? TRACE_FEATURES_RELATIVE_TCOL
+                   : kind == TRACE_FEATURES_RELATIVE_TCOL ? TRACE_FEATURES_RELATIVE : kind;
+        if (have[kind]) {
+            continue;
+        }
+        if (twin != kind && have[twin]) {
+            /* relative and relative_tcol share their first 13 features (the atan2 and square
+             * roots of trace__features once: the SC/DC/AC sets use both sets) */
+            memcpy(x[kind], x[twin], TRACE_N_RELATIVE_FEATURES * sizeof(trace_real));
+            x[kind][TRACE_N_RELATIVE_FEATURES] = t3;
+        } else {
             int status = trace__features(kind, sa, sb, dim, prm->v_max_mps, t3, x[kind]);
             if (status != TRACE_OK) {
                 return status;
             }
-            have[kind] = 1;
         }
+        have[kind] = 1;
     }
     *strategy = classify(m, x[m->strategy->feature_kind], &p_dc);
     if (rule != NULL) {
@@ -582,11 +592,8 @@ int trace__decide_with(const trace_real *own_state, const trace_real *other_stat
     if (models->policy.detection_radius_m > prm->d_col_m) {
         /* DecisionPolicy.detection_radius_m: maneuver when the paths come within the radius;
          * t3 is t_col where they come within d_col, else the time of closest approach. */
-        trace_params wide = *prm;
-        trace_detection near_miss;
-        wide.d_col_m = models->policy.detection_radius_m;
-        trace__detect(sa, sb, dim, &wide, &near_miss);
-        trigger = near_miss.conflict;
+        trigger = trace__within(sa, sb, dim, models->policy.detection_radius_m, prm,
+                                &out->detection);
         t3 = out->detection.conflict ? out->detection.t_col_s : out->detection.t_min_s;
     }
     if (!trigger) {

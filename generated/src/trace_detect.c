@@ -118,6 +118,19 @@ void trace__detect(const trace_real *a, const trace_real *b, int dim, const trac
     }
 }
 
+int trace__within(const trace_real *a, const trace_real *b, int dim, trace_real radius_m,
+                  const trace_params *prm, const trace_detection *det)
+{
+    /* trace__detect's conflict with d_col = radius_m: its closest approach (t_min, d_min)
+     * does not depend on d_col, so only its two comparisons are made again. */
+    trace_real r[3] = {0, 0, 0}, thr = radius_m * (TR(1.0) + prm->detection_rel_tol);
+    int k;
+    for (k = 0; k < dim; ++k) {
+        r[k] = a[k] - b[k];
+    }
+    return T_SQRT(sq_norm(r, dim)) <= thr || det->d_min_m <= thr;
+}
+
 int trace__near(trace_real a, trace_real b)
 {
     return T_FABS(a - b) <= TRACE_TIE_REL_TOL * (T_FABS(a) + T_FABS(b));

@@ -252,11 +252,17 @@ int trace__check_states(const trace_real *a, const trace_real *b, size_t state_l
                         const trace_params *prm, int *dim);
 void trace__detect(const trace_real *a, const trace_real *b, int dim, const trace_params *prm,
                    trace_detection *out);
+/* trace__detect(a, b, dim, prm with d_col_m = radius_m)'s conflict, given det from
+ * trace__detect(a, b, dim, prm) (the same closest approach). */
+int trace__within(const trace_real *a, const trace_real *b, int dim, trace_real radius_m,
+                  const trace_params *prm, const trace_detection *det);
 /* 0 if the first state is UAV-A, 1 if the second is; *tie set when the state order decided. */
 int trace__designate(const trace_real *s1, const trace_real *s2, int dim, int *tie);
 int trace__faster(const trace_real *s1, const trace_real *s2, int dim);
 enum { TRACE_FEATURES_PAPER = 0, TRACE_FEATURES_RELATIVE = 1, TRACE_FEATURES_RELATIVE_TCOL = 2,
        TRACE_N_FEATURE_KINDS = 3 };
+/* relative has 13 features; relative_tcol is the same 13 (the same operations), then t_col */
+enum { TRACE_N_RELATIVE_FEATURES = 13 };
 int trace__features(int kind, const trace_real *sa, const trace_real *sb, int dim,
                     trace_real v_max_mps, trace_real t_col_s, trace_real *out);
 void trace__model_eval(const trace_model *m, const trace_real *x, trace_real *y);

@@ -40,6 +40,8 @@
  * multiply-adds (-ffp-contract=off, no -ffast-math); otherwise the results stay close but lose
  * that last digit.
  */
+#include <string.h>
+
 #include "trace_internal.h"
 
 #define NSEG TRACE_N_SEGMENTS
@@ -47,15 +49,25 @@
 #define ND TRACE_MAX_DIM
 #define NA 4 /* axes in the working arrays: three and a zero one (whole SIMD registers) */
 
+/* One value per axis: the three axes and a zero lane (NA), so that every step below runs the
+ * axes as one SIMD register of floats (two of doubles) at -O2: a loop over the lanes has the
+ * fixed trip count NA and needs no scalar remainder, which is what GCC's -O2 cost model
+ * vectorizes. A 3 x 3 block is stored by rows padded the same way (lane 3 zero), so that a
+ * block's rows and a right-hand side's rows share the layout. */
+typedef trace_real lanes[NA];
+
 /* K, the snap cost int_0^1 q''''(tau)^2 dtau = X^T K X of one segment in the Hermite data X
  * above, by blocks: the start derivatives (L), the end derivatives (R), and the coupling of
- * each with q(1) - q(0) (K's q(0) column is minus its q(1) column). */
-static const trace_real K_LL[3][3] = {
-    {25920, 10800, 2880}, {10800, 4800, 1440}, {2880, 1440, 576}};
-static const trace_real K_RR[3][3] = {
-    {25920, -10800, 2880}, {-10800, 4800, -1440}, {2880, -1440, 576}};
-static const trace_real K_LR[3][3] = {
-    {24480, -9360, 2160}, {9360, -3360, 720}, {2160, -720, 144}};
+ * each with q(1) - q(0) (K's q(0) column is minus its q(1) column); K_RL = K_LR^T, for the
+ * coupling blocks' transposes. */
+static const lanes K_LL[3] = {{25920, 10800, 2880, 0}, {10800, 4800, 1440, 0},
+                              {2880, 1440, 576, 0}};
+static const lanes K_RR[3] = {{25920, -10800, 2880, 0}, {-10800, 4800, -1440, 0},
+                              {2880, -1440, 576, 0}};
+static const lanes K_LR[3] = {{24480, -9360, 2160, 0}, {9360, -3360, 720, 0},
+                              {2160, -720, 144, 0}};
+static const lanes K_RL[3] = {{24480, 9360, 2160, 0}, {-9360, -3360, -720, 0},
+                              {2160, 720, 144, 0}};
 static const trace_real K_LY[3] = {-50400, -20160, -5040};
 static const trace_real K_RY[3] = {-50400, 20160, -5040};
 
@@ -66,8 +78,11 @@ static void given_deviations(const trace_real *line_dev, trace_real de[NSEG][NA]
 {
     int i, d;
     for (i = 0; i < NSEG; ++i) {
-        for (d = 0; d < NA; ++d) {
-            de[i][d] = d < ND ? line_dev[(i + 1) * ND + d] - line_dev[i * ND + d] : TR(0.0);
+        for (d = 0; d < ND; ++d) {
+            de[i][d] = line_dev[(i + 1) * ND + d] - line_dev[i * ND + d];
+        }
+        for (d = ND; d < NA; ++d) {
+            de[i][d] = TR(0.0);
         }
     }
 }
@@ -133,7 +148,7 @@ static void deviations(const trace_real *times, const trace_real *w, const trace
 
 /* LDL^T of a symmetric 3 x 3 block (its lower triangle): l[1][0], l[2][0], l[2][1] and the
  * inverse pivots; 0 unless every pivot is positive (and finite). */
-static int ldl3(trace_real s[3][3], trace_real l[3][3], trace_real dinv[3])
+static inline int ldl3(lanes s[3], trace_real l[3][3], trace_real dinv[3])
 {
     trace_real d0 = s[0][0], d1, d2, a21;
     if (!(d0 > TR(0.0))) {
@@ -159,7 +174,7 @@ static int ldl3(trace_real s[3][3], trace_real l[3][3], trace_real dinv[3])
 
 /* x <- S^-1 x for the NA columns of x, with S's factors from ldl3 (x overlaps neither:
  * restrict lets -O2 run the columns as vectors). */
-static void solve3(trace_real l[3][3], const trace_real dinv[3], trace_real x[restrict 3][NA])
+static inline void solve3(trace_real l[3][3], const trace_real dinv[3], lanes x[restrict 3])
 {
     int d;
     for (d = 0; d < NA; ++d) {
@@ -174,21 +189,52 @@ static void solve3(trace_real l[3][3], const trace_real dinv[3], trace_real x[re
     }
 }
 
-/* y <- y - m^T x (transposed) or y - m x: a 3 x 3 block times NA columns. x and y never
- * overlap (restrict): GCC's -O2 then runs the NA columns as one vector without a run-time
- * alias check, in the same order of operations per column. */
-static void sub_mul3(trace_real m[3][3], int transposed, trace_real x[restrict 3][NA],
-                     trace_real y[restrict 3][NA])
+/* y <- y - m x: a 3 x 3 block (rows padded to NA) times NA columns, each entry of y losing its
+ * three terms in column order. One loop over the lanes with the whole block inside: -O2 runs
+ * it as straight-line vector code (the loops over rows and columns of a 3 x 3 block it would
+ * neither unroll nor vectorize). x and y never overlap (restrict). */
+static inline void mul_sub(lanes m[restrict 3], lanes x[restrict 3], lanes y[restrict 3])
 {
-    int n, k, d;
+    int d;
+    for (d = 0; d < NA; ++d) {
+        y[0][d] = ((y[0][d] - m[0][0] * x[0][d]) - m[0][1] * x[1][d]) - m[0][2] * x[2][d];
+        y[1][d] = ((y[1][d] - m[1][0] * x[0][d]) - m[1][1] * x[1][d]) - m[1][2] * x[2][d];
+        y[2][d] = ((y[2][d] - m[2][0] * x[0][d]) - m[2][1] * x[1][d]) - m[2][2] * x[2][d];
+    }
+}
+
+/* y = x, three rows. */
+static inline void copy3(lanes x[restrict 3], lanes y[restrict 3])
+{
+    int n, d;
     for (n = 0; n < 3; ++n) {
-        for (k = 0; k < 3; ++k) {
-            trace_real f = transposed ? m[k][n] : m[n][k];
-            for (d = 0; d < NA; ++d) {
-                y[n][d] -= f * x[k][d];
-            }
+        for (d = 0; d < NA; ++d) {
+            y[n][d] = x[n][d];
         }
     }
+}
+
+/* top <- the largest |x| lane by lane over n rows of x (the lanes are combined at the end by
+ * lane_max): the comparisons of a scalar scan, so a NaN, never larger, is passed over. */
+static void abs_max_rows(lanes *restrict x, int n, lanes top)
+{
+    int k, d;
+    for (k = 0; k < n; ++k) {
+        for (d = 0; d < NA; ++d) {
+            trace_real v = T_FABS(x[k][d]);
+            top[d] = v > top[d] ? v : top[d];
+        }
+    }
+}
+
+static trace_real lane_max(const lanes x)
+{
+    trace_real t = x[0];
+    int d;
+    for (d = 1; d < NA; ++d) {
+        t = x[d] > t ? x[d] : t;
+    }
+    return t;
 }
 
 int trace__minsnap(const trace_real *times, const trace_real *waypoints,
@@ -198,16 +244,20 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
 {
     /* Segment i runs from knot i to knot i + 1; knots 1, 2, 3 (t2, t3, t4) carry the
      * unknowns, block b = k - 1 of knot k. pl[i][n] = (h_i / s)^(n + 1) for the knot at the
-     * start of segment i, pr[i] for the knot at its end; c[i] = (h_min / h_i)^7. */
-    trace_real h[NSEG], c[NSEG], pl[NSEG][3], pr[NSEG][3];
+     * start of segment i, pr[i] for the knot at its end (lane 3 zero); c[i] = (h_min /
+     * h_i)^7. */
+    trace_real h[NSEG], c[NSEG];
+    lanes pl[NSEG], pr[NSEG];
     /* The Hessian by 3 x 3 blocks: a[b] on the diagonal, e[b] coupling blocks b (rows) and
-     * b + 1; g: minus the gradient at zero unknowns; sf, sd: the factors of the Schur
-     * complements S_b; x[b] = S_b^-1 e[b]; w: the forward substitution; u: the unknowns. */
-    trace_real a[3][3][3], e[2][3][3], g[3][3][NA], x[2][3][NA], sf[3][3][3], sd[3][3];
-    trace_real w[3][3][NA], u[3][3][NA], de[NSEG][NA], v0[NA], b_end[NA];
-    trace_real h_min, resid = TR(0.0), m_norm = TR(0.0), u_max = TR(0.0);
-    trace_real g_max = TR(0.0), scale;
-    int i, b, n, m, k, d;
+     * b + 1, et[b] its transpose; g: minus the gradient at zero unknowns; sf, sd: the factors
+     * of the Schur complements S_b; x[b] = S_b^-1 e[b]; u: the forward substitution, then in
+     * place the unknowns. The lanes of g, x, u are the axes; those of a, e, et the columns. */
+    lanes a[3][3], e[2][3], et[2][3], g[3][3], x[2][3], u[3][3], r[3][3], de[NSEG], v0, b_end;
+    lanes top_r = {0, 0, 0, 0}, top_u = {0, 0, 0, 0}, top_g = {0, 0, 0, 0};
+    lanes row_sums = {0, 0, 0, 0}, zero[3] = {{0, 0, 0, 0}, {0, 0, 0, 0}, {0, 0, 0, 0}};
+    trace_real sf[3][3][3], sd[3][3];
+    trace_real h_min, resid, m_norm, u_max, g_max, scale;
+    int i, b, n, k, d;
     for (i = 0; i < NSEG; ++i) {
         h[i] = times[i + 1] - times[i];
         if (!(h[i] > TR(0.0))) {
@@ -228,9 +278,11 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
         pl[i][0] = rl;
         pl[i][1] = rl * rl;
         pl[i][2] = rl * rl * rl;
+        pl[i][3] = TR(0.0);
         pr[i][0] = rr;
         pr[i][1] = rr * rr;
         pr[i][2] = rr * rr * rr;
+        pr[i][3] = TR(0.0);
     }
     /* The data: the deviation from the straight line (unused axes zero). */
     for (d = 0; d < NA; ++d) {
@@ -242,141 +294,132 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
     } else {
         deviations(times, waypoints, h, v0, de);
     }
-    /* Knot b + 1 ends segment b and starts segment b + 1. */
+    /* Knot b + 1 ends segment b and starts segment b + 1. Block entries (n, m) by rows, the
+     * columns m as lanes; a is symmetric entry by entry (the products of the scalings
+     * commute). */
     for (b = 0; b < 3; ++b) {
         for (n = 0; n < 3; ++n) {
-            for (m = 0; m <= n; ++m) {
-                a[b][n][m] = a[b][m][n] = c[b] * (pr[b][n] * pr[b][m]) * K_RR[n][m]
-                                          + c[b + 1] * (pl[b + 1][n] * pl[b + 1][m])
-                                                * K_LL[n][m];
-            }
-            for (m = 0; m < 3 && b < 2; ++m) {
-                e[b][n][m] = c[b + 1] * (pl[b + 1][n] * pr[b + 1][m]) * K_LR[n][m];
-            }
+            const trace_real cr = c[b] * pr[b][n], cl = c[b + 1] * pl[b + 1][n];
             for (d = 0; d < NA; ++d) {
-                trace_real y = K_LY[n] * de[b + 1][d];
-                if (b == 2) {
-                    y += K_LR[n][0] * b_end[d];
+                a[b][n][d] = c[b] * (pr[b][n] * pr[b][d]) * K_RR[n][d]
+                             + c[b + 1] * (pl[b + 1][n] * pl[b + 1][d]) * K_LL[n][d];
+            }
+            if (b < 2) {
+                for (d = 0; d < NA; ++d) {
+                    e[b][n][d] = c[b + 1] * (pl[b + 1][n] * pr[b + 1][d]) * K_LR[n][d];
+                    et[b][n][d] = c[b + 1] * (pr[b + 1][n] * pl[b + 1][d]) * K_RL[n][d];
                 }
-                g[b][n][d] = -(c[b] * pr[b][n] * (K_RY[n] * de[b][d]))
-                             - c[b + 1] * pl[b + 1][n] * y;
+            }
+            if (b < 2) { /* the branch outside the lane loops, which -O2 then vectorizes */
+                for (d = 0; d < NA; ++d) {
+                    g[b][n][d] = -(cr * (K_RY[n] * de[b][d])) - cl * (K_LY[n] * de[b + 1][d]);
+                }
+            } else {
+                for (d = 0; d < NA; ++d) {
+                    trace_real y = K_LY[n] * de[b + 1][d] + K_LR[n][0] * b_end[d];
+                    g[b][n][d] = -(cr * (K_RY[n] * de[b][d])) - cl * y;
+                }
             }
         }
     }
     /* Block LDL^T of the block-tridiagonal Hessian (Schur complements S_0 = a_0, S_b = a_b -
-     * e_b-1^T S_b-1^-1 e_b-1) with the forward substitution, then the back substitution; the
-     * three axes at once. */
+     * e_b-1^T x_b-1) with the forward substitution u_b = S_b^-1 (g_b - e_b-1^T u_b-1), then
+     * the back substitution u_b -= x_b u_b+1; the three axes at once. */
     for (b = 0; b < 3; ++b) {
-        trace_real s[3][3];
-        for (n = 0; n < 3; ++n) {
-            for (m = 0; m <= n; ++m) {
-                trace_real t = a[b][n][m];
-                for (k = 0; k < 3 && b > 0; ++k) {
-                    t -= e[b - 1][k][n] * x[b - 1][k][m];
-                }
-                s[n][m] = t;
-            }
+        lanes s[3];
+        copy3(a[b], s);
+        copy3(g[b], u[b]);
+        if (b > 0) {
+            mul_sub(et[b - 1], x[b - 1], s);
+            mul_sub(et[b - 1], u[b - 1], u[b]);
         }
         if (!ldl3(s, sf[b], sd[b])) {
             return TRACE_ERR_NUMERIC;
         }
         if (b < 2) {
-            for (n = 0; n < 3; ++n) {
-                for (d = 0; d < NA; ++d) {
-                    x[b][n][d] = d < 3 ? e[b][n][d] : TR(0.0);
-                }
-            }
+            copy3(e[b], x[b]);
             solve3(sf[b], sd[b], x[b]);
         }
-        for (n = 0; n < 3; ++n) {
-            for (d = 0; d < NA; ++d) {
-                w[b][n][d] = g[b][n][d];
-            }
-        }
-        if (b > 0) {
-            sub_mul3(e[b - 1], 1, w[b - 1], w[b]);
-        }
-        solve3(sf[b], sd[b], w[b]); /* w_b = S_b^-1 (g_b - e_b-1^T w_b-1) */
+        solve3(sf[b], sd[b], u[b]);
     }
-    for (b = 2; b >= 0; --b) { /* u_b = w_b - S_b^-1 e_b u_b+1 */
-        for (n = 0; n < 3; ++n) {
-            for (d = 0; d < NA; ++d) {
-                u[b][n][d] = w[b][n][d];
-            }
-        }
-        if (b < 2) {
-            trace_real xb[3][3];
-            for (n = 0; n < 3; ++n) {
-                for (k = 0; k < 3; ++k) {
-                    xb[n][k] = x[b][n][k];
-                }
-            }
-            sub_mul3(xb, 0, u[b + 1], u[b]);
-        }
-    }
-    /* Relative residual |H u - g| / (|H| |u| + |g|) (infinity norms), as minsnap._solve. */
+    mul_sub(x[1], u[2], u[1]);
+    mul_sub(x[0], u[1], u[0]);
+    /* Relative residual |H u - g| / (|H| |u| + |g|) (infinity norms), as minsnap._solve. The
+     * row sums of |H| with the rows as lanes: row n of a block row b sums |a_b(n, m)|,
+     * |e_b-1(m, n)|, |e_b(n, m)| over m, in that order (a is symmetric). */
     for (b = 0; b < 3; ++b) {
-        trace_real r[3][NA];
-        for (n = 0; n < 3; ++n) {
-            trace_real row_sum = TR(0.0);
-            for (m = 0; m < 3; ++m) {
-                row_sum += T_FABS(a[b][n][m]);
-                row_sum += b > 0 ? T_FABS(e[b - 1][m][n]) : TR(0.0);
-                row_sum += b < 2 ? T_FABS(e[b][n][m]) : TR(0.0);
-            }
-            m_norm = row_sum > m_norm ? row_sum : m_norm;
+        /* the missing neighbours of the first and last block rows as zero blocks (adding +0
+         * to a sum of absolute values changes nothing) */
+        lanes sums = {0, 0, 0, 0}, *left = b > 0 ? e[b - 1] : zero, *right;
+        right = b < 2 ? et[b] : zero;
+        for (k = 0; k < 3; ++k) {
             for (d = 0; d < NA; ++d) {
-                r[n][d] = g[b][n][d];
+                sums[d] += T_FABS(a[b][k][d]);
+                sums[d] += T_FABS(left[k][d]);
+                sums[d] += T_FABS(right[k][d]);
             }
         }
-        sub_mul3(a[b], 0, u[b], r);
+        for (d = 0; d < NA; ++d) {
+            row_sums[d] = sums[d] > row_sums[d] ? sums[d] : row_sums[d];
+        }
+        copy3(g[b], r[b]);
+        mul_sub(a[b], u[b], r[b]);
         if (b > 0) {
-            sub_mul3(e[b - 1], 1, u[b - 1], r);
+            mul_sub(et[b - 1], u[b - 1], r[b]);
         }
         if (b < 2) {
-            sub_mul3(e[b], 0, u[b + 1], r);
-        }
-        for (n = 0; n < 3; ++n) {
-            for (d = 0; d < NA; ++d) {
-                resid = T_FABS(r[n][d]) > resid ? T_FABS(r[n][d]) : resid;
-                u_max = T_FABS(u[b][n][d]) > u_max ? T_FABS(u[b][n][d]) : u_max;
-                g_max = T_FABS(g[b][n][d]) > g_max ? T_FABS(g[b][n][d]) : g_max;
-            }
+            mul_sub(e[b], u[b + 1], r[b]);
         }
     }
+    abs_max_rows(r[0], 9, top_r);
+    abs_max_rows(u[0], 9, top_u);
+    abs_max_rows(g[0], 9, top_g);
+    m_norm = lane_max(row_sums);
+    resid = lane_max(top_r);
+    u_max = lane_max(top_u);
+    g_max = lane_max(top_g);
     scale = m_norm * u_max + g_max;
     *residual = scale > TR(0.0) ? resid / scale : resid;
     if (!(*residual <= residual_tol)) {
         return TRACE_ERR_NUMERIC;
     }
-    /* The coefficients from each segment's Hermite data, plus the straight line. */
+    /* The coefficients from each segment's Hermite data, plus the straight line; the axes as
+     * lanes, then the first ND of them written out. ha, hb: the Hermite data at the segment's
+     * start and end, X_1..3 and X_5..7 (zero at t1, (h_3 (v_end - v_start), 0, 0) at t5). */
     for (i = 0; i < NSEG; ++i) {
-        for (d = 0; d < ND; ++d) {
-            trace_real *o = coefficients + (size_t)(i * NC * ND + d);
-            trace_real q = de[i][d], a1 = TR(0.0), a2 = TR(0.0), a3 = TR(0.0);
-            trace_real b1 = b_end[d], b2 = TR(0.0), b3 = TR(0.0);
-            if (i > 0) {
-                a1 = pl[i][0] * u[i - 1][0][d];
-                a2 = pl[i][1] * u[i - 1][1][d];
-                a3 = pl[i][2] * u[i - 1][2][d];
+        lanes o[NC], ha[3] = {{0, 0, 0, 0}, {0, 0, 0, 0}, {0, 0, 0, 0}};
+        lanes hb[3] = {{0, 0, 0, 0}, {0, 0, 0, 0}, {0, 0, 0, 0}};
+        for (n = 0; n < 3 && i > 0; ++n) {
+            for (d = 0; d < NA; ++d) {
+                ha[n][d] = pl[i][n] * u[i - 1][n][d];
             }
-            if (i < NSEG - 1) {
-                b1 = pr[i][0] * u[i][0][d];
-                b2 = pr[i][1] * u[i][1][d];
-                b3 = pr[i][2] * u[i][2][d];
+        }
+        for (n = 0; n < 3 && i < NSEG - 1; ++n) {
+            for (d = 0; d < NA; ++d) {
+                hb[n][d] = pr[i][n] * u[i][n][d];
             }
-            o[0] = waypoints[i * ND + d];
-            o[1 * ND] = a1 + h[i] * v0[d];
-            o[2 * ND] = a2;
-            o[3 * ND] = a3;
-            o[4 * ND] = TR(35.0) * q - TR(20.0) * a1 - TR(10.0) * a2 - TR(4.0) * a3
-                        - TR(15.0) * b1 + TR(5.0) * b2 - b3;
-            o[5 * ND] = TR(-84.0) * q + TR(45.0) * a1 + TR(20.0) * a2 + TR(6.0) * a3
-                        + TR(39.0) * b1 - TR(14.0) * b2 + TR(3.0) * b3;
-            o[6 * ND] = TR(70.0) * q - TR(36.0) * a1 - TR(15.0) * a2 - TR(4.0) * a3
-                        - TR(34.0) * b1 + TR(13.0) * b2 - TR(3.0) * b3;
-            o[7 * ND] = TR(-20.0) * q + TR(10.0) * a1 + TR(4.0) * a2 + a3 + TR(10.0) * b1
-                        - TR(4.0) * b2 + b3;
+        }
+        for (d = 0; d < NA && i == NSEG - 1; ++d) {
+            hb[0][d] = b_end[d];
+        }
+        for (d = 0; d < NA; ++d) {
+            trace_real q = de[i][d], a1 = ha[0][d], a2 = ha[1][d], a3 = ha[2][d];
+            trace_real b1 = hb[0][d], b2 = hb[1][d], b3 = hb[2][d];
+            o[1][d] = a1 + h[i] * v0[d];
+            o[2][d] = a2;
+            o[3][d] = a3;
+            o[4][d] = TR(35.0) * q - TR(20.0) * a1 - TR(10.0) * a2 - TR(4.0) * a3
+                      - TR(15.0) * b1 + TR(5.0) * b2 - b3;
+            o[5][d] = TR(-84.0) * q + TR(45.0) * a1 + TR(20.0) * a2 + TR(6.0) * a3
+                      + TR(39.0) * b1 - TR(14.0) * b2 + TR(3.0) * b3;
+            o[6][d] = TR(70.0) * q - TR(36.0) * a1 - TR(15.0) * a2 - TR(4.0) * a3
+                      - TR(34.0) * b1 + TR(13.0) * b2 - TR(3.0) * b3;
+            o[7][d] = TR(-20.0) * q + TR(10.0) * a1 + TR(4.0) * a2 + a3 + TR(10.0) * b1
+                      - TR(4.0) * b2 + b3;
+        }
+        memcpy(o[0], waypoints + i * ND, ND * sizeof(trace_real));
+        for (k = 0; k < NC; ++k) { /* constant-size copies: a few moves each */
+            memcpy(coefficients + (size_t)((i * NC + k) * ND), o[k], ND * sizeof(trace_real));
         }
     }
     return TRACE_OK;
