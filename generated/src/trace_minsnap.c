@@ -58,16 +58,13 @@ typedef trace_real lanes[NA];
 
 /* K, the snap cost int_0^1 q''''(tau)^2 dtau = X^T K X of one segment in the Hermite data X
  * above, by blocks: the start derivatives (L), the end derivatives (R), and the coupling of
- * each with q(1) - q(0) (K's q(0) column is minus its q(1) column); K_RL = K_LR^T, for the
- * coupling blocks' transposes. */
+ * each with q(1) - q(0) (K's q(0) column is minus its q(1) column). */
 static const lanes K_LL[3] = {{25920, 10800, 2880, 0}, {10800, 4800, 1440, 0},
                               {2880, 1440, 576, 0}};
 static const lanes K_RR[3] = {{25920, -10800, 2880, 0}, {-10800, 4800, -1440, 0},
                               {2880, -1440, 576, 0}};
 static const lanes K_LR[3] = {{24480, -9360, 2160, 0}, {9360, -3360, 720, 0},
                               {2160, -720, 144, 0}};
-static const lanes K_RL[3] = {{24480, 9360, 2160, 0}, {-9360, -3360, -720, 0},
-                              {2160, 720, 144, 0}};
 static const trace_real K_LY[3] = {-50400, -20160, -5040};
 static const trace_real K_RY[3] = {-50400, 20160, -5040};
 
@@ -307,7 +304,6 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
             if (b < 2) {
                 for (d = 0; d < NA; ++d) {
                     e[b][n][d] = c[b + 1] * (pl[b + 1][n] * pr[b + 1][d]) * K_LR[n][d];
-                    et[b][n][d] = c[b + 1] * (pr[b + 1][n] * pl[b + 1][d]) * K_RL[n][d];
                 }
             }
             if (b < 2) { /* the branch outside the lane loops, which -O2 then vectorizes */
@@ -320,6 +316,14 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
                     g[b][n][d] = -(cr * (K_RY[n] * de[b][d])) - cl * y;
                 }
             }
+        }
+    }
+    for (b = 0; b < 2; ++b) { /* et = e^T: the same products (they commute) */
+        for (n = 0; n < 3; ++n) {
+            for (k = 0; k < 3; ++k) {
+                et[b][n][k] = e[b][k][n];
+            }
+            et[b][n][3] = TR(0.0);
         }
     }
     /* Block LDL^T of the block-tridiagonal Hessian (Schur complements S_0 = a_0, S_b = a_b -
