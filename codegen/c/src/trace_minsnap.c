@@ -301,16 +301,14 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
                 a[b][n][d] = c[b] * (pr[b][n] * pr[b][d]) * K_RR[n][d]
                              + c[b + 1] * (pl[b + 1][n] * pl[b + 1][d]) * K_LL[n][d];
             }
-            if (b < 2) {
+            if (b < 2) { /* the branches outside the lane loops, which -O2 then vectorizes */
                 for (d = 0; d < NA; ++d) {
                     e[b][n][d] = c[b + 1] * (pl[b + 1][n] * pr[b + 1][d]) * K_LR[n][d];
                 }
-            }
-            if (b < 2) { /* the branch outside the lane loops, which -O2 then vectorizes */
                 for (d = 0; d < NA; ++d) {
                     g[b][n][d] = -(cr * (K_RY[n] * de[b][d])) - cl * (K_LY[n] * de[b + 1][d]);
                 }
-            } else {
+            } else { /* the last knot: t5's velocity difference in g */
                 for (d = 0; d < NA; ++d) {
                     trace_real y = K_LY[n] * de[b + 1][d] + K_LR[n][0] * b_end[d];
                     g[b][n][d] = -(cr * (K_RY[n] * de[b][d])) - cl * y;
