@@ -373,9 +373,11 @@ int trace__minsnap(const trace_real *times, const trace_real *waypoints,
             mul_sub(e[b], u[b + 1], r[b]);
         }
     }
-    abs_max_rows(r[0], 9, top_r);
-    abs_max_rows(u[0], 9, top_u);
-    abs_max_rows(g[0], 9, top_g);
+    for (b = 0; b < 3; ++b) { /* by block rows: each a 3-row array of its own */
+        abs_max_rows(r[b], 3, top_r);
+        abs_max_rows(u[b], 3, top_u);
+        abs_max_rows(g[b], 3, top_g);
+    }
     m_norm = lane_max(row_sums);
     resid = lane_max(top_r);
     u_max = lane_max(top_u);
