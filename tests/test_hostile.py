@@ -154,7 +154,9 @@ def test_every_command_reports_a_full_stdout(monkeypatch, capsys, tmp_path, comm
             "dataset": ["dataset", "--db", str(tmp_path / "c.db"), "--out",
                         str(tmp_path / "d.npz")],
             "train": ["train", "--data", str(tmp_path / "d.npz"), "--out", str(tmp_path / "m")],
-            "evaluate": ["evaluate", "--json", str(tmp_path / "e.json")]}.get(command, [command])
+            "evaluate": ["evaluate", "--json", str(tmp_path / "e.json")],
+            "half": ["half", "--models", str(tmp_path / "m"), "--out", str(tmp_path / "h")],
+            }.get(command, [command])
     with open("/dev/full", "w") as full:
         monkeypatch.setattr(sys, "stdout", full)
         assert cli.main(argv) == 2

@@ -77,6 +77,11 @@ def setup_ac():
 @pytest.mark.benchmark(group="onboard-single")
 def test_bench_single_c(benchmark, setup):
     _, _, lib, views = setup
+    _single_c(benchmark, lib, views)
+
+
+def _single_c(benchmark, lib: onboard.OnboardLibrary, views: tuple[np.ndarray, ...]) -> None:
+    """One decision (the first view) through the C's batched entry point."""
     own = lib.states(views[0][:1], views[1][:1], "own")
     other = lib.states(views[2][:1], views[3][:1], "other")
     res = benchmark.pedantic(lib.decide_states, (own, other), rounds=2000, iterations=10,
@@ -153,11 +158,7 @@ def test_bench_single_c_ac(benchmark, setup_ac):
     """One decision of the AC set through the batched entry point (ctypes overhead
     included)."""
     _, lib, views = setup_ac
-    own = lib.states(views[0][:1], views[1][:1], "own")
-    other = lib.states(views[2][:1], views[3][:1], "other")
-    res = benchmark.pedantic(lib.decide_states, (own, other), rounds=2000, iterations=10,
-                             warmup_rounds=10)
-    assert res.decisions["decided"][0] == 1
+    _single_c(benchmark, lib, views)
 
 
 @pytest.mark.benchmark(group="onboard-ac")
