@@ -12,6 +12,7 @@ from functools import cache
 
 import numpy as np
 import pytest
+from inflight_cases import meeting
 
 from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_INFLIGHT_SETTINGS
 from trace_ocp.decide.decide import ROBUST_POLICY, decide_batch
@@ -30,15 +31,6 @@ def bp_models():
     from trace_ocp.learn import DecisionModels
 
     return DecisionModels.load()
-
-
-def meeting(speeds_headings: list[tuple[float, float]], t_col_s: float, miss_m: float = 0.5
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """Two UAVs meeting (miss_m apart across UAV 1's heading) at t_col_s: (2, 2) states."""
-    v = np.array([[s * np.cos(np.radians(h)), s * np.sin(np.radians(h))]
-                  for s, h in speeds_headings])
-    at = np.array([[0.0, 0.0], [-miss_m * v[0, 1], miss_m * v[0, 0]] / np.linalg.norm(v[0])])
-    return at - v * t_col_s, v
 
 
 def test_stepper_flies_the_simulators_flight_bit_for_bit():

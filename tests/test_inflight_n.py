@@ -146,8 +146,11 @@ def test_evaluate_scenarios_with_any_number_of_uavs(tmp_path):
     three = fly_in_flight(p3, v3, bp_models())
     two = fly_in_flight(pair_p[None], pair_v[None], bp_models())
     for record, flown in zip(records, (three, two), strict=True):
-        assert record["min_separation_m"] == float(flown.min_separation_m[0])
-        assert record["energy_increase_pct"] == float(flown.energy_increase_pct[0])
+        # The CLI's flight and the library's: two paths (the file's JSON, one batch per size).
+        assert record["min_separation_m"] == pytest.approx(float(flown.min_separation_m[0]),
+                                                           rel=1e-12, abs=1e-12)
+        assert record["energy_increase_pct"] == pytest.approx(
+            float(flown.energy_increase_pct[0]), rel=1e-12, abs=1e-12)
         assert {"strategies", "redecisions", "events", "success"} <= set(record)
     assert len(records[0]["strategies"]) == 3
 

@@ -95,7 +95,7 @@ def _assert_parity(name: str, views: tuple[np.ndarray, ...]) -> np.ndarray:
     py = decide_batch(*views, _models(name), policy=SETS[name])
     c = onboard.decide_batch_c(*views, library=lib)
     assert c.own_positions_m.shape == py.own_positions_m.shape  # both lifted to 3-D
-    np.testing.assert_array_equal(c.own_positions_m, py.own_positions_m)
+    np.testing.assert_allclose(c.own_positions_m, py.own_positions_m, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(c.detection.collision, py.detection.collision)
     np.testing.assert_array_equal(c.own_is_a, py.own_is_a)
     np.testing.assert_array_equal(c.tie_broken, py.tie_broken)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from inflight_cases import meeting
 
 from trace_ocp.config import DEFAULT_CONFIG, DEFAULT_INFLIGHT_SETTINGS
 from trace_ocp.decide.decide import PAPER_POLICY, ROBUST_POLICY
@@ -213,15 +214,6 @@ def test_an_ac_library_loop_needs_a_3d_path():
 # ---- the C API --------------------------------------------------------------------------------
 
 
-def _meeting(speeds_headings: list[tuple[float, float]], t_col_s: float, miss_m: float = 0.5
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """Two UAVs meeting (miss_m apart across UAV 1's heading) at t_col_s: (2, 2) states."""
-    v = np.array([[s * np.cos(np.radians(h)), s * np.sin(np.radians(h))]
-                  for s, h in speeds_headings])
-    at = np.array([[0.0, 0.0], [-miss_m * v[0, 1], miss_m * v[0, 0]] / np.linalg.norm(v[0])])
-    return at - v * t_col_s, v
-
-
 def _lifted(x: np.ndarray) -> np.ndarray:
     return np.pad(x, ((0, 0), (0, 3 - x.shape[1])))
 
@@ -250,7 +242,7 @@ def test_the_c_machine_waits_then_commits_then_returns():
     """First seen 8 s from collision: watched until t_col <= act_t_col_s, both commit at the
     same sample, the reference starts on the path, and both return after the maneuver. Each
     sees the other on its reference (a closed loop of perfect tracking)."""
-    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 8.0)
+    p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 8.0)
     loops = _loops(p, v)
     seen = {0: [], 1: []}
     decided_at = None
@@ -277,7 +269,7 @@ def test_the_c_machine_waits_then_commits_then_returns():
 def test_a_neighbour_seen_beyond_the_envelope_is_taken_at_its_limit():
     """An observation faster than the sensed speed limit (a neighbour mid-maneuver) is decided
     on at the limit: both UAVs still decide, and the estimate is at the limit."""
-    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 4.0)
+    p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 4.0)
     loops = _loops(p, v)
     fast = _lifted(v[::-1])
     fast *= 1.2 * C.sensed_speed_limit_mps / np.linalg.norm(fast, axis=1, keepdims=True)
@@ -290,7 +282,7 @@ def test_a_neighbour_seen_beyond_the_envelope_is_taken_at_its_limit():
 def test_the_c_machine_confirms_under_noise():
     """Under noise a conflict must be predicted on confirm_samples consecutive samples; an
     urgent one (closer than act_t_col_s less the window) does not wait for a full window."""
-    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 3.0)
+    p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 3.0)
     loops = _loops(p, v, Sensing(0.1, 0.1))
     vel, seen = _lifted(v[::-1]), _lifted(p[::-1])
     # Counted once the estimate holds confirm_samples samples, decided confirm_samples later.
@@ -314,7 +306,7 @@ def test_the_c_machine_switches_before_the_maneuver_begins_as_the_python_one():
 
     settings = dataclasses.replace(S, switch_samples=1)
     sensing = Sensing(0.1, 0.1)
-    p, v = _meeting([(6.0, 0.0), (5.0, 150.0)], 4.0, miss_m=0.5)
+    p, v = meeting([(6.0, 0.0), (5.0, 150.0)], 4.0, miss_m=0.5)
     loops = LoopStates(load(), p[:1], v[:1], loop_settings(settings, 0.1, 0.1))
     machine = LoopMachine(_lifted(p[:1]), _lifted(v[:1]), 2,
                           compatible_models(default_models(), sensing, settings), settings,
@@ -323,7 +315,7 @@ def test_the_c_machine_switches_before_the_maneuver_begins_as_the_python_one():
     kinds = []
     for j in range(5):
         t = 0.1 * j
-        q, w = _meeting([(6.0, 0.0), (5.0, 150.0)], 4.0, miss_m=-6.0 if j >= 3 else 0.5)
+        q, w = meeting([(6.0, 0.0), (5.0, 150.0)], 4.0, miss_m=-6.0 if j >= 3 else 0.5)
         seen_p, seen_v = _lifted(q[1:] + w[1:] * t), _lifted(w[1:])
         out = loops.step(t, seen_p, seen_v)
         est_p, est_v = estimate.update(t, seen_p, seen_v)
@@ -337,7 +329,7 @@ def test_the_c_machine_switches_before_the_maneuver_begins_as_the_python_one():
 def test_the_c_machine_holds_without_a_window():
     """A neighbour first seen inside the shortest maneuver (mu t_col < t2_min): hold, logged
     once, the path kept."""
-    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 0.12)
+    p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 0.12)
     loops = _loops(p, v)
     kinds = []
     for j in range(3):
@@ -354,7 +346,7 @@ def test_the_c_monitor_escapes_from_a_neighbour_that_keeps_its_course():
     """A neighbour that does not fly its planned half of the maneuver (it keeps its straight
     course) comes too close to the own plan: the monitor adds an escape bump, and the return
     waits for its end."""
-    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 4.0, miss_m=0.0)
+    p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 4.0, miss_m=0.0)
     loops = _loops(p[:1], v[:1])
     kinds, back = [], None
     for j in range(120):
@@ -373,7 +365,7 @@ def test_the_c_monitor_escapes_from_a_neighbour_that_keeps_its_course():
 def test_a_state_is_a_plain_struct_and_bad_input_leaves_it_untouched():
     """Copies of a state step alike (no pointers inside); a non-finite observation is refused
     without a change; bad settings are TRACE_ERR_SETTINGS."""
-    p, v = _meeting([(6.0, 0.0), (5.0, 180.0)], 4.5)
+    p, v = meeting([(6.0, 0.0), (5.0, 180.0)], 4.5)
     loops = _loops(p, v, Sensing(0.1, 0.1))
     for j in range(3):
         loops.step(0.1 * j, _lifted(p[::-1] + 0.1 * j * v[::-1]), _lifted(v[::-1]))
@@ -415,7 +407,7 @@ def _scenarios(tmp_path: Path, third_uav: bool = False) -> Path:
     """Two head-on and crossing encounters; ``third_uav``: each with a third UAV far away."""
     import json
 
-    cases = [_meeting([(6.0, 0.0), (5.0, 180.0)], 4.0), _meeting([(8.0, 0.0), (7.0, 95.0)], 6.0)]
+    cases = [meeting([(6.0, 0.0), (5.0, 180.0)], 4.0), meeting([(8.0, 0.0), (7.0, 95.0)], 6.0)]
     if third_uav:
         cases = [(np.concatenate([p, p[:1] + 60.0]), np.concatenate([w, w[:1]]))
                  for p, w in cases]

@@ -20,13 +20,6 @@ pytestmark = pytest.mark.benchmark(group="inflight")
 DATA = "data/trace-doe-4271-seed0-bp.npz"
 
 
-@pytest.fixture(scope="module")
-def models():
-    from trace_ocp.learn import DecisionModels
-
-    return DecisionModels.load()
-
-
 def _machine(models, p, v):
     path_p = np.pad(p.reshape(-1, 2), ((0, 0), (0, 1)))
     path_v = np.pad(v.reshape(-1, 2), ((0, 0), (0, 1)))

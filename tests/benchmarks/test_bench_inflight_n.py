@@ -19,13 +19,6 @@ ENCOUNTERS = 30
 SEED_BASE = 100
 
 
-@pytest.fixture(scope="module")
-def models():
-    from trace_ocp.learn import DecisionModels
-
-    return DecisionModels.load()
-
-
 def _encounters(n_uavs: int) -> tuple[np.ndarray, np.ndarray]:
     return random_states(n_uavs, ENCOUNTERS, SEED_BASE + n_uavs)
 

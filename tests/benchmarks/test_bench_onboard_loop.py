@@ -30,13 +30,6 @@ ENCOUNTER = 0
 APART_M = 500.0
 
 
-@pytest.fixture(scope="module")
-def models():
-    from trace_ocp.learn import DecisionModels
-
-    return DecisionModels.load()
-
-
 def _pair(kind: str) -> tuple[np.ndarray, np.ndarray]:
     p, v, t_col = panel(DATA)
     p = p + v * (t_col - DEFAULT_CONFIG.t_col_doe_s)[:, None, None]

@@ -84,14 +84,8 @@ def encounter_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CO
                               label=f"UAV {u + 1}, {name}")
         ax[0, 0].set(xlabel="x (m)", ylabel="y (m)", title="flown paths", aspect="equal")
         ax[0, 0].legend(fontsize=7)
-        for result, style, name in ((trace, "-", "TRACE"), (orca, ":", "ORCA")):
-            gap = np.linalg.norm(result.positions_m[0, 0] - result.positions_m[0, 1], axis=1)
-            ax[0, 1].plot(t, gap, style, color="k", label=name)
-        ax[0, 1].axhline(config.d_safe_m, color="tab:green", lw=0.8, label="d_safe")
-        ax[0, 1].axhline(config.d_col_m, color="tab:red", lw=0.8, label="d_col")
-        ax[0, 1].set(xlabel="t (s)", ylabel="separation (m)", ylim=(0, 10),
-                     title="separation")
-        ax[0, 1].legend(fontsize=7)
+        _plot_separation(ax[0, 1], trace, orca, t, config, "separation (m)", 10.0,
+                         "separation")
         names = {-1: "none", **CODE_NAME}
         codes = sorted(names)
         for u in range(2):
@@ -135,7 +129,6 @@ def n_uav_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CONFIG
     orca = fly_orca_in_flight(p, v, record=True, config=config)
     t = np.arange(trace.positions_m.shape[2]) * config.inner_dt_s
     colours = [f"C{u}" for u in range(n)]
-    first, second = np.triu_indices(n, k=1)
     with figure(out / "n-uavs.png", flag="--out", figsize=(12, 9), nrows=2, ncols=2) as (
             fig, ax):
         for u in range(n):
@@ -148,15 +141,8 @@ def n_uav_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CONFIG
         ax[0, 0].set(xlabel="x (m)", ylabel="y (m)", aspect="equal",
                      title="flown paths (TRACE solid, ORCA dotted, mission paths faint)")
         ax[0, 0].legend(fontsize=7)
-        for result, style, name in ((trace, "-", "TRACE"), (orca, ":", "ORCA")):
-            pos = result.positions_m[0]
-            gap = np.linalg.norm(pos[first] - pos[second], axis=-1).min(axis=0)
-            ax[0, 1].plot(t, gap, style, color="k", label=name)
-        ax[0, 1].axhline(config.d_safe_m, color="tab:green", lw=0.8, label="d_safe")
-        ax[0, 1].axhline(config.d_col_m, color="tab:red", lw=0.8, label="d_col")
-        ax[0, 1].set(xlabel="t (s)", ylabel="separation of the closest pair (m)", ylim=(0, 12),
-                     title="worst pair")
-        ax[0, 1].legend(fontsize=7)
+        _plot_separation(ax[0, 1], trace, orca, t, config,
+                         "separation of the closest pair (m)", 12.0, "worst pair")
         period = trace.sample_times_s[1] - trace.sample_times_s[0]
         for u in range(n):
             on = trace.timeline[0, u] >= 0
@@ -180,6 +166,20 @@ def n_uav_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CONFIG
                      f"{orca.min_separation_m[0]:.2f} m, +{orca.energy_increase_pct[0]:.3f} %")
         fig.tight_layout()
     return _flight_summary(trace, orca)
+
+
+def _plot_separation(ax: Any, trace: Any, orca: Any, t: np.ndarray, config: TraceConfig,
+                     ylabel: str, top_m: float, title: str) -> None:
+    """The closest pair's separation over time, TRACE against ORCA, with d_safe and d_col."""
+    first, second = np.triu_indices(trace.positions_m.shape[1], k=1)
+    for result, style, name in ((trace, "-", "TRACE"), (orca, ":", "ORCA")):
+        pos = result.positions_m[0]
+        gap = np.linalg.norm(pos[first] - pos[second], axis=-1).min(axis=0)
+        ax.plot(t, gap, style, color="k", label=name)
+    ax.axhline(config.d_safe_m, color="tab:green", lw=0.8, label="d_safe")
+    ax.axhline(config.d_col_m, color="tab:red", lw=0.8, label="d_col")
+    ax.set(xlabel="t (s)", ylabel=ylabel, ylim=(0, top_m), title=title)
+    ax.legend(fontsize=7)
 
 
 def _plot_return(ax: Any, trace: Any, p: np.ndarray, v: np.ndarray, t: np.ndarray,
