@@ -233,14 +233,14 @@ def test_lagged_reference_is_its_own_derivative():
     pos, vel, cmd = (rng.normal(size=(3, 2)) for _ in range(3))
     dt = 1e-6
     s = np.array([0.0, 0.1, 0.37, 2.0])
-    p0, v0, a0 = lagged_reference(pos, vel, cmd, s)
-    p1, v1, _ = lagged_reference(pos, vel, cmd, s + dt)
+    p0, v0, a0 = lagged_reference(pos, vel, cmd, s, REFERENCE_LAG_S)
+    p1, v1, _ = lagged_reference(pos, vel, cmd, s + dt, REFERENCE_LAG_S)
     np.testing.assert_allclose((p1 - p0) / dt, v0, atol=1e-5)
     np.testing.assert_allclose((v1 - v0) / dt, a0, atol=1e-5)
     np.testing.assert_allclose(p0[:, 0], pos)
     np.testing.assert_allclose(v0[:, 0], vel)
     # Velocity reaches the command with the time constant: 1 − 1/e of the gap after τ.
-    _, v_tau, _ = lagged_reference(pos, vel, cmd, np.array([REFERENCE_LAG_S]))
+    _, v_tau, _ = lagged_reference(pos, vel, cmd, np.array([REFERENCE_LAG_S]), REFERENCE_LAG_S)
     np.testing.assert_allclose(v_tau[:, 0] - cmd, (vel - cmd) / np.e)
 
 

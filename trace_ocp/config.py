@@ -366,13 +366,22 @@ class InFlightSettings:
     escape_max_m: float = 3.0
     escape_rise_s: float = 1.0
     escape_hold_s: float = 2.0
+    # The guard of more than two UAVs (decide/loop/guard.py): ORCA's half-planes over
+    # guard_horizon_s (the monitor's look-ahead less an escape's rise: what a velocity change
+    # can still clear) at the joint plans' target there; the offset from the plan lags the
+    # guarded velocity by guard_lag_s (half the ORCA loop's: a guard acts late, on a short
+    # horizon) and returns to the plan at guard_return_gain_per_s.
+    guard_horizon_s: float = 2.0
+    guard_lag_s: float = 0.5
+    guard_return_gain_per_s: float = 0.5
 
     def __post_init__(self) -> None:
         _finite_positive(self, ("sensor_rate_hz", "act_t_col_s", "cluster_t_col_s",
                                 "link_t_col_s", "ambiguity_sigmas", "alone_factor",
                                 "look_ahead_s", "escape_max_m", "escape_rise_s",
                                 "escape_hold_s", "gain_min", "gain_max", "free_max_m",
-                                "free_accel_max_mps2", "gain_slack_weight"))
+                                "free_accel_max_mps2", "gain_slack_weight", "guard_horizon_s",
+                                "guard_lag_s", "guard_return_gain_per_s"))
         _finite_nonnegative(self, ("plan_margin_m", "plan_margin_sigmas", "escalate_margin_m",
                                    "cluster_margin_m", "cluster_margin_sigmas",
                                    "gain_tolerance_m"))

@@ -12,8 +12,9 @@ At every sensor sample t_j = j / rate, for every UAV, in lockstep over the batch
    with the policy's detection radius;
 3. **decide** (:mod:`~.machine`; :mod:`~.cluster` for U > 2): commit to a maneuver, keep it,
    change it, or return;
-4. the UAV's reference from t_j on is the committed plan, and the simulator flies the
-   position-loop ticks up to the next sample (:class:`~trace_ocp.sim.quadrotor.stepper.Stepper`).
+4. the UAV's reference from t_j on is the committed plan (for U > 2 under the reciprocal
+   velocity guard, :mod:`~.guard`), and the simulator flies the position-loop ticks up to the
+   next sample (:class:`~trace_ocp.sim.quadrotor.stepper.Stepper`).
 
 The flight of an encounter lasts its flight horizon (:func:`flight_horizon_s`); energy is
 eq. 25 over it, against the two UAVs' straight flights over the same horizon (eq. 25's
@@ -38,6 +39,8 @@ from trace_ocp.config import (
 from trace_ocp.decide.decide import DEFAULT_POLICY, DecisionPolicy
 from trace_ocp.decide.loop.cluster import ClusterMachine
 from trace_ocp.decide.loop.compat import compatible_models
+from trace_ocp.decide.loop.guard import VelocityGuard
+from trace_ocp.decide.loop.joint import plan_target_m
 from trace_ocp.decide.loop.machine import LoopMachine
 from trace_ocp.decide.loop.sensing import Sensing, WindowEstimate, noise_rng
 from trace_ocp.encounter import detect_batch
@@ -269,6 +272,11 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     n_samples = grid.n_samples
     look = round(settings.look_ahead_s / config.outer_dt_s) + 1
     timeline = np.full((rows, n_samples), -1)
+    # More than two UAVs fly their joint plans under the reciprocal velocity guard (guard.py).
+    guard = (VelocityGuard(rows, n_uav, plan_target_m(
+                               settings.guard_horizon_s, machine.models, settings, config),
+                           window, settings, config)
+             if isinstance(machine, ClusterMachine) else None)
     for j in range(n_samples):
         k = j * per
         t = float(t_grid[k])
@@ -284,7 +292,9 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
                                         **own).items():
             _write_plan(ref, row, k, t_grid, change)
         timeline[:, j] = machine.code
-        stepper.advance(ref[0][:, k:k + per], ref[1][:, k:k + per], ref[2][:, k:k + per])
+        planned = tuple(x[:, k:k + per] for x in ref)
+        stepper.advance(*(planned if guard is None else guard.segment(
+            t, planned, state, est_p, est_v, stepper.lost_control)))
         if on_sample is not None:
             on_sample(j + 1, n_samples)
     stepper.finish()

@@ -51,7 +51,8 @@ from trace_ocp.decide.loop.compat import CompatibleModels
 from trace_ocp.encounter import detect_batch
 
 __all__ = ["ClusterRequest", "ConflictGraph", "JointPlan", "components", "conflict_graph",
-           "plan_clusters", "plan_grid_s", "planned_conflicts", "plateau"]
+           "plan_clusters", "plan_grid_s", "plan_target_m", "planned_conflicts",
+           "plateau"]
 
 SPACE_DIM = 3
 
@@ -275,6 +276,14 @@ def _edge_config(pivot_s: float, config: TraceConfig) -> TraceConfig:
     return config.for_t_col(pivot_s) if pivot_s > config.t_col_doe_s else config
 
 
+def plan_target_m(tau_s: float, models: Any, settings: InFlightSettings,
+                  config: TraceConfig = DEFAULT_CONFIG) -> float:
+    """The separation a joint plan keeps a pair apart τ from now (module docstring, 4):
+    d_safe + ``cluster_margin_m`` + ``cluster_margin_sigmas`` σ of a view's miss at τ."""
+    return (config.d_safe_m + settings.cluster_margin_m
+            + settings.cluster_margin_sigmas * float(models.miss_sigma_m(tau_s)))
+
+
 def plan_grid_s(settings: InFlightSettings, config: TraceConfig = DEFAULT_CONFIG
                 ) -> np.ndarray:
     """The joint plans' time grid from the decision (s): the position-loop ticks over the
@@ -430,8 +439,7 @@ def plan_clusters(requests: list[ClusterRequest], models: object, dim: int,
     tau = plan_grid_s(settings, config)
 
     def target(tau_s: float) -> float:
-        return (config.d_safe_m + settings.cluster_margin_m
-                + settings.cluster_margin_sigmas * float(models.miss_sigma_m(tau_s)))
+        return plan_target_m(tau_s, models, settings, config)
 
     # One cluster's proposals per call: a batch's numerics (the models' matrix products) may
     # round its rows differently with its size, and a cluster's plan must not depend on what

@@ -81,6 +81,7 @@ from trace_ocp.decide.loop.fly import (
     _checked,
     _result,
 )
+from trace_ocp.decide.loop.guard import lagged_reference
 from trace_ocp.decide.loop.sensing import Sensing, WindowEstimate
 from trace_ocp.decide.orca import (
     DEFAULT_SETTINGS,
@@ -178,23 +179,6 @@ class OrcaView:
             sim.set_agent_pref_velocity(agent, velocity)
         sim.do_step()
         return _clip_speed(np.array(sim.get_agent_velocity(OWN_AGENT).to_tuple()), self._v_max_mps)
-
-
-def lagged_reference(pos_m: np.ndarray, vel_mps: np.ndarray, command_mps: np.ndarray,
-                     offsets_s: np.ndarray, lag_s: float = REFERENCE_LAG_S
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The first-order lag v' = (command − v)/τ from the reference state (R, D) toward the
-    command (R, D), in closed form at ``offsets_s`` (K,) after it: position, velocity and
-    acceleration (R, K, D) each.
-
-    With e = exp(−s/τ): v(s) = c + (v₀ − c)e, a(s) = −(v₀ − c)e/τ and
-    p(s) = p₀ + cs + (v₀ − c)τ(1 − e).
-    """
-    s = np.asarray(offsets_s, dtype=float)[None, :, None]
-    decay = np.exp(-s / lag_s)
-    gap = (vel_mps - command_mps)[:, None, :]
-    pos = pos_m[:, None, :] + command_mps[:, None, :] * s + gap * lag_s * (1.0 - decay)
-    return pos, command_mps[:, None, :] + gap * decay, -gap * decay / lag_s
 
 
 EXACT_SENSING = Sensing()  # the default: exact views
