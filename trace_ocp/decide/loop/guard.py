@@ -41,6 +41,7 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, InFlightSettings, TraceConfig
 from trace_ocp.decide.loop.sensing import WindowEstimate
+from trace_ocp.decide.orca import _clip_speed
 
 __all__ = ["VelocityGuard", "guarded_velocity", "half_planes", "lagged_reference"]
 
@@ -149,11 +150,6 @@ def lagged_reference(pos_m: np.ndarray, vel_mps: np.ndarray, command_mps: np.nda
     gap = (vel_mps - command_mps)[:, None, :]
     pos = pos_m[:, None, :] + command_mps[:, None, :] * s + gap * lag_s * (1.0 - decay)
     return pos, command_mps[:, None, :] + gap * decay, -gap * decay / lag_s
-
-
-def _clip_speed(v: np.ndarray, v_max: float) -> np.ndarray:
-    speed = np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
-    return np.where(speed > v_max, v * (v_max / np.maximum(speed, v_max)), v)
 
 
 class VelocityGuard:
