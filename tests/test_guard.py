@@ -174,3 +174,31 @@ def test_the_guard_refuses_a_radius_that_is_not_positive():
         VelocityGuard(3, 3, 0.0, 1, S, C)
     with pytest.raises(ValueError, match="radius_m"):
         VelocityGuard(3, 3, float("nan"), 1, S, C)
+
+
+def test_the_guard_switch_is_checked():
+    import dataclasses
+
+    with pytest.raises(ValueError, match="guard"):
+        dataclasses.replace(S, guard="yes")
+    with pytest.raises(ValueError, match="guard_horizon_s"):
+        dataclasses.replace(S, guard_horizon_s=0.0)
+
+
+def test_a_flight_without_conflict_is_the_same_with_and_without_the_guard():
+    """Three UAVs on parallel paths 20 m apart: the guard never binds, so it flies the plans
+    as they are, bit for bit (plan + an offset of exactly zero), and records zero offsets."""
+    import dataclasses
+
+    from trace_ocp.decide.loop import fly_in_flight
+    from trace_ocp.learn import DecisionModels
+
+    models = DecisionModels.load()
+    p = np.array([[[0.0, 0.0], [0.0, 20.0], [0.0, 40.0]]])
+    v = np.array([[[5.0, 0.0], [5.0, 0.0], [5.0, 0.0]]])
+    on = fly_in_flight(p, v, models, record=True)
+    off = fly_in_flight(p, v, models, record=True,
+                        settings=dataclasses.replace(S, guard=False))
+    assert np.array_equal(on.positions_m, off.positions_m)
+    assert on.guard_offset_m.shape == (1, 3, on.sample_times_s.size)
+    assert np.all(on.guard_offset_m == 0.0) and off.guard_offset_m is None

@@ -371,6 +371,8 @@ class InFlightSettings:
     # can still clear) at the joint plans' target there; the offset from the plan lags the
     # guarded velocity by guard_lag_s (half the ORCA loop's: a guard acts late, on a short
     # horizon) and returns to the plan at guard_return_gain_per_s.
+    # False flies the joint plans alone (the ablation of docs/inflight.md "The guard").
+    guard: bool = True
     guard_horizon_s: float = 2.0
     guard_lag_s: float = 0.5
     guard_return_gain_per_s: float = 0.5
@@ -387,6 +389,8 @@ class InFlightSettings:
                                    "gain_tolerance_m"))
         _positive_ints(self, ("window_samples", "confirm_samples", "switch_samples",
                               "gain_rounds", "gain_iterations"))
+        _require(isinstance(self.guard, bool), "guard", f"must be True or False, got "
+                 f"{self.guard!r}")
         _require(self.act_t_col_s <= self.cluster_t_col_s <= self.link_t_col_s,
                  "cluster_t_col_s", f"need act_t_col_s <= cluster_t_col_s <= link_t_col_s, got "
                  f"{self.act_t_col_s}, {self.cluster_t_col_s}, {self.link_t_col_s}")

@@ -1,7 +1,8 @@
 """The figures of docs/inflight.md: one noisy encounter flown with the decision in flight and
 with ORCA (both trajectories, the separation and each UAV's decision over time), the panel's
 separations against first-sight time to collision, and one encounter of six UAVs flown with
-the joint decision and with ORCA.
+the joint decision and with ORCA, with exact views and under noise (with and without the
+guard).
 
     python -m trace_ocp.decide.loop.figures --out docs/inflight [--only two|n]
 """
@@ -17,8 +18,8 @@ import numpy as np
 
 from trace_ocp.config import DEFAULT_CONFIG, TraceConfig
 
-__all__ = ["encounter_figure", "main", "n_uav_encounter", "n_uav_figure", "panel",
-           "panel_figure"]
+__all__ = ["encounter_figure", "main", "n_uav_encounter", "n_uav_figure",
+           "n_uav_noise_figure", "panel", "panel_figure"]
 
 # The figure's encounter: a 150° approach at 9 and 6 m/s, missing by 0.6 m, first seen at
 # t_col = 7.5 s, under (0.1 m, 0.1 m/s) per-sample noise; seed 0.
@@ -37,6 +38,11 @@ PANEL_SEED = 11
 # views.
 N_FIGURE_UAVS = 6
 N_FIGURE_SEED = 106
+# The N-UAV noise figure: encounter 7 of the same draw's 30 (tests/benchmarks'), flown among the
+# first 8 so that its noise is the study's (noise_rng(seed 0, encounter 7)), under
+# FIGURE_SIGMAS; without the guard its closest pair passed at 0.12 m.
+N_NOISE_ENCOUNTERS = 30
+N_NOISE_INDEX = 7
 
 
 def figure_encounter() -> tuple[np.ndarray, np.ndarray]:
@@ -168,11 +174,89 @@ def n_uav_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CONFIG
     return _flight_summary(trace, orca)
 
 
+def n_uav_noise_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CONFIG
+                       ) -> dict:
+    """docs/inflight/n-uavs-noise.png: one encounter of six UAVs under (0.1 m, 0.1 m/s) per
+    axis, drawn per sample at 10 Hz, independent per observer (seed 0), flown with the joint
+    decision under the guard, without it, and with ORCA: paths, the worst pair's separation,
+    each UAV's offset from its plan (the guard's) and its distance from its mission path."""
+    import dataclasses
+
+    from trace_ocp.config import DEFAULT_INFLIGHT_SETTINGS
+    from trace_ocp.decide.loop import Sensing, fly_in_flight
+    from trace_ocp.decide.loop.orca_loop import fly_orca_in_flight
+    from trace_ocp.plotting import figure
+    from trace_ocp.studies.mixed_bench import random_states
+
+    p, v = random_states(N_FIGURE_UAVS, N_NOISE_ENCOUNTERS, N_FIGURE_SEED, config=config)
+    p, v = p[:N_NOISE_INDEX + 1], v[:N_NOISE_INDEX + 1]
+    noise = Sensing(*FIGURE_SIGMAS)
+    unguarded = dataclasses.replace(DEFAULT_INFLIGHT_SETTINGS, guard=False)
+    flights = [fly_in_flight(p, v, models, sensing=noise, seed=0, record=True, config=config,
+                             settings=settings)
+               for settings in (DEFAULT_INFLIGHT_SETTINGS, unguarded)]
+    orca = fly_orca_in_flight(p, v, sensing=noise, seed=0, record=True, config=config)
+    trace, bare, orca = (_one(r, N_NOISE_INDEX) for r in (*flights, orca))
+    p, v = p[N_NOISE_INDEX:], v[N_NOISE_INDEX:]
+    n = p.shape[1]
+    t = np.arange(trace.positions_m.shape[2]) * config.inner_dt_s
+    colours = [f"C{u}" for u in range(n)]
+    with figure(out / "n-uavs-noise.png", flag="--out", figsize=(12, 9), nrows=2, ncols=2) as (
+            fig, ax):
+        for u in range(n):
+            straight = p[0, u] + v[0, u] * t[:, None]
+            ax[0, 0].plot(straight[:, 0], straight[:, 1], color=colours[u], lw=0.5, alpha=0.4)
+            for result, style in ((trace, "-"), (orca, ":")):
+                xy = result.positions_m[0, u]
+                ax[0, 0].plot(xy[:, 0], xy[:, 1], style, color=colours[u],
+                              label=f"UAV {u}" if style == "-" else None)
+        ax[0, 0].set(xlabel="x (m)", ylabel="y (m)", aspect="equal",
+                     title="flown paths (TRACE with the guard solid, ORCA dotted)")
+        ax[0, 0].legend(fontsize=7)
+        _plot_separation(ax[0, 1], trace, orca, t, config,
+                         "separation of the closest pair (m)", 12.0, "worst pair",
+                         extra=(bare, "--", "TRACE without the guard"))
+        samples = trace.sample_times_s
+        for u in range(n):
+            ax[1, 0].plot(samples, trace.guard_offset_m[0, u], color=colours[u],
+                          label=f"UAV {u}")
+        ax[1, 0].set(xlabel="t (s)", ylabel="offset from its plan (m)",
+                     title="the guard: each UAV's offset from its joint plan")
+        ax[1, 0].legend(fontsize=7)
+        _plot_return(ax[1, 1], trace, p, v, t, colours, "return to the path (TRACE)", first=0)
+        fig.suptitle(f"{n} UAVs, noise {FIGURE_SIGMAS[0]} m / {FIGURE_SIGMAS[1]} m/s per axis, "
+                     f"per sample at 10 Hz (seed 0)\nTRACE with the guard "
+                     f"{trace.min_separation_m[0]:.2f} m, +{trace.energy_increase_pct[0]:.3f} %; "
+                     f"without {bare.min_separation_m[0]:.2f} m, "
+                     f"+{bare.energy_increase_pct[0]:.3f} %; ORCA "
+                     f"{orca.min_separation_m[0]:.2f} m, +{orca.energy_increase_pct[0]:.3f} %")
+        fig.tight_layout()
+    summary = _flight_summary(trace, orca)
+    summary["trace"].pop("events")
+    summary["without_guard"] = {"min_separation_m": float(bare.min_separation_m[0]),
+                                "energy_increase_pct": float(bare.energy_increase_pct[0])}
+    return summary
+
+
+def _one(result: Any, b: int) -> Any:
+    """Encounter b of a recorded flight as a flight of one encounter (the figures' arrays)."""
+    import dataclasses
+
+    one = {name: getattr(result, name)[b:b + 1]
+           for name in ("min_separation_m", "energy_increase_pct", "positions_m",
+                        "guard_offset_m")
+           if getattr(result, name) is not None}
+    return dataclasses.replace(result, events=[result.events[b]], **one)
+
+
 def _plot_separation(ax: Any, trace: Any, orca: Any, t: np.ndarray, config: TraceConfig,
-                     ylabel: str, top_m: float, title: str) -> None:
-    """The closest pair's separation over time, TRACE against ORCA, with d_safe and d_col."""
+                     ylabel: str, top_m: float, title: str,
+                     extra: tuple[Any, str, str] | None = None) -> None:
+    """The closest pair's separation over time, TRACE against ORCA (and ``extra``: another
+    flight, its line style and name), with d_safe and d_col."""
     first, second = np.triu_indices(trace.positions_m.shape[1], k=1)
-    for result, style, name in ((trace, "-", "TRACE"), (orca, ":", "ORCA")):
+    lines = [(trace, "-", "TRACE"), (orca, ":", "ORCA")] + ([extra] if extra else [])
+    for result, style, name in lines:
         pos = result.positions_m[0]
         gap = np.linalg.norm(pos[first] - pos[second], axis=-1).min(axis=0)
         ax.plot(t, gap, style, color="k", label=name)
@@ -258,7 +342,11 @@ def main(argv: list[str] | None = None) -> int:
         (args.out / "n-uavs.json").write_text(json.dumps(n_result, indent=1) + "\n")
         result["n_uavs"] = {k: {m: x for m, x in r.items() if m != "events"}
                             for k, r in n_result.items()}
-    print(json.dumps({k: v for k, v in result.items() if k in ("panel", "n_uavs")}, indent=1))
+        result["n_uavs_noise"] = n_uav_noise_figure(args.out, models)
+        (args.out / "n-uavs-noise.json").write_text(
+            json.dumps(result["n_uavs_noise"], indent=1) + "\n")
+    print(json.dumps({k: v for k, v in result.items()
+                      if k in ("panel", "n_uavs", "n_uavs_noise")}, indent=1))
     return 0
 
 

@@ -25,7 +25,7 @@ simulator's between-sample minimum over it.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -99,7 +99,9 @@ class InFlightResult:
     changes of a committed maneuver (every UAV's). ``min_separation_m`` the worst pair's;
     ``energy_increase_pct`` eq. 25 of the pair, or with more than two UAVs the mean over the
     UAVs of each one's. ``positions_m`` (B, U, T, 3) on the inner ticks and ``timeline``
-    (B, U, S) the strategy code flown at each sample (−1 none) when recorded.
+    (B, U, S) the strategy code flown at each sample (−1 none) when recorded; with more than
+    two UAVs under the guard (:mod:`~.guard`) also ``guard_offset_m`` (B, U, S), each UAV's
+    distance from its plan at each sample.
     """
 
     t_col_first_s: np.ndarray
@@ -116,6 +118,7 @@ class InFlightResult:
     sample_times_s: np.ndarray
     positions_m: np.ndarray | None = None
     timeline: np.ndarray | None = None
+    guard_offset_m: np.ndarray | None = None
 
     @property
     def success(self) -> np.ndarray:
@@ -276,7 +279,8 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     guard = (VelocityGuard(rows, n_uav, plan_target_m(
                                settings.guard_horizon_s, machine.models, settings, config),
                            window, settings, config)
-             if isinstance(machine, ClusterMachine) else None)
+             if isinstance(machine, ClusterMachine) and settings.guard else None)
+    offsets = np.zeros((rows, n_samples))
     for j in range(n_samples):
         k = j * per
         t = float(t_grid[k])
@@ -293,12 +297,18 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
             _write_plan(ref, row, k, t_grid, change)
         timeline[:, j] = machine.code
         planned = tuple(x[:, k:k + per] for x in ref)
+        if guard is not None:
+            offsets[:, j] = np.sqrt(np.sum(guard.offset_p ** 2, axis=1))
         stepper.advance(*(planned if guard is None else guard.segment(
             t, planned, state, est_p, est_v, stepper.lost_control)))
         if on_sample is not None:
             on_sample(j + 1, n_samples)
     stepper.finish()
-    return _result(stepper, machine.report(n_enc, n_uav), p, v, grid, timeline, record, config)
+    result = _result(stepper, machine.report(n_enc, n_uav), p, v, grid, timeline, record,
+                     config)
+    if record and guard is not None:
+        result = replace(result, guard_offset_m=offsets.reshape(n_enc, n_uav, -1))
+    return result
 
 
 def _machine(backend: str, grid: FlightGrid, dim: int, models: Any, sensing: Sensing,
