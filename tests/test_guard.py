@@ -144,7 +144,7 @@ def test_the_guard_leaves_a_plan_alone_and_turns_converging_uavs_apart():
     v0 = -6.0 * np.stack([np.cos(heading), np.sin(heading), 0 * heading], axis=1)
     for start_m, collide in ((40.0, True), (400.0, False)):
         p0 = start_m * np.stack([np.cos(heading), np.sin(heading), 0 * heading], axis=1)
-        guard = VelocityGuard(3, 3, RADIUS_M, 1, S, C)
+        guard = VelocityGuard(3, RADIUS_M, 1, S, C)
         p, v = p0.copy(), v0.copy()
         closest, flown = np.inf, []
         for j in range(150):
@@ -171,9 +171,9 @@ def test_the_guard_leaves_a_plan_alone_and_turns_converging_uavs_apart():
 
 def test_the_guard_refuses_a_radius_that_is_not_positive():
     with pytest.raises(ValueError, match="radius_m"):
-        VelocityGuard(3, 3, 0.0, 1, S, C)
+        VelocityGuard(3, 0.0, 1, S, C)
     with pytest.raises(ValueError, match="radius_m"):
-        VelocityGuard(3, 3, float("nan"), 1, S, C)
+        VelocityGuard(3, float("nan"), 1, S, C)
 
 
 def test_the_guard_switch_is_checked():

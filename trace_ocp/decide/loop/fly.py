@@ -276,9 +276,8 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     look = round(settings.look_ahead_s / config.outer_dt_s) + 1
     timeline = np.full((rows, n_samples), -1)
     # More than two UAVs fly their joint plans under the reciprocal velocity guard (guard.py).
-    guard = (VelocityGuard(rows, n_uav, plan_target_m(
-                               settings.guard_horizon_s, machine.models, settings, config),
-                           window, settings, config)
+    guard = (VelocityGuard(rows, plan_target_m(settings.guard_horizon_s, machine.models,
+                                               settings, config), window, settings, config)
              if isinstance(machine, ClusterMachine) and settings.guard else None)
     offsets = np.zeros((rows, n_samples))
     for j in range(n_samples):

@@ -157,11 +157,10 @@ class VelocityGuard:
     row seeing its U − 1 neighbours in UAV order; ``radius_m`` the separation it holds (R),
     ``window`` the samples of the own velocity's estimate (the neighbours')."""
 
-    def __init__(self, n_rows: int, n_uav: int, radius_m: float, window: int,
+    def __init__(self, n_rows: int, radius_m: float, window: int,
                  settings: InFlightSettings, config: TraceConfig = DEFAULT_CONFIG) -> None:
         if not (np.isfinite(radius_m) and radius_m > 0.0):
             raise ValueError(f"radius_m: must be finite and > 0, got {radius_m!r}")
-        self.n_uav = n_uav
         self.radius_m = float(radius_m)
         self.settings, self.config = settings, config
         self.period_s = settings.sample_period_s(config)
