@@ -137,16 +137,8 @@ def n_uav_figure(out: Path, models: object, config: TraceConfig = DEFAULT_CONFIG
     colours = [f"C{u}" for u in range(n)]
     with figure(out / "n-uavs.png", flag="--out", figsize=(12, 9), nrows=2, ncols=2) as (
             fig, ax):
-        for u in range(n):
-            straight = p[0, u] + v[0, u] * t[:, None]
-            ax[0, 0].plot(straight[:, 0], straight[:, 1], color=colours[u], lw=0.5, alpha=0.4)
-            for result, style in ((trace, "-"), (orca, ":")):
-                xy = result.positions_m[0, u]
-                ax[0, 0].plot(xy[:, 0], xy[:, 1], style, color=colours[u],
-                              label=f"UAV {u}" if style == "-" else None)
-        ax[0, 0].set(xlabel="x (m)", ylabel="y (m)", aspect="equal",
-                     title="flown paths (TRACE solid, ORCA dotted, mission paths faint)")
-        ax[0, 0].legend(fontsize=7)
+        _plot_paths(ax[0, 0], trace, orca, p, v, t, colours,
+                    "flown paths (TRACE solid, ORCA dotted, mission paths faint)")
         _plot_separation(ax[0, 1], trace, orca, t, config,
                          "separation of the closest pair (m)", 12.0, "worst pair")
         period = trace.sample_times_s[1] - trace.sample_times_s[0]
@@ -203,16 +195,8 @@ def n_uav_noise_figure(out: Path, models: object, config: TraceConfig = DEFAULT_
     colours = [f"C{u}" for u in range(n)]
     with figure(out / "n-uavs-noise.png", flag="--out", figsize=(12, 9), nrows=2, ncols=2) as (
             fig, ax):
-        for u in range(n):
-            straight = p[0, u] + v[0, u] * t[:, None]
-            ax[0, 0].plot(straight[:, 0], straight[:, 1], color=colours[u], lw=0.5, alpha=0.4)
-            for result, style in ((trace, "-"), (orca, ":")):
-                xy = result.positions_m[0, u]
-                ax[0, 0].plot(xy[:, 0], xy[:, 1], style, color=colours[u],
-                              label=f"UAV {u}" if style == "-" else None)
-        ax[0, 0].set(xlabel="x (m)", ylabel="y (m)", aspect="equal",
-                     title="flown paths (TRACE with the guard solid, ORCA dotted)")
-        ax[0, 0].legend(fontsize=7)
+        _plot_paths(ax[0, 0], trace, orca, p, v, t, colours,
+                    "flown paths (TRACE with the guard solid, ORCA dotted)")
         _plot_separation(ax[0, 1], trace, orca, t, config,
                          "separation of the closest pair (m)", 12.0, "worst pair",
                          extra=(bare, "--", "TRACE without the guard"))
@@ -247,6 +231,20 @@ def _one(result: Any, b: int) -> Any:
                         "guard_offset_m")
            if getattr(result, name) is not None}
     return dataclasses.replace(result, events=[result.events[b]], **one)
+
+
+def _plot_paths(ax: Any, trace: Any, orca: Any, p: np.ndarray, v: np.ndarray, t: np.ndarray,
+                colours: Any, title: str) -> None:
+    """Every UAV's flown path, TRACE solid and ORCA dotted, over its faint mission path."""
+    for u in range(p.shape[1]):
+        straight = p[0, u] + v[0, u] * t[:, None]
+        ax.plot(straight[:, 0], straight[:, 1], color=colours[u], lw=0.5, alpha=0.4)
+        for result, style in ((trace, "-"), (orca, ":")):
+            xy = result.positions_m[0, u]
+            ax.plot(xy[:, 0], xy[:, 1], style, color=colours[u],
+                    label=f"UAV {u}" if style == "-" else None)
+    ax.set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title=title)
+    ax.legend(fontsize=7)
 
 
 def _plot_separation(ax: Any, trace: Any, orca: Any, t: np.ndarray, config: TraceConfig,
