@@ -466,11 +466,10 @@ static void maneuver_velocity(int strategy, trace_real signed_attribute, const t
         /* Rotation about the vertical axis (Rodrigues in 3-D, whose z row reduces to
          * v_z c + v_z (1 - c)), then / cos(phi): eq. 16. */
         trace_real c = T_COS(signed_attribute), s = T_SIN(signed_attribute);
-        trace_real cd = T_COS(signed_attribute);
-        v23[0] = (v[0] * c - v[1] * s) / cd;
-        v23[1] = (v[1] * c + v[0] * s) / cd;
+        v23[0] = (v[0] * c - v[1] * s) / c;
+        v23[1] = (v[1] * c + v[0] * s) / c;
         if (dim == 3) {
-            v23[2] = (v[2] * c + v[2] * (TR(1.0) - c)) / cd;
+            v23[2] = (v[2] * c + v[2] * (TR(1.0) - c)) / c;
         }
     }
 }

@@ -158,10 +158,17 @@ def _real(header: Mapping[str, Any], key: str, field: str) -> float:
     return float(value)
 
 
+def _described(described: Mapping[str, Any], key: str, item: str) -> Any:
+    """What the header's ``arrays`` says of array ``key`` under ``item`` ("shape",
+    "dtype"), None if nothing."""
+    entry = described.get(key)
+    return entry.get(item) if isinstance(entry, dict) else None
+
+
 def _length(described: Mapping[str, Any], key: str) -> int:
     """The first dimension the header gives array ``key`` (0 if it gives none): the node,
     leaf-value and support counts, which no scalar of the header repeats."""
-    shape = described.get(key, {}).get("shape") if isinstance(described.get(key), dict) else None
+    shape = _described(described, key, "shape")
     ok = isinstance(shape, list) and shape and isinstance(shape[0], int)
     return int(shape[0]) if ok else 0
 
@@ -194,9 +201,8 @@ def _expected_arrays(header: Mapping[str, Any], field: str) -> dict[str, tuple[s
             for key, shape in ((f"layer{i}.weights", (sizes[i], sizes[i + 1])),
                                (f"layer{i}.bias", (sizes[i + 1],))):
                 # float64, or IEEE half (module docstring): the header says which.
-                dtype = described.get(key, {}).get("dtype") if isinstance(
-                    described.get(key), dict) else None
-                out[key] = (HALF if dtype == HALF else _FLOAT, shape)
+                half = _described(described, key, "dtype") == HALF
+                out[key] = (HALF if half else _FLOAT, shape)
     elif kind == "trees":
         t = header.get("trees")
         _need(isinstance(t, dict), f"{field}.trees", "must be an object")

@@ -242,9 +242,10 @@ def _select_output(name: str, results: list[CvResult], feats: Mapping[str, np.nd
     return est, residual, summary
 
 
-def held_out_figures(name: str, est: Any, x: np.ndarray, target: tuple[np.ndarray, np.ndarray],
-                 test: np.ndarray, cols: Mapping[str, np.ndarray], strategies: tuple[str, ...]
-                 ) -> dict[str, Any]:
+def held_out_figures(name: str, est: Any, x: np.ndarray,
+                     target: tuple[np.ndarray, np.ndarray], test: np.ndarray,
+                     cols: Mapping[str, np.ndarray], strategies: tuple[str, ...]
+                     ) -> dict[str, Any]:
     """The manifest summary's test figures of output ``name`` (``x``: its features on every
     row): a regressor's ``test_accuracy_pct`` and ``n_test`` on its test rows, the
     classifier's ``test`` costs and confusion; empty without test rows. Also what

@@ -279,7 +279,7 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     guard = (VelocityGuard(rows, plan_target_m(settings.guard_horizon_s, machine.models,
                                                settings, config), window, settings, config)
              if isinstance(machine, ClusterMachine) and settings.guard else None)
-    offsets = np.zeros((rows, n_samples))
+    offsets = np.zeros((rows, n_samples)) if record and guard is not None else None
     for j in range(n_samples):
         k = j * per
         t = float(t_grid[k])
@@ -296,7 +296,7 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
             _write_plan(ref, row, k, t_grid, change)
         timeline[:, j] = machine.code
         planned = tuple(x[:, k:k + per] for x in ref)
-        if guard is not None:
+        if offsets is not None:
             offsets[:, j] = np.sqrt(np.sum(guard.offset_p ** 2, axis=1))
         stepper.advance(*(planned if guard is None else guard.segment(
             t, planned, state, est_p, est_v, stepper.lost_control)))
@@ -305,7 +305,7 @@ def fly_in_flight(positions_m: Any, velocities_mps: Any, models: Any, *,
     stepper.finish()
     result = _result(stepper, machine.report(n_enc, n_uav), p, v, grid, timeline, record,
                      config)
-    if record and guard is not None:
+    if offsets is not None:
         result = replace(result, guard_offset_m=offsets.reshape(n_enc, n_uav, -1))
     return result
 
